@@ -1,0 +1,85 @@
+"""Mesh file formats: built-in OBJ, PLY and glTF/GLB readers, plus third-party entry points.
+
+A third party adds a format by declaring an entry point in the ``meshmark.formats`` group whose
+object is a :class:`~meshmark.plugins.formats.base.MeshFormat` class (or instance).
+"""
+
+from __future__ import annotations
+
+from importlib.metadata import entry_points
+from pathlib import Path
+
+from meshmark.core.errors import CorruptFileError, MeshmarkError, UnsupportedFormatError
+from meshmark.plugins.formats.base import MeshDocument, MeshFormat
+
+ENTRY_POINT_GROUP = "meshmark.formats"
+
+__all__ = ["MeshDocument", "MeshFormat", "available_formats", "format_for", "read_mesh"]
+
+
+def _builtin_formats() -> dict[str, MeshFormat]:
+    from meshmark.plugins.formats.gltf import GltfFormat
+    from meshmark.plugins.formats.obj import ObjFormat
+    from meshmark.plugins.formats.ply import PlyFormat
+
+    return {fmt.name: fmt for fmt in (ObjFormat(), PlyFormat(), GltfFormat())}
+
+
+def available_formats() -> dict[str, MeshFormat]:
+    """All formats by name: the built-ins, then entry points (which may override a built-in).
+
+    An entry point that fails to load is skipped, so one broken plugin cannot stop meshmark.
+    """
+    formats = _builtin_formats()
+    builtin_targets = {f"{type(f).__module__}:{type(f).__name__}" for f in formats.values()}
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        if ep.value in builtin_targets:
+            continue  # our own pyproject declares the built-ins too
+        try:
+            obj = ep.load()
+            fmt = obj() if isinstance(obj, type) else obj
+        except Exception:  # a third-party plugin's bug must not break the rest
+            continue
+        formats[getattr(fmt, "name", ep.name)] = fmt
+    return formats
+
+
+def format_for(path: str | Path) -> MeshFormat:
+    """The format whose suffixes match ``path``; :class:`UnsupportedFormatError` otherwise."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    for fmt in available_formats().values():
+        if suffix in (s.lower() for s in fmt.suffixes):
+            return fmt
+    known = sorted({s for f in available_formats().values() for s in f.suffixes})
+    raise UnsupportedFormatError(
+        f"unsupported file type {suffix or '(no suffix)'!r}; supported: {', '.join(known)}",
+        str(path),
+    )
+
+
+def read_mesh(path: str | Path) -> MeshDocument:
+    """Read any supported file.
+
+    Raises
+    ------
+    UnsupportedFormatError
+        Unknown suffix, or a feature inside the file that cannot be written back faithfully.
+    CorruptFileError
+        Missing, empty, truncated or garbled file. Both carry ``path`` and a one-line reason.
+    """
+    path = Path(path)
+    fmt = format_for(path)
+    if not path.is_file():
+        raise CorruptFileError("file not found or not a regular file", str(path))
+    if path.stat().st_size == 0:
+        raise CorruptFileError("file is empty", str(path))
+    try:
+        return fmt.read(path)
+    except MeshmarkError as err:
+        if err.path is None:
+            err.with_path(str(path))
+        raise
+    except Exception as err:  # any parser failure is a corrupt file, in one line
+        reason = " ".join(str(err).split()) or type(err).__name__
+        raise CorruptFileError(f"cannot parse {fmt.name} file: {reason}", str(path)) from err

@@ -1,0 +1,103 @@
+"""The format plugin contract: a loaded file that can be rewritten with new vertex positions only.
+
+Every format keeps the bytes it does not understand; the pipeline only ever sees world-space
+positions and triangles, and hands back new positions in the same order.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import BinaryIO, Protocol, runtime_checkable
+
+import numpy as np
+from meshmark.core.errors import InvalidMeshError
+
+
+@runtime_checkable
+class MeshDocument(Protocol):
+    """One loaded file.
+
+    Attributes
+    ----------
+    path : Path
+        The file read.
+    format_name : str
+        Name of the format plugin that read it (``"obj"``, ``"ply"``, ``"gltf"``).
+    positions : (n, 3) float64
+        World-space position of every original vertex (all meshes and primitives concatenated,
+        node transforms applied), in the model's units.
+    faces : (m, 3) int64
+        Triangles indexing ``positions`` (polygons, strips and fans triangulated).
+    """
+
+    path: Path
+    format_name: str
+    positions: np.ndarray
+    faces: np.ndarray
+
+    def write(self, out_path: Path, new_positions: np.ndarray) -> None:
+        """Write a copy identical to the input except vertex positions (atomically)."""
+        ...
+
+
+@runtime_checkable
+class MeshFormat(Protocol):
+    """A reader for one file format, found by suffix."""
+
+    name: str
+    suffixes: tuple[str, ...]
+
+    def read(self, path: Path) -> MeshDocument: ...
+
+
+def triangulate_fan(polygon: list[int] | np.ndarray) -> list[tuple[int, int, int]]:
+    """Fan triangles ``(p0, p_i, p_i+1)`` of one polygon; fewer than 3 corners give none."""
+    return [(polygon[0], polygon[i], polygon[i + 1]) for i in range(1, len(polygon) - 1)]
+
+
+def check_new_positions(new_positions: np.ndarray, n: int) -> np.ndarray:
+    """Return ``new_positions`` as (n, 3) float64 or raise :class:`InvalidMeshError`."""
+    P = np.asarray(new_positions, dtype=np.float64)
+    if P.shape != (n, 3):
+        raise InvalidMeshError(f"new positions must be ({n}, 3), got {P.shape}")
+    if not np.all(np.isfinite(P)):
+        raise InvalidMeshError("new positions contain NaN or infinite values")
+    return P
+
+
+def atomic_write(out_path: Path, write: Callable[[BinaryIO], None]) -> None:
+    """Call ``write(file)`` on a temporary file beside ``out_path``, then ``os.replace`` it.
+
+    The temporary file lives in the destination folder so the final rename never crosses file
+    systems and a crash never leaves a half-written output under the real name.
+    """
+    out_path = Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{out_path.name}.", suffix=".tmp", dir=out_path.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            write(handle)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.chmod(tmp_name, 0o644)  # mkstemp's 0600 would hide deliveries from other services
+        os.replace(tmp_name, out_path)
+    except BaseException:
+        Path(tmp_name).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_bytes(out_path: Path, data: bytes) -> None:
+    """Write ``data`` to ``out_path`` atomically (see :func:`atomic_write`)."""
+    atomic_write(out_path, lambda handle: handle.write(data))
+
+
+def copy_sidecar(source: Path, target: Path) -> None:
+    """Copy a referenced file (material, texture, buffer) beside an output unless already there."""
+    if not source.is_file() or target.exists():
+        return
+    if target.resolve() == source.resolve():
+        return
+    atomic_write_bytes(target, source.read_bytes())
