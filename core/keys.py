@@ -50,7 +50,10 @@ class AssetKey:
             if body.get("format") != KEY_FORMAT:
                 raise ValueError("unknown key format")
             return cls(
-                base64.b64decode(body["secret"]), body["profile"], int(body["n_bits"]), body["params"]
+                base64.b64decode(body["secret"]),
+                body["profile"],
+                int(body["n_bits"]),
+                body["params"],
             )
         except (ValueError, KeyError, UnicodeDecodeError) as exc:
             raise MeshmarkError(f"unreadable asset key ({type(exc).__name__})") from None

@@ -31,7 +31,9 @@ def rms_relative(original: np.ndarray, marked: np.ndarray) -> float:
     return float(rms / bounding_box_diagonal(original))
 
 
-def bit_accuracy(embedded: np.ndarray, extracted: np.ndarray, erased: np.ndarray | None = None) -> float:
+def bit_accuracy(
+    embedded: np.ndarray, extracted: np.ndarray, erased: np.ndarray | None = None
+) -> float:
     """Fraction of the ``embedded`` bits read back right; an erased bit counts as wrong."""
     right = np.asarray(embedded, bool) == np.asarray(extracted, bool)
     if erased is not None:

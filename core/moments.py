@@ -44,9 +44,12 @@ class NeighbourhoodPairs:
         n = len(self.count)
         if values.ndim == 1:
             return np.bincount(self.centre, values, n) / self.count
-        return np.column_stack(
-            [np.bincount(self.centre, values[:, c], n) for c in range(values.shape[1])]
-        ) / self.count[:, None]
+        return (
+            np.column_stack(
+                [np.bincount(self.centre, values[:, c], n) for c in range(values.shape[1])]
+            )
+            / self.count[:, None]
+        )
 
 
 @dataclass(frozen=True)
@@ -89,10 +92,15 @@ def local_frames(
     flat = np.linalg.norm(x, axis=1) < 0.5
     if np.any(flat):
         helper = np.where(np.abs(z[flat, 0:1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
-        x[flat] = _normalize_rows(helper - np.sum(helper * z[flat], axis=1, keepdims=True) * z[flat])
-    rel = mesh.vertices[pairs.member] - (
-        local_xyz if local_xyz is not None else pairs.mean(mesh.vertices[pairs.member])
-    )[pairs.centre]
+        x[flat] = _normalize_rows(
+            helper - np.sum(helper * z[flat], axis=1, keepdims=True) * z[flat]
+        )
+    rel = (
+        mesh.vertices[pairs.member]
+        - (local_xyz if local_xyz is not None else pairs.mean(mesh.vertices[pairs.member]))[
+            pairs.centre
+        ]
+    )
     skew = pairs.mean(np.sum(rel * x[pairs.centre], axis=1) ** 3)
     x = np.where(skew[:, None] < 0, -x, x)
     y = np.cross(z, x)

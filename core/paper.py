@@ -87,8 +87,10 @@ def _carrier_bits(analysis: PaperAnalysis, key: AssetKey) -> tuple[np.ndarray, n
     R = key.params["n_buckets"]
     carriers = np.flatnonzero(analysis.is_edge)
     pos = np.clip(analysis.es[carriers] / key.params["es_max"], 0, 1) * R - 0.5
-    j = np.clip(np.searchsorted(hit, pos), 1, len(hit) - 1) if len(hit) > 1 else np.zeros(
-        len(carriers), np.int64
+    j = (
+        np.clip(np.searchsorted(hit, pos), 1, len(hit) - 1)
+        if len(hit) > 1
+        else np.zeros(len(carriers), np.int64)
     )
     if len(hit) > 1:
         left_closer = np.abs(hit[j - 1] - pos) <= np.abs(hit[j] - pos)
@@ -131,8 +133,12 @@ def embed(analysis: PaperAnalysis, key: AssetKey, bits: np.ndarray, alpha: float
         v = V[carriers]
         nbar = current.normals_bar[carriers]
         h1, h2 = TwoPlanes(
-            pl.n1[carriers], pl.n2[carriers], pl.d1[carriers], pl.d2[carriers],
-            pl.scale[carriers], pl.valid[carriers],
+            pl.n1[carriers],
+            pl.n2[carriers],
+            pl.d1[carriers],
+            pl.d2[carriers],
+            pl.scale[carriers],
+            pl.valid[carriers],
         ).distances(v)
         d = np.abs(h1) - np.abs(h2)
         needs = want * d < alpha
@@ -169,5 +175,5 @@ def predict_omitted(soft: SoftBits, side: int | None = None) -> np.ndarray:
     img = np.where(soft.erased, 0.0, np.where(bits, 1.0, -1.0)).reshape(side, side)
     padded = np.pad(img, 1)
     neigh = padded[:-2, 1:-1] + padded[2:, 1:-1] + padded[1:-1, :-2] + padded[1:-1, 2:]
-    guess = (neigh.ravel() > 0)
+    guess = neigh.ravel() > 0
     return np.where(soft.erased, guess, bits)

@@ -21,7 +21,7 @@ from meshmark.core.errors import MeshmarkError
 from meshmark.core.keys import AssetKey
 from meshmark.core.mesh import Mesh
 from meshmark.core.metrics import snr_db
-from meshmark.core.statistics import SoftBits
+from meshmark.core.statistics import MatchScore, SoftBits, score
 
 PROFILES = {"robust": robust, "paper": paper}
 DEFAULT_PROFILE = "robust"
@@ -60,7 +60,9 @@ def create_key(
     return AssetKey(secret or AssetKey.new_secret(), module.PROFILE, n_bits, sync)
 
 
-def embed(analysis, key: AssetKey, bits: np.ndarray, target_snr_db: float = DEFAULT_SNR_DB) -> EmbedResult:
+def embed(
+    analysis, key: AssetKey, bits: np.ndarray, target_snr_db: float = DEFAULT_SNR_DB
+) -> EmbedResult:
     """Write ``bits`` (n_bits,) bool at the strongest setting whose SNR is at least the target."""
     bits = np.asarray(bits, bool)
     if bits.shape != (key.n_bits,):
@@ -92,3 +94,19 @@ def embed(analysis, key: AssetKey, bits: np.ndarray, target_snr_db: float = DEFA
 def extract(analysis, key: AssetKey) -> SoftBits:
     """Blind extraction: per-bit confidences and erasures."""
     return _module(key.profile).extract(analysis, key)
+
+
+def detect(
+    analysis, key: AssetKey, codewords: dict[str, np.ndarray], n_candidates: int = 1
+) -> dict[str, MatchScore]:
+    """Score every candidate owner's codeword against what the key reads from ``analysis``.
+
+    ``codewords`` maps owner id -> (n_bits,) bool (``hashing.owner_codeword``). ``n_candidates``
+    is the total number of (asset, owner) pairs the caller tests, for the Bonferroni correction;
+    a profile that tries several poses multiplies it by the poses it tried.
+    """
+    module = _module(key.profile)
+    if hasattr(module, "detect"):
+        return module.detect(analysis, key, codewords, n_candidates)
+    soft = module.extract(analysis, key)
+    return {owner: score(soft, bits, n_candidates) for owner, bits in codewords.items()}
