@@ -1,0 +1,83 @@
+"""Generated meshes: the demo's model and the tests' fixtures, so nothing has to be downloaded."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from meshmark.core.mesh import Mesh
+
+
+def icosphere(subdivisions: int = 4) -> Mesh:
+    """Unit sphere: an icosahedron split ``subdivisions`` times (10 * 4^s + 2 vertices)."""
+    t = (1.0 + 5**0.5) / 2.0
+    V = np.array(
+        [[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t],
+         [0, -1, -t], [0, 1, -t], [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]], float,
+    )  # fmt: skip
+    F = np.array(
+        [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4],
+         [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8],
+         [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]], np.int64,
+    )  # fmt: skip
+    V /= np.linalg.norm(V, axis=1, keepdims=True)
+    for _ in range(subdivisions):
+        V, F = _split(V, F)
+        V /= np.linalg.norm(V, axis=1, keepdims=True)
+    return Mesh.from_arrays(V, F)
+
+
+def _split(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Split every triangle into four at its edge midpoints (shared midpoints merged)."""
+    edges = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    unique, inverse = np.unique(edges, axis=0, return_inverse=True)
+    mid = len(V) + inverse.reshape(3, -1).T  # midpoint index of edges 01, 12, 20 per face
+    V = np.vstack([V, 0.5 * (V[unique[:, 0]] + V[unique[:, 1]])])
+    a, b, c = F[:, 0], F[:, 1], F[:, 2]
+    ab, bc, ca = mid[:, 0], mid[:, 1], mid[:, 2]
+    F = np.vstack([np.column_stack(x) for x in ((a, ab, ca), (b, bc, ab), (c, ca, bc), (ab, bc, ca))])
+    return V, F
+
+
+def blob(subdivisions: int = 5, seed: int = 7) -> Mesh:
+    """An asymmetric, organic closed surface (a sphere with smooth random bumps), 10k+ vertices at
+    ``subdivisions=5``: the demo's stand-in for a sculpted asset."""
+    sphere = icosphere(subdivisions)
+    V = sphere.vertices
+    rng = np.random.default_rng(seed)
+    radius = np.ones(len(V))
+    for _ in range(12):
+        centre = rng.normal(size=3)
+        centre /= np.linalg.norm(centre)
+        width = rng.uniform(0.25, 0.7)
+        radius += rng.uniform(-0.25, 0.35) * np.exp(-np.sum((V - centre) ** 2, axis=1) / width**2)
+    stretched = V * radius[:, None] * np.array([1.6, 1.0, 0.8])
+    return Mesh.from_arrays(stretched, sphere.faces)
+
+
+def box(divisions: int = 10, size: tuple[float, float, float] = (2.0, 1.4, 1.0)) -> Mesh:
+    """A closed box with sharp creases, each face a ``divisions`` x ``divisions`` grid (welded)."""
+    n = divisions
+    s = np.linspace(-1.0, 1.0, n + 1)
+    verts, faces = [], []
+    offset = 0
+    for axis in range(3):
+        for sign in (-1.0, 1.0):
+            u, v = np.meshgrid(s, s, indexing="ij")
+            P = np.zeros((n + 1, n + 1, 3))
+            P[..., axis] = sign
+            P[..., (axis + 1) % 3] = u
+            P[..., (axis + 2) % 3] = v
+            idx = np.arange((n + 1) ** 2).reshape(n + 1, n + 1) + offset
+            q = np.stack([idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]], -1).reshape(-1, 4)
+            tri = np.vstack([q[:, [0, 1, 2]], q[:, [0, 2, 3]]])
+            if sign < 0:
+                tri = tri[:, ::-1]
+            verts.append(P.reshape(-1, 3))
+            faces.append(tri)
+            offset += (n + 1) ** 2
+    V = np.vstack(verts)
+    F = np.vstack(faces)
+    key = np.round(V * 1e6).astype(np.int64)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    V = V[first] * (np.asarray(size) / 2.0)
+    return Mesh.from_arrays(V, inverse.ravel()[F])
