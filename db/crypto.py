@@ -19,6 +19,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 from Crypto.Cipher import AES
+
 from meshmark.core.errors import RegistryError
 
 log = logging.getLogger(__name__)
@@ -127,7 +128,12 @@ def load_master_key(
         return decode_master_key(env[MASTER_KEY_ENV])
     path = Path(home) / MASTER_KEY_FILE
     if create and not path.exists():
-        return create_master_key_file(path)
+        try:
+            return create_master_key_file(path)
+        except RegistryError:
+            if not path.exists():
+                raise
+            # Another `meshmark init` created it a moment ago: use theirs.
     return read_master_key_file(path)
 
 

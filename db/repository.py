@@ -17,6 +17,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from sqlalchemy import LargeBinary, func, select, update
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
 from meshmark.core.errors import RegistryError
 from meshmark.db import crypto
 from meshmark.db.models import (
@@ -37,9 +41,6 @@ from meshmark.db.models import (
     utcnow,
 )
 from meshmark.db.session import Registry, head_revision
-from sqlalchemy import LargeBinary, func, select, update
-from sqlalchemy.exc import IntegrityError
-from sqlalchemy.orm import Session
 
 log = logging.getLogger(__name__)
 

@@ -20,13 +20,14 @@ from alembic import command
 from alembic.config import Config
 from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
-from meshmark.core.errors import RegistryError
-from meshmark.db import crypto
-from meshmark.db.models import AssetKey
 from sqlalchemy import create_engine, event, inspect, select, text
 from sqlalchemy.engine import URL, Connection, Engine, make_url
 from sqlalchemy.exc import DBAPIError, SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
+
+from meshmark.core.errors import RegistryError
+from meshmark.db import crypto
+from meshmark.db.models import AssetKey
 
 log = logging.getLogger(__name__)
 

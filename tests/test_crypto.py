@@ -123,9 +123,7 @@ def test_key_blob_round_trips_and_each_seal_is_fresh() -> None:
     assert nonce2 != nonce and ciphertext2 != ciphertext
 
 
-FAILURE = (
-    "cannot decrypt the key of asset a-000000000001: wrong master key or tampered registry"
-)
+FAILURE = "cannot decrypt the key of asset a-000000000001: wrong master key or tampered registry"
 
 
 @pytest.mark.parametrize("where", ["nonce", "body", "tag"])

@@ -8,9 +8,10 @@ configuring it here would override the application's set-up.
 from __future__ import annotations
 
 from alembic import context
-from meshmark.db.models import Base
 from sqlalchemy import create_engine, pool
 from sqlalchemy.engine import Connection
+
+from meshmark.db.models import Base
 
 target_metadata = Base.metadata
 
