@@ -6,13 +6,20 @@ replaced, cast back to the dtype the input stored them in.
 
 from __future__ import annotations
 
+import io
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from plyfile import PlyData, PlyElement, PlyListProperty
+
 from meshmark.core.errors import CorruptFileError, UnsupportedFormatError
-from meshmark.plugins.formats.base import atomic_write, check_new_positions, triangulate_fan
-from plyfile import PlyData, PlyElement
+from meshmark.plugins.formats.base import (
+    atomic_write,
+    atomic_write_bytes,
+    check_new_positions,
+    triangulate_fan,
+)
 
 _FACE_LISTS = ("vertex_indices", "vertex_index")
 
@@ -25,6 +32,7 @@ class PlyDocument:
     positions: np.ndarray
     faces: np.ndarray
     ply: PlyData
+    raw: bytes = b""  # the file's bytes, for binary writes that touch only x, y, z
     format_name: str = "ply"
 
     def write(self, out_path: Path, new_positions: np.ndarray) -> None:
@@ -38,6 +46,11 @@ class PlyDocument:
             New position of every vertex, in file order.
         """
         P = check_new_positions(new_positions, len(self.positions))
+        spliced = None if self.ply.text else _splice_binary(self.ply, self.raw, P)
+        if spliced is not None:
+            atomic_write_bytes(Path(out_path), spliced)
+            return
+        _refuse_plyfile_big_endian_bug(self.ply)
         elements = []
         for element in self.ply.elements:
             data = element.data
@@ -69,12 +82,13 @@ class PlyFormat:
             if handle.read(3) != b"ply":
                 raise CorruptFileError("not a PLY file (missing 'ply' magic)", str(path))
             handle.seek(0)
+            raw = handle.read()
             try:
-                ply = PlyData.read(handle, mmap=False)
+                ply = PlyData.read(io.BytesIO(raw), mmap=False)
             except Exception as err:
                 reason = " ".join(str(err).split()) or type(err).__name__
                 raise CorruptFileError(f"cannot parse PLY: {reason}", str(path)) from err
-        return PlyDocument(path, _positions(ply, path), _faces(ply, path), ply)
+        return PlyDocument(path, _positions(ply, path), _faces(ply, path), ply, raw)
 
 
 def _positions(ply: PlyData, path: Path) -> np.ndarray:
@@ -119,6 +133,47 @@ def _cast(values: np.ndarray, dtype: np.dtype) -> np.ndarray:
         info = np.iinfo(dtype)
         return np.clip(np.rint(values), info.min, info.max).astype(dtype)
     return values.astype(dtype)
+
+
+def _has_lists(element: PlyElement) -> bool:
+    return any(isinstance(p, PlyListProperty) for p in element.properties)
+
+
+def _splice_binary(ply: PlyData, raw: bytes, P: np.ndarray) -> bytes | None:
+    """The input's bytes with only the vertex x, y, z fields replaced; None if not locatable.
+
+    Byte splicing keeps everything else exact (and sidesteps plyfile writing scalar properties
+    of list-bearing elements in native byte order). It needs the vertex block's offset, known
+    when every element before it has fixed-size records.
+    """
+    end = raw.find(b"end_header")
+    if end < 0:
+        return None
+    offset = raw.index(b"\n", end) + 1
+    for element in ply.elements:
+        if _has_lists(element):
+            return None
+        dtype = np.dtype(element.dtype(ply.byte_order))
+        if element.name == "vertex":
+            block = np.frombuffer(raw, dtype=dtype, count=element.count, offset=offset).copy()
+            for axis, name in enumerate("xyz"):
+                block[name] = _cast(P[:, axis], block.dtype[name])
+            return raw[:offset] + block.tobytes() + raw[offset + block.nbytes :]
+        offset += element.count * dtype.itemsize
+    return None
+
+
+def _refuse_plyfile_big_endian_bug(ply: PlyData) -> None:
+    """plyfile 1.x writes scalar properties of list-bearing elements in native byte order."""
+    if ply.text or ply.byte_order != ">":
+        return
+    for element in ply.elements:
+        scalars = [p for p in element.properties if not isinstance(p, PlyListProperty)]
+        if _has_lists(element) and any(np.dtype(p.val_dtype).itemsize > 1 for p in scalars):
+            raise UnsupportedFormatError(
+                f"big-endian PLY whose '{element.name}' element mixes lists and multi-byte"
+                " properties before the vertices cannot be rewritten exactly"
+            )
 
 
 def _same_layout(element: PlyElement, data: np.ndarray) -> PlyElement:
