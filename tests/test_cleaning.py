@@ -1,0 +1,126 @@
+"""Welding and MeshLab cleaning: the analysis mesh and its map back to the file's vertices."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from meshmark.core.errors import DegenerateMeshError, InvalidMeshError
+from meshmark.core.mesh import Mesh
+from meshmark.plugins.cleaning import apply_displacement, clean_mesh_only, weld_and_clean
+from meshmark.plugins.meshlab_metrics import hausdorff_distance
+
+CUBE_CORNERS = np.array(
+    [[x, y, z] for x in (0.0, 1.0) for y in (0.0, 1.0) for z in (0.0, 1.0)], dtype=np.float64
+)
+CUBE_QUADS = [[0, 1, 3, 2], [4, 6, 7, 5], [0, 4, 5, 1], [2, 3, 7, 6], [0, 2, 6, 4], [1, 5, 7, 3]]
+
+
+def split_cube() -> tuple[np.ndarray, np.ndarray]:
+    """(24, 3) positions, (12, 3) faces: a cube whose six faces share no vertex (UV seams)."""
+    positions, faces = [], []
+    for quad in CUBE_QUADS:
+        base = len(positions)
+        positions.extend(CUBE_CORNERS[quad])
+        faces += [[base, base + 1, base + 2], [base, base + 2, base + 3]]
+    return np.array(positions), np.array(faces, dtype=np.int64)
+
+
+def test_split_cube_welds_to_8_vertices_with_a_consistent_vertex_map():
+    P, F = split_cube()
+    analysis = weld_and_clean(P, F)
+    assert analysis.mesh.n_vertices == 8
+    assert analysis.mesh.n_faces == 12
+    assert analysis.vertex_map.shape == (24,) and analysis.vertex_map.dtype == np.int64
+    np.testing.assert_array_equal(analysis.mesh.vertices[analysis.vertex_map], P)
+    # every original triangle survives as an analysis triangle over the mapped vertices
+    mapped = {tuple(sorted(f)) for f in analysis.vertex_map[F]}
+    assert mapped == {tuple(sorted(f)) for f in analysis.mesh.faces}
+
+
+def test_displacement_moves_all_seam_copies_together_so_seams_stay_closed():
+    P, F = split_cube()
+    analysis = weld_and_clean(P, F)
+    rng = np.random.default_rng(1)
+    moved = analysis.mesh.vertices + rng.normal(0, 0.01, analysis.mesh.vertices.shape)
+    out = apply_displacement(P, analysis, moved)
+    for k in range(8):
+        copies = out[analysis.vertex_map == k]
+        assert len(copies) == 3
+        np.testing.assert_array_equal(copies, np.repeat(copies[:1], 3, axis=0))
+        np.testing.assert_allclose(copies[0], moved[k])
+
+
+def test_isolated_vertices_are_dropped_and_left_unchanged():
+    P, F = split_cube()
+    P = np.vstack([P, [[5.0, 5.0, 5.0]]])
+    analysis = weld_and_clean(P, F)
+    assert analysis.vertex_map[-1] == -1
+    out = apply_displacement(P, analysis, analysis.mesh.vertices + 1.0)
+    np.testing.assert_array_equal(out[-1], [5.0, 5.0, 5.0])
+    np.testing.assert_allclose(out[:-1], P[:-1] + 1.0)
+
+
+def test_zero_area_and_duplicate_faces_are_removed():
+    P, F = split_cube()
+    P = np.vstack([P, [[0.5, 0.0, 0.0]]])  # on the cube edge 0-4: a zero-area sliver
+    F = np.vstack([F, [[0, 4, 24]], F[:2], [[1, 1, 2]]])
+    analysis = weld_and_clean(P, F)
+    assert analysis.mesh.n_faces == 12
+    assert np.all(analysis.mesh.face_areas > 0)
+
+
+def test_non_manifold_edge_is_repaired_to_at_most_two_faces_per_edge():
+    P, F = split_cube()
+    P = np.vstack([P, [[0.5, 0.5, 2.0]]])
+    # a fin on the top edge (z = 1, x = 0): a third face on an edge of two cube faces
+    top_edge = [i for i, p in enumerate(CUBE_CORNERS) if p[0] == 0 and p[2] == 1]
+    F = np.vstack([F, [[top_edge[0], top_edge[1], 24]]])
+    analysis = weld_and_clean(P, F)
+    Fc = analysis.mesh.faces
+    edges = np.sort(np.vstack([Fc[:, [0, 1]], Fc[:, [1, 2]], Fc[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    assert counts.max() <= 2
+    kept = analysis.vertex_map >= 0
+    np.testing.assert_array_equal(analysis.mesh.vertices[analysis.vertex_map[kept]], P[kept])
+
+
+def test_nan_positions_raise_invalid_mesh_error_with_the_reason():
+    P, F = split_cube()
+    P[3, 1] = np.nan
+    with pytest.raises(InvalidMeshError, match="NaN"):
+        weld_and_clean(P, F)
+
+
+def test_bad_shapes_and_indices_raise_invalid_mesh_error():
+    P, F = split_cube()
+    with pytest.raises(InvalidMeshError):
+        weld_and_clean(P[:, :2], F)
+    with pytest.raises(InvalidMeshError, match="out of range"):
+        weld_and_clean(P, F + 100)
+    with pytest.raises(InvalidMeshError, match="no faces"):
+        weld_and_clean(P, np.zeros((0, 3), dtype=np.int64))
+
+
+def test_only_zero_area_faces_raise_degenerate_mesh_error():
+    P = np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]])
+    with pytest.raises(DegenerateMeshError):
+        weld_and_clean(P, np.array([[0, 1, 2], [1, 2, 3]]))
+
+
+def test_clean_mesh_only_returns_the_welded_mesh():
+    P, F = split_cube()
+    mesh = clean_mesh_only(P, F)
+    assert isinstance(mesh, Mesh) and mesh.n_vertices == 8
+
+
+def test_hausdorff_is_zero_for_identical_meshes_and_tracks_a_shift():
+    P, F = split_cube()
+    cube = clean_mesh_only(P, F)
+    same = hausdorff_distance(cube, cube)
+    assert same["max"] == pytest.approx(0.0, abs=1e-12)
+    shifted = cube.with_vertices(cube.vertices + [0.0, 0.0, 0.01])
+    d = hausdorff_distance(cube, shifted)
+    assert set(d) >= {"max", "mean", "rms"}
+    assert d["max"] == pytest.approx(0.01, rel=1e-6)
+    assert 0 < d["mean"] <= d["rms"] <= d["max"]
