@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pymeshlab
+
 from meshmark.core.errors import DegenerateMeshError, InvalidMeshError
 from meshmark.core.mesh import Mesh
 

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pymeshlab
+
 from meshmark.core.mesh import Mesh
 
 

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import BinaryIO, Protocol, runtime_checkable
 
 import numpy as np
+
 from meshmark.core.errors import InvalidMeshError
 
 

@@ -34,6 +34,7 @@ from urllib.parse import unquote
 import DracoPy
 import numpy as np
 import pygltflib
+
 from meshmark.core.errors import CorruptFileError, UnsupportedFormatError
 from meshmark.plugins.formats.base import (
     atomic_write_bytes,

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
 from meshmark.core.errors import CorruptFileError
 from meshmark.plugins.formats.base import (
     atomic_write_bytes,
