@@ -1,0 +1,126 @@
+"""The ``meshmark`` command line (typer + rich).
+
+``meshmark [--db URL] [--home DIR] [--config FILE] [--debug] COMMAND ...``. Commands are thin:
+parse, call a use case of :mod:`meshmark.pipeline`, print a rich table or ``--json``. Exit codes:
+0 success (``scan``/``verify``: match), 1 no match, 2 any error; an error is one line on stderr,
+``meshmark: <file>: <reason>``, with a traceback only under ``--debug``.
+
+Adding commands: a module ``meshmark.pipeline.cli.<name>`` listed in :data:`COMMAND_MODULES`
+defines ``register(app)`` and calls ``app.command(...)`` or ``app.add_typer(...)`` there. The
+daemon commands (``watch``, ``batch``, ``status``) plug in the same way: modules named in
+:data:`OPTIONAL_COMMAND_MODULES` are registered when they exist and skipped while they do not.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from meshmark.core.errors import MeshmarkError
+from meshmark.pipeline.cli import assets, keys, owners
+from meshmark.pipeline.cli.common import CliState
+
+COMMAND_MODULES = (
+    "meshmark.pipeline.cli.registry",
+    "meshmark.pipeline.cli.marking",
+    "meshmark.pipeline.cli.demo",
+)
+# Written separately (drop-folder daemon, batch runs, job status): registered once present.
+OPTIONAL_COMMAND_MODULES = (
+    "meshmark.pipeline.cli.daemon",
+    "meshmark.pipeline.cli.batch",
+    "meshmark.pipeline.cli.jobs",
+)
+EXIT_ERROR = 2
+
+app = typer.Typer(
+    name="meshmark",
+    help="Invisible per-customer watermarks in 3D models, and the scan that names the customer.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,  # main() prints errors in one line
+    add_completion=False,
+)
+app.add_typer(owners.app, name="owners")
+app.add_typer(assets.app, name="assets")
+app.add_typer(keys.app, name="keys")
+
+_debug = False
+
+
+@app.callback()
+def root(
+    ctx: typer.Context,
+    db: Annotated[
+        str | None,
+        typer.Option("--db", help="Registry URL (SQLAlchemy); env MESHMARK_DB."),
+    ] = None,
+    home: Annotated[
+        Path | None,
+        typer.Option("--home", help="Home directory (default ~/.meshmark); env MESHMARK_HOME."),
+    ] = None,
+    config: Annotated[
+        Path | None,
+        typer.Option("--config", help="TOML config file; env MESHMARK_CONFIG."),
+    ] = None,
+    debug: Annotated[bool, typer.Option("--debug", help="Debug logs and tracebacks.")] = False,
+) -> None:
+    """Invisible per-customer watermarks in 3D models, and the scan that names the customer."""
+    global _debug
+    _debug = debug
+    configure_logging(debug)
+    ctx.obj = CliState(db=db, home=home, config=config, debug=debug)
+
+
+def configure_logging(debug: bool) -> None:
+    """Warnings (debug: everything) on stderr; no module logs key material (see meshmark.db)."""
+    logging.basicConfig(
+        level=logging.DEBUG if debug else logging.WARNING,
+        stream=sys.stderr,
+        format="meshmark: %(levelname)s %(name)s: %(message)s",
+        force=True,
+    )
+
+
+def _register_commands() -> None:
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(app)
+    for name in OPTIONAL_COMMAND_MODULES:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name != name:  # the module exists but something it imports is missing
+                raise
+            continue
+        module.register(app)
+
+
+_register_commands()
+
+
+def error_line(err: BaseException) -> str:
+    """The one line an error becomes on stderr."""
+    if isinstance(err, MeshmarkError):
+        return f"meshmark: {err}"
+    reason = " ".join(str(err).split())
+    return f"meshmark: internal error: {type(err).__name__}{': ' + reason if reason else ''}"
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Console-script entry point: run the app, turn every error into one line and exit 2."""
+    try:
+        app(args=argv, prog_name="meshmark")
+    except SystemExit:
+        raise
+    except KeyboardInterrupt:
+        typer.echo("meshmark: interrupted", err=True)
+        sys.exit(130)
+    except Exception as err:
+        if _debug:
+            raise
+        typer.echo(error_line(err), err=True)
+        sys.exit(EXIT_ERROR)

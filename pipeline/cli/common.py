@@ -1,0 +1,104 @@
+"""What every command shares: the global options, the settings and registry they open, output.
+
+People get rich tables on stdout; scripts get ``--json`` (plain ``json.dumps``, one document).
+Errors never come through here: :func:`meshmark.pipeline.cli.main` prints them in one line.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+if TYPE_CHECKING:  # the use cases are imported lazily: `meshmark owners list` stays quick
+    from meshmark.db.repository import Repository
+    from meshmark.pipeline.config import Settings
+
+console = Console()
+
+JSON_OPTION = typer.Option("--json", help="Print JSON for scripts instead of tables.")
+
+
+@dataclass
+class CliState:
+    """The global options of one invocation (``meshmark [--db URL] [--home DIR] ...``)."""
+
+    db: str | None = None
+    home: Path | None = None
+    config: Path | None = None
+    debug: bool = False
+
+    def settings(self, **overrides: Any) -> Settings:
+        """The settings with these flags on top (see :mod:`meshmark.pipeline.config`)."""
+        from meshmark.pipeline.config import load_settings
+
+        return load_settings(
+            home=self.home, db_url=self.db, config_file=self.config, debug=self.debug or None,
+            **overrides,
+        )
+
+    @contextmanager
+    def repository(self, settings: Settings | None = None) -> Iterator[Repository]:
+        """The open registry (closed on exit); a missing one is a RegistryError."""
+        from meshmark.pipeline.registry import open_repository
+
+        repo = open_repository(settings or self.settings())
+        try:
+            yield repo
+        finally:
+            repo.registry.close()
+
+
+def state(ctx: typer.Context) -> CliState:
+    """The invocation's global options (set by the root callback)."""
+    obj = ctx.find_root().obj
+    return obj if isinstance(obj, CliState) else CliState()
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+
+def print_json(document: Any) -> None:
+    """One JSON document on stdout (NaN/inf become null: strict JSON parsers reject them)."""
+    typer.echo(json.dumps(_jsonable(document), indent=2, sort_keys=False))
+
+
+def table(title: str, columns: Sequence[str], rows: Iterable[Sequence[Any]]) -> None:
+    """A rich table on stdout."""
+    out = Table(title=title, title_justify="left")
+    for column in columns:
+        out.add_column(column)
+    for row in rows:
+        out.add_row(*("" if v is None else str(v) for v in row))
+    console.print(out)
+
+
+def record(title: str, fields: dict[str, Any]) -> None:
+    """One record as a two-column table."""
+    table(title, ("field", "value"), fields.items())
+
+
+def probability(p: float | None) -> str:
+    """A false-alarm probability for people: 3 significant digits, tiny ones as powers of 10."""
+    if p is None:
+        return "-"
+    if p == 0.0:
+        return "< 1e-300"
+    return f"{p:.3g}"

@@ -1,0 +1,288 @@
+"""The embed use case: one source file in, one marked copy per owner out, every copy recorded.
+
+    results = ingest_file("chair.glb", ["alice", "bob"], "out/", settings=settings, repo=repo)
+
+Steps: check the owners and the output paths (before anything is read or written), read the file
+with its format plugin, weld and clean it into the analysis mesh, analyse it once, register the
+asset if it is new (the same source file and profile reuse the asset and its key), then per owner:
+the owner's codeword, embed, carry the displacement back onto every original vertex, write the
+copy atomically, hash it, record the issue. Every owner's copy is computed before the first one
+is written, so an embedding failure leaves nothing behind.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from meshmark.core import scheme
+from meshmark.core.errors import MeshmarkError, RegistryError
+from meshmark.core.hashing import owner_codeword
+from meshmark.core.keys import AssetKey
+from meshmark.core.signature import shape_signature
+from meshmark.db.models import OWNER_ACTIVE, Asset
+from meshmark.db.repository import Repository
+from meshmark.pipeline.config import Settings, load_settings
+from meshmark.pipeline.files import sha256_file
+from meshmark.pipeline.registry import open_repository
+from meshmark.plugins.cleaning import apply_displacement, weld_and_clean
+from meshmark.plugins.formats import format_for, read_mesh
+
+log = logging.getLogger(__name__)
+
+
+class IngestError(MeshmarkError):
+    """The request itself is unusable (owners, output paths, asset): nothing was written."""
+
+
+@dataclass(frozen=True)
+class IssueResult:
+    """One delivered copy, as ``meshmark embed --json`` prints it."""
+
+    asset_id: str
+    owner_id: str
+    output: Path
+    bits: int
+    snr_db: float
+    strength: float
+    profile: str
+    output_sha256: str
+    source_sha256: str
+    new_asset: bool
+
+    def to_dict(self) -> dict[str, Any]:
+        """The public contract's fields first, then the extras."""
+        return {
+            "asset_id": self.asset_id,
+            "owner_id": self.owner_id,
+            "output": str(self.output),
+            "bits": self.bits,
+            "snr_db": round(self.snr_db, 3),
+            "strength": self.strength,
+            "profile": self.profile,
+            "output_sha256": self.output_sha256,
+            "source_sha256": self.source_sha256,
+            "new_asset": self.new_asset,
+        }
+
+
+def output_paths(input_path: Path, owner_ids: list[str], out: Path) -> dict[str, Path]:
+    """Where each owner's copy goes.
+
+    One owner: ``out`` is the file (or, if ``out`` is an existing folder, ``out/<input name>``).
+    Several owners: ``out`` is a folder holding ``<owner-id>/<input name>``. The output keeps the
+    input's format, so a file ``out`` must have a suffix of the same format.
+    """
+    input_path, out = Path(input_path), Path(out)
+    if len(owner_ids) == 1 and not out.is_dir():
+        paths = {owner_ids[0]: out}
+        if format_for(out).name != format_for(input_path).name:
+            raise IngestError(
+                f"output must keep the input's format ({input_path.suffix}), got {out.suffix!r}",
+                str(out),
+            )
+    else:
+        if out.exists() and not out.is_dir():
+            raise IngestError("output for several owners must be a folder", str(out))
+        paths = {owner: out / owner / input_path.name for owner in owner_ids}
+    source = input_path.resolve()
+    for path in paths.values():
+        if path.resolve() == source:
+            raise IngestError("output would overwrite the input", str(path))
+    return paths
+
+
+def _check_owners(repo: Repository, owner_ids: list[str]) -> list[str]:
+    """Distinct owner ids, in order; every one must exist and be active."""
+    if not owner_ids:
+        raise IngestError("no owner given")
+    unique = list(dict.fromkeys(owner_ids))
+    for owner_id in unique:
+        try:
+            owner = repo.get_owner(owner_id)
+        except RegistryError:
+            raise IngestError(
+                f"unknown owner {owner_id!r}: add it with `meshmark owners add`"
+            ) from None
+        if owner.status != OWNER_ACTIVE:
+            raise IngestError(f"owner {owner_id!r} is disabled")
+    return unique
+
+
+def load_asset_key(repo: Repository, asset_id: str) -> AssetKey:
+    """Decrypt an asset's key (the result holds the secret: never log or print it)."""
+    return AssetKey.from_bytes(repo.load_key(asset_id))
+
+
+def _resolve_asset(
+    repo: Repository,
+    *,
+    asset_id: str | None,
+    source_sha256: str,
+    profile: str,
+    n_bits: int | None,
+) -> tuple[Asset | None, AssetKey | None]:
+    """The registered asset to reuse (``--asset`` or the same source file), with its key."""
+    if asset_id is not None:
+        asset = repo.get_asset(asset_id)
+        if asset.source_sha256 != source_sha256:
+            # A re-export of the same model is fine; the key's sync data were measured on the
+            # original, so say so rather than refuse.
+            log.warning("input differs from the file asset %s was registered from", asset_id)
+    else:
+        asset = repo.find_asset_by_hash(source_sha256, profile)
+        if asset is None:
+            return None, None
+    if n_bits is not None and n_bits != asset.n_bits:
+        raise IngestError(f"asset {asset.id} carries {asset.n_bits} bits, not {n_bits}")
+    return asset, load_asset_key(repo, asset.id)
+
+
+def ingest_file(
+    path: str | Path,
+    owner_ids: list[str],
+    out: str | Path,
+    *,
+    asset_id: str | None = None,
+    n_bits: int | None = None,
+    target_snr_db: float | None = None,
+    settings: Settings | None = None,
+    repo: Repository | None = None,
+) -> list[IssueResult]:
+    """Write and record one marked copy of ``path`` per owner; see the module docstring.
+
+    ``n_bits`` (default ``settings.n_bits``) only matters for a new asset; an existing asset keeps
+    its own and a different explicit value is refused. ``target_snr_db`` defaults to the settings.
+    Raises :class:`IngestError` (bad request), a format error (unreadable input) or a
+    RegistryError; in each case no file is written.
+    """
+    settings = settings or load_settings()
+    owns_repo = repo is None
+    repo = repo or open_repository(settings)
+    try:
+        return _ingest(
+            Path(path),
+            list(owner_ids),
+            Path(out),
+            asset_id=asset_id,
+            n_bits=n_bits,
+            target_snr_db=settings.target_snr_db if target_snr_db is None else target_snr_db,
+            settings=settings,
+            repo=repo,
+        )
+    finally:
+        if owns_repo:
+            repo.registry.close()
+
+
+def _ingest(
+    path: Path,
+    owner_ids: list[str],
+    out: Path,
+    *,
+    asset_id: str | None,
+    n_bits: int | None,
+    target_snr_db: float,
+    settings: Settings,
+    repo: Repository,
+) -> list[IssueResult]:
+    owners = _check_owners(repo, owner_ids)
+    targets = output_paths(path, owners, out)
+    source_sha256 = sha256_file(path)
+    document = read_mesh(path)
+    analysis_mesh = weld_and_clean(document.positions, document.faces)
+
+    asset, key = _resolve_asset(
+        repo, asset_id=asset_id, source_sha256=source_sha256, profile=settings.profile,
+        n_bits=n_bits,
+    )
+    profile = key.profile if key is not None else settings.profile
+    analysis = scheme.analyze(analysis_mesh.mesh, profile=profile)
+    new_asset = asset is None
+    if asset is None:
+        asset, key = _register(
+            repo, path, source_sha256, analysis_mesh.mesh, analysis, profile,
+            n_bits or settings.n_bits,
+        )
+    assert key is not None
+
+    # Every copy first, then every write: a failure in embedding leaves no partial delivery.
+    marked: dict[str, tuple[np.ndarray, np.ndarray, scheme.EmbedResult]] = {}
+    for owner_id in owners:
+        codeword = owner_codeword(key.secret, owner_id, key.n_bits)
+        result = scheme.embed(analysis, key, codeword, target_snr_db=target_snr_db)
+        positions = apply_displacement(document.positions, analysis_mesh, result.vertices)
+        marked[owner_id] = (codeword, positions, result)
+
+    results: list[IssueResult] = []
+    for owner_id in owners:
+        codeword, positions, result = marked[owner_id]
+        target = targets[owner_id]
+        document.write(target, positions)
+        output_sha256 = sha256_file(target)
+        repo.record_issue(
+            asset_id=asset.id,
+            owner_id=owner_id,
+            payload_hex=np.packbits(codeword.astype(np.uint8), bitorder="little").tobytes().hex(),
+            output_sha256=output_sha256,
+            output_path=str(target),
+            params={
+                "profile": key.profile,
+                "n_bits": key.n_bits,
+                "target_snr_db": target_snr_db,
+                "snr_db": float(result.snr_db),
+                "strength": float(result.strength),
+                "source_sha256": source_sha256,
+            },
+        )
+        log.info("issued %s of asset %s to %s (%.1f dB)", target, asset.id, owner_id,
+                 result.snr_db)
+        results.append(
+            IssueResult(
+                asset_id=asset.id,
+                owner_id=owner_id,
+                output=target,
+                bits=key.n_bits,
+                snr_db=float(result.snr_db),
+                strength=float(result.strength),
+                profile=key.profile,
+                output_sha256=output_sha256,
+                source_sha256=source_sha256,
+                new_asset=new_asset,
+            )
+        )
+    return results
+
+
+def _register(
+    repo: Repository,
+    path: Path,
+    source_sha256: str,
+    mesh: Any,
+    analysis: Any,
+    profile: str,
+    n_bits: int,
+) -> tuple[Asset, AssetKey]:
+    """Register a new asset with a fresh key; a concurrent registration of the same file wins."""
+    key = scheme.create_key(analysis, n_bits=n_bits)
+    try:
+        asset = repo.add_asset(
+            source_sha256=source_sha256,
+            name=path.name,
+            n_vertices=mesh.n_vertices,
+            n_faces=mesh.n_faces,
+            signature=shape_signature(mesh),
+            profile=key.profile,
+            n_bits=key.n_bits,
+            key_blob=key.to_bytes(),
+        )
+    except RegistryError:
+        existing = repo.find_asset_by_hash(source_sha256, key.profile)
+        if existing is None:
+            raise
+        return existing, load_asset_key(repo, existing.id)
+    return asset, key

@@ -1,0 +1,203 @@
+"""The forensic use cases: blind scan across the registry, and verify of one (asset, owner) pair.
+
+A scan reads the file once, welds it, computes its shape signature and, per embedding profile
+among the shortlisted assets, one key-independent analysis. The ``shortlist_k`` assets nearest by
+signature (plus any asset whose issued copy has exactly this file's hash) are tested: each key is
+decrypted, every owner that was issued a copy of the asset becomes a candidate, and
+``scheme.detect`` scores them all with the Bonferroni correction for the total number of
+(asset, owner) pairs tried. So the cost is flat in the registry size (the shortlist) and the
+reported probability is honest about how many candidates were looked at. Every scan is appended
+to the audit log.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from meshmark.core import scheme
+from meshmark.core.errors import RegistryError
+from meshmark.core.hashing import owner_codeword
+from meshmark.core.mesh import Mesh
+from meshmark.core.signature import shape_signature
+from meshmark.core.statistics import MatchScore
+from meshmark.db.repository import Repository
+from meshmark.pipeline.config import Settings
+from meshmark.pipeline.files import sha256_file
+from meshmark.pipeline.ingest import load_asset_key
+from meshmark.plugins.cleaning import weld_and_clean
+from meshmark.plugins.formats import read_mesh
+
+log = logging.getLogger(__name__)
+
+MATCH = "match"
+NO_MATCH = "no_match"
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """The evidence for one (asset, owner) pair."""
+
+    asset_id: str
+    owner_id: str
+    score: MatchScore
+    verdict: str
+
+    def to_dict(self) -> dict[str, Any]:
+        """CANDIDATE of the public contract, plus ``log10_false_alarm``."""
+        return {
+            "asset_id": self.asset_id,
+            "owner_id": self.owner_id,
+            "bits_total": self.score.bits_total,
+            "bits_agree": self.score.bits_agree,
+            "erasures": self.score.erasures,
+            "bit_accuracy": self.score.bit_accuracy,
+            "false_alarm_probability": self.score.false_alarm_probability,
+            "log10_false_alarm": self.score.log10_false_alarm,
+            "verdict": self.verdict,
+        }
+
+
+@dataclass(frozen=True)
+class ScanResult:
+    """What ``meshmark scan`` reports for one file."""
+
+    file: Path
+    file_sha256: str
+    verdict: str
+    candidates: list[Candidate] = field(default_factory=list)
+    assets_tested: int = 0
+    pairs_tested: int = 0
+
+    @property
+    def best(self) -> Candidate | None:
+        """The most significant candidate (lowest false-alarm probability)."""
+        return self.candidates[0] if self.candidates else None
+
+    def to_dict(self) -> dict[str, Any]:
+        """``{"file", "verdict", "best", "candidates"}`` plus how much was tested."""
+        best = self.best
+        return {
+            "file": str(self.file),
+            "verdict": self.verdict,
+            "best": best.to_dict() if best is not None else None,
+            "candidates": [c.to_dict() for c in self.candidates],
+            "assets_tested": self.assets_tested,
+            "pairs_tested": self.pairs_tested,
+        }
+
+
+def verdict_for(score: MatchScore, threshold: float) -> str:
+    """``match`` iff the false-alarm probability is at most the threshold."""
+    return MATCH if score.false_alarm_probability <= threshold else NO_MATCH
+
+
+def _read_analysis_mesh(path: Path) -> Mesh:
+    document = read_mesh(path)
+    return weld_and_clean(document.positions, document.faces).mesh
+
+
+def _shortlist(repo: Repository, mesh: Mesh, file_sha256: str, k: int) -> list[str]:
+    """Nearest assets by signature; an exact copy's asset is always included (and first)."""
+    assets = repo.shortlist(shape_signature(mesh), k)
+    exact = repo.find_issue_by_output_hash(file_sha256)
+    if exact is not None:
+        assets = [exact.asset_id] + [a for a in assets if a != exact.asset_id]
+    return assets
+
+
+def scan_file(path: str | Path, *, settings: Settings, repo: Repository) -> ScanResult:
+    """Search the registry blindly for the asset and owner ``path`` was marked for."""
+    path = Path(path)
+    file_sha256 = sha256_file(path)
+    mesh = _read_analysis_mesh(path)
+    asset_ids = _shortlist(repo, mesh, file_sha256, settings.shortlist_k)
+
+    # Load the candidates first: the correction needs their total before any is scored.
+    plan = []
+    for asset_id in asset_ids:
+        owners = list(dict.fromkeys(i.owner_id for i in repo.issues_for_asset(asset_id)))
+        if owners:
+            plan.append((repo.get_asset(asset_id), owners))
+    n_candidates = sum(len(owners) for _, owners in plan)
+
+    analyses: dict[str, Any] = {}
+    candidates: list[Candidate] = []
+    for asset, owners in plan:
+        key = load_asset_key(repo, asset.id)
+        if key.profile not in analyses:
+            analyses[key.profile] = scheme.analyze(mesh, profile=key.profile)
+        codewords = {owner: owner_codeword(key.secret, owner, key.n_bits) for owner in owners}
+        scores = scheme.detect(analyses[key.profile], key, codewords, n_candidates=n_candidates)
+        for owner, score in scores.items():
+            candidates.append(
+                Candidate(asset.id, owner, score, verdict_for(score, settings.match_threshold))
+            )
+    candidates.sort(key=lambda c: (c.score.log10_false_alarm, c.asset_id, c.owner_id))
+    verdict = candidates[0].verdict if candidates else NO_MATCH
+    result = ScanResult(
+        file=path,
+        file_sha256=file_sha256,
+        verdict=verdict,
+        candidates=candidates[: settings.report_candidates],
+        assets_tested=len(plan),
+        pairs_tested=n_candidates,
+    )
+    _audit(repo, result, mode="scan")
+    best = result.best
+    log.info(
+        "scanned %s: %s (%d assets, %d pairs%s)", path, verdict, len(plan), n_candidates,
+        f", best {best.asset_id}/{best.owner_id} log10 p {best.score.log10_false_alarm:.1f}"
+        if best else "",
+    )
+    return result
+
+
+def verify_file(
+    path: str | Path,
+    asset_id: str,
+    owner_id: str,
+    *,
+    settings: Settings,
+    repo: Repository,
+) -> Candidate:
+    """Test one (asset, owner) pair whatever the verdict (one candidate: no correction)."""
+    path = Path(path)
+    asset = repo.get_asset(asset_id)
+    repo.get_owner(owner_id)  # a typo in the id must not read as "no match"
+    file_sha256 = sha256_file(path)
+    mesh = _read_analysis_mesh(path)
+    key = load_asset_key(repo, asset.id)
+    analysis = scheme.analyze(mesh, profile=key.profile)
+    codeword = owner_codeword(key.secret, owner_id, key.n_bits)
+    score = scheme.detect(analysis, key, {owner_id: codeword}, n_candidates=1)[owner_id]
+    candidate = Candidate(asset.id, owner_id, score, verdict_for(score, settings.match_threshold))
+    _audit(
+        repo,
+        ScanResult(path, file_sha256, candidate.verdict, [candidate], 1, 1),
+        mode="verify",
+    )
+    return candidate
+
+
+def _audit(repo: Repository, result: ScanResult, *, mode: str) -> None:
+    """Append the scan to the audit log; a failing audit write must not hide the result."""
+    best = result.best
+    summary = result.to_dict()
+    summary["mode"] = mode
+    fap = best.score.false_alarm_probability if best is not None else None
+    try:
+        repo.record_scan(
+            file_sha256=result.file_sha256,
+            file_name=str(result.file),
+            verdict=result.verdict,
+            best_asset_id=best.asset_id if best is not None else None,
+            best_owner_id=best.owner_id if best is not None else None,
+            false_alarm_probability=fap if fap is None or math.isfinite(fap) else None,
+            result=summary,
+        )
+    except RegistryError as exc:
+        log.warning("could not record the scan of %s in the audit log: %s", result.file, exc)
