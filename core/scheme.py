@@ -52,12 +52,23 @@ def analyze(mesh: Mesh, profile: str = DEFAULT_PROFILE, params: dict | None = No
 
 
 def create_key(
-    analysis, n_bits: int = DEFAULT_BITS, secret: bytes | None = None, params: dict | None = None
+    analysis,
+    n_bits: int = DEFAULT_BITS,
+    secret: bytes | None = None,
+    params: dict | None = None,
+    target_snr_db: float = DEFAULT_SNR_DB,
 ) -> AssetKey:
-    """A new asset key: a fresh 256-bit secret and the synchronisation data of the original."""
+    """A new asset key: a fresh 256-bit secret and the synchronisation data of the original.
+
+    Profiles whose detector must know the strength (``robust`` with QIM) fix it here, from
+    ``target_snr_db``, so every owner's copy of the asset is marked alike.
+    """
     module = PROFILES["paper"] if isinstance(analysis, paper.PaperAnalysis) else PROFILES["robust"]
     sync = module.key_params(analysis, n_bits, params)
-    return AssetKey(secret or AssetKey.new_secret(), module.PROFILE, n_bits, sync)
+    key = AssetKey(secret or AssetKey.new_secret(), module.PROFILE, n_bits, sync)
+    if hasattr(module, "calibrate_key"):
+        key = module.calibrate_key(analysis, key, target_snr_db)
+    return key
 
 
 def embed(
@@ -74,6 +85,9 @@ def embed(
         V = module.embed(analysis, key, bits, strength)
         return V, snr_db(original, V)
 
+    if "qim_step" in key.params:  # the strength is part of the key
+        V, s = attempt(key.params["qim_step"])
+        return EmbedResult(V, s, key.params["qim_step"])
     lo, hi = module.STRENGTH_RANGE
     best = None
     # bisection on log strength: SNR falls monotonically (up to embedding noise) as strength grows
