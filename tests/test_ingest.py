@@ -1,0 +1,167 @@
+"""Specification of the embed use case (meshmark.pipeline.ingest), in-process."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from meshmark.core.errors import CorruptFileError, MeshmarkError
+from meshmark.core.mesh import Mesh
+from meshmark.db.repository import Repository
+from meshmark.pipeline.config import Settings, load_settings
+from meshmark.pipeline.files import sha256_file
+from meshmark.pipeline.ingest import IngestError, ingest_file, load_asset_key
+from meshmark.pipeline.registry import open_repository
+from meshmark.plugins.formats import read_mesh
+
+
+@pytest.fixture
+def settings(meshmark_home: Path) -> Settings:
+    return load_settings(home=meshmark_home, environ={})
+
+
+@pytest.fixture
+def repo(settings: Settings):
+    repository = open_repository(settings, create=True)
+    for owner in ("alice", "bob", "carol"):
+        repository.add_owner(owner)
+    yield repository
+    repository.registry.close()
+
+
+@pytest.fixture
+def model(tmp_path: Path, small_blob_mesh: Mesh, write_ply) -> Path:
+    return write_ply(tmp_path / "in" / "model.ply", small_blob_mesh)
+
+
+def files_under(folder: Path) -> list[Path]:
+    return sorted(p for p in folder.rglob("*") if p.is_file()) if folder.exists() else []
+
+
+def test_one_owner_gets_one_file_that_differs_only_in_positions(
+    model: Path, tmp_path: Path, settings: Settings, repo: Repository
+) -> None:
+    out = tmp_path / "out" / "alice.ply"
+    [issue] = ingest_file(model, ["alice"], out, settings=settings, repo=repo)
+    assert issue.output == out and out.is_file()
+    assert issue.owner_id == "alice" and issue.bits == settings.n_bits and issue.new_asset
+    assert issue.output_sha256 == sha256_file(out)
+    source, copy = read_mesh(model), read_mesh(out)
+    np.testing.assert_array_equal(source.faces, copy.faces)
+    moved = np.linalg.norm(copy.positions - source.positions, axis=1)
+    assert moved.max() > 0.0
+    assert moved.max() < 0.05 * np.ptp(source.positions, axis=0).max()
+    [recorded] = repo.issues_for_asset(issue.asset_id)
+    assert (recorded.owner_id, recorded.output_sha256) == ("alice", issue.output_sha256)
+
+
+def test_several_owners_get_owner_folders_with_the_input_name(
+    model: Path, tmp_path: Path, settings: Settings, repo: Repository
+) -> None:
+    out = tmp_path / "delivered"
+    issues = ingest_file(model, ["alice", "bob", "alice"], out, settings=settings, repo=repo)
+    assert [i.owner_id for i in issues] == ["alice", "bob"]  # duplicates given once
+    assert files_under(out) == [out / "alice" / "model.ply", out / "bob" / "model.ply"]
+    assert len({i.output_sha256 for i in issues}) == 2
+    assert len({i.asset_id for i in issues}) == 1
+
+
+def test_same_source_file_reuses_its_asset_and_key(
+    model: Path, tmp_path: Path, settings: Settings, repo: Repository
+) -> None:
+    [first] = ingest_file(model, ["alice"], tmp_path / "a.ply", settings=settings, repo=repo)
+    [again] = ingest_file(model, ["bob"], tmp_path / "b.ply", settings=settings, repo=repo)
+    assert again.asset_id == first.asset_id and not again.new_asset
+    assert repo.count_assets() == 1
+    key = load_asset_key(repo, first.asset_id)
+    assert key.n_bits == settings.n_bits and key.profile == settings.profile
+
+
+def test_explicit_asset_with_other_bit_count_is_refused(
+    model: Path, tmp_path: Path, settings: Settings, repo: Repository
+) -> None:
+    [first] = ingest_file(model, ["alice"], tmp_path / "a.ply", settings=settings, repo=repo)
+    with pytest.raises(IngestError, match="carries 256 bits"):
+        ingest_file(
+            model, ["bob"], tmp_path / "b.ply", asset_id=first.asset_id, n_bits=128,
+            settings=settings, repo=repo,
+        )
+    assert not (tmp_path / "b.ply").exists()
+
+
+@pytest.mark.parametrize("owners", [["nobody"], ["alice", "nobody"]])
+def test_unknown_owner_is_refused_and_nothing_is_written(
+    owners: list[str], model: Path, tmp_path: Path, settings: Settings, repo: Repository
+) -> None:
+    out = tmp_path / "out"
+    with pytest.raises(IngestError, match="unknown owner 'nobody'"):
+        ingest_file(model, owners, out / "x.ply", settings=settings, repo=repo)
+    assert files_under(out) == []
+    assert repo.count_assets() == 0
+
+
+def test_disabled_owner_is_refused_and_nothing_is_written(
+    model: Path, tmp_path: Path, settings: Settings, repo: Repository
+) -> None:
+    repo.disable_owner("carol")
+    with pytest.raises(IngestError, match="'carol' is disabled"):
+        ingest_file(model, ["alice", "carol"], tmp_path / "out", settings=settings, repo=repo)
+    assert files_under(tmp_path / "out") == []
+
+
+def test_output_equal_to_input_is_refused(
+    model: Path, settings: Settings, repo: Repository
+) -> None:
+    before = sha256_file(model)
+    with pytest.raises(IngestError, match="overwrite the input"):
+        ingest_file(model, ["alice"], model, settings=settings, repo=repo)
+    assert sha256_file(model) == before
+
+
+def test_output_folder_layout_that_hits_the_input_is_refused(
+    tmp_path: Path, small_blob_mesh: Mesh, write_ply, settings: Settings, repo: Repository
+) -> None:
+    model = write_ply(tmp_path / "store" / "alice" / "model.ply", small_blob_mesh)
+    with pytest.raises(IngestError, match="overwrite the input"):
+        ingest_file(model, ["alice", "bob"], tmp_path / "store", settings=settings, repo=repo)
+    assert not (tmp_path / "store" / "bob").exists()
+
+
+def test_output_in_another_format_is_refused(
+    model: Path, tmp_path: Path, settings: Settings, repo: Repository
+) -> None:
+    with pytest.raises(IngestError, match="keep the input's format"):
+        ingest_file(model, ["alice"], tmp_path / "x.obj", settings=settings, repo=repo)
+
+
+@pytest.mark.parametrize(
+    "content", [b"", b"ply\nformat binary_little_endian 1.0\nelement vertex 100\n", b"hello"]
+)
+def test_unreadable_input_writes_and_registers_nothing(
+    content: bytes, tmp_path: Path, settings: Settings, repo: Repository
+) -> None:
+    bad = tmp_path / "bad.ply"
+    bad.write_bytes(content)
+    with pytest.raises(CorruptFileError) as caught:
+        ingest_file(bad, ["alice"], tmp_path / "out" / "x.ply", settings=settings, repo=repo)
+    assert caught.value.path == str(bad) and "\n" not in str(caught.value)
+    assert files_under(tmp_path / "out") == []
+    assert repo.count_assets() == 0
+
+
+def test_missing_input_is_an_error_naming_the_file(
+    tmp_path: Path, settings: Settings, repo: Repository
+) -> None:
+    with pytest.raises(MeshmarkError) as caught:
+        ingest_file(tmp_path / "nope.ply", ["alice"], tmp_path / "x.ply",
+                    settings=settings, repo=repo)
+    assert str(tmp_path / "nope.ply") in str(caught.value)
+
+
+def test_ingest_opens_the_registry_from_settings_when_not_given(
+    model: Path, tmp_path: Path, settings: Settings, repo: Repository
+) -> None:
+    [issue] = ingest_file(model, ["bob"], tmp_path / "b.ply", settings=settings)
+    assert repo.get_asset(issue.asset_id).name == "model.ply"
