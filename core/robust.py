@@ -1,29 +1,32 @@
-"""The default profile: keyed cells of a canonical pose, each bit a shift of many vertices' radii.
+"""The default profile: keyed lattice cells of a canonical pose, each holding its mean radius on a
+QIM lattice.
 
 What it keeps from the paper: a keyed assignment of carriers to bits, many carriers voting per bit,
-blind extraction with a key whose synchronisation data was measured on the original (the paper's
-K; here the original's canonical pose and radius quantiles). What it replaces, and why (measured in
-bench/paper; the paper's own two-plane relation is the ``paper`` profile):
+blind extraction with a key whose synchronisation data was measured on the original (the paper's K;
+here the original's canonical pose). What it replaces, and why (each measured in bench/paper; the
+paper's own two-plane relation is the ``paper`` profile):
 
-* **Synchronisation never uses the modulated quantity.** A vertex's cell is the keyed direction
-  sector (a cone from the origin) it lies in, in the canonical frame: whitened principal axes, so
-  rotation, translation and scale drop out. Embedding moves vertices along their radius only, so no
-  vertex ever changes cell.
-* **Many carriers per bit, spread over the surface.** Each bit owns several cones scattered by the
-  key, so cropping removes some of a bit's carriers, seldom all.
-* **A bit is a statistic of many vertices**: the area-weighted mean of ``cos(2 pi t)``, ``t`` the
-  position of the vertex's radius inside its radius bin (equal-area bins of the original; after
-  Cho, Prost and Jung 2007, who use the mean of ``t``). The cosine is continuous across bin edges,
-  so noise that pushes a vertex over an edge changes the statistic by little, not by a jump; its
-  host value is about 0; a small common shift of all radii (a slightly wrong centroid) changes it
-  only to second order. Noise averages out; simplification, which resamples the surface, barely
-  moves an area-weighted mean of a smooth function.
-* **Quantisation index modulation** of that mean, with a keyed dither per bit: the cost of writing a
-  bit no longer depends on the host value, which is what made the paper's condition (22) costly.
+* **Synchronisation never uses the modulated quantity.** Cells are the nodes of a keyed, randomly
+  rotated and offset cubic lattice in the canonical frame (whitened principal axes: rotation,
+  translation and scale drop out). A vertex belongs to the 8 nodes around it with trilinear
+  weights, a partition of unity: a vertex that noise or resampling moves a little changes every
+  cell's statistic a little, never by a jump.
+* **Many carriers per bit, spread over the surface.** Each bit owns the nodes that a keyed hash of
+  their integer coordinates gives it, scattered over the model; cropping removes some of a bit's
+  cells, seldom all, and leaves the others intact.
+* **A cell's statistic is a surface integral**: the area-weighted, trilinear-weighted mean radius of
+  the surface around the node. Noise averages out; simplification, which resamples the same
+  surface, barely moves it; it is compact, so a crop leaves the cells it does not touch exactly as
+  they were.
+* **Quantisation index modulation** of each cell's statistic with a keyed dither: a cell's mean
+  radius is moved to the nearest point of its bit's lattice by a smooth radial displacement (the
+  trilinear blend of per-cell shifts, solved as one sparse linear system). The cost no longer
+  depends on the host, which is what made the paper's condition (22) costly.
 * **Several poses are tried at extraction**, each a fixed hypothesis counted in the Bonferroni
   correction: the original's pose as stored in the key (copies cropped or decimated in place), the
-  suspect's own canonical pose under each sign pattern of its axes (re-posed copies), and axis
-  rescalings estimated from the covariance (non-uniformly scaled copies).
+  suspect's own canonical pose under each sign pattern of its axes (re-posed copies: embedding ends
+  by restoring the original's exact pose so this reads the same), and axis rescalings estimated from
+  the covariance (non-uniformly scaled copies).
 
 Known limit: a copy that is both cropped and re-posed (or cropped and rescaled) leaves no pose that
 can be recovered from the suspect and the key alone.
@@ -35,11 +38,11 @@ import itertools
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
+from Crypto.Cipher import AES
 from scipy.special import ndtri
 
 from meshmark.core.errors import DegenerateMeshError, MeshTooSmallError
-from meshmark.core.hashing import keyed_permutation, prf_bits, prf_uniform
+from meshmark.core.hashing import derive_key, prf_bits, prf_uniform
 from meshmark.core.keys import AssetKey
 from meshmark.core.mesh import Mesh
 from meshmark.core.metrics import snr_db
@@ -49,14 +52,12 @@ from meshmark.core.statistics import MatchScore, SoftBits, score
 PROFILE = "robust"
 DEFAULTS: dict = {
     "weighting": "area",
-    "radius_quantiles": [0.002, 0.998],
-    "n_radial": 16,
-    "cells_per_bit": 8,
+    "cells_per_bit": 4,
     "min_vertices_per_bit": 8,
-    "pose_rounds": 3,
-    "blend_width": 0.5,
+    "pose_rounds": 2,
+    "min_cell_weight": 0.25,
 }
-STRENGTH_RANGE = (1e-3, 1.0)  # the QIM step of the per-bit mean of cos(2 pi t)
+STRENGTH_RANGE = (1e-5, 0.1)  # the QIM step on a cell's mean radius, in canonical units
 SIGN_PATTERNS = [np.array(s, float) for s in itertools.product((1.0, -1.0), repeat=3)]
 SOFT_SCALE = 3.0  # a perfectly centred lattice point reads as z = +-3
 
@@ -110,7 +111,8 @@ def analyze(mesh: Mesh, params: dict | None = None) -> RobustAnalysis:
 
 
 def key_params(analysis: RobustAnalysis, n_bits: int, params: dict | None = None) -> dict:
-    """Synchronisation data of the original: its canonical pose and radius bins of equal area."""
+    """Synchronisation data of the original (its canonical pose) and the lattice spacing that gives
+    about ``cells_per_bit`` cells per bit on it."""
     p = {**DEFAULTS, **(params or {})}
     used = analysis.weights > 0
     if int(used.sum()) < n_bits * p["min_vertices_per_bit"]:
@@ -118,21 +120,39 @@ def key_params(analysis: RobustAnalysis, n_bits: int, params: dict | None = None
             f"{int(used.sum())} vertices cannot carry {n_bits} bits "
             f"(needs at least {n_bits * p['min_vertices_per_bit']})"
         )
-    u = analysis.pose.coordinates(analysis.mesh.vertices[used])
-    r = np.linalg.norm(u, axis=1)
-    q_lo, q_hi = p["radius_quantiles"]
-    qs = np.linspace(q_lo, q_hi, p["n_radial"] + 1)
-    edges = _weighted_quantiles(r, analysis.weights[used], qs)
-    if np.any(np.diff(edges) <= 0):
-        raise MeshTooSmallError("the surface does not spread over distinct radii")
-    return {
+    u = analysis.pose.coordinates(analysis.mesh.vertices)
+    faces = analysis.mesh.faces
+    # lattice spacing: the one whose well-filled cells number cells_per_bit x n_bits
+    wanted = n_bits * p["cells_per_bit"]
+    lo, hi = 1e-3, 4.0
+    for _ in range(24):
+        mid = float(np.sqrt(lo * hi))
+        W = _cell_areas(u, faces, mid)
+        if np.count_nonzero(p["min_cell_weight"] * np.median(W) <= W) > wanted:
+            lo = mid
+        else:
+            hi = mid
+    reference = float(np.median(_cell_areas(u, faces, lo)))
+    p = {
         **p,
         "origin": analysis.pose.origin.tolist(),
         "frame": analysis.pose.frame.tolist(),
         "axis_variance": analysis.pose.axis_variance.tolist(),
-        "radius_edges": edges.tolist(),
-        "n_sectors": n_bits * int(p["cells_per_bit"]),
+        "spacing": lo,
+        "reference_cell_area": reference,
     }
+    return p
+
+
+def _cell_areas(u: np.ndarray, faces: np.ndarray, spacing: float) -> np.ndarray:
+    """Windowed surface area of every cube of an axis-aligned lattice of ``spacing`` (key-free:
+    only to choose the spacing)."""
+    points, area = surface_samples(u, faces)
+    x = points / spacing
+    base = np.floor(x).astype(np.int64)
+    window = np.prod(np.sin(np.pi * (x - base)), axis=1)
+    _, inverse = np.unique(base, axis=0, return_inverse=True)
+    return np.bincount(inverse.ravel(), area * window)
 
 
 def calibrate_key(analysis: RobustAnalysis, key: AssetKey, target_snr_db: float) -> AssetKey:
@@ -156,114 +176,163 @@ def stored_pose(key: AssetKey) -> CanonicalPose:
     return CanonicalPose(np.array(p["origin"]), np.array(p["frame"]), np.array(p["axis_variance"]))
 
 
-def sector_directions(key: AssetKey) -> np.ndarray:
-    """(S, 3) keyed unit vectors; a vertex's sector is the one nearest to its direction."""
-    n = key.params["n_sectors"]
-    g = ndtri(prf_uniform(key.secret, "robust:sectors", 3 * n).clip(1e-12, 1 - 1e-12))
-    g = g.reshape(n, 3)  # Gaussian vectors point uniformly over the sphere
-    return g / np.linalg.norm(g, axis=1, keepdims=True)
-
-
-def bit_of_sector(key: AssetKey) -> np.ndarray:  # noqa: D103
-    """(S,) int64 which bit each sector carries: a keyed shuffle, every bit as many sectors."""
-    n = key.params["n_sectors"]
-    return keyed_permutation(key.secret, "robust:sectors-to-bits", n) % key.n_bits
+def lattice_transform(key: AssetKey) -> tuple[np.ndarray, np.ndarray]:
+    """Keyed rotation (3, 3) and offset (3,) of the cell lattice, in lattice units."""
+    g = ndtri(prf_uniform(key.secret, "robust:lattice", 12).clip(1e-12, 1 - 1e-12))
+    q, r = np.linalg.qr(g[:9].reshape(3, 3))
+    q = q * np.sign(np.diag(r))
+    offset = prf_uniform(key.secret, "robust:lattice-offset", 3)
+    return q, offset
 
 
 @dataclass(frozen=True)
-class Carriers:
-    """Where each vertex writes: its two nearest sectors' bits with blending weights (so a
-    vertex that noise moves across a sector boundary changes no statistic by a jump), and the
-    in-bin radius position ``t`` in [0, 1] with its radius bin. Arrays are (n, 2) or (n,);
-    ``bit`` is -1 outside the radius range."""
+class Cells:
+    """Which lattice cube each point lies in, and how much it counts there.
 
-    bit: np.ndarray
-    blend: np.ndarray
-    t: np.ndarray
-    radial_bin: np.ndarray
+    ``cell`` (n,) int64 index into ``keys`` ((c, 3) int64 integer coordinates of the cubes met);
+    ``window`` (n,) in [0, 1]: prod_d sin(pi f_d) of the point's position f in its cube, 1 at the
+    centre and 0 on the faces, so that a point crossing a face (noise, resampling) carries no
+    weight on either side and the displacement field is continuous across cells."""
 
-
-def carriers(u: np.ndarray, key: AssetKey, sectors: cKDTree) -> Carriers:
-    """Carriers of canonical points ``u`` (n, 3)."""
-    edges = np.asarray(key.params["radius_edges"])
-    n_radial = len(edges) - 1
-    r = np.linalg.norm(u, axis=1)
-    b = np.searchsorted(edges, r, side="right") - 1
-    outside = (b < 0) | (b >= n_radial)
-    b = np.clip(b, 0, n_radial - 1)
-    t = np.clip((r - edges[b]) / (edges[b + 1] - edges[b]), 0.0, 1.0)
-    unit = u / np.where(r > 0, r, 1.0)[:, None]
-    dist, idx = sectors.query(unit, k=2)
-    # chord distances d1 <= d2; equal on the boundary, where the blend is 1/2 : 1/2
-    width = key.params["blend_width"] * np.sqrt(4.0 / key.params["n_sectors"])
-    first = 0.5 + 0.5 * np.clip((dist[:, 1] - dist[:, 0]) / width, 0.0, 1.0)
-    blend = np.column_stack([first, 1.0 - first])
-    bit = bit_of_sector(key)[idx]
-    bit[outside] = -1
-    return Carriers(bit, blend, t, b)
+    cell: np.ndarray
+    window: np.ndarray
+    keys: np.ndarray
 
 
-def sector_tree(key: AssetKey) -> cKDTree:
-    return cKDTree(sector_directions(key))
+def cells(u: np.ndarray, key: AssetKey, keys: np.ndarray | None = None) -> Cells:
+    """Lattice membership of canonical points ``u`` (n, 3); with ``keys``, indices into them
+    (-1 for a cube not listed)."""
+    rot, offset = lattice_transform(key)
+    x = u @ rot.T / key.params["spacing"] + offset
+    base = np.floor(x).astype(np.int64)
+    window = np.prod(np.sin(np.pi * (x - base)), axis=1)
+    if keys is None:
+        keys, inverse = np.unique(base, axis=0, return_inverse=True)
+        return Cells(inverse.ravel(), window, keys)
+    return Cells(_lookup(keys, base), window, keys)
 
 
-def _bit_sums(c: Carriers, values: np.ndarray, w: np.ndarray, n: int) -> np.ndarray:
-    """Sum over carriers of blend x weight x values (n,) -> per-bit (n_bits,)."""
-    ok = c.bit >= 0
-    wi = np.where(ok, c.blend * w[:, None], 0.0)
-    gi = np.where(ok, c.bit, 0)
-    return np.bincount(gi.ravel(), (wi * values[:, None]).ravel(), n)
+def _lookup(keys: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """Index of each row of ``rows`` (n, 3) in sorted unique ``keys`` (c, 3), -1 if absent."""
+    packed_keys = _pack(keys)
+    packed = _pack(rows)
+    order = np.argsort(packed_keys)
+    pos = np.searchsorted(packed_keys[order], packed)
+    pos = np.clip(pos, 0, len(order) - 1)
+    found = packed_keys[order][pos] == packed
+    return np.where(found, order[pos], -1)
+
+
+def _pack(rows: np.ndarray) -> np.ndarray:
+    shifted = rows + (1 << 20)
+    return (shifted[:, 0] << 42) | (shifted[:, 1] << 21) | shifted[:, 2]
+
+
+# three-point Gauss rule on a triangle: the statistic is a surface integral, not a vertex sum, so
+# that simplification (which resamples the same surface) moves it 5x less (bench/paper).
+QUADRATURE = np.array([[2 / 3, 1 / 6, 1 / 6], [1 / 6, 2 / 3, 1 / 6], [1 / 6, 1 / 6, 2 / 3]])
+
+
+def surface_samples(u: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Quadrature points (3m, 3) of every face of the canonical mesh, and their area weights."""
+    T = u[faces]
+    points = np.einsum("qk,fkd->fqd", QUADRATURE, T).reshape(-1, 3)
+    area = 0.5 * np.linalg.norm(np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0]), axis=1)
+    return points, np.repeat(area / 3.0, 3)
+
+
+def node_codes(key: AssetKey, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Keyed bit index (c,) int64 and QIM dither in [0, 1) (c,) of lattice cells (c, 3) int64:
+    AES-256 of the cell coordinates under a sub-key of the asset secret."""
+    cipher = AES.new(derive_key(key.secret, "robust:cells"), AES.MODE_ECB)
+    block = np.zeros((len(nodes), 4), "<i4")
+    block[:, :3] = nodes
+    out = np.frombuffer(cipher.encrypt(block.tobytes()), "<u8").reshape(-1, 2)
+    bit = (out[:, 0] % np.uint64(key.n_bits)).astype(np.int64)
+    dither = (out[:, 1] >> np.uint64(11)).astype(np.float64) / float(1 << 53)
+    return bit, dither
+
+
+def cell_statistics(u: np.ndarray, faces: np.ndarray, key: AssetKey, keys=None):
+    """Per-cell windowed surface area W (c,) and mean radius S (c,) of the canonical mesh, with
+    the cells (their ``keys``) and the sample points' cells."""
+    points, area = surface_samples(u, faces)
+    c = cells(points, key, keys)
+    ok = c.cell >= 0
+    ww = np.where(ok, area * c.window, 0.0)
+    idx = np.where(ok, c.cell, 0)
+    n = len(c.keys)
+    W = np.bincount(idx, ww, n)
+    S = np.bincount(idx, ww * np.linalg.norm(points, axis=1), n) / np.where(W > 0, W, 1.0)
+    return W, S, c
 
 
 def embed(analysis: RobustAnalysis, key: AssetKey, bits: np.ndarray, strength=None) -> np.ndarray:
     """Marked vertices (n, 3); the QIM step comes from the key (``strength`` is ignored).
 
-    Each round moves every carrier along its radius from the stored origin (``t -> t + delta
-    sin(2 pi t) / 2 pi``, which keeps it inside its radius bin; delta blends the deltas of the
-    vertex's two bits) and then applies the near-identity affine map that gives the marked mesh
-    the original's canonical pose back, so that re-posed copies read in their own pose see what
-    in-place copies see.
+    Every vertex moves along its radius from the stored origin by its cell's shift times its
+    window; the shifts put each cell's mean radius on its bit's lattice (a fixed-point iteration:
+    cells barely interact, since windows vanish where they meet). Each round ends with the
+    near-identity affine map that gives the marked mesh the original's canonical pose back, so
+    re-posed copies read in their own pose see what in-place copies see.
     """
     target_pose = stored_pose(key)
-    tree = sector_tree(key)
-    V = analysis.mesh.vertices.copy()
+    pose = target_pose
+    faces = analysis.mesh.faces
+    V0 = analysis.mesh.vertices
     w = analysis.weights
+    u0 = pose.coordinates(V0)
+    r0 = np.linalg.norm(u0, axis=1)
+    W, S, c = cell_statistics(u0, faces, key)
+    bit, dither = node_codes(key, c.keys)
+    step = key.params["qim_step"]
+    offset = (dither + np.where(np.asarray(bits, bool)[bit], 0.5, 0.0)) * step
+    target = offset + np.round((S - offset) / step) * step
+    # cells too empty to be read are not written either (the reader gives them no weight)
+    active = key.params["min_cell_weight"] * key.params["reference_cell_area"] <= W
+    vc = cells(u0, key, c.keys)  # the vertices' own cells, for the displacement field
+    vcell = np.where(vc.cell >= 0, vc.cell, 0)
+    vwin = np.where(vc.cell >= 0, vc.window, 0.0)
+    # gain: how much S moves per unit shift, when the vertices move by shift x window
+    eps = np.zeros(len(W))
+    V = V0
     for _ in range(int(key.params["pose_rounds"])):
-        V = _embed_once(V, w, key, np.asarray(bits, bool), tree)
+        for _ in range(3):
+            u = pose.coordinates(V)
+            _, S_now, _ = cell_statistics(u, faces, key, c.keys)
+            gain = _shift_gain(u, faces, key, c, vcell, vwin)
+            movable = active & (gain > 0.05)
+            change = (target - S_now) / np.where(movable, gain, 1.0)
+            eps = np.clip(eps + np.where(movable, change, 0.0), -step, step)
+            new_r = r0 + eps[vcell] * vwin
+            scale = np.where(r0 > 0, new_r / np.where(r0 > 0, r0, 1.0), 1.0)
+            V = pose.origin + (V0 - pose.origin) * scale[:, None]
         V = _restore_pose(V, w, target_pose)
+        V0, u0 = V, pose.coordinates(V)
+        r0 = np.linalg.norm(u0, axis=1)
+        eps = np.zeros(len(W))
     return V
 
 
-def _embed_once(V, w, key: AssetKey, bits: np.ndarray, tree: cKDTree) -> np.ndarray:
-    pose = stored_pose(key)
-    u = pose.coordinates(V)
-    c = carriers(u, key, tree)
-    n = key.n_bits
-    ok = c.bit >= 0
-    gi = np.where(ok, c.bit, 0)
-    lam = np.where(ok, c.blend, 0.0)
-    total = _bit_sums(c, np.ones(len(V)), w, n)
-    total = np.where(total > 0, total, 1.0)
-    angle = 2 * np.pi * c.t
-    mean = _bit_sums(c, np.cos(angle), w, n) / total
-    target = _qim_target(mean, bits, key.params["qim_step"], _dither(key))
-    delta = np.zeros(n)
-    for _ in range(6):  # Newton per bit, Jacobi over the blended neighbours
-        d = np.sum(lam * delta[gi], axis=1)
-        moved = angle + d * np.sin(angle)
-        value = _bit_sums(c, np.cos(moved), w, n) / total
-        grad = -np.sin(moved) * np.sin(angle)
-        slope = np.bincount(gi.ravel(), (lam**2 * (w * grad)[:, None]).ravel(), n) / total
-        step = np.where(np.abs(slope) > 1e-9, (target - value) / np.where(slope == 0, 1, slope), 0)
-        delta = np.clip(delta + step, -0.9, 0.9)
-    d = np.clip(np.sum(lam * delta[gi], axis=1), -0.9, 0.9)
-    edges = np.asarray(key.params["radius_edges"])
-    new_t = c.t + d * np.sin(angle) / (2 * np.pi)
-    r = np.linalg.norm(u, axis=1)
-    b = c.radial_bin
-    new_r = np.where(ok[:, 0], edges[b] + new_t * (edges[b + 1] - edges[b]), r)
-    scale = np.where(r > 0, new_r / np.where(r > 0, r, 1.0), 1.0)
-    return pose.origin + (V - pose.origin) * scale[:, None]
+def _shift_gain(u, faces, key, c: Cells, vcell, vwin) -> np.ndarray:
+    """d S_j / d eps_j when every vertex of cell j moves out by eps_j x its window (per cell)."""
+    points, area = surface_samples(u, faces)
+    pc = cells(points, key, c.keys)
+    ok = pc.cell >= 0
+    ww = np.where(ok, area * pc.window, 0.0)
+    idx = np.where(ok, pc.cell, 0)
+    # a sample's radial shift is the quadrature blend of its corners' shifts (same cell only)
+    corner_cell = vcell[faces]  # (m, 3)
+    corner_win = vwin[faces]
+    sample_cell = idx.reshape(-1, 3)
+    own = np.einsum(
+        "qk,fqk->fq",
+        QUADRATURE,
+        (corner_cell[:, None, :] == sample_cell[:, :, None]) * corner_win[:, None, :],
+    ).ravel()
+    n = len(c.keys)
+    W = np.bincount(idx, ww, n)
+    return np.bincount(idx, ww * own, n) / np.where(W > 0, W, 1.0)
 
 
 def _restore_pose(V: np.ndarray, w: np.ndarray, target: CanonicalPose) -> np.ndarray:
@@ -283,39 +352,62 @@ def pose_hypotheses(analysis: RobustAnalysis, key: AssetKey) -> list[tuple[str, 
     u_own = own.coordinates(V)
     for signs in SIGN_PATTERNS:
         out.append(("own" + "".join("+" if s > 0 else "-" for s in signs), u_own * signs))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        rescale = np.sqrt(original.axis_variance / own.axis_variance)
-    if np.all(np.isfinite(rescale)) and np.all(rescale > 0):
-        out.append(("rescaled", (V - own.origin) * rescale @ original.frame.T))
-        out.append(("rescaled-origin", original.coordinates(V * rescale)))
+    rescaled = _undo_axis_scaling(analysis, original)
+    if rescaled is not None:
+        factors, rescaled_pose = rescaled
+        out.append(("rescaled", rescaled_pose.coordinates(V * factors)))
+        out.append(("rescaled-origin", original.coordinates(V * factors)))
     return out
 
 
-def read_pose(u: np.ndarray, weights: np.ndarray, key: AssetKey, tree: cKDTree) -> SoftBits:
-    """Per-bit soft values for one pose: +-3 at the centre of the bit-1 / bit-0 lattice."""
-    c = carriers(u, key, tree)
+def _undo_axis_scaling(analysis: RobustAnalysis, original: CanonicalPose):
+    """World-axis factors that give the suspect the original's axis variances, and the resulting
+    pose (a fixed point: area weights change with the scaling, so re-weigh and repeat)."""
+    factors = np.ones(3)
+    mesh = analysis.mesh
+    pose = analysis.pose
+    for _ in range(4):
+        with np.errstate(invalid="ignore", divide="ignore"):
+            update = np.sqrt(original.axis_variance / pose.axis_variance)
+        if not (np.all(np.isfinite(update)) and np.all(update > 0)):
+            return None
+        factors = factors * update
+        scaled = mesh.with_vertices(mesh.vertices * factors)
+        pose = canonical_pose(scaled.vertices, vertex_weights(scaled, "area"))
+    # the original's axes and signs, the rescaled suspect's own centroid
+    return factors, CanonicalPose(pose.origin, original.frame, pose.axis_variance)
+
+
+def read_pose(u: np.ndarray, faces: np.ndarray, key: AssetKey) -> SoftBits:
+    """Per-bit soft values for one pose: each cell's lattice phase, weighted by how much surface
+    it holds, summed over the bit's cells (+-3 per cell at the centre of a coset)."""
+    W, S, c = cell_statistics(u, faces, key)
+    bit, dither = node_codes(key, c.keys)
+    step = key.params["qim_step"]
+    phase = S / step - dither
+    vote = -SOFT_SCALE * np.cos(2.0 * np.pi * phase)  # bit 0 at phase 0, bit 1 at phase 1/2
+    reference = key.params["reference_cell_area"]
+    reliability = np.clip(W / reference, 0.0, 1.0)
+    reliability[key.params["min_cell_weight"] * reference > W] = 0.0
     n = key.n_bits
-    total = _bit_sums(c, np.ones(len(u)), weights, n)
-    count = np.bincount(np.where(c.bit >= 0, c.bit, 0)[:, 0], (c.bit[:, 0] >= 0), n)
-    present = total > 0
-    mean = _bit_sums(c, np.cos(2 * np.pi * c.t), weights, n) / np.where(present, total, 1.0)
-    phase = (mean - _dither(key)) / key.params["qim_step"]
-    z = -SOFT_SCALE * np.cos(2.0 * np.pi * phase)  # bit 0 at phase 0, bit 1 at phase 1/2
-    return SoftBits(z=np.where(present, z, 0.0), erased=~present, carriers=count.astype(np.int64))
+    num = np.bincount(bit, reliability * vote, n)
+    den = np.sqrt(np.bincount(bit, reliability**2, n))
+    count = np.bincount(bit, (reliability > 0).astype(np.float64), n).astype(np.int64)
+    present = den > 0
+    z = np.where(present, num / np.where(present, den, 1.0), 0.0)
+    return SoftBits(z=z, erased=~present, carriers=count)
 
 
 def extract_all(analysis: RobustAnalysis, key: AssetKey) -> list[tuple[str, SoftBits]]:
     """Soft bits under every pose hypothesis."""
-    tree = sector_tree(key)
-    return [
-        (name, read_pose(u, analysis.weights, key, tree))
-        for name, u in pose_hypotheses(analysis, key)
-    ]
+    hypotheses = pose_hypotheses(analysis, key)
+    faces = analysis.mesh.faces
+    return [(name, read_pose(u, faces, key)) for name, u in hypotheses]
 
 
 def extract(analysis: RobustAnalysis, key: AssetKey) -> SoftBits:
-    """Blind read-out under the most confident pose (mean |z|: a QIM reading off the lattice
-    scatters uniformly, an aligned one sits near +-3)."""
+    """Blind read-out under the most confident pose (mean |z|: a reading off the lattice scatters,
+    an aligned one sits near the coset centres)."""
     return max(extract_all(analysis, key), key=lambda item: np.mean(np.abs(item[1].z)))[1]
 
 
@@ -332,20 +424,6 @@ def detect(
             if owner not in best or s.log10_false_alarm < best[owner].log10_false_alarm:
                 best[owner] = s
     return best
-
-
-def _dither(key: AssetKey) -> np.ndarray:
-    """(n_bits,) keyed offsets of the QIM lattices, uniform over one step."""
-    return prf_uniform(key.secret, "robust:dither", key.n_bits) * key.params["qim_step"]
-
-
-def _qim_target(mean: np.ndarray, bits: np.ndarray, step: float, dither: np.ndarray) -> np.ndarray:
-    """Nearest point to ``mean`` of the lattice ``dither + step (j + bit / 2)``, kept in the range
-    the radial map can reach (|mean cos| < 0.4)."""
-    offset = dither + np.where(bits, step / 2.0, 0.0)
-    target = offset + np.round((mean - offset) / step) * step
-    target = np.where(target < -0.4, target + step * np.ceil((-0.4 - target) / step), target)
-    return np.where(target > 0.4, target - step * np.ceil((target - 0.4) / step), target)
 
 
 def _weighted_quantiles(values: np.ndarray, weights: np.ndarray, qs) -> np.ndarray:

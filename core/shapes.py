@@ -34,7 +34,9 @@ def _split(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     V = np.vstack([V, 0.5 * (V[unique[:, 0]] + V[unique[:, 1]])])
     a, b, c = F[:, 0], F[:, 1], F[:, 2]
     ab, bc, ca = mid[:, 0], mid[:, 1], mid[:, 2]
-    F = np.vstack([np.column_stack(x) for x in ((a, ab, ca), (b, bc, ab), (c, ca, bc), (ab, bc, ca))])
+    F = np.vstack(
+        [np.column_stack(x) for x in ((a, ab, ca), (b, bc, ab), (c, ca, bc), (ab, bc, ca))]
+    )
     return V, F
 
 
@@ -68,7 +70,9 @@ def box(divisions: int = 10, size: tuple[float, float, float] = (2.0, 1.4, 1.0))
             P[..., (axis + 1) % 3] = u
             P[..., (axis + 2) % 3] = v
             idx = np.arange((n + 1) ** 2).reshape(n + 1, n + 1) + offset
-            q = np.stack([idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]], -1).reshape(-1, 4)
+            q = np.stack([idx[:-1, :-1], idx[1:, :-1], idx[1:, 1:], idx[:-1, 1:]], -1).reshape(
+                -1, 4
+            )
             tri = np.vstack([q[:, [0, 1, 2]], q[:, [0, 2, 3]]])
             if sign < 0:
                 tri = tri[:, ::-1]
