@@ -1,0 +1,122 @@
+"""Calibration of the reported false-alarm probability on thousands of innocent draws.
+
+An innocent draw is a candidate the model was not marked for: a wrong owner's codeword on a copy
+marked for somebody else, any codeword on the unmarked original or on other unmarked meshes, or
+the right owner under a different asset secret. For such draws the reported probability must be a
+valid p-value: P(p <= level) <= level for every level, and no draw may reach the match threshold.
+
+Draws are cheap because the costly part is computed once: one analysis per mesh, one key.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import binom
+
+from meshmark.core import scheme
+from meshmark.core.hashing import owner_codeword
+from meshmark.core.keys import AssetKey
+from meshmark.core.mesh import Mesh
+from meshmark.core.shapes import blob
+from meshmark.plugins.cleaning import weld_and_clean
+
+MATCH_THRESHOLD = 1e-6
+LEVELS = (1e-1, 1e-2, 1e-3)
+# A correct (valid, possibly conservative) p-value puts at most Binomial(N, level) draws at or
+# below `level`. We fail only above that distribution's 1 - 1e-4 quantile: the binomial sampling
+# margin, so a correct implementation fails a given level with probability below 1e-4.
+MARGIN_QUANTILE = 1 - 1e-4
+N_WRONG_OWNERS = 1200
+N_UNMARKED_ORIGINAL = 600
+N_PER_UNMARKED_MESH = 200
+UNMARKED_SEEDS = (101, 102, 103, 104, 105)
+N_OTHER_SECRETS = 40
+
+
+def analysis_of(mesh: Mesh):
+    return scheme.analyze(weld_and_clean(mesh.vertices, mesh.faces).mesh)
+
+
+def random_codewords(rng: np.random.Generator, n: int, n_bits: int, prefix: str):
+    return {f"{prefix}{i}": rng.random(n_bits) < 0.5 for i in range(n)}
+
+
+@pytest.fixture(scope="module")
+def innocent_probabilities() -> dict[str, np.ndarray]:
+    """False-alarm probabilities of every innocent draw, by kind (n_candidates = 1 each)."""
+    rng = np.random.default_rng(20240601)
+    original = blob(subdivisions=4)
+    original_analysis = analysis_of(original)
+    key = scheme.create_key(original_analysis)
+    marked_vertices = scheme.embed(
+        original_analysis, key, owner_codeword(key.secret, "alice", key.n_bits)
+    ).vertices
+    marked_analysis = scheme.analyze(
+        Mesh.from_arrays(marked_vertices, original_analysis.mesh.faces)
+    )
+    # sanity: the mark is there for alice, so the draws below are innocent for a reason
+    alice = scheme.detect(
+        marked_analysis, key, {"alice": owner_codeword(key.secret, "alice", key.n_bits)}
+    )["alice"]
+    assert alice.false_alarm_probability <= MATCH_THRESHOLD
+
+    def probabilities(analysis, asset_key, codewords) -> np.ndarray:
+        scores = scheme.detect(analysis, asset_key, codewords, n_candidates=1)
+        return np.array([s.false_alarm_probability for s in scores.values()])
+
+    draws = {
+        "wrong owner on a marked copy": probabilities(
+            marked_analysis, key, random_codewords(rng, N_WRONG_OWNERS, key.n_bits, "w")
+        ),
+        "unmarked original": probabilities(
+            original_analysis, key, random_codewords(rng, N_UNMARKED_ORIGINAL, key.n_bits, "u")
+        ),
+        "other unmarked meshes": np.concatenate([
+            probabilities(
+                analysis_of(blob(subdivisions=4, seed=seed)), key,
+                random_codewords(rng, N_PER_UNMARKED_MESH, key.n_bits, f"s{seed}-"),
+            )
+            for seed in UNMARKED_SEEDS
+        ]),
+    }
+    other = []
+    for _ in range(N_OTHER_SECRETS):
+        # same synchronisation data, another secret: what a differently keyed registry reads
+        other_key = AssetKey(AssetKey.new_secret(), key.profile, key.n_bits, key.params)
+        other.append(probabilities(
+            marked_analysis, other_key,
+            {o: owner_codeword(other_key.secret, o, key.n_bits) for o in ("alice", "bob")},
+        ))
+    draws["right owner under another secret"] = np.concatenate(other)
+    return draws
+
+
+def test_at_least_1000_innocent_draws(innocent_probabilities) -> None:
+    total = sum(len(p) for p in innocent_probabilities.values())
+    assert total >= 1000
+
+
+def test_no_innocent_draw_matches_at_1e_6(innocent_probabilities) -> None:
+    for kind, p in innocent_probabilities.items():
+        assert p.min() > MATCH_THRESHOLD, kind
+
+
+@pytest.mark.parametrize("level", LEVELS)
+def test_empirical_rate_of_each_level_is_not_above_the_level(
+    innocent_probabilities, level: float
+) -> None:
+    p = np.concatenate(list(innocent_probabilities.values()))
+    count = int(np.count_nonzero(p <= level))
+    allowed = int(binom.ppf(MARGIN_QUANTILE, len(p), level))
+    assert count <= allowed, (
+        f"{count} of {len(p)} innocent draws at p <= {level} "
+        f"(rate {count / len(p):.4f}, allowed up to {allowed} by the binomial margin)"
+    )
+
+
+@pytest.mark.parametrize("level", LEVELS[:2])
+def test_each_kind_of_innocent_draw_is_calibrated(innocent_probabilities, level: float) -> None:
+    for kind, p in innocent_probabilities.items():
+        count = int(np.count_nonzero(p <= level))
+        assert count <= int(binom.ppf(MARGIN_QUANTILE, len(p), level)), (kind, count, len(p))
