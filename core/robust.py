@@ -34,6 +34,7 @@ can be recovered from the suspect and the key alone.
 
 from __future__ import annotations
 
+import base64
 import itertools
 from dataclasses import dataclass
 
@@ -60,6 +61,7 @@ DEFAULTS: dict = {
 STRENGTH_RANGE = (1e-5, 0.1)  # the QIM step on a cell's mean radius, in canonical units
 SIGN_PATTERNS = [np.array(s, float) for s in itertools.product((1.0, -1.0), repeat=3)]
 SOFT_SCALE = 3.0  # a perfectly centred lattice point reads as z = +-3
+MIN_GAIN = 0.15  # a cell whose vertices barely move its statistic cannot be written cheaply
 
 
 @dataclass(frozen=True)
@@ -155,12 +157,50 @@ def _cell_areas(u: np.ndarray, faces: np.ndarray, spacing: float) -> np.ndarray:
     return np.bincount(inverse.ravel(), area * window)
 
 
+def cell_table(analysis: RobustAnalysis, key: AssetKey) -> dict:
+    """The cells of the original that hold enough surface to be read, and the bit of each.
+
+    Like the paper's bucket mask K, this part of the key is measured on the original. The cells
+    are dealt to the bits in a keyed order, round robin, so every bit gets as many cells (a bit
+    with none would be lost before any attack); cells absent from the table are never read.
+    """
+    u = stored_pose(key).coordinates(analysis.mesh.vertices)
+    faces = analysis.mesh.faces
+    W, _, c = cell_statistics(u, faces, key)
+    vc = cells(u, key, c.keys)
+    gain = _shift_gain(
+        u, faces, key, c, np.maximum(vc.cell, 0), np.where(vc.cell >= 0, vc.window, 0)
+    )
+    # a cell must hold enough surface to be read, and enough of its own vertices to be written
+    readable = key.params["min_cell_weight"] * key.params["reference_cell_area"] <= W
+    keep = c.keys[readable & (gain >= MIN_GAIN)]
+    if len(keep) < key.n_bits:
+        raise MeshTooSmallError(f"only {len(keep)} readable cells for {key.n_bits} bits")
+    order = np.argsort(_cell_hash(key, keep)[:, 0], kind="stable")
+    bits = np.empty(len(keep), np.int64)
+    bits[order] = np.arange(len(keep)) % key.n_bits
+    packed = _pack(keep)
+    sort = np.argsort(packed)
+    return {
+        "cells": base64.b64encode(packed[sort].astype("<i8").tobytes()).decode("ascii"),
+        "cell_bits": base64.b64encode(bits[sort].astype("<u2").tobytes()).decode("ascii"),
+    }
+
+
+def _table(key: AssetKey) -> tuple[np.ndarray, np.ndarray]:
+    """Sorted packed cell coordinates (c,) and their bits (c,), from the key."""
+    packed = np.frombuffer(base64.b64decode(key.params["cells"]), "<i8")
+    bits = np.frombuffer(base64.b64decode(key.params["cell_bits"]), "<u2").astype(np.int64)
+    return packed, bits
+
+
 def calibrate_key(analysis: RobustAnalysis, key: AssetKey, target_snr_db: float) -> AssetKey:
     """Fix the QIM step in the key: the largest step whose embedding keeps the target SNR.
 
     The detector must know the step, so it cannot vary between the owners' copies; it is measured
     once, on the original, with a keyed random codeword standing in for an owner's.
     """
+    key = AssetKey(key.secret, key.profile, key.n_bits, {**key.params, **cell_table(analysis, key)})
     probe = prf_bits(key.secret, "robust:calibration", key.n_bits)
     lo, hi = STRENGTH_RANGE
     for _ in range(12):
@@ -241,15 +281,22 @@ def surface_samples(u: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.nd
     return points, np.repeat(area / 3.0, 3)
 
 
-def node_codes(key: AssetKey, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Keyed bit index (c,) int64 and QIM dither in [0, 1) (c,) of lattice cells (c, 3) int64:
-    AES-256 of the cell coordinates under a sub-key of the asset secret."""
+def _cell_hash(key: AssetKey, nodes: np.ndarray) -> np.ndarray:
+    """(c, 2) uint64: AES-256 of lattice cell coordinates (c, 3) under a sub-key of the secret."""
     cipher = AES.new(derive_key(key.secret, "robust:cells"), AES.MODE_ECB)
     block = np.zeros((len(nodes), 4), "<i4")
     block[:, :3] = nodes
-    out = np.frombuffer(cipher.encrypt(block.tobytes()), "<u8").reshape(-1, 2)
-    bit = (out[:, 0] % np.uint64(key.n_bits)).astype(np.int64)
-    dither = (out[:, 1] >> np.uint64(11)).astype(np.float64) / float(1 << 53)
+    return np.frombuffer(cipher.encrypt(block.tobytes()), "<u8").reshape(-1, 2)
+
+
+def node_codes(key: AssetKey, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bit index (c,) int64, -1 for a cell not in the key's table, and keyed QIM dither in [0, 1)
+    (c,) of lattice cells (c, 3) int64."""
+    packed, table_bits = _table(key)
+    pos = np.clip(np.searchsorted(packed, _pack(nodes)), 0, len(packed) - 1)
+    bit = np.where(packed[pos] == _pack(nodes), table_bits[pos], -1)
+    h = _cell_hash(key, nodes)
+    dither = (h[:, 1] >> np.uint64(11)).astype(np.float64) / float(1 << 53)
     return bit, dither
 
 
@@ -297,13 +344,13 @@ def embed(analysis: RobustAnalysis, key: AssetKey, bits: np.ndarray, strength=No
     eps = np.zeros(len(W))
     V = V0
     for _ in range(int(key.params["pose_rounds"])):
-        for _ in range(3):
+        for _ in range(5):
             u = pose.coordinates(V)
             _, S_now, _ = cell_statistics(u, faces, key, c.keys)
             gain = _shift_gain(u, faces, key, c, vcell, vwin)
-            movable = active & (gain > 0.05)
+            movable = active & (gain > 0.5 * MIN_GAIN)
             change = (target - S_now) / np.where(movable, gain, 1.0)
-            eps = np.clip(eps + np.where(movable, change, 0.0), -step, step)
+            eps = np.clip(eps + np.where(movable, change, 0.0), -1.5 * step, 1.5 * step)
             new_r = r0 + eps[vcell] * vwin
             scale = np.where(r0 > 0, new_r / np.where(r0 > 0, r0, 1.0), 1.0)
             V = pose.origin + (V0 - pose.origin) * scale[:, None]
@@ -388,8 +435,9 @@ def read_pose(u: np.ndarray, faces: np.ndarray, key: AssetKey) -> SoftBits:
     vote = -SOFT_SCALE * np.cos(2.0 * np.pi * phase)  # bit 0 at phase 0, bit 1 at phase 1/2
     reference = key.params["reference_cell_area"]
     reliability = np.clip(W / reference, 0.0, 1.0)
-    reliability[key.params["min_cell_weight"] * reference > W] = 0.0
+    reliability[(reference * key.params["min_cell_weight"] > W) | (bit < 0)] = 0.0
     n = key.n_bits
+    bit = np.where(bit >= 0, bit, 0)
     num = np.bincount(bit, reliability * vote, n)
     den = np.sqrt(np.bincount(bit, reliability**2, n))
     count = np.bincount(bit, (reliability > 0).astype(np.float64), n).astype(np.int64)
