@@ -35,48 +35,45 @@ can be recovered from the suspect and the key alone.
 from __future__ import annotations
 
 import base64
-import itertools
 from dataclasses import dataclass
 
 import numpy as np
 from Crypto.Cipher import AES
 from scipy.special import ndtri
 
-from meshmark.core.errors import DegenerateMeshError, MeshTooSmallError
+from meshmark.core.canonical import (
+    SIGN_PATTERNS,
+    CanonicalPose,
+    canonical_pose,
+    restore_pose,
+    undo_axis_scaling,
+    vertex_weights,
+)
+from meshmark.core.errors import MeshTooSmallError
 from meshmark.core.hashing import derive_key, prf_bits, prf_uniform
 from meshmark.core.keys import AssetKey
+from meshmark.core.lattice import (
+    QUADRATURE,
+    Lattice,
+    cube_areas,
+    locate,
+    surface_samples,
+    unpack,
+)
 from meshmark.core.mesh import Mesh
 from meshmark.core.metrics import snr_db
-from meshmark.core.pose import vertex_weights
 from meshmark.core.statistics import MatchScore, SoftBits, score
 
 PROFILE = "robust"
 DEFAULTS: dict = {
-    "weighting": "area",
     "cells_per_bit": 4,
     "min_vertices_per_bit": 8,
     "pose_rounds": 2,
+    "iterations": 4,
     "min_cell_weight": 0.25,
 }
-STRENGTH_RANGE = (1e-5, 0.1)  # the QIM step on a cell's mean radius, in canonical units
-SIGN_PATTERNS = [np.array(s, float) for s in itertools.product((1.0, -1.0), repeat=3)]
-SOFT_SCALE = 3.0  # a perfectly centred lattice point reads as z = +-3
-MIN_GAIN = 0.15  # a cell whose vertices barely move its statistic cannot be written cheaply
-
-
-@dataclass(frozen=True)
-class CanonicalPose:
-    """``origin`` (3,) area-weighted centroid; ``frame`` (3, 3) rows = principal axes divided by
-    the square root of their variance, each axis signed so that its third moment is positive;
-    ``axis_variance`` (3,) world-axis variances (for rescaling hypotheses)."""
-
-    origin: np.ndarray
-    frame: np.ndarray
-    axis_variance: np.ndarray
-
-    def coordinates(self, vertices: np.ndarray) -> np.ndarray:
-        """(n, 3) canonical coordinates ``frame @ (v - origin)``."""
-        return (vertices - self.origin) @ self.frame.T
+SOFT_SCALE = 3.0  # a cell exactly on a coset reads as a vote of +-3
+MIN_GAIN = 0.15  # a cell whose own vertices barely move its statistic cannot be written cheaply
 
 
 @dataclass(frozen=True)
@@ -88,318 +85,235 @@ class RobustAnalysis:
     pose: CanonicalPose
 
 
-def canonical_pose(vertices: np.ndarray, weights: np.ndarray) -> CanonicalPose:
-    """Area-weighted centroid and whitened principal frame of ``vertices`` (n, 3)."""
-    total = weights.sum()
-    if not total > 0:
-        raise DegenerateMeshError("the surface has zero area")
-    c = (weights[:, None] * vertices).sum(axis=0) / total
-    X = vertices - c
-    C = (weights[:, None] * X).T @ X / total
-    vals, vecs = np.linalg.eigh(C)
-    if vals[0] <= 1e-12 * vals[2]:
-        raise DegenerateMeshError("the surface is flat: no 3D pose")
-    frame = (vecs / np.sqrt(vals)).T[::-1]  # largest axis first
-    skew = (weights[:, None] * (X @ frame.T) ** 3).sum(axis=0)
-    frame = frame * np.where(skew < 0, -1.0, 1.0)[:, None]
-    return CanonicalPose(c, frame, np.diag(C).copy())
-
-
 def analyze(mesh: Mesh, params: dict | None = None) -> RobustAnalysis:
-    p = {**DEFAULTS, **(params or {})}
     mesh.require_surface()
-    w = vertex_weights(mesh, p["weighting"])
+    w = vertex_weights(mesh)
     return RobustAnalysis(mesh, w, canonical_pose(mesh.vertices, w))
 
 
+# --- the key -------------------------------------------------------------------------------
+
+
 def key_params(analysis: RobustAnalysis, n_bits: int, params: dict | None = None) -> dict:
-    """Synchronisation data of the original (its canonical pose) and the lattice spacing that gives
-    about ``cells_per_bit`` cells per bit on it."""
+    """Key-free synchronisation data: the original's pose and a lattice spacing that gives about
+    ``cells_per_bit`` well-filled cells per bit."""
     p = {**DEFAULTS, **(params or {})}
-    used = analysis.weights > 0
-    if int(used.sum()) < n_bits * p["min_vertices_per_bit"]:
+    used = int(np.count_nonzero(analysis.weights > 0))
+    if used < n_bits * p["min_vertices_per_bit"]:
         raise MeshTooSmallError(
-            f"{int(used.sum())} vertices cannot carry {n_bits} bits "
+            f"{used} vertices cannot carry {n_bits} bits "
             f"(needs at least {n_bits * p['min_vertices_per_bit']})"
         )
     u = analysis.pose.coordinates(analysis.mesh.vertices)
-    faces = analysis.mesh.faces
-    # lattice spacing: the one whose well-filled cells number cells_per_bit x n_bits
+    points, area = surface_samples(u, analysis.mesh.faces)
     wanted = n_bits * p["cells_per_bit"]
-    lo, hi = 1e-3, 4.0
-    for _ in range(24):
+
+    def well_filled(spacing: float) -> tuple[int, float]:
+        _, W = cube_areas(points, area, Lattice(np.eye(3), np.zeros(3), spacing))
+        reference = float(np.median(W))
+        return int(np.count_nonzero(p["min_cell_weight"] * reference <= W)), reference
+
+    guess = float(np.sqrt(2.3 * area.sum() / wanted))  # a cubic lattice meets ~2.3 A / h^2 cubes
+    lo, hi = guess / 4.0, guess * 4.0
+    for _ in range(14):
         mid = float(np.sqrt(lo * hi))
-        W = _cell_areas(u, faces, mid)
-        if np.count_nonzero(p["min_cell_weight"] * np.median(W) <= W) > wanted:
-            lo = mid
-        else:
-            hi = mid
-    reference = float(np.median(_cell_areas(u, faces, lo)))
-    p = {
-        **p,
-        "origin": analysis.pose.origin.tolist(),
-        "frame": analysis.pose.frame.tolist(),
-        "axis_variance": analysis.pose.axis_variance.tolist(),
-        "spacing": lo,
-        "reference_cell_area": reference,
-    }
-    return p
-
-
-def _cell_areas(u: np.ndarray, faces: np.ndarray, spacing: float) -> np.ndarray:
-    """Windowed surface area of every cube of an axis-aligned lattice of ``spacing`` (key-free:
-    only to choose the spacing)."""
-    points, area = surface_samples(u, faces)
-    x = points / spacing
-    base = np.floor(x).astype(np.int64)
-    window = np.prod(np.sin(np.pi * (x - base)), axis=1)
-    _, inverse = np.unique(base, axis=0, return_inverse=True)
-    return np.bincount(inverse.ravel(), area * window)
-
-
-def cell_table(analysis: RobustAnalysis, key: AssetKey) -> dict:
-    """The cells of the original that hold enough surface to be read, and the bit of each.
-
-    Like the paper's bucket mask K, this part of the key is measured on the original. The cells
-    are dealt to the bits in a keyed order, round robin, so every bit gets as many cells (a bit
-    with none would be lost before any attack); cells absent from the table are never read.
-    """
-    u = stored_pose(key).coordinates(analysis.mesh.vertices)
-    faces = analysis.mesh.faces
-    W, _, c = cell_statistics(u, faces, key)
-    vc = cells(u, key, c.keys)
-    gain = _shift_gain(
-        u, faces, key, c, np.maximum(vc.cell, 0), np.where(vc.cell >= 0, vc.window, 0)
-    )
-    # a cell must hold enough surface to be read, and enough of its own vertices to be written
-    readable = key.params["min_cell_weight"] * key.params["reference_cell_area"] <= W
-    keep = c.keys[readable & (gain >= MIN_GAIN)]
-    if len(keep) < key.n_bits:
-        raise MeshTooSmallError(f"only {len(keep)} readable cells for {key.n_bits} bits")
-    order = np.argsort(_cell_hash(key, keep)[:, 0], kind="stable")
-    bits = np.empty(len(keep), np.int64)
-    bits[order] = np.arange(len(keep)) % key.n_bits
-    packed = _pack(keep)
-    sort = np.argsort(packed)
+        lo, hi = (mid, hi) if well_filled(mid)[0] > wanted else (lo, mid)
     return {
-        "cells": base64.b64encode(packed[sort].astype("<i8").tobytes()).decode("ascii"),
-        "cell_bits": base64.b64encode(bits[sort].astype("<u2").tobytes()).decode("ascii"),
+        **p,
+        **analysis.pose.to_params(),
+        "spacing": lo,
+        "reference_cell_area": well_filled(lo)[1],
     }
 
 
-def _table(key: AssetKey) -> tuple[np.ndarray, np.ndarray]:
-    """Sorted packed cell coordinates (c,) and their bits (c,), from the key."""
-    packed = np.frombuffer(base64.b64decode(key.params["cells"]), "<i8")
-    bits = np.frombuffer(base64.b64decode(key.params["cell_bits"]), "<u2").astype(np.int64)
-    return packed, bits
-
-
-def calibrate_key(analysis: RobustAnalysis, key: AssetKey, target_snr_db: float) -> AssetKey:
-    """Fix the QIM step in the key: the largest step whose embedding keeps the target SNR.
-
-    The detector must know the step, so it cannot vary between the owners' copies; it is measured
-    once, on the original, with a keyed random codeword standing in for an owner's.
-    """
-    key = AssetKey(key.secret, key.profile, key.n_bits, {**key.params, **cell_table(analysis, key)})
-    probe = prf_bits(key.secret, "robust:calibration", key.n_bits)
-    lo, hi = STRENGTH_RANGE
-    for _ in range(12):
-        mid = float(np.sqrt(lo * hi))
-        trial = AssetKey(key.secret, key.profile, key.n_bits, {**key.params, "qim_step": mid})
-        ok = snr_db(analysis.mesh.vertices, embed(analysis, trial, probe)) >= target_snr_db
-        lo, hi = (mid, hi) if ok else (lo, mid)
-    return AssetKey(key.secret, key.profile, key.n_bits, {**key.params, "qim_step": lo})
+def lattice_of(key: AssetKey) -> Lattice:
+    """The keyed lattice: a PRF rotation and offset, the key's spacing."""
+    g = ndtri(prf_uniform(key.secret, "robust:lattice", 9).clip(1e-12, 1 - 1e-12))
+    q, r = np.linalg.qr(g.reshape(3, 3))
+    q = q * np.sign(np.diag(r))
+    offset = prf_uniform(key.secret, "robust:lattice-offset", 3)
+    return Lattice(q, offset, float(key.params["spacing"]))
 
 
 def stored_pose(key: AssetKey) -> CanonicalPose:
-    p = key.params
-    return CanonicalPose(np.array(p["origin"]), np.array(p["frame"]), np.array(p["axis_variance"]))
+    return CanonicalPose.from_params(key.params)
 
 
-def lattice_transform(key: AssetKey) -> tuple[np.ndarray, np.ndarray]:
-    """Keyed rotation (3, 3) and offset (3,) of the cell lattice, in lattice units."""
-    g = ndtri(prf_uniform(key.secret, "robust:lattice", 12).clip(1e-12, 1 - 1e-12))
-    q, r = np.linalg.qr(g[:9].reshape(3, 3))
-    q = q * np.sign(np.diag(r))
-    offset = prf_uniform(key.secret, "robust:lattice-offset", 3)
-    return q, offset
+def calibrate_key(analysis: RobustAnalysis, key: AssetKey, target_snr_db: float) -> AssetKey:
+    """Complete the key on the original: its cell table, then the QIM step.
+
+    The detector must know the step, so it cannot vary between the owners' copies; it is measured
+    once, with a keyed random codeword standing in for an owner's. Displacement grows in
+    proportion to the step, so a few corrections in dB converge.
+    """
+    key = _with(key, cell_table(analysis, key))
+    probe = prf_bits(key.secret, "robust:calibration", key.n_bits)
+    step = 1e-3
+    best = None
+    for _ in range(6):
+        achieved = snr_db(
+            analysis.mesh.vertices, embed(analysis, _with(key, {"qim_step": step}), probe)
+        )
+        if achieved >= target_snr_db:
+            best = step if best is None else max(best, step)
+            if achieved - target_snr_db < 0.15:
+                break
+        step *= 10.0 ** ((achieved - target_snr_db - 0.05) / 20.0)
+    if best is None:
+        best = step * 0.5
+    return _with(key, {"qim_step": best})
 
 
-@dataclass(frozen=True)
-class Cells:
-    """Which lattice cube each point lies in, and how much it counts there.
-
-    ``cell`` (n,) int64 index into ``keys`` ((c, 3) int64 integer coordinates of the cubes met);
-    ``window`` (n,) in [0, 1]: prod_d sin(pi f_d) of the point's position f in its cube, 1 at the
-    centre and 0 on the faces, so that a point crossing a face (noise, resampling) carries no
-    weight on either side and the displacement field is continuous across cells."""
-
-    cell: np.ndarray
-    window: np.ndarray
-    keys: np.ndarray
+def _with(key: AssetKey, extra: dict) -> AssetKey:
+    return AssetKey(key.secret, key.profile, key.n_bits, {**key.params, **extra})
 
 
-def cells(u: np.ndarray, key: AssetKey, keys: np.ndarray | None = None) -> Cells:
-    """Lattice membership of canonical points ``u`` (n, 3); with ``keys``, indices into them
-    (-1 for a cube not listed)."""
-    rot, offset = lattice_transform(key)
-    x = u @ rot.T / key.params["spacing"] + offset
-    base = np.floor(x).astype(np.int64)
-    window = np.prod(np.sin(np.pi * (x - base)), axis=1)
-    if keys is None:
-        keys, inverse = np.unique(base, axis=0, return_inverse=True)
-        return Cells(inverse.ravel(), window, keys)
-    return Cells(_lookup(keys, base), window, keys)
+def cell_table(analysis: RobustAnalysis, key: AssetKey) -> dict:
+    """The cells of the original that can be read and written, and the bit of each.
+
+    Like the paper's bucket mask K, this part of the key is measured on the original. Cells are
+    dealt to bits round robin in a keyed order, so every bit gets as many (a bit with none would be
+    lost before any attack); a cell absent from the table is never read.
+    """
+    lattice = lattice_of(key)
+    u = stored_pose(key).coordinates(analysis.mesh.vertices)
+    faces = analysis.mesh.faces
+    points, area = surface_samples(u, faces)
+    ids, W = cube_areas(points, area, lattice)
+    layout = _layout(u, faces, lattice, ids)
+    gain = _gain(layout, area, faces, len(ids))
+    keep = ids[(key.params["min_cell_weight"] * key.params["reference_cell_area"] <= W)
+               & (gain >= MIN_GAIN)]  # fmt: skip
+    if len(keep) < key.n_bits:
+        raise MeshTooSmallError(f"the surface holds {len(keep)} usable cells for {key.n_bits} bits")
+    order = np.argsort(_cell_hash(key, keep)[:, 0], kind="stable")
+    bits = np.empty(len(keep), np.int64)
+    bits[order] = np.arange(len(keep)) % key.n_bits
+    return {
+        "cells": base64.b64encode(keep.astype("<i8").tobytes()).decode("ascii"),
+        "cell_bits": base64.b64encode(bits.astype("<u2").tobytes()).decode("ascii"),
+    }
 
 
-def _lookup(keys: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """Index of each row of ``rows`` (n, 3) in sorted unique ``keys`` (c, 3), -1 if absent."""
-    packed_keys = _pack(keys)
-    packed = _pack(rows)
-    order = np.argsort(packed_keys)
-    pos = np.searchsorted(packed_keys[order], packed)
-    pos = np.clip(pos, 0, len(order) - 1)
-    found = packed_keys[order][pos] == packed
-    return np.where(found, order[pos], -1)
+def _table(key: AssetKey) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Sorted cell ids (c,), their bits (c,) and their keyed QIM dithers in [0, 1) (c,)."""
+    ids = np.frombuffer(base64.b64decode(key.params["cells"]), "<i8")
+    bits = np.frombuffer(base64.b64decode(key.params["cell_bits"]), "<u2").astype(np.int64)
+    h = _cell_hash(key, ids)
+    return ids, bits, (h[:, 1] >> np.uint64(11)).astype(np.float64) / float(1 << 53)
 
 
-def _pack(rows: np.ndarray) -> np.ndarray:
-    shifted = rows + (1 << 20)
-    return (shifted[:, 0] << 42) | (shifted[:, 1] << 21) | shifted[:, 2]
-
-
-# three-point Gauss rule on a triangle: the statistic is a surface integral, not a vertex sum, so
-# that simplification (which resamples the same surface) moves it 5x less (bench/paper).
-QUADRATURE = np.array([[2 / 3, 1 / 6, 1 / 6], [1 / 6, 2 / 3, 1 / 6], [1 / 6, 1 / 6, 2 / 3]])
-
-
-def surface_samples(u: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Quadrature points (3m, 3) of every face of the canonical mesh, and their area weights."""
-    T = u[faces]
-    points = np.einsum("qk,fkd->fqd", QUADRATURE, T).reshape(-1, 3)
-    area = 0.5 * np.linalg.norm(np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0]), axis=1)
-    return points, np.repeat(area / 3.0, 3)
-
-
-def _cell_hash(key: AssetKey, nodes: np.ndarray) -> np.ndarray:
-    """(c, 2) uint64: AES-256 of lattice cell coordinates (c, 3) under a sub-key of the secret."""
+def _cell_hash(key: AssetKey, ids: np.ndarray) -> np.ndarray:
+    """(c, 2) uint64: AES-256 of cell coordinates under a sub-key of the secret."""
     cipher = AES.new(derive_key(key.secret, "robust:cells"), AES.MODE_ECB)
-    block = np.zeros((len(nodes), 4), "<i4")
-    block[:, :3] = nodes
+    block = np.zeros((len(ids), 4), "<i4")
+    block[:, :3] = unpack(np.asarray(ids, np.int64))
     return np.frombuffer(cipher.encrypt(block.tobytes()), "<u8").reshape(-1, 2)
 
 
-def node_codes(key: AssetKey, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Bit index (c,) int64, -1 for a cell not in the key's table, and keyed QIM dither in [0, 1)
-    (c,) of lattice cells (c, 3) int64."""
-    packed, table_bits = _table(key)
-    pos = np.clip(np.searchsorted(packed, _pack(nodes)), 0, len(packed) - 1)
-    bit = np.where(packed[pos] == _pack(nodes), table_bits[pos], -1)
-    h = _cell_hash(key, nodes)
-    dither = (h[:, 1] >> np.uint64(11)).astype(np.float64) / float(1 << 53)
-    return bit, dither
+# --- layout and statistics ------------------------------------------------------------------
 
 
-def cell_statistics(u: np.ndarray, faces: np.ndarray, key: AssetKey, keys=None):
-    """Per-cell windowed surface area W (c,) and mean radius S (c,) of the canonical mesh, with
-    the cells (their ``keys``) and the sample points' cells."""
-    points, area = surface_samples(u, faces)
-    c = cells(points, key, keys)
-    ok = c.cell >= 0
-    ww = np.where(ok, area * c.window, 0.0)
-    idx = np.where(ok, c.cell, 0)
-    n = len(c.keys)
-    W = np.bincount(idx, ww, n)
-    S = np.bincount(idx, ww * np.linalg.norm(points, axis=1), n) / np.where(W > 0, W, 1.0)
-    return W, S, c
+@dataclass(frozen=True)
+class _Layout:
+    """Cell (index into a table, -1 if none) and window of every surface sample and vertex."""
+
+    sample_cell: np.ndarray
+    sample_window: np.ndarray
+    vertex_cell: np.ndarray
+    vertex_window: np.ndarray
+
+
+def _layout(u: np.ndarray, faces: np.ndarray, lattice: Lattice, table: np.ndarray) -> _Layout:
+    points = np.einsum("qk,fkd->fqd", QUADRATURE, u[faces]).reshape(-1, 3)
+    sid, swin = lattice.cubes(points)
+    vid, vwin = lattice.cubes(u)
+    scell, vcell = locate(sid, table), locate(vid, table)
+    return _Layout(scell, np.where(scell >= 0, swin, 0.0), vcell, np.where(vcell >= 0, vwin, 0.0))
+
+
+def _statistics(u, faces, area, layout: _Layout, n_cells: int):
+    """Per-cell windowed surface area W and mean radius S of canonical vertices ``u``."""
+    points = np.einsum("qk,fkd->fqd", QUADRATURE, u[faces]).reshape(-1, 3)
+    r = np.linalg.norm(points, axis=1)
+    idx = np.maximum(layout.sample_cell, 0)
+    ww = area * layout.sample_window
+    W = np.bincount(idx, ww, n_cells)
+    S = np.bincount(idx, ww * r, n_cells) / np.where(W > 0, W, 1.0)
+    return W, S
+
+
+def _gain(layout: _Layout, area, faces, n_cells: int) -> np.ndarray:
+    """d S_j / d eps_j when each vertex of cell j moves out along its radius by eps_j x window:
+    a sample's shift is the quadrature blend of its corners' shifts, from its own cell only."""
+    corner_cell = layout.vertex_cell[faces]  # (m, 3)
+    corner_win = layout.vertex_window[faces]
+    sample_cell = layout.sample_cell.reshape(-1, 3)
+    same = corner_cell[:, None, :] == sample_cell[:, :, None]  # (m, sample q, corner k)
+    own = np.einsum("qk,fqk->fq", QUADRATURE, same * corner_win[:, None, :]).ravel()
+    idx = np.maximum(layout.sample_cell, 0)
+    ww = area * layout.sample_window
+    W = np.bincount(idx, ww, n_cells)
+    return np.bincount(idx, ww * own, n_cells) / np.where(W > 0, W, 1.0)
+
+
+# --- embedding -------------------------------------------------------------------------------
 
 
 def embed(analysis: RobustAnalysis, key: AssetKey, bits: np.ndarray, strength=None) -> np.ndarray:
     """Marked vertices (n, 3); the QIM step comes from the key (``strength`` is ignored).
 
     Every vertex moves along its radius from the stored origin by its cell's shift times its
-    window; the shifts put each cell's mean radius on its bit's lattice (a fixed-point iteration:
-    cells barely interact, since windows vanish where they meet). Each round ends with the
-    near-identity affine map that gives the marked mesh the original's canonical pose back, so
-    re-posed copies read in their own pose see what in-place copies see.
+    window; the shifts put each cell's mean radius on its bit's coset of the lattice
+    ``step (Z + dither)`` (bit 1: shifted by half a step), by a few fixed-point steps: cells barely
+    interact, since windows vanish where they meet. Each round ends by restoring the original's
+    exact canonical pose, so that re-posed copies read in their own pose see what in-place copies
+    see.
     """
-    target_pose = stored_pose(key)
-    pose = target_pose
+    pose = stored_pose(key)
+    lattice = lattice_of(key)
+    table, table_bits, dither = _table(key)
+    step = float(key.params["qim_step"])
     faces = analysis.mesh.faces
-    V0 = analysis.mesh.vertices
     w = analysis.weights
-    u0 = pose.coordinates(V0)
-    r0 = np.linalg.norm(u0, axis=1)
-    W, S, c = cell_statistics(u0, faces, key)
-    bit, dither = node_codes(key, c.keys)
-    step = key.params["qim_step"]
-    offset = (dither + np.where(np.asarray(bits, bool)[bit], 0.5, 0.0)) * step
-    target = offset + np.round((S - offset) / step) * step
-    # cells too empty to be read are not written either (the reader gives them no weight)
-    active = key.params["min_cell_weight"] * key.params["reference_cell_area"] <= W
-    vc = cells(u0, key, c.keys)  # the vertices' own cells, for the displacement field
-    vcell = np.where(vc.cell >= 0, vc.cell, 0)
-    vwin = np.where(vc.cell >= 0, vc.window, 0.0)
-    # gain: how much S moves per unit shift, when the vertices move by shift x window
-    eps = np.zeros(len(W))
-    V = V0
+    V = analysis.mesh.vertices
+    area = surface_samples(pose.coordinates(V), faces)[1]
+    offset = (dither + np.where(np.asarray(bits, bool)[table_bits], 0.5, 0.0)) * step
+    target = None
+    n_cells = len(table)
     for _ in range(int(key.params["pose_rounds"])):
-        for _ in range(5):
-            u = pose.coordinates(V)
-            _, S_now, _ = cell_statistics(u, faces, key, c.keys)
-            gain = _shift_gain(u, faces, key, c, vcell, vwin)
-            movable = active & (gain > 0.5 * MIN_GAIN)
-            change = (target - S_now) / np.where(movable, gain, 1.0)
-            eps = np.clip(eps + np.where(movable, change, 0.0), -1.5 * step, 1.5 * step)
-            new_r = r0 + eps[vcell] * vwin
-            scale = np.where(r0 > 0, new_r / np.where(r0 > 0, r0, 1.0), 1.0)
-            V = pose.origin + (V0 - pose.origin) * scale[:, None]
-        V = _restore_pose(V, w, target_pose)
-        V0, u0 = V, pose.coordinates(V)
+        u0 = pose.coordinates(V)
+        layout = _layout(u0, faces, lattice, table)
+        _, S = _statistics(u0, faces, area, layout, n_cells)
+        if target is None:  # the nearest coset point, fixed once so rounds cannot flip-flop
+            target = offset + np.round((S - offset) / step) * step
+        gain = _gain(layout, area, faces, n_cells)
+        movable = gain > 0.5 * MIN_GAIN
         r0 = np.linalg.norm(u0, axis=1)
-        eps = np.zeros(len(W))
+        eps = np.zeros(n_cells)
+        u = u0
+        for _ in range(int(key.params["iterations"])):
+            _, S = _statistics(u, faces, area, layout, n_cells)
+            change = np.where(movable, (target - S) / np.where(movable, gain, 1.0), 0.0)
+            eps = np.clip(eps + change, -1.5 * step, 1.5 * step)
+            shift = eps[np.maximum(layout.vertex_cell, 0)] * layout.vertex_window
+            u = u0 * ((r0 + shift) / np.where(r0 > 0, r0, 1.0))[:, None]
+        V = restore_pose(pose.origin + u @ np.linalg.inv(pose.frame).T, w, pose)
     return V
 
 
-def _shift_gain(u, faces, key, c: Cells, vcell, vwin) -> np.ndarray:
-    """d S_j / d eps_j when every vertex of cell j moves out by eps_j x its window (per cell)."""
-    points, area = surface_samples(u, faces)
-    pc = cells(points, key, c.keys)
-    ok = pc.cell >= 0
-    ww = np.where(ok, area * pc.window, 0.0)
-    idx = np.where(ok, pc.cell, 0)
-    # a sample's radial shift is the quadrature blend of its corners' shifts (same cell only)
-    corner_cell = vcell[faces]  # (m, 3)
-    corner_win = vwin[faces]
-    sample_cell = idx.reshape(-1, 3)
-    own = np.einsum(
-        "qk,fqk->fq",
-        QUADRATURE,
-        (corner_cell[:, None, :] == sample_cell[:, :, None]) * corner_win[:, None, :],
-    ).ravel()
-    n = len(c.keys)
-    W = np.bincount(idx, ww, n)
-    return np.bincount(idx, ww * own, n) / np.where(W > 0, W, 1.0)
-
-
-def _restore_pose(V: np.ndarray, w: np.ndarray, target: CanonicalPose) -> np.ndarray:
-    """The affine image of ``V`` whose canonical pose equals ``target`` (a near-identity map)."""
-    own = canonical_pose(V, w)
-    # u = F (v - c) must agree in both poses: v' = c_t + F_t^-1 F_o (v - c_o)
-    A = np.linalg.solve(target.frame, own.frame)
-    return target.origin + (V - own.origin) @ A.T
+# --- extraction ------------------------------------------------------------------------------
 
 
 def pose_hypotheses(analysis: RobustAnalysis, key: AssetKey) -> list[tuple[str, np.ndarray]]:
     """Candidate canonical coordinates (n, 3) of the suspect, one per fixed pose hypothesis."""
     V = analysis.mesh.vertices
     original = stored_pose(key)
-    own = analysis.pose
     out = [("in-place", original.coordinates(V))]
-    u_own = own.coordinates(V)
+    u_own = analysis.pose.coordinates(V)
     for signs in SIGN_PATTERNS:
         out.append(("own" + "".join("+" if s > 0 else "-" for s in signs), u_own * signs))
-    rescaled = _undo_axis_scaling(analysis, original)
+    rescaled = undo_axis_scaling(analysis.mesh, original)
     if rescaled is not None:
         factors, rescaled_pose = rescaled
         out.append(("rescaled", rescaled_pose.coordinates(V * factors)))
@@ -407,40 +321,26 @@ def pose_hypotheses(analysis: RobustAnalysis, key: AssetKey) -> list[tuple[str, 
     return out
 
 
-def _undo_axis_scaling(analysis: RobustAnalysis, original: CanonicalPose):
-    """World-axis factors that give the suspect the original's axis variances, and the resulting
-    pose (a fixed point: area weights change with the scaling, so re-weigh and repeat)."""
-    factors = np.ones(3)
-    mesh = analysis.mesh
-    pose = analysis.pose
-    for _ in range(4):
-        with np.errstate(invalid="ignore", divide="ignore"):
-            update = np.sqrt(original.axis_variance / pose.axis_variance)
-        if not (np.all(np.isfinite(update)) and np.all(update > 0)):
-            return None
-        factors = factors * update
-        scaled = mesh.with_vertices(mesh.vertices * factors)
-        pose = canonical_pose(scaled.vertices, vertex_weights(scaled, "area"))
-    # the original's axes and signs, the rescaled suspect's own centroid
-    return factors, CanonicalPose(pose.origin, original.frame, pose.axis_variance)
-
-
 def read_pose(u: np.ndarray, faces: np.ndarray, key: AssetKey) -> SoftBits:
-    """Per-bit soft values for one pose: each cell's lattice phase, weighted by how much surface
-    it holds, summed over the bit's cells (+-3 per cell at the centre of a coset)."""
-    W, S, c = cell_statistics(u, faces, key)
-    bit, dither = node_codes(key, c.keys)
-    step = key.params["qim_step"]
-    phase = S / step - dither
+    """Per-bit soft values under one pose: each cell's coset vote (+-3 on a coset centre),
+    weighted by how much of its surface is there, summed over the bit's cells."""
+    table, table_bits, dither = _table(key)
+    points, area = surface_samples(u, faces)
+    ids, window = lattice_of(key).cubes(points)
+    cell = locate(ids, table)
+    idx = np.maximum(cell, 0)
+    ww = np.where(cell >= 0, area * window, 0.0)
+    W = np.bincount(idx, ww, len(table))
+    S = np.bincount(idx, ww * np.linalg.norm(points, axis=1), len(table)) / np.where(W > 0, W, 1)
+    phase = S / float(key.params["qim_step"]) - dither
     vote = -SOFT_SCALE * np.cos(2.0 * np.pi * phase)  # bit 0 at phase 0, bit 1 at phase 1/2
-    reference = key.params["reference_cell_area"]
+    reference = float(key.params["reference_cell_area"])
     reliability = np.clip(W / reference, 0.0, 1.0)
-    reliability[(reference * key.params["min_cell_weight"] > W) | (bit < 0)] = 0.0
+    reliability[reference * key.params["min_cell_weight"] > W] = 0.0
     n = key.n_bits
-    bit = np.where(bit >= 0, bit, 0)
-    num = np.bincount(bit, reliability * vote, n)
-    den = np.sqrt(np.bincount(bit, reliability**2, n))
-    count = np.bincount(bit, (reliability > 0).astype(np.float64), n).astype(np.int64)
+    num = np.bincount(table_bits, reliability * vote, n)
+    den = np.sqrt(np.bincount(table_bits, reliability**2, n))
+    count = np.bincount(table_bits, (reliability > 0).astype(np.float64), n).astype(np.int64)
     present = den > 0
     z = np.where(present, num / np.where(present, den, 1.0), 0.0)
     return SoftBits(z=z, erased=~present, carriers=count)
@@ -448,14 +348,13 @@ def read_pose(u: np.ndarray, faces: np.ndarray, key: AssetKey) -> SoftBits:
 
 def extract_all(analysis: RobustAnalysis, key: AssetKey) -> list[tuple[str, SoftBits]]:
     """Soft bits under every pose hypothesis."""
-    hypotheses = pose_hypotheses(analysis, key)
     faces = analysis.mesh.faces
-    return [(name, read_pose(u, faces, key)) for name, u in hypotheses]
+    return [(name, read_pose(u, faces, key)) for name, u in pose_hypotheses(analysis, key)]
 
 
 def extract(analysis: RobustAnalysis, key: AssetKey) -> SoftBits:
-    """Blind read-out under the most confident pose (mean |z|: a reading off the lattice scatters,
-    an aligned one sits near the coset centres)."""
+    """Blind read-out under the most confident pose (mean |z|: a reading off the lattice
+    scatters, an aligned one sits near the coset centres)."""
     return max(extract_all(analysis, key), key=lambda item: np.mean(np.abs(item[1].z)))[1]
 
 
@@ -472,10 +371,3 @@ def detect(
             if owner not in best or s.log10_false_alarm < best[owner].log10_false_alarm:
                 best[owner] = s
     return best
-
-
-def _weighted_quantiles(values: np.ndarray, weights: np.ndarray, qs) -> np.ndarray:
-    order = np.argsort(values)
-    cdf = np.cumsum(weights[order]) - 0.5 * weights[order]
-    cdf /= weights.sum()
-    return np.interp(qs, cdf, values[order])

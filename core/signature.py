@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from meshmark.core.mesh import Mesh
-from meshmark.core.pose import affine_pose, vertex_weights
+from meshmark.core.canonical import canonical_pose, vertex_weights
 
 SIGNATURE_BINS = 24
 SIGNATURE_MAX_RADIUS = 3.0
@@ -14,15 +14,15 @@ SIGNATURE_MAX_RADIUS = 3.0
 def shape_signature(mesh: Mesh) -> np.ndarray:
     """(24,) float32: area-weighted histogram of whitened radii, as a cumulative distribution.
 
-    Invariant to rotation, translation and any axis scaling (see ``meshmark.core.pose``), nearly so
+    Invariant to rotation, translation and any axis scaling (see ``meshmark.core.canonical``), nearly so
     to noise and simplification; a cumulative histogram keeps L2 distances meaningful when the
     distribution shifts a little. Not the mark: two models with the same signature are merely
     tested first.
     """
-    w = vertex_weights(mesh, "area")
-    pose = affine_pose(mesh.vertices, w)
+    w = vertex_weights(mesh)
+    radii = np.linalg.norm(canonical_pose(mesh.vertices, w).coordinates(mesh.vertices), axis=1)
     hist, _ = np.histogram(
-        pose.radii, bins=SIGNATURE_BINS, range=(0.0, SIGNATURE_MAX_RADIUS), weights=w
+        radii, bins=SIGNATURE_BINS, range=(0.0, SIGNATURE_MAX_RADIUS), weights=w
     )
     cdf = np.cumsum(hist) / max(hist.sum(), 1e-300)
     return cdf.astype(np.float32)

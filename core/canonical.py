@@ -1,0 +1,100 @@
+"""Canonical pose: the frame in which the default profile's cells are laid out.
+
+Centred on the area-weighted centroid, axes along the principal directions of the surface, each
+scaled to unit variance and signed so that its third moment is positive. Rotation, translation and
+uniform scale drop out; the sign rule leaves a suspect's pose ambiguous only for axes whose skew is
+near zero, which the detector covers by trying every sign pattern.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+
+from meshmark.core.errors import DegenerateMeshError
+from meshmark.core.mesh import Mesh
+
+SIGN_PATTERNS = [np.array(s, float) for s in itertools.product((1.0, -1.0), repeat=3)]
+
+
+@dataclass(frozen=True)
+class CanonicalPose:
+    """``origin`` (3,) centroid; ``frame`` (3, 3) rows = principal axes / sqrt(variance);
+    ``axis_variance`` (3,) variances along the world axes (for rescaling hypotheses)."""
+
+    origin: np.ndarray
+    frame: np.ndarray
+    axis_variance: np.ndarray
+
+    def coordinates(self, vertices: np.ndarray) -> np.ndarray:
+        """(n, 3) canonical coordinates ``frame @ (v - origin)``, dimensionless."""
+        return (vertices - self.origin) @ self.frame.T
+
+    def to_params(self) -> dict:
+        return {
+            "origin": self.origin.tolist(),
+            "frame": self.frame.tolist(),
+            "axis_variance": self.axis_variance.tolist(),
+        }
+
+    @classmethod
+    def from_params(cls, p: dict) -> CanonicalPose:
+        return cls(np.array(p["origin"]), np.array(p["frame"]), np.array(p["axis_variance"]))
+
+
+def vertex_weights(mesh: Mesh) -> np.ndarray:
+    """(n,) barycentric vertex areas, 0 where unreferenced: means that ignore resolution."""
+    w = mesh.vertex_areas.copy()
+    w[~mesh.referenced] = 0.0
+    return w
+
+
+def canonical_pose(vertices: np.ndarray, weights: np.ndarray) -> CanonicalPose:
+    """Pose of ``vertices`` (n, 3) under ``weights`` (n,); DegenerateMeshError if flat."""
+    total = weights.sum()
+    if not total > 0:
+        raise DegenerateMeshError("the surface has zero area")
+    c = (weights[:, None] * vertices).sum(axis=0) / total
+    X = vertices - c
+    C = (weights[:, None] * X).T @ X / total
+    vals, vecs = np.linalg.eigh(C)
+    if vals[0] <= 1e-12 * vals[2]:
+        raise DegenerateMeshError("the surface is flat: no 3D pose")
+    frame = (vecs / np.sqrt(vals)).T[::-1]  # largest axis first
+    skew = (weights[:, None] * (X @ frame.T) ** 3).sum(axis=0)
+    frame = frame * np.where(skew < 0, -1.0, 1.0)[:, None]
+    return CanonicalPose(c, frame, np.diag(C).copy())
+
+
+def restore_pose(V: np.ndarray, weights: np.ndarray, target: CanonicalPose) -> np.ndarray:
+    """The affine image of ``V`` whose canonical pose is exactly ``target``.
+
+    Marking moves the centroid and covariance a little; re-posed copies are read in their own
+    pose, so the marked mesh must have the original's pose to the last digit.
+    """
+    own = canonical_pose(V, weights)
+    A = np.linalg.solve(target.frame, own.frame)  # F_t (v' - c_t) = F_o (v - c_o)
+    return target.origin + (V - own.origin) @ A.T
+
+
+def undo_axis_scaling(mesh: Mesh, original: CanonicalPose, iterations: int = 4):
+    """World-axis factors (3,) that give ``mesh`` the original's axis variances, and the pose of
+    the rescaled mesh in the original's axes; None if undefined.
+
+    A fixed point: area weights change with the scaling, so the variances are re-weighed and the
+    factors refined; exact for an uncropped copy scaled along the world axes.
+    """
+    factors = np.ones(3)
+    scaled = mesh
+    for _ in range(iterations):
+        pose = canonical_pose(scaled.vertices, vertex_weights(scaled))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            update = np.sqrt(original.axis_variance / pose.axis_variance)
+        if not (np.all(np.isfinite(update)) and np.all(update > 0)):
+            return None
+        factors = factors * update
+        scaled = mesh.with_vertices(mesh.vertices * factors)
+    pose = canonical_pose(scaled.vertices, vertex_weights(scaled))
+    return factors, CanonicalPose(pose.origin, original.frame, pose.axis_variance)
