@@ -35,6 +35,7 @@ OPTIONAL_COMMAND_MODULES = (
     "meshmark.pipeline.cli.daemon",
     "meshmark.pipeline.cli.batch",
     "meshmark.pipeline.cli.jobs",
+    "meshmark.pipeline.cli.ingest_commands",
 )
 EXIT_ERROR = 2
 

@@ -1,0 +1,181 @@
+"""``meshmark batch``: the daemon's work done once over a folder, in parallel, then a summary.
+
+    summary = run_batch("models/", "deliveries/", owner_ids=["alice", "bob"],
+                        settings=settings, repo=repo)
+    summary.to_dict()   # what ``meshmark batch --json`` prints
+
+With owners, every model under the folder goes to ``OUTBOX/<owner>/<relative path>``; without,
+the folder has the INBOX layout (``<owner>/<relative path>``). Every (input, owner, output) is a
+job in the registry's journal, so a second run over the same folder redoes nothing done and
+retries what failed. Unlike the daemon, a batch run never moves its inputs: failures are
+reported in the summary (and ``meshmark status``), the folder stays as the user left it.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from meshmark.db.models import JOB_DONE, JOB_FAILED
+from meshmark.db.repository import Repository
+from meshmark.pipeline.config import Settings
+from meshmark.pipeline.files import sha256_file
+from meshmark.pipeline.jobs import (
+    OUTCOME_ABANDONED,
+    OUTCOME_BUSY,
+    JobOutcome,
+    enqueue,
+    open_executor,
+    plan_folder,
+    release_jobs,
+    reset_dead_local_workers,
+)
+
+Progress = Callable[[JobOutcome | None], None]
+_BUSY_RETRY_SECONDS = 2.0
+
+
+@dataclass
+class BatchSummary:
+    """What a batch run did; ``skipped`` were already done in the journal."""
+
+    files: int = 0
+    jobs: int = 0
+    delivered: int = 0
+    skipped: int = 0
+    failed: int = 0
+    refused: int = 0
+    seconds: float = 0.0
+    vertices: int = 0
+    workers: int = 0
+    executor: str = ""
+    files_delivered: int = 0
+    failures: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def models_per_minute(self) -> float:
+        """Input files whose every copy was delivered in this run, per minute of wall time."""
+        return 60.0 * self.files_delivered / self.seconds if self.seconds > 0 else 0.0
+
+    @property
+    def vertices_per_second(self) -> float:
+        """Vertices of delivered copies per second of wall time."""
+        return self.vertices / self.seconds if self.seconds > 0 else 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``--json`` summary."""
+        return {
+            "files": self.files,
+            "files_delivered": self.files_delivered,
+            "jobs": self.jobs,
+            "delivered": self.delivered,
+            "skipped": self.skipped,
+            "failed": self.failed,
+            "refused": self.refused,
+            "seconds": round(self.seconds, 3),
+            "models_per_minute": round(self.models_per_minute, 2),
+            "vertices_per_second": round(self.vertices_per_second, 1),
+            "workers": self.workers,
+            "executor": self.executor,
+            "failures": self.failures,
+        }
+
+
+def run_batch(
+    folder: str | Path,
+    outbox: str | Path,
+    *,
+    owner_ids: list[str] | None = None,
+    settings: Settings,
+    repo: Repository,
+    workers: int | None = None,
+    on_planned: Callable[[int], None] | None = None,
+    progress: Progress | None = None,
+) -> BatchSummary:
+    """Plan, journal and run every job of ``folder``; see the module docstring.
+
+    ``on_planned(total)`` is called once the number of jobs is known, ``progress(outcome)`` after
+    each job (``None`` for a job already done), so the CLI can draw a progress bar.
+    """
+    started = time.monotonic()
+    folder, outbox = Path(folder), Path(outbox)
+    plans, refused = plan_folder(folder, outbox, owner_ids)
+    summary = BatchSummary(refused=len(refused), executor=settings.executor)
+    summary.failures += [{"file": str(p), "owner_id": None, "error": r} for p, r in refused]
+    summary.files = len({p.input_path for p in plans})
+    summary.jobs = len(plans)
+    if on_planned:
+        on_planned(len(plans))
+    reset_dead_local_workers(repo)
+
+    hashes: dict[Path, str] = {}
+    to_run: list[int] = []
+    jobs_of_file: dict[str, set[int]] = {}
+    for plan in plans:
+        digest = hashes.get(plan.input_path) or hashes.setdefault(
+            plan.input_path, sha256_file(plan.input_path)
+        )
+        job = enqueue(repo, plan, digest)
+        jobs_of_file.setdefault(str(plan.input_path), set()).add(job.id)
+        if job.state == JOB_DONE:
+            summary.skipped += 1
+            if progress:
+                progress(None)
+            continue
+        if job.state == JOB_FAILED:
+            repo.retry_job(job.id)
+        to_run.append(job.id)
+
+    executor = open_executor(settings, repo, workers)
+    summary.workers = getattr(executor, "workers", 0)
+    finished: dict[int, JobOutcome] = {}
+    retry_at: dict[int, float] = {}
+    try:
+        for job_id in to_run:
+            executor.submit(job_id)
+        while executor.outstanding() or retry_at:
+            for outcome in executor.poll(0.5):
+                if outcome.state in (OUTCOME_BUSY, OUTCOME_ABANDONED):
+                    if outcome.state == OUTCOME_ABANDONED:  # its process died: free the claim
+                        release_jobs(repo, [outcome.job_id])
+                    retry_at[outcome.job_id] = time.monotonic() + _BUSY_RETRY_SECONDS
+                    continue
+                finished[outcome.job_id] = outcome
+                _count(summary, outcome)
+                if progress:
+                    progress(outcome)
+            now = time.monotonic()
+            for job_id, when in list(retry_at.items()):
+                if when <= now:
+                    retry_at.pop(job_id)
+                    executor.submit(job_id)
+            if not executor.outstanding() and retry_at:
+                time.sleep(0.1)
+    except BaseException:
+        release_jobs(repo, executor.close(cancel=True))
+        raise
+    executor.close()
+    summary.seconds = time.monotonic() - started
+    summary.files_delivered = sum(
+        1 for ids in jobs_of_file.values()
+        if any(i in finished for i in ids)
+        and all(finished[i].state == JOB_DONE for i in ids if i in finished)
+    )
+    return summary
+
+
+def _count(summary: BatchSummary, outcome: JobOutcome) -> None:
+    if outcome.state == JOB_DONE:
+        if outcome.noop:
+            summary.skipped += 1
+        else:
+            summary.delivered += 1
+            summary.vertices += outcome.n_vertices
+    else:
+        summary.failed += 1
+        summary.failures.append(
+            {"file": outcome.input_path, "owner_id": outcome.owner_id, "error": outcome.error}
+        )

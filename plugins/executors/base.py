@@ -1,0 +1,58 @@
+"""The executor interface: where journaled jobs run (a local process pool, Celery workers).
+
+An executor only carries job ids; the work itself is the pipeline's ``run_job`` and the truth
+about a job is the registry's journal. So swapping executors is configuration
+(``[daemon] executor = "inprocess" | "celery"``), and a lost worker costs a retry, never a
+duplicate or a gap.
+
+    executor.submit(job_id)              # queue it
+    for outcome in executor.poll(0.5):   # outcomes finished since the last poll
+        ...
+    executor.close(cancel=True)          # shutdown: ids of jobs abandoned mid-way
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Any, Protocol
+
+
+class JournalView(Protocol):
+    """What an executor without result channel (Celery) reads back from the journal."""
+
+    def outcome(self, job_id: int) -> Any | None:
+        """The job's outcome if it is done or failed, else None."""
+
+    def abandoned(self, job_id: int) -> bool:
+        """True if the job is running under a heartbeat older than its lease (a dead worker)."""
+
+
+class Executor(ABC):
+    """Runs job ids somewhere and reports their outcomes (objects the runner returns)."""
+
+    name: str = "executor"
+
+    @abstractmethod
+    def submit(self, job_id: int) -> None:
+        """Queue a job; submitting one already queued or done is harmless (the journal decides)."""
+
+    @abstractmethod
+    def poll(self, timeout: float) -> list[Any]:
+        """Wait up to ``timeout`` seconds; return the outcomes that finished since the last poll."""
+
+    @abstractmethod
+    def outstanding(self) -> set[int]:
+        """Job ids submitted and not reported yet."""
+
+    @abstractmethod
+    def close(self, *, cancel: bool = False, grace: float = 5.0) -> list[int]:
+        """Stop; with ``cancel`` drop queued work and stop running work after ``grace`` seconds.
+
+        Returns the ids of jobs that may have been interrupted (for the caller to release).
+        """
+
+    def __enter__(self) -> Executor:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close(cancel=exc_info[0] is not None)

@@ -1,0 +1,91 @@
+"""The default executor: a pool of local worker processes (``concurrent.futures``, spawn).
+
+Spawn, not fork: the registry's engine and pymeshlab do not survive a fork, and a fresh
+interpreter is the same on Linux and macOS. Each pool process ignores SIGINT and SIGTERM so a
+Ctrl-C or systemd stop reaches only the driver, which decides to finish or abandon the work.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import signal
+from collections.abc import Callable
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from typing import Any
+
+from meshmark.plugins.executors.base import Executor
+
+Runner = Callable[[int, Any], Any]
+OnError = Callable[[int, BaseException], Any]
+
+
+def _ignore_stop_signals() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
+
+class InProcessExecutor(Executor):
+    """``workers`` local processes running ``runner(job_id, context)`` (both picklable)."""
+
+    name = "inprocess"
+
+    def __init__(
+        self, runner: Runner, context: Any, workers: int = 2, on_error: OnError | None = None
+    ) -> None:
+        self._runner = runner
+        self._context = context
+        self._on_error = on_error
+        self.workers = max(1, int(workers))
+        self._pool = self._new_pool()
+        self._futures: dict[Future[Any], int] = {}
+
+    def _new_pool(self) -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(
+            max_workers=self.workers,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_ignore_stop_signals,
+        )
+
+    def submit(self, job_id: int) -> None:
+        if job_id in self._futures.values():
+            return
+        if getattr(self._pool, "_broken", False):  # a worker died (OOM killer): start afresh
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = self._new_pool()
+        self._futures[self._pool.submit(self._runner, job_id, self._context)] = job_id
+
+    def poll(self, timeout: float) -> list[Any]:
+        if not self._futures:
+            return []
+        done, _ = wait(list(self._futures), timeout=timeout, return_when=FIRST_COMPLETED)
+        outcomes = []
+        for future in done:
+            job_id = self._futures.pop(future)
+            try:
+                outcomes.append(future.result())  # the runner reports job failures itself
+            except Exception as exc:  # the process died under the job (BrokenProcessPool)
+                if self._on_error is None:
+                    raise
+                outcomes.append(self._on_error(job_id, exc))
+        return outcomes
+
+    def outstanding(self) -> set[int]:
+        return set(self._futures.values())
+
+    def close(self, *, cancel: bool = False, grace: float = 5.0) -> list[int]:
+        if not cancel:
+            self._pool.shutdown(wait=True)
+            self._futures.clear()
+            return []
+        for future in list(self._futures):
+            if future.cancel():  # never started: still pending in the journal
+                self._futures.pop(future)
+        wait(list(self._futures), timeout=grace)
+        interrupted = [job_id for f, job_id in self._futures.items() if not f.done()]
+        if interrupted:
+            # concurrent.futures has no terminate(); its process table is the only handle.
+            for process in list(getattr(self._pool, "_processes", {}).values()):
+                process.kill()
+        self._pool.shutdown(wait=True, cancel_futures=True)
+        self._futures.clear()
+        return interrupted
