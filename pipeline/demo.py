@@ -118,9 +118,7 @@ def _run(home: Path, say: Callable[[str], None]) -> DemoReport:
         report.copies = [i.to_dict() for i in issued]
 
         leaked_copy = next(i.output for i in issued if i.owner_id == LEAKER)
-        report.attack = (
-            f"noise {NOISE_LEVEL:.1%} + {SIMPLIFICATION:.0%} simplification of {LEAKER}'s copy"
-        )
+        report.attack = f"noise {NOISE_LEVEL:.1%} + {SIMPLIFICATION:.0%} simplification"
         say(f"leaking {LEAKER}'s copy through {report.attack}")
         document = read_mesh(leaked_copy)
         leaked = attacks.simplify(

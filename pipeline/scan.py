@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from meshmark.core import scheme
-from meshmark.core.errors import RegistryError
+from meshmark.core.errors import MeshmarkError, RegistryError
 from meshmark.core.hashing import owner_codeword
 from meshmark.core.mesh import Mesh
 from meshmark.core.signature import shape_signature
@@ -71,6 +71,7 @@ class ScanResult:
     candidates: list[Candidate] = field(default_factory=list)
     assets_tested: int = 0
     pairs_tested: int = 0
+    skipped_assets: list[str] = field(default_factory=list)
 
     @property
     def best(self) -> Candidate | None:
@@ -87,6 +88,7 @@ class ScanResult:
             "candidates": [c.to_dict() for c in self.candidates],
             "assets_tested": self.assets_tested,
             "pairs_tested": self.pairs_tested,
+            "skipped_assets": list(self.skipped_assets),
         }
 
 
@@ -126,12 +128,23 @@ def scan_file(path: str | Path, *, settings: Settings, repo: Repository) -> Scan
 
     analyses: dict[str, Any] = {}
     candidates: list[Candidate] = []
+    skipped: list[str] = []
     for asset, owners in plan:
         key = load_asset_key(repo, asset.id)
-        if key.profile not in analyses:
+        if key.profile not in analyses:  # a file the profile cannot analyse is the file's error
             analyses[key.profile] = scheme.analyze(mesh, profile=key.profile)
-        codewords = {owner: owner_codeword(key.secret, owner, key.n_bits) for owner in owners}
-        scores = scheme.detect(analyses[key.profile], key, codewords, n_candidates=n_candidates)
+        try:
+            codewords = {owner: owner_codeword(key.secret, owner, key.n_bits) for owner in owners}
+            scores = scheme.detect(
+                analyses[key.profile], key, codewords, n_candidates=n_candidates
+            )
+        except (MeshmarkError, KeyError, ValueError) as exc:
+            # One asset whose key this version cannot use (e.g. an older key format) must not
+            # stop the search of the others; it is reported in the result and on stderr.
+            log.warning("skipped asset %s while scanning %s: %s", asset.id, path,
+                        exc if isinstance(exc, MeshmarkError) else type(exc).__name__)
+            skipped.append(asset.id)
+            continue
         for owner, score in scores.items():
             candidates.append(
                 Candidate(asset.id, owner, score, verdict_for(score, settings.match_threshold))
@@ -145,6 +158,7 @@ def scan_file(path: str | Path, *, settings: Settings, repo: Repository) -> Scan
         candidates=candidates[: settings.report_candidates],
         assets_tested=len(plan),
         pairs_tested=n_candidates,
+        skipped_assets=skipped,
     )
     _audit(repo, result, mode="scan")
     best = result.best

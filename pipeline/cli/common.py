@@ -84,7 +84,7 @@ def table(title: str, columns: Sequence[str], rows: Iterable[Sequence[Any]]) -> 
     """A rich table on stdout."""
     out = Table(title=title, title_justify="left")
     for column in columns:
-        out.add_column(column)
+        out.add_column(column, overflow="fold")  # ids must stay copyable, never '…'
     for row in rows:
         out.add_row(*("" if v is None else str(v) for v in row))
     console.print(out)

@@ -42,7 +42,7 @@ def _summary(report) -> None:  # noqa: ANN001 - DemoReport, imported lazily
         [(c["owner_id"], c["output"], f"{c['snr_db']:.1f}") for c in report.copies],
     )
     rows = []
-    for label, scan in (("leak: " + report.attack, report.leak_scan),
+    for label, scan in ((f"{report.leaked_owner}'s copy after {report.attack}", report.leak_scan),
                         ("unmarked model", report.unmarked_scan)):
         best = scan.get("best") or {}
         rows.append((label, scan.get("verdict"), best.get("owner_id"),
