@@ -69,9 +69,18 @@ def edge_strength(mesh: Mesh, planes: TwoPlanes) -> np.ndarray:
     return np.where(planes.valid, es, 0.0)
 
 
-def edge_vertices(es: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """(n,) bool: ES above its mean over the valid vertices (the paper's tau)."""
+ES_FLOOR = 0.2  # local edge lengths
+
+
+def edge_vertices(es: np.ndarray, valid: np.ndarray, floor: float = ES_FLOOR) -> np.ndarray:
+    """(n,) bool: ES above tau = max(mean ES over valid vertices, ``floor``).
+
+    The paper's tau is the mean alone, which calls half of any smooth surface "edges"; ES is
+    scale-free here (plane distances in local edge lengths), so an absolute floor is meaningful:
+    measured on generated meshes, crease vertices of a box have median ES 0.32 (10th percentile
+    0.20), a finely tessellated sphere's valid vertices 0.09-0.16.
+    """
     if not np.any(valid):
         return np.zeros_like(valid)
-    tau = es[valid].mean()
+    tau = max(float(es[valid].mean()), floor)
     return valid & (es > tau)

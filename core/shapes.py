@@ -85,3 +85,40 @@ def box(divisions: int = 10, size: tuple[float, float, float] = (2.0, 1.4, 1.0))
     _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
     V = V[first] * (np.asarray(size) / 2.0)
     return Mesh.from_arrays(V, inverse.ravel()[F])
+
+
+def extruded_polygon(
+    sides: int = 6, rings: int = 8, per_side: int = 6, height: float = 1.0
+) -> Mesh:
+    """A closed prism over a regular polygon: sharp creases around both caps and up each corner.
+
+    The side wall is a grid of ``rings`` x (``sides`` x ``per_side``) vertices; each cap is a fan
+    around its centre.
+    """
+    k = sides * per_side
+    corners = np.exp(2j * np.pi * np.arange(sides) / sides)
+    t = np.arange(per_side) / per_side
+    ring = (corners[:, None] * (1 - t) + np.roll(corners, -1)[:, None] * t).ravel()
+    z = np.linspace(0.0, height, rings)
+    wall = np.column_stack([np.tile(ring.real, rings), np.tile(ring.imag, rings), np.repeat(z, k)])
+    V = np.vstack([wall, [[0.0, 0.0, 0.0], [0.0, 0.0, height]]])
+    bottom, top = len(wall), len(wall) + 1
+    faces = []
+    for j in range(rings - 1):
+        a = j * k + np.arange(k)
+        b = j * k + (np.arange(k) + 1) % k
+        faces += [np.column_stack([a, b, b + k]), np.column_stack([a, b + k, a + k])]
+    i = np.arange(k)
+    faces.append(np.column_stack([np.full(k, bottom), (i + 1) % k, i]))
+    last = (rings - 1) * k
+    faces.append(np.column_stack([np.full(k, top), last + i, last + (i + 1) % k]))
+    return Mesh.from_arrays(V, np.vstack(faces))
+
+
+def rounded_box(subdivisions: int = 5, exponent: float = 8.0) -> Mesh:
+    """A CAD-like box with filleted edges: a superellipsoid |x|^p + |y|^p + |z|^p = 1 on an
+    icosphere's tessellation, stretched to 2 x 1.4 x 1."""
+    sphere = icosphere(subdivisions)
+    V = sphere.vertices
+    norm = np.sum(np.abs(V) ** exponent, axis=1) ** (1.0 / exponent)
+    return Mesh.from_arrays(V / norm[:, None] * np.array([1.0, 0.7, 0.5]), sphere.faces)

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from meshmark.core.mesh import Mesh
 from meshmark.core.canonical import canonical_pose, vertex_weights
+from meshmark.core.mesh import Mesh
 
 SIGNATURE_BINS = 24
 SIGNATURE_MAX_RADIUS = 3.0

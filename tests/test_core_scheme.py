@@ -1,0 +1,117 @@
+"""The default profile as a specification: bits come back, invariances hold, keys stay secret."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from meshmark.core import scheme
+from meshmark.core.hashing import owner_codeword
+from meshmark.core.keys import AssetKey
+from meshmark.core.metrics import snr_db
+from meshmark.core.shapes import blob
+from meshmark.plugins import attacks
+
+N_BITS = 64
+SNR_DB = 60.0
+
+
+@pytest.fixture(scope="module")
+def marked():
+    mesh = blob(5, seed=11)
+    analysis = scheme.analyze(mesh)
+    key = scheme.create_key(analysis, N_BITS, target_snr_db=SNR_DB)
+    bits = owner_codeword(key.secret, "alice", N_BITS)
+    result = scheme.embed(analysis, key, bits, SNR_DB)
+    return mesh, key, bits, mesh.with_vertices(result.vertices), result
+
+
+def read_bits(mesh, key):
+    return scheme.extract(scheme.analyze(mesh), key)
+
+
+def test_embedding_meets_the_target_snr(marked):
+    mesh, _, _, copy, result = marked
+    assert result.snr_db >= SNR_DB
+    assert snr_db(mesh.vertices, copy.vertices) == pytest.approx(result.snr_db)
+
+
+def test_unattacked_marked_mesh_gives_back_every_bit(marked):
+    _, key, bits, copy, _ = marked
+    soft = read_bits(copy, key)
+    assert not soft.erased.any()
+    assert np.array_equal(soft.bits, bits)
+
+
+def test_only_vertex_positions_change(marked):
+    mesh, _, _, copy, _ = marked
+    assert np.array_equal(mesh.faces, copy.faces)
+    assert copy.vertices.shape == mesh.vertices.shape
+
+
+@pytest.mark.parametrize(
+    "transform",
+    [
+        pytest.param(
+            lambda m: attacks.random_rigid(m, seed=3, scale=0.01), id="rotate-translate-shrink"
+        ),
+        pytest.param(
+            lambda m: attacks.random_rigid(m, seed=4, scale=250.0), id="rotate-translate-grow"
+        ),
+        pytest.param(lambda m: attacks.shuffle_order(m, seed=5), id="reorder-vertices-and-faces"),
+        pytest.param(
+            lambda m: attacks.scale_axes(m, (0.5, 1.5, 2.0)), id="non-uniform-axis-scaling"
+        ),
+    ],
+)
+def test_extracted_bits_do_not_change_under_similarity_and_reordering(marked, transform):
+    _, key, bits, copy, _ = marked
+    soft = read_bits(transform(copy), key)
+    assert np.array_equal(soft.bits, bits)
+
+
+def test_scan_names_owner_after_30_percent_simplification_and_light_noise(marked):
+    _, key, bits, copy, _ = marked
+    leaked = attacks.simplify(attacks.add_noise(copy, 0.002, seed=1), 0.3)
+    others = {f"o{i}": owner_codeword(key.secret, f"o{i}", N_BITS) for i in range(20)}
+    scores = scheme.detect(scheme.analyze(leaked), key, {"alice": bits, **others}, 21)
+    assert scores["alice"].false_alarm_probability <= 1e-6
+    assert all(s.false_alarm_probability > 1e-6 for o, s in scores.items() if o != "alice")
+
+
+def test_scan_names_owner_after_cropping_half_the_model(marked):
+    _, key, bits, copy, _ = marked
+    scores = scheme.detect(scheme.analyze(attacks.crop(copy, 0.5)), key, {"alice": bits}, 1)
+    assert scores["alice"].false_alarm_probability <= 1e-6
+
+
+def test_unmarked_model_gives_no_match(marked):
+    mesh, key, bits, _, _ = marked
+    scores = scheme.detect(scheme.analyze(mesh), key, {"alice": bits}, 1)
+    assert scores["alice"].false_alarm_probability > 1e-6
+
+
+def test_a_different_key_reads_nothing(marked):
+    _, key, bits, copy, _ = marked
+    analysis = scheme.analyze(copy)
+    other = scheme.create_key(scheme.analyze(blob(5, seed=11)), N_BITS, target_snr_db=SNR_DB)
+    scores = scheme.detect(
+        analysis, other, {"alice": owner_codeword(other.secret, "alice", N_BITS)}, 1
+    )
+    assert scores["alice"].false_alarm_probability > 1e-6
+
+
+def test_key_round_trips_and_never_shows_its_secret(marked):
+    _, key, _, _, _ = marked
+    again = AssetKey.from_bytes(key.to_bytes())
+    assert again == key
+    assert key.secret.hex() not in repr(key)
+    assert "secret" not in repr(key)
+
+
+def test_key_creation_is_deterministic_given_the_secret():
+    mesh = blob(4, seed=2)
+    analysis = scheme.analyze(mesh)
+    a = scheme.create_key(analysis, 32, secret=b"s" * 32, target_snr_db=55.0)
+    b = scheme.create_key(analysis, 32, secret=b"s" * 32, target_snr_db=55.0)
+    assert a.to_bytes() == b.to_bytes()

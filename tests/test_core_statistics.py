@@ -1,0 +1,66 @@
+"""False-alarm probabilities: exact where claimed, conservative where bounded."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.stats import binom
+
+from meshmark.core.hashing import keyed_permutation, owner_codeword, prf_bits
+from meshmark.core.statistics import SoftBits, log10_binomial_tail, score
+
+
+@pytest.mark.parametrize(("n", "k"), [(64, 32), (64, 50), (256, 200), (1024, 1024)])
+def test_binomial_tail_matches_scipy(n, k):
+    assert log10_binomial_tail(n, k) == pytest.approx(math.log10(binom.sf(k - 1, n, 0.5)), rel=1e-9)
+
+
+def test_all_bits_agreeing_on_64_bits_is_two_to_the_minus_64():
+    soft = SoftBits(z=np.ones(64), erased=np.zeros(64, bool), carriers=np.ones(64, np.int64))
+    s = score(soft, np.ones(64, bool), n_candidates=1)
+    assert s.bits_agree == 64
+    # min(hard, soft) doubled: the hard tail is 2^-64, the soft bound exp(-32)
+    assert s.log10_false_alarm == pytest.approx(-64 * math.log10(2) + math.log10(2), abs=1e-9)
+
+
+def test_bonferroni_multiplies_by_the_candidates_tried():
+    rng = np.random.default_rng(1)
+    bits = rng.random(128) < 0.5
+    soft = SoftBits(z=np.where(bits, 2.0, -2.0), erased=np.zeros(128, bool), carriers=np.ones(128))
+    one = score(soft, bits, 1).log10_false_alarm
+    many = score(soft, bits, 1000).log10_false_alarm
+    assert many == pytest.approx(one + 3.0)
+
+
+def test_erased_bits_are_left_out_and_counted():
+    soft = SoftBits(z=np.array([1.0, -1.0, 0.0]), erased=np.array([False, False, True]),
+                    carriers=np.array([1, 1, 0]))  # fmt: skip
+    s = score(soft, np.array([True, False, True]), 1)
+    assert (s.bits_total, s.bits_agree, s.erasures) == (2, 2, 1)
+
+
+def test_reported_probability_is_calibrated_on_random_codewords():
+    """10,000 independent codewords against one fixed reading: the rate at which the reported
+    probability is <= a level stays below the level (plus 3 binomial standard errors)."""
+    rng = np.random.default_rng(7)
+    z = rng.normal(size=96) * 2.0
+    soft = SoftBits(z=z, erased=np.zeros(96, bool), carriers=np.ones(96, np.int64))
+    trials = 10_000
+    p = np.array(
+        [score(soft, rng.random(96) < 0.5, 1).false_alarm_probability for _ in range(trials)]
+    )
+    for level in (0.1, 0.01, 0.001):
+        margin = 3 * math.sqrt(level * (1 - level) / trials)
+        assert np.mean(p <= level) <= level + margin
+    assert np.all(p > 1e-6)
+
+
+def test_prf_outputs_are_deterministic_and_distinct():
+    secret = b"k" * 32
+    assert np.array_equal(owner_codeword(secret, "a", 64), owner_codeword(secret, "a", 64))
+    assert not np.array_equal(owner_codeword(secret, "a", 64), owner_codeword(secret, "b", 64))
+    assert not np.array_equal(prf_bits(secret, "x", 64), prf_bits(b"j" * 32, "x", 64))
+    perm = keyed_permutation(secret, "p", 1000)
+    assert sorted(perm.tolist()) == list(range(1000))
