@@ -41,9 +41,8 @@ class Mesh:
             raise InvalidMeshError("the mesh has no faces")
         if F.ndim != 2 or F.shape[1] != 3:
             raise InvalidMeshError(f"faces must be (m, 3) triangles, got {F.shape}")
-        if not np.issubdtype(F.dtype, np.integer):
-            if not np.all(np.equal(np.mod(F, 1), 0)):
-                raise InvalidMeshError("face indices are not integers")
+        if not np.issubdtype(F.dtype, np.integer) and not np.all(np.equal(np.mod(F, 1), 0)):
+            raise InvalidMeshError("face indices are not integers")
         F = F.astype(np.int64)
         if F.min() < 0 or F.max() >= len(V):
             raise InvalidMeshError(
@@ -100,7 +99,7 @@ class Mesh:
 
     @cached_property
     def vertex_normals(self) -> np.ndarray:
-        """(n, 3) float64: area-weighted face normals averaged at vertices, unit length (or zero)."""
+        """(n, 3) float64: area-weighted face normals averaged at vertices, unit (or zero)."""
         N = self.vertex_face_matrix @ self.face_cross  # |cross| = 2 area: area weighting
         return _normalize_rows(N)
 

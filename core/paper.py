@@ -101,8 +101,9 @@ def _carrier_bits(analysis: PaperAnalysis, key: AssetKey) -> tuple[np.ndarray, n
 def smallest_move(a1, b1, a2, b2, target_sign, alpha) -> np.ndarray:
     """Smallest |beta| with s (|a1 + b1 beta| - |a2 + b2 beta|) >= alpha, vectorised; NaN if none.
 
-    ``H_l(v + beta nbar) = a_l + b_l beta`` is linear in beta (PAPER.md after eq. 26), so each of the
-    four sign patterns gives a candidate in closed form; this replaces the paper's eqs. (24), (26),
+    ``H_l(v + beta nbar) = a_l + b_l beta`` is linear in beta (PAPER.md after eq. 26), so each
+    of the four sign patterns gives a candidate in closed form; this replaces the paper's eqs.
+    (24), (26),
     which divide by zero when p1 = p2 or n1 = n2.
     """
     best = np.full(np.shape(a1), np.nan)

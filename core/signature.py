@@ -14,8 +14,8 @@ SIGNATURE_MAX_RADIUS = 3.0
 def shape_signature(mesh: Mesh) -> np.ndarray:
     """(24,) float32: area-weighted histogram of whitened radii, as a cumulative distribution.
 
-    Invariant to rotation, translation and any axis scaling (see ``meshmark.core.canonical``), nearly so
-    to noise and simplification; a cumulative histogram keeps L2 distances meaningful when the
+    Invariant to rotation, translation and scale (``meshmark.core.canonical``), nearly so to
+    noise and simplification; a cumulative histogram keeps L2 distances meaningful when the
     distribution shifts a little. Not the mark: two models with the same signature are merely
     tested first.
     """

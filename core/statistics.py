@@ -2,8 +2,9 @@
 
 The codeword of a candidate (asset, owner) is a keyed PRF output, independent of the suspect model
 unless the model was marked for exactly that candidate. Conditioned on whatever bits the detector
-read, the agreements with an independent uniform codeword are then Binomial(n, 1/2): the tail below is
-exact, not an approximation, for unmarked models and for models marked for somebody else alike.
+read, the agreements with an independent uniform codeword are then Binomial(n, 1/2): the tail
+below is exact, not an approximation, for unmarked models and for models marked for somebody
+else alike.
 """
 
 from __future__ import annotations

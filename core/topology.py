@@ -1,4 +1,4 @@
-"""Neighbourhoods and normals for all vertices at once, with sparse matrices (no per-vertex loop)."""
+"""Neighbourhoods and normals for all vertices at once, by sparse matrices (no vertex loop)."""
 
 from __future__ import annotations
 
