@@ -378,9 +378,8 @@ def test_demo_tells_the_whole_story_offline(tmp_path: Path) -> None:
     assert report["unmarked_scan"]["verdict"] == "no_match"
     assert [c["owner_id"] for c in report["copies"]] == ["alice", "bob", "carol"]
     assert report["seconds"] < 60
-    if not report["ok"]:
-        pytest.xfail(f"robust profile not yet robust to {report['attack']} (core/)")
-    assert done.returncode == 0 and report["named_owner"] == "bob"
+    assert done.returncode == 0 and report["ok"], report["leak_scan"]["best"]
+    assert report["named_owner"] == "bob"
     assert report["leak_scan"]["best"]["false_alarm_probability"] <= 1e-6
 
 

@@ -102,7 +102,6 @@ def test_scan_names_owner_after_attack(
     assert result.best.owner_id == "carol"
 
 
-@pytest.mark.xfail(reason="the robust profile is still being hardened (core/)", strict=False)
 def test_scan_names_owner_after_demo_attack_noise_and_30_percent_simplification(
     issued, tmp_path: Path, write_ply, settings, repo
 ) -> None:
