@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -46,49 +45,153 @@ ATTACKS: list[tuple[str, str, str, list, dict]] = [
     ("Table 4", "noise", "0.5 %", [("noise", 0.005)], {"dragon": 100, "horse": 100, "bunny": 100}),
     ("Table 4", "noise", "1 %", [("noise", 0.01)], {"dragon": 100, "horse": 100, "bunny": 100}),
     ("Table 4", "noise", "2 %", [("noise", 0.02)], {"dragon": 99.8, "horse": 98.8, "bunny": 99.4}),
-    ("Table 5", "simplification", "20 %", [("simplify", 0.2)],
-     {"dragon": 98.2, "horse": 97.2, "bunny": 97.2}),
-    ("Table 5", "simplification", "50 %", [("simplify", 0.5)],
-     {"dragon": 94.3, "horse": 86.4, "bunny": 84.6}),
-    ("Table 5", "simplification", "70 %", [("simplify", 0.7)],
-     {"dragon": 72.2, "horse": 73.2, "bunny": 76.7}),
-    ("Table 5", "simplification", "90 %", [("simplify", 0.9)],
-     {"dragon": 66.6, "horse": 58.2, "bunny": 66.5}),
-    ("Table 6", "cropping", "20 %", [("crop", 0.2)], {"dragon": 99.1, "horse": 99.0, "bunny": 97.2}),
-    ("Table 6", "cropping", "30 %", [("crop", 0.3)], {"dragon": 96.0, "horse": 96.2, "bunny": 96.1}),
-    ("Table 6", "cropping", "40 %", [("crop", 0.4)], {"dragon": 88.4, "horse": 91.3, "bunny": 93.8}),
-    ("Table 6", "cropping", "50 %", [("crop", 0.5)], {"dragon": 85.3, "horse": 86.4, "bunny": 87.2}),
-    ("Table 7", "scaling", "0.5 X", [("scale", (0.5, 1.0, 1.0))],
-     {"dragon": 100, "horse": 100, "bunny": 100}),
-    ("Table 7", "scaling", "1.5 Y", [("scale", (1.0, 1.5, 1.0))],
-     {"dragon": 100, "horse": 99.8, "bunny": 99.6}),
-    ("Table 7", "scaling", "2.0 Z", [("scale", (1.0, 1.0, 2.0))],
-     {"dragon": 98.2, "horse": 99.4, "bunny": 99.2}),
-    ("Table 7", "scaling", "0.5X 1.5Y 2.0Z", [("scale", (0.5, 1.5, 2.0))],
-     {"dragon": 97.3, "horse": 98.5, "bunny": 98.9}),
-    ("Table 8", "crop + noise", "50 % / 0.5 %", [("crop", 0.5), ("noise", 0.005)],
-     {"dragon": 83.2, "horse": 84.1, "bunny": 83.9}),
-    ("Table 8", "crop + noise", "40 % / 0.5 %", [("crop", 0.4), ("noise", 0.005)],
-     {"dragon": 87.5, "horse": 89.4, "bunny": 89.8}),
-    ("Table 8", "crop + noise", "30 % / 1 %", [("crop", 0.3), ("noise", 0.01)],
-     {"dragon": 92.2, "horse": 90.0, "bunny": 92.4}),
-    ("Table 8", "crop + noise", "20 % / 1 %", [("crop", 0.2), ("noise", 0.01)],
-     {"dragon": 95.2, "horse": 94.8, "bunny": 94.2}),
-    ("Table 9", "crop + scale + noise", "50 % / 0.5X / 0.5 %",
-     [("crop", 0.5), ("scale", (0.5, 1.0, 1.0)), ("noise", 0.005)],
-     {"dragon": 79.2, "horse": 78.1, "bunny": 78.4}),
-    ("Table 9", "crop + scale + noise", "40 % / 1.5XY / 1 %",
-     [("crop", 0.4), ("scale", (1.5, 1.5, 1.0)), ("noise", 0.01)],
-     {"dragon": 82.1, "horse": 81.8, "bunny": 80.1}),
-    ("Table 9", "crop + scale + noise", "30 % / 2.0XYZ / 2 %",
-     [("crop", 0.3), ("scale", (2.0, 2.0, 2.0)), ("noise", 0.02)],
-     {"dragon": 85.3, "horse": 83.6, "bunny": 83.8}),
+    (
+        "Table 5",
+        "simplification",
+        "20 %",
+        [("simplify", 0.2)],
+        {"dragon": 98.2, "horse": 97.2, "bunny": 97.2},
+    ),
+    (
+        "Table 5",
+        "simplification",
+        "50 %",
+        [("simplify", 0.5)],
+        {"dragon": 94.3, "horse": 86.4, "bunny": 84.6},
+    ),
+    (
+        "Table 5",
+        "simplification",
+        "70 %",
+        [("simplify", 0.7)],
+        {"dragon": 72.2, "horse": 73.2, "bunny": 76.7},
+    ),
+    (
+        "Table 5",
+        "simplification",
+        "90 %",
+        [("simplify", 0.9)],
+        {"dragon": 66.6, "horse": 58.2, "bunny": 66.5},
+    ),
+    (
+        "Table 6",
+        "cropping",
+        "20 %",
+        [("crop", 0.2)],
+        {"dragon": 99.1, "horse": 99.0, "bunny": 97.2},
+    ),
+    (
+        "Table 6",
+        "cropping",
+        "30 %",
+        [("crop", 0.3)],
+        {"dragon": 96.0, "horse": 96.2, "bunny": 96.1},
+    ),
+    (
+        "Table 6",
+        "cropping",
+        "40 %",
+        [("crop", 0.4)],
+        {"dragon": 88.4, "horse": 91.3, "bunny": 93.8},
+    ),
+    (
+        "Table 6",
+        "cropping",
+        "50 %",
+        [("crop", 0.5)],
+        {"dragon": 85.3, "horse": 86.4, "bunny": 87.2},
+    ),
+    (
+        "Table 7",
+        "scaling",
+        "0.5 X",
+        [("scale", (0.5, 1.0, 1.0))],
+        {"dragon": 100, "horse": 100, "bunny": 100},
+    ),
+    (
+        "Table 7",
+        "scaling",
+        "1.5 Y",
+        [("scale", (1.0, 1.5, 1.0))],
+        {"dragon": 100, "horse": 99.8, "bunny": 99.6},
+    ),
+    (
+        "Table 7",
+        "scaling",
+        "2.0 Z",
+        [("scale", (1.0, 1.0, 2.0))],
+        {"dragon": 98.2, "horse": 99.4, "bunny": 99.2},
+    ),
+    (
+        "Table 7",
+        "scaling",
+        "0.5X 1.5Y 2.0Z",
+        [("scale", (0.5, 1.5, 2.0))],
+        {"dragon": 97.3, "horse": 98.5, "bunny": 98.9},
+    ),
+    (
+        "Table 8",
+        "crop + noise",
+        "50 % / 0.5 %",
+        [("crop", 0.5), ("noise", 0.005)],
+        {"dragon": 83.2, "horse": 84.1, "bunny": 83.9},
+    ),
+    (
+        "Table 8",
+        "crop + noise",
+        "40 % / 0.5 %",
+        [("crop", 0.4), ("noise", 0.005)],
+        {"dragon": 87.5, "horse": 89.4, "bunny": 89.8},
+    ),
+    (
+        "Table 8",
+        "crop + noise",
+        "30 % / 1 %",
+        [("crop", 0.3), ("noise", 0.01)],
+        {"dragon": 92.2, "horse": 90.0, "bunny": 92.4},
+    ),
+    (
+        "Table 8",
+        "crop + noise",
+        "20 % / 1 %",
+        [("crop", 0.2), ("noise", 0.01)],
+        {"dragon": 95.2, "horse": 94.8, "bunny": 94.2},
+    ),
+    (
+        "Table 9",
+        "crop + scale + noise",
+        "50 % / 0.5X / 0.5 %",
+        [("crop", 0.5), ("scale", (0.5, 1.0, 1.0)), ("noise", 0.005)],
+        {"dragon": 79.2, "horse": 78.1, "bunny": 78.4},
+    ),
+    (
+        "Table 9",
+        "crop + scale + noise",
+        "40 % / 1.5XY / 1 %",
+        [("crop", 0.4), ("scale", (1.5, 1.5, 1.0)), ("noise", 0.01)],
+        {"dragon": 82.1, "horse": 81.8, "bunny": 80.1},
+    ),
+    (
+        "Table 9",
+        "crop + scale + noise",
+        "30 % / 2.0XYZ / 2 %",
+        [("crop", 0.3), ("scale", (2.0, 2.0, 2.0)), ("noise", 0.02)],
+        {"dragon": 85.3, "horse": 83.6, "bunny": 83.8},
+    ),
 ]
-QUICK = {"none", "noise 0.5 %", "simplification 50 %", "cropping 30 %", "scaling 0.5X 1.5Y 2.0Z",
-         "crop + noise 40 % / 0.5 %", "crop + scale + noise 40 % / 1.5XY / 1 %"}
+QUICK = {
+    "none",
+    "noise 0.5 %",
+    "simplification 50 %",
+    "cropping 30 %",
+    "scaling 0.5X 1.5Y 2.0Z",
+    "crop + noise 40 % / 0.5 %",
+    "crop + scale + noise 40 % / 1.5XY / 1 %",
+}
 TABLES = ["Table 4", "Table 5", "Table 6", "Table 7", "Table 8", "Table 9"]
 TABLE_TITLE = {
-    "Table 4": "noise (Wang et al. 2010: uniform, amplitude = level x mean vertex-centroid distance)",
+    "Table 4": "noise (Wang et al. 2010: uniform, amplitude = level x mean vertex-centroid "
+    "distance)",
     "Table 5": "simplification (MeshLab quadric edge collapse, fraction of faces removed)",
     "Table 6": "cropping (plane normal to x, fraction of vertices removed from the low-x side)",
     "Table 7": "non-uniform scaling of world axes",
@@ -146,8 +249,9 @@ def run_job(model: str, n_bits: int, profile: str, attack_ids: list[str]) -> dic
         analysis = scheme.analyze(mesh, profile)
         out["t_analyze"] = time.perf_counter() - t
         t = time.perf_counter()
-        key = scheme.create_key(analysis, n_bits, secret=_secret(model, n_bits, profile),
-                                target_snr_db=target)
+        key = scheme.create_key(
+            analysis, n_bits, secret=_secret(model, n_bits, profile), target_snr_db=target
+        )
         out["t_key"] = time.perf_counter() - t
     except MeshmarkError as e:
         out["error"] = f"{type(e).__name__}: {e}"
@@ -185,8 +289,10 @@ def run_job(model: str, n_bits: int, profile: str, attack_ids: list[str]) -> dic
             row["accuracy"] = bit_accuracy(bits, soft.bits, soft.erased)
             row["erased"] = int(np.count_nonzero(soft.erased))
             scores = scheme.detect(a2, key, codewords, N_CANDIDATES)
-            row["owner_nlog10_pfa"] = -scores[CODEWORD_OWNER].log10_false_alarm
-            row["wrong_nlog10_pfa"] = max(-scores[w].log10_false_alarm for w in WRONG_OWNERS)
+            row["owner_nlog10_pfa"] = 0.0 - scores[CODEWORD_OWNER].log10_false_alarm + 0.0
+            row["wrong_nlog10_pfa"] = (
+                max(0.0 - scores[w].log10_false_alarm for w in WRONG_OWNERS) + 0.0
+            )
         except MeshmarkError as e:
             row["error"] = f"{type(e).__name__}: {e}"
         row["seconds"] = time.perf_counter() - t
@@ -231,11 +337,15 @@ def render(results: dict, args, attack_ids: list[str], wall: float, header: dict
     L.append("# bench/paper: Kuo et al. 2009, Tables 2 and 4-9, re-run with meshmark\n")
     L.append(f"- command: `{header['command']}` (from the repository root)")
     L.append(f"- date: {header['date']}; revision {header['revision']}")
-    L.append(f"- machine: {header['machine']}; {args.jobs} worker process(es), one BLAS thread each")
+    L.append(
+        f"- machine: {header['machine']}; {args.jobs} worker process(es), one BLAS thread each"
+    )
     L.append(f"- total wall time: {wall / 60:.1f} min")
-    L.append(f"- models: `{common.MODELS_DIR}` ({', '.join(models)}; read with pymeshlab; the "
-             "benchmark reads ../shared/models beside the repository, override with "
-             "`MESHMARK_MODELS`)")
+    L.append(
+        f"- models: `{common.MODELS_DIR}` ({', '.join(models)}; read with pymeshlab; the "
+        "benchmark reads ../shared/models beside the repository, override with "
+        "`MESHMARK_MODELS`)"
+    )
     L.append(f"- payloads: {', '.join(map(str, bitss))} bits; profiles: {', '.join(profiles)}")
     L.append(
         "- each job: key at the paper's Table 2 SNR (`scheme.create_key(..., target_snr_db)`), "
@@ -267,8 +377,10 @@ def render(results: dict, args, attack_ids: list[str], wall: float, header: dict
 
     # Table 2
     L.append("## Table 2: imperceptibility\n")
-    L.append("| model | bits | profile | SNR target (paper) | SNR achieved | RMS / diag | "
-             "Hausdorff max / diag | Hausdorff mean / diag | key s | embed s |")
+    L.append(
+        "| model | bits | profile | SNR target (paper) | SNR achieved | RMS / diag | "
+        "Hausdorff max / diag | Hausdorff mean / diag | key s | embed s |"
+    )
     L.append("|---|---|---|---|---|---|---|---|---|---|")
     for m in models:
         for b in bitss:
@@ -279,7 +391,8 @@ def render(results: dict, args, attack_ids: list[str], wall: float, header: dict
                 if "error" in j:
                     L.append(f"| {m} | {b} | {p} | {PAPER_SNR[b][m]:.2f} | n/a | | | | | |")
                     continue
-                ok = "" if j["snr_db"] >= j["target_snr_db"] else " (below)"
+                gap = j["snr_db"] - j["target_snr_db"]
+                ok = "" if gap >= 0 else f" (below by {-gap:.3f})"
                 L.append(
                     f"| {m} | {b} | {p} | {j['target_snr_db']:.2f} | {j['snr_db']:.2f}{ok} | "
                     f"{j['rms_rel']:.2e} | {j['hausdorff_max_rel']:.2e} | "
@@ -290,7 +403,9 @@ def render(results: dict, args, attack_ids: list[str], wall: float, header: dict
     # Unattacked
     if "none" in attack_ids:
         L.append("## No attack\n")
-        L.append("| model | bits | robust | paper profile | robust -log10 P_fa owner / best wrong |")
+        L.append(
+            "| model | bits | robust | paper profile | robust -log10 P_fa owner / best wrong |"
+        )
         L.append("|---|---|---|---|---|")
         for m in models:
             for b in bitss:
@@ -306,7 +421,9 @@ def render(results: dict, args, attack_ids: list[str], wall: float, header: dict
         if not entries:
             continue
         L.append(f"## {table}: {TABLE_TITLE[table]}\n")
-        L.append("Detection ratio, %: cells are **meshmark robust / paper profile / paper's figure**.\n")
+        L.append(
+            "Detection ratio, %: cells are **meshmark robust / paper profile / paper's figure**.\n"
+        )
         L.append("| model | bits | " + " | ".join(e[2] for e in entries) + " |")
         L.append("|---|---|" + "---|" * len(entries))
         for m in models:
@@ -314,8 +431,12 @@ def render(results: dict, args, attack_ids: list[str], wall: float, header: dict
                 cells_ = []
                 for _t, fam, lab, _s, fig in entries:
                     aid = attack_id(fam, lab)
-                    rv, rs = cell(results, m, b, "robust", aid) if "robust" in profiles else (None, "-")
-                    _, ps = cell(results, m, b, "paper", aid) if "paper" in profiles else (None, "-")
+                    rv, rs = (
+                        cell(results, m, b, "robust", aid) if "robust" in profiles else (None, "-")
+                    )
+                    _, ps = (
+                        cell(results, m, b, "paper", aid) if "paper" in profiles else (None, "-")
+                    )
                     f = fig[m]
                     mark = ""
                     if rv is not None:
@@ -337,14 +458,22 @@ def render(results: dict, args, attack_ids: list[str], wall: float, header: dict
         L.append(f"| average | {bitss[0]} | " + " | ".join(avg) + " |")
         L.append("")
         if "robust" in profiles:
-            L.append("-log10 P_fa (robust): **true owner / best of 20 wrong owners**.\n")
+            L.append(
+                "-log10 P_fa (robust): **true owner / best of 20 wrong owners** "
+                "(eN: N bits erased by `scheme.extract`, counted wrong above).\n"
+            )
             L.append("| model | bits | " + " | ".join(e[2] for e in entries) + " |")
             L.append("|---|---|" + "---|" * len(entries))
             for m in models:
                 for b in bitss:
-                    L.append(f"| {m} | {b} | " + " | ".join(
-                        pfa_cell(results, m, b, "robust", attack_id(e[1], e[2])) for e in entries
-                    ) + " |")
+                    L.append(
+                        f"| {m} | {b} | "
+                        + " | ".join(
+                            pfa_cell(results, m, b, "robust", attack_id(e[1], e[2]))
+                            for e in entries
+                        )
+                        + " |"
+                    )
             L.append("")
         L.append("(✗: meshmark robust below the paper's figure.)\n")
 
@@ -368,7 +497,9 @@ def render(results: dict, args, attack_ids: list[str], wall: float, header: dict
                     hit = [r for r in rows if r[1] == fam and r[2] == lab and r[3] == m]
                     if hit:
                         any_ = True
-                        cells_.append("yes" if hit[0][7] else f"no ({hit[0][5]:.1f} < {hit[0][6]:g})")
+                        cells_.append(
+                            "yes" if hit[0][7] else f"no ({hit[0][5]:.1f} < {hit[0][6]:g})"
+                        )
                     else:
                         cells_.append("-")
                 if any_:
@@ -386,18 +517,21 @@ def render(results: dict, args, attack_ids: list[str], wall: float, header: dict
                     ident.append(row["owner_nlog10_pfa"] >= 6 and row["wrong_nlog10_pfa"] < 2)
         if ident:
             L.append(
-                f"Owner identification (robust: true owner -log10 P_fa >= 6, every wrong owner < 2): "
+                "Owner identification (robust: true owner -log10 P_fa >= 6, every wrong owner "
+                f"< 2): "
                 f"{sum(ident)} of {len(ident)} attacked cells.\n"
             )
         snr_ok = [
             (m, b, results[(m, b, "robust")]["snr_db"] >= PAPER_SNR[b][m])
-            for m in models for b in bitss
+            for m in models
+            for b in bitss
             if (m, b, "robust") in results and "error" not in results[(m, b, "robust")]
         ]
         if snr_ok:
             L.append(
                 "SNR at least the paper's Table 2 value (robust): "
-                + ", ".join(f"{m} {b}: {'yes' if ok else 'no'}" for m, b, ok in snr_ok) + ".\n"
+                + ", ".join(f"{m} {b}: {'yes' if ok else 'no'}" for m, b, ok in snr_ok)
+                + ".\n"
             )
     if args.plot:
         L.append("## Plot\n")
@@ -414,8 +548,10 @@ def render(results: dict, args, attack_ids: list[str], wall: float, header: dict
         if "error" in j:
             L.append(f"| {m} | {b} | {p} | | | | | {j['t_total']:.1f} |")
             continue
-        L.append(f"| {m} | {b} | {p} | {j['t_analyze']:.1f} | {j['t_key']:.1f} | "
-                 f"{j['t_embed']:.1f} | {j['t_attacks']:.1f} | {j['t_total']:.1f} |")
+        L.append(
+            f"| {m} | {b} | {p} | {j['t_analyze']:.1f} | {j['t_key']:.1f} | "
+            f"{j['t_embed']:.1f} | {j['t_attacks']:.1f} | {j['t_total']:.1f} |"
+        )
     L.append("")
     return "\n".join(L)
 
@@ -429,7 +565,8 @@ def pfa_cell(results, m, b, p, aid) -> str:
         return "-"
     if "owner_nlog10_pfa" not in row:
         return "err"
-    return f"{row['owner_nlog10_pfa']:.1f} / {row['wrong_nlog10_pfa']:.1f}"
+    erased = f" (e{row['erased']})" if row.get("erased") else ""
+    return f"{row['owner_nlog10_pfa'] + 0.0:.1f} / {row['wrong_nlog10_pfa'] + 0.0:.1f}{erased}"
 
 
 def plot(results: dict, args, path: Path) -> None:
@@ -438,20 +575,27 @@ def plot(results: dict, args, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    families = [("noise", "noise level (%)"), ("simplification", "faces removed (%)"),
-                ("cropping", "vertices removed (%)")]
+    families = [
+        ("noise", "noise level (%)"),
+        ("simplification", "faces removed (%)"),
+        ("cropping", "vertices removed (%)"),
+    ]
     fig, axes = plt.subplots(1, 3, figsize=(13, 4.2), sharey=True)
-    for ax, (fam, xlabel) in zip(axes, families):
+    for ax, (fam, xlabel) in zip(axes, families, strict=False):
         entries = [a for a in ATTACKS if a[1] == fam]
         xs = [float(a[2].split()[0]) for a in entries]
-        ax.plot(xs, [np.mean([a[4][m] for m in args.models]) for a in entries], "k-o",
-                label="paper (Kuo et al. 2009)")
+        ax.plot(
+            xs,
+            [np.mean([a[4][m] for m in args.models]) for a in entries],
+            "k-o",
+            label="paper (Kuo et al. 2009)",
+        )
         for p, color in (("robust", "tab:blue"), ("paper", "tab:orange")):
             if p not in args.profiles:
                 continue
-            for b, style in zip(sorted(args.bits), ("-s", "--^")):
+            for b, style in zip(sorted(args.bits), ("-s", "--^"), strict=False):
                 ys, xs_ = [], []
-                for x, a in zip(xs, entries):
+                for x, a in zip(xs, entries, strict=False):
                     vals = [cell(results, m, b, p, attack_id(a[1], a[2]))[0] for m in args.models]
                     vals = [v for v in vals if v is not None]
                     if vals:
@@ -465,28 +609,47 @@ def plot(results: dict, args, path: Path) -> None:
         ax.grid(alpha=0.3)
         ax.axhline(50, color="grey", lw=0.8, ls=":")
     axes[0].set_ylabel("detection ratio (%)")
-    axes[0].set_ylim(30, 102)
-    axes[-1].legend(loc="lower left", fontsize=8)
+    axes[0].set_ylim(0, 102)
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8, frameon=False)
     fig.suptitle(f"Detection ratio vs attack strength ({', '.join(args.models)}; mean over models)")
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--models", default=None,
-                    help="comma-separated (default dragon,horse,bunny; bunny with --quick)")
-    ap.add_argument("--bits", default=None,
-                    help="comma-separated payloads (default 256,1024; 256 with --quick)")
+    ap.add_argument(
+        "--models",
+        default=None,
+        help="comma-separated (default dragon,horse,bunny; bunny with --quick)",
+    )
+    ap.add_argument(
+        "--bits", default=None, help="comma-separated payloads (default 256,1024; 256 with --quick)"
+    )
     ap.add_argument("--profiles", default="robust,paper", help="comma-separated: robust,paper")
-    ap.add_argument("--paper-bits", default=None,
-                    help="payloads for the paper profile (default: same as --bits)")
-    ap.add_argument("--quick", action="store_true",
-                    help="bunny, 256 bits, 7 attacks; prints, writes nothing unless --out is given")
+    ap.add_argument(
+        "--paper-bits",
+        default=None,
+        help="payloads for the paper profile (default: same as --bits)",
+    )
+    ap.add_argument(
+        "--quick",
+        action="store_true",
+        help="bunny, 256 bits, 7 attacks; prints, writes nothing unless --out is given",
+    )
+    ap.add_argument(
+        "--from-json",
+        default=None,
+        help="re-render RESULTS.md and the PNG from a results.json, no measuring",
+    )
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
-    ap.add_argument("--out", default=None,
-                    help="results markdown (default bench/paper/RESULTS.md; none with --quick)")
+    ap.add_argument(
+        "--out",
+        default=None,
+        help="results markdown (default bench/paper/RESULTS.md; none with --quick)",
+    )
     args = ap.parse_args(argv)
     common.models_dir()  # fail early and clearly
 
@@ -497,7 +660,7 @@ def main(argv=None) -> int:
     args.models = [m.strip() for m in args.models.split(",") if m.strip()]
     args.bits = [int(b) for b in args.bits.split(",") if b.strip()]
     args.profiles = [p.strip() for p in args.profiles.split(",") if p.strip()]
-    paper_bits = ([int(b) for b in args.paper_bits.split(",")] if args.paper_bits else args.bits)
+    paper_bits = [int(b) for b in args.paper_bits.split(",")] if args.paper_bits else args.bits
     attack_ids = [attack_id(a[1], a[2]) for a in ATTACKS]
     if args.quick:
         attack_ids = [a for a in attack_ids if a in QUICK]
@@ -512,14 +675,37 @@ def main(argv=None) -> int:
         out.parent.mkdir(parents=True, exist_ok=True)
     args.plot = str(out.with_name("detection_ratio.png")) if out else None
 
-    header = {"command": common.command_line(), "date": common.now(),
-              "machine": common.machine(), "revision": common.git_revision()}
-    jobs = [(m, b, p) for p in args.profiles for b in args.bits for m in args.models
-            if p != "paper" or b in paper_bits]
+    header = {
+        "command": common.command_line(),
+        "date": common.now(),
+        "machine": common.machine(),
+        "revision": common.git_revision(),
+    }
+    if args.from_json:
+        saved = json.loads(Path(args.from_json).read_text())
+        header, wall = saved["header"], saved["wall"]
+        for k in ("models", "bits", "profiles", "jobs"):
+            setattr(args, k, saved["args"][k])
+        attack_ids = saved["args"]["attack_ids"]
+        results = {}
+        for name, v in saved["results"].items():
+            m, b, p = name.split("/")
+            results[(m, int(b), p)] = v
+        return finish(results, args, attack_ids, wall, header, out)
+    jobs = [
+        (m, b, p)
+        for p in args.profiles
+        for b in args.bits
+        for m in args.models
+        if p != "paper" or b in paper_bits
+    ]
     # longest first (robust keys at 1024 bits), so two workers finish together
     jobs.sort(key=lambda j: (j[2] != "robust", -j[1]))
-    print(f"[bench/paper] {len(jobs)} jobs x {len(attack_ids)} attacks, {args.jobs} workers; "
-          f"models from {common.MODELS_DIR}", flush=True)
+    print(
+        f"[bench/paper] {len(jobs)} jobs x {len(attack_ids)} attacks, {args.jobs} workers; "
+        f"models from {common.MODELS_DIR}",
+        flush=True,
+    )
     t0 = time.perf_counter()
     results: dict = {}
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
@@ -532,23 +718,45 @@ def main(argv=None) -> int:
             if "error" in j:
                 print(f"[{el:6.0f}s] {m:6s} {b:4d} {p:6s}: n/a ({j['error']})", flush=True)
                 continue
-            print(f"[{el:6.0f}s] {m:6s} {b:4d} {p:6s}: SNR {j['snr_db']:.2f} dB (paper "
-                  f"{j['target_snr_db']:.2f}), job {j['t_total']:.0f}s", flush=True)
+            print(
+                f"[{el:6.0f}s] {m:6s} {b:4d} {p:6s}: SNR {j['snr_db']:.2f} dB (paper "
+                f"{j['target_snr_db']:.2f}), job {j['t_total']:.0f}s",
+                flush=True,
+            )
             for aid, row in j["attacks"].items():
                 acc = fmt_pct(row.get("accuracy"))
-                pf = (f"  -log10Pfa owner {row['owner_nlog10_pfa']:.1f} wrong "
-                      f"{row['wrong_nlog10_pfa']:.1f}" if "owner_nlog10_pfa" in row else "")
+                pf = (
+                    f"  -log10Pfa owner {row['owner_nlog10_pfa']:.1f} wrong "
+                    f"{row['wrong_nlog10_pfa']:.1f}"
+                    if "owner_nlog10_pfa" in row
+                    else ""
+                )
                 print(f"           {aid:42s} {acc:>6s} %{pf}", flush=True)
     wall = time.perf_counter() - t0
+    if out:
+        saved = {
+            "header": header,
+            "wall": wall,
+            "args": {
+                "models": args.models,
+                "bits": args.bits,
+                "profiles": args.profiles,
+                "jobs": args.jobs,
+                "attack_ids": attack_ids,
+            },
+            "results": {f"{m}/{b}/{p}": v for (m, b, p), v in sorted(results.items())},
+        }
+        out.with_name("results.json").write_text(json.dumps(saved, indent=1))
+    return finish(results, args, attack_ids, wall, header, out)
+
+
+def finish(results, args, attack_ids, wall, header, out) -> int:
     if args.plot:
         plot(results, args, Path(args.plot))
     text = render(results, args, attack_ids, wall, header)
     print(text)
     if out:
         out.write_text(text)
-        with open(out.with_name("results.json"), "w") as f:
-            json.dump({f"{m}/{b}/{p}": v for (m, b, p), v in sorted(results.items())}, f, indent=1,
-                      default=lambda o: None if isinstance(o, float) and math.isnan(o) else str(o))
         print(f"[bench/paper] wrote {out}, {args.plot} in {wall / 60:.1f} min", flush=True)
     return 0
 
