@@ -204,6 +204,10 @@ def story(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     export = root / "backup.json"
     record["export"] = cli.ok("export", export, "--json").json()
     record["export_file"] = export
+    restored = Cli(root / "restored-home")
+    restored.ok("init")
+    record["import"] = restored.ok("import", export, "--source-key-file",
+                                   cli.home / "master.key", "--json").json()
     record["rotate"] = cli.ok("keys", "rotate-master", "--json").json()
     record["verify_after_rotation"] = cli("verify", leaks[1], "--asset", asset_id,
                                           "--owner", "o2")
@@ -333,6 +337,7 @@ def test_admin_commands_print_records(story) -> None:
     assert len(story["assets_show"]["copies"]) == len(OWNERS)
     assert len(story["audit"]) == 3 and story["audit"][0]["verdict"] in ("match", "no_match")
     assert story["export"]["rows"]["asset_keys"] == 2
+    assert story["import"]["added"]["assets"] == 2  # re-sealed under the other registry's key
     assert story["rotate"]["old_master_key_id"] != story["rotate"]["new_master_key_id"]
     assert story["verify_after_rotation"].returncode == 0
     assert story["disable"]["status"] == "disabled"
