@@ -8,7 +8,8 @@ Run workers (the registry on PostgreSQL, the broker Redis or RabbitMQ, both from
 and set ``[daemon] executor = "celery"`` for ``meshmark watch`` / ``meshmark batch`` to send their
 jobs there. Delivery settings: ``task_acks_late`` (a message is acknowledged after the task ran,
 so a killed worker's message comes back), ``worker_prefetch_multiplier = 1`` (a worker holds one
-message, not a backlog a crash would strand), ``worker_max_tasks_per_child``
+message, not a backlog a crash would strand; on Redis also ``worker_disable_prefetch``, since
+Redis does not honour the limit), ``worker_max_tasks_per_child``
 (``MESHMARK_CELERY_MAX_TASKS_PER_CHILD``, 50: a fresh child process now and then bounds leaks of
 pymeshlab), ``task_reject_on_worker_lost`` (a child killed mid-task requeues its message).
 
@@ -53,6 +54,9 @@ def configure(app: Celery, broker_url: str | None) -> Celery:
         task_acks_late=True,
         task_reject_on_worker_lost=True,
         worker_prefetch_multiplier=1,
+        # Redis ignores the prefetch limit and drains the queue into one worker (celery#4537);
+        # a SIGKILL would strand that backlog until the visibility timeout. Take one at a time.
+        worker_disable_prefetch=(broker_url or DEFAULT_BROKER).startswith(("redis", "rediss")),
         worker_max_tasks_per_child=int(os.environ.get(ENV_MAX_TASKS_PER_CHILD, "50")),
         task_default_queue=QUEUE,
         task_routes={"meshmark.*": {"queue": QUEUE}},
@@ -147,6 +151,7 @@ class CeleryExecutor(Executor):
         self._poll_interval = poll_interval
         self._resend_after = resend_after
         self._outstanding: dict[int, float] = {}  # job id -> when last sent
+        self._last_progress = time.monotonic()
 
     def submit(self, job_id: int) -> None:
         self._app.send_task("meshmark.ingest_job", args=[int(job_id)], queue=QUEUE)
@@ -156,14 +161,21 @@ class CeleryExecutor(Executor):
         deadline = time.monotonic() + max(timeout, 0.0)
         while True:
             outcomes = []
+            now = time.monotonic()
+            stalled = now - self._last_progress > self._resend_after
             for job_id in list(self._outstanding):
                 outcome = self._journal.outcome(job_id)
                 if outcome is not None:
                     self._outstanding.pop(job_id)
                     outcomes.append(outcome)
-                elif (time.monotonic() - self._outstanding[job_id] > self._resend_after
-                      and self._journal.abandoned(job_id)):
+                elif now - self._outstanding[job_id] > self._resend_after and (
+                    stalled or self._journal.abandoned(job_id)
+                ):
+                    # A silent holder, or no progress at all: messages may sit unacknowledged
+                    # with a dead worker until the broker's visibility timeout. Send again.
                     self.submit(job_id)
+            if outcomes:
+                self._last_progress = time.monotonic()
             if outcomes or not self._outstanding or time.monotonic() >= deadline:
                 return outcomes
             time.sleep(min(self._poll_interval, max(deadline - time.monotonic(), 0.0)))
