@@ -129,6 +129,13 @@ def run_batch(
             repo.retry_job(job.id)
         to_run.append(job.id)
 
+    # Each file's first owner before any file's second: the first pass registers every asset
+    # once, later passes reuse its key (in file order, two workers would race to create it).
+    rank = {job_id: i for i, job_id in enumerate(to_run)}
+    owner_pass = {job_id: n for ids in jobs_of_file.values()
+                  for n, job_id in enumerate(sorted(ids))}
+    to_run.sort(key=lambda job_id: (owner_pass.get(job_id, 0), rank[job_id]))
+
     executor = open_executor(settings, repo, workers)
     summary.workers = getattr(executor, "workers", 0)
     finished: dict[int, JobOutcome] = {}

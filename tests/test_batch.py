@@ -1,0 +1,126 @@
+"""Specification of ``meshmark batch`` and of the job journal's exactly-once claims."""
+
+from __future__ import annotations
+
+import json
+import socket
+from datetime import timedelta
+from pathlib import Path
+from typing import Any
+
+import pytest
+from sqlalchemy import update
+
+from meshmark.core.shapes import icosphere
+from meshmark.db.models import Job, utcnow
+from meshmark.pipeline.batch import run_batch
+from meshmark.pipeline.config import load_settings
+from meshmark.pipeline.files import sha256_file, write_ply_mesh
+from meshmark.pipeline.jobs import JobPlan, claim_job, enqueue, run_job
+from meshmark.pipeline.registry import open_repository
+
+OWNERS = ["alice", "bob", "carol"]
+
+
+@pytest.fixture
+def env(meshmark_home: Path, tmp_path: Path) -> Any:
+    settings = load_settings(home=meshmark_home, environ={}, n_bits=32)
+    repo = open_repository(settings, create=True)
+    for owner in OWNERS:
+        repo.add_owner(owner)
+    mesh = icosphere(3)
+    models = tmp_path / "models"
+    for i in range(4):
+        write_ply_mesh(models / f"kind{i % 2}" / f"m{i}.ply", mesh.vertices * (1 + 0.1 * i),
+                       mesh.faces)
+    yield settings, repo, models, tmp_path / "outbox"
+    repo.registry.close()
+
+
+def outputs(outbox: Path) -> list[str]:
+    return sorted(str(p.relative_to(outbox)) for p in outbox.rglob("*.ply"))
+
+
+def test_batch_delivers_every_copy_once_and_a_second_run_redoes_nothing(env: Any) -> None:
+    settings, repo, models, outbox = env
+    summary = run_batch(models, outbox, owner_ids=OWNERS, settings=settings, repo=repo)
+    assert (summary.files, summary.jobs, summary.delivered, summary.failed) == (4, 12, 12, 0)
+    assert summary.files_delivered == 4 and summary.vertices == 12 * 642
+    assert outputs(outbox) == sorted(
+        f"{o}/kind{i % 2}/m{i}.ply" for o in OWNERS for i in range(4))
+    stamps = {p: p.stat().st_mtime_ns for p in outbox.rglob("*.ply")}
+
+    again = run_batch(models, outbox, owner_ids=OWNERS, settings=settings, repo=repo)
+    assert (again.delivered, again.skipped, again.failed) == (0, 12, 0)
+    assert {p: p.stat().st_mtime_ns for p in outbox.rglob("*.ply")} == stamps
+    issues = [i for o in OWNERS for i in repo.issues_for_owner(o)]
+    assert len(issues) == 12 and len(repo.list_assets()) == 4
+    assert all(sha256_file(i.output_path) == i.output_sha256 for i in issues)
+
+
+def test_batch_without_owners_reads_the_inbox_layout(env: Any, tmp_path: Path) -> None:
+    settings, repo, models, outbox = env
+    inbox = tmp_path / "inbox"
+    for owner in ("alice", "bob"):
+        target = inbox / owner / "sub" / "m0.ply"
+        target.parent.mkdir(parents=True)
+        target.write_bytes((models / "kind0" / "m0.ply").read_bytes())
+    summary = run_batch(inbox, outbox, settings=settings, repo=repo)
+    assert summary.delivered == 2
+    assert outputs(outbox) == ["alice/sub/m0.ply", "bob/sub/m0.ply"]
+
+
+def test_failures_are_reported_and_inputs_left_untouched(env: Any) -> None:
+    settings, repo, models, outbox = env
+    bad = models / "bad.ply"
+    bad.write_bytes(b"ply\nnot really")
+    summary = run_batch(models, outbox, owner_ids=["alice", "nobody"], settings=settings,
+                        repo=repo)
+    assert summary.delivered == 4
+    assert summary.failed == 6  # bad.ply twice, every file for the unknown owner
+    reasons = {(Path(f["file"]).name, f["owner_id"]): f["error"] for f in summary.failures}
+    assert "unknown owner 'nobody'" in reasons[("m0.ply", "nobody")]
+    assert "PLY" in reasons[("bad.ply", "alice")]
+    assert bad.read_bytes() == b"ply\nnot really"
+    assert repo.job_counts()["failed"] == 6
+
+
+def test_a_job_held_by_a_dead_process_is_resumed_not_skipped(env: Any) -> None:
+    settings, repo, models, outbox = env
+    source = models / "kind0" / "m0.ply"
+    job = enqueue(repo, JobPlan(source, "alice", outbox / "alice" / "kind0" / "m0.ply",
+                                Path("kind0/m0.ply")))
+    assert claim_job(repo, job.id, f"{socket.gethostname()}:999999999")  # a pid that is gone
+    summary = run_batch(models, outbox, owner_ids=["alice"], settings=settings, repo=repo)
+    assert summary.delivered == 4 and summary.failed == 0
+    assert repo.get_job(job.id).attempts == 2
+
+
+def test_claims_are_exclusive_done_jobs_are_noops_and_silent_holders_lose_their_job(
+    env: Any,
+) -> None:
+    settings, repo, models, outbox = env
+    source = models / "kind1" / "m1.ply"
+    job = enqueue(repo, JobPlan(source, "bob", outbox / "bob" / "m1.ply", Path("m1.ply")))
+    assert claim_job(repo, job.id, "remote:1")
+    assert not claim_job(repo, job.id, "remote:2")  # a redelivered message: no second owner
+    with repo.registry.write() as session:  # remote:1 went silent a minute ago
+        session.execute(update(Job).where(Job.id == job.id)
+                        .values(updated_at=utcnow() - timedelta(seconds=60)))
+    outcome = run_job(job.id, settings=settings, repo=repo, worker="remote:2")
+    assert outcome.state == "done" and not outcome.noop and outcome.asset_id
+    again = run_job(job.id, settings=settings, repo=repo, worker="remote:3")
+    assert again.state == "done" and again.noop
+    assert len(repo.issues_for_owner("bob")) == 1
+
+
+def test_cli_batch_prints_a_json_summary(env: Any, run_cli: Any) -> None:
+    _settings, _repo, models, outbox = env
+    result = run_cli("batch", models, "--owner", "alice", "--owner", "bob", "--out", outbox,
+                     "--bits", "32", "--json")
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout)
+    assert summary["delivered"] == 8 and summary["failed"] == 0
+    assert summary["models_per_minute"] > 0 and summary["executor"] == "inprocess"
+    status = json.loads(run_cli("status", "--json").stdout)
+    assert status["counts"]["done"] == 8
