@@ -49,7 +49,7 @@ from meshmark.core.canonical import (
     undo_axis_scaling,
     vertex_weights,
 )
-from meshmark.core.errors import MeshTooSmallError
+from meshmark.core.errors import MeshmarkError, MeshTooSmallError
 from meshmark.core.hashing import derive_key, prf_bits, prf_uniform
 from meshmark.core.keys import AssetKey
 from meshmark.core.lattice import (
@@ -65,6 +65,7 @@ from meshmark.core.metrics import snr_db
 from meshmark.core.statistics import MatchScore, SoftBits, score
 
 PROFILE = "robust"
+VERSION = 3  # of the key's layout; keys of other versions are refused, not misread
 DEFAULTS: dict = {
     "cells_per_bit": 4,
     "min_vertices_per_bit": 8,
@@ -120,10 +121,20 @@ def key_params(analysis: RobustAnalysis, n_bits: int, params: dict | None = None
         lo, hi = (mid, hi) if well_filled(mid)[0] > wanted else (lo, mid)
     return {
         **p,
+        "version": VERSION,
         **analysis.pose.to_params(),
         "spacing": lo,
         "reference_cell_area": well_filled(lo)[1],
     }
+
+
+def check_key(key: AssetKey) -> None:
+    """Refuse a key written by another layout of this profile, with a reason a user can act on."""
+    if key.params.get("version") != VERSION:
+        raise MeshmarkError(
+            f"this asset's key uses robust-profile layout {key.params.get('version', 'unknown')}, "
+            f"this meshmark reads layout {VERSION}: re-register the asset"
+        )
 
 
 def lattice_of(key: AssetKey) -> Lattice:
@@ -270,6 +281,7 @@ def embed(analysis: RobustAnalysis, key: AssetKey, bits: np.ndarray, strength=No
     exact canonical pose, so that re-posed copies read in their own pose see what in-place copies
     see.
     """
+    check_key(key)
     pose = stored_pose(key)
     lattice = lattice_of(key)
     table, table_bits, dither = _table(key)
@@ -285,8 +297,10 @@ def embed(analysis: RobustAnalysis, key: AssetKey, bits: np.ndarray, strength=No
         u0 = pose.coordinates(V)
         layout = _layout(u0, faces, lattice, table)
         _, S = _statistics(u0, faces, area, layout, n_cells)
-        if target is None:  # the nearest coset point, fixed once so rounds cannot flip-flop
-            target = offset + np.round((S - offset) / step) * step
+        if target is None:  # fixed once, so rounds cannot flip-flop
+            nearest = offset + np.round((S - offset) / step) * step
+            # distortion compensation (Chen and Wornell): go only part of the way to the coset
+            target = S + float(key.params.get("compensation", 1.0)) * (nearest - S)
         gain = _gain(layout, area, faces, n_cells)
         movable = gain > 0.5 * MIN_GAIN
         r0 = np.linalg.norm(u0, axis=1)
@@ -348,6 +362,7 @@ def read_pose(u: np.ndarray, faces: np.ndarray, key: AssetKey) -> SoftBits:
 
 def extract_all(analysis: RobustAnalysis, key: AssetKey) -> list[tuple[str, SoftBits]]:
     """Soft bits under every pose hypothesis."""
+    check_key(key)
     faces = analysis.mesh.faces
     return [(name, read_pose(u, faces, key)) for name, u in pose_hypotheses(analysis, key)]
 

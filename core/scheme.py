@@ -25,7 +25,7 @@ from meshmark.core.statistics import MatchScore, SoftBits, score
 
 PROFILES = {"robust": robust, "paper": paper}
 DEFAULT_PROFILE = "robust"
-DEFAULT_BITS = 256
+DEFAULT_BITS = 64  # fewer, larger cells per bit: what survives noise (bench/paper)
 DEFAULT_SNR_DB = 60.0
 
 

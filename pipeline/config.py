@@ -29,7 +29,7 @@ found through the home).
 Fields
 ------
 ``profile`` embedding profile of new assets (``robust``); ``n_bits`` payload length of new assets
-(256); ``target_snr_db`` embedding strength as the SNR of the marked copy (60 dB);
+(64); ``target_snr_db`` embedding strength as the SNR of the marked copy (60 dB);
 ``match_threshold`` a scan says ``match`` iff the false-alarm probability is at most this (1e-6);
 ``shortlist_k`` assets tested per scan, nearest by shape signature (16); ``report_candidates`` how
 many candidates a scan reports (10); daemon: ``stability_seconds`` (5) a dropped file must stay
@@ -71,7 +71,7 @@ class Settings:
     db_url: str
     config_file: Path | None = None
     profile: str = "robust"
-    n_bits: int = 256
+    n_bits: int = 64
     target_snr_db: float = 60.0
     match_threshold: float = 1e-6
     shortlist_k: int = 16

@@ -251,7 +251,7 @@ def test_embed_for_five_owners_writes_one_copy_each(story) -> None:
     for entry in embed:
         assert {"asset_id", "owner_id", "output", "bits", "snr_db"} <= set(entry)
         assert Path(entry["output"]) == story["root"] / "out" / entry["owner_id"] / "sculpture.ply"
-        assert Path(entry["output"]).is_file() and entry["bits"] == 256
+        assert Path(entry["output"]).is_file() and entry["bits"] == 64
     # one owner: a single object, not a list
     assert isinstance(story["other_embed"], dict)
     assert story["other_embed"]["asset_id"] != story["asset_id"]
@@ -395,7 +395,7 @@ def test_settings_defaults(tmp_path: Path) -> None:
     settings = load_settings(environ={"MESHMARK_HOME": str(tmp_path)})
     assert settings.home == tmp_path
     assert settings.db_url == f"sqlite:///{tmp_path.resolve() / 'registry.db'}"
-    assert (settings.profile, settings.n_bits, settings.target_snr_db) == ("robust", 256, 60.0)
+    assert (settings.profile, settings.n_bits, settings.target_snr_db) == ("robust", 64, 60.0)
     assert (settings.match_threshold, settings.shortlist_k) == (1e-6, 16)
     assert (settings.stability_seconds, settings.executor) == (5.0, "inprocess")
     assert settings.archive_dir == tmp_path / "archive"

@@ -83,7 +83,7 @@ def test_explicit_asset_with_other_bit_count_is_refused(
     model: Path, tmp_path: Path, settings: Settings, repo: Repository
 ) -> None:
     [first] = ingest_file(model, ["alice"], tmp_path / "a.ply", settings=settings, repo=repo)
-    with pytest.raises(IngestError, match="carries 256 bits"):
+    with pytest.raises(IngestError, match=f"carries {settings.n_bits} bits"):
         ingest_file(
             model, ["bob"], tmp_path / "b.ply", asset_id=first.asset_id, n_bits=128,
             settings=settings, repo=repo,

@@ -36,7 +36,7 @@ def embed(
         str | None, typer.Option("--asset", help="Reuse this registered asset (and its key).")
     ] = None,
     bits: Annotated[
-        int | None, typer.Option(help="Payload bits of a new asset (default from settings: 256).")
+        int | None, typer.Option(help="Payload bits of a new asset (default from settings: 64).")
     ] = None,
     snr: Annotated[
         float | None, typer.Option(help="Target SNR in dB of each copy (default 60).")
