@@ -36,8 +36,9 @@ def make_models(folder: Path, n: int) -> None:
     """``n`` distinct models (distinct bytes: distinct assets)."""
     mesh = icosphere(3)
     for i in range(n):
-        write_ply_mesh(folder / f"set{i % 10}" / f"m{i:03d}.ply",
-                       mesh.vertices * (1.0 + 0.003 * i), mesh.faces)
+        write_ply_mesh(
+            folder / f"set{i % 10}" / f"m{i:03d}.ply", mesh.vertices * (1.0 + 0.003 * i), mesh.faces
+        )
 
 
 def fresh_home(root: Path, name: str, owners: list[str], bits: int):
@@ -52,8 +53,14 @@ def fresh_home(root: Path, name: str, owners: list[str], bits: int):
 def throughput(root: Path, models: Path, owners: list[str], workers: int, bits: int) -> dict:
     settings, repo = fresh_home(root, f"home-{workers}", owners, bits)
     try:
-        summary = run_batch(models, root / f"out-{workers}", owner_ids=owners,
-                            settings=settings, repo=repo, workers=workers)
+        summary = run_batch(
+            models,
+            root / f"out-{workers}",
+            owner_ids=owners,
+            settings=settings,
+            repo=repo,
+            workers=workers,
+        )
     finally:
         repo.registry.close()
     assert summary.failed == 0, summary.failures
@@ -68,9 +75,22 @@ def latency(root: Path, drops: int, bits: int, stability: float) -> list[float]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("MESHMARK_")}
     env["MESHMARK_HOME"] = str(settings.home)
     daemon = subprocess.Popen(
-        [sys.executable, "-m", "meshmark.pipeline.cli", "watch", str(inbox), "--out",
-         str(outbox), "--stability", str(stability), "--bits", str(bits)],
-        env=env, stdout=subprocess.PIPE, text=True,
+        [
+            sys.executable,
+            "-m",
+            "meshmark.pipeline.cli",
+            "watch",
+            str(inbox),
+            "--out",
+            str(outbox),
+            "--stability",
+            str(stability),
+            "--bits",
+            str(bits),
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        text=True,
     )
     assert daemon.stdout is not None
     json.loads(daemon.stdout.readline())  # "started"
@@ -109,20 +129,26 @@ def main() -> None:
         make_models(models, args.models)
         runs = {w: throughput(root, models, owners, w, args.bits) for w in (1, 2)}
         samples = latency(root, args.drops, args.bits, args.stability)
-    print(f"batch: {args.models} models x {len(owners)} owners, 642 vertices, "
-          f"{args.bits} bits, in-process executor, {os.cpu_count()} CPUs\n")
+    print(
+        f"batch: {args.models} models x {len(owners)} owners, 642 vertices, "
+        f"{args.bits} bits, in-process executor, {os.cpu_count()} CPUs\n"
+    )
     print("| workers | wall s | copies | models/min | vertices/s | speed-up |")
     print("|---|---|---|---|---|---|")
     base = runs[1]["seconds"]
     for w, run in runs.items():
-        print(f"| {w} | {run['seconds']:.1f} | {run['delivered']} | "
-              f"{run['models_per_minute']:.1f} | {run['vertices_per_second']:.0f} | "
-              f"{base / run['seconds']:.2f}x |")
+        print(
+            f"| {w} | {run['seconds']:.1f} | {run['delivered']} | "
+            f"{run['models_per_minute']:.1f} | {run['vertices_per_second']:.0f} | "
+            f"{base / run['seconds']:.2f}x |"
+        )
     samples.sort()
     p95 = samples[min(len(samples) - 1, round(0.95 * (len(samples) - 1)))]
-    print(f"\ndaemon latency, drop -> delivered ({len(samples)} drops, stability "
-          f"{args.stability} s): median {statistics.median(samples):.2f} s, p95 {p95:.2f} s, "
-          f"max {samples[-1]:.2f} s")
+    print(
+        f"\ndaemon latency, drop -> delivered ({len(samples)} drops, stability "
+        f"{args.stability} s): median {statistics.median(samples):.2f} s, p95 {p95:.2f} s, "
+        f"max {samples[-1]:.2f} s"
+    )
 
 
 if __name__ == "__main__":

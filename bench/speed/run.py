@@ -15,7 +15,8 @@ is measured in a fresh subprocess:
 and, in a second fresh subprocess, the ``tracemalloc`` peak of the embed step (numpy reports its
 buffers to tracemalloc; the tracing slows Python, so that run is not timed).
 
-    python bench/speed/run.py                       # 10k, 100k, 500k, 1M; writes RESULTS.md
+    python bench/speed/run.py                       # 10k, 100k, 500k; writes RESULTS.md
+    python bench/speed/run.py --sizes 10k,100k,500k,1M   # with the optional 1M mesh
     python bench/speed/run.py --sizes 10k,100k      # a subset, prints only unless --out
 """
 
@@ -38,6 +39,8 @@ import common  # noqa: E402
 import numpy as np  # noqa: E402
 
 SIZES = {"10k": 10_000, "100k": 100_000, "500k": 500_000, "1M": 1_000_000}
+# 1M is optional: on a shared 2-core machine its two subprocesses take about 15 minutes
+DEFAULT_SIZES = ("10k", "100k", "500k")
 BASE_MODEL = "bunny"
 N_BITS = 256
 SNR_DB = 60.0
@@ -257,7 +260,11 @@ def render(rows: list[dict], args, header: dict, wall: float) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--sizes", default=",".join(SIZES), help="comma-separated of 10k,100k,500k,1M")
+    ap.add_argument(
+        "--sizes",
+        default=",".join(DEFAULT_SIZES),
+        help="comma-separated of 10k,100k,500k,1M (default 10k,100k,500k; add 1M explicitly)",
+    )
     ap.add_argument("--meshlab-repeats", type=int, default=2)
     ap.add_argument("--no-tracemalloc", action="store_true", help="skip the tracemalloc run")
     ap.add_argument("--timeout", type=float, default=1800, help="seconds per subprocess")
@@ -282,15 +289,10 @@ def main(argv=None) -> int:
     for s in sizes:
         if s not in SIZES:
             sys.exit(f"unknown size {s!r} (known: {', '.join(SIZES)})")
-    out = (
-        Path(args.out)
-        if args.out
-        else (
-            HERE / "RESULTS.md"
-            if args.sizes == ",".join(SIZES) or set(sizes) == set(SIZES)
-            else None
-        )
-    )
+    if args.out:
+        out = Path(args.out)
+    else:
+        out = HERE / "RESULTS.md" if set(DEFAULT_SIZES) <= set(sizes) else None
     header = {
         "command": common.command_line(),
         "date": common.now(),
@@ -318,6 +320,8 @@ def main(argv=None) -> int:
             except (RuntimeError, subprocess.TimeoutExpired) as e:
                 row["error"] = f"failed: {str(e).splitlines()[0][:200]}"
             rows.append(row)
+            if out:  # partial results survive an interrupted run
+                out.with_name("results.json").write_text(json.dumps(rows, indent=1))
             if "error" in row:
                 print(f"    {row['error']}", flush=True)
             else:
