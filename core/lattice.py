@@ -1,7 +1,7 @@
 """Keyed lattice cells over a surface, and the surface samples that integrate over them.
 
 A cell is a cube of a randomly rotated and offset cubic lattice in canonical coordinates. A point
-counts in its cube with a window ``prod_d sin(pi f_d)`` (f its position in the cube): 1 at the
+counts in its cube with a window ``prod_d 4 f_d (1 - f_d)`` (f its position in the cube): 1 at the
 centre, 0 on the faces, so a point that noise or resampling moves across a face carries no weight
 on either side. Statistics are surface integrals (three-point Gauss rule per face), not vertex sums:
 simplification resamples the same surface and moves them about five times less (measured on
@@ -28,10 +28,11 @@ class Lattice:
 
     def cubes(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Packed cube id (n,) int64 and window (n,) in [0, 1] of canonical ``points`` (n, 3)."""
-        x = points @ self.rotation.T / self.spacing + self.offset
+        x = points @ (self.rotation.T / self.spacing) + self.offset
         base = np.floor(x)
-        window = np.prod(np.sin(np.pi * (x - base)), axis=1)
-        return pack(base.astype(np.int64)), window
+        f = x - base
+        g = 4.0 * f * (1.0 - f)
+        return pack(base.astype(np.int64)), g[:, 0] * g[:, 1] * g[:, 2]
 
 
 def pack(rows: np.ndarray) -> np.ndarray:
@@ -46,12 +47,23 @@ def unpack(ids: np.ndarray) -> np.ndarray:
     return np.column_stack([(ids >> 42) & mask, (ids >> 21) & mask, ids & mask]) - _BIAS
 
 
+def sample_points(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Quadrature points (3m, 3) of every face, in face order: (2/3, 1/6, 1/6) and rotations,
+    i.e. centroid / 2 + corner / 2 (written out: einsum is ten times slower here)."""
+    a, b, c = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
+    half_centroid = (a + b + c) / 6.0
+    out = np.empty((len(faces), 3, 3))
+    out[:, 0] = half_centroid + 0.5 * a
+    out[:, 1] = half_centroid + 0.5 * b
+    out[:, 2] = half_centroid + 0.5 * c
+    return out.reshape(-1, 3)
+
+
 def surface_samples(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Quadrature points (3m, 3) of every face, and their area weights (3m,)."""
-    T = vertices[faces]
-    points = np.einsum("qk,fkd->fqd", QUADRATURE, T).reshape(-1, 3)
-    area = 0.5 * np.linalg.norm(np.cross(T[:, 1] - T[:, 0], T[:, 2] - T[:, 0]), axis=1)
-    return points, np.repeat(area / 3.0, 3)
+    a, b, c = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    return sample_points(vertices, faces), np.repeat(area / 3.0, 3)
 
 
 def cube_areas(points: np.ndarray, area: np.ndarray, lattice: Lattice):

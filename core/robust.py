@@ -57,6 +57,7 @@ from meshmark.core.lattice import (
     Lattice,
     cube_areas,
     locate,
+    sample_points,
     surface_samples,
     unpack,
 )
@@ -115,8 +116,8 @@ def key_params(analysis: RobustAnalysis, n_bits: int, params: dict | None = None
         return int(np.count_nonzero(p["min_cell_weight"] * reference <= W)), reference
 
     guess = float(np.sqrt(2.3 * area.sum() / wanted))  # a cubic lattice meets ~2.3 A / h^2 cubes
-    lo, hi = guess / 4.0, guess * 4.0
-    for _ in range(14):
+    lo, hi = guess / 2.0, guess * 2.0  # the count is monotone in the spacing: bisect
+    for _ in range(9):
         mid = float(np.sqrt(lo * hi))
         lo, hi = (mid, hi) if well_filled(mid)[0] > wanted else (lo, mid)
     return {
@@ -236,7 +237,7 @@ class _Layout:
 
 
 def _layout(u: np.ndarray, faces: np.ndarray, lattice: Lattice, table: np.ndarray) -> _Layout:
-    points = np.einsum("qk,fkd->fqd", QUADRATURE, u[faces]).reshape(-1, 3)
+    points = sample_points(u, faces)
     sid, swin = lattice.cubes(points)
     vid, vwin = lattice.cubes(u)
     scell, vcell = locate(sid, table), locate(vid, table)
@@ -245,7 +246,7 @@ def _layout(u: np.ndarray, faces: np.ndarray, lattice: Lattice, table: np.ndarra
 
 def _statistics(u, faces, area, layout: _Layout, n_cells: int):
     """Per-cell windowed surface area W and mean radius S of canonical vertices ``u``."""
-    points = np.einsum("qk,fkd->fqd", QUADRATURE, u[faces]).reshape(-1, 3)
+    points = sample_points(u, faces)
     r = np.linalg.norm(points, axis=1)
     idx = np.maximum(layout.sample_cell, 0)
     ww = area * layout.sample_window
