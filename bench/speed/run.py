@@ -255,6 +255,12 @@ def render(rows: list[dict], args, header: dict, wall: float) -> str:
         "Timings are single runs on a machine shared with other jobs (see the load "
         "average above); expect +-20 %.\n"
     )
+    if not any(r["size"] == "1M" for r in rows):
+        L.append(
+            "The 1M-vertex mesh is optional (`--sizes 10k,100k,500k,1M`): on this shared 2-core "
+            "machine its timed and tracemalloc subprocesses take about 15 minutes, so the default "
+            "run leaves it out.\n"
+        )
     return "\n".join(L)
 
 
