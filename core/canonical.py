@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from meshmark.core.errors import DegenerateMeshError
+from meshmark.core.lattice import apply_3x3
 from meshmark.core.mesh import Mesh
 
 SIGN_PATTERNS = [np.array(s, float) for s in itertools.product((1.0, -1.0), repeat=3)]
@@ -30,7 +31,7 @@ class CanonicalPose:
 
     def coordinates(self, vertices: np.ndarray) -> np.ndarray:
         """(n, 3) canonical coordinates ``frame @ (v - origin)``, dimensionless."""
-        return (vertices - self.origin) @ self.frame.T
+        return apply_3x3(vertices - self.origin, self.frame.T)
 
     def to_params(self) -> dict:
         return {
@@ -58,12 +59,13 @@ def canonical_pose(vertices: np.ndarray, weights: np.ndarray) -> CanonicalPose:
         raise DegenerateMeshError("the surface has zero area")
     c = (weights[:, None] * vertices).sum(axis=0) / total
     X = vertices - c
-    C = (weights[:, None] * X).T @ X / total
+    wX = weights[:, None] * X
+    C = np.array([[np.dot(wX[:, a], X[:, b]) for b in range(3)] for a in range(3)]) / total
     vals, vecs = np.linalg.eigh(C)
     if vals[0] <= 1e-12 * vals[2]:
         raise DegenerateMeshError("the surface is flat: no 3D pose")
     frame = (vecs / np.sqrt(vals)).T[::-1]  # largest axis first
-    skew = (weights[:, None] * (X @ frame.T) ** 3).sum(axis=0)
+    skew = (weights[:, None] * apply_3x3(X, frame.T) ** 3).sum(axis=0)
     frame = frame * np.where(skew < 0, -1.0, 1.0)[:, None]
     return CanonicalPose(c, frame, np.diag(C).copy())
 
@@ -76,7 +78,7 @@ def restore_pose(V: np.ndarray, weights: np.ndarray, target: CanonicalPose) -> n
     """
     own = canonical_pose(V, weights)
     A = np.linalg.solve(target.frame, own.frame)  # F_t (v' - c_t) = F_o (v - c_o)
-    return target.origin + (V - own.origin) @ A.T
+    return target.origin + apply_3x3(V - own.origin, A.T)
 
 
 def undo_axis_scaling(mesh: Mesh, original: CanonicalPose, iterations: int = 4):

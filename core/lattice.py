@@ -28,11 +28,17 @@ class Lattice:
 
     def cubes(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Packed cube id (n,) int64 and window (n,) in [0, 1] of canonical ``points`` (n, 3)."""
-        x = points @ (self.rotation.T / self.spacing) + self.offset
+        x = apply_3x3(points, self.rotation.T / self.spacing) + self.offset
         base = np.floor(x)
         f = x - base
         g = 4.0 * f * (1.0 - f)
         return pack(base.astype(np.int64)), g[:, 0] * g[:, 1] * g[:, 2]
+
+
+def apply_3x3(points: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """``points @ M`` for (n, 3) x (3, 3), written out: BLAS threads on a product this thin cost
+    more than the product (measured: 10x slower under load with OpenBLAS's default threads)."""
+    return points[:, 0:1] * M[0] + points[:, 1:2] * M[1] + points[:, 2:3] * M[2]
 
 
 def pack(rows: np.ndarray) -> np.ndarray:

@@ -55,6 +55,7 @@ from meshmark.core.keys import AssetKey
 from meshmark.core.lattice import (
     QUADRATURE,
     Lattice,
+    apply_3x3,
     cube_areas,
     locate,
     sample_points,
@@ -70,12 +71,13 @@ VERSION = 3  # of the key's layout; keys of other versions are refused, not misr
 DEFAULTS: dict = {
     "cells_per_bit": 4,
     "min_vertices_per_bit": 8,
-    "pose_rounds": 2,
+    "pose_rounds": 1,
     "iterations": 4,
     "min_cell_weight": 0.25,
 }
 SOFT_SCALE = 3.0  # a cell exactly on a coset reads as a vote of +-3
 MIN_GAIN = 0.15  # a cell whose own vertices barely move its statistic cannot be written cheaply
+EPS_CLIP = 4.0  # largest shift of a cell, in QIM steps (a low-gain cell needs up to step / 2 gain)
 
 
 @dataclass(frozen=True)
@@ -308,12 +310,14 @@ def embed(analysis: RobustAnalysis, key: AssetKey, bits: np.ndarray, strength=No
         eps = np.zeros(n_cells)
         u = u0
         for _ in range(int(key.params["iterations"])):
-            _, S = _statistics(u, faces, area, layout, n_cells)
+            # read as the detector will: windows where the samples are now (a window moves by
+            # several QIM steps' worth of weight when its samples move by one step)
+            _, S = _statistics(u, faces, area, _layout(u, faces, lattice, table), n_cells)
             change = np.where(movable, (target - S) / np.where(movable, gain, 1.0), 0.0)
-            eps = np.clip(eps + change, -1.5 * step, 1.5 * step)
+            eps = np.clip(eps + change, -EPS_CLIP * step, EPS_CLIP * step)
             shift = eps[np.maximum(layout.vertex_cell, 0)] * layout.vertex_window
             u = u0 * ((r0 + shift) / np.where(r0 > 0, r0, 1.0))[:, None]
-        V = restore_pose(pose.origin + u @ np.linalg.inv(pose.frame).T, w, pose)
+        V = restore_pose(pose.origin + apply_3x3(u, np.linalg.inv(pose.frame).T), w, pose)
     return V
 
 
