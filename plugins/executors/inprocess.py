@@ -3,11 +3,16 @@
 Spawn, not fork: the registry's engine and pymeshlab do not survive a fork, and a fresh
 interpreter is the same on Linux and macOS. Each pool process ignores SIGINT and SIGTERM so a
 Ctrl-C or systemd stop reaches only the driver, which decides to finish or abandon the work.
+
+Processes, not threads, give the parallelism: each pool process gets its share of the CPUs for
+OpenMP/BLAS (``OMP_NUM_THREADS`` etc., unless already set), because N processes each spinning
+up one thread per CPU oversubscribe the machine and ran slower with 2 workers than with 1.
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import os
 import signal
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -16,12 +21,21 @@ from typing import Any
 from meshmark.plugins.executors.base import Executor
 
 Runner = Callable[[int, Any], Any]
+_THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 OnError = Callable[[int, BaseException], Any]
 
 
-def _ignore_stop_signals() -> None:
+def _start_worker(thread_limits: dict[str, str]) -> None:
+    """Pool process start-up: stop signals are the driver's; native thread pools sized."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    os.environ.update(thread_limits)  # before the first job imports pymeshlab (OpenMP)
+    try:  # numpy's BLAS may already be loaded by the re-imported main module
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(int(next(iter(thread_limits.values()), "0")) or None)
+    except ImportError:
+        pass
 
 
 class InProcessExecutor(Executor):
@@ -40,10 +54,14 @@ class InProcessExecutor(Executor):
         self._futures: dict[Future[Any], int] = {}
 
     def _new_pool(self) -> ProcessPoolExecutor:
+        # The CPUs shared among the processes; a limit the user set explicitly is kept.
+        share = str(max(1, (os.cpu_count() or 1) // self.workers))
+        limits = {name: share for name in _THREAD_VARIABLES if name not in os.environ}
         return ProcessPoolExecutor(
             max_workers=self.workers,
             mp_context=multiprocessing.get_context("spawn"),
-            initializer=_ignore_stop_signals,
+            initializer=_start_worker,
+            initargs=(limits,),
         )
 
     def submit(self, job_id: int) -> None:
