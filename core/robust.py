@@ -105,8 +105,8 @@ def key_params(analysis: RobustAnalysis, n_bits: int, params: dict | None = None
     used = int(np.count_nonzero(analysis.weights > 0))
     if used < n_bits * p["min_vertices_per_bit"]:
         raise MeshTooSmallError(
-            f"{used} vertices cannot carry {n_bits} bits "
-            f"(needs at least {n_bits * p['min_vertices_per_bit']})"
+            f"too small for a robust mark: {used} distinct vertices cannot carry {n_bits} bits "
+            f"(needs at least {n_bits * p['min_vertices_per_bit']}; try fewer --bits)"
         )
     u = analysis.pose.coordinates(analysis.mesh.vertices)
     points, area = surface_samples(u, analysis.mesh.faces)

@@ -164,16 +164,21 @@ def ingest_file(
     owns_repo = repo is None
     repo = repo or open_repository(settings)
     try:
-        return _ingest(
-            Path(path),
-            list(owner_ids),
-            Path(out),
-            asset_id=asset_id,
-            n_bits=n_bits,
-            target_snr_db=settings.target_snr_db if target_snr_db is None else target_snr_db,
-            settings=settings,
-            repo=repo,
-        )
+        try:
+            return _ingest(
+                Path(path),
+                list(owner_ids),
+                Path(out),
+                asset_id=asset_id,
+                n_bits=n_bits,
+                target_snr_db=settings.target_snr_db if target_snr_db is None else target_snr_db,
+                settings=settings,
+                repo=repo,
+            )
+        except MeshmarkError as err:  # name the file, whichever layer refused it
+            if err.path is None:
+                err.with_path(str(path))
+            raise
     finally:
         if owns_repo:
             repo.registry.close()
@@ -197,7 +202,10 @@ def _ingest(
     analysis_mesh = weld_and_clean(document.positions, document.faces)
 
     asset, key = _resolve_asset(
-        repo, asset_id=asset_id, source_sha256=source_sha256, profile=settings.profile,
+        repo,
+        asset_id=asset_id,
+        source_sha256=source_sha256,
+        profile=settings.profile,
         n_bits=n_bits,
     )
     profile = key.profile if key is not None else settings.profile
@@ -205,7 +213,12 @@ def _ingest(
     new_asset = asset is None
     if asset is None:
         asset, key = _register(
-            repo, path, source_sha256, analysis_mesh.mesh, analysis, profile,
+            repo,
+            path,
+            source_sha256,
+            analysis_mesh.mesh,
+            analysis,
+            profile,
             n_bits or settings.n_bits,
         )
     assert key is not None
@@ -239,8 +252,7 @@ def _ingest(
                 "source_sha256": source_sha256,
             },
         )
-        log.info("issued %s of asset %s to %s (%.1f dB)", target, asset.id, owner_id,
-                 result.snr_db)
+        log.info("issued %s of asset %s to %s (%.1f dB)", target, asset.id, owner_id, result.snr_db)
         results.append(
             IssueResult(
                 asset_id=asset.id,
