@@ -17,6 +17,7 @@ from meshmark.core.errors import DegenerateMeshError
 from meshmark.core.lattice import apply_3x3
 from meshmark.core.mesh import Mesh
 
+MAX_RESTORE = 0.02  # a marked copy's pose differs from the original's by far less than this
 SIGN_PATTERNS = [np.array(s, float) for s in itertools.product((1.0, -1.0), repeat=3)]
 
 
@@ -78,6 +79,10 @@ def restore_pose(V: np.ndarray, weights: np.ndarray, target: CanonicalPose) -> n
     """
     own = canonical_pose(V, weights)
     A = np.linalg.solve(target.frame, own.frame)  # F_t (v' - c_t) = F_o (v - c_o)
+    if np.linalg.norm(A - np.eye(3)) > MAX_RESTORE:
+        # axes with (nearly) equal variance or skew have no stable direction: a sphere's "pose"
+        # turns freely, and restoring it would rotate the whole model; leave it as it is
+        return V
     return target.origin + apply_3x3(V - own.origin, A.T)
 
 

@@ -71,8 +71,8 @@ VERSION = 3  # of the key's layout; keys of other versions are refused, not misr
 DEFAULTS: dict = {
     "cells_per_bit": 4,
     "min_vertices_per_bit": 8,
-    "pose_rounds": 1,
-    "iterations": 4,
+    "pose_rounds": 2,
+    "iterations": 3,
     "min_cell_weight": 0.25,
 }
 SOFT_SCALE = 3.0  # a cell exactly on a coset reads as a vote of +-3

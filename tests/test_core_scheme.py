@@ -115,3 +115,17 @@ def test_key_creation_is_deterministic_given_the_secret():
     a = scheme.create_key(analysis, 32, secret=b"s" * 32, target_snr_db=55.0)
     b = scheme.create_key(analysis, 32, secret=b"s" * 32, target_snr_db=55.0)
     assert a.to_bytes() == b.to_bytes()
+
+
+def test_a_perfect_sphere_with_no_stable_pose_is_still_marked_and_read():
+    """Equal principal variances leave the pose free to turn: the mark must not try to restore it
+    (which would rotate the whole model) and must still meet the SNR and read back."""
+    from meshmark.core.shapes import icosphere
+
+    mesh = icosphere(4)
+    analysis = scheme.analyze(mesh)
+    key = scheme.create_key(analysis, 32, target_snr_db=SNR_DB)
+    bits = owner_codeword(key.secret, "alice", 32)
+    result = scheme.embed(analysis, key, bits, SNR_DB)
+    assert result.snr_db >= SNR_DB
+    assert np.array_equal(read_bits(mesh.with_vertices(result.vertices), key).bits, bits)
