@@ -36,6 +36,8 @@ PAPER_SNR = {
     256: {"dragon": 58.42, "horse": 57.06, "bunny": 61.39},
     1024: {"dragon": 53.52, "horse": 51.08, "bunny": 55.15},
 }
+# meshmark's default fingerprint (64 bits) is held to the paper's strictest SNR, its 256-bit one
+PAPER_SNR[64] = dict(PAPER_SNR[256])
 
 # (table, family, label, attack spec, paper's figure per model)
 # attack spec: list of steps ("crop", fraction) / ("noise", level) / ("simplify", fraction) /
@@ -669,7 +671,7 @@ def main(argv=None) -> int:
             sys.exit(f"unknown model {m!r} (known: {', '.join(common.MODEL_NAMES)})")
     for b in args.bits:
         if b not in PAPER_SNR:
-            sys.exit(f"unsupported payload {b} (the paper's Table 2 has 256 and 1024)")
+            sys.exit(f"unsupported payload {b} (256 and 1024 as the paper's Table 2; 64 at 256's SNR)")
     out = Path(args.out) if args.out else (None if args.quick else HERE / "RESULTS.md")
     if out:
         out.parent.mkdir(parents=True, exist_ok=True)
