@@ -1,28 +1,28 @@
 """Scan benchmark: ``scan_file`` time of one 10k-vertex model against registries of growing size.
 
-    /work/venv/bin/python bench/scan/run.py [--sizes 1,100,1000,10000] [--runs 5]
-                                            [--out bench/scan/RESULTS.md]
+    /work/venv/bin/python bench/scan/run.py [--sizes 1,100,1000,10000] [--runs 5] [--no-k1]
+                                            [--out bench/scan/RESULTS.md] [--json FILE]
 
 One real asset: ``meshmark.core.shapes.blob(5)`` (10,242 vertices) written as PLY and marked with
 the real ``ingest_file`` for 10 owners, in a fresh SQLite registry under a temporary home (robust
-profile, default settings: 64 bits, 60 dB, ``shortlist_k`` 16). The registry then grows to each
-size in turn with filler assets, and at each size three files are scanned with the real
-``scan_file``: median of ``--runs`` runs after one warm-up (the warm-up also fills the shortlist's
-signature cache, which every size change invalidates):
+profile, default settings: 64 bits, 60 dB, ``shortlist_k`` 16). The registry then grows in place
+to each size, and at each size the real ``scan_file`` is timed (median of ``--runs`` after one
+warm-up, which also refills the shortlist's signature cache that every growth invalidates) on
 
 * ``marked``: one owner's delivered copy, byte for byte (the issued-copy hash lookup finds it);
-* ``marked+noise``: another owner's copy with uniform noise (0.1 % of the mean vertex-centroid
-  distance): the hash no longer matches, the signature shortlist has to find the asset;
-* ``unmarked``: the source file itself (same shape, so the real asset is shortlisted, no mark).
+* ``unmarked``: the source file itself (same shape, so the real asset is shortlisted, no mark);
 
-Every timed run must name the right asset and owner (or give ``no_match`` for the unmarked file),
-else the script exits 1.
+and checked once on ``marked+noise``: another owner's copy with uniform noise (0.1 % of the mean
+vertex-centroid distance), so the hash no longer matches and only the signature shortlist can
+find the asset. Every scan must name the right asset and owner (``no_match`` for the unmarked
+file), else the script exits 1. At the largest size the timed scans are repeated with
+``shortlist_k`` = 1 for comparison (``--no-k1`` skips), and one scan is profiled with cProfile.
 
 Filler assets (what is synthetic):
 
 * signature: ``shape_signature`` of a generated shape, ``blob(3, seed)`` (642 vertices) with a
-  distinct seed per asset (never the real asset's seed 7), i.e. the real function on real, varied
-  surfaces, same range and shape as a real model's signature;
+  distinct seed per asset (never the real asset's seed 7): the real function on real, varied
+  surfaces, so the same range and shape as a real model's signature;
 * key: the real asset's decrypted ``AssetKey`` with a fresh 32-byte secret per filler (same
   profile, n_bits and synchronisation params, so ``detect`` costs what a real key costs; a fresh
   secret so fillers do not share the real owners' codewords), sealed per asset with the
@@ -31,13 +31,12 @@ Filler assets (what is synthetic):
   10 real owners), payload = ``owner_codeword(secret, owner, n_bits)`` packed as ``ingest`` does.
 
 The first 99 fillers go through the Repository API (``add_asset(..., key_blob=...)`` and
-``record_issue``); the Repository has no bulk API, so the remaining ones are inserted in batches
+``record_issue``); the Repository has no bulk API, so the rest are inserted in batches of 1,000
 through the ORM session ``registry.write()`` with the ``db.models`` classes (``Asset``,
-``AssetKey``, ``IssuedCopy``), then ``invalidate_signatures()``.
+``AssetKey`` via ``Repository._seal``, ``IssuedCopy``), then ``invalidate_signatures()``.
 
-Where the time goes: after the timed runs, the same scans are repeated with timers wrapped around
-the phases of ``scan_file`` (module attributes patched at run time, pipeline code untouched) and
-one cProfile of the ``marked+noise`` scan at the largest size is printed.
+Where the time goes: timers wrapped around the functions ``scan_file`` calls (module attributes
+patched at run time, pipeline code untouched), in the timed runs themselves.
 """
 
 from __future__ import annotations
@@ -49,6 +48,7 @@ import functools
 import hashlib
 import io
 import json
+import os
 import pstats
 import statistics
 import sys
@@ -59,22 +59,24 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2]))  # `bench.common` from a checkout
+from meshmark.core import scheme
+from meshmark.core.hashing import owner_codeword
+from meshmark.core.keys import AssetKey as CoreAssetKey
+from meshmark.core.shapes import blob
+from meshmark.core.signature import shape_signature
+from meshmark.db.models import Asset, IssuedCopy, utcnow
+from meshmark.db.repository import Repository, new_asset_id
+from meshmark.pipeline import scan as scan_mod
+from meshmark.pipeline.config import Settings, load_settings
+from meshmark.pipeline.files import write_ply_mesh
+from meshmark.pipeline.ingest import ingest_file, load_asset_key
+from meshmark.pipeline.registry import open_repository
+from meshmark.plugins.formats import read_mesh
 
-from bench.common import command_line, git_revision, machine, now  # noqa: E402
-from meshmark.core import scheme  # noqa: E402
-from meshmark.core.hashing import owner_codeword  # noqa: E402
-from meshmark.core.keys import AssetKey as CoreAssetKey  # noqa: E402
-from meshmark.core.shapes import blob  # noqa: E402
-from meshmark.core.signature import shape_signature  # noqa: E402
-from meshmark.db.models import Asset, IssuedCopy, utcnow  # noqa: E402
-from meshmark.db.repository import Repository, new_asset_id  # noqa: E402
-from meshmark.pipeline import scan as scan_mod  # noqa: E402
-from meshmark.pipeline.config import Settings, load_settings  # noqa: E402
-from meshmark.pipeline.files import write_ply_mesh  # noqa: E402
-from meshmark.pipeline.ingest import ingest_file, load_asset_key  # noqa: E402
-from meshmark.pipeline.registry import open_repository  # noqa: E402
-from meshmark.plugins.formats import read_mesh  # noqa: E402
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))  # bench/common.py
+
+from common import command_line, git_revision, machine, now  # noqa: E402
 
 REAL_OWNERS = [f"owner-{i:02d}" for i in range(10)]
 OWNER_POOL = REAL_OWNERS + [f"customer-{i:02d}" for i in range(40)]
@@ -113,7 +115,9 @@ class Filler:
         signature = shape_signature(mesh)
         self.signature_s += time.perf_counter() - t0
         key = CoreAssetKey(
-            CoreAssetKey.new_secret(), self.template.profile, self.template.n_bits,
+            CoreAssetKey.new_secret(),
+            self.template.profile,
+            self.template.n_bits,
             self.template.params,
         )
         owners = [str(o) for o in self.rng.choice(OWNER_POOL, OWNERS_PER_ASSET, replace=False)]
@@ -126,8 +130,11 @@ class Filler:
             "signature": signature,
             "key": key,
             "issues": [
-                (owner, payload_hex(owner_codeword(key.secret, owner, key.n_bits)),
-                 hashlib.sha256(f"filler-{i}/{owner}".encode()).hexdigest())
+                (
+                    owner,
+                    payload_hex(owner_codeword(key.secret, owner, key.n_bits)),
+                    hashlib.sha256(f"filler-{i}/{owner}".encode()).hexdigest(),
+                )
                 for owner in owners
             ],
         }
@@ -135,14 +142,24 @@ class Filler:
 
 def add_through_api(repo: Repository, f: dict) -> None:
     repo.add_asset(
-        source_sha256=f["source_sha256"], name=f["name"], n_vertices=f["n_vertices"],
-        n_faces=f["n_faces"], signature=f["signature"], profile=f["key"].profile,
-        n_bits=f["key"].n_bits, key_blob=f["key"].to_bytes(), asset_id=f["asset_id"],
+        source_sha256=f["source_sha256"],
+        name=f["name"],
+        n_vertices=f["n_vertices"],
+        n_faces=f["n_faces"],
+        signature=f["signature"],
+        profile=f["key"].profile,
+        n_bits=f["key"].n_bits,
+        key_blob=f["key"].to_bytes(),
+        asset_id=f["asset_id"],
     )
     for owner, payload, out_hash in f["issues"]:
         repo.record_issue(
-            asset_id=f["asset_id"], owner_id=owner, payload_hex=payload, output_sha256=out_hash,
-            output_path=f"/delivered/{owner}/{f['name']}", params={"synthetic": True},
+            asset_id=f["asset_id"],
+            owner_id=owner,
+            payload_hex=payload,
+            output_sha256=out_hash,
+            output_path=f"/delivered/{owner}/{f['name']}",
+            params={"synthetic": True},
         )
 
 
@@ -152,10 +169,15 @@ def add_batch(repo: Repository, fillers: list[dict]) -> None:
         now_ = utcnow()
         session.add_all(
             Asset(
-                id=f["asset_id"], source_sha256=f["source_sha256"], name=f["name"],
-                n_vertices=int(f["n_vertices"]), n_faces=int(f["n_faces"]),
+                id=f["asset_id"],
+                source_sha256=f["source_sha256"],
+                name=f["name"],
+                n_vertices=int(f["n_vertices"]),
+                n_faces=int(f["n_faces"]),
                 signature=np.asarray(f["signature"], np.float32).tobytes(),
-                profile=f["key"].profile, n_bits=int(f["key"].n_bits), created_at=now_,
+                profile=f["key"].profile,
+                n_bits=int(f["key"].n_bits),
+                created_at=now_,
             )
             for f in fillers
         )
@@ -164,9 +186,13 @@ def add_batch(repo: Repository, fillers: list[dict]) -> None:
         session.add_all(repo._seal(f["asset_id"], f["key"].to_bytes()) for f in fillers)
         session.add_all(
             IssuedCopy(
-                asset_id=f["asset_id"], owner_id=owner, payload_hex=payload,
-                output_sha256=out_hash, output_path=f"/delivered/{owner}/{f['name']}",
-                params={"synthetic": True}, issued_at=now_,
+                asset_id=f["asset_id"],
+                owner_id=owner,
+                payload_hex=payload,
+                output_sha256=out_hash,
+                output_path=f"/delivered/{owner}/{f['name']}",
+                params={"synthetic": True},
+                issued_at=now_,
             )
             for f in fillers
             for owner, payload, out_hash in f["issues"]
@@ -198,8 +224,11 @@ def make_files(root: Path, settings: Settings, repo: Repository) -> tuple[dict, 
     write_ply_mesh(source, mesh.vertices, mesh.faces)
     t0 = time.perf_counter()
     issued = ingest_file(source, REAL_OWNERS, root / "out", settings=settings, repo=repo)
-    print(f"  ingest_file: {mesh.n_vertices} vertices, {len(issued)} owners, "
-          f"{time.perf_counter() - t0:.1f} s", flush=True)
+    print(
+        f"  ingest_file: {mesh.n_vertices} vertices, {len(issued)} owners, "
+        f"{time.perf_counter() - t0:.1f} s",
+        flush=True,
+    )
     asset_id = issued[0].asset_id
     by_owner = {r.owner_id: r.output for r in issued}
 
@@ -287,30 +316,45 @@ def check(result, asset_id: str, owner: str | None) -> str | None:
             return f"unmarked file gave {result.verdict} ({best.asset_id}/{best.owner_id})"
         return None
     if result.verdict != "match" or best is None:
-        return f"no match (best {best.asset_id if best else None}/{best.owner_id if best else None})"
+        return (
+            f"no match (best {best.asset_id if best else None}/{best.owner_id if best else None})"
+        )
     if (best.asset_id, best.owner_id) != (asset_id, owner):
         return f"named {best.asset_id}/{best.owner_id}, expected {asset_id}/{owner}"
     return None
 
 
 def time_scans(path: Path, settings: Settings, repo: Repository, runs: int, expect) -> dict:
+    """Warm-up, then ``runs`` timed scans (wall and process CPU), phase timers installed.
+
+    The phase timers cost a few microseconds per scan (a perf_counter pair per wrapped call)
+    against scans of a second or more, so the timed runs and the breakdown are the same runs.
+    """
     errors = []
-    result = scan_mod.scan_file(path, settings=settings, repo=repo)  # warm-up
-    if (e := check(result, *expect)) is not None:
-        errors.append("warm-up: " + e)
-    times = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        result = scan_mod.scan_file(path, settings=settings, repo=repo)
-        times.append(time.perf_counter() - t0)
+    timers = PhaseTimers(repo)
+    walls, cpus, per_run = [], [], []
+    with timers.installed():
+        result = scan_mod.scan_file(path, settings=settings, repo=repo)  # warm-up
+        timers.take()
         if (e := check(result, *expect)) is not None:
-            errors.append(e)
+            errors.append("warm-up: " + e)
+        for _ in range(runs):
+            c0, t0 = time.process_time(), time.perf_counter()
+            result = scan_mod.scan_file(path, settings=settings, repo=repo)
+            walls.append(time.perf_counter() - t0)
+            cpus.append(time.process_time() - c0)
+            phases = timers.take()
+            phases["total"] = walls[-1]
+            per_run.append(phases)
+            if (e := check(result, *expect)) is not None:
+                errors.append(e)
     best = result.best
     return {
-        "median_s": statistics.median(times),
-        "min_s": min(times),
-        "max_s": max(times),
-        "times_s": times,
+        "median_s": statistics.median(walls),
+        "min_s": min(walls),
+        "max_s": max(walls),
+        "times_s": walls,
+        "cpu_median_s": statistics.median(cpus),
         "assets_tested": result.assets_tested,
         "pairs_tested": result.pairs_tested,
         "verdict": result.verdict,
@@ -318,25 +362,25 @@ def time_scans(path: Path, settings: Settings, repo: Repository, runs: int, expe
         "best_log10_p": best.score.log10_false_alarm if best else None,
         "real_asset_rank": None,
         "errors": errors,
+        # the phases of the run whose total is the median, so that they add up
+        "phases": sorted(per_run, key=lambda run: run["total"])[len(per_run) // 2],
     }
 
 
-def phase_breakdown(path, settings, repo, runs: int) -> dict[str, float]:
-    """Median seconds per phase over ``runs`` instrumented scans (after a warm-up)."""
-    timers = PhaseTimers(repo)
-    per_run: list[dict[str, float]] = []
-    with timers.installed():
-        scan_mod.scan_file(path, settings=settings, repo=repo)
-        timers.take()
-        for _ in range(runs):
-            t0 = time.perf_counter()
-            scan_mod.scan_file(path, settings=settings, repo=repo)
-            total = time.perf_counter() - t0
-            phases = timers.take()
-            phases["total"] = total
-            per_run.append(phases)
-    keys = {k for run in per_run for k in run}
-    return {k: statistics.median(run.get(k, 0.0) for run in per_run) for k in keys}
+def verify_once(path: Path, settings: Settings, repo: Repository, expect) -> dict:
+    """One untimed scan, checked."""
+    t0 = time.perf_counter()
+    result = scan_mod.scan_file(path, settings=settings, repo=repo)
+    best = result.best
+    return {
+        "wall_s": time.perf_counter() - t0,
+        "assets_tested": result.assets_tested,
+        "pairs_tested": result.pairs_tested,
+        "verdict": result.verdict,
+        "best": best.owner_id if best else None,
+        "best_log10_p": best.score.log10_false_alarm if best else None,
+        "error": check(result, *expect),
+    }
 
 
 def shortlist_rank(repo: Repository, path: Path, asset_id: str, k: int) -> int | None:
@@ -346,122 +390,262 @@ def shortlist_rank(repo: Repository, path: Path, asset_id: str, k: int) -> int |
     return ids.index(asset_id) + 1 if asset_id in ids else None
 
 
-def profile_scan(path, settings, repo) -> str:
+def profile_scan(path, settings, repo) -> tuple[str, str]:
+    """(cumulative top 25, own-time top 12) of one scan."""
     profiler = cProfile.Profile()
     profiler.enable()
     scan_mod.scan_file(path, settings=settings, repo=repo)
     profiler.disable()
-    out = io.StringIO()
-    pstats.Stats(profiler, stream=out).sort_stats("cumulative").print_stats(25)
-    return out.getvalue()
+    texts = []
+    for order, n in (("cumulative", 25), ("tottime", 12)):
+        out = io.StringIO()
+        pstats.Stats(profiler, stream=out).strip_dirs().sort_stats(order).print_stats(n)
+        texts.append(out.getvalue())
+    return texts[0], texts[1]
 
 
 # --------------------------------------------------------------------------- report
 
 PHASE_ORDER = [
-    "hash file", "read + weld", "shortlist", "  of which signature", "plan (issues)",
-    "plan (assets)", "key load (decrypt)", "analysis", "codewords", "key tests (detect)",
+    "hash file",
+    "read + weld",
+    "shortlist",
+    "  of which signature",
+    "plan (issues)",
+    "plan (assets)",
+    "key load (decrypt)",
+    "analysis",
+    "codewords",
+    "key tests (detect)",
     "audit write",
 ]
 
 
 def fmt_ms(s: float) -> str:
-    return f"{1000 * s:.0f}" if s >= 0.1 else f"{1000 * s:.1f}"
+    return f"{1000 * s:,.0f}" if s >= 0.1 else f"{1000 * s:.1f}"
 
 
-def render(meta: dict, rows: dict, phases: dict, build: dict) -> str:
-    sizes = sorted(rows, key=int)
-    files = list(next(iter(rows.values())))
-    lines = [
-        "# bench/scan: scan time against the registry size",
+def _verdict(r: dict) -> str:
+    if not r["best"]:
+        return r["verdict"]
+    return f"{r['verdict']} ({r['best']}, {r['best_log10_p']:.1f})"
+
+
+def _ok(errors) -> str:
+    if not errors:
+        return "yes"
+    return "NO: " + ("; ".join(errors) if isinstance(errors, list) else errors)
+
+
+def _profile_table(listing: str) -> list[str]:
+    """The function rows of a pstats listing, as a code block."""
+    body = listing.splitlines()
+    first = next(i for i, line in enumerate(body) if line.strip().startswith("ncalls"))
+    return ["```", *[line.rstrip() for line in body[first:] if line.strip()], "```"]
+
+
+def _setup(meta: dict, sizes: list[int]) -> list[str]:
+    grown = " -> ".join(f"{s:,}" for s in sizes)
+    return [
+        "## Setup",
         "",
-        f"Command: `{meta['command']}`  ",
-        f"Date: {meta['date']}, revision {meta['revision']}  ",
-        f"Machine: {meta['machine']}  ",
-        f"Total runtime: {meta['runtime_s']:.0f} s",
-        "",
-        f"Model: `blob(5)`, {meta['n_vertices']} vertices / {meta['n_faces']} faces, PLY, marked "
-        f"with `ingest_file` for 10 owners (robust profile, {meta['n_bits']} bits, "
-        f"{meta['snr']} dB); SQLite registry in a temporary home; `shortlist_k` = "
-        f"{meta['shortlist_k']}; 10 issued copies per asset. Time = median of {meta['runs']} "
-        "`scan_file` calls after one warm-up (wall clock, includes the audit-log write). "
-        "Filler assets as described in the docstring of `bench/scan/run.py`: signatures of "
-        "generated `blob(3, seed)` shapes, the real key's params with a fresh secret per asset, "
-        "sealed per asset; first 99 through the Repository API, the rest in ORM batches.",
-        "",
-        "| assets | file | median ms | min-max ms | assets tested | pairs tested | verdict "
-        "(best owner, log10 p) | real asset's shortlist rank | correct |",
-        "|---:|---|---:|---:|---:|---:|---|---:|---|",
+        f"- Model: `meshmark.core.shapes.blob(5)`, {meta['n_vertices']:,} vertices / "
+        f"{meta['n_faces']:,} faces, written as PLY and marked with the real `ingest_file` for "
+        f"10 owners (robust profile, {meta['n_bits']} bits, {meta['snr']:g} dB) in a fresh "
+        "SQLite registry under a temporary home (real master key, Alembic schema).",
+        f"- One registry grown in place {grown} assets, 10 issued copies per asset; default "
+        f"settings, `shortlist_k` = {meta['shortlist_k']}.",
+        "- Filler assets: signature = `shape_signature` of a generated shape `blob(3, seed)` "
+        "(642 vertices, a distinct seed per asset, never the real asset's seed 7): the real "
+        "function on real surfaces, not random CDFs. Key = the real asset's decrypted key (same "
+        "profile, bits and sync params, so `detect` costs what a real key costs) with a fresh "
+        "32-byte secret per asset, sealed per asset by the repository's AES-GCM sealing. Owners: "
+        "10 of a pool of 50 (which includes the 10 real owners); payload "
+        "`owner_codeword(secret, owner, n_bits)` packed like `ingest`. The first 99 fillers go "
+        "through `Repository.add_asset(..., key_blob=...)` + `record_issue`; the Repository has "
+        "no bulk API, so the rest are inserted in batches of 1,000 through the ORM session "
+        "`registry.write()` with the `db.models` classes `Asset`, `AssetKey` (sealed with "
+        "`Repository._seal`) and `IssuedCopy`, then `registry.invalidate_signatures()`.",
+        f"- Timed files: **marked** = {MARKED_OWNER}'s delivered copy byte for byte (the "
+        "issued-copy hash lookup also finds it); **unmarked** = the source file (same shape, so "
+        "the real asset is shortlisted, but no mark). Each: one warm-up (which also reloads the "
+        f"shortlist's signature cache), then the median of {meta['runs']} `scan_file` calls "
+        "(wall clock, including the audit-log write; process CPU time beside it because other "
+        "jobs shared the 2 cores, see the load averages). Phase timers are wrapped around the "
+        "functions `scan_file` calls (patched at run time, pipeline code untouched) in the same "
+        "runs; they cost microseconds.",
+        f"- Checked at every size: **marked+noise** = {NOISY_OWNER}'s copy with uniform noise "
+        f"({NOISE_LEVEL:.1%} of the mean vertex-centroid distance), so the hash no longer "
+        "matches and only the signature shortlist can find the asset; one scan per size.",
     ]
-    for size in sizes:
-        for name in files:
-            r = rows[size][name]
-            best = f"{r['verdict']} ({r['best']}, {r['best_log10_p']:.1f})" if r["best"] else r[
-                "verdict"]
-            lines.append(
-                f"| {int(size):,} | {name} | {fmt_ms(r['median_s'])} | "
-                f"{fmt_ms(r['min_s'])}-{fmt_ms(r['max_s'])} | {r['assets_tested']} | "
-                f"{r['pairs_tested']} | {best} | {r['real_asset_rank']} | "
-                f"{'yes' if not r['errors'] else 'NO: ' + '; '.join(r['errors'])} |"
-            )
-    lines += ["", "## Ratio t(largest) / t(1)", ""]
-    lo, hi = sizes[0], sizes[-1]
-    lines.append(f"| file | t({int(lo):,}) ms | t({int(hi):,}) ms | ratio | target <= "
-                 f"{TARGET_RATIO:g}x |")
-    lines.append("|---|---:|---:|---:|---|")
+
+
+def _ratio_table(rows: dict, files: list[str], lo: int, mid: int | None, hi: int) -> list[str]:
+    head = ["file", f"t({lo:,}) ms"]
+    if mid:
+        head.append(f"t({mid:,}) ms")
+    head += [f"t({hi:,}) ms", f"**t({hi:,}) / t({lo:,})**"]
+    if mid:
+        head.append(f"t({hi:,}) / t({mid:,})")
+    head += ["same ratio(s), CPU time", f"target <= {TARGET_RATIO:g}x"]
+    out = ["| " + " | ".join(head) + " |", "|---|" + "---:|" * (len(head) - 2) + "---|"]
     for name in files:
-        a, b = rows[lo][name]["median_s"], rows[hi][name]["median_s"]
-        lines.append(f"| {name} | {fmt_ms(a)} | {fmt_ms(b)} | {b / a:.2f} | "
-                     f"{'met' if b / a <= TARGET_RATIO else 'NOT met'} |")
-    lines += [
-        "",
-        "## Where the time goes (ms, median of instrumented runs)",
-        "",
-        "Timers wrapped around the functions `scan_file` calls (patched at run time; the "
-        "pipeline code is unchanged). `shortlist` includes the shape signature, the signature "
-        "query (cache-stamp query + L2 over the matrix) and the issued-copy hash lookup. "
-        "`plan` = `issues_for_asset` and `get_asset` per shortlisted asset.",
-        "",
+        wall = {s: rows[s][name]["median_s"] for s in (lo, mid, hi) if s}
+        cpu = {s: rows[s][name]["cpu_median_s"] for s in (lo, mid, hi) if s}
+        ratio = wall[hi] / wall[lo]
+        cells = [name, fmt_ms(wall[lo])]
+        if mid:
+            cells.append(fmt_ms(wall[mid]))
+        cells += [fmt_ms(wall[hi]), f"**{ratio:.1f}**"]
+        if mid:
+            cells.append(f"{wall[hi] / wall[mid]:.2f}")
+        cpu_cell = f"{cpu[hi] / cpu[lo]:.1f}"
+        if mid:
+            cpu_cell += f" / {cpu[hi] / cpu[mid]:.2f}"
+        cells += [cpu_cell, "met" if ratio <= TARGET_RATIO else "**NOT met**"]
+        out.append("| " + " | ".join(cells) + " |")
+    return out
+
+
+def _phase_table(rows: dict, sizes: list[int], files: list[str]) -> list[str]:
+    cols = [(s, f) for s in sizes for f in files]
+    out = [
+        "| phase | " + " | ".join(f"{s:,} / {f}" for s, f in cols) + " |",
+        "|---|" + "---:|" * len(cols),
     ]
-    cols = [(s, f) for s in sizes for f in files if (s, f) in phases]
-    lines.append("| phase | " + " | ".join(f"{int(s):,} / {f}" for s, f in cols) + " |")
-    lines.append("|---|" + "---:|" * len(cols))
-    for phase in PHASE_ORDER + ["other", "total"]:
+    for phase in [*PHASE_ORDER, "other", "total"]:
         vals = []
-        for c in cols:
-            p = phases[c]
+        for s, f in cols:
+            p = rows[s][f]["phases"]
             if phase == "other":
                 v = p["total"] - sum(p.get(k, 0.0) for k in PHASE_ORDER if not k.startswith(" "))
             else:
                 v = p.get(phase, 0.0)
             vals.append(fmt_ms(v))
-        lines.append(f"| {phase} | " + " | ".join(vals) + " |")
-    lines += ["", "## Building the registries", "", "| assets | seconds to grow to this size |",
-              "|---:|---:|"]
+        out.append(f"| {phase} | " + " | ".join(vals) + " |")
+    return out
+
+
+def render(meta: dict, rows: dict, noisy: dict, k1: dict, build: dict, prof: str):
+    sizes = sorted(rows)
+    files = list(rows[sizes[0]])
+    lo, hi = sizes[0], sizes[-1]
+    mid = 100 if 100 in rows and hi != 100 else None
+    lines = [
+        "# bench/scan: scan time against the registry size",
+        "",
+        f"Command: `{meta['command']}` (from the repository root, with `/work/venv/bin/python`)  ",
+        f"Date: {meta['date']}, revision {meta['revision']} (plus this script)  ",
+        f"Machine: {meta['machine']}; at the end {meta['load_end']}  ",
+        f"Total runtime: {meta['runtime_s']:.0f} s",
+        "",
+        *_setup(meta, sizes),
+        "",
+        "## Results",
+        "",
+        "| assets | file | median ms (wall) | min-max ms | median CPU ms | assets tested | "
+        "pairs tested | verdict (best owner, log10 p) | real asset's shortlist rank | correct |",
+        "|---:|---|---:|---:|---:|---:|---:|---|---:|---|",
+    ]
     for size in sizes:
-        lines.append(f"| {int(size):,} | {build[size]:.1f} |")
-    lines.append("")
-    lines.append(f"Filler signatures (`blob(3)` + `shape_signature`) took "
-                 f"{meta['signature_s']:.1f} s of that in all.")
-    lines.append("")
-    return "\n".join(lines)
+        for name in files:
+            r = rows[size][name]
+            lines.append(
+                f"| {size:,} | {name} | {fmt_ms(r['median_s'])} | "
+                f"{fmt_ms(r['min_s'])}-{fmt_ms(r['max_s'])} | {fmt_ms(r['cpu_median_s'])} | "
+                f"{r['assets_tested']} | {r['pairs_tested']} | {_verdict(r)} | "
+                f"{r['real_asset_rank']} | {_ok(r['errors'])} |"
+            )
+    lines += [
+        "",
+        f"marked+noise, one scan per size (must name {NOISY_OWNER}):",
+        "",
+        "| assets | wall ms | assets tested | pairs tested | verdict (best owner, log10 p) "
+        "| real asset's shortlist rank | correct |",
+        "|---:|---:|---:|---:|---|---:|---|",
+    ]
+    for size in sizes:
+        r = noisy[size]
+        lines.append(
+            f"| {size:,} | {fmt_ms(r['wall_s'])} | {r['assets_tested']} | {r['pairs_tested']} | "
+            f"{_verdict(r)} | {r['real_asset_rank']} | {_ok(r['error'])} |"
+        )
+    lines += ["", "## Ratio", "", *_ratio_table(rows, files, lo, mid, hi)]
+    lines += [
+        "",
+        "## Where the time goes (ms, the timed run with the median total)",
+        "",
+        "`shortlist` = shape signature + `Repository.shortlist` (cache-stamp query, L2 over the "
+        "signature matrix) + the issued-copy hash lookup. `plan` = `issues_for_asset` + "
+        "`get_asset` per shortlisted asset. `key tests (detect)` = `scheme.detect` per "
+        "shortlisted asset: robust `extract_all` (one `read_pose` of the whole suspect per pose "
+        "hypothesis) and the scoring.",
+        "",
+        *_phase_table(rows, sizes, files),
+    ]
+    if k1:
+        lines += [
+            "",
+            f"## Same scans at {hi:,} assets with `shortlist_k` = 1",
+            "",
+            "What the ratio would be if only the nearest asset were tested (a comparison, not a "
+            "recommendation: a shortlist of one gives up recall on attacked copies whose "
+            "signature has drifted).",
+            "",
+            "| file | median ms | median CPU ms | assets tested | pairs tested | verdict "
+            f"| t / t({lo:,}) | correct |",
+            "|---|---:|---:|---:|---:|---|---:|---|",
+        ]
+        for name, r in k1.items():
+            lines.append(
+                f"| {name} | {fmt_ms(r['median_s'])} | {fmt_ms(r['cpu_median_s'])} | "
+                f"{r['assets_tested']} | {r['pairs_tested']} | {_verdict(r)} | "
+                f"{r['median_s'] / rows[lo][name]['median_s']:.2f} | {_ok(r['errors'])} |"
+            )
+    lines += ["", f"## cProfile of one marked scan at {hi:,} assets (top by own time)", ""]
+    lines += _profile_table(prof)
+    lines += ["", "## Building the registries", "", "| grown to | seconds |", "|---:|---:|"]
+    lines += [f"| {size:,} | {build[size]:.1f} |" for size in sizes]
+    lines += [
+        "",
+        f"Real asset (`ingest_file`, 10 owners): {meta['ingest_s']:.1f} s. Filler signatures "
+        f"(`blob(3)` + `shape_signature`): {meta['signature_s']:.1f} s of the growth in all.",
+        "",
+    ]
+    ratios = {f: rows[hi][f]["median_s"] / rows[lo][f]["median_s"] for f in files}
+    return "\n".join(lines), ratios
+
+
+def _line(name: str, r: dict) -> str:
+    return (
+        f"  {name:13s} {fmt_ms(r['median_s']):>7s} ms (cpu {fmt_ms(r['cpu_median_s'])})  "
+        f"assets {r['assets_tested']:3d} pairs {r['pairs_tested']:4d}  {_verdict(r)} "
+        f"rank {r['real_asset_rank']}" + (f"  ERRORS {r['errors']}" if r["errors"] else "")
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sizes", default="1,100,1000,10000")
     ap.add_argument("--runs", type=int, default=5)
+    ap.add_argument("--no-k1", action="store_true", help="skip the shortlist_k = 1 comparison")
     ap.add_argument("--out", type=Path, default=None, help="write the markdown here")
     ap.add_argument("--json", type=Path, default=None, help="write the raw numbers here")
     args = ap.parse_args(argv)
-    sizes = sorted(int(s) for s in args.sizes.split(","))
-    assert sizes[0] >= 1
+    sizes = sorted({int(s) for s in args.sizes.split(",")})
+    if sizes[0] != 1:
+        ap.error("the sizes must start at 1 (the ratio is against the 1-asset registry)")
     start = time.perf_counter()
-    meta = {"command": command_line(), "date": now(), "machine": machine(),
-            "revision": git_revision(), "runs": args.runs}
-
+    meta = {
+        "command": command_line(),
+        "date": now(),
+        "machine": machine(),
+        "revision": git_revision(),
+        "runs": args.runs,
+    }
     rows: dict[int, dict] = {}
-    phases: dict[tuple[int, str], dict] = {}
+    noisy: dict[int, dict] = {}
+    k1: dict[str, dict] = {}
     build: dict[int, float] = {}
     with tempfile.TemporaryDirectory(prefix="meshmark-bench-scan-") as tmp:
         root = Path(tmp)
@@ -471,45 +655,76 @@ def main(argv: list[str] | None = None) -> int:
             for owner in OWNER_POOL:
                 repo.add_owner(owner)
             print("real asset:", flush=True)
+            t0 = time.perf_counter()
             files, asset_id, real_key = make_files(root, settings, repo)
+            meta["ingest_s"] = time.perf_counter() - t0
             source_doc = read_mesh(files["unmarked"][0])
-            meta.update(n_vertices=len(source_doc.positions), n_faces=len(source_doc.faces),
-                        n_bits=real_key.n_bits, snr=settings.target_snr_db,
-                        shortlist_k=settings.shortlist_k)
+            meta.update(
+                n_vertices=len(source_doc.positions),
+                n_faces=len(source_doc.faces),
+                n_bits=real_key.n_bits,
+                snr=settings.target_snr_db,
+                shortlist_k=settings.shortlist_k,
+            )
+            timed = {k: files[k] for k in ("marked", "unmarked")}
             filler = Filler(real_key)
             for size in sizes:
                 build[size] = grow(repo, filler, size)
                 print(f"{size} assets (grown in {build[size]:.1f} s):", flush=True)
                 rows[size] = {}
-                for name, (path, owner) in files.items():
+                for name, (path, owner) in timed.items():
                     r = time_scans(path, settings, repo, args.runs, (asset_id, owner))
-                    r["real_asset_rank"] = shortlist_rank(repo, path, asset_id,
-                                                          settings.shortlist_k)
+                    r["real_asset_rank"] = shortlist_rank(
+                        repo, path, asset_id, settings.shortlist_k
+                    )
                     rows[size][name] = r
-                    print(f"  {name:13s} {fmt_ms(r['median_s']):>6s} ms  assets "
-                          f"{r['assets_tested']:3d} pairs {r['pairs_tested']:4d}  "
-                          f"{r['verdict']} {r['best']} rank {r['real_asset_rank']}"
-                          + (f"  ERRORS {r['errors']}" if r["errors"] else ""), flush=True)
-                    phases[(size, name)] = phase_breakdown(path, settings, repo, 3)
+                    print(_line(name, r), flush=True)
+                path, owner = files["marked+noise"]
+                r = verify_once(path, settings, repo, (asset_id, owner))
+                r["real_asset_rank"] = shortlist_rank(repo, path, asset_id, settings.shortlist_k)
+                noisy[size] = r
+                status = "ok" if r["error"] is None else "ERROR " + r["error"]
+                print(
+                    f"  {'marked+noise':13s} {fmt_ms(r['wall_s']):>7s} ms (1 run)  "
+                    f"{_verdict(r)} rank {r['real_asset_rank']}  {status}",
+                    flush=True,
+                )
+            if not args.no_k1:
+                narrow = settings.with_overrides(shortlist_k=1)
+                print(f"{sizes[-1]} assets, shortlist_k = 1:", flush=True)
+                for name, (path, owner) in timed.items():
+                    k1[name] = r = time_scans(path, narrow, repo, args.runs, (asset_id, owner))
+                    r["real_asset_rank"] = shortlist_rank(repo, path, asset_id, 1)
+                    print(_line(name, r), flush=True)
             meta["signature_s"] = filler.signature_s
-            print("\ncProfile of one marked+noise scan at the largest size (cumulative):")
-            print(profile_scan(files["marked+noise"][0], settings, repo))
+            cumulative, tottime = profile_scan(files["marked"][0], settings, repo)
+            print(f"\ncProfile of one marked scan at {sizes[-1]} assets (cumulative):")
+            print(cumulative)
         finally:
             repo.registry.close()
     meta["runtime_s"] = time.perf_counter() - start
-    text = render(meta, rows, phases, build)
+    load = os.getloadavg()
+    meta["load_end"] = f"load average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f}"
+    text, ratios = render(meta, rows, noisy, k1, build, tottime)
     print(text)
     if args.out:
         args.out.write_text(text)
         print(f"wrote {args.out}")
     if args.json:
-        args.json.write_text(json.dumps(
-            {"meta": meta, "rows": {str(k): v for k, v in rows.items()},
-             "phases": {f"{s}/{f}": p for (s, f), p in phases.items()},
-             "build_s": {str(k): v for k, v in build.items()}}, indent=1))
-    failed = [(s, f) for s in rows for f in rows[s] if rows[s][f]["errors"]]
-    if failed:
-        print(f"WRONG RESULTS at {failed}", file=sys.stderr)
+        raw = {
+            "meta": meta,
+            "rows": {str(k): v for k, v in rows.items()},
+            "noisy": {str(k): v for k, v in noisy.items()},
+            "k1": k1,
+            "build_s": {str(k): v for k, v in build.items()},
+            "ratios": ratios,
+        }
+        args.json.write_text(json.dumps(raw, indent=1))
+    wrong = [(s, f) for s in rows for f in rows[s] if rows[s][f]["errors"]]
+    wrong += [(s, "marked+noise") for s in noisy if noisy[s]["error"] is not None]
+    wrong += [(f"{sizes[-1]} k=1", f) for f in k1 if k1[f]["errors"]]
+    if wrong:
+        print(f"WRONG RESULTS at {wrong}", file=sys.stderr)
         return 1
     return 0
 
