@@ -324,20 +324,23 @@ def embed(analysis: RobustAnalysis, key: AssetKey, bits: np.ndarray, strength=No
 # --- extraction ------------------------------------------------------------------------------
 
 
-def pose_hypotheses(analysis: RobustAnalysis, key: AssetKey) -> list[tuple[str, np.ndarray]]:
-    """Candidate canonical coordinates (n, 3) of the suspect, one per fixed pose hypothesis."""
+N_POSES = 1 + len(SIGN_PATTERNS) + 2  # in place, own pose x signs, two rescalings: the correction
+
+
+def pose_hypotheses(analysis: RobustAnalysis, key: AssetKey):
+    """Candidate canonical coordinates (n, 3) of the suspect, one per fixed pose hypothesis, most
+    likely first (a leak usually keeps the delivered coordinates), computed only when asked for."""
     V = analysis.mesh.vertices
     original = stored_pose(key)
-    out = [("in-place", original.coordinates(V))]
+    yield "in-place", original.coordinates(V)
     u_own = analysis.pose.coordinates(V)
     for signs in SIGN_PATTERNS:
-        out.append(("own" + "".join("+" if s > 0 else "-" for s in signs), u_own * signs))
+        yield "own" + "".join("+" if s > 0 else "-" for s in signs), u_own * signs
     rescaled = undo_axis_scaling(analysis.mesh, original)
     if rescaled is not None:
         factors, rescaled_pose = rescaled
-        out.append(("rescaled", rescaled_pose.coordinates(V * factors)))
-        out.append(("rescaled-origin", original.coordinates(V * factors)))
-    return out
+        yield "rescaled", rescaled_pose.coordinates(V * factors)
+        yield "rescaled-origin", original.coordinates(V * factors)
 
 
 def read_pose(u: np.ndarray, faces: np.ndarray, key: AssetKey) -> SoftBits:
@@ -379,15 +382,28 @@ def extract(analysis: RobustAnalysis, key: AssetKey) -> SoftBits:
 
 
 def detect(
-    analysis: RobustAnalysis, key: AssetKey, codewords: dict[str, np.ndarray], n_candidates: int
+    analysis: RobustAnalysis,
+    key: AssetKey,
+    codewords: dict[str, np.ndarray],
+    n_candidates: int,
+    stop_below: float | None = None,
 ) -> dict[str, MatchScore]:
-    """Best score of each owner over every pose hypothesis, Bonferroni-corrected for all of them."""
-    readings = extract_all(analysis, key)
-    tries = n_candidates * len(readings)
+    """Best score of each owner over the pose hypotheses, Bonferroni-corrected for all
+    ``N_POSES`` of them whether tried or not; with ``stop_below``, the poses after the first whose
+    best owner reaches that probability are not tried (the bound stays valid: it already counts
+    them)."""
+    check_key(key)
+    faces = analysis.mesh.faces
+    tries = n_candidates * N_POSES
     best: dict[str, MatchScore] = {}
-    for _, soft in readings:
+    for _, u in pose_hypotheses(analysis, key):
+        soft = read_pose(u, faces, key)
         for owner, bits in codewords.items():
             s = score(soft, bits, tries)
             if owner not in best or s.log10_false_alarm < best[owner].log10_false_alarm:
                 best[owner] = s
+        if stop_below is not None and min(
+            s.false_alarm_probability for s in best.values()
+        ) <= stop_below:
+            break
     return best

@@ -115,16 +115,21 @@ def extract(analysis, key: AssetKey) -> SoftBits:
 
 
 def detect(
-    analysis, key: AssetKey, codewords: dict[str, np.ndarray], n_candidates: int = 1
+    analysis,
+    key: AssetKey,
+    codewords: dict[str, np.ndarray],
+    n_candidates: int = 1,
+    stop_below: float | None = None,
 ) -> dict[str, MatchScore]:
     """Score every candidate owner's codeword against what the key reads from ``analysis``.
 
     ``codewords`` maps owner id -> (n_bits,) bool (``hashing.owner_codeword``). ``n_candidates``
     is the total number of (asset, owner) pairs the caller tests, for the Bonferroni correction;
-    a profile that tries several poses multiplies it by the poses it tried.
+    a profile that tries several poses multiplies it by the poses it may try. ``stop_below``: a
+    profile may stop trying poses once an owner's probability is at most this.
     """
     module = _module(key.profile)
     if hasattr(module, "detect"):
-        return module.detect(analysis, key, codewords, n_candidates)
+        return module.detect(analysis, key, codewords, n_candidates, stop_below)
     soft = module.extract(analysis, key)
     return {owner: score(soft, bits, n_candidates) for owner, bits in codewords.items()}

@@ -129,6 +129,7 @@ def scan_file(path: str | Path, *, settings: Settings, repo: Repository) -> Scan
     analyses: dict[str, Any] = {}
     candidates: list[Candidate] = []
     skipped: list[str] = []
+    tested = 0
     for asset, owners in plan:
         key = load_asset_key(repo, asset.id)
         if key.profile not in analyses:  # a file the profile cannot analyse is the file's error
@@ -136,7 +137,8 @@ def scan_file(path: str | Path, *, settings: Settings, repo: Repository) -> Scan
         try:
             codewords = {owner: owner_codeword(key.secret, owner, key.n_bits) for owner in owners}
             scores = scheme.detect(
-                analyses[key.profile], key, codewords, n_candidates=n_candidates
+                analyses[key.profile], key, codewords, n_candidates=n_candidates,
+                stop_below=settings.match_threshold,
             )
         except (MeshmarkError, KeyError, ValueError) as exc:
             # One asset whose key this version cannot use (e.g. an older key format) must not
@@ -145,10 +147,15 @@ def scan_file(path: str | Path, *, settings: Settings, repo: Repository) -> Scan
                         exc if isinstance(exc, MeshmarkError) else type(exc).__name__)
             skipped.append(asset.id)
             continue
+        tested += 1
         for owner, score in scores.items():
             candidates.append(
                 Candidate(asset.id, owner, score, verdict_for(score, settings.match_threshold))
             )
+        # Assets come nearest signature first; once one matches, the rest need not be tried:
+        # every probability above is already corrected for all n_candidates pairs planned.
+        if any(c.verdict == MATCH for c in candidates):
+            break
     candidates.sort(key=lambda c: (c.score.log10_false_alarm, c.asset_id, c.owner_id))
     verdict = candidates[0].verdict if candidates else NO_MATCH
     result = ScanResult(
@@ -156,7 +163,7 @@ def scan_file(path: str | Path, *, settings: Settings, repo: Repository) -> Scan
         file_sha256=file_sha256,
         verdict=verdict,
         candidates=candidates[: settings.report_candidates],
-        assets_tested=len(plan),
+        assets_tested=tested,
         pairs_tested=n_candidates,
         skipped_assets=skipped,
     )
