@@ -671,7 +671,7 @@ def main(argv=None) -> int:
             sys.exit(f"unknown model {m!r} (known: {', '.join(common.MODEL_NAMES)})")
     for b in args.bits:
         if b not in PAPER_SNR:
-            sys.exit(f"unsupported payload {b} (256 and 1024 as the paper's Table 2; 64 at 256's SNR)")
+            sys.exit(f"unsupported payload {b} (256, 1024 as Table 2; 64 at 256's SNR)")
     out = Path(args.out) if args.out else (None if args.quick else HERE / "RESULTS.md")
     if out:
         out.parent.mkdir(parents=True, exist_ok=True)
