@@ -88,7 +88,7 @@ def embed(
     if "qim_step" in key.params:  # the strength is part of the key
         V, s = attempt(key.params["qim_step"])
         if s < target_snr_db:  # this owner's bits cost a little more than the calibration's
-            shrink = 10.0 ** ((s - target_snr_db) / 20.0)
+            shrink = 10.0 ** ((s - target_snr_db - 1e-3) / 20.0)  # 0.001 dB clear of rounding
             V = original + shrink * (V - original)
             s = snr_db(original, V)
         return EmbedResult(V, s, key.params["qim_step"])
