@@ -1,13 +1,15 @@
 """Pipeline benchmark: ``batch`` throughput with 1 and 2 worker processes, daemon latency.
 
-    /work/venv/bin/python bench/pipeline/run.py [--models 100] [--owners 3] [--bits 32]
+    /work/venv/bin/python bench/pipeline/run.py [--models 100] [--owners 3] [--bits 64]
+                                                [--subdivisions 4]
 
-Throughput: ``run_batch`` over N generated models (642-vertex icospheres, each scaled
-differently so every file is a new asset with its own key) x 3 owners, on a fresh SQLite
-registry per run, in-process executor with 1 and then 2 worker processes; models per minute
-and vertices (of delivered copies) per second of wall time. Latency: a real ``meshmark watch``
-(stability 0.5 s) and ~10 drops one after another, from the rename into the INBOX to the
-``delivered`` log line: median and p95. Prints a Markdown table (paste into RESULTS.md).
+Throughput: ``run_batch`` over N generated models (organic blobs, 2,562 vertices at the
+default ``--subdivisions 4``, one seed each so every file is a new asset with its own key) x 3
+owners, on a fresh SQLite registry per run, in-process executor with 1 and then 2 worker
+processes; models per minute and vertices (of delivered copies) per second of wall time.
+Latency: a real ``meshmark watch`` (stability 0.5 s) and ~10 drops one after another, from the
+rename into the INBOX to the ``delivered`` log line: median and p95. Prints a Markdown table
+(paste into RESULTS.md).
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import time
 from datetime import datetime
 from pathlib import Path
 
-from meshmark.core.shapes import icosphere
+from meshmark.core.shapes import blob
 from meshmark.pipeline.batch import run_batch
 from meshmark.pipeline.config import load_settings
 from meshmark.pipeline.files import write_ply_mesh
@@ -32,13 +34,11 @@ from meshmark.pipeline.registry import open_repository
 OWNERS = ("alice", "bob", "carol", "dave", "erin")
 
 
-def make_models(folder: Path, n: int) -> None:
-    """``n`` distinct models (distinct bytes: distinct assets)."""
-    mesh = icosphere(3)
+def make_models(folder: Path, n: int, subdivisions: int = 4) -> None:
+    """``n`` distinct organic models (generated blobs, one seed each: distinct assets)."""
     for i in range(n):
-        write_ply_mesh(
-            folder / f"set{i % 10}" / f"m{i:03d}.ply", mesh.vertices * (1.0 + 0.003 * i), mesh.faces
-        )
+        mesh = blob(subdivisions, seed=100 + i)
+        write_ply_mesh(folder / f"set{i % 10}" / f"m{i:03d}.ply", mesh.vertices, mesh.faces)
 
 
 def fresh_home(root: Path, name: str, owners: list[str], bits: int):
@@ -94,7 +94,7 @@ def latency(root: Path, drops: int, bits: int, stability: float) -> list[float]:
     )
     assert daemon.stdout is not None
     json.loads(daemon.stdout.readline())  # "started"
-    mesh = icosphere(3)
+    mesh = blob(4)
     samples = []
     try:
         for i in range(drops):
@@ -118,7 +118,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--models", type=int, default=100)
     parser.add_argument("--owners", type=int, default=3)
-    parser.add_argument("--bits", type=int, default=32)
+    parser.add_argument("--bits", type=int, default=64)
+    parser.add_argument("--subdivisions", type=int, default=4, help="blob size: 4 = 2,562 vertices")
     parser.add_argument("--drops", type=int, default=10)
     parser.add_argument("--stability", type=float, default=0.5)
     args = parser.parse_args()
@@ -126,11 +127,12 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="meshmark-bench-") as tmp:
         root = Path(tmp)
         models = root / "models"
-        make_models(models, args.models)
+        make_models(models, args.models, args.subdivisions)
+        n_vertices = blob(args.subdivisions).n_vertices
         runs = {w: throughput(root, models, owners, w, args.bits) for w in (1, 2)}
         samples = latency(root, args.drops, args.bits, args.stability)
     print(
-        f"batch: {args.models} models x {len(owners)} owners, 642 vertices, "
+        f"batch: {args.models} models x {len(owners)} owners, {n_vertices} vertices, "
         f"{args.bits} bits, in-process executor, {os.cpu_count()} CPUs\n"
     )
     print("| workers | wall s | copies | models/min | vertices/s | speed-up |")
