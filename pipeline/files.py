@@ -49,3 +49,12 @@ def write_ply_mesh(path: str | Path, vertices: np.ndarray, faces: np.ndarray) ->
         [PlyElement.describe(vertex, "vertex"), PlyElement.describe(face, "face")], text=False
     )
     atomic_write(Path(path), ply.write)
+
+
+def write_obj_mesh(path: str | Path, vertices: np.ndarray, faces: np.ndarray) -> None:
+    """Write a bare triangle mesh as OBJ (``v`` and ``f`` lines, atomically)."""
+    V = np.asarray(vertices, dtype=np.float64)
+    F = np.asarray(faces, dtype=np.int64) + 1
+    text = "".join(f"v {x!r} {y!r} {z!r}\n" for x, y, z in V.tolist())
+    text += "".join(f"f {a} {b} {c}\n" for a, b, c in F.tolist())
+    atomic_write(Path(path), lambda handle: handle.write(text.encode("ascii")))

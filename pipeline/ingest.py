@@ -27,12 +27,15 @@ from meshmark.core.signature import shape_signature
 from meshmark.db.models import OWNER_ACTIVE, Asset
 from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings, load_settings
-from meshmark.pipeline.files import sha256_file
+from meshmark.pipeline.files import sha256_file, write_obj_mesh, write_ply_mesh
 from meshmark.pipeline.registry import open_repository
 from meshmark.plugins.cleaning import apply_displacement, weld_and_clean
 from meshmark.plugins.formats import format_for, read_mesh
 
 log = logging.getLogger(__name__)
+
+
+CLEAN_WRITERS = {".ply": write_ply_mesh, ".obj": write_obj_mesh}
 
 
 class IngestError(MeshmarkError):
@@ -150,6 +153,7 @@ def ingest_file(
     asset_id: str | None = None,
     n_bits: int | None = None,
     target_snr_db: float | None = None,
+    clean_output: bool = False,
     settings: Settings | None = None,
     repo: Repository | None = None,
 ) -> list[IssueResult]:
@@ -157,6 +161,8 @@ def ingest_file(
 
     ``n_bits`` (default ``settings.n_bits``) only matters for a new asset; an existing asset keeps
     its own and a different explicit value is refused. ``target_snr_db`` defaults to the settings.
+    ``clean_output`` delivers the welded, cleaned analysis mesh (positions and triangles only, PLY
+    or OBJ) instead of the input file with moved positions, for stores that want it.
     Raises :class:`IngestError` (bad request), a format error (unreadable input) or a
     RegistryError; in each case no file is written.
     """
@@ -172,6 +178,7 @@ def ingest_file(
                 asset_id=asset_id,
                 n_bits=n_bits,
                 target_snr_db=settings.target_snr_db if target_snr_db is None else target_snr_db,
+                clean_output=clean_output,
                 settings=settings,
                 repo=repo,
             )
@@ -192,9 +199,14 @@ def _ingest(
     asset_id: str | None,
     n_bits: int | None,
     target_snr_db: float,
+    clean_output: bool = False,
     settings: Settings,
     repo: Repository,
 ) -> list[IssueResult]:
+    if clean_output and path.suffix.lower() not in CLEAN_WRITERS:
+        raise IngestError(
+            f"--clean-output writes PLY or OBJ, not {path.suffix or 'files without a suffix'}"
+        )
     owners = _check_owners(repo, owner_ids)
     targets = output_paths(path, owners, out)
     source_sha256 = sha256_file(path)
@@ -235,7 +247,10 @@ def _ingest(
     for owner_id in owners:
         codeword, positions, result = marked[owner_id]
         target = targets[owner_id]
-        document.write(target, positions)
+        if clean_output:
+            CLEAN_WRITERS[path.suffix.lower()](target, result.vertices, analysis_mesh.mesh.faces)
+        else:
+            document.write(target, positions)
         output_sha256 = sha256_file(target)
         repo.record_issue(
             asset_id=asset.id,

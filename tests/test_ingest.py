@@ -165,3 +165,33 @@ def test_ingest_opens_the_registry_from_settings_when_not_given(
 ) -> None:
     [issue] = ingest_file(model, ["bob"], tmp_path / "b.ply", settings=settings)
     assert repo.get_asset(issue.asset_id).name == "model.ply"
+
+
+@pytest.mark.parametrize("suffix", [".ply", ".obj"])
+def test_clean_output_delivers_the_welded_mesh_and_it_scans_to_its_owner(
+    suffix: str, tmp_path: Path, settings: Settings, repo: Repository, blob_mesh
+) -> None:
+    from meshmark.pipeline.files import write_obj_mesh, write_ply_mesh
+    from meshmark.pipeline.scan import scan_file
+    from meshmark.plugins.formats import read_mesh
+
+    # a source with split seams: every face has its own three vertices (like a UV-mapped export)
+    F = blob_mesh.faces
+    V = blob_mesh.vertices[F.ravel()]
+    split = np.arange(len(V)).reshape(-1, 3)
+    source = tmp_path / f"split{suffix}"
+    (write_ply_mesh if suffix == ".ply" else write_obj_mesh)(source, V, split)
+    [issue] = ingest_file(source, ["alice"], tmp_path / f"clean{suffix}", clean_output=True,
+                          settings=settings, repo=repo)  # fmt: skip
+    delivered = read_mesh(issue.output)
+    assert len(delivered.positions) == blob_mesh.n_vertices  # welded: seams merged
+    result = scan_file(issue.output, settings=settings, repo=repo)
+    assert (result.verdict, result.best.owner_id) == ("match", "alice")
+
+
+def test_clean_output_refuses_gltf_with_a_reason(tmp_path: Path, settings: Settings, repo) -> None:
+    target = tmp_path / "in.glb"
+    target.write_bytes(b"glTF")
+    with pytest.raises(IngestError, match="--clean-output writes PLY or OBJ"):
+        ingest_file(target, ["alice"], tmp_path / "out.glb", clean_output=True,
+                    settings=settings, repo=repo)  # fmt: skip

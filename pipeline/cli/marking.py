@@ -41,6 +41,14 @@ def embed(
     snr: Annotated[
         float | None, typer.Option(help="Target SNR in dB of each copy (default 60).")
     ] = None,
+    clean_output: Annotated[
+        bool,
+        typer.Option(
+            "--clean-output",
+            help="Deliver the welded, cleaned mesh (PLY/OBJ, positions and triangles only) "
+            "instead of the input with moved positions.",
+        ),
+    ] = False,
     as_json: Annotated[bool, JSON_OPTION] = False,
 ) -> None:
     """Write one marked copy of INPUT per owner and record each issue.
@@ -53,8 +61,15 @@ def embed(
     settings = cli.settings()
     with cli.repository(settings) as repo:
         results = ingest_file(
-            input_path, owners, out, asset_id=asset, n_bits=bits, target_snr_db=snr,
-            settings=settings, repo=repo,
+            input_path,
+            owners,
+            out,
+            asset_id=asset,
+            n_bits=bits,
+            target_snr_db=snr,
+            clean_output=clean_output,
+            settings=settings,
+            repo=repo,
         )
     if as_json:
         documents = [r.to_dict() for r in results]
@@ -80,9 +95,15 @@ def _scan_table(result: ScanResult) -> None:
         headline,
         ("asset", "owner", "bits agree", "erasures", "accuracy", "false alarm p", "verdict"),
         [
-            (c.asset_id, c.owner_id, f"{c.score.bits_agree}/{c.score.bits_total}",
-             c.score.erasures, f"{c.score.bit_accuracy:.3f}",
-             probability(c.score.false_alarm_probability), c.verdict)
+            (
+                c.asset_id,
+                c.owner_id,
+                f"{c.score.bits_agree}/{c.score.bits_total}",
+                c.score.erasures,
+                f"{c.score.bit_accuracy:.3f}",
+                probability(c.score.false_alarm_probability),
+                c.verdict,
+            )
             for c in result.candidates
         ],
     )
@@ -121,9 +142,7 @@ def scan(
             _scan_table(result)
     if errors:
         raise typer.Exit(EXIT_ERROR)
-    raise typer.Exit(
-        EXIT_MATCH if all(r.verdict == "match" for r in results) else EXIT_NO_MATCH
-    )
+    raise typer.Exit(EXIT_MATCH if all(r.verdict == "match" for r in results) else EXIT_NO_MATCH)
 
 
 def verify(
