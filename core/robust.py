@@ -67,7 +67,7 @@ from meshmark.core.metrics import snr_db
 from meshmark.core.statistics import MatchScore, SoftBits, score
 
 PROFILE = "robust"
-VERSION = 3  # of the key's layout; keys of other versions are refused, not misread
+VERSION = 4  # of the key's layout; keys of other versions are refused, not misread
 DEFAULTS: dict = {
     "cells_per_bit": 4,
     "min_vertices_per_bit": 8,
@@ -195,7 +195,9 @@ def cell_table(analysis: RobustAnalysis, key: AssetKey) -> dict:
     points, area = surface_samples(u, faces)
     ids, W = cube_areas(points, area, lattice)
     layout = _layout(u, faces, lattice, ids)
-    gain = _gain(layout, area, faces, len(ids))
+    centres = cell_centres(key, ids)
+    _, S0 = _statistics(u, faces, area, layout, centres)
+    gain = _measured_gain(u, faces, area, layout, centres, 1e-4 * lattice.spacing, S0)
     keep = ids[(key.params["min_cell_weight"] * key.params["reference_cell_area"] <= W)
                & (gain >= MIN_GAIN)]  # fmt: skip
     if len(keep) < key.n_bits:
@@ -246,15 +248,62 @@ def _layout(u: np.ndarray, faces: np.ndarray, lattice: Lattice, table: np.ndarra
     return _Layout(scell, np.where(scell >= 0, swin, 0.0), vcell, np.where(vcell >= 0, vwin, 0.0))
 
 
-def _statistics(u, faces, area, layout: _Layout, n_cells: int):
-    """Per-cell windowed surface area W and mean radius S of canonical vertices ``u``."""
+def _statistics(u, faces, area, layout: _Layout, centres: np.ndarray):
+    """Per-cell windowed surface area W (c,) and radius S (c,) of canonical vertices ``u``.
+
+    S is the radius of the cell's surface where the cell's centre projects onto it: the weighted
+    mean radius corrected along the patch's in-plane radius gradient to that fixed point. The
+    plain weighted mean moves by several QIM steps whenever noise, resampling or the mark itself
+    shifts a few percent of the window weight across the cell (the radius changes by about a
+    cell's width across it); the corrected value does not, to first order.
+    """
     points = sample_points(u, faces)
     r = np.linalg.norm(points, axis=1)
     idx = np.maximum(layout.sample_cell, 0)
     ww = area * layout.sample_window
-    W = np.bincount(idx, ww, n_cells)
-    S = np.bincount(idx, ww * r, n_cells) / np.where(W > 0, W, 1.0)
-    return W, S
+    n = len(centres)
+    W = np.bincount(idx, ww, n)
+    safe = np.where(W > 0, W, 1.0)
+    mean_x = np.column_stack([np.bincount(idx, ww * points[:, d], n) for d in range(3)])
+    mean_x /= safe[:, None]
+    mean_r = np.bincount(idx, ww * r, n) / safe
+    dx = points - mean_x[idx]
+    dr = r - mean_r[idx]
+    cxx = np.empty((n, 3, 3))
+    for a in range(3):
+        for b in range(a, 3):
+            cxx[:, a, b] = cxx[:, b, a] = np.bincount(idx, ww * dx[:, a] * dx[:, b], n) / safe
+    cxr = np.column_stack([np.bincount(idx, ww * dx[:, d] * dr, n) for d in range(3)])
+    cxr /= safe[:, None]
+    vals, vecs = np.linalg.eigh(cxx)  # ascending: vecs[:, :, 0] is the patch normal
+    normal = vecs[:, :, 0]
+    gradient = np.zeros((n, 3))
+    for k in (1, 2):  # the in-plane gradient only: the normal direction has no spread
+        e = vecs[:, :, k]
+        coef = np.sum(e * cxr, axis=1) / np.where(vals[:, k] > 0, vals[:, k], np.inf)
+        gradient += coef[:, None] * e
+    offset = centres - mean_x
+    in_plane = offset - np.sum(offset * normal, axis=1)[:, None] * normal
+    return W, mean_r + np.sum(gradient * in_plane, axis=1)
+
+
+def cell_centres(key: AssetKey, table: np.ndarray) -> np.ndarray:
+    """(c, 3) canonical coordinates of the centres of the table's cells."""
+    lattice = lattice_of(key)
+    x = unpack(table).astype(np.float64) + 0.5 - lattice.offset
+    return apply_3x3(x * lattice.spacing, lattice.rotation)
+
+
+def _measured_gain(u0, faces, area, layout: _Layout, centres, delta: float, S0) -> np.ndarray:
+    """d S_j / d eps_j, measured by shifting every cell out by ``delta`` at once (cells barely
+    interact: windows vanish where they meet), read as the detector reads."""
+    r0 = np.linalg.norm(u0, axis=1)
+    shift = delta * layout.vertex_window
+    u = u0 * ((r0 + shift) / np.where(r0 > 0, r0, 1.0))[:, None]
+    table_layout = _Layout(layout.sample_cell, layout.sample_window, layout.vertex_cell,
+                           layout.vertex_window)  # fmt: skip
+    _, S = _statistics(u, faces, area, table_layout, centres)
+    return (S - S0) / delta
 
 
 def _gain(layout: _Layout, area, faces, n_cells: int) -> np.ndarray:
@@ -295,24 +344,24 @@ def embed(analysis: RobustAnalysis, key: AssetKey, bits: np.ndarray, strength=No
     area = surface_samples(pose.coordinates(V), faces)[1]
     offset = (dither + np.where(np.asarray(bits, bool)[table_bits], 0.5, 0.0)) * step
     target = None
-    n_cells = len(table)
+    centres = cell_centres(key, table)
     for _ in range(int(key.params["pose_rounds"])):
         u0 = pose.coordinates(V)
         layout = _layout(u0, faces, lattice, table)
-        _, S = _statistics(u0, faces, area, layout, n_cells)
+        _, S = _statistics(u0, faces, area, layout, centres)
         if target is None:  # fixed once, so rounds cannot flip-flop
             nearest = offset + np.round((S - offset) / step) * step
             # distortion compensation (Chen and Wornell): go only part of the way to the coset
             target = S + float(key.params.get("compensation", 1.0)) * (nearest - S)
-        gain = _gain(layout, area, faces, n_cells)
+        gain = _measured_gain(u0, faces, area, layout, centres, step, S)
         movable = gain > 0.5 * MIN_GAIN
         r0 = np.linalg.norm(u0, axis=1)
-        eps = np.zeros(n_cells)
+        eps = np.zeros(len(table))
         u = u0
         for _ in range(int(key.params["iterations"])):
             # read as the detector will: windows where the samples are now (a window moves by
             # several QIM steps' worth of weight when its samples move by one step)
-            _, S = _statistics(u, faces, area, _layout(u, faces, lattice, table), n_cells)
+            _, S = _statistics(u, faces, area, _layout(u, faces, lattice, table), centres)
             change = np.where(movable, (target - S) / np.where(movable, gain, 1.0), 0.0)
             eps = np.clip(eps + change, -EPS_CLIP * step, EPS_CLIP * step)
             shift = eps[np.maximum(layout.vertex_cell, 0)] * layout.vertex_window
@@ -347,13 +396,9 @@ def read_pose(u: np.ndarray, faces: np.ndarray, key: AssetKey) -> SoftBits:
     """Per-bit soft values under one pose: each cell's coset vote (+-3 on a coset centre),
     weighted by how much of its surface is there, summed over the bit's cells."""
     table, table_bits, dither = _table(key)
-    points, area = surface_samples(u, faces)
-    ids, window = lattice_of(key).cubes(points)
-    cell = locate(ids, table)
-    idx = np.maximum(cell, 0)
-    ww = np.where(cell >= 0, area * window, 0.0)
-    W = np.bincount(idx, ww, len(table))
-    S = np.bincount(idx, ww * np.linalg.norm(points, axis=1), len(table)) / np.where(W > 0, W, 1)
+    area = surface_samples(u, faces)[1]
+    layout = _layout(u, faces, lattice_of(key), table)
+    W, S = _statistics(u, faces, area, layout, cell_centres(key, table))
     phase = S / float(key.params["qim_step"]) - dither
     vote = -SOFT_SCALE * np.cos(2.0 * np.pi * phase)  # bit 0 at phase 0, bit 1 at phase 1/2
     reference = float(key.params["reference_cell_area"])
@@ -402,8 +447,9 @@ def detect(
             s = score(soft, bits, tries)
             if owner not in best or s.log10_false_alarm < best[owner].log10_false_alarm:
                 best[owner] = s
-        if stop_below is not None and min(
-            s.false_alarm_probability for s in best.values()
-        ) <= stop_below:
+        if (
+            stop_below is not None
+            and min(s.false_alarm_probability for s in best.values()) <= stop_below
+        ):
             break
     return best

@@ -21,8 +21,6 @@ def shape_signature(mesh: Mesh) -> np.ndarray:
     """
     w = vertex_weights(mesh)
     radii = np.linalg.norm(canonical_pose(mesh.vertices, w).coordinates(mesh.vertices), axis=1)
-    hist, _ = np.histogram(
-        radii, bins=SIGNATURE_BINS, range=(0.0, SIGNATURE_MAX_RADIUS), weights=w
-    )
+    hist, _ = np.histogram(radii, bins=SIGNATURE_BINS, range=(0.0, SIGNATURE_MAX_RADIUS), weights=w)
     cdf = np.cumsum(hist) / max(hist.sum(), 1e-300)
     return cdf.astype(np.float32)
