@@ -53,7 +53,6 @@ from meshmark.core.errors import MeshmarkError, MeshTooSmallError
 from meshmark.core.hashing import derive_key, prf_bits, prf_uniform
 from meshmark.core.keys import AssetKey
 from meshmark.core.lattice import (
-    QUADRATURE,
     Lattice,
     apply_3x3,
     cube_areas,
@@ -300,24 +299,8 @@ def _measured_gain(u0, faces, area, layout: _Layout, centres, delta: float, S0) 
     r0 = np.linalg.norm(u0, axis=1)
     shift = delta * layout.vertex_window
     u = u0 * ((r0 + shift) / np.where(r0 > 0, r0, 1.0))[:, None]
-    table_layout = _Layout(layout.sample_cell, layout.sample_window, layout.vertex_cell,
-                           layout.vertex_window)  # fmt: skip
-    _, S = _statistics(u, faces, area, table_layout, centres)
+    _, S = _statistics(u, faces, area, layout, centres)
     return (S - S0) / delta
-
-
-def _gain(layout: _Layout, area, faces, n_cells: int) -> np.ndarray:
-    """d S_j / d eps_j when each vertex of cell j moves out along its radius by eps_j x window:
-    a sample's shift is the quadrature blend of its corners' shifts, from its own cell only."""
-    corner_cell = layout.vertex_cell[faces]  # (m, 3)
-    corner_win = layout.vertex_window[faces]
-    sample_cell = layout.sample_cell.reshape(-1, 3)
-    same = corner_cell[:, None, :] == sample_cell[:, :, None]  # (m, sample q, corner k)
-    own = np.einsum("qk,fqk->fq", QUADRATURE, same * corner_win[:, None, :]).ravel()
-    idx = np.maximum(layout.sample_cell, 0)
-    ww = area * layout.sample_window
-    W = np.bincount(idx, ww, n_cells)
-    return np.bincount(idx, ww * own, n_cells) / np.where(W > 0, W, 1.0)
 
 
 # --- embedding -------------------------------------------------------------------------------
