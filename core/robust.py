@@ -1,35 +1,39 @@
-"""The default profile: keyed lattice cells of a canonical pose, each holding its mean radius on a
+"""The default profile: keyed lattice cells in a canonical pose, each cell's surface radius on a
 QIM lattice.
 
 What it keeps from the paper: a keyed assignment of carriers to bits, many carriers voting per bit,
 blind extraction with a key whose synchronisation data was measured on the original (the paper's K;
-here the original's canonical pose). What it replaces, and why (each measured in bench/paper; the
-paper's own two-plane relation is the ``paper`` profile):
+here the original's canonical pose and its table of usable cells). What it replaces, and why (each
+measured in bench/paper; the paper's own two-plane relation is the ``paper`` profile):
 
-* **Synchronisation never uses the modulated quantity.** Cells are the nodes of a keyed, randomly
-  rotated and offset cubic lattice in the canonical frame (whitened principal axes: rotation,
-  translation and scale drop out). A vertex belongs to the 8 nodes around it with trilinear
-  weights, a partition of unity: a vertex that noise or resampling moves a little changes every
-  cell's statistic a little, never by a jump.
-* **Many carriers per bit, spread over the surface.** Each bit owns the nodes that a keyed hash of
-  their integer coordinates gives it, scattered over the model; cropping removes some of a bit's
-  cells, seldom all, and leaves the others intact.
-* **A cell's statistic is a surface integral**: the area-weighted, trilinear-weighted mean radius of
-  the surface around the node. Noise averages out; simplification, which resamples the same
-  surface, barely moves it; it is compact, so a crop leaves the cells it does not touch exactly as
-  they were.
-* **Quantisation index modulation** of each cell's statistic with a keyed dither: a cell's mean
-  radius is moved to the nearest point of its bit's lattice by a smooth radial displacement (the
-  trilinear blend of per-cell shifts, solved as one sparse linear system). The cost no longer
-  depends on the host, which is what made the paper's condition (22) costly.
+* **Synchronisation never uses the modulated quantity.** Cells are the cubes of a keyed, randomly
+  rotated and offset lattice in the canonical frame (whitened principal axes: rotation,
+  translation and scale drop out; ``meshmark.core.canonical``). A point counts in its cube with a
+  window that vanishes on the cube's faces (``meshmark.core.lattice``), so a point that noise or
+  resampling moves across a face changes no statistic by a jump.
+* **Many carriers per bit, spread over the surface.** The original's usable cells are dealt to the
+  bits round robin in a keyed order (the cell table, part of the key); cropping removes some of a
+  bit's cells, seldom all, and leaves the others exactly as they were.
+* **A cell's statistic is a surface integral**: the radius of the cell's surface patch where the
+  cell's centre projects onto it (the window- and area-weighted mean radius of three quadrature
+  points per face, corrected along the patch's in-plane radius gradient). Noise averages out;
+  simplification resamples the same surface and barely moves it; and, unlike a plain weighted mean,
+  it does not move when window weight shifts from one side of the cell to the other (measured on
+  bunny at 256 bits: unattacked 98 -> 100 %, 50 % simplification 74 -> 99 %).
+* **Quantisation index modulation** of each cell's statistic with a keyed dither: every vertex
+  moves along its radius by its cell's shift times its window, the shifts found by a few
+  fixed-point steps that read the cells as the detector will. The cost no longer depends on the
+  host, which is what made the paper's condition (22) costly. The step is fixed per asset, from
+  the target SNR, in the key.
 * **Several poses are tried at extraction**, each a fixed hypothesis counted in the Bonferroni
   correction: the original's pose as stored in the key (copies cropped or decimated in place), the
   suspect's own canonical pose under each sign pattern of its axes (re-posed copies: embedding ends
   by restoring the original's exact pose so this reads the same), and axis rescalings estimated from
   the covariance (non-uniformly scaled copies).
 
-Known limit: a copy that is both cropped and re-posed (or cropped and rescaled) leaves no pose that
-can be recovered from the suspect and the key alone.
+Known limits (bench/paper): uniform noise of 1 % of the mean radius and more at the paper's SNR;
+90 % simplification; a copy both cropped and re-posed or rescaled leaves no pose that the suspect
+and the key alone recover.
 """
 
 from __future__ import annotations
