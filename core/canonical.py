@@ -17,6 +17,7 @@ from meshmark.core.errors import DegenerateMeshError
 from meshmark.core.lattice import apply_3x3
 from meshmark.core.mesh import Mesh
 
+AMBIGUOUS_SKEW = 0.15  # |third moment| of a unit-variance axis below which its sign is unsure
 MAX_RESTORE = 0.02  # a marked copy's pose differs from the original's by far less than this
 SIGN_PATTERNS = [np.array(s, float) for s in itertools.product((1.0, -1.0), repeat=3)]
 
@@ -29,6 +30,7 @@ class CanonicalPose:
     origin: np.ndarray
     frame: np.ndarray
     axis_variance: np.ndarray
+    skew: np.ndarray | None = None  # (3,) third moment along each canonical axis (unit variance)
 
     def coordinates(self, vertices: np.ndarray) -> np.ndarray:
         """(n, 3) canonical coordinates ``frame @ (v - origin)``, dimensionless."""
@@ -66,9 +68,19 @@ def canonical_pose(vertices: np.ndarray, weights: np.ndarray) -> CanonicalPose:
     if vals[0] <= 1e-12 * vals[2]:
         raise DegenerateMeshError("the surface is flat: no 3D pose")
     frame = (vecs / np.sqrt(vals)).T[::-1]  # largest axis first
-    skew = (weights[:, None] * apply_3x3(X, frame.T) ** 3).sum(axis=0)
+    skew = (weights[:, None] * apply_3x3(X, frame.T) ** 3).sum(axis=0) / total
     frame = frame * np.where(skew < 0, -1.0, 1.0)[:, None]
-    return CanonicalPose(c, frame, np.diag(C).copy())
+    return CanonicalPose(c, frame, np.diag(C).copy(), np.abs(skew))
+
+
+def ambiguous_sign_patterns(pose: CanonicalPose, threshold: float = AMBIGUOUS_SKEW) -> list:
+    """The axis sign patterns worth trying for a suspect read in its own pose: the identity, and
+    every flip of axes whose skew is too small for the sign rule to be trusted (a model symmetric
+    along an axis). Decided from the suspect alone, so the count is a fixed hypothesis set."""
+    if pose.skew is None:
+        return SIGN_PATTERNS
+    unsure = pose.skew < threshold
+    return [s for s in SIGN_PATTERNS if np.all((s > 0) | unsure)]
 
 
 def restore_pose(V: np.ndarray, weights: np.ndarray, target: CanonicalPose) -> np.ndarray:

@@ -46,8 +46,8 @@ from Crypto.Cipher import AES
 from scipy.special import ndtri
 
 from meshmark.core.canonical import (
-    SIGN_PATTERNS,
     CanonicalPose,
+    ambiguous_sign_patterns,
     canonical_pose,
     restore_pose,
     undo_axis_scaling,
@@ -360,23 +360,26 @@ def embed(analysis: RobustAnalysis, key: AssetKey, bits: np.ndarray, strength=No
 # --- extraction ------------------------------------------------------------------------------
 
 
-N_POSES = 1 + len(SIGN_PATTERNS) + 2  # in place, own pose x signs, two rescalings: the correction
-
-
 def pose_hypotheses(analysis: RobustAnalysis, key: AssetKey):
-    """Candidate canonical coordinates (n, 3) of the suspect, one per fixed pose hypothesis, most
-    likely first (a leak usually keeps the delivered coordinates), computed only when asked for."""
+    """Candidate canonical coordinates (n, 3) of the suspect, one per pose hypothesis, most likely
+    first (a leak usually keeps the delivered coordinates), computed only when asked for. The set
+    depends on the suspect alone; :func:`pose_count` is its size, for the correction."""
     V = analysis.mesh.vertices
     original = stored_pose(key)
     yield "in-place", original.coordinates(V)
     u_own = analysis.pose.coordinates(V)
-    for signs in SIGN_PATTERNS:
+    for signs in ambiguous_sign_patterns(analysis.pose):
         yield "own" + "".join("+" if s > 0 else "-" for s in signs), u_own * signs
     rescaled = undo_axis_scaling(analysis.mesh, original)
     if rescaled is not None:
         factors, rescaled_pose = rescaled
         yield "rescaled", rescaled_pose.coordinates(V * factors)
         yield "rescaled-origin", original.coordinates(V * factors)
+
+
+def pose_count(analysis: RobustAnalysis) -> int:
+    """How many pose hypotheses :func:`pose_hypotheses` may yield for this suspect."""
+    return 1 + len(ambiguous_sign_patterns(analysis.pose)) + 2
 
 
 def read_pose(u: np.ndarray, faces: np.ndarray, key: AssetKey) -> SoftBits:
@@ -421,12 +424,12 @@ def detect(
     stop_below: float | None = None,
 ) -> dict[str, MatchScore]:
     """Best score of each owner over the pose hypotheses, Bonferroni-corrected for all
-    ``N_POSES`` of them whether tried or not; with ``stop_below``, the poses after the first whose
-    best owner reaches that probability are not tried (the bound stays valid: it already counts
-    them)."""
+    ``pose_count`` of them whether tried or not; with ``stop_below``, the poses after the first
+    whose best owner reaches that probability are not tried (the bound stays valid: it already
+    counts them)."""
     check_key(key)
     faces = analysis.mesh.faces
-    tries = n_candidates * N_POSES
+    tries = n_candidates * pose_count(analysis)
     best: dict[str, MatchScore] = {}
     for _, u in pose_hypotheses(analysis, key):
         soft = read_pose(u, faces, key)

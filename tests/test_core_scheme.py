@@ -129,3 +129,16 @@ def test_a_perfect_sphere_with_no_stable_pose_is_still_marked_and_read():
     result = scheme.embed(analysis, key, bits, SNR_DB)
     assert result.snr_db >= SNR_DB
     assert np.array_equal(read_bits(mesh.with_vertices(result.vertices), key).bits, bits)
+
+
+def test_only_ambiguous_axis_signs_are_tried_and_the_correction_counts_what_is_tried():
+    from meshmark.core import robust
+    from meshmark.core.canonical import CanonicalPose, ambiguous_sign_patterns
+
+    sure = CanonicalPose(np.zeros(3), np.eye(3), np.ones(3), np.array([0.9, 0.8, 0.7]))
+    unsure_one = CanonicalPose(np.zeros(3), np.eye(3), np.ones(3), np.array([0.9, 0.01, 0.7]))
+    assert len(ambiguous_sign_patterns(sure)) == 1
+    assert len(ambiguous_sign_patterns(unsure_one)) == 2
+    analysis = scheme.analyze(blob(4, seed=5))
+    key = scheme.create_key(analysis, 16, target_snr_db=55.0)
+    assert len(list(robust.pose_hypotheses(analysis, key))) <= robust.pose_count(analysis)
