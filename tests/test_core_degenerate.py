@@ -114,9 +114,10 @@ def test_random_triangle_soups_never_crash(n, m, seed, scale):
     for profile in ("robust", "paper"):
         try:
             analysis = scheme.analyze(mesh, profile)
-            scheme.create_key(analysis, 8, target_snr_db=40.0)
-        except MeshmarkError:
-            pass  # a typed, explained refusal is a defined result
+            key = scheme.create_key(analysis, 8, target_snr_db=40.0)
+            assert key.n_bits == 8 and key.profile == profile
+        except MeshmarkError as err:  # a typed refusal with a one-line reason is defined too
+            assert str(err) and "\n" not in str(err)
 
 
 def test_marking_a_copy_twice_with_the_same_key_is_idempotent_in_its_bits():
