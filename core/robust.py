@@ -80,7 +80,6 @@ DEFAULTS: dict = {
 }
 SOFT_SCALE = 3.0  # a cell exactly on a coset reads as a vote of +-3
 MIN_GAIN = 0.15  # a cell whose own vertices barely move its statistic cannot be written cheaply
-STEP_PER_RMS_MOVE = 2.6  # measured on bunny, dragon and generated blobs at 55-61 dB
 EPS_CLIP = 4.0  # largest shift of a cell, in QIM steps (a low-gain cell needs up to step / 2 gain)
 
 
@@ -166,21 +165,19 @@ def calibrate_key(analysis: RobustAnalysis, key: AssetKey, target_snr_db: float)
     """
     key = _with(key, cell_table(analysis, key))
     probe = prf_bits(key.secret, "robust:calibration", key.n_bits)
-    # first guess from the budget: canonical axes have unit variance, so the RMS radius is sqrt(3)
-    # and the RMS move allowed is sqrt(3) 10^(-SNR/20); measured steps sit at ~2.6 times that
-    step = STEP_PER_RMS_MOVE * np.sqrt(3.0) * 10.0 ** (-target_snr_db / 20.0)
+    step = 1e-3
     best = None
-    for _ in range(4):
+    for _ in range(6):
         achieved = snr_db(
             analysis.mesh.vertices, embed(analysis, _with(key, {"qim_step": step}), probe)
         )
         if achieved >= target_snr_db:
             best = step if best is None else max(best, step)
-            if achieved - target_snr_db < 0.4:  # within 5 % of the strength allowed: good enough
+            if achieved - target_snr_db < 0.15:
                 break
-        step *= 10.0 ** ((achieved - target_snr_db - 0.1) / 20.0)
-    if best is None:  # an owner's copy that still misses the target is shrunk onto it
-        best = step
+        step *= 10.0 ** ((achieved - target_snr_db - 0.05) / 20.0)
+    if best is None:
+        best = step * 0.5
     return _with(key, {"qim_step": best})
 
 
