@@ -123,13 +123,6 @@ class Mesh:
         return np.column_stack([A.row, A.col]).astype(np.int64)
 
     @cached_property
-    def mean_edge_length(self) -> float:
-        E = self.edges
-        if len(E) == 0:
-            return 0.0
-        return float(np.linalg.norm(self.vertices[E[:, 0]] - self.vertices[E[:, 1]], axis=1).mean())
-
-    @cached_property
     def referenced(self) -> np.ndarray:
         """(n,) bool: vertices used by at least one face."""
         used = np.zeros(self.n_vertices, dtype=bool)

@@ -47,16 +47,6 @@ class MatchScore:
     false_alarm_probability: float
     log10_false_alarm: float
 
-    def as_dict(self) -> dict:
-        return {
-            "bits_total": self.bits_total,
-            "bits_agree": self.bits_agree,
-            "erasures": self.erasures,
-            "bit_accuracy": self.bit_accuracy,
-            "false_alarm_probability": self.false_alarm_probability,
-            "log10_false_alarm": self.log10_false_alarm,
-        }
-
 
 def log10_binomial_tail(n: int, k: int) -> float:
     """log10 P(X >= k) for X ~ Binomial(n, 1/2)."""

@@ -32,12 +32,6 @@ def ring_neighbourhoods(mesh: Mesh, r: int = 3) -> sp.csr_matrix:
     return reach
 
 
-def neighbourhood_mean(rings: sp.csr_matrix, values: np.ndarray) -> np.ndarray:
-    """Average of ``values`` (n, k) over each neighbourhood: (n, k) float64."""
-    counts = np.asarray(rings.sum(axis=1)).ravel().astype(np.float64)
-    return (rings @ values) / counts[:, None]
-
-
 def averaged_normals(mesh: Mesh, rings: sp.csr_matrix) -> np.ndarray:
     """(n, 3) unit mean of the vertex normals over each neighbourhood (the paper's n-bar)."""
     return _normalize_rows(rings @ mesh.vertex_normals)

@@ -123,3 +123,16 @@ def test_paper_profile_round_trip_runs_and_reports_its_accuracy():
     soft = scheme.extract(scheme.analyze(mesh.with_vertices(marked.vertices), "paper"), key)
     assert soft.z.shape == (64,)
     assert marked.snr_db >= 50.0 or marked.strength == paper.STRENGTH_RANGE[0]
+
+
+def test_omitted_bits_are_predicted_from_their_image_neighbours():
+    """The paper's option: an erased bit of a square image takes its 4-neighbours' majority."""
+    from meshmark.core.statistics import SoftBits
+
+    image = np.zeros((4, 4), bool)
+    image[:, 2:] = True  # left half 0, right half 1
+    z = np.where(image.ravel(), 1.0, -1.0)
+    erased = np.zeros(16, bool)
+    erased[[5, 10]] = True  # one inside each half
+    soft = SoftBits(z=np.where(erased, 0.0, z), erased=erased, carriers=np.ones(16, np.int64))
+    np.testing.assert_array_equal(paper.predict_omitted(soft), image.ravel())
