@@ -45,26 +45,17 @@ import numpy as np
 from Crypto.Cipher import AES
 from scipy.special import ndtri
 
+from meshmark.core import kernels
 from meshmark.core.canonical import (
+    MAX_RESTORE,
     CanonicalPose,
     ambiguous_sign_patterns,
-    canonical_pose,
-    restore_pose,
     undo_axis_scaling,
-    vertex_weights,
 )
-from meshmark.core.errors import MeshmarkError, MeshTooSmallError
+from meshmark.core.errors import DegenerateMeshError, MeshmarkError, MeshTooSmallError
 from meshmark.core.hashing import derive_key, prf_bits, prf_uniform
 from meshmark.core.keys import AssetKey
-from meshmark.core.lattice import (
-    Lattice,
-    apply_3x3,
-    cube_areas,
-    locate,
-    sample_points,
-    surface_samples,
-    unpack,
-)
+from meshmark.core.lattice import Lattice, apply_3x3, cube_areas, sample_points, unpack
 from meshmark.core.mesh import Mesh
 from meshmark.core.metrics import snr_db
 from meshmark.core.statistics import MatchScore, SoftBits, score
@@ -93,9 +84,53 @@ class RobustAnalysis:
 
 
 def analyze(mesh: Mesh, params: dict | None = None) -> RobustAnalysis:
-    mesh.require_surface()
-    w = vertex_weights(mesh)
-    return RobustAnalysis(mesh, w, canonical_pose(mesh.vertices, w))
+    V = np.ascontiguousarray(mesh.vertices, np.float64)
+    faces = np.ascontiguousarray(mesh.faces)
+    area = kernels.face_areas(V, faces)
+    _require_surface(mesh, area)
+    w = kernels.vertex_areas(faces, area, len(V))  # vertex_weights: unreferenced vertices get 0
+    return RobustAnalysis(mesh, w, _canonical_pose(V, w))
+
+
+def _require_surface(mesh: Mesh, face_area: np.ndarray) -> None:
+    """``mesh.require_surface()``, whose SVD of the used vertices is skipped when their spread is
+    plainly three-dimensional (singular values within 1e6 of each other, the test's threshold
+    being 1e9: the covariance's rounding cannot reach it)."""
+    if float(face_area.sum()) <= 0.0:
+        raise DegenerateMeshError("every face has zero area")
+    _, _, C = kernels.pose_moments(mesh.vertices, mesh.referenced.astype(np.float64))
+    vals = np.linalg.eigvalsh(C)
+    if not (vals[2] > 0 and vals[0] > 1e-12 * vals[2]):
+        mesh.require_surface()
+
+
+def _canonical_pose(V: np.ndarray, w: np.ndarray) -> CanonicalPose:
+    """``canonical.canonical_pose(V, w)`` in two fused passes (blocked sums: the same values to
+    rounding)."""
+    total, c, C = kernels.pose_moments(V, w)
+    if not total > 0:
+        raise DegenerateMeshError("the surface has zero area")
+    vals, vecs = np.linalg.eigh(C)
+    if vals[0] <= 1e-12 * vals[2]:
+        raise DegenerateMeshError("the surface is flat: no 3D pose")
+    frame = (vecs / np.sqrt(vals)).T[::-1]  # largest axis first
+    skew = kernels.pose_skew(V, w, c, frame, total)
+    frame = frame * np.where(skew < 0, -1.0, 1.0)[:, None]
+    return CanonicalPose(c, frame, np.diag(C).copy(), np.abs(skew))
+
+
+def _restore_pose(V: np.ndarray, w: np.ndarray, target: CanonicalPose) -> np.ndarray:
+    """``canonical.restore_pose`` with the fused pose."""
+    own = _canonical_pose(V, w)
+    A = np.linalg.solve(target.frame, own.frame)  # F_t (v' - c_t) = F_o (v - c_o)
+    if np.linalg.norm(A - np.eye(3)) > MAX_RESTORE:
+        return V  # no stable pose (see canonical.restore_pose): leave it as it is
+    return kernels.affine(V, own.origin, A, target.origin)
+
+
+def _coordinates(pose: CanonicalPose, V: np.ndarray) -> np.ndarray:
+    """``pose.coordinates(V)`` in one loop (the same products and sums)."""
+    return kernels.affine(V, pose.origin, pose.frame, np.zeros(3))
 
 
 # --- the key -------------------------------------------------------------------------------
@@ -111,16 +146,18 @@ def key_params(analysis: RobustAnalysis, n_bits: int, params: dict | None = None
             f"too small for a robust mark: {used} distinct vertices cannot carry {n_bits} bits "
             f"(needs at least {n_bits * p['min_vertices_per_bit']}; try fewer --bits)"
         )
-    u = analysis.pose.coordinates(analysis.mesh.vertices)
-    points, area = surface_samples(u, analysis.mesh.faces)
+    faces = analysis.mesh.faces
+    u = _coordinates(analysis.pose, analysis.mesh.vertices)
+    area = _sample_area(u, faces)
     wanted = n_bits * p["cells_per_bit"]
 
     def well_filled(spacing: float) -> tuple[int, float]:
-        _, W = cube_areas(points, area, Lattice(np.eye(3), np.zeros(3), spacing))
+        _, W = _cube_areas(u, faces, area, Lattice(np.eye(3), np.zeros(3), spacing))
         reference = float(np.median(W))
         return int(np.count_nonzero(p["min_cell_weight"] * reference <= W)), reference
 
-    guess = float(np.sqrt(2.3 * area.sum() / wanted))  # a cubic lattice meets ~2.3 A / h^2 cubes
+    total = float(np.repeat(area, 3).sum())  # summed as the samples' weights, to the last digit
+    guess = float(np.sqrt(2.3 * total / wanted))  # a cubic lattice meets ~2.3 A / h^2 cubes
     lo, hi = guess / 2.0, guess * 2.0  # the count is monotone in the spacing: bisect
     for _ in range(9):
         mid = float(np.sqrt(lo * hi))
@@ -161,16 +198,17 @@ def calibrate_key(analysis: RobustAnalysis, key: AssetKey, target_snr_db: float)
 
     The detector must know the step, so it cannot vary between the owners' copies; it is measured
     once, with a keyed random codeword standing in for an owner's. Displacement grows in
-    proportion to the step, so a few corrections in dB converge.
+    proportion to the step, so a few corrections in dB converge. The trial embeddings share one
+    plan (everything before the step enters).
     """
     key = _with(key, cell_table(analysis, key))
+    plan = embedding_plan(analysis, key)
     probe = prf_bits(key.secret, "robust:calibration", key.n_bits)
     step = 1e-3
     best = None
     for _ in range(6):
-        achieved = snr_db(
-            analysis.mesh.vertices, embed(analysis, _with(key, {"qim_step": step}), probe)
-        )
+        marked = embed(analysis, _with(key, {"qim_step": step}), probe, plan=plan)
+        achieved = snr_db(analysis.mesh.vertices, marked)
         if achieved >= target_snr_db:
             best = step if best is None else max(best, step)
             if achieved - target_snr_db < 0.15:
@@ -193,14 +231,15 @@ def cell_table(analysis: RobustAnalysis, key: AssetKey) -> dict:
     lost before any attack); a cell absent from the table is never read.
     """
     lattice = lattice_of(key)
-    u = stored_pose(key).coordinates(analysis.mesh.vertices)
+    u = _coordinates(stored_pose(key), analysis.mesh.vertices)
     faces = analysis.mesh.faces
-    points, area = surface_samples(u, faces)
-    ids, W = cube_areas(points, area, lattice)
-    layout = _layout(u, faces, lattice, ids)
-    centres = cell_centres(key, ids)
-    _, S0 = _statistics(u, faces, area, layout, centres)
-    gain = _measured_gain(u, faces, area, layout, centres, 1e-4 * lattice.spacing, S0)
+    area = _sample_area(u, faces)
+    ids, W = _cube_areas(u, faces, area, lattice)
+    cells = _cells(key, ids)
+    _, S0 = _statistics(u, faces, area, cells)
+    layout = kernels.vertex_cells(u, cells.M, cells.offset, cells.index)
+    gain = _measured_gain(u, kernels.radii(u), faces, area, cells, layout,
+                          1e-4 * lattice.spacing, S0)  # fmt: skip
     keep = ids[(key.params["min_cell_weight"] * key.params["reference_cell_area"] <= W)
                & (gain >= MIN_GAIN)]  # fmt: skip
     if len(keep) < key.n_bits:
@@ -234,25 +273,45 @@ def _cell_hash(key: AssetKey, ids: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class _Layout:
-    """Cell (index into a table, -1 if none) and window of every surface sample and vertex."""
+class _Cells:
+    """A table of cells of the keyed lattice, as the fused loops read it: the map from canonical
+    to lattice coordinates (``u @ M + offset``), the table's index and the cells' centres."""
 
-    sample_cell: np.ndarray
-    sample_window: np.ndarray
-    vertex_cell: np.ndarray
-    vertex_window: np.ndarray
-
-
-def _layout(u: np.ndarray, faces: np.ndarray, lattice: Lattice, table: np.ndarray) -> _Layout:
-    points = sample_points(u, faces)
-    sid, swin = lattice.cubes(points)
-    vid, vwin = lattice.cubes(u)
-    scell, vcell = locate(sid, table), locate(vid, table)
-    return _Layout(scell, np.where(scell >= 0, swin, 0.0), vcell, np.where(vcell >= 0, vwin, 0.0))
+    M: np.ndarray
+    offset: np.ndarray
+    index: kernels.CellIndex
+    centres: np.ndarray
 
 
-def _statistics(u, faces, area, layout: _Layout, centres: np.ndarray):
-    """Per-cell windowed surface area W (c,) and radius S (c,) of canonical vertices ``u``.
+def _cells(key: AssetKey, table: np.ndarray) -> _Cells:
+    lattice = lattice_of(key)
+    return _Cells(
+        np.ascontiguousarray(lattice.rotation.T / lattice.spacing),  # as Lattice.cubes
+        np.ascontiguousarray(lattice.offset, np.float64),
+        kernels.cell_index(table),
+        np.ascontiguousarray(cell_centres(key, table)),
+    )
+
+
+def _sample_area(u: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(m,) the area weight of each of a face's three samples (a third of the face's area)."""
+    return kernels.face_areas(u, faces) / 3.0
+
+
+def _cube_areas(u, faces, area, lattice: Lattice) -> tuple[np.ndarray, np.ndarray]:
+    """``lattice.cube_areas`` over the samples of ``u``: one fused pass when the cubes met fit a
+    dense grid, the sorting path otherwise."""
+    M = np.ascontiguousarray(lattice.rotation.T / lattice.spacing)
+    got = kernels.cube_areas(u, faces, area, M, np.asarray(lattice.offset, np.float64))
+    if got is None:
+        got = cube_areas(sample_points(u, faces), np.repeat(area, 3), lattice)
+    return got
+
+
+def _statistics(u, faces, area, cells: _Cells, layout: np.ndarray | None = None):
+    """Per-cell windowed surface area W (c,) and radius S (c,) of canonical vertices ``u``, each
+    sample counted in the cell, and with the window, where it lies in ``layout`` (vertices in the
+    same order; default ``u`` itself).
 
     S is the radius of the cell's surface where the cell's centre projects onto it: the weighted
     mean radius corrected along the patch's in-plane radius gradient to that fixed point. The
@@ -260,34 +319,8 @@ def _statistics(u, faces, area, layout: _Layout, centres: np.ndarray):
     shifts a few percent of the window weight across the cell (the radius changes by about a
     cell's width across it); the corrected value does not, to first order.
     """
-    points = sample_points(u, faces)
-    r = np.linalg.norm(points, axis=1)
-    idx = np.maximum(layout.sample_cell, 0)
-    ww = area * layout.sample_window
-    n = len(centres)
-    W = np.bincount(idx, ww, n)
-    safe = np.where(W > 0, W, 1.0)
-    mean_x = np.column_stack([np.bincount(idx, ww * points[:, d], n) for d in range(3)])
-    mean_x /= safe[:, None]
-    mean_r = np.bincount(idx, ww * r, n) / safe
-    dx = points - mean_x[idx]
-    dr = r - mean_r[idx]
-    cxx = np.empty((n, 3, 3))
-    for a in range(3):
-        for b in range(a, 3):
-            cxx[:, a, b] = cxx[:, b, a] = np.bincount(idx, ww * dx[:, a] * dx[:, b], n) / safe
-    cxr = np.column_stack([np.bincount(idx, ww * dx[:, d] * dr, n) for d in range(3)])
-    cxr /= safe[:, None]
-    vals, vecs = np.linalg.eigh(cxx)  # ascending: vecs[:, :, 0] is the patch normal
-    normal = vecs[:, :, 0]
-    gradient = np.zeros((n, 3))
-    for k in (1, 2):  # the in-plane gradient only: the normal direction has no spread
-        e = vecs[:, :, k]
-        coef = np.sum(e * cxr, axis=1) / np.where(vals[:, k] > 0, vals[:, k], np.inf)
-        gradient += coef[:, None] * e
-    offset = centres - mean_x
-    in_plane = offset - np.sum(offset * normal, axis=1)[:, None] * normal
-    return W, mean_r + np.sum(gradient * in_plane, axis=1)
+    return kernels.cell_statistics(u if layout is None else layout, u, faces, area, cells.M,
+                                   cells.offset, cells.index, cells.centres)  # fmt: skip
 
 
 def cell_centres(key: AssetKey, table: np.ndarray) -> np.ndarray:
@@ -297,20 +330,54 @@ def cell_centres(key: AssetKey, table: np.ndarray) -> np.ndarray:
     return apply_3x3(x * lattice.spacing, lattice.rotation)
 
 
-def _measured_gain(u0, faces, area, layout: _Layout, centres, delta: float, S0) -> np.ndarray:
+def _measured_gain(u0, r0, faces, area, cells: _Cells, layout, delta: float, S0) -> np.ndarray:
     """d S_j / d eps_j, measured by shifting every cell out by ``delta`` at once (cells barely
-    interact: windows vanish where they meet), read as the detector reads."""
-    r0 = np.linalg.norm(u0, axis=1)
-    shift = delta * layout.vertex_window
-    u = u0 * ((r0 + shift) / np.where(r0 > 0, r0, 1.0))[:, None]
-    _, S = _statistics(u, faces, area, layout, centres)
+    interact: windows vanish where they meet), read as the detector reads. ``layout``: the
+    vertices' cells and windows in ``u0``."""
+    u = kernels.radial_move(u0, r0, np.full(len(S0), float(delta)), *layout)
+    _, S = _statistics(u, faces, area, cells, layout=u0)
     return (S - S0) / delta
 
 
 # --- embedding -------------------------------------------------------------------------------
 
 
-def embed(analysis: RobustAnalysis, key: AssetKey, bits: np.ndarray, strength=None) -> np.ndarray:
+@dataclass(frozen=True)
+class EmbeddingPlan:
+    """What every owner's copy of an asset shares before its bits and the QIM step enter: the
+    original in the key's pose, its samples' weights, its cells' layout and statistics. Depends
+    on the original and the key's cell table only (not on the step), so a caller marking many
+    copies, or calibrating the step, computes it once."""
+
+    cells: _Cells
+    table_bits: np.ndarray
+    dither: np.ndarray
+    area: np.ndarray
+    u0: np.ndarray
+    r0: np.ndarray
+    layout: tuple[np.ndarray, np.ndarray]
+    S0: np.ndarray
+
+
+def embedding_plan(analysis: RobustAnalysis, key: AssetKey) -> EmbeddingPlan:
+    check_key(key)
+    table, table_bits, dither = _table(key)
+    cells = _cells(key, table)
+    faces = analysis.mesh.faces
+    u0 = _coordinates(stored_pose(key), analysis.mesh.vertices)
+    area = _sample_area(u0, faces)
+    layout = kernels.vertex_cells(u0, cells.M, cells.offset, cells.index)
+    _, S0 = _statistics(u0, faces, area, cells)
+    return EmbeddingPlan(cells, table_bits, dither, area, u0, kernels.radii(u0), layout, S0)
+
+
+def embed(
+    analysis: RobustAnalysis,
+    key: AssetKey,
+    bits: np.ndarray,
+    strength=None,
+    plan: EmbeddingPlan | None = None,
+) -> np.ndarray:
     """Marked vertices (n, 3); the QIM step comes from the key (``strength`` is ignored).
 
     Every vertex moves along its radius from the stored origin by its cell's shift times its
@@ -318,42 +385,46 @@ def embed(analysis: RobustAnalysis, key: AssetKey, bits: np.ndarray, strength=No
     ``step (Z + dither)`` (bit 1: shifted by half a step), by a few fixed-point steps: cells barely
     interact, since windows vanish where they meet. Each round ends by restoring the original's
     exact canonical pose, so that re-posed copies read in their own pose see what in-place copies
-    see.
+    see. ``plan``: :func:`embedding_plan` of this analysis and key, if the caller has it.
     """
     check_key(key)
+    if plan is None:
+        plan = embedding_plan(analysis, key)
     pose = stored_pose(key)
-    lattice = lattice_of(key)
-    table, table_bits, dither = _table(key)
     step = float(key.params["qim_step"])
     faces = analysis.mesh.faces
+    cells, area = plan.cells, plan.area
     w = analysis.weights
     V = analysis.mesh.vertices
-    area = surface_samples(pose.coordinates(V), faces)[1]
-    offset = (dither + np.where(np.asarray(bits, bool)[table_bits], 0.5, 0.0)) * step
+    offset = (plan.dither + np.where(np.asarray(bits, bool)[plan.table_bits], 0.5, 0.0)) * step
     target = None
-    centres = cell_centres(key, table)
-    for _ in range(int(key.params["pose_rounds"])):
-        u0 = pose.coordinates(V)
-        layout = _layout(u0, faces, lattice, table)
-        _, S = _statistics(u0, faces, area, layout, centres)
+    inverse = np.ascontiguousarray(np.linalg.inv(pose.frame))
+    for round_ in range(int(key.params["pose_rounds"])):
+        if round_ == 0:  # the original in the stored pose: the plan has it
+            u0, r0, layout, S = plan.u0, plan.r0, plan.layout, plan.S0
+        else:
+            u0 = _coordinates(pose, V)
+            r0 = kernels.radii(u0)
+            layout = kernels.vertex_cells(u0, cells.M, cells.offset, cells.index)
+            _, S = _statistics(u0, faces, area, cells)
         if target is None:  # fixed once, so rounds cannot flip-flop
             nearest = offset + np.round((S - offset) / step) * step
             # distortion compensation (Chen and Wornell): go only part of the way to the coset
             target = S + float(key.params.get("compensation", 1.0)) * (nearest - S)
-        gain = _measured_gain(u0, faces, area, layout, centres, step, S)
+        gain = _measured_gain(u0, r0, faces, area, cells, layout, step, S)
         movable = gain > 0.5 * MIN_GAIN
-        r0 = np.linalg.norm(u0, axis=1)
-        eps = np.zeros(len(table))
+        eps = np.zeros(len(S))
         u = u0
-        for _ in range(int(key.params["iterations"])):
+        for i in range(int(key.params["iterations"])):
             # read as the detector will: windows where the samples are now (a window moves by
-            # several QIM steps' worth of weight when its samples move by one step)
-            _, S = _statistics(u, faces, area, _layout(u, faces, lattice, table), centres)
+            # several QIM steps' worth of weight when its samples move by one step); the first
+            # reading is of u0, whose statistics S already are
+            if i > 0:
+                _, S = _statistics(u, faces, area, cells)
             change = np.where(movable, (target - S) / np.where(movable, gain, 1.0), 0.0)
             eps = np.clip(eps + change, -EPS_CLIP * step, EPS_CLIP * step)
-            shift = eps[np.maximum(layout.vertex_cell, 0)] * layout.vertex_window
-            u = u0 * ((r0 + shift) / np.where(r0 > 0, r0, 1.0))[:, None]
-        V = restore_pose(pose.origin + apply_3x3(u, np.linalg.inv(pose.frame).T), w, pose)
+            u = kernels.radial_move(u0, r0, eps, *layout)
+        V = _restore_pose(kernels.affine(u, np.zeros(3), inverse, pose.origin), w, pose)
     return V
 
 
@@ -386,9 +457,8 @@ def read_pose(u: np.ndarray, faces: np.ndarray, key: AssetKey) -> SoftBits:
     """Per-bit soft values under one pose: each cell's coset vote (+-3 on a coset centre),
     weighted by how much of its surface is there, summed over the bit's cells."""
     table, table_bits, dither = _table(key)
-    area = surface_samples(u, faces)[1]
-    layout = _layout(u, faces, lattice_of(key), table)
-    W, S = _statistics(u, faces, area, layout, cell_centres(key, table))
+    u = np.ascontiguousarray(u, np.float64)
+    W, S = _statistics(u, faces, _sample_area(u, faces), _cells(key, table))
     phase = S / float(key.params["qim_step"]) - dither
     vote = -SOFT_SCALE * np.cos(2.0 * np.pi * phase)  # bit 0 at phase 0, bit 1 at phase 1/2
     reference = float(key.params["reference_cell_area"])

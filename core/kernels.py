@@ -1,0 +1,407 @@
+"""Fused loops (numba) behind the robust profile's hot paths: one pass over the surface samples
+instead of a dozen numpy temporaries.
+
+Each function computes what the numpy code in :mod:`meshmark.core.lattice`,
+:mod:`meshmark.core.canonical` and :mod:`meshmark.core.robust` wrote out, with the same formulas
+in the same order where that keeps the result bitwise equal (lattice coordinates, windows, cube
+areas, vertex weights), and to floating-point noise where a single pass replaces two (a cell's
+moments are taken about its centre, whose distance to any of its points is below a cell's
+diagonal, so the one-pass covariance loses no digits that matter). Pure functions over numpy
+arrays; compiled once per machine and cached beside the module (``cache=True``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+_BIAS = 1 << 20  # as lattice.pack
+GRID_LIMIT = 1 << 24  # largest dense cell index (entries; int32) before falling back to a search
+_N_MOMENTS = 14  # W, 3 x sum w dx, sum w dr, 6 x sum w dx dx, 3 x sum w dx dr
+_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+
+_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+
+
+@dataclass(frozen=True)
+class CellIndex:
+    """Where a lattice cube sits in a sorted table of packed ids: a dense grid over the table's
+    bounding box (``grid`` int32, -1 where absent), or, for a box too large, the table itself
+    (``grid`` empty: binary search)."""
+
+    table: np.ndarray  # (c,) int64 sorted packed ids
+    grid: np.ndarray  # (prod(dims),) int32, or (0,)
+    lo: np.ndarray  # (3,) int64 smallest lattice coordinate of the box
+    dims: np.ndarray  # (3,) int64 box size
+
+    @property
+    def search(self) -> np.ndarray | None:
+        """The table, for the loops to search, when there is no grid; None (a type the loops'
+        compilation prunes on) when there is: measured 3.5x faster than a run-time test."""
+        return self.table if self.grid.size == 0 else None
+
+
+def cell_index(table: np.ndarray) -> CellIndex:
+    table = np.ascontiguousarray(table, np.int64)
+    if len(table) == 0:
+        return CellIndex(table, np.zeros(0, np.int32), np.zeros(3, np.int64), np.zeros(3, np.int64))
+    mask = (1 << 21) - 1
+    rows = np.column_stack([(table >> 42) & mask, (table >> 21) & mask, table & mask]) - _BIAS
+    lo = rows.min(axis=0)
+    dims = rows.max(axis=0) - lo + 1
+    if int(np.prod(dims)) > GRID_LIMIT:
+        return CellIndex(table, np.zeros(0, np.int32), lo, dims)
+    grid = np.full(int(np.prod(dims)), -1, np.int32)
+    r = rows - lo
+    grid[(r[:, 0] * dims[1] + r[:, 1]) * dims[2] + r[:, 2]] = np.arange(len(table), dtype=np.int32)
+    return CellIndex(table, grid, lo.astype(np.int64), dims.astype(np.int64))
+
+
+@_jit
+def _find(b0, b1, b2, grid, lo, dims, table):
+    """Index in the table of the cube with lattice coordinates (b0, b1, b2), -1 if absent."""
+    i0 = b0 - lo[0]
+    i1 = b1 - lo[1]
+    i2 = b2 - lo[2]
+    if i0 < 0 or i1 < 0 or i2 < 0 or i0 >= dims[0] or i1 >= dims[1] or i2 >= dims[2]:
+        return -1  # outside the table's box (tested first: measured 5x faster than after)
+    if table is not None:  # no dense grid: binary search (pruned when compiled for a grid)
+        key = ((b0 + _BIAS) << 42) | ((b1 + _BIAS) << 21) | (b2 + _BIAS)
+        first, last = 0, table.size
+        while first < last:
+            mid = (first + last) >> 1
+            if table[mid] < key:
+                first = mid + 1
+            else:
+                last = mid
+        return first if first < table.size and table[first] == key else -1
+    return grid[(i0 * dims[1] + i1) * dims[2] + i2]
+
+
+@_jit
+def _cube(p0, p1, p2, M, off):
+    """Lattice coordinates (floored) and window of one canonical point, as Lattice.cubes."""
+    x0 = p0 * M[0, 0] + p1 * M[1, 0] + p2 * M[2, 0] + off[0]
+    x1 = p0 * M[0, 1] + p1 * M[1, 1] + p2 * M[2, 1] + off[1]
+    x2 = p0 * M[0, 2] + p1 * M[1, 2] + p2 * M[2, 2] + off[2]
+    f0 = np.floor(x0)
+    f1 = np.floor(x1)
+    f2 = np.floor(x2)
+    g0 = x0 - f0
+    g1 = x1 - f1
+    g2 = x2 - f2
+    g0 = 4.0 * g0 * (1.0 - g0)
+    g1 = 4.0 * g1 * (1.0 - g1)
+    g2 = 4.0 * g2 * (1.0 - g2)
+    return np.int64(f0), np.int64(f1), np.int64(f2), g0 * g1 * g2
+
+
+@_jit
+def _sample(u, a, b, c, corner):
+    """Quadrature point ``corner`` (0, 1, 2) of face (a, b, c), as lattice.sample_points."""
+    v = a if corner == 0 else (b if corner == 1 else c)
+    h0 = (u[a, 0] + u[b, 0] + u[c, 0]) / 6.0
+    h1 = (u[a, 1] + u[b, 1] + u[c, 1]) / 6.0
+    h2 = (u[a, 2] + u[b, 2] + u[c, 2]) / 6.0
+    return h0 + 0.5 * u[v, 0], h1 + 0.5 * u[v, 1], h2 + 0.5 * u[v, 2]
+
+
+@_jit
+def _moments(ul, up, same, faces, area, M, off, grid, lo, dims, table, centres, crad):
+    """(c, 14) windowed moments of the samples of ``up`` about each cell's centre, the samples
+    assigned to cells and windowed where they lie in ``ul`` (the layout's vertices)."""
+    acc = np.zeros((centres.shape[0], _N_MOMENTS))
+    for f in range(faces.shape[0]):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        for k in range(3):
+            q0, q1, q2 = _sample(ul, a, b, c, k)
+            b0, b1, b2, win = _cube(q0, q1, q2, M, off)
+            j = _find(b0, b1, b2, grid, lo, dims, table)
+            if j < 0:
+                continue
+            ww = area[f] * win
+            if ww == 0.0:
+                continue
+            if same:
+                p0, p1, p2 = q0, q1, q2
+            else:
+                p0, p1, p2 = _sample(up, a, b, c, k)
+            d0 = p0 - centres[j, 0]
+            d1 = p1 - centres[j, 1]
+            d2 = p2 - centres[j, 2]
+            dr = np.sqrt(p0 * p0 + p1 * p1 + p2 * p2) - crad[j]
+            row = acc[j]
+            row[0] += ww
+            row[1] += ww * d0
+            row[2] += ww * d1
+            row[3] += ww * d2
+            row[4] += ww * dr
+            row[5] += ww * d0 * d0
+            row[6] += ww * d0 * d1
+            row[7] += ww * d0 * d2
+            row[8] += ww * d1 * d1
+            row[9] += ww * d1 * d2
+            row[10] += ww * d2 * d2
+            row[11] += ww * d0 * dr
+            row[12] += ww * d1 * dr
+            row[13] += ww * d2 * dr
+    return acc
+
+
+def cell_statistics(ul, up, faces, area, M, off, index: CellIndex, centres):
+    """Per-cell windowed area W (c,) and corrected radius S (c,) (robust._statistics' quantities)
+    of the samples of ``up``, laid out (cell and window) where they lie in ``ul``."""
+    centres = np.ascontiguousarray(centres, np.float64)
+    crad = np.sqrt(np.sum(centres * centres, axis=1))
+    same = ul is up
+    acc = _moments(ul, up, same, faces, area, M, off, index.grid, index.lo, index.dims,
+                   index.search, centres, crad)  # fmt: skip
+    W = acc[:, 0]
+    has = W > 0
+    safe = np.where(has, W, 1.0)
+    m = acc / safe[:, None]
+    d = m[:, 1:4]
+    dr = m[:, 4]
+    n = len(W)
+    cxx = np.empty((n, 3, 3))
+    for col, (a, b) in enumerate(_PAIRS):
+        cxx[:, a, b] = cxx[:, b, a] = np.where(has, m[:, 5 + col] - d[:, a] * d[:, b], 0.0)
+    cxr = np.where(has[:, None], m[:, 11:14] - d * dr[:, None], 0.0)
+    mean_x = np.where(has[:, None], centres + d, 0.0)
+    mean_r = np.where(has, crad + dr, 0.0)
+    vals, vecs = np.linalg.eigh(cxx)  # ascending: vecs[:, :, 0] is the patch normal
+    normal = vecs[:, :, 0]
+    gradient = np.zeros((n, 3))
+    for k in (1, 2):  # the in-plane gradient only: the normal direction has no spread
+        e = vecs[:, :, k]
+        coef = np.sum(e * cxr, axis=1) / np.where(vals[:, k] > 0, vals[:, k], np.inf)
+        gradient += coef[:, None] * e
+    offset = centres - mean_x
+    in_plane = offset - np.sum(offset * normal, axis=1)[:, None] * normal
+    return W, mean_r + np.sum(gradient * in_plane, axis=1)
+
+
+@_jit
+def _vertex_cells(u, M, off, grid, lo, dims, table):
+    n = u.shape[0]
+    cell = np.empty(n, np.int64)
+    window = np.empty(n)
+    for i in range(n):
+        b0, b1, b2, win = _cube(u[i, 0], u[i, 1], u[i, 2], M, off)
+        j = _find(b0, b1, b2, grid, lo, dims, table)
+        cell[i] = j
+        window[i] = win if j >= 0 else 0.0
+    return cell, window
+
+
+def vertex_cells(u, M, off, index: CellIndex):
+    """Table index (n,) (-1 if none) and window (n,) (0 if none) of every vertex."""
+    return _vertex_cells(u, M, off, index.grid, index.lo, index.dims, index.search)
+
+
+@_jit
+def radial_move(u0, r0, eps, cell, window):
+    """``u0`` moved along its radius by ``eps[cell] * window`` (robust.embed's update)."""
+    out = np.empty_like(u0)
+    for i in range(u0.shape[0]):
+        j = cell[i]
+        shift = eps[j if j > 0 else 0] * window[i]
+        r = r0[i]
+        s = (r + shift) / (r if r > 0 else 1.0)
+        out[i, 0] = u0[i, 0] * s
+        out[i, 1] = u0[i, 1] * s
+        out[i, 2] = u0[i, 2] * s
+    return out
+
+
+@_jit
+def radii(u):
+    out = np.empty(u.shape[0])
+    for i in range(u.shape[0]):
+        out[i] = np.sqrt(u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + u[i, 2] * u[i, 2])
+    return out
+
+
+# --- cube areas ------------------------------------------------------------------------------
+
+
+@_jit
+def _cube_box(u, faces, M, off):
+    lo = np.full(3, np.iinfo(np.int64).max)
+    hi = np.full(3, np.iinfo(np.int64).min)
+    for f in range(faces.shape[0]):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        for k in range(3):
+            q0, q1, q2 = _sample(u, a, b, c, k)
+            b0, b1, b2, _ = _cube(q0, q1, q2, M, off)
+            lo[0] = min(lo[0], b0)
+            lo[1] = min(lo[1], b1)
+            lo[2] = min(lo[2], b2)
+            hi[0] = max(hi[0], b0)
+            hi[1] = max(hi[1], b1)
+            hi[2] = max(hi[2], b2)
+    return lo, hi
+
+
+@_jit
+def _cube_sums(u, faces, area, M, off, lo, dims):
+    total = np.zeros(dims[0] * dims[1] * dims[2])
+    met = np.zeros(dims[0] * dims[1] * dims[2], np.bool_)
+    for f in range(faces.shape[0]):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        for k in range(3):
+            q0, q1, q2 = _sample(u, a, b, c, k)
+            b0, b1, b2, win = _cube(q0, q1, q2, M, off)
+            i = ((b0 - lo[0]) * dims[1] + (b1 - lo[1])) * dims[2] + (b2 - lo[2])
+            total[i] += area[f] * win
+            met[i] = True
+    return total, met
+
+
+def cube_areas(u, faces, area, M, off):
+    """Windowed surface area of every cube met by the samples of ``u``: sorted packed ids (c,) and
+    areas (c,), as lattice.cube_areas on the samples; None if the cubes met span a box too large
+    for a dense grid (the caller then takes the sorting path)."""
+    lo, hi = _cube_box(u, faces, M, off)
+    dims = hi - lo + 1
+    if not np.all(dims > 0) or float(np.prod(dims.astype(np.float64))) > GRID_LIMIT:
+        return None
+    total, met = _cube_sums(u, faces, area, M, off, lo, dims)
+    flat = np.flatnonzero(met)
+    i2 = flat % dims[2]
+    i1 = (flat // dims[2]) % dims[1]
+    i0 = flat // (dims[1] * dims[2])
+    s0, s1, s2 = i0 + lo[0] + _BIAS, i1 + lo[1] + _BIAS, i2 + lo[2] + _BIAS
+    return (s0 << 42) | (s1 << 21) | s2, total[flat]
+
+
+# --- pose ------------------------------------------------------------------------------------
+
+
+@_jit
+def _weighted_moments(V, w):
+    """Total weight, centroid (3,), covariance (3, 3) about it: blocked sums (pairwise-like
+    error) as numpy's reductions."""
+    n = V.shape[0]
+    block = 4096
+    total = 0.0
+    s = np.zeros(3)
+    for start in range(0, n, block):
+        bt = 0.0
+        b = np.zeros(3)
+        for i in range(start, min(n, start + block)):
+            bt += w[i]
+            b[0] += w[i] * V[i, 0]
+            b[1] += w[i] * V[i, 1]
+            b[2] += w[i] * V[i, 2]
+        total += bt
+        s += b
+    c = s / total
+    C = np.zeros((3, 3))
+    for start in range(0, n, block):
+        B = np.zeros((3, 3))
+        for i in range(start, min(n, start + block)):
+            x0 = V[i, 0] - c[0]
+            x1 = V[i, 1] - c[1]
+            x2 = V[i, 2] - c[2]
+            wi = w[i]
+            B[0, 0] += wi * x0 * x0
+            B[0, 1] += wi * x0 * x1
+            B[0, 2] += wi * x0 * x2
+            B[1, 1] += wi * x1 * x1
+            B[1, 2] += wi * x1 * x2
+            B[2, 2] += wi * x2 * x2
+        C += B
+    C[1, 0] = C[0, 1]
+    C[2, 0] = C[0, 2]
+    C[2, 1] = C[1, 2]
+    return total, c, C / total
+
+
+@_jit
+def _weighted_skew(V, w, c, F, total):
+    n = V.shape[0]
+    block = 4096
+    s = np.zeros(3)
+    for start in range(0, n, block):
+        b = np.zeros(3)
+        for i in range(start, min(n, start + block)):
+            x0 = V[i, 0] - c[0]
+            x1 = V[i, 1] - c[1]
+            x2 = V[i, 2] - c[2]
+            for a in range(3):
+                y = x0 * F[a, 0] + x1 * F[a, 1] + x2 * F[a, 2]
+                b[a] += w[i] * y * y * y
+        s += b
+    return s / total
+
+
+def pose_moments(V: np.ndarray, w: np.ndarray):
+    """(total weight, centroid (3,), covariance (3, 3)) of ``V`` under ``w`` (canonical_pose's)."""
+    return _weighted_moments(
+        np.ascontiguousarray(V, np.float64), np.ascontiguousarray(w, np.float64)
+    )
+
+
+def pose_skew(V, w, c, frame, total):
+    """(3,) third moments along the rows of ``frame`` about ``c`` (canonical_pose's skew)."""
+    return _weighted_skew(
+        np.ascontiguousarray(V, np.float64),
+        np.ascontiguousarray(w, np.float64),
+        np.asarray(c, np.float64),
+        np.ascontiguousarray(frame),
+        float(total),
+    )
+
+
+@_jit
+def _affine(V, c_from, A, c_to):
+    """``c_to + (V - c_from) @ A.T`` row by row."""
+    out = np.empty_like(V)
+    for i in range(V.shape[0]):
+        x0 = V[i, 0] - c_from[0]
+        x1 = V[i, 1] - c_from[1]
+        x2 = V[i, 2] - c_from[2]
+        for a in range(3):
+            out[i, a] = c_to[a] + (x0 * A[a, 0] + x1 * A[a, 1] + x2 * A[a, 2])
+    return out
+
+
+def affine(V, c_from, A, c_to):
+    return _affine(np.ascontiguousarray(V, np.float64), np.asarray(c_from, np.float64),
+                   np.ascontiguousarray(A, np.float64), np.asarray(c_to, np.float64))  # fmt: skip
+
+
+@_jit
+def vertex_areas(faces, face_area, n):
+    """(n,) one third of the area of the faces around each vertex, summed in face order (as the
+    vertex-face incidence product)."""
+    out = np.zeros(n)
+    for f in range(faces.shape[0]):
+        t = face_area[f] / 3.0
+        out[faces[f, 0]] += t
+        out[faces[f, 1]] += t
+        out[faces[f, 2]] += t
+    return out
+
+
+@_jit
+def face_areas(u, faces):
+    """(m,) triangle areas of ``u``, as 0.5 |(b - a) x (c - a)|."""
+    m = faces.shape[0]
+    out = np.empty(m)
+    for f in range(m):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        e0 = u[b, 0] - u[a, 0]
+        e1 = u[b, 1] - u[a, 1]
+        e2 = u[b, 2] - u[a, 2]
+        g0 = u[c, 0] - u[a, 0]
+        g1 = u[c, 1] - u[a, 1]
+        g2 = u[c, 2] - u[a, 2]
+        x = e1 * g2 - e2 * g1
+        y = e2 * g0 - e0 * g2
+        z = e0 * g1 - e1 * g0
+        out[f] = 0.5 * np.sqrt(x * x + y * y + z * z)
+    return out
