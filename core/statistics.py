@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from scipy.stats import binom
@@ -52,7 +53,17 @@ def log10_binomial_tail(n: int, k: int) -> float:
     """log10 P(X >= k) for X ~ Binomial(n, 1/2)."""
     if k <= 0 or n == 0:
         return 0.0
-    return float(binom.logsf(k - 1, n, 0.5) / math.log(10.0))
+    return float(_binomial_tails(n)[min(k, n)])
+
+
+@lru_cache(maxsize=64)
+def _binomial_tails(n: int) -> np.ndarray:
+    """(n + 1,) log10 P(X >= k) for k = 0..n: one scipy call per payload length instead of one
+    per candidate and pose (a scan scores hundreds)."""
+    tails = binom.logsf(np.arange(n + 1) - 1, n, 0.5) / math.log(10.0)
+    tails[0] = 0.0
+    tails.flags.writeable = False
+    return tails
 
 
 def log10_soft_tail(weights: np.ndarray, agree: np.ndarray) -> float:
