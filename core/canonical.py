@@ -103,17 +103,27 @@ def undo_axis_scaling(mesh: Mesh, original: CanonicalPose, iterations: int = 4):
     the rescaled mesh in the original's axes; None if undefined.
 
     A fixed point: area weights change with the scaling, so the variances are re-weighed and the
-    factors refined; exact for an uncropped copy scaled along the world axes.
+    factors refined; exact for an uncropped copy scaled along the world axes. Only the weighted
+    moments are needed (no eigenvectors), taken in fused loops: a scan computes this for every
+    key it tries.
     """
+    from meshmark.core import kernels  # numba: compiled on first use
+
+    V = np.ascontiguousarray(mesh.vertices, np.float64)
+    faces = np.ascontiguousarray(mesh.faces)
     factors = np.ones(3)
-    scaled = mesh
-    for _ in range(iterations):
-        pose = canonical_pose(scaled.vertices, vertex_weights(scaled))
+    for i in range(iterations + 1):
+        scaled = V * factors
+        weights = kernels.vertex_areas(faces, kernels.face_areas(scaled, faces), len(V))
+        total, centre, C = kernels.pose_moments(scaled, weights)
+        variance = np.diag(C).copy()
+        if not (total > 0 and np.all(np.isfinite(variance)) and np.all(variance > 0)):
+            return None
+        if i == iterations:
+            break
         with np.errstate(invalid="ignore", divide="ignore"):
-            update = np.sqrt(original.axis_variance / pose.axis_variance)
+            update = np.sqrt(original.axis_variance / variance)
         if not (np.all(np.isfinite(update)) and np.all(update > 0)):
             return None
         factors = factors * update
-        scaled = mesh.with_vertices(mesh.vertices * factors)
-    pose = canonical_pose(scaled.vertices, vertex_weights(scaled))
-    return factors, CanonicalPose(pose.origin, original.frame, pose.axis_variance)
+    return factors, CanonicalPose(centre, original.frame, variance)
