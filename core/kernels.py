@@ -109,10 +109,37 @@ def _sample(u, a, b, c, corner):
 
 
 @_jit
-def _moments(ul, up, same, faces, area, M, off, grid, lo, dims, table, centres, crad):
+def _add(acc, j, ww, p0, p1, p2, centres, crad):
+    """Add a sample of weight ``ww`` at ``p`` to cell ``j``'s moments about its centre."""
+    d0 = p0 - centres[j, 0]
+    d1 = p1 - centres[j, 1]
+    d2 = p2 - centres[j, 2]
+    dr = np.sqrt(p0 * p0 + p1 * p1 + p2 * p2) - crad[j]
+    row = acc[j]
+    row[0] += ww
+    row[1] += ww * d0
+    row[2] += ww * d1
+    row[3] += ww * d2
+    row[4] += ww * dr
+    row[5] += ww * d0 * d0
+    row[6] += ww * d0 * d1
+    row[7] += ww * d0 * d2
+    row[8] += ww * d1 * d1
+    row[9] += ww * d1 * d2
+    row[10] += ww * d2 * d2
+    row[11] += ww * d0 * dr
+    row[12] += ww * d1 * dr
+    row[13] += ww * d2 * dr
+
+
+@_jit
+def _moments(ul, up, same, faces, area, M, off, grid, lo, dims, table, centres, crad, rec_s,
+             rec_j, rec_w):  # fmt: skip
     """(c, 14) windowed moments of the samples of ``up`` about each cell's centre, the samples
-    assigned to cells and windowed where they lie in ``ul`` (the layout's vertices)."""
+    assigned to cells and windowed where they lie in ``ul`` (the layout's vertices); and how many
+    samples counted, each recorded (sample, cell, weight) in ``rec_*`` unless those are None."""
     acc = np.zeros((centres.shape[0], _N_MOMENTS))
+    count = 0
     for f in range(faces.shape[0]):
         a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
         for k in range(3):
@@ -124,40 +151,65 @@ def _moments(ul, up, same, faces, area, M, off, grid, lo, dims, table, centres, 
             ww = area[f] * win
             if ww == 0.0:
                 continue
+            if rec_s is not None:
+                rec_s[count] = 3 * f + k
+                rec_j[count] = j
+                rec_w[count] = ww
+            count += 1
             if same:
-                p0, p1, p2 = q0, q1, q2
+                _add(acc, j, ww, q0, q1, q2, centres, crad)
             else:
                 p0, p1, p2 = _sample(up, a, b, c, k)
-            d0 = p0 - centres[j, 0]
-            d1 = p1 - centres[j, 1]
-            d2 = p2 - centres[j, 2]
-            dr = np.sqrt(p0 * p0 + p1 * p1 + p2 * p2) - crad[j]
-            row = acc[j]
-            row[0] += ww
-            row[1] += ww * d0
-            row[2] += ww * d1
-            row[3] += ww * d2
-            row[4] += ww * dr
-            row[5] += ww * d0 * d0
-            row[6] += ww * d0 * d1
-            row[7] += ww * d0 * d2
-            row[8] += ww * d1 * d1
-            row[9] += ww * d1 * d2
-            row[10] += ww * d2 * d2
-            row[11] += ww * d0 * dr
-            row[12] += ww * d1 * dr
-            row[13] += ww * d2 * dr
+                _add(acc, j, ww, p0, p1, p2, centres, crad)
+    return acc, count
+
+
+@_jit
+def _moments_at(up, faces, rec_s, rec_j, rec_w, centres, crad):
+    """``_moments`` of ``up`` over recorded samples (a layout fixed beforehand)."""
+    acc = np.zeros((centres.shape[0], _N_MOMENTS))
+    for i in range(rec_s.shape[0]):
+        s = rec_s[i]
+        f = s // 3
+        p0, p1, p2 = _sample(up, faces[f, 0], faces[f, 1], faces[f, 2], s - 3 * f)
+        _add(acc, rec_j[i], rec_w[i], p0, p1, p2, centres, crad)
     return acc
 
 
-def cell_statistics(ul, up, faces, area, M, off, index: CellIndex, centres):
+@dataclass(frozen=True)
+class SampleLayout:
+    """The samples that count under one layout: each one's index (3 f + corner), cell and weight
+    (area times window), in sample order."""
+
+    sample: np.ndarray  # (k,) int32
+    cell: np.ndarray  # (k,) int32
+    weight: np.ndarray  # (k,) float64
+
+
+def cell_statistics(ul, up, faces, area, M, off, index: CellIndex, centres, record=False):
     """Per-cell windowed area W (c,) and corrected radius S (c,) (robust._statistics' quantities)
-    of the samples of ``up``, laid out (cell and window) where they lie in ``ul``."""
+    of the samples of ``up``, laid out (cell and window) where they lie in ``ul``; with
+    ``record``, also the :class:`SampleLayout` of ``ul`` (else None)."""
     centres = np.ascontiguousarray(centres, np.float64)
     crad = np.sqrt(np.sum(centres * centres, axis=1))
-    same = ul is up
-    acc = _moments(ul, up, same, faces, area, M, off, index.grid, index.lo, index.dims,
-                   index.search, centres, crad)  # fmt: skip
+    rec = (np.empty(3 * len(faces), np.int32), np.empty(3 * len(faces), np.int32),
+           np.empty(3 * len(faces))) if record else (None, None, None)  # fmt: skip
+    acc, count = _moments(ul, up, ul is up, faces, area, M, off, index.grid, index.lo, index.dims,
+                          index.search, centres, crad, *rec)  # fmt: skip
+    layout = SampleLayout(rec[0][:count], rec[1][:count], rec[2][:count]) if record else None
+    return (*_corrected_radius(acc, centres, crad), layout)
+
+
+def cell_statistics_at(up, faces, layout: SampleLayout, centres):
+    """``cell_statistics`` of ``up`` with the samples' cells and windows fixed by ``layout``."""
+    centres = np.ascontiguousarray(centres, np.float64)
+    crad = np.sqrt(np.sum(centres * centres, axis=1))
+    acc = _moments_at(up, faces, layout.sample, layout.cell, layout.weight, centres, crad)
+    return _corrected_radius(acc, centres, crad)
+
+
+def _corrected_radius(acc, centres, crad):
+    """W (c,) and S (c,) from the moments about the cells' centres (see robust._statistics)."""
     W = acc[:, 0]
     has = W > 0
     safe = np.where(has, W, 1.0)
@@ -184,27 +236,23 @@ def cell_statistics(ul, up, faces, area, M, off, index: CellIndex, centres):
 
 
 @_jit
-def _vertex_cells(u, M, off, grid, lo, dims, table):
-    n = u.shape[0]
-    cell = np.empty(n, np.int64)
-    window = np.empty(n)
-    for i in range(n):
+def _vertex_cells(u, M, off, grid, lo, dims, table, cell, window):
+    for i in range(u.shape[0]):
         b0, b1, b2, win = _cube(u[i, 0], u[i, 1], u[i, 2], M, off)
         j = _find(b0, b1, b2, grid, lo, dims, table)
         cell[i] = j
         window[i] = win if j >= 0 else 0.0
-    return cell, window
 
 
 def vertex_cells(u, M, off, index: CellIndex):
     """Table index (n,) (-1 if none) and window (n,) (0 if none) of every vertex."""
-    return _vertex_cells(u, M, off, index.grid, index.lo, index.dims, index.search)
+    cell, window = np.empty(len(u), np.int64), np.empty(len(u))
+    _vertex_cells(u, M, off, index.grid, index.lo, index.dims, index.search, cell, window)
+    return cell, window
 
 
 @_jit
-def radial_move(u0, r0, eps, cell, window):
-    """``u0`` moved along its radius by ``eps[cell] * window`` (robust.embed's update)."""
-    out = np.empty_like(u0)
+def _radial_move(u0, r0, eps, cell, window, out):
     for i in range(u0.shape[0]):
         j = cell[i]
         shift = eps[j if j > 0 else 0] * window[i]
@@ -213,14 +261,25 @@ def radial_move(u0, r0, eps, cell, window):
         out[i, 0] = u0[i, 0] * s
         out[i, 1] = u0[i, 1] * s
         out[i, 2] = u0[i, 2] * s
+
+
+def radial_move(u0, r0, eps, cell, window):
+    """``u0`` moved along its radius by ``eps[cell] * window`` (robust.embed's update)."""
+    out = np.empty_like(u0)
+    _radial_move(u0, r0, eps, cell, window, out)
     return out
 
 
 @_jit
-def radii(u):
-    out = np.empty(u.shape[0])
+def _radii(u, out):
     for i in range(u.shape[0]):
         out[i] = np.sqrt(u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + u[i, 2] * u[i, 2])
+
+
+def radii(u):
+    """(n,) ``np.linalg.norm(u, axis=1)``, the same values."""
+    out = np.empty(len(u))
+    _radii(u, out)
     return out
 
 
@@ -228,47 +287,54 @@ def radii(u):
 
 
 @_jit
-def _cube_box(u, faces, M, off):
+def _box(u, M, off):
+    """Smallest and largest floored lattice coordinates (3,) of the vertices ``u``."""
     lo = np.full(3, np.iinfo(np.int64).max)
     hi = np.full(3, np.iinfo(np.int64).min)
-    for f in range(faces.shape[0]):
-        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
-        for k in range(3):
-            q0, q1, q2 = _sample(u, a, b, c, k)
-            b0, b1, b2, _ = _cube(q0, q1, q2, M, off)
-            lo[0] = min(lo[0], b0)
-            lo[1] = min(lo[1], b1)
-            lo[2] = min(lo[2], b2)
-            hi[0] = max(hi[0], b0)
-            hi[1] = max(hi[1], b1)
-            hi[2] = max(hi[2], b2)
+    for i in range(u.shape[0]):
+        b0, b1, b2, _ = _cube(u[i, 0], u[i, 1], u[i, 2], M, off)
+        lo[0] = min(lo[0], b0)
+        lo[1] = min(lo[1], b1)
+        lo[2] = min(lo[2], b2)
+        hi[0] = max(hi[0], b0)
+        hi[1] = max(hi[1], b1)
+        hi[2] = max(hi[2], b2)
     return lo, hi
 
 
 @_jit
-def _cube_sums(u, faces, area, M, off, lo, dims):
-    total = np.zeros(dims[0] * dims[1] * dims[2])
-    met = np.zeros(dims[0] * dims[1] * dims[2], np.bool_)
+def _cube_sums(u, faces, area, M, off, lo, dims, total, met):
     for f in range(faces.shape[0]):
         a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
         for k in range(3):
             q0, q1, q2 = _sample(u, a, b, c, k)
             b0, b1, b2, win = _cube(q0, q1, q2, M, off)
-            i = ((b0 - lo[0]) * dims[1] + (b1 - lo[1])) * dims[2] + (b2 - lo[2])
+            i0 = b0 - lo[0]
+            i1 = b1 - lo[1]
+            i2 = b2 - lo[2]
+            if i0 < 0 or i1 < 0 or i2 < 0 or i0 >= dims[0] or i1 >= dims[1] or i2 >= dims[2]:
+                return False
+            i = (i0 * dims[1] + i1) * dims[2] + i2
             total[i] += area[f] * win
             met[i] = True
-    return total, met
+    return True
 
 
 def cube_areas(u, faces, area, M, off):
-    """Windowed surface area of every cube met by the samples of ``u``: sorted packed ids (c,) and
-    areas (c,), as lattice.cube_areas on the samples; None if the cubes met span a box too large
-    for a dense grid (the caller then takes the sorting path)."""
-    lo, hi = _cube_box(u, faces, M, off)
-    dims = hi - lo + 1
-    if not np.all(dims > 0) or float(np.prod(dims.astype(np.float64))) > GRID_LIMIT:
+    """Windowed surface area of every cube met by the samples of ``u`` (weights ``area`` (m,) per
+    face): sorted packed ids (c,) and areas (c,), the same values as lattice.cube_areas of
+    lattice.sample_points; None if the cubes around the vertices (whose hull holds the samples)
+    span a box too large for a dense grid (the caller then takes the sorting path)."""
+    lo, hi = _box(u, M, off)
+    lo -= 1  # a sample rounds at most an ulp outside the vertices' hull
+    dims = hi + 2 - lo
+    if float(np.prod(dims.astype(np.float64))) > GRID_LIMIT:
         return None
-    total, met = _cube_sums(u, faces, area, M, off, lo, dims)
+    size = int(np.prod(dims))
+    total = np.zeros(size)
+    met = np.zeros(size, np.bool_)
+    if not _cube_sums(u, faces, area, M, off, lo, dims, total, met):
+        return None
     flat = np.flatnonzero(met)
     i2 = flat % dims[2]
     i1 = (flat // dims[2]) % dims[1]
@@ -357,42 +423,48 @@ def pose_skew(V, w, c, frame, total):
 
 
 @_jit
-def _affine(V, c_from, A, c_to):
-    """``c_to + (V - c_from) @ A.T`` row by row."""
-    out = np.empty_like(V)
+def _affine(V, c_from, A, c_to, out):
     for i in range(V.shape[0]):
         x0 = V[i, 0] - c_from[0]
         x1 = V[i, 1] - c_from[1]
         x2 = V[i, 2] - c_from[2]
         for a in range(3):
             out[i, a] = c_to[a] + (x0 * A[a, 0] + x1 * A[a, 1] + x2 * A[a, 2])
-    return out
 
 
 def affine(V, c_from, A, c_to):
-    return _affine(np.ascontiguousarray(V, np.float64), np.asarray(c_from, np.float64),
-                   np.ascontiguousarray(A, np.float64), np.asarray(c_to, np.float64))  # fmt: skip
+    """``c_to + (V - c_from) @ A.T`` (n, 3), summed as ``lattice.apply_3x3``."""
+    out = np.empty((len(V), 3))
+    _affine(
+        np.ascontiguousarray(V, np.float64),
+        np.asarray(c_from, np.float64),
+        np.ascontiguousarray(A, np.float64),
+        np.asarray(c_to, np.float64),
+        out,
+    )
+    return out
 
 
 @_jit
-def vertex_areas(faces, face_area, n):
-    """(n,) one third of the area of the faces around each vertex, summed in face order (as the
-    vertex-face incidence product)."""
-    out = np.zeros(n)
+def _vertex_areas(faces, face_area, out):
     for f in range(faces.shape[0]):
         t = face_area[f] / 3.0
         out[faces[f, 0]] += t
         out[faces[f, 1]] += t
         out[faces[f, 2]] += t
+
+
+def vertex_areas(faces, face_area, n):
+    """(n,) one third of the area of the faces around each vertex, summed in face order (as the
+    vertex-face incidence product)."""
+    out = np.zeros(n)
+    _vertex_areas(faces, face_area, out)
     return out
 
 
 @_jit
-def face_areas(u, faces):
-    """(m,) triangle areas of ``u``, as 0.5 |(b - a) x (c - a)|."""
-    m = faces.shape[0]
-    out = np.empty(m)
-    for f in range(m):
+def _face_areas(u, faces, out):
+    for f in range(faces.shape[0]):
         a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
         e0 = u[b, 0] - u[a, 0]
         e1 = u[b, 1] - u[a, 1]
@@ -404,4 +476,10 @@ def face_areas(u, faces):
         y = e2 * g0 - e0 * g2
         z = e0 * g1 - e1 * g0
         out[f] = 0.5 * np.sqrt(x * x + y * y + z * z)
+
+
+def face_areas(u, faces):
+    """(m,) triangle areas of ``u``, as 0.5 |(b - a) x (c - a)| (Mesh.face_areas' values)."""
+    out = np.empty(len(faces))
+    _face_areas(u, faces, out)
     return out

@@ -39,6 +39,7 @@ and the key alone recover.
 from __future__ import annotations
 
 import base64
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -151,6 +152,7 @@ def key_params(analysis: RobustAnalysis, n_bits: int, params: dict | None = None
     area = _sample_area(u, faces)
     wanted = n_bits * p["cells_per_bit"]
 
+    @functools.cache  # the bisection ends on a spacing it has tried
     def well_filled(spacing: float) -> tuple[int, float]:
         _, W = _cube_areas(u, faces, area, Lattice(np.eye(3), np.zeros(3), spacing))
         reference = float(np.median(W))
@@ -236,9 +238,9 @@ def cell_table(analysis: RobustAnalysis, key: AssetKey) -> dict:
     area = _sample_area(u, faces)
     ids, W = _cube_areas(u, faces, area, lattice)
     cells = _cells(key, ids)
-    _, S0 = _statistics(u, faces, area, cells)
+    _, S0, samples = _statistics(u, faces, area, cells, record=True)
     layout = kernels.vertex_cells(u, cells.M, cells.offset, cells.index)
-    gain = _measured_gain(u, kernels.radii(u), faces, area, cells, layout,
+    gain = _measured_gain(u, kernels.radii(u), faces, cells, layout, samples,
                           1e-4 * lattice.spacing, S0)  # fmt: skip
     keep = ids[(key.params["min_cell_weight"] * key.params["reference_cell_area"] <= W)
                & (gain >= MIN_GAIN)]  # fmt: skip
@@ -299,19 +301,19 @@ def _sample_area(u: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 
 def _cube_areas(u, faces, area, lattice: Lattice) -> tuple[np.ndarray, np.ndarray]:
-    """``lattice.cube_areas`` over the samples of ``u``: one fused pass when the cubes met fit a
+    """``lattice.cube_areas`` of the samples of ``u``: one fused pass when the cubes met fit a
     dense grid, the sorting path otherwise."""
-    M = np.ascontiguousarray(lattice.rotation.T / lattice.spacing)
+    M = np.ascontiguousarray(lattice.rotation.T / lattice.spacing)  # as Lattice.cubes
     got = kernels.cube_areas(u, faces, area, M, np.asarray(lattice.offset, np.float64))
     if got is None:
         got = cube_areas(sample_points(u, faces), np.repeat(area, 3), lattice)
     return got
 
 
-def _statistics(u, faces, area, cells: _Cells, layout: np.ndarray | None = None):
-    """Per-cell windowed surface area W (c,) and radius S (c,) of canonical vertices ``u``, each
-    sample counted in the cell, and with the window, where it lies in ``layout`` (vertices in the
-    same order; default ``u`` itself).
+def _statistics(u, faces, area, cells: _Cells, record: bool = False):
+    """Per-cell windowed surface area W (c,) and radius S (c,) of canonical vertices ``u``; with
+    ``record``, also the samples' layout (cell and weight of every sample that counts), for
+    :func:`_measured_gain` to read other vertices with.
 
     S is the radius of the cell's surface where the cell's centre projects onto it: the weighted
     mean radius corrected along the patch's in-plane radius gradient to that fixed point. The
@@ -319,8 +321,9 @@ def _statistics(u, faces, area, cells: _Cells, layout: np.ndarray | None = None)
     shifts a few percent of the window weight across the cell (the radius changes by about a
     cell's width across it); the corrected value does not, to first order.
     """
-    return kernels.cell_statistics(u if layout is None else layout, u, faces, area, cells.M,
-                                   cells.offset, cells.index, cells.centres)  # fmt: skip
+    W, S, samples = kernels.cell_statistics(u, u, faces, area, cells.M, cells.offset, cells.index,
+                                            cells.centres, record)  # fmt: skip
+    return (W, S, samples) if record else (W, S)
 
 
 def cell_centres(key: AssetKey, table: np.ndarray) -> np.ndarray:
@@ -330,12 +333,12 @@ def cell_centres(key: AssetKey, table: np.ndarray) -> np.ndarray:
     return apply_3x3(x * lattice.spacing, lattice.rotation)
 
 
-def _measured_gain(u0, r0, faces, area, cells: _Cells, layout, delta: float, S0) -> np.ndarray:
+def _measured_gain(u0, r0, faces, cells: _Cells, layout, samples, delta: float, S0):
     """d S_j / d eps_j, measured by shifting every cell out by ``delta`` at once (cells barely
     interact: windows vanish where they meet), read as the detector reads. ``layout``: the
-    vertices' cells and windows in ``u0``."""
+    vertices' cells and windows in ``u0``; ``samples``: the samples' (:func:`_statistics`)."""
     u = kernels.radial_move(u0, r0, np.full(len(S0), float(delta)), *layout)
-    _, S = _statistics(u, faces, area, cells, layout=u0)
+    _, S = kernels.cell_statistics_at(u, faces, samples, cells.centres)
     return (S - S0) / delta
 
 
@@ -356,6 +359,7 @@ class EmbeddingPlan:
     u0: np.ndarray
     r0: np.ndarray
     layout: tuple[np.ndarray, np.ndarray]
+    samples: kernels.SampleLayout
     S0: np.ndarray
 
 
@@ -367,8 +371,9 @@ def embedding_plan(analysis: RobustAnalysis, key: AssetKey) -> EmbeddingPlan:
     u0 = _coordinates(stored_pose(key), analysis.mesh.vertices)
     area = _sample_area(u0, faces)
     layout = kernels.vertex_cells(u0, cells.M, cells.offset, cells.index)
-    _, S0 = _statistics(u0, faces, area, cells)
-    return EmbeddingPlan(cells, table_bits, dither, area, u0, kernels.radii(u0), layout, S0)
+    _, S0, samples = _statistics(u0, faces, area, cells, record=True)
+    return EmbeddingPlan(cells, table_bits, dither, area, u0, kernels.radii(u0), layout, samples,
+                         S0)  # fmt: skip
 
 
 def embed(
@@ -401,17 +406,17 @@ def embed(
     inverse = np.ascontiguousarray(np.linalg.inv(pose.frame))
     for round_ in range(int(key.params["pose_rounds"])):
         if round_ == 0:  # the original in the stored pose: the plan has it
-            u0, r0, layout, S = plan.u0, plan.r0, plan.layout, plan.S0
+            u0, r0, layout, samples, S = plan.u0, plan.r0, plan.layout, plan.samples, plan.S0
         else:
             u0 = _coordinates(pose, V)
             r0 = kernels.radii(u0)
             layout = kernels.vertex_cells(u0, cells.M, cells.offset, cells.index)
-            _, S = _statistics(u0, faces, area, cells)
+            _, S, samples = _statistics(u0, faces, area, cells, record=True)
         if target is None:  # fixed once, so rounds cannot flip-flop
             nearest = offset + np.round((S - offset) / step) * step
             # distortion compensation (Chen and Wornell): go only part of the way to the coset
             target = S + float(key.params.get("compensation", 1.0)) * (nearest - S)
-        gain = _measured_gain(u0, r0, faces, area, cells, layout, step, S)
+        gain = _measured_gain(u0, r0, faces, cells, layout, samples, step, S)
         movable = gain > 0.5 * MIN_GAIN
         eps = np.zeros(len(S))
         u = u0
