@@ -103,3 +103,33 @@ def score(soft: SoftBits, expected: np.ndarray, n_candidates: int = 1) -> MatchS
         false_alarm_probability=10.0**log_p,
         log10_false_alarm=log_p,
     )
+
+
+def score_many(soft: SoftBits, expected: np.ndarray, n_candidates: int = 1) -> list[MatchScore]:
+    """:func:`score` of every row of ``expected`` (o, n) at once (a scan scores every owner of
+    an asset under every pose): the same numbers, one pass of array arithmetic."""
+    expected = np.atleast_2d(np.asarray(expected, bool))
+    use = ~soft.erased
+    n = int(np.count_nonzero(use))
+    agree = soft.bits[use][None, :] == expected[:, use]  # (o, n)
+    k = np.count_nonzero(agree, axis=1)
+    hard = _binomial_tails(n)[k] if n else np.zeros(len(expected))
+    weights = np.minimum(np.abs(soft.z[use]), SOFT_WEIGHT_CLIP)
+    s = np.where(agree, weights, -weights).sum(axis=1)
+    denom = float(np.sum(weights**2))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        bound = np.where((s > 0) & (denom > 0), -(s * s) / (2.0 * denom) / math.log(10.0), 0.0)
+    log_p = np.minimum(hard, bound) + math.log10(2.0) + math.log10(max(n_candidates, 1))
+    log_p = np.minimum(log_p, 0.0)
+    erasures = int(np.count_nonzero(soft.erased))
+    return [
+        MatchScore(
+            bits_total=n,
+            bits_agree=int(ki),
+            erasures=erasures,
+            bit_accuracy=(int(ki) / n) if n else 0.0,
+            false_alarm_probability=10.0 ** float(lp),
+            log10_false_alarm=float(lp),
+        )
+        for ki, lp in zip(k, log_p, strict=True)
+    ]

@@ -9,7 +9,7 @@ import pytest
 from scipy.stats import binom
 
 from meshmark.core.hashing import keyed_permutation, owner_codeword, prf_bits
-from meshmark.core.statistics import SoftBits, log10_binomial_tail, score
+from meshmark.core.statistics import SoftBits, log10_binomial_tail, score, score_many
 
 
 @pytest.mark.parametrize(("n", "k"), [(64, 32), (64, 50), (256, 200), (1024, 1024)])
@@ -64,3 +64,20 @@ def test_prf_outputs_are_deterministic_and_distinct():
     assert not np.array_equal(prf_bits(secret, "x", 64), prf_bits(b"j" * 32, "x", 64))
     perm = keyed_permutation(secret, "p", 1000)
     assert sorted(perm.tolist()) == list(range(1000))
+
+
+@pytest.mark.parametrize("n", [1, 8, 64, 256])
+def test_scoring_many_codewords_at_once_gives_each_ones_score(n):
+    rng = np.random.default_rng(n)
+    z = rng.normal(0.0, 2.0, n)
+    erased = rng.random(n) < 0.1
+    z[erased] = 0.0
+    soft = SoftBits(z=z, erased=erased, carriers=np.ones(n, np.int64))
+    expected = rng.random((6, n)) < 0.5
+    expected[0] = soft.bits  # one perfect match among random codewords
+    for row, many in zip(expected, score_many(soft, expected, n_candidates=37), strict=True):
+        one = score(soft, row, n_candidates=37)
+        assert (many.bits_total, many.bits_agree, many.erasures) == (
+            one.bits_total, one.bits_agree, one.erasures,
+        )
+        assert many.log10_false_alarm == pytest.approx(one.log10_false_alarm, abs=1e-9)
