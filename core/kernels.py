@@ -20,6 +20,7 @@ import numpy as np
 _BIAS = 1 << 20  # as lattice.pack
 GRID_LIMIT = 1 << 24  # largest dense cell index (entries; int32) before falling back to a search
 _N_MOMENTS = 14  # W, 3 x sum w dx, sum w dr, 6 x sum w dx dx, 3 x sum w dx dr
+_SIXTH = 1.0 / 6.0  # (a + b + c) / 6 as a product: a division costs a dozen products
 _PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -133,22 +134,68 @@ def _add(acc, j, ww, p0, p1, p2, centres, crad):
 
 
 @_jit
-def _moments(ul, up, same, faces, area, M, off, grid, lo, dims, table, centres, crad, rec_s,
-             rec_j, rec_w):  # fmt: skip
-    """(c, 14) windowed moments of the samples of ``up`` about each cell's centre, the samples
-    assigned to cells and windowed where they lie in ``ul`` (the layout's vertices); and how many
-    samples counted, each recorded (sample, cell, weight) in ``rec_*`` unless those are None."""
+def _lattice(u, i, M, off):
+    """Lattice coordinates of vertex ``i``, as Lattice.cubes computes them."""
+    p0, p1, p2 = u[i, 0], u[i, 1], u[i, 2]
+    return (
+        p0 * M[0, 0] + p1 * M[1, 0] + p2 * M[2, 0] + off[0],
+        p0 * M[0, 1] + p1 * M[1, 1] + p2 * M[2, 1] + off[1],
+        p0 * M[0, 2] + p1 * M[1, 2] + p2 * M[2, 2] + off[2],
+    )
+
+
+@_jit
+def _moments(u, faces, area, M, off, grid, lo, dims, table, centres, crad, rec_s, rec_j, rec_w):
+    """(c, 14) windowed moments of the samples of ``u`` about each cell's centre; and how many
+    samples counted, each recorded (sample, cell, weight) in ``rec_*`` unless those are None.
+
+    A face whose corners share a cube has its three samples in it (a cube is convex): one lookup,
+    and none of the work for a cube outside the table (measured: a third of the faces). A
+    sample's lattice coordinates are those of its face's corners combined as the sample is (the
+    same point to rounding). Sums run in registers while consecutive samples stay in one cell."""
     acc = np.zeros((centres.shape[0], _N_MOMENTS))
     count = 0
+    jc = -1
+    s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = s10 = s11 = s12 = s13 = 0.0
+    c0 = c1 = c2 = cr = 0.0
+    xv = np.empty((3, 3))
     for f in range(faces.shape[0]):
         a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
-        for k in range(3):
-            q0, q1, q2 = _sample(ul, a, b, c, k)
-            b0, b1, b2, win = _cube(q0, q1, q2, M, off)
-            j = _find(b0, b1, b2, grid, lo, dims, table)
+        xa0, xa1, xa2 = _lattice(u, a, M, off)
+        xb0, xb1, xb2 = _lattice(u, b, M, off)
+        xc0, xc1, xc2 = _lattice(u, c, M, off)
+        e0, e1, e2 = np.floor(xa0), np.floor(xa1), np.floor(xa2)
+        inside = (
+            e0 == np.floor(xb0) and e1 == np.floor(xb1) and e2 == np.floor(xb2)
+            and e0 == np.floor(xc0) and e1 == np.floor(xc1) and e2 == np.floor(xc2)
+        )  # fmt: skip
+        j = -1
+        if inside:
+            j = _find(np.int64(e0), np.int64(e1), np.int64(e2), grid, lo, dims, table)
             if j < 0:
                 continue
-            ww = area[f] * win
+        xv[0, 0], xv[0, 1], xv[0, 2] = xa0, xa1, xa2
+        xv[1, 0], xv[1, 1], xv[1, 2] = xb0, xb1, xb2
+        xv[2, 0], xv[2, 1], xv[2, 2] = xc0, xc1, xc2
+        y0 = (xa0 + xb0 + xc0) * _SIXTH
+        y1 = (xa1 + xb1 + xc1) * _SIXTH
+        y2 = (xa2 + xb2 + xc2) * _SIXTH
+        h0 = (u[a, 0] + u[b, 0] + u[c, 0]) * _SIXTH
+        h1 = (u[a, 1] + u[b, 1] + u[c, 1]) * _SIXTH
+        h2 = (u[a, 2] + u[b, 2] + u[c, 2]) * _SIXTH
+        for k in range(3):
+            t0 = y0 + 0.5 * xv[k, 0]
+            t1 = y1 + 0.5 * xv[k, 1]
+            t2 = y2 + 0.5 * xv[k, 2]
+            if not inside:
+                e0, e1, e2 = np.floor(t0), np.floor(t1), np.floor(t2)
+                j = _find(np.int64(e0), np.int64(e1), np.int64(e2), grid, lo, dims, table)
+                if j < 0:
+                    continue
+            g0, g1, g2 = t0 - e0, t1 - e1, t2 - e2
+            ww = area[f] * (
+                (4.0 * g0 * (1.0 - g0)) * (4.0 * g1 * (1.0 - g1)) * (4.0 * g2 * (1.0 - g2))
+            )
             if ww == 0.0:
                 continue
             if rec_s is not None:
@@ -156,22 +203,69 @@ def _moments(ul, up, same, faces, area, M, off, grid, lo, dims, table, centres, 
                 rec_j[count] = j
                 rec_w[count] = ww
             count += 1
-            if same:
-                _add(acc, j, ww, q0, q1, q2, centres, crad)
-            else:
-                p0, p1, p2 = _sample(up, a, b, c, k)
-                _add(acc, j, ww, p0, p1, p2, centres, crad)
+            if j != jc:
+                if jc >= 0:
+                    _flush(acc[jc], s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13)
+                s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = s10 = s11 = s12 = s13 = 0.0
+                jc = j
+                c0, c1, c2, cr = centres[j, 0], centres[j, 1], centres[j, 2], crad[j]
+            v = faces[f, k]
+            p0 = h0 + 0.5 * u[v, 0]
+            p1 = h1 + 0.5 * u[v, 1]
+            p2 = h2 + 0.5 * u[v, 2]
+            d0, d1, d2 = p0 - c0, p1 - c1, p2 - c2
+            dr = np.sqrt(p0 * p0 + p1 * p1 + p2 * p2) - cr
+            w0, w1, w2 = ww * d0, ww * d1, ww * d2
+            s0 += ww
+            s1 += w0
+            s2 += w1
+            s3 += w2
+            s4 += ww * dr
+            s5 += w0 * d0
+            s6 += w0 * d1
+            s7 += w0 * d2
+            s8 += w1 * d1
+            s9 += w1 * d2
+            s10 += w2 * d2
+            s11 += w0 * dr
+            s12 += w1 * dr
+            s13 += w2 * dr
+    if jc >= 0:
+        _flush(acc[jc], s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13)
     return acc, count
 
 
 @_jit
+def _flush(row, s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13):
+    row[0] += s0
+    row[1] += s1
+    row[2] += s2
+    row[3] += s3
+    row[4] += s4
+    row[5] += s5
+    row[6] += s6
+    row[7] += s7
+    row[8] += s8
+    row[9] += s9
+    row[10] += s10
+    row[11] += s11
+    row[12] += s12
+    row[13] += s13
+
+
+@_jit
 def _moments_at(up, faces, rec_s, rec_j, rec_w, centres, crad):
-    """``_moments`` of ``up`` over recorded samples (a layout fixed beforehand)."""
+    """``_moments`` of ``up`` over recorded samples (a layout fixed beforehand); each sample's
+    point computed as ``_moments`` computes it."""
     acc = np.zeros((centres.shape[0], _N_MOMENTS))
     for i in range(rec_s.shape[0]):
         s = rec_s[i]
         f = s // 3
-        p0, p1, p2 = _sample(up, faces[f, 0], faces[f, 1], faces[f, 2], s - 3 * f)
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        v = faces[f, s - 3 * f]
+        p0 = (up[a, 0] + up[b, 0] + up[c, 0]) * _SIXTH + 0.5 * up[v, 0]
+        p1 = (up[a, 1] + up[b, 1] + up[c, 1]) * _SIXTH + 0.5 * up[v, 1]
+        p2 = (up[a, 2] + up[b, 2] + up[c, 2]) * _SIXTH + 0.5 * up[v, 2]
         _add(acc, rec_j[i], rec_w[i], p0, p1, p2, centres, crad)
     return acc
 
@@ -186,16 +280,15 @@ class SampleLayout:
     weight: np.ndarray  # (k,) float64
 
 
-def cell_statistics(ul, up, faces, area, M, off, index: CellIndex, centres, record=False):
+def cell_statistics(u, faces, area, M, off, index: CellIndex, centres, record=False):
     """Per-cell windowed area W (c,) and corrected radius S (c,) (robust._statistics' quantities)
-    of the samples of ``up``, laid out (cell and window) where they lie in ``ul``; with
-    ``record``, also the :class:`SampleLayout` of ``ul`` (else None)."""
+    of the samples of ``u``; with ``record``, also their :class:`SampleLayout` (else None)."""
     centres = np.ascontiguousarray(centres, np.float64)
     crad = np.sqrt(np.sum(centres * centres, axis=1))
     rec = (np.empty(3 * len(faces), np.int32), np.empty(3 * len(faces), np.int32),
            np.empty(3 * len(faces))) if record else (None, None, None)  # fmt: skip
-    acc, count = _moments(ul, up, ul is up, faces, area, M, off, index.grid, index.lo, index.dims,
-                          index.search, centres, crad, *rec)  # fmt: skip
+    acc, count = _moments(u, faces, area, M, off, index.grid, index.lo, index.dims, index.search,
+                          centres, crad, *rec)  # fmt: skip
     layout = SampleLayout(rec[0][:count], rec[1][:count], rec[2][:count]) if record else None
     return (*_corrected_radius(acc, centres, crad), layout)
 
@@ -263,9 +356,10 @@ def _radial_move(u0, r0, eps, cell, window, out):
         out[i, 2] = u0[i, 2] * s
 
 
-def radial_move(u0, r0, eps, cell, window):
-    """``u0`` moved along its radius by ``eps[cell] * window`` (robust.embed's update)."""
-    out = np.empty_like(u0)
+def radial_move(u0, r0, eps, cell, window, out=None):
+    """``u0`` moved along its radius by ``eps[cell] * window`` (robust.embed's update), written
+    to ``out`` if given (a fresh buffer costs its page faults: measured 4 ms at 500k)."""
+    out = np.empty_like(u0) if out is None else out
     _radial_move(u0, r0, eps, cell, window, out)
     return out
 
@@ -432,9 +526,10 @@ def _affine(V, c_from, A, c_to, out):
             out[i, a] = c_to[a] + (x0 * A[a, 0] + x1 * A[a, 1] + x2 * A[a, 2])
 
 
-def affine(V, c_from, A, c_to):
-    """``c_to + (V - c_from) @ A.T`` (n, 3), summed as ``lattice.apply_3x3``."""
-    out = np.empty((len(V), 3))
+def affine(V, c_from, A, c_to, out=None):
+    """``c_to + (V - c_from) @ A.T`` (n, 3), summed as ``lattice.apply_3x3``; ``out`` may be ``V``
+    itself (each row is read before it is written)."""
+    out = np.empty((len(V), 3)) if out is None else out
     _affine(
         np.ascontiguousarray(V, np.float64),
         np.asarray(c_from, np.float64),

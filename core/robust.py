@@ -120,13 +120,13 @@ def _canonical_pose(V: np.ndarray, w: np.ndarray) -> CanonicalPose:
     return CanonicalPose(c, frame, np.diag(C).copy(), np.abs(skew))
 
 
-def _restore_pose(V: np.ndarray, w: np.ndarray, target: CanonicalPose) -> np.ndarray:
-    """``canonical.restore_pose`` with the fused pose."""
+def _restore_pose(V: np.ndarray, w: np.ndarray, target: CanonicalPose, in_place=False):
+    """``canonical.restore_pose`` with the fused pose; ``in_place``: written over ``V``."""
     own = _canonical_pose(V, w)
     A = np.linalg.solve(target.frame, own.frame)  # F_t (v' - c_t) = F_o (v - c_o)
     if np.linalg.norm(A - np.eye(3)) > MAX_RESTORE:
         return V  # no stable pose (see canonical.restore_pose): leave it as it is
-    return kernels.affine(V, own.origin, A, target.origin)
+    return kernels.affine(V, own.origin, A, target.origin, out=V if in_place else None)
 
 
 def _coordinates(pose: CanonicalPose, V: np.ndarray) -> np.ndarray:
@@ -321,7 +321,7 @@ def _statistics(u, faces, area, cells: _Cells, record: bool = False):
     shifts a few percent of the window weight across the cell (the radius changes by about a
     cell's width across it); the corrected value does not, to first order.
     """
-    W, S, samples = kernels.cell_statistics(u, u, faces, area, cells.M, cells.offset, cells.index,
+    W, S, samples = kernels.cell_statistics(u, faces, area, cells.M, cells.offset, cells.index,
                                             cells.centres, record)  # fmt: skip
     return (W, S, samples) if record else (W, S)
 
@@ -333,11 +333,12 @@ def cell_centres(key: AssetKey, table: np.ndarray) -> np.ndarray:
     return apply_3x3(x * lattice.spacing, lattice.rotation)
 
 
-def _measured_gain(u0, r0, faces, cells: _Cells, layout, samples, delta: float, S0):
+def _measured_gain(u0, r0, faces, cells: _Cells, layout, samples, delta: float, S0, out=None):
     """d S_j / d eps_j, measured by shifting every cell out by ``delta`` at once (cells barely
     interact: windows vanish where they meet), read as the detector reads. ``layout``: the
-    vertices' cells and windows in ``u0``; ``samples``: the samples' (:func:`_statistics`)."""
-    u = kernels.radial_move(u0, r0, np.full(len(S0), float(delta)), *layout)
+    vertices' cells and windows in ``u0``; ``samples``: the samples' (:func:`_statistics`);
+    ``out``: a buffer for the shifted vertices."""
+    u = kernels.radial_move(u0, r0, np.full(len(S0), float(delta)), *layout, out=out)
     _, S = kernels.cell_statistics_at(u, faces, samples, cells.centres)
     return (S - S0) / delta
 
@@ -404,6 +405,7 @@ def embed(
     offset = (plan.dither + np.where(np.asarray(bits, bool)[plan.table_bits], 0.5, 0.0)) * step
     target = None
     inverse = np.ascontiguousarray(np.linalg.inv(pose.frame))
+    buffer = np.empty_like(plan.u0)  # the moved vertices, rewritten by every move
     for round_ in range(int(key.params["pose_rounds"])):
         if round_ == 0:  # the original in the stored pose: the plan has it
             u0, r0, layout, samples, S = plan.u0, plan.r0, plan.layout, plan.samples, plan.S0
@@ -416,7 +418,7 @@ def embed(
             nearest = offset + np.round((S - offset) / step) * step
             # distortion compensation (Chen and Wornell): go only part of the way to the coset
             target = S + float(key.params.get("compensation", 1.0)) * (nearest - S)
-        gain = _measured_gain(u0, r0, faces, cells, layout, samples, step, S)
+        gain = _measured_gain(u0, r0, faces, cells, layout, samples, step, S, out=buffer)
         movable = gain > 0.5 * MIN_GAIN
         eps = np.zeros(len(S))
         u = u0
@@ -428,8 +430,8 @@ def embed(
                 _, S = _statistics(u, faces, area, cells)
             change = np.where(movable, (target - S) / np.where(movable, gain, 1.0), 0.0)
             eps = np.clip(eps + change, -EPS_CLIP * step, EPS_CLIP * step)
-            u = kernels.radial_move(u0, r0, eps, *layout)
-        V = _restore_pose(kernels.affine(u, np.zeros(3), inverse, pose.origin), w, pose)
+            u = kernels.radial_move(u0, r0, eps, *layout, out=buffer)  # S read it already
+        V = _restore_pose(kernels.affine(u, np.zeros(3), inverse, pose.origin), w, pose, True)
     return V
 
 
