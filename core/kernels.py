@@ -255,18 +255,54 @@ def _flush(row, s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13):
 
 @_jit
 def _moments_at(up, faces, rec_s, rec_j, rec_w, centres, crad):
-    """``_moments`` of ``up`` over recorded samples (a layout fixed beforehand); each sample's
-    point computed as ``_moments`` computes it."""
+    """``_moments`` of ``up`` over recorded samples (a layout fixed beforehand), each sample's
+    point computed as ``_moments`` computes it, a face's centroid once for its samples."""
     acc = np.zeros((centres.shape[0], _N_MOMENTS))
+    fc = -1
+    jc = -1
+    h0 = h1 = h2 = 0.0
+    s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = s10 = s11 = s12 = s13 = 0.0
+    c0 = c1 = c2 = cr = 0.0
     for i in range(rec_s.shape[0]):
         s = rec_s[i]
         f = s // 3
-        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        if f != fc:
+            a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+            h0 = (up[a, 0] + up[b, 0] + up[c, 0]) * _SIXTH
+            h1 = (up[a, 1] + up[b, 1] + up[c, 1]) * _SIXTH
+            h2 = (up[a, 2] + up[b, 2] + up[c, 2]) * _SIXTH
+            fc = f
+        j = rec_j[i]
+        if j != jc:
+            if jc >= 0:
+                _flush(acc[jc], s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13)
+            s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = s10 = s11 = s12 = s13 = 0.0
+            jc = j
+            c0, c1, c2, cr = centres[j, 0], centres[j, 1], centres[j, 2], crad[j]
         v = faces[f, s - 3 * f]
-        p0 = (up[a, 0] + up[b, 0] + up[c, 0]) * _SIXTH + 0.5 * up[v, 0]
-        p1 = (up[a, 1] + up[b, 1] + up[c, 1]) * _SIXTH + 0.5 * up[v, 1]
-        p2 = (up[a, 2] + up[b, 2] + up[c, 2]) * _SIXTH + 0.5 * up[v, 2]
-        _add(acc, rec_j[i], rec_w[i], p0, p1, p2, centres, crad)
+        ww = rec_w[i]
+        p0 = h0 + 0.5 * up[v, 0]
+        p1 = h1 + 0.5 * up[v, 1]
+        p2 = h2 + 0.5 * up[v, 2]
+        d0, d1, d2 = p0 - c0, p1 - c1, p2 - c2
+        dr = np.sqrt(p0 * p0 + p1 * p1 + p2 * p2) - cr
+        w0, w1, w2 = ww * d0, ww * d1, ww * d2
+        s0 += ww
+        s1 += w0
+        s2 += w1
+        s3 += w2
+        s4 += ww * dr
+        s5 += w0 * d0
+        s6 += w0 * d1
+        s7 += w0 * d2
+        s8 += w1 * d1
+        s9 += w1 * d2
+        s10 += w2 * d2
+        s11 += w0 * dr
+        s12 += w1 * dr
+        s13 += w2 * dr
+    if jc >= 0:
+        _flush(acc[jc], s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13)
     return acc
 
 

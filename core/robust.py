@@ -40,6 +40,8 @@ from __future__ import annotations
 
 import base64
 import functools
+import json
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -365,7 +367,26 @@ class EmbeddingPlan:
 
 
 def embedding_plan(analysis: RobustAnalysis, key: AssetKey) -> EmbeddingPlan:
+    """The plan of ``analysis`` under ``key``: the last one computed for this analysis object and
+    these key fields if it is still alive (one per live analysis; marking another owner's copy,
+    or the copy after the key's calibration, costs no second plan), else a new one."""
     check_key(key)
+    fields = (key.secret, *(json.dumps(key.params[k]) for k in _PLAN_FIELDS))
+    hit = _PLANS.get(id(analysis))
+    if hit is not None and hit[0]() is analysis and hit[1] == fields:
+        return hit[2]
+    plan = _new_plan(analysis, key)
+    if hit is None or hit[0]() is not analysis:
+        weakref.finalize(analysis, _PLANS.pop, id(analysis), None)
+    _PLANS[id(analysis)] = (weakref.ref(analysis), fields, plan)
+    return plan
+
+
+_PLAN_FIELDS = ("cells", "cell_bits", "spacing", "origin", "frame")  # what a plan depends on
+_PLANS: dict[int, tuple] = {}  # id(analysis) -> (weak reference, key fields, plan)
+
+
+def _new_plan(analysis: RobustAnalysis, key: AssetKey) -> EmbeddingPlan:
     table, table_bits, dither = _table(key)
     cells = _cells(key, table)
     faces = analysis.mesh.faces
@@ -373,8 +394,11 @@ def embedding_plan(analysis: RobustAnalysis, key: AssetKey) -> EmbeddingPlan:
     area = _sample_area(u0, faces)
     layout = kernels.vertex_cells(u0, cells.M, cells.offset, cells.index)
     _, S0, samples = _statistics(u0, faces, area, cells, record=True)
-    return EmbeddingPlan(cells, table_bits, dither, area, u0, kernels.radii(u0), layout, samples,
+    plan = EmbeddingPlan(cells, table_bits, dither, area, u0, kernels.radii(u0), layout, samples,
                          S0)  # fmt: skip
+    for a in (area, u0, plan.r0, *layout, samples.sample, samples.cell, samples.weight, S0):
+        a.setflags(write=False)  # shared by every embedding of the asset
+    return plan
 
 
 def embed(
