@@ -436,8 +436,12 @@ def _box(u, M, off):
 def _cube_sums(u, faces, area, M, off, lo, dims, total, met):
     for f in range(faces.shape[0]):
         a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        h0 = (u[a, 0] + u[b, 0] + u[c, 0]) / 6.0  # as sample_points, once per face
+        h1 = (u[a, 1] + u[b, 1] + u[c, 1]) / 6.0
+        h2 = (u[a, 2] + u[b, 2] + u[c, 2]) / 6.0
         for k in range(3):
-            q0, q1, q2 = _sample(u, a, b, c, k)
+            v = faces[f, k]
+            q0, q1, q2 = h0 + 0.5 * u[v, 0], h1 + 0.5 * u[v, 1], h2 + 0.5 * u[v, 2]
             b0, b1, b2, win = _cube(q0, q1, q2, M, off)
             i0 = b0 - lo[0]
             i1 = b1 - lo[1]
