@@ -44,20 +44,31 @@ class CellIndex:
         return self.table if self.grid.size == 0 else None
 
 
+def _ro(a):
+    """``a`` as a read-only C-contiguous view: the loops see one array type whatever the caller's
+    flags (each type is a compilation of its own: measured, the first run compiled twice over)."""
+    a = np.ascontiguousarray(a)
+    if a.flags.writeable:
+        a = a.view()
+        a.flags.writeable = False
+    return a
+
+
 def cell_index(table: np.ndarray) -> CellIndex:
     table = np.ascontiguousarray(table, np.int64)
     if len(table) == 0:
-        return CellIndex(table, np.zeros(0, np.int32), np.zeros(3, np.int64), np.zeros(3, np.int64))
+        return CellIndex(_ro(table), _ro(np.zeros(0, np.int32)), _ro(np.zeros(3, np.int64)),
+                         _ro(np.zeros(3, np.int64)))  # fmt: skip
     mask = (1 << 21) - 1
     rows = np.column_stack([(table >> 42) & mask, (table >> 21) & mask, table & mask]) - _BIAS
     lo = rows.min(axis=0)
     dims = rows.max(axis=0) - lo + 1
     if int(np.prod(dims)) > GRID_LIMIT:
-        return CellIndex(table, np.zeros(0, np.int32), lo, dims)
+        return CellIndex(_ro(table), _ro(np.zeros(0, np.int32)), _ro(lo), _ro(dims))
     grid = np.full(int(np.prod(dims)), -1, np.int32)
     r = rows - lo
     grid[(r[:, 0] * dims[1] + r[:, 1]) * dims[2] + r[:, 2]] = np.arange(len(table), dtype=np.int32)
-    return CellIndex(table, grid, lo.astype(np.int64), dims.astype(np.int64))
+    return CellIndex(_ro(table), _ro(grid), _ro(lo.astype(np.int64)), _ro(dims.astype(np.int64)))
 
 
 @_jit
@@ -323,8 +334,8 @@ def cell_statistics(u, faces, area, M, off, index: CellIndex, centres, record=Fa
     crad = np.sqrt(np.sum(centres * centres, axis=1))
     rec = (np.empty(3 * len(faces), np.int32), np.empty(3 * len(faces), np.int32),
            np.empty(3 * len(faces))) if record else (None, None, None)  # fmt: skip
-    acc, count = _moments(u, faces, area, M, off, index.grid, index.lo, index.dims, index.search,
-                          centres, crad, *rec)  # fmt: skip
+    acc, count = _moments(_ro(u), _ro(faces), _ro(area), _ro(M), _ro(off), index.grid, index.lo,
+                          index.dims, index.search, _ro(centres), _ro(crad), *rec)  # fmt: skip
     layout = SampleLayout(rec[0][:count], rec[1][:count], rec[2][:count]) if record else None
     return (*_corrected_radius(acc, centres, crad), layout)
 
@@ -333,7 +344,8 @@ def cell_statistics_at(up, faces, layout: SampleLayout, centres):
     """``cell_statistics`` of ``up`` with the samples' cells and windows fixed by ``layout``."""
     centres = np.ascontiguousarray(centres, np.float64)
     crad = np.sqrt(np.sum(centres * centres, axis=1))
-    acc = _moments_at(up, faces, layout.sample, layout.cell, layout.weight, centres, crad)
+    acc = _moments_at(_ro(up), _ro(faces), _ro(layout.sample), _ro(layout.cell),
+                      _ro(layout.weight), _ro(centres), _ro(crad))  # fmt: skip
     return _corrected_radius(acc, centres, crad)
 
 
@@ -376,7 +388,8 @@ def _vertex_cells(u, M, off, grid, lo, dims, table, cell, window):
 def vertex_cells(u, M, off, index: CellIndex):
     """Table index (n,) (-1 if none) and window (n,) (0 if none) of every vertex."""
     cell, window = np.empty(len(u), np.int64), np.empty(len(u))
-    _vertex_cells(u, M, off, index.grid, index.lo, index.dims, index.search, cell, window)
+    _vertex_cells(_ro(u), _ro(M), _ro(off), index.grid, index.lo, index.dims, index.search, cell,
+                  window)  # fmt: skip
     return cell, window
 
 
@@ -384,7 +397,7 @@ def vertex_cells(u, M, off, index: CellIndex):
 def _radial_move(u0, r0, eps, cell, window, out):
     for i in range(u0.shape[0]):
         j = cell[i]
-        shift = eps[j if j > 0 else 0] * window[i]
+        shift = eps[j] * window[i] if j >= 0 else 0.0  # (numpy: eps[0] * 0)
         r = r0[i]
         s = (r + shift) / (r if r > 0 else 1.0)
         out[i, 0] = u0[i, 0] * s
@@ -396,7 +409,7 @@ def radial_move(u0, r0, eps, cell, window, out=None):
     """``u0`` moved along its radius by ``eps[cell] * window`` (robust.embed's update), written
     to ``out`` if given (a fresh buffer costs its page faults: measured 4 ms at 500k)."""
     out = np.empty_like(u0) if out is None else out
-    _radial_move(u0, r0, eps, cell, window, out)
+    _radial_move(_ro(u0), _ro(r0), _ro(eps), _ro(cell), _ro(window), out)
     return out
 
 
@@ -409,7 +422,7 @@ def _radii(u, out):
 def radii(u):
     """(n,) ``np.linalg.norm(u, axis=1)``, the same values."""
     out = np.empty(len(u))
-    _radii(u, out)
+    _radii(_ro(u), out)
     return out
 
 
@@ -459,6 +472,7 @@ def cube_areas(u, faces, area, M, off):
     face): sorted packed ids (c,) and areas (c,), the same values as lattice.cube_areas of
     lattice.sample_points; None if the cubes around the vertices (whose hull holds the samples)
     span a box too large for a dense grid (the caller then takes the sorting path)."""
+    u, faces, area, M, off = _ro(u), _ro(faces), _ro(area), _ro(M), _ro(off)
     lo, hi = _box(u, M, off)
     lo -= 1  # a sample rounds at most an ulp outside the vertices' hull
     dims = hi + 2 - lo
@@ -467,7 +481,7 @@ def cube_areas(u, faces, area, M, off):
     size = int(np.prod(dims))
     total = np.zeros(size)
     met = np.zeros(size, np.bool_)
-    if not _cube_sums(u, faces, area, M, off, lo, dims, total, met):
+    if not _cube_sums(u, faces, area, M, off, _ro(lo), _ro(dims), total, met):
         return None
     flat = np.flatnonzero(met)
     i2 = flat % dims[2]
@@ -540,18 +554,16 @@ def _weighted_skew(V, w, c, F, total):
 
 def pose_moments(V: np.ndarray, w: np.ndarray):
     """(total weight, centroid (3,), covariance (3, 3)) of ``V`` under ``w`` (canonical_pose's)."""
-    return _weighted_moments(
-        np.ascontiguousarray(V, np.float64), np.ascontiguousarray(w, np.float64)
-    )
+    return _weighted_moments(_ro(np.asarray(V, np.float64)), _ro(np.asarray(w, np.float64)))
 
 
 def pose_skew(V, w, c, frame, total):
     """(3,) third moments along the rows of ``frame`` about ``c`` (canonical_pose's skew)."""
     return _weighted_skew(
-        np.ascontiguousarray(V, np.float64),
-        np.ascontiguousarray(w, np.float64),
-        np.asarray(c, np.float64),
-        np.ascontiguousarray(frame),
+        _ro(np.asarray(V, np.float64)),
+        _ro(np.asarray(w, np.float64)),
+        _ro(np.asarray(c, np.float64)),
+        _ro(np.asarray(frame, np.float64)),
         float(total),
     )
 
@@ -569,12 +581,13 @@ def _affine(V, c_from, A, c_to, out):
 def affine(V, c_from, A, c_to, out=None):
     """``c_to + (V - c_from) @ A.T`` (n, 3), summed as ``lattice.apply_3x3``; ``out`` may be ``V``
     itself (each row is read before it is written)."""
+    V = np.asarray(V, np.float64)
     out = np.empty((len(V), 3)) if out is None else out
     _affine(
-        np.ascontiguousarray(V, np.float64),
-        np.asarray(c_from, np.float64),
-        np.ascontiguousarray(A, np.float64),
-        np.asarray(c_to, np.float64),
+        _ro(V),
+        _ro(np.asarray(c_from, np.float64)),
+        _ro(np.asarray(A, np.float64)),
+        _ro(np.asarray(c_to, np.float64)),
         out,
     )
     return out
@@ -593,7 +606,7 @@ def vertex_areas(faces, face_area, n):
     """(n,) one third of the area of the faces around each vertex, summed in face order (as the
     vertex-face incidence product)."""
     out = np.zeros(n)
-    _vertex_areas(faces, face_area, out)
+    _vertex_areas(_ro(faces), _ro(face_area), out)
     return out
 
 
@@ -616,5 +629,5 @@ def _face_areas(u, faces, out):
 def face_areas(u, faces):
     """(m,) triangle areas of ``u``, as 0.5 |(b - a) x (c - a)| (Mesh.face_areas' values)."""
     out = np.empty(len(faces))
-    _face_areas(u, faces, out)
+    _face_areas(_ro(u), _ro(faces), out)
     return out

@@ -15,6 +15,11 @@ is measured in a fresh subprocess:
 and, in a second fresh subprocess, the ``tracemalloc`` peak of the embed step (numpy reports its
 buffers to tracemalloc; the tracing slows Python, so that run is not timed).
 
+meshmark's hot loops are numba kernels compiled on first use and cached on disk. Every worker runs
+with ``NUMBA_CACHE_DIR`` in the run's temporary folder: the first size is first timed once on that
+empty cache (the compile cost a fresh machine pays once, reported apart), then every size is
+measured with the kernels compiled, as every later run on a machine is.
+
     python bench/speed/run.py                       # 10k, 100k, 500k; writes RESULTS.md
     python bench/speed/run.py --sizes 10k,100k,500k,1M   # with the optional 1M mesh
     python bench/speed/run.py --sizes 10k,100k      # a subset, prints only unless --out
@@ -155,7 +160,7 @@ def worker_tracemalloc(path: str) -> dict:
     return {"tracemalloc_peak": peak - base}
 
 
-def run_worker(mode: str, path: str, repeats: int, timeout: float) -> dict:
+def run_worker(mode: str, path: str, repeats: int, timeout: float, env=None) -> dict:
     cmd = [
         sys.executable,
         str(Path(__file__).resolve()),
@@ -165,13 +170,13 @@ def run_worker(mode: str, path: str, repeats: int, timeout: float) -> dict:
         "--meshlab-repeats",
         str(repeats),
     ]
-    p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
     if p.returncode != 0:
         raise RuntimeError(f"worker {mode} failed:\n{p.stderr[-3000:]}")
     return json.loads(p.stdout.strip().splitlines()[-1])
 
 
-def render(rows: list[dict], args, header: dict, wall: float) -> str:
+def render(rows: list[dict], args, header: dict, wall: float, jit: dict | None = None) -> str:
     L = ["# bench/speed: meshmark embed / extract against MeshLab's curvature pass\n"]
     L.append(f"- command: `{header['command']}` (from the repository root)")
     L.append(f"- date: {header['date']}; revision {header['revision']}")
@@ -200,6 +205,11 @@ def render(rows: list[dict], args, header: dict, wall: float) -> str:
         "input mesh already loaded); **tracemalloc peak** = peak of traced allocations "
         "(numpy buffers included) during the embed step, measured in a second fresh "
         "subprocess (untimed). Per vertex = bytes / vertices."
+    )
+    L.append(
+        "- JIT: numba kernels, compiled on first use and cached on disk; the table is measured "
+        "with them compiled (a first timing of the smallest size on an empty cache compiled "
+        "them; see below)"
     )
     L.append("")
     L.append(
@@ -250,6 +260,18 @@ def render(rows: list[dict], args, header: dict, wall: float) -> str:
             f"- memory: {peak:.0f} B/vertex (the larger of the two measures) -> "
             f"**{'met' if peak < TARGET_BYTES_PER_VERTEX else 'not met'}**"
         )
+    if jit is not None:
+        warm = next((r for r in rows if r["size"] == jit["size"] and "error" not in r), None)
+        if "error" in jit or warm is None:
+            L.append(f"- first run on an empty numba cache: {jit.get('error', 'not measured')}")
+        else:
+            L.append(
+                f"- first run on an empty numba cache (once per machine and meshmark version), "
+                f"{jit['size']}: embed step {jit['t_embed']:.2f} s against {warm['t_embed']:.2f} s "
+                f"compiled, extract step {jit['t_extract']:.2f} s against "
+                f"{warm['t_extract']:.2f} s: compiling costs about "
+                f"{jit['t_embed'] + jit['t_extract'] - warm['t_embed'] - warm['t_extract']:.1f} s"
+            )
     L.append("")
     L.append(
         "Timings are single runs on a machine shared with other jobs (see the load "
@@ -273,6 +295,9 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--meshlab-repeats", type=int, default=2)
     ap.add_argument("--no-tracemalloc", action="store_true", help="skip the tracemalloc run")
+    ap.add_argument(
+        "--no-cold", action="store_true", help="skip the first timing on an empty numba cache"
+    )
     ap.add_argument("--timeout", type=float, default=1800, help="seconds per subprocess")
     ap.add_argument(
         "--out",
@@ -307,7 +332,9 @@ def main(argv=None) -> int:
     }
     t0 = time.perf_counter()
     rows = []
+    jit = None
     with tempfile.TemporaryDirectory(prefix="meshmark-speed-") as tmp:
+        env = {**os.environ, "NUMBA_CACHE_DIR": os.path.join(tmp, "numba-cache")}
         for s in sizes:
             t = time.perf_counter()
             V, F, recipe = make_mesh(SIZES[s])
@@ -319,10 +346,16 @@ def main(argv=None) -> int:
                 f"{time.perf_counter() - t:.1f} s)",
                 flush=True,
             )
+            if jit is None and not args.no_cold:  # the first size, on the still empty cache
+                try:
+                    jit = {"size": s, **run_worker("timing", path, 1, args.timeout, env)}
+                    print(f"    empty numba cache: embed {jit['t_embed']:.2f} s", flush=True)
+                except (RuntimeError, subprocess.TimeoutExpired) as e:
+                    jit = {"size": s, "error": f"failed: {str(e).splitlines()[0][:200]}"}
             try:
-                row.update(run_worker("timing", path, args.meshlab_repeats, args.timeout))
+                row.update(run_worker("timing", path, args.meshlab_repeats, args.timeout, env))
                 if not args.no_tracemalloc:
-                    row.update(run_worker("tracemalloc", path, 1, args.timeout))
+                    row.update(run_worker("tracemalloc", path, 1, args.timeout, env))
             except (RuntimeError, subprocess.TimeoutExpired) as e:
                 row["error"] = f"failed: {str(e).splitlines()[0][:200]}"
             rows.append(row)
@@ -341,7 +374,7 @@ def main(argv=None) -> int:
                     flush=True,
                 )
     wall = time.perf_counter() - t0
-    text = render(rows, args, header, wall)
+    text = render(rows, args, header, wall, jit)
     print(text)
     if out:
         out.write_text(text)
