@@ -149,7 +149,7 @@ def key_params(analysis: RobustAnalysis, n_bits: int, params: dict | None = None
             f"too small for a robust mark: {used} distinct vertices cannot carry {n_bits} bits "
             f"(needs at least {n_bits * p['min_vertices_per_bit']}; try fewer --bits)"
         )
-    faces = analysis.mesh.faces
+    faces = _c_order(analysis.mesh.faces)
     u = _coordinates(analysis.pose, analysis.mesh.vertices)
     area = _sample_area(u, faces)
     wanted = n_bits * p["cells_per_bit"]
@@ -236,7 +236,7 @@ def cell_table(analysis: RobustAnalysis, key: AssetKey) -> dict:
     """
     lattice = lattice_of(key)
     u = _coordinates(stored_pose(key), analysis.mesh.vertices)
-    faces = analysis.mesh.faces
+    faces = _c_order(analysis.mesh.faces)
     area = _sample_area(u, faces)
     ids, W = _cube_areas(u, faces, area, lattice)
     cells = _cells(key, ids)
@@ -297,6 +297,12 @@ def _cells(key: AssetKey, table: np.ndarray) -> _Cells:
     )
 
 
+def _c_order(faces: np.ndarray) -> np.ndarray:
+    """``faces`` in C order, which the loops read (meshes loaded through pymeshlab come in
+    Fortran order: measured, one copy per loop call cost 0.4 s of the 500k embedding)."""
+    return np.ascontiguousarray(faces)
+
+
 def _sample_area(u: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(m,) the area weight of each of a face's three samples (a third of the face's area)."""
     return kernels.face_areas(u, faces) / 3.0
@@ -355,6 +361,7 @@ class EmbeddingPlan:
     on the original and the key's cell table only (not on the step), so a caller marking many
     copies, or calibrating the step, computes it once."""
 
+    faces: np.ndarray  # C order
     cells: _Cells
     table_bits: np.ndarray
     dither: np.ndarray
@@ -389,14 +396,14 @@ _PLANS: dict[int, tuple] = {}  # id(analysis) -> (weak reference, key fields, pl
 def _new_plan(analysis: RobustAnalysis, key: AssetKey) -> EmbeddingPlan:
     table, table_bits, dither = _table(key)
     cells = _cells(key, table)
-    faces = analysis.mesh.faces
+    faces = _c_order(analysis.mesh.faces)
     u0 = _coordinates(stored_pose(key), analysis.mesh.vertices)
     area = _sample_area(u0, faces)
     layout = kernels.vertex_cells(u0, cells.M, cells.offset, cells.index)
     _, S0, samples = _statistics(u0, faces, area, cells, record=True)
-    plan = EmbeddingPlan(cells, table_bits, dither, area, u0, kernels.radii(u0), layout, samples,
-                         S0)  # fmt: skip
-    for a in (area, u0, plan.r0, *layout, samples.sample, samples.cell, samples.weight, S0):
+    plan = EmbeddingPlan(faces, cells, table_bits, dither, area, u0, kernels.radii(u0), layout,
+                         samples, S0)  # fmt: skip
+    for a in (faces, area, u0, plan.r0, *layout, samples.sample, samples.cell, samples.weight, S0):
         a.setflags(write=False)  # shared by every embedding of the asset
     return plan
 
@@ -422,8 +429,7 @@ def embed(
         plan = embedding_plan(analysis, key)
     pose = stored_pose(key)
     step = float(key.params["qim_step"])
-    faces = analysis.mesh.faces
-    cells, area = plan.cells, plan.area
+    faces, cells, area = plan.faces, plan.cells, plan.area
     w = analysis.weights
     V = analysis.mesh.vertices
     offset = (plan.dither + np.where(np.asarray(bits, bool)[plan.table_bits], 0.5, 0.0)) * step
@@ -488,7 +494,7 @@ def read_pose(u: np.ndarray, faces: np.ndarray, key: AssetKey) -> SoftBits:
     """Per-bit soft values under one pose: each cell's coset vote (+-3 on a coset centre),
     weighted by how much of its surface is there, summed over the bit's cells."""
     table, table_bits, dither = _table(key)
-    u = np.ascontiguousarray(u, np.float64)
+    u, faces = np.ascontiguousarray(u, np.float64), _c_order(faces)
     W, S = _statistics(u, faces, _sample_area(u, faces), _cells(key, table))
     phase = S / float(key.params["qim_step"]) - dither
     vote = -SOFT_SCALE * np.cos(2.0 * np.pi * phase)  # bit 0 at phase 0, bit 1 at phase 1/2
@@ -507,7 +513,7 @@ def read_pose(u: np.ndarray, faces: np.ndarray, key: AssetKey) -> SoftBits:
 def extract_all(analysis: RobustAnalysis, key: AssetKey) -> list[tuple[str, SoftBits]]:
     """Soft bits under every pose hypothesis."""
     check_key(key)
-    faces = analysis.mesh.faces
+    faces = _c_order(analysis.mesh.faces)
     return [(name, read_pose(u, faces, key)) for name, u in pose_hypotheses(analysis, key)]
 
 
@@ -529,7 +535,7 @@ def detect(
     whose best owner reaches that probability are not tried (the bound stays valid: it already
     counts them)."""
     check_key(key)
-    faces = analysis.mesh.faces
+    faces = _c_order(analysis.mesh.faces)
     tries = n_candidates * pose_count(analysis)
     best: dict[str, MatchScore] = {}
     for _, u in pose_hypotheses(analysis, key):
