@@ -19,7 +19,7 @@ import numpy as np
 
 _BIAS = 1 << 20  # as lattice.pack
 GRID_LIMIT = 1 << 24  # largest dense cell index (entries; int32) before falling back to a search
-_N_MOMENTS = 14  # W, 3 x sum w dx, sum w dr, 6 x sum w dx dx, 3 x sum w dx dr
+_N_MOMENTS = 10  # W, 3 x sum w dx, 6 x sum w dx dx (dx: a sample's offset from its cell's centre)
 _SIXTH = 1.0 / 6.0  # (a + b + c) / 6 as a product: a division costs a dozen products
 _PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 
@@ -121,30 +121,6 @@ def _sample(u, a, b, c, corner):
 
 
 @_jit
-def _add(acc, j, ww, p0, p1, p2, centres, crad):
-    """Add a sample of weight ``ww`` at ``p`` to cell ``j``'s moments about its centre."""
-    d0 = p0 - centres[j, 0]
-    d1 = p1 - centres[j, 1]
-    d2 = p2 - centres[j, 2]
-    dr = np.sqrt(p0 * p0 + p1 * p1 + p2 * p2) - crad[j]
-    row = acc[j]
-    row[0] += ww
-    row[1] += ww * d0
-    row[2] += ww * d1
-    row[3] += ww * d2
-    row[4] += ww * dr
-    row[5] += ww * d0 * d0
-    row[6] += ww * d0 * d1
-    row[7] += ww * d0 * d2
-    row[8] += ww * d1 * d1
-    row[9] += ww * d1 * d2
-    row[10] += ww * d2 * d2
-    row[11] += ww * d0 * dr
-    row[12] += ww * d1 * dr
-    row[13] += ww * d2 * dr
-
-
-@_jit
 def _lattice(u, i, M, off):
     """Lattice coordinates of vertex ``i``, as Lattice.cubes computes them."""
     p0, p1, p2 = u[i, 0], u[i, 1], u[i, 2]
@@ -156,8 +132,8 @@ def _lattice(u, i, M, off):
 
 
 @_jit
-def _moments(u, faces, area, M, off, grid, lo, dims, table, centres, crad, rec_s, rec_j, rec_w):
-    """(c, 14) windowed moments of the samples of ``u`` about each cell's centre; and how many
+def _moments(u, faces, area, M, off, grid, lo, dims, table, centres, rec_s, rec_j, rec_w):
+    """(c, 10) windowed moments of the samples of ``u`` about each cell's centre; and how many
     samples counted, each recorded (sample, cell, weight) in ``rec_*`` unless those are None.
 
     A face whose corners share a cube has its three samples in it (a cube is convex): one lookup,
@@ -167,8 +143,8 @@ def _moments(u, faces, area, M, off, grid, lo, dims, table, centres, crad, rec_s
     acc = np.zeros((centres.shape[0], _N_MOMENTS))
     count = 0
     jc = -1
-    s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = s10 = s11 = s12 = s13 = 0.0
-    c0 = c1 = c2 = cr = 0.0
+    s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = 0.0
+    c0 = c1 = c2 = 0.0
     xv = np.empty((3, 3))
     for f in range(faces.shape[0]):
         a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
@@ -216,38 +192,33 @@ def _moments(u, faces, area, M, off, grid, lo, dims, table, centres, crad, rec_s
             count += 1
             if j != jc:
                 if jc >= 0:
-                    _flush(acc[jc], s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13)
-                s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = s10 = s11 = s12 = s13 = 0.0
+                    _flush(acc[jc], s0, s1, s2, s3, s4, s5, s6, s7, s8, s9)
+                s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = 0.0
                 jc = j
-                c0, c1, c2, cr = centres[j, 0], centres[j, 1], centres[j, 2], crad[j]
+                c0, c1, c2 = centres[j, 0], centres[j, 1], centres[j, 2]
             v = faces[f, k]
             p0 = h0 + 0.5 * u[v, 0]
             p1 = h1 + 0.5 * u[v, 1]
             p2 = h2 + 0.5 * u[v, 2]
             d0, d1, d2 = p0 - c0, p1 - c1, p2 - c2
-            dr = np.sqrt(p0 * p0 + p1 * p1 + p2 * p2) - cr
             w0, w1, w2 = ww * d0, ww * d1, ww * d2
             s0 += ww
             s1 += w0
             s2 += w1
             s3 += w2
-            s4 += ww * dr
-            s5 += w0 * d0
-            s6 += w0 * d1
-            s7 += w0 * d2
-            s8 += w1 * d1
-            s9 += w1 * d2
-            s10 += w2 * d2
-            s11 += w0 * dr
-            s12 += w1 * dr
-            s13 += w2 * dr
+            s4 += w0 * d0
+            s5 += w0 * d1
+            s6 += w0 * d2
+            s7 += w1 * d1
+            s8 += w1 * d2
+            s9 += w2 * d2
     if jc >= 0:
-        _flush(acc[jc], s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13)
+        _flush(acc[jc], s0, s1, s2, s3, s4, s5, s6, s7, s8, s9)
     return acc, count
 
 
 @_jit
-def _flush(row, s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13):
+def _flush(row, s0, s1, s2, s3, s4, s5, s6, s7, s8, s9):
     row[0] += s0
     row[1] += s1
     row[2] += s2
@@ -258,22 +229,18 @@ def _flush(row, s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13):
     row[7] += s7
     row[8] += s8
     row[9] += s9
-    row[10] += s10
-    row[11] += s11
-    row[12] += s12
-    row[13] += s13
 
 
 @_jit
-def _moments_at(up, faces, rec_s, rec_j, rec_w, centres, crad):
+def _moments_at(up, faces, rec_s, rec_j, rec_w, centres):
     """``_moments`` of ``up`` over recorded samples (a layout fixed beforehand), each sample's
     point computed as ``_moments`` computes it, a face's centroid once for its samples."""
     acc = np.zeros((centres.shape[0], _N_MOMENTS))
     fc = -1
     jc = -1
     h0 = h1 = h2 = 0.0
-    s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = s10 = s11 = s12 = s13 = 0.0
-    c0 = c1 = c2 = cr = 0.0
+    s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = 0.0
+    c0 = c1 = c2 = 0.0
     for i in range(rec_s.shape[0]):
         s = rec_s[i]
         f = s // 3
@@ -286,34 +253,29 @@ def _moments_at(up, faces, rec_s, rec_j, rec_w, centres, crad):
         j = rec_j[i]
         if j != jc:
             if jc >= 0:
-                _flush(acc[jc], s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13)
-            s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = s10 = s11 = s12 = s13 = 0.0
+                _flush(acc[jc], s0, s1, s2, s3, s4, s5, s6, s7, s8, s9)
+            s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = 0.0
             jc = j
-            c0, c1, c2, cr = centres[j, 0], centres[j, 1], centres[j, 2], crad[j]
+            c0, c1, c2 = centres[j, 0], centres[j, 1], centres[j, 2]
         v = faces[f, s - 3 * f]
         ww = rec_w[i]
         p0 = h0 + 0.5 * up[v, 0]
         p1 = h1 + 0.5 * up[v, 1]
         p2 = h2 + 0.5 * up[v, 2]
         d0, d1, d2 = p0 - c0, p1 - c1, p2 - c2
-        dr = np.sqrt(p0 * p0 + p1 * p1 + p2 * p2) - cr
         w0, w1, w2 = ww * d0, ww * d1, ww * d2
         s0 += ww
         s1 += w0
         s2 += w1
         s3 += w2
-        s4 += ww * dr
-        s5 += w0 * d0
-        s6 += w0 * d1
-        s7 += w0 * d2
-        s8 += w1 * d1
-        s9 += w1 * d2
-        s10 += w2 * d2
-        s11 += w0 * dr
-        s12 += w1 * dr
-        s13 += w2 * dr
+        s4 += w0 * d0
+        s5 += w0 * d1
+        s6 += w0 * d2
+        s7 += w1 * d1
+        s8 += w1 * d2
+        s9 += w2 * d2
     if jc >= 0:
-        _flush(acc[jc], s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11, s12, s13)
+        _flush(acc[jc], s0, s1, s2, s3, s4, s5, s6, s7, s8, s9)
     return acc
 
 
@@ -327,53 +289,45 @@ class SampleLayout:
     weight: np.ndarray  # (k,) float64
 
 
-def cell_statistics(u, faces, area, M, off, index: CellIndex, centres, record=False):
-    """Per-cell windowed area W (c,) and corrected radius S (c,) (robust._statistics' quantities)
-    of the samples of ``u``; with ``record``, also their :class:`SampleLayout` (else None)."""
+def cell_moments(u, faces, area, M, off, index: CellIndex, centres, record=False):
+    """(c, 10) windowed moments of the samples of ``u`` about each table cell's centre; with
+    ``record``, also the samples' :class:`SampleLayout` (else None)."""
     centres = np.ascontiguousarray(centres, np.float64)
-    crad = np.sqrt(np.sum(centres * centres, axis=1))
     rec = (np.empty(3 * len(faces), np.int32), np.empty(3 * len(faces), np.int32),
            np.empty(3 * len(faces))) if record else (None, None, None)  # fmt: skip
     acc, count = _moments(_ro(u), _ro(faces), _ro(area), _ro(M), _ro(off), index.grid, index.lo,
-                          index.dims, index.search, _ro(centres), _ro(crad), *rec)  # fmt: skip
+                          index.dims, index.search, _ro(centres), *rec)  # fmt: skip
     layout = SampleLayout(rec[0][:count], rec[1][:count], rec[2][:count]) if record else None
-    return (*_corrected_radius(acc, centres, crad), layout)
+    return acc, layout
 
 
-def cell_statistics_at(up, faces, layout: SampleLayout, centres):
-    """``cell_statistics`` of ``up`` with the samples' cells and windows fixed by ``layout``."""
+def cell_moments_at(up, faces, layout: SampleLayout, centres):
+    """``cell_moments`` of ``up`` with the samples' cells and windows fixed by ``layout``."""
     centres = np.ascontiguousarray(centres, np.float64)
-    crad = np.sqrt(np.sum(centres * centres, axis=1))
-    acc = _moments_at(_ro(up), _ro(faces), _ro(layout.sample), _ro(layout.cell),
-                      _ro(layout.weight), _ro(centres), _ro(crad))  # fmt: skip
-    return _corrected_radius(acc, centres, crad)
+    return _moments_at(_ro(up), _ro(faces), _ro(layout.sample), _ro(layout.cell),
+                       _ro(layout.weight), _ro(centres))  # fmt: skip
 
 
-def _corrected_radius(acc, centres, crad):
-    """W (c,) and S (c,) from the moments about the cells' centres (see robust._statistics)."""
+def patch_offsets(acc, centres, normals):
+    """W (c,) and S (c,): each cell's windowed area and the offset of its patch's mean point
+    along the cell's ``normals`` (c, 3) (see robust._statistics)."""
     W = acc[:, 0]
     has = W > 0
-    safe = np.where(has, W, 1.0)
-    m = acc / safe[:, None]
+    d = acc[:, 1:4] / np.where(has, W, 1.0)[:, None]
+    S = np.sum(normals * (centres + d), axis=1)
+    return W, np.where(has, S, 0.0)
+
+
+def patch_normals(acc):
+    """(c, 3) unit normal of each cell's patch: the least-variance axis of its samples."""
+    W = acc[:, 0]
+    has = W > 0
+    m = acc / np.where(has, W, 1.0)[:, None]
     d = m[:, 1:4]
-    dr = m[:, 4]
-    n = len(W)
-    cxx = np.empty((n, 3, 3))
+    cxx = np.empty((len(W), 3, 3))
     for col, (a, b) in enumerate(_PAIRS):
-        cxx[:, a, b] = cxx[:, b, a] = np.where(has, m[:, 5 + col] - d[:, a] * d[:, b], 0.0)
-    cxr = np.where(has[:, None], m[:, 11:14] - d * dr[:, None], 0.0)
-    mean_x = np.where(has[:, None], centres + d, 0.0)
-    mean_r = np.where(has, crad + dr, 0.0)
-    vals, vecs = np.linalg.eigh(cxx)  # ascending: vecs[:, :, 0] is the patch normal
-    normal = vecs[:, :, 0]
-    gradient = np.zeros((n, 3))
-    for k in (1, 2):  # the in-plane gradient only: the normal direction has no spread
-        e = vecs[:, :, k]
-        coef = np.sum(e * cxr, axis=1) / np.where(vals[:, k] > 0, vals[:, k], np.inf)
-        gradient += coef[:, None] * e
-    offset = centres - mean_x
-    in_plane = offset - np.sum(offset * normal, axis=1)[:, None] * normal
-    return W, mean_r + np.sum(gradient * in_plane, axis=1)
+        cxx[:, a, b] = cxx[:, b, a] = np.where(has, m[:, 4 + col] - d[:, a] * d[:, b], 0.0)
+    return np.linalg.eigh(cxx)[1][:, :, 0]  # ascending eigenvalues: the first is the normal
 
 
 @_jit
@@ -394,35 +348,24 @@ def vertex_cells(u, M, off, index: CellIndex):
 
 
 @_jit
-def _radial_move(u0, r0, eps, cell, window, out):
+def _normal_move(u0, eps, cell, window, normals, out):
     for i in range(u0.shape[0]):
         j = cell[i]
-        shift = eps[j] * window[i] if j >= 0 else 0.0  # (numpy: eps[0] * 0)
-        r = r0[i]
-        s = (r + shift) / (r if r > 0 else 1.0)
-        out[i, 0] = u0[i, 0] * s
-        out[i, 1] = u0[i, 1] * s
-        out[i, 2] = u0[i, 2] * s
+        if j < 0:
+            out[i, 0], out[i, 1], out[i, 2] = u0[i, 0], u0[i, 1], u0[i, 2]
+            continue
+        shift = eps[j] * window[i]
+        out[i, 0] = u0[i, 0] + shift * normals[j, 0]
+        out[i, 1] = u0[i, 1] + shift * normals[j, 1]
+        out[i, 2] = u0[i, 2] + shift * normals[j, 2]
 
 
-def radial_move(u0, r0, eps, cell, window, out=None):
-    """``u0`` moved along its radius by ``eps[cell] * window`` (robust.embed's update), written
-    to ``out`` if given (a fresh buffer costs its page faults: measured 4 ms at 500k)."""
+def normal_move(u0, eps, cell, window, normals, out=None):
+    """``u0`` moved along its cell's normal by ``eps[cell] * window`` (robust.embed's update),
+    written to ``out`` if given (a fresh buffer costs its page faults: measured 4 ms at 500k)."""
     out = np.empty_like(u0) if out is None else out
-    _radial_move(_ro(u0), _ro(r0), _ro(eps), _ro(cell), _ro(window), out)
-    return out
-
-
-@_jit
-def _radii(u, out):
-    for i in range(u.shape[0]):
-        out[i] = np.sqrt(u[i, 0] * u[i, 0] + u[i, 1] * u[i, 1] + u[i, 2] * u[i, 2])
-
-
-def radii(u):
-    """(n,) ``np.linalg.norm(u, axis=1)``, the same values."""
-    out = np.empty(len(u))
-    _radii(_ro(u), out)
+    _normal_move(_ro(u0), _ro(eps), _ro(cell), _ro(window),
+                 _ro(np.ascontiguousarray(normals, np.float64)), out)  # fmt: skip
     return out
 
 

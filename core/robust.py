@@ -1,5 +1,5 @@
-"""The default profile: keyed lattice cells in a canonical pose, each cell's surface radius on a
-QIM lattice.
+"""The default profile: keyed lattice cells in a canonical pose, each cell's surface offset along
+its normal on a QIM lattice.
 
 What it keeps from the paper: a keyed assignment of carriers to bits, many carriers voting per bit,
 blind extraction with a key whose synchronisation data was measured on the original (the paper's K;
@@ -14,14 +14,18 @@ measured in bench/paper; the paper's own two-plane relation is the ``paper`` pro
 * **Many carriers per bit, spread over the surface.** The original's usable cells are dealt to the
   bits round robin in a keyed order (the cell table, part of the key); cropping removes some of a
   bit's cells, seldom all, and leaves the others exactly as they were.
-* **A cell's statistic is a surface integral**: the radius of the cell's surface patch where the
-  cell's centre projects onto it (the window- and area-weighted mean radius of three quadrature
-  points per face, corrected along the patch's in-plane radius gradient). Noise averages out;
-  simplification resamples the same surface and barely moves it; and, unlike a plain weighted mean,
-  it does not move when window weight shifts from one side of the cell to the other (measured on
-  bunny at 256 bits: unattacked 98 -> 100 %, 50 % simplification 74 -> 99 %).
+* **A cell's statistic is a surface integral**: the offset of the cell's surface patch along the
+  patch normal the original had (stored in the key): the window- and area-weighted mean of three
+  quadrature points per face, projected on that fixed direction. Noise averages out;
+  simplification resamples the same surface and barely moves it; weight shifting across the cell
+  moves the mean within the patch's plane, which the projection does not see. Measured against
+  the previous statistic (the radius where the cell's centre projects on the patch, moved along
+  the radius), at the same SNR: cells >= the paper's figure 23 -> 37 of 66 at 64 bits, 19 -> 31
+  at 256, 8 -> 25 at 1024; 0.5 % noise 75-84 % -> 92-97 % of 64 bits; no cell is left unwritable
+  because its patch is oblique to the radius (half of dragon's were, so its bits lost cells to
+  cropping), and unattacked copies read 100 % of 256 bits on every model (was 98.4-100).
 * **Quantisation index modulation** of each cell's statistic with a keyed dither: every vertex
-  moves along its radius by its cell's shift times its window, the shifts found by a few
+  moves along its cell's normal by the cell's shift times its window, the shifts found by a few
   fixed-point steps that read the cells as the detector will. The cost no longer depends on the
   host, which is what made the paper's condition (22) costly. The step is fixed per asset, from
   the target SNR, in the key.
@@ -64,7 +68,7 @@ from meshmark.core.metrics import snr_db
 from meshmark.core.statistics import MatchScore, SoftBits, score
 
 PROFILE = "robust"
-VERSION = 4  # of the key's layout; keys of other versions are refused, not misread
+VERSION = 5  # of the key's layout; keys of other versions are refused, not misread
 DEFAULTS: dict = {
     "cells_per_bit": 4,
     "min_vertices_per_bit": 8,
@@ -75,6 +79,9 @@ DEFAULTS: dict = {
 SOFT_SCALE = 3.0  # a cell exactly on a coset reads as a vote of +-3
 MIN_GAIN = 0.15  # a cell whose own vertices barely move its statistic cannot be written cheaply
 EPS_CLIP = 4.0  # largest shift of a cell, in QIM steps (a low-gain cell needs up to step / 2 gain)
+RESTORE_COST = 0.5  # largest RMS move of the pose restoration, relative to the mark's
+CALIBRATION_TRIALS = 10  # trial embeddings at most, to find the QIM step of the target SNR
+CALIBRATION_TOLERANCE_DB = 0.05  # SNR accepted above the target: budget left unused
 
 
 @dataclass(frozen=True)
@@ -129,6 +136,11 @@ def _restore_pose(V: np.ndarray, w: np.ndarray, target: CanonicalPose, in_place=
     if np.linalg.norm(A - np.eye(3)) > MAX_RESTORE:
         return V  # no stable pose (see canonical.restore_pose): leave it as it is
     return kernels.affine(V, own.origin, A, target.origin, out=V if in_place else None)
+
+
+def _rms(D: np.ndarray) -> float:
+    """Root mean square length of the rows of ``D`` (n, 3)."""
+    return float(np.sqrt(np.mean(np.sum(D * D, axis=1))))
 
 
 def _coordinates(pose: CanonicalPose, V: np.ndarray) -> np.ndarray:
@@ -202,25 +214,31 @@ def calibrate_key(analysis: RobustAnalysis, key: AssetKey, target_snr_db: float)
 
     The detector must know the step, so it cannot vary between the owners' copies; it is measured
     once, with a keyed random codeword standing in for an owner's. Displacement grows in
-    proportion to the step, so a few corrections in dB converge. The trial embeddings share one
+    proportion to the step, so a few corrections in dB converge (bracketed, then interpolated:
+    the step settles within 0.05 dB of the budget; a step left 1-3 dB short, as a cruder search
+    did, is mark strength given away). The trial embeddings share one
     plan (everything before the step enters).
     """
     key = _with(key, cell_table(analysis, key))
     plan = embedding_plan(analysis, key)
     probe = prf_bits(key.secret, "robust:calibration", key.n_bits)
-    step = 1e-3
-    best = None
-    for _ in range(6):
+    step, lo, hi = 1e-3, None, None  # lo: largest step meeting the target; hi: smallest failing
+    for _ in range(CALIBRATION_TRIALS):
         marked = embed(analysis, _with(key, {"qim_step": step}), probe, plan=plan)
-        achieved = snr_db(analysis.mesh.vertices, marked)
-        if achieved >= target_snr_db:
-            best = step if best is None else max(best, step)
-            if achieved - target_snr_db < 0.15:
-                break
-        step *= 10.0 ** ((achieved - target_snr_db - 0.05) / 20.0)
-    if best is None:
-        best = step * 0.5
-    return _with(key, {"qim_step": best})
+        gap = snr_db(analysis.mesh.vertices, marked) - target_snr_db
+        if gap >= 0 and (lo is None or step > lo[0]):
+            lo = (step, gap)
+        if gap < 0 and (hi is None or step < hi[0]):
+            hi = (step, gap)
+        if 0 <= gap < CALIBRATION_TOLERANCE_DB:
+            break
+        if lo is not None and hi is not None:  # bracketed: interpolate log step linearly in dB
+            t = lo[1] / (lo[1] - hi[1])
+            step = float(10.0 ** ((1 - t) * np.log10(lo[0]) + t * np.log10(hi[0])))
+            step = min(max(step, lo[0] * 1.0005), hi[0] / 1.0005)
+        else:  # displacement ~ step: 20 dB per decade
+            step *= 10.0 ** ((gap - CALIBRATION_TOLERANCE_DB / 2) / 20.0)
+    return _with(key, {"qim_step": lo[0] if lo is not None else step * 0.5})
 
 
 def _with(key: AssetKey, extra: dict) -> AssetKey:
@@ -239,13 +257,17 @@ def cell_table(analysis: RobustAnalysis, key: AssetKey) -> dict:
     faces = _c_order(analysis.mesh.faces)
     area = _sample_area(u, faces)
     ids, W = _cube_areas(u, faces, area, lattice)
-    cells = _cells(key, ids)
-    _, S0, samples = _statistics(u, faces, area, cells, record=True)
+    cells = _cells(key, ids, normals=np.zeros((len(ids), 3)))
+    acc, samples = kernels.cell_moments(u, faces, area, cells.M, cells.offset, cells.index,
+                                        cells.centres, record=True)  # fmt: skip
+    cells = _cells(key, ids, normals=kernels.patch_normals(acc))
+    _, S0 = kernels.patch_offsets(acc, cells.centres, cells.normals)
     layout = kernels.vertex_cells(u, cells.M, cells.offset, cells.index)
-    gain = _measured_gain(u, kernels.radii(u), faces, cells, layout, samples,
-                          1e-4 * lattice.spacing, S0)  # fmt: skip
-    keep = ids[(key.params["min_cell_weight"] * key.params["reference_cell_area"] <= W)
-               & (gain >= MIN_GAIN)]  # fmt: skip
+    gain = _measured_gain(u, faces, cells, layout, samples, 1e-4 * lattice.spacing, S0)
+    usable = (key.params["min_cell_weight"] * key.params["reference_cell_area"] <= W) & (
+        gain >= MIN_GAIN
+    )
+    keep = ids[usable]
     if len(keep) < key.n_bits:
         raise MeshTooSmallError(f"the surface holds {len(keep)} usable cells for {key.n_bits} bits")
     order = np.argsort(_cell_hash(key, keep)[:, 0], kind="stable")
@@ -254,7 +276,16 @@ def cell_table(analysis: RobustAnalysis, key: AssetKey) -> dict:
     return {
         "cells": base64.b64encode(keep.astype("<i8").tobytes()).decode("ascii"),
         "cell_bits": base64.b64encode(bits.astype("<u2").tobytes()).decode("ascii"),
+        "cell_normals": base64.b64encode(
+            cells.normals[usable].astype("<f4").tobytes()
+        ).decode("ascii"),
     }
+
+
+def cell_normals(key: AssetKey) -> np.ndarray:
+    """(c, 3) the original's patch normal of each table cell (float32 in the key)."""
+    raw = np.frombuffer(base64.b64decode(key.params["cell_normals"]), "<f4")
+    return raw.reshape(-1, 3).astype(np.float64)
 
 
 def _table(key: AssetKey) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -279,21 +310,25 @@ def _cell_hash(key: AssetKey, ids: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class _Cells:
     """A table of cells of the keyed lattice, as the fused loops read it: the map from canonical
-    to lattice coordinates (``u @ M + offset``), the table's index and the cells' centres."""
+    to lattice coordinates (``u @ M + offset``), the table's index, the cells' centres and the
+    normals their statistic is read along."""
 
     M: np.ndarray
     offset: np.ndarray
     index: kernels.CellIndex
     centres: np.ndarray
+    normals: np.ndarray
 
 
-def _cells(key: AssetKey, table: np.ndarray) -> _Cells:
+def _cells(key: AssetKey, table: np.ndarray, normals: np.ndarray | None = None) -> _Cells:
+    """The key's table (normals from the key unless given: the cell table measures them)."""
     lattice = lattice_of(key)
     return _Cells(
         np.ascontiguousarray(lattice.rotation.T / lattice.spacing),  # as Lattice.cubes
         np.ascontiguousarray(lattice.offset, np.float64),
         kernels.cell_index(table),
         np.ascontiguousarray(cell_centres(key, table)),
+        np.ascontiguousarray(cell_normals(key) if normals is None else normals, np.float64),
     )
 
 
@@ -319,18 +354,21 @@ def _cube_areas(u, faces, area, lattice: Lattice) -> tuple[np.ndarray, np.ndarra
 
 
 def _statistics(u, faces, area, cells: _Cells, record: bool = False):
-    """Per-cell windowed surface area W (c,) and radius S (c,) of canonical vertices ``u``; with
+    """Per-cell windowed surface area W (c,) and offset S (c,) of canonical vertices ``u``; with
     ``record``, also the samples' layout (cell and weight of every sample that counts), for
     :func:`_measured_gain` to read other vertices with.
 
-    S is the radius of the cell's surface where the cell's centre projects onto it: the weighted
-    mean radius corrected along the patch's in-plane radius gradient to that fixed point. The
-    plain weighted mean moves by several QIM steps whenever noise, resampling or the mark itself
-    shifts a few percent of the window weight across the cell (the radius changes by about a
-    cell's width across it); the corrected value does not, to first order.
+    S is the offset of the cell's surface patch along the patch normal the original had (in the
+    key): the window- and area-weighted mean of the samples, projected on that fixed direction.
+    Weight that noise, resampling or the mark shifts across the cell moves the mean point within
+    the patch's plane, which the projection does not see (to first order); and a move of the
+    patch along its normal, the cheapest a mark can make, moves S one for one whatever the
+    patch's orientation (a radius read along a patch that is oblique to it moves by cos^2 of the
+    angle: half the cells of dragon.ply were too oblique to write).
     """
-    W, S, samples = kernels.cell_statistics(u, faces, area, cells.M, cells.offset, cells.index,
-                                            cells.centres, record)  # fmt: skip
+    acc, samples = kernels.cell_moments(u, faces, area, cells.M, cells.offset, cells.index,
+                                        cells.centres, record)  # fmt: skip
+    W, S = kernels.patch_offsets(acc, cells.centres, cells.normals)
     return (W, S, samples) if record else (W, S)
 
 
@@ -341,13 +379,14 @@ def cell_centres(key: AssetKey, table: np.ndarray) -> np.ndarray:
     return apply_3x3(x * lattice.spacing, lattice.rotation)
 
 
-def _measured_gain(u0, r0, faces, cells: _Cells, layout, samples, delta: float, S0, out=None):
+def _measured_gain(u0, faces, cells: _Cells, layout, samples, delta: float, S0, out=None):
     """d S_j / d eps_j, measured by shifting every cell out by ``delta`` at once (cells barely
     interact: windows vanish where they meet), read as the detector reads. ``layout``: the
     vertices' cells and windows in ``u0``; ``samples``: the samples' (:func:`_statistics`);
     ``out``: a buffer for the shifted vertices."""
-    u = kernels.radial_move(u0, r0, np.full(len(S0), float(delta)), *layout, out=out)
-    _, S = kernels.cell_statistics_at(u, faces, samples, cells.centres)
+    u = kernels.normal_move(u0, np.full(len(S0), float(delta)), *layout, cells.normals, out=out)
+    acc = kernels.cell_moments_at(u, faces, samples, cells.centres)
+    _, S = kernels.patch_offsets(acc, cells.centres, cells.normals)
     return (S - S0) / delta
 
 
@@ -367,7 +406,6 @@ class EmbeddingPlan:
     dither: np.ndarray
     area: np.ndarray
     u0: np.ndarray
-    r0: np.ndarray
     layout: tuple[np.ndarray, np.ndarray]
     samples: kernels.SampleLayout
     S0: np.ndarray
@@ -389,7 +427,8 @@ def embedding_plan(analysis: RobustAnalysis, key: AssetKey) -> EmbeddingPlan:
     return plan
 
 
-_PLAN_FIELDS = ("cells", "cell_bits", "spacing", "origin", "frame")  # what a plan depends on
+# what a plan depends on
+_PLAN_FIELDS = ("cells", "cell_bits", "cell_normals", "spacing", "origin", "frame")
 _PLANS: dict[int, tuple] = {}  # id(analysis) -> (weak reference, key fields, plan)
 
 
@@ -401,9 +440,8 @@ def _new_plan(analysis: RobustAnalysis, key: AssetKey) -> EmbeddingPlan:
     area = _sample_area(u0, faces)
     layout = kernels.vertex_cells(u0, cells.M, cells.offset, cells.index)
     _, S0, samples = _statistics(u0, faces, area, cells, record=True)
-    plan = EmbeddingPlan(faces, cells, table_bits, dither, area, u0, kernels.radii(u0), layout,
-                         samples, S0)  # fmt: skip
-    for a in (faces, area, u0, plan.r0, *layout, samples.sample, samples.cell, samples.weight, S0):
+    plan = EmbeddingPlan(faces, cells, table_bits, dither, area, u0, layout, samples, S0)
+    for a in (faces, area, u0, *layout, samples.sample, samples.cell, samples.weight, S0):
         a.setflags(write=False)  # shared by every embedding of the asset
     return plan
 
@@ -417,8 +455,8 @@ def embed(
 ) -> np.ndarray:
     """Marked vertices (n, 3); the QIM step comes from the key (``strength`` is ignored).
 
-    Every vertex moves along its radius from the stored origin by its cell's shift times its
-    window; the shifts put each cell's mean radius on its bit's coset of the lattice
+    Every vertex moves along its cell's normal by the cell's shift times its window; the shifts
+    put each cell's offset on its bit's coset of the lattice
     ``step (Z + dither)`` (bit 1: shifted by half a step), by a few fixed-point steps: cells barely
     interact, since windows vanish where they meet. Each round ends by restoring the original's
     exact canonical pose, so that re-posed copies read in their own pose see what in-place copies
@@ -438,17 +476,16 @@ def embed(
     buffer = np.empty_like(plan.u0)  # the moved vertices, rewritten by every move
     for round_ in range(int(key.params["pose_rounds"])):
         if round_ == 0:  # the original in the stored pose: the plan has it
-            u0, r0, layout, samples, S = plan.u0, plan.r0, plan.layout, plan.samples, plan.S0
+            u0, layout, samples, S = plan.u0, plan.layout, plan.samples, plan.S0
         else:
             u0 = _coordinates(pose, V)
-            r0 = kernels.radii(u0)
             layout = kernels.vertex_cells(u0, cells.M, cells.offset, cells.index)
             _, S, samples = _statistics(u0, faces, area, cells, record=True)
         if target is None:  # fixed once, so rounds cannot flip-flop
             nearest = offset + np.round((S - offset) / step) * step
             # distortion compensation (Chen and Wornell): go only part of the way to the coset
             target = S + float(key.params.get("compensation", 1.0)) * (nearest - S)
-        gain = _measured_gain(u0, r0, faces, cells, layout, samples, step, S, out=buffer)
+        gain = _measured_gain(u0, faces, cells, layout, samples, step, S, out=buffer)
         movable = gain > 0.5 * MIN_GAIN
         eps = np.zeros(len(S))
         u = u0
@@ -460,8 +497,14 @@ def embed(
                 _, S = _statistics(u, faces, area, cells)
             change = np.where(movable, (target - S) / np.where(movable, gain, 1.0), 0.0)
             eps = np.clip(eps + change, -EPS_CLIP * step, EPS_CLIP * step)
-            u = kernels.radial_move(u0, r0, eps, *layout, out=buffer)  # S read it already
-        V = _restore_pose(kernels.affine(u, np.zeros(3), inverse, pose.origin), w, pose, True)
+            u = kernels.normal_move(u0, eps, *layout, cells.normals, out=buffer)  # S read it
+        marked = kernels.affine(u, np.zeros(3), inverse, pose.origin)
+        restored = _restore_pose(marked, w, pose)
+        # restoring turns and stretches the whole model: worth it only while that costs little
+        # beside the mark (a model whose principal variances nearly tie turns far for a tiny
+        # change of its covariance: measured 6 dB of SNR lost on dragon.ply for one codeword)
+        mark_rms = _rms(marked - analysis.mesh.vertices)
+        V = restored if _rms(restored - marked) <= RESTORE_COST * mark_rms else marked
     return V
 
 
