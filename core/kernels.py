@@ -54,6 +54,17 @@ def _ro(a):
     return a
 
 
+def _view_ro(a):
+    """``a`` as a read-only view, in whatever memory order it has (no copy)."""
+    if a.flags.writeable:
+        a = a.view()
+        a.flags.writeable = False
+    return a
+
+
+_SECOND = _ro(np.zeros(0))  # passed for "accumulate the second moments" (None: compiled out)
+
+
 def cell_index(table: np.ndarray) -> CellIndex:
     table = np.ascontiguousarray(table, np.int64)
     if len(table) == 0:
@@ -132,9 +143,10 @@ def _lattice(u, i, M, off):
 
 
 @_jit
-def _moments(u, faces, area, M, off, grid, lo, dims, table, centres, rec_s, rec_j, rec_w):
-    """(c, 10) windowed moments of the samples of ``u`` about each cell's centre; and how many
-    samples counted, each recorded (sample, cell, weight) in ``rec_*`` unless those are None.
+def _moments(u, faces, area, M, off, grid, lo, dims, table, centres, rec_s, rec_j, rec_w, second):
+    """(c, 10) windowed moments of the samples of ``u`` about each cell's centre (the six second
+    moments left 0 unless ``second`` is not None); and how many samples counted, each recorded
+    (sample, cell, weight) in ``rec_*`` unless those are None.
 
     A face whose corners share a cube has its three samples in it (a cube is convex): one lookup,
     and none of the work for a cube outside the table (measured: a third of the faces). A
@@ -206,12 +218,13 @@ def _moments(u, faces, area, M, off, grid, lo, dims, table, centres, rec_s, rec_
             s1 += w0
             s2 += w1
             s3 += w2
-            s4 += w0 * d0
-            s5 += w0 * d1
-            s6 += w0 * d2
-            s7 += w1 * d1
-            s8 += w1 * d2
-            s9 += w2 * d2
+            if second is not None:  # compiled out when None (the offsets need no more)
+                s4 += w0 * d0
+                s5 += w0 * d1
+                s6 += w0 * d2
+                s7 += w1 * d1
+                s8 += w1 * d2
+                s9 += w2 * d2
     if jc >= 0:
         _flush(acc[jc], s0, s1, s2, s3, s4, s5, s6, s7, s8, s9)
     return acc, count
@@ -232,7 +245,7 @@ def _flush(row, s0, s1, s2, s3, s4, s5, s6, s7, s8, s9):
 
 
 @_jit
-def _moments_at(up, faces, rec_s, rec_j, rec_w, centres):
+def _moments_at(up, faces, rec_s, rec_j, rec_w, centres, second):
     """``_moments`` of ``up`` over recorded samples (a layout fixed beforehand), each sample's
     point computed as ``_moments`` computes it, a face's centroid once for its samples."""
     acc = np.zeros((centres.shape[0], _N_MOMENTS))
@@ -268,12 +281,13 @@ def _moments_at(up, faces, rec_s, rec_j, rec_w, centres):
         s1 += w0
         s2 += w1
         s3 += w2
-        s4 += w0 * d0
-        s5 += w0 * d1
-        s6 += w0 * d2
-        s7 += w1 * d1
-        s8 += w1 * d2
-        s9 += w2 * d2
+        if second is not None:
+            s4 += w0 * d0
+            s5 += w0 * d1
+            s6 += w0 * d2
+            s7 += w1 * d1
+            s8 += w1 * d2
+            s9 += w2 * d2
     if jc >= 0:
         _flush(acc[jc], s0, s1, s2, s3, s4, s5, s6, s7, s8, s9)
     return acc
@@ -289,23 +303,26 @@ class SampleLayout:
     weight: np.ndarray  # (k,) float64
 
 
-def cell_moments(u, faces, area, M, off, index: CellIndex, centres, record=False):
-    """(c, 10) windowed moments of the samples of ``u`` about each table cell's centre; with
-    ``record``, also the samples' :class:`SampleLayout` (else None)."""
+def cell_moments(u, faces, area, M, off, index: CellIndex, centres, record=False, second=True):
+    """(c, 10) windowed moments of the samples of ``u`` about each table cell's centre (without
+    ``second``, the second moments are left 0: the patch offsets need only the first, and the
+    loop runs measurably faster without); with ``record``, also the samples'
+    :class:`SampleLayout` (else None)."""
     centres = np.ascontiguousarray(centres, np.float64)
     rec = (np.empty(3 * len(faces), np.int32), np.empty(3 * len(faces), np.int32),
            np.empty(3 * len(faces))) if record else (None, None, None)  # fmt: skip
     acc, count = _moments(_ro(u), _ro(faces), _ro(area), _ro(M), _ro(off), index.grid, index.lo,
-                          index.dims, index.search, _ro(centres), *rec)  # fmt: skip
+                          index.dims, index.search, _ro(centres), *rec,
+                          _SECOND if second else None)  # fmt: skip
     layout = SampleLayout(rec[0][:count], rec[1][:count], rec[2][:count]) if record else None
     return acc, layout
 
 
-def cell_moments_at(up, faces, layout: SampleLayout, centres):
+def cell_moments_at(up, faces, layout: SampleLayout, centres, second=True):
     """``cell_moments`` of ``up`` with the samples' cells and windows fixed by ``layout``."""
     centres = np.ascontiguousarray(centres, np.float64)
     return _moments_at(_ro(up), _ro(faces), _ro(layout.sample), _ro(layout.cell),
-                       _ro(layout.weight), _ro(centres))  # fmt: skip
+                       _ro(layout.weight), _ro(centres), _SECOND if second else None)  # fmt: skip
 
 
 def patch_offsets(acc, centres, normals):
@@ -508,6 +525,29 @@ def pose_skew(V, w, c, frame, total):
         _ro(np.asarray(c, np.float64)),
         _ro(np.asarray(frame, np.float64)),
         float(total),
+    )
+
+
+@_jit
+def _rms_diff(A, B):
+    n = A.shape[0]
+    block = 4096
+    total = 0.0
+    for start in range(0, n, block):
+        b = 0.0
+        for i in range(start, min(n, start + block)):
+            d0 = A[i, 0] - B[i, 0]
+            d1 = A[i, 1] - B[i, 1]
+            d2 = A[i, 2] - B[i, 2]
+            b += d0 * d0 + d1 * d1 + d2 * d2
+        total += b
+    return np.sqrt(total / n) if n > 0 else np.nan
+
+
+def rms_diff(A: np.ndarray, B: np.ndarray) -> float:
+    """Root mean square length of the rows of ``A - B`` (n, 3), without the difference array."""
+    return float(
+        _rms_diff(_view_ro(np.asarray(A, np.float64)), _view_ro(np.asarray(B, np.float64)))
     )
 
 

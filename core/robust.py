@@ -138,11 +138,6 @@ def _restore_pose(V: np.ndarray, w: np.ndarray, target: CanonicalPose, in_place=
     return kernels.affine(V, own.origin, A, target.origin, out=V if in_place else None)
 
 
-def _rms(D: np.ndarray) -> float:
-    """Root mean square length of the rows of ``D`` (n, 3)."""
-    return float(np.sqrt(np.mean(np.sum(D * D, axis=1))))
-
-
 def _coordinates(pose: CanonicalPose, V: np.ndarray) -> np.ndarray:
     """``pose.coordinates(V)`` in one loop (the same products and sums)."""
     return kernels.affine(V, pose.origin, pose.frame, np.zeros(3))
@@ -367,7 +362,7 @@ def _statistics(u, faces, area, cells: _Cells, record: bool = False):
     angle: half the cells of dragon.ply were too oblique to write).
     """
     acc, samples = kernels.cell_moments(u, faces, area, cells.M, cells.offset, cells.index,
-                                        cells.centres, record)  # fmt: skip
+                                        cells.centres, record, second=False)  # fmt: skip
     W, S = kernels.patch_offsets(acc, cells.centres, cells.normals)
     return (W, S, samples) if record else (W, S)
 
@@ -385,7 +380,7 @@ def _measured_gain(u0, faces, cells: _Cells, layout, samples, delta: float, S0, 
     vertices' cells and windows in ``u0``; ``samples``: the samples' (:func:`_statistics`);
     ``out``: a buffer for the shifted vertices."""
     u = kernels.normal_move(u0, np.full(len(S0), float(delta)), *layout, cells.normals, out=out)
-    acc = kernels.cell_moments_at(u, faces, samples, cells.centres)
+    acc = kernels.cell_moments_at(u, faces, samples, cells.centres, second=False)
     _, S = kernels.patch_offsets(acc, cells.centres, cells.normals)
     return (S - S0) / delta
 
@@ -503,8 +498,8 @@ def embed(
         # restoring turns and stretches the whole model: worth it only while that costs little
         # beside the mark (a model whose principal variances nearly tie turns far for a tiny
         # change of its covariance: measured 6 dB of SNR lost on dragon.ply for one codeword)
-        mark_rms = _rms(marked - analysis.mesh.vertices)
-        V = restored if _rms(restored - marked) <= RESTORE_COST * mark_rms else marked
+        mark_rms = kernels.rms_diff(marked, analysis.mesh.vertices)
+        V = restored if kernels.rms_diff(restored, marked) <= RESTORE_COST * mark_rms else marked
     return V
 
 
