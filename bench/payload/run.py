@@ -40,6 +40,8 @@ Also measured, to say where a difference comes from:
   innocent owner wrong);
 * a synthetic Gaussian channel (z = a (2c - 1) + N(0, 1), paired trials) through all of the above,
   with far more trials than there are attacked copies;
+* the noisy attacks whose readings fall between clean and chance, again under more noise seeds
+  (chosen from the run's own readings: more real readings where the decoders can differ);
 * a Monte Carlo of the Viterbi + CRC undetected-error rate;
 * minimum pairwise distances of the two codebooks and the binomial p a wrong owner at that
   distance gets on an unattacked copy.
@@ -47,7 +49,7 @@ Also measured, to say where a difference comes from:
 Nothing is hard-coded: every figure is measured when the script runs, on the core as it is.
 
     python bench/payload/run.py                     # everything, writes bench/payload/RESULTS.md
-    python bench/payload/run.py --models bunny --no-write --mc 20000 --synthetic 100   # quick look
+    python bench/payload/run.py --models bunny --no-write --mc 20000 --synthetic 100 --seeds 2
 """
 
 from __future__ import annotations
@@ -95,6 +97,10 @@ TRUE_OWNER = paper.CODEWORD_OWNER  # 'owner-0', bench/paper's embedded owner
 OTHER_OWNERS = [f"registered-{i:03d}" for i in range(1, N_OWNERS)]
 SYNTH_AMPLITUDES = (0.5, 0.75, 1.0, 1.25, 1.5, 2.0)
 MC_AMPLITUDES = (0.0, 0.5, 0.75)
+ECC_BOOK = "ECC (conv + CRC), any key"
+# attacks with noise whose first readings fall in this raw-accuracy range (any copy) are re-run
+# under --seeds more noise seeds: where the decoders can differ, chosen from this run's readings
+MID_RANGE = (0.6, 0.95)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -123,15 +129,13 @@ def pairwise_distances(book: np.ndarray) -> np.ndarray:
 
 def distance_report(book: np.ndarray) -> dict:
     """Minimum distance, its pair, and the distance histogram of a codebook."""
-    from meshmark.core.statistics import SoftBits, score
+    from meshmark.core.statistics import SOFT_WEIGHT_CLIP, SoftBits, score
 
     D = pairwise_distances(book)
     i, j = np.unravel_index(np.argmin(D), D.shape)
     d = int(D[i, j])
     hist = np.bincount(D[np.triu_indices(len(book), 1)], minlength=N_BITS + 1)
     # an unattacked copy of owner i read perfectly (every bit at the weight clip), scored as owner j
-    from meshmark.core.statistics import SOFT_WEIGHT_CLIP
-
     z = np.where(book[i], SOFT_WEIGHT_CLIP, -SOFT_WEIGHT_CLIP)
     clean = SoftBits(z, np.zeros(N_BITS, bool), np.ones(N_BITS, np.int64))
     s = score(clean, book[j], N_OWNERS)
@@ -242,20 +246,27 @@ def read_ml(soft, prf: np.ndarray, true_row: int = 0) -> dict:
 
 def read_ecc(soft, b: dict, true_serial: int | None) -> dict:
     from meshmark.core.metrics import bit_accuracy
-    from meshmark.core.statistics import score_many
+    from meshmark.core.statistics import SOFT_WEIGHT_CLIP, score_many
+
+    def outcome_of(serial: int, crc_ok: bool) -> str:
+        if not crc_ok:
+            return "no"
+        if serial >= N_OWNERS:
+            return "unreg"
+        return "yes" if serial == true_serial else "wrong"
 
     z = np.where(soft.erased, 0.0, soft.z)
-    serial, crc_ok, metric = ecc.decode(z, b["mask"])
-    serial, crc_ok = int(serial[0]), bool(crc_ok[0])
-    if not crc_ok:
-        outcome = "no"
-    elif serial >= N_OWNERS:
-        outcome = "unreg"
-    elif serial == true_serial:
-        outcome = "yes"
-    else:
-        outcome = "wrong"
-    out = {"serial": serial, "crc_ok": crc_ok, "outcome": outcome, "metric": float(metric[0])}
+    # as read, and with |z| clipped like the core's soft weights (a variant of the same decoder)
+    zs = np.stack([z, np.clip(z, -SOFT_WEIGHT_CLIP, SOFT_WEIGHT_CLIP)])
+    serials, oks, metric = ecc.decode(zs, b["mask"])
+    serial, crc_ok = int(serials[0]), bool(oks[0])
+    out = {
+        "serial": serial,
+        "crc_ok": crc_ok,
+        "outcome": outcome_of(serial, crc_ok),
+        "outcome_clipped": outcome_of(int(serials[1]), bool(oks[1])),
+        "metric": float(metric[0]),
+    }
     if true_serial is not None:
         nlp = -np.array([s.log10_false_alarm for s in score_many(soft, b["ecc"], N_OWNERS)]) + 0.0
         others = np.delete(nlp, true_serial)
@@ -273,8 +284,8 @@ def read_ecc(soft, b: dict, true_serial: int | None) -> dict:
 # One job: one model
 
 
-def run_model(model: str, attack_ids: list[str], n_pairs: int) -> dict:
-    from meshmark.core import scheme
+def run_model(model: str, attack_ids: list[str], n_pairs: int, n_seeds: int = 0) -> dict:
+    from meshmark.core import robust, scheme
     from meshmark.core.errors import MeshmarkError
 
     t0 = time.perf_counter()
@@ -310,8 +321,6 @@ def run_model(model: str, attack_ids: list[str], n_pairs: int) -> dict:
     # the unmarked original, read with the key: every owner is innocent
     soft = scheme.extract(analysis, key)
     ml = read_ml(soft, b["prf"])
-    from meshmark.core import robust
-
     out["unmarked"] = {
         "ml_best_nlp": max(ml["nlp_true"], ml["nlp_wrong"]),
         "ml_exact_best": max(ml["exact_true"], ml["exact_wrong"]),
@@ -337,6 +346,38 @@ def run_model(model: str, attack_ids: list[str], n_pairs: int) -> dict:
                 row[method] = read_ml(soft, b["prf"], true_row=0 if method == "ml" else 1)
                 row[method].pop("nlp_all", None)
         out["attacks"][aid] = row
+
+    # the noisy attacks whose copies read between clean and chance, again under other noise seeds
+    # (more real readings where the decoders can differ); bench/paper's apply_attack reads its
+    # module's NOISE_SEED at call time
+    def mid_range(row: dict) -> bool:
+        return any(MID_RANGE[0] < r.get("acc", -1.0) < MID_RANGE[1] for r in row.values())
+
+    out["seeds"] = {}
+    base_seed = paper.NOISE_SEED
+    for _table, family, label, steps, _fig in paper.ATTACKS:
+        aid = paper.attack_id(family, label)
+        row = out["attacks"].get(aid)
+        if row is None or not any(k == "noise" for k, _ in steps) or not mid_range(row):
+            continue
+        runs = []
+        for k in range(1, n_seeds + 1):
+            paper.NOISE_SEED = base_seed + k
+            rec = {}
+            try:
+                for method in ("ml", "ecc", "ml2"):
+                    soft = read(paper.apply_attack(marked[method], steps))
+                    if method == "ecc":
+                        rec[method] = read_ecc(soft, b, t)
+                    else:
+                        rec[method] = read_ml(soft, b["prf"], true_row=0 if method == "ml" else 1)
+                        rec[method].pop("nlp_all", None)
+            except MeshmarkError:
+                continue
+            finally:
+                paper.NOISE_SEED = base_seed
+            runs.append(rec)
+        out["seeds"][aid] = runs
 
     # two-copy averaging collusion: the true owner with its nearest neighbour in each book (the
     # hardest partner), then with other owners in a fixed keyed order
@@ -511,6 +552,13 @@ def render(
         "other registered owners; shown for what the Viterbi + CRC decoder leaves on the table)."
     )
     L.append(
+        "- pose: both methods read the one `scheme.extract` reading (the most confident pose, "
+        "chosen without looking at any codeword). The product's `scheme.detect` instead scores "
+        "every pose hypothesis and pays for them in the Bonferroni factor, so bench/paper's "
+        "-log10 p differ a little from the ML column here. An ECC decoder trying the same poses "
+        "would multiply its CRC false passes by their number."
+    )
+    L.append(
         "- SNR achieved: "
         + "; ".join(
             f"{r['model']} ML copy {r['snr_ml']:.2f} dB, ECC copy {r['snr_ecc']:.2f} dB, control "
@@ -589,6 +637,11 @@ def render(
         f"(+ {outcomes.count('unreg')} passing CRCs on unregistered serials) | "
         f"mean raw bit accuracy {100 * acc_ecc:.1f} %; {outcomes.count('no')} CRC failures |"
     )
+    ecc_clip = [row["ecc"]["outcome_clipped"] for _, _, row in ok]
+    L.append(
+        f"| ECC, Viterbi on z clipped at the core's weight clip + CRC-16 | {ecc_clip.count('yes')}"
+        f" / {n} | {ecc_clip.count('wrong')} | a variant of the decoder's metric |"
+    )
     L.append(
         f"| ML over the ECC book (p without guarantee) | {book_id} / {n} | - | best wrong "
         f"-log10 p, max over cells: {worst_book_wrong:.1f} |"
@@ -606,7 +659,8 @@ def render(
     )
     L.append(
         f"| ML decoding alone (true owner ranked first, no threshold) | {ml_rank1} / {n} | "
-        f"{n - ml_rank1} ranked an innocent first | what certification costs |"
+        f"- | in {n - ml_rank1} cells the true owner is not strictly first; what certification "
+        "costs |"
     )
     L.append("")
     L.append(
@@ -646,6 +700,50 @@ def render(
             f"{sum(c['outcome'] == 'yes' for c in ecc_c)} |"
         )
     L.append("")
+
+    # extra seeds
+    seeded = [(r["model"], aid, runs) for r in results for aid, runs in r.get("seeds", {}).items()]
+    seeds_tot = None
+    if any(runs for _, _, runs in seeded):
+        L.append("## The mid-range attacks under more noise seeds\n")
+        L.append(
+            "The attacks with noise where some copy of the model read between "
+            f"{100 * MID_RANGE[0]:.0f} and {100 * MID_RANGE[1]:.0f} % raw bit accuracy above "
+            "(chosen from this run's readings), attacked again under other noise seeds "
+            "(bench/paper's seed + 1, + 2, ...), each copy read by its method. Counts of "
+            "identified / decoded out of the seeds that ran.\n"
+        )
+        L.append(
+            "| attack | model | seeds | ML (core) | ML exact tail | control ML copy | ECC | "
+            "ECC wrong | mean raw acc ML / ECC % |"
+        )
+        L.append("|---|---|---|---|---|---|---|---|---|")
+        seeds_tot = dict.fromkeys(("n", "ml", "ex", "ml2", "ecc", "wrong"), 0)
+        for model, aid, runs in sorted(seeded, key=lambda x: (x[1], x[0])):
+            if not runs:
+                continue
+            c = {
+                "n": len(runs),
+                "ml": sum(x["ml"]["id"] for x in runs),
+                "ex": sum(x["ml"]["id_exact"] for x in runs),
+                "ml2": sum(x["ml2"]["id"] for x in runs),
+                "ecc": sum(x["ecc"]["outcome"] == "yes" for x in runs),
+                "wrong": sum(x["ecc"]["outcome"] == "wrong" for x in runs),
+            }
+            for k2 in seeds_tot:
+                seeds_tot[k2] += c[k2]
+            acc_m = 100 * np.mean([x["ml"]["acc"] for x in runs])
+            acc_e = 100 * np.mean([x["ecc"]["acc"] for x in runs])
+            L.append(
+                f"| {aid} | {model} | {c['n']} | {c['ml']} | {c['ex']} | {c['ml2']} | {c['ecc']} | "
+                f"{c['wrong']} | {acc_m:.1f} / {acc_e:.1f} |"
+            )
+        t = seeds_tot
+        L.append(
+            f"| **all** | | {t['n']} | **{t['ml']}** | **{t['ex']}** | {t['ml2']} | "
+            f"**{t['ecc']}** | {t['wrong']} | |"
+        )
+        L.append("")
 
     # unmarked
     L.append("## Unmarked original read with the key (every owner innocent)\n")
@@ -718,7 +816,7 @@ def render(
             f"| {name} | {d['min']} | {close} ({pairs * binom.cdf(20, N_BITS, 0.5):.0f}) | "
             f"{d['agree_at_min']} / 64 | {d['nlp_at_min']:.2f} |"
         )
-    hist_e = dist["ECC (conv + CRC)"]["hist"]
+    hist_e = dist[ECC_BOOK]["hist"]
     nz = [(k, c) for k, c in enumerate(hist_e) if c][:6]
     L.append("")
     L.append(
@@ -813,6 +911,7 @@ def render(
         "ml_vs_ecc": ml_vs_ecc,
         "n_ctrl": len(ctrl_ok),
         "ecc_only_exact": ecc_only_exact,
+        "seeds": seeds_tot,
     }
     L[findings_at:findings_at] = findings(stats, results, dist, synth, mc)
     return "\n".join(L)
@@ -852,6 +951,13 @@ def findings(st: dict, results: list[dict], dist: dict, synth: list[dict], mc: l
             else "."
         )
     )
+    sd = st.get("seeds")
+    if sd:
+        L.append(
+            f"- **Mid-range attacks under more noise seeds** ({sd['n']} readings per method): "
+            f"registry ML {sd['ml']} (control copy {sd['ml2']}), ML with the exact soft tail "
+            f"{sd['ex']}, ECC {sd['ecc']} ({sd['wrong']} wrong serials with a passing CRC)."
+        )
     L.append(
         f"- **False accusations on them**: ML {st['ml_false']} (largest innocent -log10 p "
         f"{st['worst_wrong']:.1f}, against the {NLOG_THRESHOLD:.0f} needed); ECC "
@@ -883,12 +989,13 @@ def findings(st: dict, results: list[dict], dist: dict, synth: list[dict], mc: l
             f"{mc0['trials']} decodes ({rate:.1e}; 2^-16 = {2.0**-16:.1e}) per decode, and a scan "
             "decodes once per key and pose tried: " + scan_line(results) + "."
         )
-    e, r = dist["ECC (conv + CRC)"], dist["PRF (owner_codeword)"]
+    e = dist[ECC_BOOK]
+    r = min((v for k, v in dist.items() if k != ECC_BOOK), key=lambda v: v["min"])
     L.append(
         f"- **Distances**: min pairwise distance {e['min']} in the ECC book vs {r['min']} in the "
-        f"PRF book (1000 codewords each); on an unattacked copy read perfectly, the nearest wrong "
-        f"owner scores -log10 p = {e['nlp_at_min']:.2f} (ECC book) and {r['nlp_at_min']:.2f} "
-        "(PRF book) after Bonferroni"
+        f"PRF books (1000 codewords each; the smallest over the models' keys); on an unattacked "
+        f"copy read perfectly, the nearest wrong owner scores -log10 p = {e['nlp_at_min']:.2f} "
+        f"(ECC book) and {r['nlp_at_min']:.2f} (PRF book) after Bonferroni"
         + (
             ": neither comes near a false accusation"
             if max(e["nlp_at_min"], r["nlp_at_min"]) < NLOG_THRESHOLD
@@ -923,10 +1030,14 @@ def scan_line(results: list[dict]) -> str:
         return "n/a"
     worst = max(poses)
     per_scan = k * worst * 2.0**-ecc.CRC_BITS
+    need = math.ceil(math.log2(k * worst / THRESHOLD))
+    info = ecc.SERIAL_BITS + need + ecc.MEMORY
     return (
         f"with the scan's default shortlist of {k} assets and up to {worst} pose hypotheses, "
         f"{k * worst} decodes, ~{per_scan:.1e} false accusations per scan of an unmarked file, "
-        f"against ML's {THRESHOLD:g} for the whole scan (its Bonferroni counts every pair)"
+        f"against ML's {THRESHOLD:g} for the whole scan (its Bonferroni counts every pair). "
+        f"Matching that would take a {need}-bit CRC, i.e. {info} input bits into the 64 channel "
+        f"bits (a rate-{info / N_BITS:.2f} punctured code, far weaker; not measured here)"
     )
 
 
@@ -951,6 +1062,9 @@ def main(argv=None) -> int:
     ap.add_argument("--models", default=",".join(common.MODEL_NAMES))
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--pairs", type=int, default=5, help="collusion pairs per model and method")
+    ap.add_argument(
+        "--seeds", type=int, default=8, help="extra noise seeds for the mid-range attacks"
+    )
     ap.add_argument("--synthetic", type=int, default=1000, help="trials per synthetic amplitude")
     ap.add_argument("--mc", type=int, default=600000, help="Monte Carlo decodes per amplitude")
     ap.add_argument("--out", default=str(HERE / "RESULTS.md"))
@@ -970,13 +1084,17 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     results = {}
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-        futs = {pool.submit(run_model, m, attack_ids, args.pairs): m for m in models}
+        futs = {pool.submit(run_model, m, attack_ids, args.pairs, args.seeds): m for m in models}
         secret0 = paper._secret(models[0], N_BITS, PROFILE)
         b0 = books(secret0)
+        # the ECC book's distances do not depend on the key (the mask cancels); the PRF book's do
         dist = {
-            "PRF (owner_codeword)": distance_report(b0["prf"]),
-            "ECC (conv + CRC)": distance_report(b0["ecc"]),
+            f"PRF (owner_codeword), {m} key": distance_report(
+                books(paper._secret(m, N_BITS, PROFILE))["prf"]
+            )
+            for m in models
         }
+        dist[ECC_BOOK] = distance_report(b0["ecc"])
         synth = synthetic(secret0, args.synthetic)
         print(f"[{time.perf_counter() - t0:6.0f}s] synthetic channel done", flush=True)
         mc = monte_carlo(secret0, args.mc)
