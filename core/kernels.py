@@ -109,16 +109,7 @@ def _cube(p0, p1, p2, M, off):
     x0 = p0 * M[0, 0] + p1 * M[1, 0] + p2 * M[2, 0] + off[0]
     x1 = p0 * M[0, 1] + p1 * M[1, 1] + p2 * M[2, 1] + off[1]
     x2 = p0 * M[0, 2] + p1 * M[1, 2] + p2 * M[2, 2] + off[2]
-    f0 = np.floor(x0)
-    f1 = np.floor(x1)
-    f2 = np.floor(x2)
-    g0 = x0 - f0
-    g1 = x1 - f1
-    g2 = x2 - f2
-    g0 = 4.0 * g0 * (1.0 - g0)
-    g1 = 4.0 * g1 * (1.0 - g1)
-    g2 = 4.0 * g2 * (1.0 - g2)
-    return np.int64(f0), np.int64(f1), np.int64(f2), g0 * g1 * g2
+    return _cube_axes(x0, x1, x2)
 
 
 @_jit
@@ -406,7 +397,22 @@ def _box(u, M, off):
 
 
 @_jit
-def _cube_sums(u, faces, area, M, off, lo, dims, total, met):
+def _cube_axes(x0, x1, x2):
+    """``_cube`` of lattice coordinates already computed."""
+    f0 = np.floor(x0)
+    f1 = np.floor(x1)
+    f2 = np.floor(x2)
+    g0 = x0 - f0
+    g1 = x1 - f1
+    g2 = x2 - f2
+    g0 = 4.0 * g0 * (1.0 - g0)
+    g1 = 4.0 * g1 * (1.0 - g1)
+    g2 = 4.0 * g2 * (1.0 - g2)
+    return np.int64(f0), np.int64(f1), np.int64(f2), g0 * g1 * g2
+
+
+@_jit
+def _cube_sums(u, faces, area, M, off, lo, dims, total, met, axes):
     for f in range(faces.shape[0]):
         a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
         h0 = (u[a, 0] + u[b, 0] + u[c, 0]) / 6.0  # as sample_points, once per face
@@ -415,7 +421,11 @@ def _cube_sums(u, faces, area, M, off, lo, dims, total, met):
         for k in range(3):
             v = faces[f, k]
             q0, q1, q2 = h0 + 0.5 * u[v, 0], h1 + 0.5 * u[v, 1], h2 + 0.5 * u[v, 2]
-            b0, b1, b2, win = _cube(q0, q1, q2, M, off)
+            if axes is None:
+                b0, b1, b2, win = _cube(q0, q1, q2, M, off)
+            else:  # an axis-aligned lattice at the origin: the same coordinates (but for the
+                # sign of a zero, which no floor, window or sum sees) from a third of the work
+                b0, b1, b2, win = _cube_axes(q0 * M[0, 0], q1 * M[1, 1], q2 * M[2, 2])
             i0 = b0 - lo[0]
             i1 = b1 - lo[1]
             i2 = b2 - lo[2]
@@ -441,7 +451,9 @@ def cube_areas(u, faces, area, M, off):
     size = int(np.prod(dims))
     total = np.zeros(size)
     met = np.zeros(size, np.bool_)
-    if not _cube_sums(u, faces, area, M, off, _ro(lo), _ro(dims), total, met):
+    axes = np.array_equal(M, np.diag(np.diag(M))) and not np.any(off)
+    if not _cube_sums(u, faces, area, M, off, _ro(lo), _ro(dims), total, met,
+                      _SECOND if axes else None):  # fmt: skip
         return None
     flat = np.flatnonzero(met)
     i2 = flat % dims[2]
