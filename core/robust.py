@@ -65,7 +65,7 @@ from meshmark.core.keys import AssetKey
 from meshmark.core.lattice import Lattice, apply_3x3, cube_areas, sample_points, unpack
 from meshmark.core.mesh import Mesh
 from meshmark.core.metrics import snr_db
-from meshmark.core.statistics import MatchScore, SoftBits, score
+from meshmark.core.statistics import MatchScore, SoftBits, score_many
 
 PROFILE = "robust"
 VERSION = 5  # of the key's layout; keys of other versions are refused, not misread
@@ -528,12 +528,30 @@ def pose_count(analysis: RobustAnalysis) -> int:
     return 1 + len(ambiguous_sign_patterns(analysis.pose)) + 2
 
 
-def read_pose(u: np.ndarray, faces: np.ndarray, key: AssetKey) -> SoftBits:
+@dataclass(frozen=True)
+class _Reader:
+    """What reading any pose under one key needs: the table's bits, dithers and cells (decoded,
+    hashed and indexed once per key, not once per pose)."""
+
+    table_bits: np.ndarray
+    dither: np.ndarray
+    cells: _Cells
+
+
+def _reader(key: AssetKey) -> _Reader:
+    table, table_bits, dither = _table(key)
+    return _Reader(table_bits, dither, _cells(key, table))
+
+
+def read_pose(
+    u: np.ndarray, faces: np.ndarray, key: AssetKey, reader: _Reader | None = None
+) -> SoftBits:
     """Per-bit soft values under one pose: each cell's coset vote (+-3 on a coset centre),
     weighted by how much of its surface is there, summed over the bit's cells."""
-    table, table_bits, dither = _table(key)
+    reader = _reader(key) if reader is None else reader
+    table_bits, dither = reader.table_bits, reader.dither
     u, faces = np.ascontiguousarray(u, np.float64), _c_order(faces)
-    W, S = _statistics(u, faces, _sample_area(u, faces), _cells(key, table))
+    W, S = _statistics(u, faces, _sample_area(u, faces), reader.cells)
     phase = S / float(key.params["qim_step"]) - dither
     vote = -SOFT_SCALE * np.cos(2.0 * np.pi * phase)  # bit 0 at phase 0, bit 1 at phase 1/2
     reference = float(key.params["reference_cell_area"])
@@ -552,7 +570,8 @@ def extract_all(analysis: RobustAnalysis, key: AssetKey) -> list[tuple[str, Soft
     """Soft bits under every pose hypothesis."""
     check_key(key)
     faces = _c_order(analysis.mesh.faces)
-    return [(name, read_pose(u, faces, key)) for name, u in pose_hypotheses(analysis, key)]
+    reader = _reader(key)
+    return [(name, read_pose(u, faces, key, reader)) for name, u in pose_hypotheses(analysis, key)]
 
 
 def extract(analysis: RobustAnalysis, key: AssetKey) -> SoftBits:
@@ -575,11 +594,13 @@ def detect(
     check_key(key)
     faces = _c_order(analysis.mesh.faces)
     tries = n_candidates * pose_count(analysis)
+    reader = _reader(key)
+    owners = list(codewords)
+    expected = np.array([codewords[o] for o in owners], bool).reshape(len(owners), key.n_bits)
     best: dict[str, MatchScore] = {}
     for _, u in pose_hypotheses(analysis, key):
-        soft = read_pose(u, faces, key)
-        for owner, bits in codewords.items():
-            s = score(soft, bits, tries)
+        soft = read_pose(u, faces, key, reader)
+        for owner, s in zip(owners, score_many(soft, expected, tries), strict=True):
             if owner not in best or s.log10_false_alarm < best[owner].log10_false_alarm:
                 best[owner] = s
         if (
