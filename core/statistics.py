@@ -1,20 +1,22 @@
 """Matching statistics: how likely an innocent model agrees with a codeword this well.
 
 The codeword of a candidate (asset, owner) is a keyed PRF output, independent of the suspect model
-unless the model was marked for exactly that candidate. Conditioned on whatever bits the detector
-read, the agreements with an independent uniform codeword are then Binomial(n, 1/2): the tail
-below is exact, not an approximation, for unmarked models and for models marked for somebody
-else alike.
+unless the model was marked for exactly that candidate. Conditioned on whatever the detector read,
+an independent uniform codeword agrees with each read bit with probability 1/2, independently. The
+statistic is the confidence-weighted agreement (each bit's |z|, clipped and put on a fixed grid)
+and its null distribution, a sum of independent two-point variables, is computed exactly by
+convolution: the tail is exact, not a bound, for unmarked models and for models marked for
+somebody else alike. With equal weights it is the binomial tail of the agreeing bits. It
+replaced min(binomial tail, Hoeffding bound) x 2, whose bound is loose exactly on the uncertain
+readings where a verdict is decided (bench/payload measures both).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
-from scipy.stats import binom
 
 SOFT_WEIGHT_CLIP = 3.0
 
@@ -49,78 +51,64 @@ class MatchScore:
     log10_false_alarm: float
 
 
-def log10_binomial_tail(n: int, k: int) -> float:
-    """log10 P(X >= k) for X ~ Binomial(n, 1/2)."""
-    if k <= 0 or n == 0:
-        return 0.0
-    return float(_binomial_tails(n)[min(k, n)])
+SOFT_GRID = 2048  # weight levels in all: the exact tail costs O(bits x SOFT_GRID)
+TINY_TAIL = 1e-280  # below this the float64 convolution has lost its digits: Hoeffding instead
 
 
-@lru_cache(maxsize=64)
-def _binomial_tails(n: int) -> np.ndarray:
-    """(n + 1,) log10 P(X >= k) for k = 0..n: one scipy call per payload length instead of one
-    per candidate and pose (a scan scores hundreds)."""
-    tails = binom.logsf(np.arange(n + 1) - 1, n, 0.5) / math.log(10.0)
-    tails[0] = 0.0
-    tails.flags.writeable = False
-    return tails
+def quantised_weights(z: np.ndarray) -> np.ndarray:
+    """(n,) int64 grid weights of the bits' |z| (clipped at SOFT_WEIGHT_CLIP): the statistic's
+    weights, coarse enough that the exact null distribution stays cheap (a bit at the clip has
+    weight ``steps`` = SOFT_GRID / n, at most 64)."""
+    steps = max(1, min(64, SOFT_GRID // max(len(z), 1)))
+    w = np.minimum(np.abs(z), SOFT_WEIGHT_CLIP)
+    return np.rint(w * (steps / SOFT_WEIGHT_CLIP)).astype(np.int64)
 
 
-def log10_soft_tail(weights: np.ndarray, agree: np.ndarray) -> float:
-    """log10 of Hoeffding's bound on P(sum w_i s_i >= observed) for independent fair signs s_i.
+def log10_weighted_tails(q: np.ndarray) -> np.ndarray:
+    """(sum q + 1,) log10 P(A >= a), a = 0..sum q, for A = sum_i q_i B_i, B_i ~ Bernoulli(1/2)
+    independent: one shift-and-add per weight (all terms positive: no cancellation)."""
+    pmf = np.zeros(int(q.sum()) + 1)
+    pmf[0] = 1.0
+    for qi in q[q > 0]:
+        shifted = pmf[:-qi].copy()
+        pmf *= 0.5
+        pmf[qi:] += 0.5 * shifted
+    tail = np.cumsum(pmf[::-1])[::-1]
+    with np.errstate(divide="ignore"):
+        return np.log10(np.minimum(tail, 1.0))
 
-    Conditioned on the weights (the detector's confidences), an independent uniform codeword makes
-    each signed term a fair +-w_i, so exp(-S^2 / (2 sum w^2)) bounds the tail whatever the weights.
-    """
-    s = float(np.sum(np.where(agree, weights, -weights)))
-    denom = float(np.sum(weights**2))
-    if s <= 0 or denom <= 0:
-        return 0.0
-    return -(s * s) / (2.0 * denom) / math.log(10.0)
+
+def log10_hoeffding(q: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """log10 of Hoeffding's bound on P(sum q_i B_i >= A): exp(-2 (A - E)^2 / sum q^2)."""
+    excess = A - 0.5 * float(q.sum())
+    denom = float(np.sum(q.astype(np.float64) ** 2))
+    if denom <= 0:
+        return np.zeros(len(A))
+    return np.where(excess > 0, -2.0 * excess**2 / denom / math.log(10.0), 0.0)
 
 
 def score(soft: SoftBits, expected: np.ndarray, n_candidates: int = 1) -> MatchScore:
-    """Compare extracted bits with one candidate codeword.
-
-    The reported probability is the smaller of the exact binomial tail (hard bits) and the soft
-    Hoeffding bound (bits weighted by confidence), doubled for having looked at both, and multiplied
-    by ``n_candidates`` (Bonferroni) for every candidate the scan tried. Capped at 1.
-    """
-    use = ~soft.erased
-    n = int(np.count_nonzero(use))
-    agree = soft.bits[use] == expected[use].astype(bool)
-    k = int(np.count_nonzero(agree))
-    hard = log10_binomial_tail(n, k)
-    weights = np.minimum(np.abs(soft.z[use]), SOFT_WEIGHT_CLIP)
-    soft_bound = log10_soft_tail(weights, agree)
-    log_p = min(hard, soft_bound) + math.log10(2.0) + math.log10(max(n_candidates, 1))
-    log_p = min(log_p, 0.0)
-    return MatchScore(
-        bits_total=n,
-        bits_agree=k,
-        erasures=int(np.count_nonzero(soft.erased)),
-        bit_accuracy=(k / n) if n else 0.0,
-        false_alarm_probability=10.0**log_p,
-        log10_false_alarm=log_p,
-    )
+    """Compare extracted bits with one candidate codeword (see :func:`score_many`)."""
+    return score_many(soft, np.asarray(expected, bool)[None, :], n_candidates)[0]
 
 
 def score_many(soft: SoftBits, expected: np.ndarray, n_candidates: int = 1) -> list[MatchScore]:
-    """:func:`score` of every row of ``expected`` (o, n) at once (a scan scores every owner of
-    an asset under every pose): the same numbers, one pass of array arithmetic."""
+    """Compare the extracted bits with every row of ``expected`` (o, n) (a scan scores every
+    owner of an asset under every pose: the null distribution is computed once per reading).
+
+    The reported probability is the exact tail of the weighted agreement, multiplied by
+    ``n_candidates`` (Bonferroni) for every candidate the scan tried; capped at 1.
+    """
     expected = np.atleast_2d(np.asarray(expected, bool))
     use = ~soft.erased
     n = int(np.count_nonzero(use))
     agree = soft.bits[use][None, :] == expected[:, use]  # (o, n)
     k = np.count_nonzero(agree, axis=1)
-    hard = _binomial_tails(n)[k] if n else np.zeros(len(expected))
-    weights = np.minimum(np.abs(soft.z[use]), SOFT_WEIGHT_CLIP)
-    s = np.where(agree, weights, -weights).sum(axis=1)
-    denom = float(np.sum(weights**2))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        bound = np.where((s > 0) & (denom > 0), -(s * s) / (2.0 * denom) / math.log(10.0), 0.0)
-    log_p = np.minimum(hard, bound) + math.log10(2.0) + math.log10(max(n_candidates, 1))
-    log_p = np.minimum(log_p, 0.0)
+    q = quantised_weights(soft.z[use])
+    A = agree.astype(np.int64) @ q
+    tails = log10_weighted_tails(q)
+    log_soft = np.where(10.0 ** tails[A] >= TINY_TAIL, tails[A], log10_hoeffding(q, A))
+    log_p = np.minimum(log_soft + math.log10(max(n_candidates, 1)), 0.0)
     erasures = int(np.count_nonzero(soft.erased))
     return [
         MatchScore(

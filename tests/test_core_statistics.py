@@ -9,20 +9,46 @@ import pytest
 from scipy.stats import binom
 
 from meshmark.core.hashing import keyed_permutation, owner_codeword, prf_bits
-from meshmark.core.statistics import SoftBits, log10_binomial_tail, score, score_many
+from meshmark.core.statistics import (
+    SoftBits,
+    log10_weighted_tails,
+    score,
+    score_many,
+)
 
 
-@pytest.mark.parametrize(("n", "k"), [(64, 32), (64, 50), (256, 200), (1024, 1024)])
-def test_binomial_tail_matches_scipy(n, k):
-    assert log10_binomial_tail(n, k) == pytest.approx(math.log10(binom.sf(k - 1, n, 0.5)), rel=1e-9)
+@pytest.mark.parametrize(("n", "k"), [(64, 32), (64, 50), (256, 200), (1024, 1000)])
+def test_equal_weights_give_the_binomial_tail(n, k):
+    tails = log10_weighted_tails(np.ones(n, np.int64))
+    assert tails[k] == pytest.approx(binom.logsf(k - 1, n, 0.5) / math.log(10.0), rel=1e-9)
 
 
-def test_all_bits_agreeing_on_64_bits_is_two_to_the_minus_64():
-    soft = SoftBits(z=np.ones(64), erased=np.zeros(64, bool), carriers=np.ones(64, np.int64))
+def test_weighted_tail_is_exact_against_enumeration():
+    rng = np.random.default_rng(5)
+    q = rng.integers(0, 7, 12)
+    sums = np.array([[(m >> i) & 1 for i in range(12)] for m in range(1 << 12)]) @ q
+    tails = log10_weighted_tails(q)
+    for a in range(int(q.sum()) + 1):
+        assert 10 ** tails[a] == pytest.approx(np.mean(sums >= a), rel=1e-12)
+
+
+def test_all_bits_agreeing_on_64_confident_bits_is_two_to_the_minus_64():
+    soft = SoftBits(z=np.full(64, 5.0), erased=np.zeros(64, bool), carriers=np.ones(64, np.int64))
     s = score(soft, np.ones(64, bool), n_candidates=1)
     assert s.bits_agree == 64
-    # min(hard, soft) doubled: the hard tail is 2^-64, the soft bound exp(-32)
-    assert s.log10_false_alarm == pytest.approx(-64 * math.log10(2) + math.log10(2), abs=1e-9)
+    assert s.log10_false_alarm == pytest.approx(-64 * math.log10(2), abs=1e-9)
+
+
+def test_confidence_weights_sharpen_the_evidence():
+    """The same 40 of 64 agreements: worth more when the agreeing bits were read confidently."""
+    agree = np.arange(64) < 40
+    z_flat = np.full(64, 1.5)
+    z_sharp = np.where(agree, 3.0, 0.5)
+    flat = score(SoftBits(z_flat, np.zeros(64, bool), np.ones(64)), agree, 1)
+    sharp = score(SoftBits(z_sharp, np.zeros(64, bool), np.ones(64)), agree, 1)
+    assert flat.bits_agree == sharp.bits_agree == 40
+    assert flat.log10_false_alarm == pytest.approx(binom.logsf(39, 64, 0.5) / math.log(10.0))
+    assert sharp.log10_false_alarm < flat.log10_false_alarm - 3
 
 
 def test_bonferroni_multiplies_by_the_candidates_tried():
