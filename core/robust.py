@@ -81,7 +81,7 @@ MIN_GAIN = 0.15  # a cell whose own vertices barely move its statistic cannot be
 EPS_CLIP = 4.0  # largest shift of a cell, in QIM steps (a low-gain cell needs up to step / 2 gain)
 RESTORE_COST = 0.5  # largest RMS move of the pose restoration, relative to the mark's
 CALIBRATION_TRIALS = 10  # trial embeddings at most, to find the QIM step of the target SNR
-CALIBRATION_TOLERANCE_DB = 0.05  # SNR accepted above the target: budget left unused
+CALIBRATION_TOLERANCE_DB = 0.05  # SNR above the target at which the search stops early
 
 
 @dataclass(frozen=True)
@@ -209,9 +209,11 @@ def calibrate_key(analysis: RobustAnalysis, key: AssetKey, target_snr_db: float)
 
     The detector must know the step, so it cannot vary between the owners' copies; it is measured
     once, with a keyed random codeword standing in for an owner's. Displacement grows in
-    proportion to the step, so a few corrections in dB converge (bracketed, then interpolated:
-    the step settles within 0.05 dB of the budget; a step left 1-3 dB short, as a cruder search
-    did, is mark strength given away). The trial embeddings share one
+    proportion to the step, so a few corrections in dB converge; once bracketed, the step is
+    interpolated in dB. SNR(step) jumps where a cell's nearest coset changes (up to ~0.7 dB on
+    small meshes), so it settles within such a jump of the budget: measured on 16 generated
+    keys, median 0.07 dB above the target, at most 0.71 (the earlier search: 0.28, 0.95). The
+    trial embeddings share one
     plan (everything before the step enters).
     """
     key = _with(key, cell_table(analysis, key))

@@ -1,0 +1,70 @@
+"""The robust profile's own choices: the cell statistic, the step calibration, the restore."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from meshmark.core import robust, scheme
+from meshmark.core.hashing import prf_bits
+from meshmark.core.lattice import Lattice
+from meshmark.core.metrics import snr_db
+from meshmark.core.shapes import blob, box, rounded_box
+
+
+@pytest.mark.parametrize("make", [lambda: blob(4, seed=3), lambda: rounded_box(4), lambda: box(12)])
+def test_calibration_spends_the_snr_budget(make):
+    """The key's QIM step puts the calibration codeword at or above the target SNR and within
+    one of SNR(step)'s jumps of it (measured at most 0.71 dB): budget left unused is mark
+    strength given away."""
+    mesh = make()
+    analysis = scheme.analyze(mesh)
+    key = scheme.create_key(analysis, 32, target_snr_db=55.0)
+    probe = prf_bits(key.secret, "robust:calibration", key.n_bits)
+    achieved = snr_db(mesh.vertices, robust.embed(analysis, key, probe))
+    assert 55.0 <= achieved < 56.0
+
+
+def test_patches_oblique_to_the_radius_are_writable():
+    """A box's faces meet the radius from its centre at every angle; reading each cell along its
+    own patch normal leaves almost every well-filled cell writable (a radial statistic lost the
+    oblique ones)."""
+    mesh = box(16)
+    analysis = scheme.analyze(mesh)
+    key = scheme.create_key(analysis, 32, secret=b"s" * 32, target_snr_db=55.0)
+    u = robust._coordinates(robust.stored_pose(key), mesh.vertices)
+    area = robust._sample_area(u, robust._c_order(mesh.faces))
+    lattice = robust.lattice_of(key)
+    _, W = robust._cube_areas(u, robust._c_order(mesh.faces), area, lattice)
+    threshold = key.params["min_cell_weight"] * key.params["reference_cell_area"]
+    well_filled = int(np.count_nonzero(threshold <= W))
+    kept = len(robust._table(key)[0])
+    assert kept >= 0.9 * well_filled
+
+
+def test_every_cell_is_read_along_a_unit_normal_stored_in_the_key():
+    analysis = scheme.analyze(blob(4, seed=5))
+    key = scheme.create_key(analysis, 32, target_snr_db=55.0)
+    normals = robust.cell_normals(key)
+    assert normals.shape == (len(robust._table(key)[0]), 3)
+    assert np.allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-6)
+
+
+def test_a_costly_pose_restoration_is_skipped_and_the_copy_still_reads():
+    """A model whose principal variances tie (a cube-like box) turns freely under the mark's tiny
+    change of covariance: restoring its pose would cost more than the mark, so it is left."""
+    mesh = box(14, size=(1.0, 1.0, 1.0))
+    analysis = scheme.analyze(mesh)
+    key = scheme.create_key(analysis, 32, target_snr_db=55.0)
+    bits = prf_bits(b"o" * 32, "owner", 32)
+    result = scheme.embed(analysis, key, bits, target_snr_db=55.0)
+    assert result.snr_db >= 55.0
+    read = scheme.extract(scheme.analyze(mesh.with_vertices(result.vertices)), key)
+    assert np.array_equal(read.bits, bits)
+
+
+def test_lattice_spacing_is_what_the_key_says():
+    analysis = scheme.analyze(blob(4, seed=2))
+    key = scheme.create_key(analysis, 32, target_snr_db=55.0)
+    assert isinstance(robust.lattice_of(key), Lattice)
+    assert robust.lattice_of(key).spacing == key.params["spacing"]
