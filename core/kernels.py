@@ -134,20 +134,26 @@ def _lattice(u, i, M, off):
 
 
 @_jit
-def _moments(u, faces, area, M, off, grid, lo, dims, table, centres, rec_s, rec_j, rec_w, second):
+def _moments(u, faces, area, M, off, grid, lo, dims, table, centres, rec_s, rec_j, rec_w, second,
+             u2):  # fmt: skip
     """(c, 10) windowed moments of the samples of ``u`` about each cell's centre (the six second
-    moments left 0 unless ``second`` is not None); and how many samples counted, each recorded
-    (sample, cell, weight) in ``rec_*`` unless those are None.
+    moments left 0 unless ``second`` is not None); how many samples counted, each recorded
+    (sample, cell, weight) in ``rec_*`` unless those are None; and, unless ``u2`` is None, the
+    first moments of the same samples of ``u2`` laid out (cell and weight) as in ``u``, summed
+    as ``_moments_at`` sums them (the same values).
 
     A face whose corners share a cube has its three samples in it (a cube is convex): one lookup,
     and none of the work for a cube outside the table (measured: a third of the faces). A
     sample's lattice coordinates are those of its face's corners combined as the sample is (the
     same point to rounding). Sums run in registers while consecutive samples stay in one cell."""
     acc = np.zeros((centres.shape[0], _N_MOMENTS))
+    acc2 = np.zeros((centres.shape[0], _N_MOMENTS))
     count = 0
     jc = -1
     s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = 0.0
+    r0 = r1 = r2 = r3 = 0.0
     c0 = c1 = c2 = 0.0
+    k0 = k1 = k2 = 0.0
     xv = np.empty((3, 3))
     for f in range(faces.shape[0]):
         a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
@@ -173,6 +179,10 @@ def _moments(u, faces, area, M, off, grid, lo, dims, table, centres, rec_s, rec_
         h0 = (u[a, 0] + u[b, 0] + u[c, 0]) * _SIXTH
         h1 = (u[a, 1] + u[b, 1] + u[c, 1]) * _SIXTH
         h2 = (u[a, 2] + u[b, 2] + u[c, 2]) * _SIXTH
+        if u2 is not None:
+            k0 = (u2[a, 0] + u2[b, 0] + u2[c, 0]) * _SIXTH
+            k1 = (u2[a, 1] + u2[b, 1] + u2[c, 1]) * _SIXTH
+            k2 = (u2[a, 2] + u2[b, 2] + u2[c, 2]) * _SIXTH
         for k in range(3):
             t0 = y0 + 0.5 * xv[k, 0]
             t1 = y1 + 0.5 * xv[k, 1]
@@ -196,10 +206,21 @@ def _moments(u, faces, area, M, off, grid, lo, dims, table, centres, rec_s, rec_
             if j != jc:
                 if jc >= 0:
                     _flush(acc[jc], s0, s1, s2, s3, s4, s5, s6, s7, s8, s9)
+                    if u2 is not None:
+                        _flush(acc2[jc], r0, r1, r2, r3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
                 s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = 0.0
+                r0 = r1 = r2 = r3 = 0.0
                 jc = j
                 c0, c1, c2 = centres[j, 0], centres[j, 1], centres[j, 2]
             v = faces[f, k]
+            if u2 is not None:
+                q0 = k0 + 0.5 * u2[v, 0]
+                q1 = k1 + 0.5 * u2[v, 1]
+                q2 = k2 + 0.5 * u2[v, 2]
+                r0 += ww
+                r1 += ww * (q0 - c0)
+                r2 += ww * (q1 - c1)
+                r3 += ww * (q2 - c2)
             p0 = h0 + 0.5 * u[v, 0]
             p1 = h1 + 0.5 * u[v, 1]
             p2 = h2 + 0.5 * u[v, 2]
@@ -218,7 +239,9 @@ def _moments(u, faces, area, M, off, grid, lo, dims, table, centres, rec_s, rec_
                 s9 += w2 * d2
     if jc >= 0:
         _flush(acc[jc], s0, s1, s2, s3, s4, s5, s6, s7, s8, s9)
-    return acc, count
+        if u2 is not None:
+            _flush(acc2[jc], r0, r1, r2, r3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    return acc, count, acc2
 
 
 @_jit
@@ -302,11 +325,22 @@ def cell_moments(u, faces, area, M, off, index: CellIndex, centres, record=False
     centres = np.ascontiguousarray(centres, np.float64)
     rec = (np.empty(3 * len(faces), np.int32), np.empty(3 * len(faces), np.int32),
            np.empty(3 * len(faces))) if record else (None, None, None)  # fmt: skip
-    acc, count = _moments(_ro(u), _ro(faces), _ro(area), _ro(M), _ro(off), index.grid, index.lo,
-                          index.dims, index.search, _ro(centres), *rec,
-                          _SECOND if second else None)  # fmt: skip
+    acc, count, _ = _moments(_ro(u), _ro(faces), _ro(area), _ro(M), _ro(off), index.grid,
+                             index.lo, index.dims, index.search, _ro(centres), *rec,
+                             _SECOND if second else None, None)  # fmt: skip
     layout = SampleLayout(rec[0][:count], rec[1][:count], rec[2][:count]) if record else None
     return acc, layout
+
+
+def cell_moments_pair(u, u2, faces, area, M, off, index: CellIndex, centres):
+    """First moments (c, 10; the second left 0) of the samples of ``u``, and of the same samples
+    of ``u2`` laid out as in ``u``: ``cell_moments(u, ..., record=True)`` then
+    ``cell_moments_at(u2, ...)`` in one pass and no record (the same values)."""
+    centres = np.ascontiguousarray(centres, np.float64)
+    acc, _, acc2 = _moments(_ro(u), _ro(faces), _ro(area), _ro(M), _ro(off), index.grid, index.lo,
+                            index.dims, index.search, _ro(centres), None, None, None, None,
+                            _ro(u2))  # fmt: skip
+    return acc, acc2
 
 
 def cell_moments_at(up, faces, layout: SampleLayout, centres, second=True):

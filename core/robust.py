@@ -273,9 +273,9 @@ def cell_table(analysis: RobustAnalysis, key: AssetKey) -> dict:
     return {
         "cells": base64.b64encode(keep.astype("<i8").tobytes()).decode("ascii"),
         "cell_bits": base64.b64encode(bits.astype("<u2").tobytes()).decode("ascii"),
-        "cell_normals": base64.b64encode(
-            cells.normals[usable].astype("<f4").tobytes()
-        ).decode("ascii"),
+        "cell_normals": base64.b64encode(cells.normals[usable].astype("<f4").tobytes()).decode(
+            "ascii"
+        ),
     }
 
 
@@ -472,17 +472,24 @@ def embed(
     inverse = np.ascontiguousarray(np.linalg.inv(pose.frame))
     buffer = np.empty_like(plan.u0)  # the moved vertices, rewritten by every move
     for round_ in range(int(key.params["pose_rounds"])):
+        gain = None
         if round_ == 0:  # the original in the stored pose: the plan has it
             u0, layout, samples, S = plan.u0, plan.layout, plan.samples, plan.S0
-        else:
+        else:  # statistics and gain in one pass (what _measured_gain would measure)
             u0 = _coordinates(pose, V)
             layout = kernels.vertex_cells(u0, cells.M, cells.offset, cells.index)
-            _, S, samples = _statistics(u0, faces, area, cells, record=True)
+            shifted = kernels.normal_move(u0, np.full(len(cells.centres), step), *layout,
+                                          cells.normals, out=buffer)  # fmt: skip
+            acc, moved = kernels.cell_moments_pair(u0, shifted, faces, area, cells.M, cells.offset,
+                                                   cells.index, cells.centres)  # fmt: skip
+            _, S = kernels.patch_offsets(acc, cells.centres, cells.normals)
+            gain = (kernels.patch_offsets(moved, cells.centres, cells.normals)[1] - S) / step
         if target is None:  # fixed once, so rounds cannot flip-flop
             nearest = offset + np.round((S - offset) / step) * step
             # distortion compensation (Chen and Wornell): go only part of the way to the coset
             target = S + float(key.params.get("compensation", 1.0)) * (nearest - S)
-        gain = _measured_gain(u0, faces, cells, layout, samples, step, S, out=buffer)
+        if gain is None:
+            gain = _measured_gain(u0, faces, cells, layout, samples, step, S, out=buffer)
         movable = gain > 0.5 * MIN_GAIN
         eps = np.zeros(len(S))
         u = u0
