@@ -4,12 +4,15 @@ instead of a dozen numpy temporaries.
 Each function computes what the numpy code in :mod:`meshmark.core.lattice`,
 :mod:`meshmark.core.canonical` and :mod:`meshmark.core.robust` wrote out, with the same formulas
 in the same order where that keeps the result bitwise equal (lattice coordinates, windows, cube
-areas, vertex weights), and to floating-point noise where a single pass replaces two (a cell's
+areas, vertex weights), and to floating-point noise where one pass replaces several (a cell's
 moments are taken about its centre, whose distance to any of its points is below a cell's
-diagonal, so the one-pass covariance loses no digits that matter). Pure functions over numpy
-arrays; compiled once per machine and cached beside the module (``cache=True``).
+diagonal, so the one-pass covariance loses no digits that matter). Variants a caller does not
+need (a record of the layout, second moments, a binary search instead of a grid) are arguments
+that are None, which numba compiles out. Single-threaded by design: the pipeline's parallelism
+is processes, and threads here would compete with them. Pure functions over numpy arrays;
+compiled on first use and cached beside the module (``cache=True``; a first run on a machine
+compiles for about 6 s, see bench/speed).
 """
-
 from __future__ import annotations
 
 from dataclasses import dataclass
