@@ -13,6 +13,7 @@ is processes, and threads here would compete with them. Pure functions over nump
 compiled on first use and cached beside the module (``cache=True``; a first run on a machine
 compiles for about 6 s, see bench/speed).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
