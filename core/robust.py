@@ -69,6 +69,7 @@ from meshmark.core.statistics import MatchScore, SoftBits, score_many
 
 PROFILE = "robust"
 VERSION = 5  # of the key's layout; keys of other versions are refused, not misread
+LAYOUT_4 = 4  # the previous layout (radius statistic): still read and written, never created
 DEFAULTS: dict = {
     "cells_per_bit": 4,
     "min_vertices_per_bit": 8,
@@ -129,13 +130,14 @@ def _canonical_pose(V: np.ndarray, w: np.ndarray) -> CanonicalPose:
     return CanonicalPose(c, frame, np.diag(C).copy(), np.abs(skew))
 
 
-def _restore_pose(V: np.ndarray, w: np.ndarray, target: CanonicalPose, in_place=False):
-    """``canonical.restore_pose`` with the fused pose; ``in_place``: written over ``V``."""
+def _restore_pose(V: np.ndarray, w: np.ndarray, target: CanonicalPose, in_place=False, out=None):
+    """``canonical.restore_pose`` with the fused pose; ``in_place``: written over ``V``; ``out``:
+    written there (V itself is returned where there is no stable pose)."""
     own = _canonical_pose(V, w)
     A = np.linalg.solve(target.frame, own.frame)  # F_t (v' - c_t) = F_o (v - c_o)
     if np.linalg.norm(A - np.eye(3)) > MAX_RESTORE:
         return V  # no stable pose (see canonical.restore_pose): leave it as it is
-    return kernels.affine(V, own.origin, A, target.origin, out=V if in_place else None)
+    return kernels.affine(V, own.origin, A, target.origin, out=V if in_place else out)
 
 
 def _coordinates(pose: CanonicalPose, V: np.ndarray) -> np.ndarray:
@@ -183,12 +185,17 @@ def key_params(analysis: RobustAnalysis, n_bits: int, params: dict | None = None
 
 
 def check_key(key: AssetKey) -> None:
-    """Refuse a key written by another layout of this profile, with a reason a user can act on."""
-    if key.params.get("version") != VERSION:
+    """Refuse a key written by a layout of this profile that this meshmark cannot read, with a
+    reason a user can act on. Layout 4 keys are read and written by ``meshmark.core.layout4``."""
+    if key.params.get("version") not in (VERSION, LAYOUT_4):
         raise MeshmarkError(
             f"this asset's key uses robust-profile layout {key.params.get('version', 'unknown')}, "
-            f"this meshmark reads layout {VERSION}: re-register the asset"
+            f"this meshmark reads layouts {LAYOUT_4} and {VERSION}: upgrade meshmark"
         )
+
+
+def _is_layout_4(key: AssetKey) -> bool:
+    return key.params.get("version") == LAYOUT_4
 
 
 def lattice_of(key: AssetKey) -> Lattice:
@@ -460,6 +467,10 @@ def embed(
     see. ``plan``: :func:`embedding_plan` of this analysis and key, if the caller has it.
     """
     check_key(key)
+    if _is_layout_4(key):  # an asset registered before layout 5 keeps marking as it did
+        from meshmark.core import layout4
+
+        return layout4.embed(analysis, key, bits)
     if plan is None:
         plan = embedding_plan(analysis, key)
     pose = stored_pose(key)
@@ -471,6 +482,9 @@ def embed(
     target = None
     inverse = np.ascontiguousarray(np.linalg.inv(pose.frame))
     buffer = np.empty_like(plan.u0)  # the moved vertices, rewritten by every move
+    # the marked and the restored copy of every round (a round's input is read before they are
+    # rewritten; the last round's are returned): fresh arrays cost their page faults
+    world = (np.empty_like(plan.u0), np.empty_like(plan.u0))
     for round_ in range(int(key.params["pose_rounds"])):
         gain = None
         if round_ == 0:  # the original in the stored pose: the plan has it
@@ -502,8 +516,8 @@ def embed(
             change = np.where(movable, (target - S) / np.where(movable, gain, 1.0), 0.0)
             eps = np.clip(eps + change, -EPS_CLIP * step, EPS_CLIP * step)
             u = kernels.normal_move(u0, eps, *layout, cells.normals, out=buffer)  # S read it
-        marked = kernels.affine(u, np.zeros(3), inverse, pose.origin)
-        restored = _restore_pose(marked, w, pose)
+        marked = kernels.affine(u, np.zeros(3), inverse, pose.origin, out=world[0])
+        restored = _restore_pose(marked, w, pose, out=world[1])
         # restoring turns and stretches the whole model: worth it only while that costs little
         # beside the mark (a model whose principal variances nearly tie turns far for a tiny
         # change of its covariance: measured 6 dB of SNR lost on dragon.ply for one codeword)
@@ -544,12 +558,12 @@ class _Reader:
 
     table_bits: np.ndarray
     dither: np.ndarray
-    cells: _Cells
+    cells: _Cells | None  # None for a layout-4 key, read by meshmark.core.layout4
 
 
 def _reader(key: AssetKey) -> _Reader:
     table, table_bits, dither = _table(key)
-    return _Reader(table_bits, dither, _cells(key, table))
+    return _Reader(table_bits, dither, None if _is_layout_4(key) else _cells(key, table))
 
 
 def read_pose(
@@ -560,7 +574,12 @@ def read_pose(
     reader = _reader(key) if reader is None else reader
     table_bits, dither = reader.table_bits, reader.dither
     u, faces = np.ascontiguousarray(u, np.float64), _c_order(faces)
-    W, S = _statistics(u, faces, _sample_area(u, faces), reader.cells)
+    if reader.cells is None:
+        from meshmark.core import layout4
+
+        W, S = layout4.cell_statistics(u, faces, key)
+    else:
+        W, S = _statistics(u, faces, _sample_area(u, faces), reader.cells)
     phase = S / float(key.params["qim_step"]) - dither
     vote = -SOFT_SCALE * np.cos(2.0 * np.pi * phase)  # bit 0 at phase 0, bit 1 at phase 1/2
     reference = float(key.params["reference_cell_area"])
