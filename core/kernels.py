@@ -117,16 +117,6 @@ def _cube(p0, p1, p2, M, off):
 
 
 @_jit
-def _sample(u, a, b, c, corner):
-    """Quadrature point ``corner`` (0, 1, 2) of face (a, b, c), as lattice.sample_points."""
-    v = a if corner == 0 else (b if corner == 1 else c)
-    h0 = (u[a, 0] + u[b, 0] + u[c, 0]) / 6.0
-    h1 = (u[a, 1] + u[b, 1] + u[c, 1]) / 6.0
-    h2 = (u[a, 2] + u[b, 2] + u[c, 2]) / 6.0
-    return h0 + 0.5 * u[v, 0], h1 + 0.5 * u[v, 1], h2 + 0.5 * u[v, 2]
-
-
-@_jit
 def _lattice(u, i, M, off):
     """Lattice coordinates of vertex ``i``, as Lattice.cubes computes them."""
     p0, p1, p2 = u[i, 0], u[i, 1], u[i, 2]
