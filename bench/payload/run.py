@@ -32,9 +32,10 @@ Also measured, to say where a difference comes from:
 * a **control copy**: a second owner's PRF copy read by registry ML, so the difference between two
   copies of the same method (their channels differ with the bits they carry) is on the page beside
   the difference between the methods;
-* an **exact soft tail** for registry ML (not the core's statistic): the core's soft agreement with
-  its exact null distribution in place of the Hoeffding bound, a valid p on the same reading and
-  the same PRF book; and plain ML decoding (true owner ranked first, no threshold);
+* an **exact soft tail** for registry ML computed here (256 levels per weight), beside the core's
+  own exact tail (since 6974142 the core uses one too, on a coarser 2048-level grid; before, the
+  Hoeffding bound): the two columns show what the grid costs; and plain ML decoding (true owner
+  ranked first, no threshold);
 * the unmarked original read with the key (any accusation is false);
 * two-copy averaging collusion (the colluders' vertices averaged: naming a colluder is right, an
   innocent owner wrong);
@@ -157,7 +158,7 @@ EXACT_STEPS = 256  # weight grid of the exact soft tail: SOFT_WEIGHT_CLIP / 256
 
 def exact_soft_nlp(soft, book: np.ndarray, n_candidates: int) -> tuple[np.ndarray, np.ndarray]:
     """-log10 of an exact, Bonferroni-corrected p for every row of ``book`` (and each row's
-    weighted agreement A): NOT the core's statistic, a measured alternative to its Hoeffding bound.
+    weighted agreement A): this bench's own exact tail (256 levels per weight), beside the core's.
 
     The statistic is the core's soft one (agreements weighted by |z| clipped at the core's
     SOFT_WEIGHT_CLIP), with the weights rounded to a grid of EXACT_STEPS levels so that its null
@@ -973,9 +974,8 @@ def findings(st: dict, results: list[dict], dist: dict, synth: list[dict], mc: l
         f"first in {tot['rank1']}, Viterbi's path is the true serial in {tot['ecc_viterbi_right']}."
         + (
             " What separates ML from the ECC there is the accusation test, not the decoding: the "
-            "random code's ML decoder is the stronger decoder, the core's Hoeffding p is the loose "
-            "part."
-            if tot["rank1"] >= tot["ecc_viterbi_right"] and tot["id_exact"] > tot["id"]
+            "random code's ML decoder is the stronger decoder."
+            if tot["rank1"] >= tot["ecc_viterbi_right"]
             else ""
         )
     )
