@@ -76,6 +76,12 @@ DEFAULTS: dict = {
     "pose_rounds": 2,
     "iterations": 3,
     "min_cell_weight": 0.25,
+    # distortion-compensated QIM (Chen and Wornell): each cell goes 85 % of the way to its
+    # coset, the saved energy buys a larger step at the same SNR. Measured (bench/paper harness,
+    # 3 owners x noise seeds, all 3 models): owner named in 43 vs 41.3 of 66 cells at 64 bits,
+    # 41.7 vs 37.7 at 256; 0.5 % noise 90-100 % of 64 bits (was 92-97); unattacked still 100 %
+    # in all 18 runs. (Under layout 4's radial statistic it cost unattacked bits: not used.)
+    "compensation": 0.85,
 }
 SOFT_SCALE = 3.0  # a cell exactly on a coset reads as a vote of +-3
 MIN_GAIN = 0.15  # a cell whose own vertices barely move its statistic cannot be written cheaply
