@@ -654,3 +654,30 @@ def face_areas(u, faces):
     out = np.empty(len(faces))
     _face_areas(_ro(u), _ro(faces), out)
     return out
+
+
+# --- matching statistics ---------------------------------------------------------------------
+
+
+@_jit
+def _weighted_pmf(q, out):
+    out[0] = 1.0
+    top = 0
+    for i in range(q.shape[0]):
+        qi = q[i]
+        if qi <= 0:
+            continue
+        top += qi
+        for a in range(top, qi - 1, -1):  # downwards: out[a - qi] is still the old value
+            out[a] = 0.5 * (out[a] + out[a - qi])
+        for a in range(qi - 1, -1, -1):
+            out[a] = 0.5 * out[a]
+
+
+def weighted_pmf(q: np.ndarray) -> np.ndarray:
+    """(sum q + 1,) P(A = a) for A = sum_i q_i B_i, B_i ~ Bernoulli(1/2) independent, q >= 0
+    integers: the shift-and-add convolution of statistics.log10_weighted_tails, in one loop."""
+    q = np.ascontiguousarray(q, np.int64)
+    out = np.zeros(int(q[q > 0].sum()) + 1)
+    _weighted_pmf(_ro(q), out)
+    return out

@@ -49,6 +49,7 @@ import functools
 import json
 import weakref
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from Crypto.Cipher import AES
@@ -100,6 +101,16 @@ class RobustAnalysis:
     mesh: Mesh
     weights: np.ndarray
     pose: CanonicalPose
+
+    @cached_property
+    def own_coordinates(self) -> np.ndarray:
+        """(n, 3) the suspect in its own canonical pose: the same for every key a scan tries."""
+        return _coordinates(self.pose, self.mesh.vertices)
+
+    @cached_property
+    def own_sample_area(self) -> np.ndarray:
+        """Sample weights in the own pose (any axis-sign pattern of it has the same areas)."""
+        return _sample_area(self.own_coordinates, _c_order(self.mesh.faces))
 
 
 def analyze(mesh: Mesh, params: dict | None = None) -> RobustAnalysis:
@@ -539,19 +550,20 @@ def embed(
 
 def pose_hypotheses(analysis: RobustAnalysis, key: AssetKey):
     """Candidate canonical coordinates (n, 3) of the suspect, one per pose hypothesis, most likely
-    first (a leak usually keeps the delivered coordinates), computed only when asked for. The set
-    depends on the suspect alone; :func:`pose_count` is its size, for the correction."""
+    first (a leak usually keeps the delivered coordinates), computed only when asked for, each
+    as (name, coordinates, sample areas if already known). The set depends on the suspect
+    alone; :func:`pose_count` is its size, for the correction."""
     V = analysis.mesh.vertices
     original = stored_pose(key)
-    yield "in-place", original.coordinates(V)
-    u_own = analysis.pose.coordinates(V)
+    yield "in-place", original.coordinates(V), None
+    u_own, area = analysis.own_coordinates, analysis.own_sample_area
     for signs in ambiguous_sign_patterns(analysis.pose):
-        yield "own" + "".join("+" if s > 0 else "-" for s in signs), u_own * signs
+        yield "own" + "".join("+" if s > 0 else "-" for s in signs), u_own * signs, area
     rescaled = undo_axis_scaling(analysis.mesh, original)
     if rescaled is not None:
         factors, rescaled_pose = rescaled
-        yield "rescaled", rescaled_pose.coordinates(V * factors)
-        yield "rescaled-origin", original.coordinates(V * factors)
+        yield "rescaled", rescaled_pose.coordinates(V * factors), None
+        yield "rescaled-origin", original.coordinates(V * factors), None
 
 
 def pose_count(analysis: RobustAnalysis) -> int:
@@ -575,10 +587,15 @@ def _reader(key: AssetKey) -> _Reader:
 
 
 def read_pose(
-    u: np.ndarray, faces: np.ndarray, key: AssetKey, reader: _Reader | None = None
+    u: np.ndarray,
+    faces: np.ndarray,
+    key: AssetKey,
+    reader: _Reader | None = None,
+    area: np.ndarray | None = None,
 ) -> SoftBits:
     """Per-bit soft values under one pose: each cell's coset vote (+-3 on a coset centre),
-    weighted by how much of its surface is there, summed over the bit's cells."""
+    weighted by how much of its surface is there, summed over the bit's cells. ``area``: the
+    samples' weights of ``u``, if the caller has them."""
     reader = _reader(key) if reader is None else reader
     table_bits, dither = reader.table_bits, reader.dither
     u, faces = np.ascontiguousarray(u, np.float64), _c_order(faces)
@@ -587,7 +604,8 @@ def read_pose(
 
         W, S = layout4.cell_statistics(u, faces, key)
     else:
-        W, S = _statistics(u, faces, _sample_area(u, faces), reader.cells)
+        area = _sample_area(u, faces) if area is None else area
+        W, S = _statistics(u, faces, area, reader.cells)
     phase = S / float(key.params["qim_step"]) - dither
     vote = -SOFT_SCALE * np.cos(2.0 * np.pi * phase)  # bit 0 at phase 0, bit 1 at phase 1/2
     reference = float(key.params["reference_cell_area"])
@@ -607,7 +625,10 @@ def extract_all(analysis: RobustAnalysis, key: AssetKey) -> list[tuple[str, Soft
     check_key(key)
     faces = _c_order(analysis.mesh.faces)
     reader = _reader(key)
-    return [(name, read_pose(u, faces, key, reader)) for name, u in pose_hypotheses(analysis, key)]
+    return [
+        (name, read_pose(u, faces, key, reader, area))
+        for name, u, area in pose_hypotheses(analysis, key)
+    ]
 
 
 def extract(analysis: RobustAnalysis, key: AssetKey) -> SoftBits:
@@ -634,8 +655,8 @@ def detect(
     owners = list(codewords)
     expected = np.array([codewords[o] for o in owners], bool).reshape(len(owners), key.n_bits)
     best: dict[str, MatchScore] = {}
-    for _, u in pose_hypotheses(analysis, key):
-        soft = read_pose(u, faces, key, reader)
+    for _, u, area in pose_hypotheses(analysis, key):
+        soft = read_pose(u, faces, key, reader, area)
         for owner, s in zip(owners, score_many(soft, expected, tries), strict=True):
             if owner not in best or s.log10_false_alarm < best[owner].log10_false_alarm:
                 best[owner] = s

@@ -67,12 +67,9 @@ def quantised_weights(z: np.ndarray) -> np.ndarray:
 def log10_weighted_tails(q: np.ndarray) -> np.ndarray:
     """(sum q + 1,) log10 P(A >= a), a = 0..sum q, for A = sum_i q_i B_i, B_i ~ Bernoulli(1/2)
     independent: one shift-and-add per weight (all terms positive: no cancellation)."""
-    pmf = np.zeros(int(q.sum()) + 1)
-    pmf[0] = 1.0
-    for qi in q[q > 0]:
-        shifted = pmf[:-qi].copy()
-        pmf *= 0.5
-        pmf[qi:] += 0.5 * shifted
+    from meshmark.core import kernels  # numba: compiled on first use
+
+    pmf = kernels.weighted_pmf(q)
     tail = np.cumsum(pmf[::-1])[::-1]
     with np.errstate(divide="ignore"):
         return np.log10(np.minimum(tail, 1.0))
