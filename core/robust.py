@@ -79,12 +79,14 @@ DEFAULTS: dict = {
     "pose_rounds": 2,
     "iterations": 3,
     "min_cell_weight": 0.25,
-    # distortion-compensated QIM (Chen and Wornell): each cell goes 85 % of the way to its
+    # distortion-compensated QIM (Chen and Wornell): each cell goes 75 % of the way to its
     # coset, the saved energy buys a larger step at the same SNR. Measured (bench/paper harness,
-    # 3 owners x noise seeds, all 3 models): owner named in 43 vs 41.3 of 66 cells at 64 bits,
-    # 41.7 vs 37.7 at 256; 0.5 % noise 90-100 % of 64 bits (was 92-97); unattacked still 100 %
-    # in all 18 runs. (Under layout 4's radial statistic it cost unattacked bits: not used.)
-    "compensation": 0.85,
+    # 3 owners x noise seeds, all 3 models), owner named in how many of 66 attacked cells, for
+    # 1.0 / 0.85 / 0.75 / 0.65: 41.3 / 43 / 44.3 / 46 at 64 bits, 37.7 / 41.7 / 42.7 at 256;
+    # unattacked 100 % down to 0.75 (0.65 lost a bit in one run of three). Bit accuracy at 1024
+    # bits falls with it (cells >= paper 25 / 22 / 19): small cells converge worst.
+    # (Under layout 4's radial statistic any compensation cost unattacked bits: not used.)
+    "compensation": 0.75,
 }
 SOFT_SCALE = 3.0  # a cell exactly on a coset reads as a vote of +-3
 MIN_GAIN = 0.15  # a cell whose own vertices barely move its statistic cannot be written cheaply
