@@ -24,8 +24,9 @@ measured in bench/paper; the paper's own two-plane relation is the ``paper`` pro
   at 256, 8 -> 25 at 1024; 0.5 % noise 75-84 % -> 92-97 % of 64 bits; no cell is left unwritable
   because its patch is oblique to the radius (half of dragon's were, so its bits lost cells to
   cropping), and unattacked copies read 100 % of 256 bits on every model (was 98.4-100).
-  Distortion compensation (``DEFAULTS``) then moved the owner-named counts 41 -> 43 of 66 at 64
-  bits and 78 -> 85 of 132 at 256/1024 (bench/paper), at 37 -> 38, 31 -> 32, 25 -> 22 cells.
+  Distortion compensation (``DEFAULTS``, 0.75) then moved the owner-named counts 41 -> 45 of 66
+  at 64 bits and 78 -> 87 of 132 at 256/1024 (bench/paper), at 37 -> 38, 31 -> 34, 25 -> 19
+  cells.
 * **Quantisation index modulation** of each cell's statistic with a keyed dither: every vertex
   moves along its cell's normal by the cell's shift times its window, the shifts found by a few
   fixed-point steps that read the cells as the detector will. The cost no longer depends on the
