@@ -648,7 +648,8 @@ def render(
         f"-log10 p, max over cells: {worst_book_wrong:.1f} |"
     )
     L.append(
-        f"| registry ML, exact soft tail, p <= {THRESHOLD:g} (not in core) | {ml_exact} / {n} | "
+        f"| registry ML, exact soft tail, p <= {THRESHOLD:g} (this bench's 256-level grid) | "
+        f"{ml_exact} / {n} | "
         f"{exact_false} (best wrong -log10 p, max over cells: {worst_exact_wrong:.1f}) | same "
         "reading, same "
         "PRF book, a tighter valid p |"
