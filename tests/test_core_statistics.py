@@ -107,3 +107,12 @@ def test_scoring_many_codewords_at_once_gives_each_ones_score(n):
             one.bits_total, one.bits_agree, one.erasures,
         )
         assert many.log10_false_alarm == pytest.approx(one.log10_false_alarm, abs=1e-9)
+
+
+def test_a_tail_beyond_float_precision_falls_back_to_a_valid_bound():
+    """1024 confident agreeing bits: the exact tail 2^-1024 is below what the convolution keeps,
+    so Hoeffding's bound (larger, hence still valid) is reported, finite and overwhelming."""
+    soft = SoftBits(z=np.full(1024, 5.0), erased=np.zeros(1024, bool), carriers=np.ones(1024))
+    s = score(soft, np.ones(1024, bool), n_candidates=1)
+    assert np.isfinite(s.log10_false_alarm)
+    assert -1024 * math.log10(2) <= s.log10_false_alarm < -200
