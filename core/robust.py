@@ -49,7 +49,7 @@ import base64
 import functools
 import json
 import weakref
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numpy as np
@@ -286,7 +286,7 @@ def cell_table(analysis: RobustAnalysis, key: AssetKey) -> dict:
     cells = _cells(key, ids, normals=np.zeros((len(ids), 3)))
     acc, samples = kernels.cell_moments(u, faces, area, cells.M, cells.offset, cells.index,
                                         cells.centres, record=True)  # fmt: skip
-    cells = _cells(key, ids, normals=kernels.patch_normals(acc))
+    cells = replace(cells, normals=np.ascontiguousarray(kernels.patch_normals(acc)))
     _, S0 = kernels.patch_offsets(acc, cells.centres, cells.normals)
     layout = kernels.vertex_cells(u, cells.M, cells.offset, cells.index)
     gain = _measured_gain(u, faces, cells, layout, samples, 1e-4 * lattice.spacing, S0)
