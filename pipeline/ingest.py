@@ -232,6 +232,7 @@ def _ingest(
             analysis,
             profile,
             n_bits or settings.n_bits,
+            target_snr_db,
         )
     assert key is not None
 
@@ -293,9 +294,12 @@ def _register(
     analysis: Any,
     profile: str,
     n_bits: int,
+    target_snr_db: float,
 ) -> tuple[Asset, AssetKey]:
-    """Register a new asset with a fresh key; a concurrent registration of the same file wins."""
-    key = scheme.create_key(analysis, n_bits=n_bits)
+    """Register a new asset with a fresh key, its strength calibrated for ``target_snr_db`` (every
+    later copy of the asset is marked at that strength or weaker); a concurrent registration of
+    the same file wins."""
+    key = scheme.create_key(analysis, n_bits=n_bits, target_snr_db=target_snr_db)
     try:
         asset = repo.add_asset(
             source_sha256=source_sha256,

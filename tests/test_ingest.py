@@ -195,3 +195,14 @@ def test_clean_output_refuses_gltf_with_a_reason(tmp_path: Path, settings: Setti
     with pytest.raises(IngestError, match="--clean-output writes PLY or OBJ"):
         ingest_file(target, ["alice"], tmp_path / "out.glb", clean_output=True,
                     settings=settings, repo=repo)  # fmt: skip
+
+
+@pytest.mark.parametrize("target", [48.0, 70.0])
+def test_a_new_asset_is_marked_at_the_snr_asked_for(
+    model: Path, tmp_path: Path, settings: Settings, repo: Repository, target: float
+) -> None:
+    """The key's strength is calibrated for the asked SNR: a louder mark than the default (60 dB)
+    must not silently come out at 60 dB."""
+    [issue] = ingest_file(model, ["alice"], tmp_path / "out" / "a.ply", target_snr_db=target,
+                          settings=settings, repo=repo)  # fmt: skip
+    assert target <= issue.snr_db < target + 2.0
