@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from meshmark.core import kernels
 from meshmark.core.errors import DegenerateMeshError
-from meshmark.core.lattice import apply_3x3
 from meshmark.core.mesh import Mesh
 
 AMBIGUOUS_SKEW = 0.15  # |third moment| of a unit-variance axis below which its sign is unsure
@@ -34,7 +34,7 @@ class CanonicalPose:
 
     def coordinates(self, vertices: np.ndarray) -> np.ndarray:
         """(n, 3) canonical coordinates ``frame @ (v - origin)``, dimensionless."""
-        return apply_3x3(vertices - self.origin, self.frame.T)
+        return kernels.affine(vertices, self.origin, self.frame, np.zeros(3))
 
     def to_params(self) -> dict:
         return {
@@ -50,25 +50,22 @@ class CanonicalPose:
 
 def vertex_weights(mesh: Mesh) -> np.ndarray:
     """(n,) barycentric vertex areas, 0 where unreferenced: means that ignore resolution."""
-    w = mesh.vertex_areas.copy()
-    w[~mesh.referenced] = 0.0
-    return w
+    V = np.ascontiguousarray(mesh.vertices, np.float64)
+    faces = np.ascontiguousarray(mesh.faces)
+    return kernels.vertex_areas(faces, kernels.face_areas(V, faces), len(V))
 
 
 def canonical_pose(vertices: np.ndarray, weights: np.ndarray) -> CanonicalPose:
-    """Pose of ``vertices`` (n, 3) under ``weights`` (n,); DegenerateMeshError if flat."""
-    total = weights.sum()
+    """Pose of ``vertices`` (n, 3) under ``weights`` (n,); DegenerateMeshError if flat. The
+    moments are taken in two fused passes (``kernels.pose_moments``, ``pose_skew``)."""
+    total, c, C = kernels.pose_moments(vertices, weights)
     if not total > 0:
         raise DegenerateMeshError("the surface has zero area")
-    c = (weights[:, None] * vertices).sum(axis=0) / total
-    X = vertices - c
-    wX = weights[:, None] * X
-    C = np.array([[np.dot(wX[:, a], X[:, b]) for b in range(3)] for a in range(3)]) / total
     vals, vecs = np.linalg.eigh(C)
     if vals[0] <= 1e-12 * vals[2]:
         raise DegenerateMeshError("the surface is flat: no 3D pose")
     frame = (vecs / np.sqrt(vals)).T[::-1]  # largest axis first
-    skew = (weights[:, None] * apply_3x3(X, frame.T) ** 3).sum(axis=0) / total
+    skew = kernels.pose_skew(vertices, weights, c, frame, total)
     frame = frame * np.where(skew < 0, -1.0, 1.0)[:, None]
     return CanonicalPose(c, frame, np.diag(C).copy(), np.abs(skew))
 
@@ -83,8 +80,11 @@ def ambiguous_sign_patterns(pose: CanonicalPose, threshold: float = AMBIGUOUS_SK
     return [s for s in SIGN_PATTERNS if np.all((s > 0) | unsure)]
 
 
-def restore_pose(V: np.ndarray, weights: np.ndarray, target: CanonicalPose) -> np.ndarray:
-    """The affine image of ``V`` whose canonical pose is exactly ``target``.
+def restore_pose(
+    V: np.ndarray, weights: np.ndarray, target: CanonicalPose, out: np.ndarray | None = None
+) -> np.ndarray:
+    """The affine image of ``V`` whose canonical pose is exactly ``target`` (written to ``out``
+    if given; ``V`` itself is returned where there is no stable pose).
 
     Marking moves the centroid and covariance a little; re-posed copies are read in their own
     pose, so the marked mesh must have the original's pose to the last digit.
@@ -95,7 +95,7 @@ def restore_pose(V: np.ndarray, weights: np.ndarray, target: CanonicalPose) -> n
         # axes with (nearly) equal variance or skew have no stable direction: a sphere's "pose"
         # turns freely, and restoring it would rotate the whole model; leave it as it is
         return V
-    return target.origin + apply_3x3(V - own.origin, A.T)
+    return kernels.affine(V, own.origin, A, target.origin, out=out)
 
 
 def undo_axis_scaling(mesh: Mesh, original: CanonicalPose, iterations: int = 4):
@@ -107,8 +107,6 @@ def undo_axis_scaling(mesh: Mesh, original: CanonicalPose, iterations: int = 4):
     moments are needed (no eigenvectors), taken in fused loops: a scan computes this for every
     key it tries.
     """
-    from meshmark.core import kernels  # numba: compiled on first use
-
     V = np.ascontiguousarray(mesh.vertices, np.float64)
     faces = np.ascontiguousarray(mesh.faces)
     factors = np.ones(3)

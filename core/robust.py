@@ -34,9 +34,9 @@ measured in bench/paper; the paper's own two-plane relation is the ``paper`` pro
   the target SNR, in the key.
 * **Several poses are tried at extraction**, each a fixed hypothesis counted in the Bonferroni
   correction: the original's pose as stored in the key (copies cropped or decimated in place), the
-  suspect's own canonical pose under each sign pattern of its axes (re-posed copies: embedding ends
-  by restoring the original's exact pose so this reads the same), and axis rescalings estimated from
-  the covariance (non-uniformly scaled copies).
+  suspect's own canonical pose under the axis-sign patterns its skew leaves ambiguous (re-posed
+  copies: embedding ends by restoring the original's exact pose so this reads the same), and axis
+  rescalings estimated from the covariance (non-uniformly scaled copies).
 
 Known limits (bench/paper): uniform noise of 1 % of the mean radius and more at the paper's SNR;
 90 % simplification; a copy both cropped and re-posed or rescaled leaves no pose that the suspect
@@ -58,9 +58,10 @@ from scipy.special import ndtri
 
 from meshmark.core import kernels
 from meshmark.core.canonical import (
-    MAX_RESTORE,
     CanonicalPose,
     ambiguous_sign_patterns,
+    canonical_pose,
+    restore_pose,
     undo_axis_scaling,
 )
 from meshmark.core.errors import DegenerateMeshError, MeshmarkError, MeshTooSmallError
@@ -108,7 +109,7 @@ class RobustAnalysis:
     @cached_property
     def own_coordinates(self) -> np.ndarray:
         """(n, 3) the suspect in its own canonical pose: the same for every key a scan tries."""
-        return _coordinates(self.pose, self.mesh.vertices)
+        return self.pose.coordinates(self.mesh.vertices)
 
     @cached_property
     def own_sample_area(self) -> np.ndarray:
@@ -122,7 +123,7 @@ def analyze(mesh: Mesh, params: dict | None = None) -> RobustAnalysis:
     area = kernels.face_areas(V, faces)
     _require_surface(mesh, area)
     w = kernels.vertex_areas(faces, area, len(V))  # vertex_weights: unreferenced vertices get 0
-    return RobustAnalysis(mesh, w, _canonical_pose(V, w))
+    return RobustAnalysis(mesh, w, canonical_pose(V, w))
 
 
 def _require_surface(mesh: Mesh, face_area: np.ndarray) -> None:
@@ -135,36 +136,6 @@ def _require_surface(mesh: Mesh, face_area: np.ndarray) -> None:
     vals = np.linalg.eigvalsh(C)
     if not (vals[2] > 0 and vals[0] > 1e-12 * vals[2]):
         mesh.require_surface()
-
-
-def _canonical_pose(V: np.ndarray, w: np.ndarray) -> CanonicalPose:
-    """``canonical.canonical_pose(V, w)`` in two fused passes (blocked sums: the same values to
-    rounding)."""
-    total, c, C = kernels.pose_moments(V, w)
-    if not total > 0:
-        raise DegenerateMeshError("the surface has zero area")
-    vals, vecs = np.linalg.eigh(C)
-    if vals[0] <= 1e-12 * vals[2]:
-        raise DegenerateMeshError("the surface is flat: no 3D pose")
-    frame = (vecs / np.sqrt(vals)).T[::-1]  # largest axis first
-    skew = kernels.pose_skew(V, w, c, frame, total)
-    frame = frame * np.where(skew < 0, -1.0, 1.0)[:, None]
-    return CanonicalPose(c, frame, np.diag(C).copy(), np.abs(skew))
-
-
-def _restore_pose(V: np.ndarray, w: np.ndarray, target: CanonicalPose, in_place=False, out=None):
-    """``canonical.restore_pose`` with the fused pose; ``in_place``: written over ``V``; ``out``:
-    written there (V itself is returned where there is no stable pose)."""
-    own = _canonical_pose(V, w)
-    A = np.linalg.solve(target.frame, own.frame)  # F_t (v' - c_t) = F_o (v - c_o)
-    if np.linalg.norm(A - np.eye(3)) > MAX_RESTORE:
-        return V  # no stable pose (see canonical.restore_pose): leave it as it is
-    return kernels.affine(V, own.origin, A, target.origin, out=V if in_place else out)
-
-
-def _coordinates(pose: CanonicalPose, V: np.ndarray) -> np.ndarray:
-    """``pose.coordinates(V)`` in one loop (the same products and sums)."""
-    return kernels.affine(V, pose.origin, pose.frame, np.zeros(3))
 
 
 # --- the key -------------------------------------------------------------------------------
@@ -181,7 +152,7 @@ def key_params(analysis: RobustAnalysis, n_bits: int, params: dict | None = None
             f"(needs at least {n_bits * p['min_vertices_per_bit']}; try fewer --bits)"
         )
     faces = _c_order(analysis.mesh.faces)
-    u = _coordinates(analysis.pose, analysis.mesh.vertices)
+    u = analysis.pose.coordinates(analysis.mesh.vertices)
     area = _sample_area(u, faces)
     wanted = n_bits * p["cells_per_bit"]
 
@@ -279,7 +250,7 @@ def cell_table(analysis: RobustAnalysis, key: AssetKey) -> dict:
     lost before any attack); a cell absent from the table is never read.
     """
     lattice = lattice_of(key)
-    u = _coordinates(stored_pose(key), analysis.mesh.vertices)
+    u = stored_pose(key).coordinates(analysis.mesh.vertices)
     faces = _c_order(analysis.mesh.faces)
     area = _sample_area(u, faces)
     ids, W = _cube_areas(u, faces, area, lattice)
@@ -462,7 +433,7 @@ def _new_plan(analysis: RobustAnalysis, key: AssetKey) -> EmbeddingPlan:
     table, table_bits, dither = _table(key)
     cells = _cells(key, table)
     faces = _c_order(analysis.mesh.faces)
-    u0 = _coordinates(stored_pose(key), analysis.mesh.vertices)
+    u0 = stored_pose(key).coordinates(analysis.mesh.vertices)
     area = _sample_area(u0, faces)
     layout = kernels.vertex_cells(u0, cells.M, cells.offset, cells.index)
     _, S0, samples = _statistics(u0, faces, area, cells, record=True)
@@ -512,7 +483,7 @@ def embed(
         if round_ == 0:  # the original in the stored pose: the plan has it
             u0, layout, samples, S = plan.u0, plan.layout, plan.samples, plan.S0
         else:  # statistics and gain in one pass (what _measured_gain would measure)
-            u0 = _coordinates(pose, V)
+            u0 = pose.coordinates(V)
             layout = kernels.vertex_cells(u0, cells.M, cells.offset, cells.index)
             shifted = kernels.normal_move(u0, np.full(len(cells.centres), step), *layout,
                                           cells.normals, out=buffer)  # fmt: skip
@@ -539,7 +510,7 @@ def embed(
             eps = np.clip(eps + change, -EPS_CLIP * step, EPS_CLIP * step)
             u = kernels.normal_move(u0, eps, *layout, cells.normals, out=buffer)  # S read it
         marked = kernels.affine(u, np.zeros(3), inverse, pose.origin, out=world[0])
-        restored = _restore_pose(marked, w, pose, out=world[1])
+        restored = restore_pose(marked, w, pose, out=world[1])
         # restoring turns and stretches the whole model: worth it only while that costs little
         # beside the mark (a model whose principal variances nearly tie turns far for a tiny
         # change of its covariance: measured 6 dB of SNR lost on dragon.ply for one codeword)

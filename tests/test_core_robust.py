@@ -34,7 +34,7 @@ def test_patches_oblique_to_the_radius_are_writable():
     mesh = box(16)
     analysis = scheme.analyze(mesh)
     key = scheme.create_key(analysis, 32, secret=b"s" * 32, target_snr_db=55.0)
-    u = robust._coordinates(robust.stored_pose(key), mesh.vertices)
+    u = robust.stored_pose(key).coordinates(mesh.vertices)
     area = robust._sample_area(u, robust._c_order(mesh.faces))
     lattice = robust.lattice_of(key)
     _, W = robust._cube_areas(u, robust._c_order(mesh.faces), area, lattice)
