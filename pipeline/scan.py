@@ -5,7 +5,8 @@ among the shortlisted assets, one key-independent analysis. The ``shortlist_k`` 
 signature (plus any asset whose issued copy has exactly this file's hash) are tested: each key is
 decrypted, every owner that was issued a copy of the asset becomes a candidate, and
 ``scheme.detect`` scores them all with the Bonferroni correction for the total number of
-(asset, owner) pairs tried. So the cost is flat in the registry size (the shortlist) and the
+(asset, owner) pairs planned (the scan may stop at the first match: every probability already
+counts the pairs it did not reach). So the cost is flat in the registry size (the shortlist) and the
 reported probability is honest about how many candidates were looked at. Every scan is appended
 to the audit log.
 """

@@ -342,7 +342,7 @@ def render(results: dict, args, attack_ids: list[str], wall: float, header: dict
     L.append(
         f"- machine: {header['machine']}; {args.jobs} worker process(es), one BLAS thread each"
     )
-    L.append(f"- total wall time: {wall / 60:.1f} min")
+    L.append(f"- total wall time: {wall:.0f} s")
     L.append(
         f"- models: `{common.MODELS_DIR}` ({', '.join(models)}; read with pymeshlab; the "
         "benchmark reads ../shared/models beside the repository, override with "
@@ -366,10 +366,11 @@ def render(results: dict, args, attack_ids: list[str], wall: float, header: dict
         "best of 20 wrong owners' codewords (Bonferroni over the 21 candidates and, for robust, "
         "its pose hypotheses). Owner >= 6 with wrong owners near 0 is a confident identification."
     )
-    L.append(
-        "- the paper gives one figure per cell and does not say whether it is for 256 or 1024 "
-        "bits; both payloads are compared with the same figure."
-    )
+    if len(bitss) > 1:
+        L.append(
+            "- the paper gives one figure per cell and does not say whether it is for 256 or "
+            "1024 bits; every payload is compared with the same figure."
+        )
     errs = [(k, v["error"]) for k, v in sorted(results.items()) if "error" in v]
     if errs:
         L.append("- jobs that could not run (`n/a` in the tables):")
@@ -538,10 +539,11 @@ def render(results: dict, args, attack_ids: list[str], wall: float, header: dict
     if args.plot:
         L.append("## Plot\n")
         L.append(f"![detection ratio vs attack strength]({Path(args.plot).name})\n")
+        lines = "solid 256 bits, dashed 1024 bits" if len(bitss) > 1 else f"{bitss[0]} bits"
         L.append(
             "Detection ratio against attack strength for noise, simplification and cropping: the "
-            "paper's figure, meshmark robust and the paper profile, averaged over the models "
-            "(solid 256 bits, dashed 1024 bits).\n"
+            f"paper's figure, meshmark robust and the paper profile, averaged over the models "
+            f"({lines}).\n"
         )
     L.append("## Runtime per job\n")
     L.append("| model | bits | profile | analyze s | key s | embed s | attacks s | total s |")

@@ -770,7 +770,8 @@ def render(
     L.append(
         f"- **ML**: an owner is named only at Bonferroni-corrected p <= {p_ml}, and for PRF "
         "codewords that p is exact (conditioned on the reading, an innocent owner's codeword is "
-        "independent uniform bits: Binomial(n, 1/2) agreements), so P(any innocent named) <= "
+        "independent uniform bits, each agreeing with probability 1/2: the core's exact tail of "
+        "the confidence-weighted agreement), so P(any innocent named) <= "
         f"{p_ml} per reading, for unmarked copies and copies of other owners alike. The margin is "
         "measured above (best wrong owner's -log10 p)."
     )

@@ -578,8 +578,8 @@ def render(meta: dict, rows: dict, noisy: dict, k1: dict, build: dict, prof: str
         "`shortlist` = shape signature + `Repository.shortlist` (cache-stamp query, L2 over the "
         "signature matrix) + the issued-copy hash lookup. `plan` = `issues_for_asset` + "
         "`get_asset` per shortlisted asset. `key tests (detect)` = `scheme.detect` per "
-        "shortlisted asset: robust `extract_all` (one `read_pose` of the whole suspect per pose "
-        "hypothesis) and the scoring.",
+        "shortlisted asset: one robust `read_pose` of the whole suspect per pose hypothesis, "
+        "and the scoring of every owner.",
         "",
         *_phase_table(rows, sizes, files),
     ]

@@ -1,8 +1,9 @@
 """Embed / extract time and peak memory of meshmark against MeshLab's curvature pass.
 
-Meshes of about 10k, 100k, 500k and 1M vertices are made from bunny.ply (../shared/models): the
-model is reduced by MeshLab's quadric edge collapse to N / 4^k vertices, then Loop-subdivided k
-times (threshold 0, every edge split), so the mesh is a real surface of the wanted size. Each size
+Meshes of about 10k, 100k, 500k (and, with ``--sizes``, 1M) vertices are made from bunny.ply
+(../shared/models): the model is reduced by MeshLab's quadric edge collapse to N / 4^k vertices,
+then Loop-subdivided k times (threshold 0, every edge split), so the mesh is a real surface of the
+wanted size. Each size
 is measured in a fresh subprocess:
 
 1. robust embed step = analyze + create_key + embed (256 bits, 60 dB), timed, with the
