@@ -152,11 +152,10 @@ def key_params(analysis: RobustAnalysis, n_bits: int, params: dict | None = None
             f"(needs at least {n_bits * p['min_vertices_per_bit']}; try fewer --bits)"
         )
     faces = _c_order(analysis.mesh.faces)
-    u = analysis.pose.coordinates(analysis.mesh.vertices)
-    area = _sample_area(u, faces)
+    u, area = analysis.own_coordinates, analysis.own_sample_area
     wanted = n_bits * p["cells_per_bit"]
 
-    @functools.cache  # the bisection ends on a spacing it has tried
+    @functools.cache  # the bisection usually ends on a spacing it has tried
     def well_filled(spacing: float) -> tuple[int, float]:
         _, W = _cube_areas(u, faces, area, Lattice(np.eye(3), np.zeros(3), spacing))
         reference = float(np.median(W))
@@ -213,8 +212,7 @@ def calibrate_key(analysis: RobustAnalysis, key: AssetKey, target_snr_db: float)
     interpolated in dB. SNR(step) jumps where a cell's nearest coset changes (up to ~0.7 dB on
     small meshes), so it settles within such a jump of the budget: measured on 16 generated
     keys, median 0.07 dB above the target, at most 0.71 (the earlier search: 0.28, 0.95). The
-    trial embeddings share one
-    plan (everything before the step enters).
+    trial embeddings share one plan (everything before the step enters).
     """
     key = _with(key, cell_table(analysis, key))
     plan = embedding_plan(analysis, key)
@@ -636,6 +634,7 @@ def detect(
                 best[owner] = s
         if (
             stop_below is not None
+            and best
             and min(s.false_alarm_probability for s in best.values()) <= stop_below
         ):
             break

@@ -70,3 +70,9 @@ def test_lattice_spacing_is_what_the_key_says():
     key = scheme.create_key(analysis, 32, target_snr_db=55.0)
     assert isinstance(robust.lattice_of(key), Lattice)
     assert robust.lattice_of(key).spacing == key.params["spacing"]
+
+
+def test_detect_with_no_owner_to_score_returns_nothing():
+    analysis = scheme.analyze(blob(4, seed=2))
+    key = scheme.create_key(analysis, 32, secret=b"d" * 32, target_snr_db=55.0)
+    assert scheme.detect(analysis, key, {}, n_candidates=1, stop_below=1e-6) == {}
