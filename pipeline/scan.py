@@ -124,15 +124,15 @@ def scan_file(path: str | Path, *, settings: Settings, repo: Repository) -> Scan
     for asset_id in asset_ids:
         owners = list(dict.fromkeys(i.owner_id for i in repo.issues_for_asset(asset_id)))
         if owners:
-            plan.append((repo.get_asset(asset_id), owners))
+            plan.append((asset_id, owners))
     n_candidates = sum(len(owners) for _, owners in plan)
 
     analyses: dict[str, Any] = {}
     candidates: list[Candidate] = []
     skipped: list[str] = []
     tested = 0
-    for asset, owners in plan:
-        key = load_asset_key(repo, asset.id)
+    for asset_id, owners in plan:
+        key = load_asset_key(repo, asset_id)
         if key.profile not in analyses:  # a file the profile cannot analyse is the file's error
             analyses[key.profile] = scheme.analyze(mesh, profile=key.profile)
         try:
@@ -144,14 +144,14 @@ def scan_file(path: str | Path, *, settings: Settings, repo: Repository) -> Scan
         except (MeshmarkError, KeyError, ValueError) as exc:
             # One asset whose key this version cannot use (e.g. an older key format) must not
             # stop the search of the others; it is reported in the result and on stderr.
-            log.warning("skipped asset %s while scanning %s: %s", asset.id, path,
+            log.warning("skipped asset %s while scanning %s: %s", asset_id, path,
                         exc if isinstance(exc, MeshmarkError) else type(exc).__name__)
-            skipped.append(asset.id)
+            skipped.append(asset_id)
             continue
         tested += 1
         for owner, score in scores.items():
             candidates.append(
-                Candidate(asset.id, owner, score, verdict_for(score, settings.match_threshold))
+                Candidate(asset_id, owner, score, verdict_for(score, settings.match_threshold))
             )
         # Assets come nearest signature first; once one matches, the rest need not be tried:
         # every probability above is already corrected for all n_candidates pairs planned.

@@ -264,7 +264,7 @@ class PhaseTimers:
         (scan_mod, "_audit", "audit write"),
     ]
     NESTED = [(scan_mod, "shape_signature", "  of which signature")]
-    REPO_METHODS = [("issues_for_asset", "plan (issues)"), ("get_asset", "plan (assets)")]
+    REPO_METHODS = [("issues_for_asset", "plan (issues)")]
 
     def __init__(self, repo: Repository) -> None:
         self.repo = repo
@@ -412,7 +412,6 @@ PHASE_ORDER = [
     "shortlist",
     "  of which signature",
     "plan (issues)",
-    "plan (assets)",
     "key load (decrypt)",
     "analysis",
     "codewords",
@@ -576,8 +575,8 @@ def render(meta: dict, rows: dict, noisy: dict, k1: dict, build: dict, prof: str
         "## Where the time goes (ms, the timed run with the median total)",
         "",
         "`shortlist` = shape signature + `Repository.shortlist` (cache-stamp query, L2 over the "
-        "signature matrix) + the issued-copy hash lookup. `plan` = `issues_for_asset` + "
-        "`get_asset` per shortlisted asset. `key tests (detect)` = `scheme.detect` per "
+        "signature matrix) + the issued-copy hash lookup. `plan` = `issues_for_asset` per "
+        "shortlisted asset. `key tests (detect)` = `scheme.detect` per "
         "shortlisted asset: one robust `read_pose` of the whole suspect per pose hypothesis, "
         "and the scoring of every owner.",
         "",
