@@ -5,7 +5,8 @@ counts in its cube with a window ``prod_d 4 f_d (1 - f_d)`` (f its position in t
 centre, 0 on the faces, so a point that noise or resampling moves across a face carries no weight
 on either side. Statistics are surface integrals (three-point Gauss rule per face), not vertex sums:
 simplification resamples the same surface and moves them about five times less (measured on
-bunny.ply at 50 %: median change of a cell's mean radius 0.00093 against 0.0045).
+bunny.ply at 50 %, on the mean radius of a cell, layout 4's statistic: median change 0.00093
+against 0.0045).
 """
 
 from __future__ import annotations

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from meshmark.core import kernels
+
 SOFT_WEIGHT_CLIP = 3.0
 
 
@@ -67,8 +69,6 @@ def quantised_weights(z: np.ndarray) -> np.ndarray:
 def log10_weighted_tails(q: np.ndarray) -> np.ndarray:
     """(sum q + 1,) log10 P(A >= a), a = 0..sum q, for A = sum_i q_i B_i, B_i ~ Bernoulli(1/2)
     independent: one shift-and-add per weight (all terms positive: no cancellation)."""
-    from meshmark.core import kernels  # numba: compiled on first use
-
     pmf = kernels.weighted_pmf(q)
     tail = np.cumsum(pmf[::-1])[::-1]
     with np.errstate(divide="ignore"):
