@@ -46,6 +46,7 @@ from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings
 from meshmark.pipeline.files import sha256_file
 from meshmark.pipeline.jobs import (
+    IGNORED_PREFIXES,
     OUTCOME_ABANDONED,
     OUTCOME_BUSY,
     JobOutcome,
@@ -195,7 +196,7 @@ class Daemon:
 
     def notice(self, path: Path) -> None:
         """Step 1: remember a file that may be arriving (or restart its clock if it changed)."""
-        if is_ignored(path) or any(part.startswith((".", "~"))
+        if is_ignored(path) or any(part.startswith(IGNORED_PREFIXES)
                                    for part in path.relative_to(self.inbox).parts[:-1]):
             return
         try:

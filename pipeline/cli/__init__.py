@@ -29,12 +29,6 @@ COMMAND_MODULES = (
     "meshmark.pipeline.cli.registry",
     "meshmark.pipeline.cli.marking",
     "meshmark.pipeline.cli.demo",
-)
-# Written separately (drop-folder daemon, batch runs, job status): registered once present.
-OPTIONAL_COMMAND_MODULES = (
-    "meshmark.pipeline.cli.daemon",
-    "meshmark.pipeline.cli.batch",
-    "meshmark.pipeline.cli.jobs",
     "meshmark.pipeline.cli.ingest_commands",
 )
 EXIT_ERROR = 2
@@ -90,14 +84,6 @@ def configure_logging(debug: bool) -> None:
 def _register_commands() -> None:
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(app)
-    for name in OPTIONAL_COMMAND_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name != name:  # the module exists but something it imports is missing
-                raise
-            continue
-        module.register(app)
 
 
 _register_commands()

@@ -8,7 +8,6 @@ Line continuations (a trailing backslash) are not supported on ``v`` and ``f`` l
 from __future__ import annotations
 
 import re
-import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -79,11 +78,7 @@ class ObjDocument:
             copy_sidecar(mtl, out_dir / name)
             for texture in _mtl_textures(mtl):
                 if not Path(texture).is_absolute():
-                    source = mtl.parent / texture
-                    target = out_dir / Path(name).parent / texture
-                    if source.is_file() and not target.exists():
-                        target.parent.mkdir(parents=True, exist_ok=True)
-                        shutil.copyfile(source, target)
+                    copy_sidecar(mtl.parent / texture, out_dir / Path(name).parent / texture)
 
 
 class ObjFormat:
