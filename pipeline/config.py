@@ -82,7 +82,6 @@ class Settings:
     executor: str = "inprocess"
     broker_url: str | None = None
     workers: int = 2
-    debug: bool = False
 
     def with_overrides(self, **overrides: Any) -> Settings:
         """A copy with some fields replaced (``None`` values ignored), validated again."""

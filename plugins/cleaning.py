@@ -104,11 +104,6 @@ def apply_displacement(
     return P
 
 
-def clean_mesh_only(positions: np.ndarray, faces: np.ndarray) -> Mesh:
-    """The welded, cleaned mesh alone (for ``--clean-output``); see :func:`weld_and_clean`."""
-    return weld_and_clean(positions, faces).mesh
-
-
 def _validated(positions: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     V = np.asarray(positions, dtype=np.float64)
     F = np.asarray(faces)

@@ -7,7 +7,7 @@ import pytest
 
 from meshmark.core.errors import DegenerateMeshError, InvalidMeshError
 from meshmark.core.mesh import Mesh
-from meshmark.plugins.cleaning import apply_displacement, clean_mesh_only, weld_and_clean
+from meshmark.plugins.cleaning import apply_displacement, weld_and_clean
 from meshmark.plugins.meshlab_metrics import hausdorff_distance
 
 CUBE_CORNERS = np.array(
@@ -108,15 +108,15 @@ def test_only_zero_area_faces_raise_degenerate_mesh_error():
         weld_and_clean(P, np.array([[0, 1, 2], [1, 2, 3]]))
 
 
-def test_clean_mesh_only_returns_the_welded_mesh():
+def test_the_cleaned_mesh_is_the_welded_one():
     P, F = split_cube()
-    mesh = clean_mesh_only(P, F)
+    mesh = weld_and_clean(P, F).mesh
     assert isinstance(mesh, Mesh) and mesh.n_vertices == 8
 
 
 def test_hausdorff_is_zero_for_identical_meshes_and_tracks_a_shift():
     P, F = split_cube()
-    cube = clean_mesh_only(P, F)
+    cube = weld_and_clean(P, F).mesh
     same = hausdorff_distance(cube, cube)
     assert same["max"] == pytest.approx(0.0, abs=1e-12)
     shifted = cube.with_vertices(cube.vertices + [0.0, 0.0, 0.01])

@@ -41,7 +41,7 @@ class CliState:
         from meshmark.pipeline.config import load_settings
 
         return load_settings(
-            home=self.home, db_url=self.db, config_file=self.config, debug=self.debug or None,
+            home=self.home, db_url=self.db, config_file=self.config,
             **overrides,
         )
 
