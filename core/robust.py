@@ -96,6 +96,8 @@ EPS_CLIP = 4.0  # largest shift of a cell, in QIM steps (a low-gain cell needs u
 RESTORE_COST = 0.5  # largest RMS move of the pose restoration, relative to the mark's
 CALIBRATION_TRIALS = 10  # trial embeddings at most, to find the QIM step of the target SNR
 CALIBRATION_TOLERANCE_DB = 0.05  # SNR above the target at which the search stops early
+SAME_POSE = 1e-3  # in QIM steps: pose hypotheses whose coordinates differ less read the same
+FLIP_KEEP = 0.95  # an axis-sign pattern is read if its cells hold this much of the best's area
 
 
 @dataclass(frozen=True)
@@ -520,22 +522,62 @@ def embed(
 # --- extraction ------------------------------------------------------------------------------
 
 
-def pose_hypotheses(analysis: RobustAnalysis, key: AssetKey):
-    """Candidate canonical coordinates (n, 3) of the suspect, one per pose hypothesis, most likely
-    first (a leak usually keeps the delivered coordinates), computed only when asked for, each
-    as (name, coordinates, sample areas if already known). The set depends on the suspect
-    alone; :func:`pose_count` is its size, for the correction."""
+def pose_hypotheses(analysis: RobustAnalysis, key: AssetKey, reader: _Reader | None = None):
+    """Canonical coordinates (n, 3) of the suspect worth reading under ``key``, one per pose
+    hypothesis, most likely first (a leak usually keeps the delivered coordinates), computed only
+    when asked for, each as (name, coordinates, sample areas if already known).
+
+    The hypotheses are fixed by the suspect alone (:func:`pose_count` counts them all for the
+    correction); two kinds are not read, which changes no score that could name an owner:
+
+    * a hypothesis whose coordinates are within ``SAME_POSE`` QIM steps of one already yielded
+      (the unmarked original in its own pose is also "in place" and "rescaled" by factors of 1):
+      it would read the same votes;
+    * an axis-sign pattern of the suspect's own pose whose windowed area in the key's cells is
+      below ``FLIP_KEEP`` of the best pattern's (with ``reader``, for a layout-5 key): in the
+      right pattern the surface lies in the cells the original filled, in a wrong one only where
+      a flipped surface happens to cross them. Measured on re-posed copies of blob(5), bunny,
+      horse and dragon under noise, simplification and cropping (64 bits): wherever the own pose
+      named the owner, its pattern had the largest area, 12-50 % above the next.
+    """
     V = analysis.mesh.vertices
     original = stored_pose(key)
-    yield "in-place", original.coordinates(V), None
+    tolerance = SAME_POSE * float(key.params["qim_step"])
+    seen: list[np.ndarray] = []
+
+    def fresh(u: np.ndarray) -> bool:
+        if any(float(np.max(np.abs(u - v))) <= tolerance for v in seen):
+            return False
+        seen.append(u)
+        return True
+
+    u = original.coordinates(V)
+    if fresh(u):
+        yield "in-place", u, None
     u_own, area = analysis.own_coordinates, analysis.own_sample_area
-    for signs in ambiguous_sign_patterns(analysis.pose):
-        yield "own" + "".join("+" if s > 0 else "-" for s in signs), u_own * signs, area
+    flips = [("own" + "".join("+" if s > 0 else "-" for s in signs), u_own * signs)
+             for signs in ambiguous_sign_patterns(analysis.pose)]  # fmt: skip
+    if reader is not None and reader.cells is not None and len(flips) > 1:
+        filled = [_windowed_area(u, analysis.weights, reader.cells) for _, u in flips]
+        order = np.argsort(filled)[::-1]
+        flips = [flips[i] for i in order if filled[i] >= FLIP_KEEP * filled[order[0]]]
+    for name, u in flips:
+        if fresh(u):
+            yield name, u, area
     rescaled = undo_axis_scaling(analysis.mesh, original)
     if rescaled is not None:
         factors, rescaled_pose = rescaled
-        yield "rescaled", rescaled_pose.coordinates(V * factors), None
-        yield "rescaled-origin", original.coordinates(V * factors), None
+        for name, pose in (("rescaled", rescaled_pose), ("rescaled-origin", original)):
+            u = pose.coordinates(V * factors)
+            if fresh(u):
+                yield name, u, None
+
+
+def _windowed_area(u: np.ndarray, weights: np.ndarray, cells: _Cells) -> float:
+    """Vertex weight that falls in the table's cells, each vertex counted with its window: how
+    much of the surface a pose puts where the original had it (a vertex pass, not a read)."""
+    _, window = kernels.vertex_cells(u, cells.M, cells.offset, cells.index)
+    return float(np.dot(window, weights))
 
 
 def pose_count(analysis: RobustAnalysis) -> int:
@@ -599,7 +641,7 @@ def extract_all(analysis: RobustAnalysis, key: AssetKey) -> list[tuple[str, Soft
     reader = _reader(key)
     return [
         (name, read_pose(u, faces, key, reader, area))
-        for name, u, area in pose_hypotheses(analysis, key)
+        for name, u, area in pose_hypotheses(analysis, key, reader)
     ]
 
 
@@ -627,7 +669,7 @@ def detect(
     owners = list(codewords)
     expected = np.array([codewords[o] for o in owners], bool).reshape(len(owners), key.n_bits)
     best: dict[str, MatchScore] = {}
-    for _, u, area in pose_hypotheses(analysis, key):
+    for _, u, area in pose_hypotheses(analysis, key, reader):
         soft = read_pose(u, faces, key, reader, area)
         for owner, s in zip(owners, score_many(soft, expected, tries), strict=True):
             if owner not in best or s.log10_false_alarm < best[owner].log10_false_alarm:

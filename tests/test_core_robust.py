@@ -76,3 +76,46 @@ def test_detect_with_no_owner_to_score_returns_nothing():
     analysis = scheme.analyze(blob(4, seed=2))
     key = scheme.create_key(analysis, 32, secret=b"d" * 32, target_snr_db=55.0)
     assert scheme.detect(analysis, key, {}, n_candidates=1, stop_below=1e-6) == {}
+
+
+def _reposed_blob_copy():
+    """An asset of blob(5) (all three axis signs ambiguous), a copy marked for one owner, and that
+    copy rotated, moved and rescaled (read in its own pose)."""
+    from meshmark.plugins import attacks
+
+    mesh = blob(5)
+    analysis = scheme.analyze(mesh)
+    key = scheme.create_key(analysis, 64, secret=b"p" * 32)
+    bits = prf_bits(b"o" * 32, "owner", 64)
+    marked = mesh.with_vertices(scheme.embed(analysis, key, bits).vertices)
+    return analysis, key, bits, attacks.random_rigid(marked, seed=5, scale=1.7)
+
+
+def test_the_original_in_its_own_pose_is_read_once():
+    """The unmarked original is also its own canonical pose and its own rescaling by 1: one
+    reading, not eight (the correction still counts every hypothesis)."""
+    analysis, key, _, _ = _reposed_blob_copy()
+    assert len(robust.ambiguous_sign_patterns(analysis.pose)) == 8
+    reader = robust._reader(key)
+    names = [name for name, _, _ in robust.pose_hypotheses(analysis, key, reader)]
+    assert names == ["in-place"]
+    assert robust.pose_count(analysis) == 11
+
+
+def test_a_reposed_copy_is_read_first_in_its_right_sign_pattern():
+    """The pattern whose surface fills the key's cells is read first and names the owner; the
+    patterns not read could not have named anyone (every pattern, read, scores worse)."""
+    _, key, bits, copy = _reposed_blob_copy()
+    suspect = scheme.analyze(copy)
+    reader = robust._reader(key)
+    faces = robust._c_order(copy.faces)
+    read = [name for name, _, _ in robust.pose_hypotheses(suspect, key, reader)]
+    every = {name: robust.read_pose(u, faces, key, reader, area)
+             for name, u, area in robust.pose_hypotheses(suspect, key)}  # fmt: skip
+    agreement = {name: np.mean(soft.bits == bits) for name, soft in every.items()}
+    right = max(agreement, key=agreement.get)
+    assert right.startswith("own") and agreement[right] == 1.0
+    assert read[:2] == ["in-place", right]
+    assert all(agreement[name] < 0.8 for name in every if name not in read)
+    codeword = {"owner": bits}
+    assert scheme.detect(suspect, key, codeword)["owner"].false_alarm_probability < 1e-12
