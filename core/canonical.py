@@ -98,23 +98,30 @@ def restore_pose(
     return kernels.affine(V, own.origin, A, target.origin, out=out)
 
 
-def undo_axis_scaling(mesh: Mesh, original: CanonicalPose, iterations: int = 4):
+def undo_axis_scaling(
+    mesh: Mesh, original: CanonicalPose, iterations: int = 4, own: CanonicalPose | None = None
+):
     """World-axis factors (3,) that give ``mesh`` the original's axis variances, and the pose of
     the rescaled mesh in the original's axes; None if undefined.
 
     A fixed point: area weights change with the scaling, so the variances are re-weighed and the
     factors refined; exact for an uncropped copy scaled along the world axes. Only the weighted
     moments are needed (no eigenvectors), taken in fused loops: a scan computes this for every
-    key it tries.
+    key it tries. ``own``: the mesh's own canonical pose, if known: its centroid and axis
+    variances are the first iteration's. Stops early at the fixed point (factors that change by
+    less than 1e-12: the unscaled original itself stops at once).
     """
     V = np.ascontiguousarray(mesh.vertices, np.float64)
     faces = np.ascontiguousarray(mesh.faces)
     factors = np.ones(3)
     for i in range(iterations + 1):
-        scaled = V * factors
-        weights = kernels.vertex_areas(faces, kernels.face_areas(scaled, faces), len(V))
-        total, centre, C = kernels.pose_moments(scaled, weights)
-        variance = np.diag(C).copy()
+        if i == 0 and own is not None:
+            total, centre, variance = 1.0, own.origin, own.axis_variance
+        else:
+            scaled = V * factors
+            weights = kernels.vertex_areas(faces, kernels.face_areas(scaled, faces), len(V))
+            total, centre, C = kernels.pose_moments(scaled, weights)
+            variance = np.diag(C).copy()
         if not (total > 0 and np.all(np.isfinite(variance)) and np.all(variance > 0)):
             return None
         if i == iterations:
@@ -123,5 +130,7 @@ def undo_axis_scaling(mesh: Mesh, original: CanonicalPose, iterations: int = 4):
             update = np.sqrt(original.axis_variance / variance)
         if not (np.all(np.isfinite(update)) and np.all(update > 0)):
             return None
+        if np.all(np.abs(update - 1.0) <= 1e-12):
+            break
         factors = factors * update
     return factors, CanonicalPose(centre, original.frame, variance)

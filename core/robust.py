@@ -114,6 +114,11 @@ class RobustAnalysis:
         return self.pose.coordinates(self.mesh.vertices)
 
     @cached_property
+    def radius(self) -> float:
+        """Largest distance of a vertex from the centroid (bounds how far two poses differ)."""
+        return float(np.sqrt(np.max(np.sum((self.mesh.vertices - self.pose.origin) ** 2, axis=1))))
+
+    @cached_property
     def own_sample_area(self) -> np.ndarray:
         """Sample weights in the own pose (any axis-sign pattern of it has the same areas)."""
         return _sample_area(self.own_coordinates, _c_order(self.mesh.faces))
@@ -315,6 +320,17 @@ class _Cells:
     index: kernels.CellIndex
     centres: np.ndarray
     normals: np.ndarray
+
+    def flipped(self, signs: np.ndarray) -> _Cells:
+        """The same cells as read from coordinates ``u`` when the pose is ``u * signs``: every
+        value the loops compute is the same up to its sign, so the reading is bitwise equal to
+        reading a flipped copy (which a scan would otherwise make per pattern and key)."""
+        return replace(
+            self,
+            M=np.ascontiguousarray(signs[:, None] * self.M),
+            centres=np.ascontiguousarray(self.centres * signs),
+            normals=np.ascontiguousarray(self.normals * signs),
+        )
 
 
 def _cells(key: AssetKey, table: np.ndarray, normals: np.ndarray | None = None) -> _Cells:
@@ -523,61 +539,68 @@ def embed(
 
 
 def pose_hypotheses(analysis: RobustAnalysis, key: AssetKey, reader: _Reader | None = None):
-    """Canonical coordinates (n, 3) of the suspect worth reading under ``key``, one per pose
-    hypothesis, most likely first (a leak usually keeps the delivered coordinates), computed only
-    when asked for, each as (name, coordinates, sample areas if already known).
+    """The suspect's pose hypotheses worth reading under ``key``, most likely first (a leak
+    usually keeps the delivered coordinates), each as (name, u, area, signs): read the canonical
+    coordinates ``u * signs`` (``signs`` None: ``u``; :func:`read_pose` reads an axis-sign
+    pattern of the own pose without copying it), with ``area`` their samples' weights if known.
+    Coordinates are computed only for the hypotheses read.
 
     The hypotheses are fixed by the suspect alone (:func:`pose_count` counts them all for the
     correction); two kinds are not read, which changes no score that could name an owner:
 
-    * a hypothesis whose coordinates are within ``SAME_POSE`` QIM steps of one already yielded
-      (the unmarked original in its own pose is also "in place" and "rescaled" by factors of 1):
-      it would read the same votes;
-    * an axis-sign pattern of the suspect's own pose whose windowed area in the key's cells is
-      below ``FLIP_KEEP`` of the best pattern's (with ``reader``, for a layout-5 key): in the
-      right pattern the surface lies in the cells the original filled, in a wrong one only where
-      a flipped surface happens to cross them. Measured on re-posed copies of blob(5), bunny,
+    * a hypothesis within ``SAME_POSE`` QIM steps of one already yielded, at every vertex (the
+      unmarked original in its own pose is also "in place" and "rescaled" by factors of 1): it
+      would read the same votes. Each hypothesis is an affine map of the suspect's centred
+      vertices, so the bound |du| <= |dA| max|v - c| + |dt| decides without a pass;
+    * an axis-sign pattern of the own pose whose windowed area in the key's cells is below
+      ``FLIP_KEEP`` of the best pattern's (with ``reader``, for a layout-5 key): in the right
+      pattern the surface lies in the cells the original filled, in a wrong one only where a
+      flipped surface happens to cross them. Measured on re-posed copies of blob(5), bunny,
       horse and dragon under noise, simplification and cropping (64 bits): wherever the own pose
       named the owner, its pattern had the largest area, 12-50 % above the next.
     """
     V = analysis.mesh.vertices
     original = stored_pose(key)
+    own = analysis.pose
     tolerance = SAME_POSE * float(key.params["qim_step"])
-    seen: list[np.ndarray] = []
+    seen: list[tuple[np.ndarray, np.ndarray]] = []
 
-    def fresh(u: np.ndarray) -> bool:
-        if any(float(np.max(np.abs(u - v))) <= tolerance for v in seen):
-            return False
-        seen.append(u)
+    def fresh(A: np.ndarray, t: np.ndarray) -> bool:  # u = (v - own.origin) @ A + t
+        for A_seen, t_seen in seen:
+            bound = np.linalg.norm(A - A_seen) * analysis.radius + np.linalg.norm(t - t_seen)
+            if bound <= tolerance:
+                return False
+        seen.append((A, t))
         return True
 
-    u = original.coordinates(V)
-    if fresh(u):
-        yield "in-place", u, None
-    u_own, area = analysis.own_coordinates, analysis.own_sample_area
-    flips = [("own" + "".join("+" if s > 0 else "-" for s in signs), u_own * signs)
-             for signs in ambiguous_sign_patterns(analysis.pose)]  # fmt: skip
+    F = original.frame.T
+    if fresh(F, (own.origin - original.origin) @ F):
+        yield "in-place", original.coordinates(V), None, None
+    flips = ambiguous_sign_patterns(own)
     if reader is not None and reader.cells is not None and len(flips) > 1:
-        filled = [_windowed_area(u, analysis.weights, reader.cells) for _, u in flips]
+        u = analysis.own_coordinates
+        filled = [_windowed_area(u, analysis.weights, reader.cells.flipped(s)) for s in flips]
         order = np.argsort(filled)[::-1]
         flips = [flips[i] for i in order if filled[i] >= FLIP_KEEP * filled[order[0]]]
-    for name, u in flips:
-        if fresh(u):
-            yield name, u, area
-    rescaled = undo_axis_scaling(analysis.mesh, original)
+    for signs in flips:
+        if fresh(own.frame.T * signs, np.zeros(3)):
+            name = "own" + "".join("+" if s > 0 else "-" for s in signs)
+            yield name, analysis.own_coordinates, analysis.own_sample_area, signs
+    rescaled = undo_axis_scaling(analysis.mesh, original, own=own)
     if rescaled is not None:
         factors, rescaled_pose = rescaled
+        A = factors[:, None] * F
         for name, pose in (("rescaled", rescaled_pose), ("rescaled-origin", original)):
-            u = pose.coordinates(V * factors)
-            if fresh(u):
-                yield name, u, None
+            if fresh(A, (own.origin * factors - pose.origin) @ F):
+                yield name, pose.coordinates(V * factors), None, None
 
 
 def _windowed_area(u: np.ndarray, weights: np.ndarray, cells: _Cells) -> float:
     """Vertex weight that falls in the table's cells, each vertex counted with its window: how
     much of the surface a pose puts where the original had it (a vertex pass, not a read)."""
     _, window = kernels.vertex_cells(u, cells.M, cells.offset, cells.index)
-    return float(np.dot(window, weights))
+    # not np.dot: OpenBLAS's threads wait for a busy core (measured 5-9 ms a call under load)
+    return float(np.sum(window * weights))
 
 
 def pose_count(analysis: RobustAnalysis) -> int:
@@ -606,20 +629,23 @@ def read_pose(
     key: AssetKey,
     reader: _Reader | None = None,
     area: np.ndarray | None = None,
+    signs: np.ndarray | None = None,
 ) -> SoftBits:
     """Per-bit soft values under one pose: each cell's coset vote (+-3 on a coset centre),
     weighted by how much of its surface is there, summed over the bit's cells. ``area``: the
-    samples' weights of ``u``, if the caller has them."""
+    samples' weights of ``u``, if the caller has them; ``signs``: read the pose ``u * signs``
+    (the same values, without the copy)."""
     reader = _reader(key) if reader is None else reader
     table_bits, dither = reader.table_bits, reader.dither
     u, faces = np.ascontiguousarray(u, np.float64), _c_order(faces)
     if reader.cells is None:
         from meshmark.core import layout4
 
-        W, S = layout4.cell_statistics(u, faces, key)
+        W, S = layout4.cell_statistics(u if signs is None else u * signs, faces, key)
     else:
         area = _sample_area(u, faces) if area is None else area
-        W, S = _statistics(u, faces, area, reader.cells)
+        cells = reader.cells if signs is None else reader.cells.flipped(signs)
+        W, S = _statistics(u, faces, area, cells)
     phase = S / float(key.params["qim_step"]) - dither
     vote = -SOFT_SCALE * np.cos(2.0 * np.pi * phase)  # bit 0 at phase 0, bit 1 at phase 1/2
     reference = float(key.params["reference_cell_area"])
@@ -640,8 +666,8 @@ def extract_all(analysis: RobustAnalysis, key: AssetKey) -> list[tuple[str, Soft
     faces = _c_order(analysis.mesh.faces)
     reader = _reader(key)
     return [
-        (name, read_pose(u, faces, key, reader, area))
-        for name, u, area in pose_hypotheses(analysis, key, reader)
+        (name, read_pose(u, faces, key, reader, area, signs))
+        for name, u, area, signs in pose_hypotheses(analysis, key, reader)
     ]
 
 
@@ -669,8 +695,8 @@ def detect(
     owners = list(codewords)
     expected = np.array([codewords[o] for o in owners], bool).reshape(len(owners), key.n_bits)
     best: dict[str, MatchScore] = {}
-    for _, u, area in pose_hypotheses(analysis, key, reader):
-        soft = read_pose(u, faces, key, reader, area)
+    for _, u, area, signs in pose_hypotheses(analysis, key, reader):
+        soft = read_pose(u, faces, key, reader, area, signs)
         for owner, s in zip(owners, score_many(soft, expected, tries), strict=True):
             if owner not in best or s.log10_false_alarm < best[owner].log10_false_alarm:
                 best[owner] = s

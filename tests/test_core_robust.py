@@ -97,7 +97,7 @@ def test_the_original_in_its_own_pose_is_read_once():
     analysis, key, _, _ = _reposed_blob_copy()
     assert len(robust.ambiguous_sign_patterns(analysis.pose)) == 8
     reader = robust._reader(key)
-    names = [name for name, _, _ in robust.pose_hypotheses(analysis, key, reader)]
+    names = [name for name, *_ in robust.pose_hypotheses(analysis, key, reader)]
     assert names == ["in-place"]
     assert robust.pose_count(analysis) == 11
 
@@ -109,9 +109,9 @@ def test_a_reposed_copy_is_read_first_in_its_right_sign_pattern():
     suspect = scheme.analyze(copy)
     reader = robust._reader(key)
     faces = robust._c_order(copy.faces)
-    read = [name for name, _, _ in robust.pose_hypotheses(suspect, key, reader)]
-    every = {name: robust.read_pose(u, faces, key, reader, area)
-             for name, u, area in robust.pose_hypotheses(suspect, key)}  # fmt: skip
+    read = [name for name, *_ in robust.pose_hypotheses(suspect, key, reader)]
+    every = {name: robust.read_pose(u, faces, key, reader, area, signs)
+             for name, u, area, signs in robust.pose_hypotheses(suspect, key)}  # fmt: skip
     agreement = {name: np.mean(soft.bits == bits) for name, soft in every.items()}
     right = max(agreement, key=agreement.get)
     assert right.startswith("own") and agreement[right] == 1.0
@@ -119,3 +119,17 @@ def test_a_reposed_copy_is_read_first_in_its_right_sign_pattern():
     assert all(agreement[name] < 0.8 for name in every if name not in read)
     codeword = {"owner": bits}
     assert scheme.detect(suspect, key, codeword)["owner"].false_alarm_probability < 1e-12
+
+
+def test_a_sign_pattern_read_in_place_equals_reading_the_flipped_copy():
+    """read_pose(u, signs=s) flips the key's cells instead of the suspect: bitwise the same."""
+    analysis, key, _, copy = _reposed_blob_copy()
+    suspect = scheme.analyze(copy)
+    reader = robust._reader(key)
+    faces = robust._c_order(copy.faces)
+    u, area = suspect.own_coordinates, suspect.own_sample_area
+    for signs in robust.ambiguous_sign_patterns(suspect.pose):
+        flipped = robust.read_pose(u, faces, key, reader, area, signs)
+        copied = robust.read_pose(u * signs, faces, key, reader, area)
+        assert np.array_equal(flipped.z, copied.z)
+        assert np.array_equal(flipped.carriers, copied.carriers)
