@@ -232,14 +232,27 @@ class Repository:
             row = session.get(AssetKey, asset_id)
         if row is None:
             raise RegistryError(f"no key stored for asset {asset_id}")
+        return self._unseal(row)
+
+    def load_keys(self, asset_ids: Iterable[str]) -> dict[str, bytes]:
+        """Decrypt the key blobs of several assets in one query (a scan's shortlist); assets
+        without a stored key are absent from the result."""
+        ids = list(dict.fromkeys(asset_ids))
+        if not ids:
+            return {}
+        with self.registry.read() as session:
+            rows = list(session.scalars(select(AssetKey).where(AssetKey.asset_id.in_(ids))))
+        return {row.asset_id: self._unseal(row) for row in rows}
+
+    def _unseal(self, row: AssetKey) -> bytes:
         ours = self.registry.master_key_id
         if row.master_key_id != ours:
             raise RegistryError(
-                f"the key of asset {asset_id} is encrypted under master key {row.master_key_id}, "
-                f"this registry's master key is {ours}"
+                f"the key of asset {row.asset_id} is encrypted under master key "
+                f"{row.master_key_id}, this registry's master key is {ours}"
             )
         return crypto.decrypt_key_blob(
-            self.registry.master_key, row.nonce, row.ciphertext, asset_id
+            self.registry.master_key, row.nonce, row.ciphertext, row.asset_id
         )
 
     # ---------------------------------------------------------------- shortlist
@@ -349,6 +362,23 @@ class Repository:
         query = select(IssuedCopy).where(IssuedCopy.asset_id == asset_id).order_by(IssuedCopy.id)
         with self.registry.read() as session:
             return list(session.scalars(query))
+
+    def owners_of_assets(self, asset_ids: Iterable[str]) -> dict[str, list[str]]:
+        """The owners each asset was issued to, in order of first issue, for several assets in
+        one query (the candidates a scan tests); assets never issued are absent."""
+        ids = list(dict.fromkeys(asset_ids))
+        if not ids:
+            return {}
+        query = (
+            select(IssuedCopy.asset_id, IssuedCopy.owner_id)
+            .where(IssuedCopy.asset_id.in_(ids))
+            .order_by(IssuedCopy.id)
+        )
+        owners: dict[str, dict[str, None]] = {}
+        with self.registry.read() as session:
+            for asset_id, owner_id in session.execute(query):
+                owners.setdefault(asset_id, {})[owner_id] = None
+        return {asset_id: list(found) for asset_id, found in owners.items()}
 
     def issues_for_owner(self, owner_id: str) -> list[IssuedCopy]:
         """Every copy delivered to an owner, oldest first."""

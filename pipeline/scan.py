@@ -22,6 +22,7 @@ from typing import Any
 from meshmark.core import scheme
 from meshmark.core.errors import MeshmarkError, RegistryError
 from meshmark.core.hashing import owner_codeword
+from meshmark.core.keys import AssetKey
 from meshmark.core.mesh import Mesh
 from meshmark.core.signature import shape_signature
 from meshmark.core.statistics import MatchScore
@@ -119,20 +120,22 @@ def scan_file(path: str | Path, *, settings: Settings, repo: Repository) -> Scan
     mesh = _read_analysis_mesh(path)
     asset_ids = _shortlist(repo, mesh, file_sha256, settings.shortlist_k)
 
-    # Load the candidates first: the correction needs their total before any is scored.
-    plan = []
-    for asset_id in asset_ids:
-        owners = list(dict.fromkeys(i.owner_id for i in repo.issues_for_asset(asset_id)))
-        if owners:
-            plan.append((asset_id, owners))
+    # Load the candidates first: the correction needs their total before any is scored. One
+    # query each for the owners and the keys of the whole shortlist (per asset they cost more
+    # than a key's test: measured 25 of 270 ms at 16 assets).
+    issued = repo.owners_of_assets(asset_ids)
+    plan = [(asset_id, issued[asset_id]) for asset_id in asset_ids if asset_id in issued]
     n_candidates = sum(len(owners) for _, owners in plan)
+    sealed = repo.load_keys(asset_id for asset_id, _ in plan)
 
     analyses: dict[str, Any] = {}
     candidates: list[Candidate] = []
     skipped: list[str] = []
     tested = 0
     for asset_id, owners in plan:
-        key = load_asset_key(repo, asset_id)
+        if asset_id not in sealed:
+            raise RegistryError(f"no key stored for asset {asset_id}")
+        key = AssetKey.from_bytes(sealed.pop(asset_id))  # holds the secret: never log it
         if key.profile not in analyses:  # a file the profile cannot analyse is the file's error
             analyses[key.profile] = scheme.analyze(mesh, profile=key.profile)
         try:

@@ -744,3 +744,22 @@ def test_asset_ids_are_a_dash_and_12_random_hex_digits() -> None:
     ids = {new_asset_id() for _ in range(1000)}
     assert len(ids) == 1000
     assert all(re.fullmatch(r"a-[0-9a-f]{12}", i) for i in ids)
+
+
+def test_a_shortlist_loads_its_owners_and_keys_in_one_query_each(repo: Repository) -> None:
+    """What scan_file reads per shortlisted asset, batched: the same owners (first issue first,
+    each once) and the same keys as the per-asset calls, nothing for assets without them."""
+    one = _add_asset(repo, 1, key_blob=KEY_BLOB)
+    two = _add_asset(repo, 2, key_blob=KEY_BLOB[::-1])
+    bare = _add_asset(repo, 3)
+    for owner in ("carol", "alice", "bob"):
+        repo.add_owner(owner)
+    args = dict(payload_hex="ab" * 16, output_path="/out/x.ply", params={})
+    for n, (asset_id, owner) in enumerate([(one, "carol"), (two, "bob"), (one, "alice"),
+                                           (one, "carol")]):  # fmt: skip
+        repo.record_issue(asset_id=asset_id, owner_id=owner, output_sha256=f"{n}" * 64, **args)
+    owners = repo.owners_of_assets([two, one, bare, "a-nope"])
+    assert owners == {one: ["carol", "alice"], two: ["bob"]}
+    assert owners[one] == list(dict.fromkeys(i.owner_id for i in repo.issues_for_asset(one)))
+    assert repo.load_keys([one, two, bare, one]) == {one: KEY_BLOB, two: KEY_BLOB[::-1]}
+    assert repo.owners_of_assets([]) == {} and repo.load_keys([]) == {}

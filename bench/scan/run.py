@@ -258,13 +258,12 @@ class PhaseTimers:
         (scan_mod, "_read_analysis_mesh", "read + weld"),
         (scan_mod, "_shortlist", "shortlist"),
         (scheme, "analyze", "analysis"),
-        (scan_mod, "load_asset_key", "key load (decrypt)"),
         (scan_mod, "owner_codeword", "codewords"),
         (scheme, "detect", "key tests (detect)"),
         (scan_mod, "_audit", "audit write"),
     ]
     NESTED = [(scan_mod, "shape_signature", "  of which signature")]
-    REPO_METHODS = [("issues_for_asset", "plan (issues)")]
+    REPO_METHODS = [("owners_of_assets", "plan (owners)"), ("load_keys", "key load (decrypt)")]
 
     def __init__(self, repo: Repository) -> None:
         self.repo = repo
@@ -411,7 +410,7 @@ PHASE_ORDER = [
     "read + weld",
     "shortlist",
     "  of which signature",
-    "plan (issues)",
+    "plan (owners)",
     "key load (decrypt)",
     "analysis",
     "codewords",
@@ -575,8 +574,10 @@ def render(meta: dict, rows: dict, noisy: dict, k1: dict, build: dict, prof: str
         "## Where the time goes (ms, the timed run with the median total)",
         "",
         "`shortlist` = shape signature + `Repository.shortlist` (cache-stamp query, L2 over the "
-        "signature matrix) + the issued-copy hash lookup. `plan` = `issues_for_asset` per "
-        "shortlisted asset. `key tests (detect)` = `scheme.detect` per "
+        "signature matrix) + the issued-copy hash lookup. `plan` = `Repository.owners_of_assets`, "
+        "one query for the whole shortlist; `key load` = `Repository.load_keys`, one query and "
+        "an AES-GCM decryption per shortlisted key (the JSON parse of each key tested is in "
+        "`other`). `key tests (detect)` = `scheme.detect` per "
         "shortlisted asset: one robust `read_pose` of the whole suspect per pose hypothesis, "
         "and the scoring of every owner.",
         "",
