@@ -70,6 +70,7 @@ from meshmark.core.keys import AssetKey
 from meshmark.core.lattice import Lattice, apply_3x3, cube_areas, sample_points, unpack
 from meshmark.core.mesh import Mesh
 from meshmark.core.metrics import snr_db
+from meshmark.core.quadrature import Refinement, levels_for, refinement
 from meshmark.core.statistics import MatchScore, SoftBits, score_many
 
 PROFILE = "robust"
@@ -122,6 +123,28 @@ class RobustAnalysis:
     def own_sample_area(self) -> np.ndarray:
         """Sample weights in the own pose (any axis-sign pattern of it has the same areas)."""
         return _sample_area(self.own_coordinates, _c_order(self.mesh.faces))
+
+    @cached_property
+    def sample_scale(self) -> float:
+        """Square root of the mean face area in the own pose: how coarse the surface is sampled,
+        in the scale-free canonical units (what a key records of its original)."""
+        return float(np.sqrt(3.0 * np.sum(self.own_sample_area) / max(len(self.mesh.faces), 1)))
+
+    def refined(self, levels: int) -> Refinement:
+        """The faces split ``levels`` times (:mod:`meshmark.core.quadrature`), made once."""
+        cache = self.__dict__.setdefault("_refinements", {})
+        if levels not in cache:
+            cache[levels] = refinement(self.mesh.faces, len(self.mesh.vertices), levels)
+        return cache[levels]
+
+    def refined_own(self, levels: int) -> tuple[np.ndarray, np.ndarray]:
+        """The own pose's coordinates and sample weights after ``levels`` splits, made once."""
+        cache = self.__dict__.setdefault("_refined_own", {})
+        if levels not in cache:
+            split = self.refined(levels)
+            u = split.apply(self.own_coordinates)
+            cache[levels] = (u, _sample_area(u, split.faces))
+        return cache[levels]
 
 
 def analyze(mesh: Mesh, params: dict | None = None) -> RobustAnalysis:
@@ -180,6 +203,7 @@ def key_params(analysis: RobustAnalysis, n_bits: int, params: dict | None = None
         **analysis.pose.to_params(),
         "spacing": lo,
         "reference_cell_area": well_filled(lo)[1],
+        "sample_scale": analysis.sample_scale,  # a suspect much coarser is read on split faces
     }
 
 
@@ -660,15 +684,34 @@ def read_pose(
     return SoftBits(z=z, erased=~present, carriers=count)
 
 
+def _refinement_levels(analysis: RobustAnalysis, key: AssetKey) -> int:
+    """Splits that bring the suspect's faces near its original's size (0 for a key that did not
+    record that size: layout 4 and the first layout-5 keys read as they always did)."""
+    return levels_for(analysis.sample_scale, float(key.params.get("sample_scale", 0.0)))
+
+
+def _samples(analysis: RobustAnalysis, u, faces, area, levels: int):
+    """(coordinates, faces, sample weights or None) to read a pose hypothesis with."""
+    if levels == 0:
+        return u, faces, area
+    if u is analysis.own_coordinates:
+        own, own_area = analysis.refined_own(levels)
+        return own, analysis.refined(levels).faces, own_area
+    split = analysis.refined(levels)
+    return split.apply(u), split.faces, None
+
+
 def extract_all(analysis: RobustAnalysis, key: AssetKey) -> list[tuple[str, SoftBits]]:
     """Soft bits under every pose hypothesis."""
     check_key(key)
     faces = _c_order(analysis.mesh.faces)
     reader = _reader(key)
-    return [
-        (name, read_pose(u, faces, key, reader, area, signs))
-        for name, u, area, signs in pose_hypotheses(analysis, key, reader)
-    ]
+    levels = _refinement_levels(analysis, key)
+    out = []
+    for name, u, area, signs in pose_hypotheses(analysis, key, reader):
+        u, split_faces, area = _samples(analysis, u, faces, area, levels)
+        out.append((name, read_pose(u, split_faces, key, reader, area, signs)))
+    return out
 
 
 def extract(analysis: RobustAnalysis, key: AssetKey) -> SoftBits:
@@ -695,8 +738,10 @@ def detect(
     owners = list(codewords)
     expected = np.array([codewords[o] for o in owners], bool).reshape(len(owners), key.n_bits)
     best: dict[str, MatchScore] = {}
+    levels = _refinement_levels(analysis, key)
     for _, u, area, signs in pose_hypotheses(analysis, key, reader):
-        soft = read_pose(u, faces, key, reader, area, signs)
+        u, split_faces, area = _samples(analysis, u, faces, area, levels)
+        soft = read_pose(u, split_faces, key, reader, area, signs)
         for owner, s in zip(owners, score_many(soft, expected, tries), strict=True):
             if owner not in best or s.log10_false_alarm < best[owner].log10_false_alarm:
                 best[owner] = s

@@ -1,0 +1,70 @@
+"""The finer quadrature for coarse suspects (meshmark.core.quadrature)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from meshmark.core import kernels, quadrature, robust, scheme
+from meshmark.core.hashing import prf_bits
+from meshmark.core.shapes import _split, blob, icosphere
+from meshmark.plugins import attacks
+
+
+@pytest.mark.parametrize("levels", [1, 2])
+def test_a_refinement_splits_faces_as_the_icosphere_does(levels: int) -> None:
+    mesh = icosphere(2)
+    V, F = mesh.vertices, mesh.faces
+    for _ in range(levels):
+        V, F = _split(V, F)
+    split = quadrature.refinement(mesh.faces, len(mesh.vertices), levels)
+    assert np.array_equal(split.faces, F)
+    assert np.array_equal(split.apply(mesh.vertices), V)
+
+
+def test_a_refinement_leaves_the_surface_where_it_was() -> None:
+    """Same area, and every new vertex on a face of the original (a midpoint of its edge)."""
+    mesh = blob(3, seed=4)
+    split = quadrature.refinement(mesh.faces, len(mesh.vertices), 2)
+    V = split.apply(mesh.vertices)
+    before = kernels.face_areas(mesh.vertices, np.ascontiguousarray(mesh.faces)).sum()
+    after = kernels.face_areas(V, split.faces).sum()
+    assert after == pytest.approx(before, rel=1e-12)
+    assert len(split.faces) == 16 * len(mesh.faces)
+
+
+@pytest.mark.parametrize(
+    ("ratio", "levels"),
+    [(1.0, 0), (1.49, 0), (1.83, 1), (3.16, 2), (5.9, 2), (6.1, 3), (100.0, 3), (0.5, 0)],
+)
+def test_the_suspect_is_split_until_its_faces_are_near_the_originals(ratio, levels) -> None:
+    assert quadrature.levels_for(ratio * 0.01, 0.01) == levels
+    assert quadrature.levels_for(0.05, 0.0) == 0  # a key that did not record it
+
+
+def test_a_coarse_copy_is_read_on_split_faces_and_a_fine_one_as_it_is() -> None:
+    mesh = blob(5, seed=2)
+    analysis = scheme.analyze(mesh)
+    key = scheme.create_key(analysis, 64, secret=b"q" * 32)
+    assert key.params["sample_scale"] == pytest.approx(analysis.sample_scale)
+    unrecorded = dataclasses.replace(
+        key, params={k: v for k, v in key.params.items() if k != "sample_scale"}
+    )
+    bits = prf_bits(b"o" * 32, "owner", 64)
+    marked = mesh.with_vertices(scheme.embed(analysis, key, bits).vertices)
+
+    fine = scheme.analyze(marked)
+    assert robust._refinement_levels(fine, key) == 0
+    for (_, a), (_, b) in zip(robust.extract_all(fine, key), robust.extract_all(fine, unrecorded),
+                              strict=True):  # fmt: skip
+        assert np.array_equal(a.z, b.z)
+
+    coarse = scheme.analyze(attacks.simplify(marked, 0.7))
+    assert robust._refinement_levels(coarse, key) == 1
+    assert robust._refinement_levels(coarse, unrecorded) == 0
+    split = dict(robust.extract_all(coarse, key))["in-place"]
+    as_is = dict(robust.extract_all(coarse, unrecorded))["in-place"]
+    assert not np.array_equal(split.z, as_is.z)
+    assert np.array_equal(split.bits, bits)
