@@ -11,6 +11,8 @@ warm-up, which also refills the shortlist's signature cache that every growth in
 
 * ``marked``: one owner's delivered copy, byte for byte (the issued-copy hash lookup finds it);
 * ``unmarked``: the source file itself (same shape, so the real asset is shortlisted, no mark);
+* ``foreign``: a model never registered, ``blob(5, seed=11)`` (10,242 vertices, another shape
+  of the same family): every shortlisted key is tested under every pose it leaves open;
 
 and checked once on ``marked+noise``: another owner's copy with uniform noise (0.1 % of the mean
 vertex-centroid distance), so the hash no longer matches and only the signature shortlist can
@@ -86,6 +88,7 @@ BATCH = 1000
 NOISE_LEVEL = 1e-3  # of the mean vertex-centroid distance
 MARKED_OWNER = "owner-03"
 NOISY_OWNER = "owner-07"
+FOREIGN_SEED = 11  # of the never-registered model (the real asset is blob(5) of seed 7)
 TARGET_RATIO = 2.0
 
 
@@ -238,10 +241,14 @@ def make_files(root: Path, settings: Settings, repo: Repository) -> tuple[dict, 
     amplitude = NOISE_LEVEL * np.mean(np.linalg.norm(V - V.mean(axis=0), axis=1))
     V = V + np.random.default_rng(3).uniform(-amplitude, amplitude, V.shape)
     write_ply_mesh(noisy, V, doc.faces)
+    foreign = root / "suspects" / "foreign.ply"
+    other = blob(5, seed=FOREIGN_SEED)
+    write_ply_mesh(foreign, other.vertices, other.faces)
     files = {
         "marked": (by_owner[MARKED_OWNER], MARKED_OWNER),
         "marked+noise": (noisy, NOISY_OWNER),
         "unmarked": (source, None),
+        "foreign": (foreign, None),
     }
     return files, asset_id, load_asset_key(repo, asset_id)
 
@@ -466,7 +473,10 @@ def _setup(meta: dict, sizes: list[int]) -> list[str]:
         "`Repository._seal`) and `IssuedCopy`, then `registry.invalidate_signatures()`.",
         f"- Timed files: **marked** = {MARKED_OWNER}'s delivered copy byte for byte (the "
         "issued-copy hash lookup also finds it); **unmarked** = the source file (same shape, so "
-        "the real asset is shortlisted, but no mark). Each: one warm-up (which also reloads the "
+        "the real asset is shortlisted, but no mark); **foreign** = a model never registered, "
+        f"`blob(5, seed={FOREIGN_SEED})` (another shape of the same family: no pose hypothesis "
+        "coincides with another, so every one the ranking keeps is read). Each: one warm-up "
+        "(which also reloads the "
         f"shortlist's signature cache), then the median of {meta['runs']} `scan_file` calls "
         "(wall clock, including the audit-log write; process CPU time beside it because other "
         "jobs shared the 2 cores, see the load averages). Phase timers are wrapped around the "
@@ -666,7 +676,7 @@ def main(argv: list[str] | None = None) -> int:
                 snr=settings.target_snr_db,
                 shortlist_k=settings.shortlist_k,
             )
-            timed = {k: files[k] for k in ("marked", "unmarked")}
+            timed = {k: files[k] for k in ("marked", "unmarked", "foreign")}
             filler = Filler(real_key)
             for size in sizes:
                 build[size] = grow(repo, filler, size)
