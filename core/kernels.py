@@ -24,6 +24,9 @@ import numpy as np
 _BIAS = 1 << 20  # as lattice.pack
 GRID_LIMIT = 1 << 24  # largest dense cell index (entries; int32) before falling back to a search
 _N_MOMENTS = 10  # W, 3 x sum w dx, 6 x sum w dx dx (dx: a sample's offset from its cell's centre)
+# most vertices for which _moments reads a per-vertex lattice table (it stays in cache: measured
+# 1.27x at 10k vertices, 1.1x at 41k, none at 164k, slower at 655k)
+VERTEX_TABLE_LIMIT = 1 << 15
 _SIXTH = 1.0 / 6.0  # (a + b + c) / 6 as a product: a division costs a dozen products
 _PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 
@@ -128,48 +131,88 @@ def _lattice(u, i, M, off):
 
 
 @_jit
+def _index(i):
+    """``i`` as an unsigned index, for which numba emits no wrap-around test (a face's vertex
+    indices are never negative)."""
+    return np.uint64(i)
+
+
+@_jit
+def _vertex_lattice(u, M, off, grid, lo, dims, table):
+    """(n, 4): every vertex's lattice coordinates (``_lattice``'s values) and the table index of
+    its cube (-1 if none; exact as a float), once per vertex rather than once per face corner (a
+    vertex is a corner of about six faces). A row of 32 bytes, one cache line: a per-call
+    temporary of 32 bytes a vertex, made only for a mesh it keeps in cache (VERTEX_TABLE_LIMIT)."""
+    L = np.empty((u.shape[0], 4))
+    for i in range(u.shape[0]):
+        x0, x1, x2 = _lattice(u, i, M, off)
+        L[i, 0], L[i, 1], L[i, 2] = x0, x1, x2
+        L[i, 3] = _find(np.int64(np.floor(x0)), np.int64(np.floor(x1)), np.int64(np.floor(x2)),
+                        grid, lo, dims, table)  # fmt: skip
+    return L
+
+
+@_jit
+def _corners(u, L, a, b, c, M, off, grid, lo, dims, table):
+    """Lattice coordinates of the corners ``a, b, c`` (from the vertex table ``L``, or computed
+    when it is None) and the table index of the cube all three are in: -1 if that cube is not in
+    the table, -2 if they are not in one cube. With ``L``, corners with one index >= 0 share that
+    cube (an index names one cube), and only corners all outside the table compare floors."""
+    if L is None:
+        xa, xb, xc = _lattice(u, a, M, off), _lattice(u, b, M, off), _lattice(u, c, M, off)
+    else:
+        xa = (L[a, 0], L[a, 1], L[a, 2])
+        xb = (L[b, 0], L[b, 1], L[b, 2])
+        xc = (L[c, 0], L[c, 1], L[c, 2])
+        ja = L[a, 3]
+        if ja != L[b, 3] or ja != L[c, 3]:
+            return xa, xb, xc, -2
+        if ja >= 0.0:
+            return xa, xb, xc, np.int64(ja)
+    e0, e1, e2 = np.floor(xa[0]), np.floor(xa[1]), np.floor(xa[2])
+    if not (
+        e0 == np.floor(xb[0]) and e1 == np.floor(xb[1]) and e2 == np.floor(xb[2])
+        and e0 == np.floor(xc[0]) and e1 == np.floor(xc[1]) and e2 == np.floor(xc[2])
+    ):  # fmt: skip
+        return xa, xb, xc, -2
+    if L is not None:
+        return xa, xb, xc, -1
+    return xa, xb, xc, _find(np.int64(e0), np.int64(e1), np.int64(e2), grid, lo, dims, table)
+
+
+@_jit
 def _moments(u, faces, area, M, off, grid, lo, dims, table, centres, rec_s, rec_j, rec_w, second,
-             u2):  # fmt: skip
+             u2, L):  # fmt: skip
     """(c, 10) windowed moments of the samples of ``u`` about each cell's centre (the six second
     moments left 0 unless ``second`` is not None); how many samples counted, each recorded
     (sample, cell, weight) in ``rec_*`` unless those are None; and, unless ``u2`` is None, the
     first moments of the same samples of ``u2`` laid out (cell and weight) as in ``u``, summed
-    as ``_moments_at`` sums them (the same values).
+    as ``_moments_at`` sums them (the same values). ``L``: ``_vertex_lattice``, or None.
 
     A face whose corners share a cube has its three samples in it (a cube is convex): one lookup,
     and none of the work for a cube outside the table (measured: a third of the faces). A
     sample's lattice coordinates are those of its face's corners combined as the sample is (the
     same point to rounding). Sums run in registers while consecutive samples stay in one cell."""
     acc = np.zeros((centres.shape[0], _N_MOMENTS))
-    acc2 = np.zeros((centres.shape[0], _N_MOMENTS))
+    acc2 = np.zeros((centres.shape[0] if u2 is not None else 0, _N_MOMENTS))
     count = 0
     jc = -1
     s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = 0.0
     r0 = r1 = r2 = r3 = 0.0
     c0 = c1 = c2 = 0.0
     k0 = k1 = k2 = 0.0
-    xv = np.empty((3, 3))
+    e0 = e1 = e2 = 0.0
     for f in range(faces.shape[0]):
-        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
-        xa0, xa1, xa2 = _lattice(u, a, M, off)
-        xb0, xb1, xb2 = _lattice(u, b, M, off)
-        xc0, xc1, xc2 = _lattice(u, c, M, off)
-        e0, e1, e2 = np.floor(xa0), np.floor(xa1), np.floor(xa2)
-        inside = (
-            e0 == np.floor(xb0) and e1 == np.floor(xb1) and e2 == np.floor(xb2)
-            and e0 == np.floor(xc0) and e1 == np.floor(xc1) and e2 == np.floor(xc2)
-        )  # fmt: skip
-        j = -1
+        a, b, c = _index(faces[f, 0]), _index(faces[f, 1]), _index(faces[f, 2])
+        xa, xb, xc, j = _corners(u, L, a, b, c, M, off, grid, lo, dims, table)
+        if j == -1:
+            continue
+        inside = j >= 0
         if inside:
-            j = _find(np.int64(e0), np.int64(e1), np.int64(e2), grid, lo, dims, table)
-            if j < 0:
-                continue
-        xv[0, 0], xv[0, 1], xv[0, 2] = xa0, xa1, xa2
-        xv[1, 0], xv[1, 1], xv[1, 2] = xb0, xb1, xb2
-        xv[2, 0], xv[2, 1], xv[2, 2] = xc0, xc1, xc2
-        y0 = (xa0 + xb0 + xc0) * _SIXTH
-        y1 = (xa1 + xb1 + xc1) * _SIXTH
-        y2 = (xa2 + xb2 + xc2) * _SIXTH
+            e0, e1, e2 = np.floor(xa[0]), np.floor(xa[1]), np.floor(xa[2])
+        y0 = (xa[0] + xb[0] + xc[0]) * _SIXTH
+        y1 = (xa[1] + xb[1] + xc[1]) * _SIXTH
+        y2 = (xa[2] + xb[2] + xc[2]) * _SIXTH
         h0 = (u[a, 0] + u[b, 0] + u[c, 0]) * _SIXTH
         h1 = (u[a, 1] + u[b, 1] + u[c, 1]) * _SIXTH
         h2 = (u[a, 2] + u[b, 2] + u[c, 2]) * _SIXTH
@@ -178,9 +221,11 @@ def _moments(u, faces, area, M, off, grid, lo, dims, table, centres, rec_s, rec_
             k1 = (u2[a, 1] + u2[b, 1] + u2[c, 1]) * _SIXTH
             k2 = (u2[a, 2] + u2[b, 2] + u2[c, 2]) * _SIXTH
         for k in range(3):
-            t0 = y0 + 0.5 * xv[k, 0]
-            t1 = y1 + 0.5 * xv[k, 1]
-            t2 = y2 + 0.5 * xv[k, 2]
+            v = _index(faces[f, k])
+            x = xa if k == 0 else (xb if k == 1 else xc)
+            t0 = y0 + 0.5 * x[0]
+            t1 = y1 + 0.5 * x[1]
+            t2 = y2 + 0.5 * x[2]
             if not inside:
                 e0, e1, e2 = np.floor(t0), np.floor(t1), np.floor(t2)
                 j = _find(np.int64(e0), np.int64(e1), np.int64(e2), grid, lo, dims, table)
@@ -199,14 +244,13 @@ def _moments(u, faces, area, M, off, grid, lo, dims, table, centres, rec_s, rec_
             count += 1
             if j != jc:
                 if jc >= 0:
-                    _flush(acc[jc], s0, s1, s2, s3, s4, s5, s6, s7, s8, s9)
+                    _flush(acc[jc], s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, second)
                     if u2 is not None:
-                        _flush(acc2[jc], r0, r1, r2, r3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+                        _flush(acc2[jc], r0, r1, r2, r3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, None)
                 s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = 0.0
                 r0 = r1 = r2 = r3 = 0.0
                 jc = j
                 c0, c1, c2 = centres[j, 0], centres[j, 1], centres[j, 2]
-            v = faces[f, k]
             if u2 is not None:
                 q0 = k0 + 0.5 * u2[v, 0]
                 q1 = k1 + 0.5 * u2[v, 1]
@@ -232,18 +276,29 @@ def _moments(u, faces, area, M, off, grid, lo, dims, table, centres, rec_s, rec_
                 s8 += w1 * d2
                 s9 += w2 * d2
     if jc >= 0:
-        _flush(acc[jc], s0, s1, s2, s3, s4, s5, s6, s7, s8, s9)
+        _flush(acc[jc], s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, second)
         if u2 is not None:
-            _flush(acc2[jc], r0, r1, r2, r3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            _flush(acc2[jc], r0, r1, r2, r3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, None)
     return acc, count, acc2
 
 
+def _vertex_table(u, M, off, index: CellIndex):
+    """``_vertex_lattice`` of ``u`` if the mesh is small enough for it to pay, else None."""
+    if len(u) > VERTEX_TABLE_LIMIT:
+        return None
+    return _vertex_lattice(u, M, off, index.grid, index.lo, index.dims, index.search)
+
+
 @_jit
-def _flush(row, s0, s1, s2, s3, s4, s5, s6, s7, s8, s9):
+def _flush(row, s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, second):
+    """Add a run's sums to its cell's row; the second moments only if ``second`` is not None
+    (else they are 0 and the row's stay 0: the same values from 4 adds of 10)."""
     row[0] += s0
     row[1] += s1
     row[2] += s2
     row[3] += s3
+    if second is None:
+        return
     row[4] += s4
     row[5] += s5
     row[6] += s6
@@ -274,7 +329,7 @@ def _moments_at(up, faces, rec_s, rec_j, rec_w, centres, second):
         j = rec_j[i]
         if j != jc:
             if jc >= 0:
-                _flush(acc[jc], s0, s1, s2, s3, s4, s5, s6, s7, s8, s9)
+                _flush(acc[jc], s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, second)
             s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = 0.0
             jc = j
             c0, c1, c2 = centres[j, 0], centres[j, 1], centres[j, 2]
@@ -297,7 +352,7 @@ def _moments_at(up, faces, rec_s, rec_j, rec_w, centres, second):
             s8 += w1 * d2
             s9 += w2 * d2
     if jc >= 0:
-        _flush(acc[jc], s0, s1, s2, s3, s4, s5, s6, s7, s8, s9)
+        _flush(acc[jc], s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, second)
     return acc
 
 
@@ -319,9 +374,10 @@ def cell_moments(u, faces, area, M, off, index: CellIndex, centres, record=False
     centres = np.ascontiguousarray(centres, np.float64)
     rec = (np.empty(3 * len(faces), np.int32), np.empty(3 * len(faces), np.int32),
            np.empty(3 * len(faces))) if record else (None, None, None)  # fmt: skip
-    acc, count, _ = _moments(_ro(u), _ro(faces), _ro(area), _ro(M), _ro(off), index.grid,
-                             index.lo, index.dims, index.search, _ro(centres), *rec,
-                             _SECOND if second else None, None)  # fmt: skip
+    u, M, off = _ro(u), _ro(M), _ro(off)
+    acc, count, _ = _moments(u, _ro(faces), _ro(area), M, off, index.grid, index.lo, index.dims,
+                             index.search, _ro(centres), *rec, _SECOND if second else None, None,
+                             _vertex_table(u, M, off, index))  # fmt: skip
     layout = SampleLayout(rec[0][:count], rec[1][:count], rec[2][:count]) if record else None
     return acc, layout
 
@@ -331,9 +387,10 @@ def cell_moments_pair(u, u2, faces, area, M, off, index: CellIndex, centres):
     of ``u2`` laid out as in ``u``: ``cell_moments(u, ..., record=True)`` then
     ``cell_moments_at(u2, ...)`` in one pass and no record (the same values)."""
     centres = np.ascontiguousarray(centres, np.float64)
-    acc, _, acc2 = _moments(_ro(u), _ro(faces), _ro(area), _ro(M), _ro(off), index.grid, index.lo,
-                            index.dims, index.search, _ro(centres), None, None, None, None,
-                            _ro(u2))  # fmt: skip
+    u, M, off = _ro(u), _ro(M), _ro(off)
+    acc, _, acc2 = _moments(u, _ro(faces), _ro(area), M, off, index.grid, index.lo, index.dims,
+                            index.search, _ro(centres), None, None, None, None, _ro(u2),
+                            _vertex_table(u, M, off, index))  # fmt: skip
     return acc, acc2
 
 
