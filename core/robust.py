@@ -99,6 +99,7 @@ CALIBRATION_TRIALS = 10  # trial embeddings at most, to find the QIM step of the
 CALIBRATION_TOLERANCE_DB = 0.05  # SNR above the target at which the search stops early
 SAME_POSE = 1e-3  # in QIM steps: pose hypotheses whose coordinates differ less read the same
 FLIP_KEEP = 0.95  # an axis-sign pattern is read if its cells hold this much of the best's area
+FILL_GATE = 0.85  # a pose is read if it fills the key's table this much as the original did
 
 
 @dataclass(frozen=True)
@@ -123,6 +124,13 @@ class RobustAnalysis:
     def own_sample_area(self) -> np.ndarray:
         """Sample weights in the own pose (any axis-sign pattern of it has the same areas)."""
         return _sample_area(self.own_coordinates, _c_order(self.mesh.faces))
+
+    @cached_property
+    def own_vertex_area(self) -> np.ndarray:
+        """Vertex areas in the own pose (for how a pose fills a key's table)."""
+        faces = _c_order(self.mesh.faces)
+        face_area = kernels.face_areas(self.own_coordinates, faces)
+        return kernels.vertex_areas(faces, face_area, len(self.mesh.vertices))
 
     @cached_property
     def sample_scale(self) -> float:
@@ -299,7 +307,10 @@ def cell_table(analysis: RobustAnalysis, key: AssetKey) -> dict:
     order = np.argsort(_cell_hash(key, keep)[:, 0], kind="stable")
     bits = np.empty(len(keep), np.int64)
     bits[order] = np.arange(len(keep)) % key.n_bits
+    area, fraction = _filled(u, faces, _cells(key, keep, normals=cells.normals[usable]))
     return {
+        "filled_area": area,  # how the original fills its table: a pose that does not, is not read
+        "filled_fraction": fraction,
         "cells": base64.b64encode(keep.astype("<i8").tobytes()).decode("ascii"),
         "cell_bits": base64.b64encode(bits.astype("<u2").tobytes()).decode("ascii"),
         "cell_normals": base64.b64encode(cells.normals[usable].astype("<f4").tobytes()).decode(
@@ -597,9 +608,22 @@ def pose_hypotheses(analysis: RobustAnalysis, key: AssetKey, reader: _Reader | N
         seen.append((A, t))
         return True
 
+    faces = _c_order(analysis.mesh.faces)
+    record = _fill_record(key) if reader is not None and reader.cells is not None else None
+
+    def fills(u: np.ndarray, signs=None, weights=None) -> bool:
+        if record is None:
+            return True
+        cells = reader.cells if signs is None else reader.cells.flipped(signs)
+        area, fraction = _filled(u, faces, cells, weights)
+        return area >= FILL_GATE * record[0] or fraction >= FILL_GATE * record[1]
+
     F = original.frame.T
     if fresh(F, (own.origin - original.origin) @ F):
-        yield "in-place", original.coordinates(V), None, None
+        u = original.coordinates(V)
+        face_area = kernels.face_areas(u, faces)
+        if fills(u, weights=kernels.vertex_areas(faces, face_area, len(u))):
+            yield "in-place", u, face_area / 3.0, None
     flips = ambiguous_sign_patterns(own)
     if reader is not None and reader.cells is not None and len(flips) > 1:
         u = analysis.own_coordinates
@@ -607,7 +631,9 @@ def pose_hypotheses(analysis: RobustAnalysis, key: AssetKey, reader: _Reader | N
         order = np.argsort(filled)[::-1]
         flips = [flips[i] for i in order if filled[i] >= FLIP_KEEP * filled[order[0]]]
     for signs in flips:
-        if fresh(own.frame.T * signs, np.zeros(3)):
+        if fresh(own.frame.T * signs, np.zeros(3)) and fills(
+            analysis.own_coordinates, signs, analysis.own_vertex_area
+        ):
             name = "own" + "".join("+" if s > 0 else "-" for s in signs)
             yield name, analysis.own_coordinates, analysis.own_sample_area, signs
     rescaled = undo_axis_scaling(analysis.mesh, original, own=own)
@@ -616,7 +642,29 @@ def pose_hypotheses(analysis: RobustAnalysis, key: AssetKey, reader: _Reader | N
         A = factors[:, None] * F
         for name, pose in (("rescaled", rescaled_pose), ("rescaled-origin", original)):
             if fresh(A, (own.origin * factors - pose.origin) @ F):
-                yield name, pose.coordinates(V * factors), None, None
+                u = pose.coordinates(V * factors)
+                face_area = kernels.face_areas(u, faces)
+                if fills(u, weights=kernels.vertex_areas(faces, face_area, len(u))):
+                    yield name, u, face_area / 3.0, None
+
+
+def _fill_record(key: AssetKey) -> tuple[float, float] | None:
+    """How the original filled the key's table (area, fraction; see :func:`_filled`), if the
+    key recorded it (keys issued before it did read every pose hypothesis)."""
+    if "filled_area" not in key.params:
+        return None
+    return float(key.params["filled_area"]), float(key.params["filled_fraction"])
+
+
+def _filled(u: np.ndarray, faces: np.ndarray, cells: _Cells, weights=None) -> tuple[float, float]:
+    """How a pose fills the table (a vertex pass, not a read): the canonical area of the
+    vertices in the table's cells, each weighed by its window, and that area as a fraction of
+    the vertices' in the box the table spans. ``weights``: the vertices' canonical areas if
+    known."""
+    if weights is None:
+        weights = kernels.vertex_areas(faces, kernels.face_areas(u, faces), len(u))
+    windowed, in_box = kernels.filled(u, weights, cells.M, cells.offset, cells.index)
+    return windowed, (windowed / in_box if in_box > 0 else 0.0)
 
 
 def _windowed_area(u: np.ndarray, weights: np.ndarray, cells: _Cells) -> float:
@@ -716,8 +764,13 @@ def extract_all(analysis: RobustAnalysis, key: AssetKey) -> list[tuple[str, Soft
 
 def extract(analysis: RobustAnalysis, key: AssetKey) -> SoftBits:
     """Blind read-out under the most confident pose (mean |z|: a reading off the lattice
-    scatters, an aligned one sits near the coset centres)."""
-    return max(extract_all(analysis, key), key=lambda item: np.mean(np.abs(item[1].z)))[1]
+    scatters, an aligned one sits near the coset centres); every bit erased if no pose fills
+    the key's table."""
+    readings = extract_all(analysis, key)
+    if not readings:
+        n = key.n_bits
+        return SoftBits(np.zeros(n), np.ones(n, bool), np.zeros(n, np.int64))
+    return max(readings, key=lambda item: np.mean(np.abs(item[1].z)))[1]
 
 
 def detect(
@@ -751,4 +804,8 @@ def detect(
             and min(s.false_alarm_probability for s in best.values()) <= stop_below
         ):
             break
+    if not best and owners:  # no pose fills the key's table: nothing of the mark to compare
+        nothing = SoftBits(np.zeros(key.n_bits), np.ones(key.n_bits, bool),
+                           np.zeros(key.n_bits, np.int64))  # fmt: skip
+        best = dict(zip(owners, score_many(nothing, expected, tries), strict=True))
     return best

@@ -65,6 +65,13 @@ def innocent_probabilities() -> dict[str, np.ndarray]:
         scores = scheme.detect(analysis, asset_key, codewords, n_candidates=1)
         return np.array([s.false_alarm_probability for s in scores.values()])
 
+    # A key's fill record lets detect skip the poses that do not fill its table (on a mesh the
+    # key was not made for, usually all of them: p = 1). Without it every pose is read, as for
+    # keys issued before the record: the draws below are taken that way, so they test the
+    # statistics of real readings, not the skipping.
+    reads_all = AssetKey(key.secret, key.profile, key.n_bits,
+                         {k: v for k, v in key.params.items() if not k.startswith("filled_")})
+
     draws = {
         "wrong owner on a marked copy": probabilities(
             marked_analysis, key, random_codewords(rng, N_WRONG_OWNERS, key.n_bits, "w")
@@ -74,7 +81,7 @@ def innocent_probabilities() -> dict[str, np.ndarray]:
         ),
         "other unmarked meshes": np.concatenate([
             probabilities(
-                analysis_of(blob(subdivisions=4, seed=seed)), key,
+                analysis_of(blob(subdivisions=4, seed=seed)), reads_all,
                 random_codewords(rng, N_PER_UNMARKED_MESH, key.n_bits, f"s{seed}-"),
             )
             for seed in UNMARKED_SEEDS
@@ -83,12 +90,16 @@ def innocent_probabilities() -> dict[str, np.ndarray]:
     other = []
     for _ in range(N_OTHER_SECRETS):
         # same synchronisation data, another secret: what a differently keyed registry reads
-        other_key = AssetKey(AssetKey.new_secret(), key.profile, key.n_bits, key.params)
+        other_key = AssetKey(AssetKey.new_secret(), key.profile, key.n_bits, reads_all.params)
         other.append(probabilities(
             marked_analysis, other_key,
             {o: owner_codeword(other_key.secret, o, key.n_bits) for o in ("alice", "bob")},
         ))
     draws["right owner under another secret"] = np.concatenate(other)
+    gated = [probabilities(analysis_of(blob(subdivisions=4, seed=seed)), key,
+                           random_codewords(rng, 20, key.n_bits, f"g{seed}-"))
+             for seed in UNMARKED_SEEDS]  # fmt: skip
+    draws["other unmarked meshes, poses skipped by the fill record"] = np.concatenate(gated)
     return draws
 
 

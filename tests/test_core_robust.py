@@ -104,7 +104,7 @@ def test_the_original_in_its_own_pose_is_read_once():
 
 def test_a_reposed_copy_is_read_first_in_its_right_sign_pattern():
     """The pattern whose surface fills the key's cells is read first and names the owner; the
-    patterns not read could not have named anyone (every pattern, read, scores worse)."""
+    hypotheses not read could not have named anyone (each, read, scores worse)."""
     _, key, bits, copy = _reposed_blob_copy()
     suspect = scheme.analyze(copy)
     reader = robust._reader(key)
@@ -115,7 +115,7 @@ def test_a_reposed_copy_is_read_first_in_its_right_sign_pattern():
     agreement = {name: np.mean(soft.bits == bits) for name, soft in every.items()}
     right = max(agreement, key=agreement.get)
     assert right.startswith("own") and agreement[right] == 1.0
-    assert read[:2] == ["in-place", right]
+    assert read[0] == right  # the stored pose puts the rotated copy outside the table: not read
     assert all(agreement[name] < 0.8 for name in every if name not in read)
     codeword = {"owner": bits}
     assert scheme.detect(suspect, key, codeword)["owner"].false_alarm_probability < 1e-12
@@ -133,3 +133,42 @@ def test_a_sign_pattern_read_in_place_equals_reading_the_flipped_copy():
         copied = robust.read_pose(u * signs, faces, key, reader, area)
         assert np.array_equal(flipped.z, copied.z)
         assert np.array_equal(flipped.carriers, copied.carriers)
+
+
+def _ground_plane(lo: np.ndarray, hi: np.ndarray, height: float, n: int = 30):
+    """A square grid (vertices, faces) spanning x and z of the box, at y = ``height``."""
+    s = np.linspace(0.0, 1.0, n)
+    gx, gz = np.meshgrid(s, s, indexing="ij")
+    V = np.column_stack([lo[0] + gx.ravel() * (hi[0] - lo[0]), np.full(n * n, height),
+                         lo[2] + gz.ravel() * (hi[2] - lo[2])])  # fmt: skip
+    i = np.arange(n * n).reshape(n, n)
+    a, b, c, d = i[:-1, :-1].ravel(), i[1:, :-1].ravel(), i[1:, 1:].ravel(), i[:-1, 1:].ravel()
+    return V, np.concatenate([np.column_stack([a, b, c]), np.column_stack([a, c, d])])
+
+
+def test_poses_that_do_not_fill_the_keys_table_are_not_read() -> None:
+    """A model the key was not made for fills none of its cells as the original did: no pose is
+    read and every owner gets p = 1. A cropped copy, and a copy standing on a ground plane in a
+    scene (more surface in the table's box, not less in its cells), still fill it and read."""
+    from meshmark.core.mesh import Mesh
+    from meshmark.plugins import attacks
+
+    _, key, bits, _ = _reposed_blob_copy()
+    reader = robust._reader(key)
+    other = scheme.analyze(rounded_box(5))
+    assert list(robust.pose_hypotheses(other, key, reader)) == []
+    assert scheme.detect(other, key, {"owner": bits})["owner"].false_alarm_probability == 1.0
+    assert np.all(scheme.extract(other, key).erased)
+
+    mesh = blob(5)
+    marked = mesh.with_vertices(scheme.embed(scheme.analyze(mesh), key, bits).vertices)
+    lo, hi = marked.vertices.min(axis=0), marked.vertices.max(axis=0)
+    P, PF = _ground_plane(lo - 0.5 * (hi - lo), hi + 0.5 * (hi - lo), lo[1] + 0.1 * (hi[1] - lo[1]))
+    scene = Mesh.from_arrays(np.vstack([marked.vertices, P]),
+                             np.vstack([marked.faces, PF + len(marked.vertices)]))  # fmt: skip
+    for copy in (attacks.crop(marked, 0.4), scene):
+        suspect = scheme.analyze(copy)
+        assert [name for name, *_ in robust.pose_hypotheses(suspect, key, reader)][:1] == [
+            "in-place"
+        ]
+        assert scheme.detect(suspect, key, {"owner": bits})["owner"].false_alarm_probability < 1e-6
