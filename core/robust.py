@@ -99,7 +99,7 @@ CALIBRATION_TRIALS = 10  # trial embeddings at most, to find the QIM step of the
 CALIBRATION_TOLERANCE_DB = 0.05  # SNR above the target at which the search stops early
 SAME_POSE = 1e-3  # in QIM steps: pose hypotheses whose coordinates differ less read the same
 FLIP_KEEP = 0.95  # an axis-sign pattern is read if its cells hold this much of the best's area
-FILL_GATE = 0.85  # a pose is read if it fills the key's table this much as the original did
+FILL_GATE = 0.9  # a pose is read if it fills the key's table this much as the original did
 
 
 @dataclass(frozen=True)

@@ -25,10 +25,13 @@ Filler assets (what is synthetic):
 * signature: ``shape_signature`` of a generated shape, ``blob(3, seed)`` (642 vertices) with a
   distinct seed per asset (never the real asset's seed 7): the real function on real, varied
   surfaces, so the same range and shape as a real model's signature;
-* key: the real asset's decrypted ``AssetKey`` with a fresh 32-byte secret per filler (same
-  profile, n_bits and synchronisation params, so ``detect`` costs what a real key costs; a fresh
-  secret so fillers do not share the real owners' codewords), sealed per asset with the
-  repository's own AES-GCM sealing under the registry's master key;
+* key: one of a pool of ``KEY_POOL`` real keys, each made by ``scheme.create_key`` on its own
+  generated model ``blob(5, seed)`` (seeds 2000 on; same profile, bits and SNR as the real
+  asset), dealt round robin: a real key's cell table follows its own surface, so a suspect it
+  was not made for fills it as a different real model would (a fresh secret on the real
+  asset's params would give a table that follows no surface, which a scan rejects sooner).
+  Fillers sharing a pool key share its secret and codewords, which no timed scan can tell.
+  Sealed per asset with the repository's own AES-GCM sealing under the registry's master key;
 * 10 issued copies each, owners drawn without replacement from a pool of 50 (which includes the
   10 real owners), payload = ``owner_codeword(secret, owner, n_bits)`` packed as ``ingest`` does.
 
@@ -89,6 +92,8 @@ NOISE_LEVEL = 1e-3  # of the mean vertex-centroid distance
 MARKED_OWNER = "owner-03"
 NOISY_OWNER = "owner-07"
 FOREIGN_SEED = 11  # of the never-registered model (the real asset is blob(5) of seed 7)
+KEY_POOL = 16  # real keys the fillers are dealt
+POOL_SEED = 2000  # of the pool's models
 TARGET_RATIO = 2.0
 
 
@@ -103,8 +108,8 @@ def payload_hex(codeword: np.ndarray) -> str:
 class Filler:
     """Makes filler assets one by one: signature, key blob, 10 issued copies."""
 
-    def __init__(self, template: CoreAssetKey, seed: int = 12345) -> None:
-        self.template = template
+    def __init__(self, pool: list[CoreAssetKey], seed: int = 12345) -> None:
+        self.pool = pool
         self.rng = np.random.default_rng(seed)
         self.count = 0
         self.signature_s = 0.0
@@ -117,12 +122,7 @@ class Filler:
         mesh = blob(3, seed=shape_seed)
         signature = shape_signature(mesh)
         self.signature_s += time.perf_counter() - t0
-        key = CoreAssetKey(
-            CoreAssetKey.new_secret(),
-            self.template.profile,
-            self.template.n_bits,
-            self.template.params,
-        )
+        key = self.pool[i % len(self.pool)]
         owners = [str(o) for o in self.rng.choice(OWNER_POOL, OWNERS_PER_ASSET, replace=False)]
         return {
             "asset_id": new_asset_id(),
@@ -141,6 +141,16 @@ class Filler:
                 for owner in owners
             ],
         }
+
+
+def key_pool(n_bits: int, snr_db: float) -> tuple[list[CoreAssetKey], float]:
+    """``KEY_POOL`` real keys of generated models (see the module docstring), and the seconds."""
+    t0 = time.perf_counter()
+    pool = []
+    for j in range(KEY_POOL):
+        analysis = scheme.analyze(blob(5, seed=POOL_SEED + j))
+        pool.append(scheme.create_key(analysis, n_bits, target_snr_db=snr_db))
+    return pool, time.perf_counter() - t0
 
 
 def add_through_api(repo: Repository, f: dict) -> None:
@@ -462,9 +472,11 @@ def _setup(meta: dict, sizes: list[int]) -> list[str]:
         f"settings, `shortlist_k` = {meta['shortlist_k']}.",
         "- Filler assets: signature = `shape_signature` of a generated shape `blob(3, seed)` "
         "(642 vertices, a distinct seed per asset, never the real asset's seed 7): the real "
-        "function on real surfaces, not random CDFs. Key = the real asset's decrypted key (same "
-        "profile, bits and sync params, so `detect` costs what a real key costs) with a fresh "
-        "32-byte secret per asset, sealed per asset by the repository's AES-GCM sealing. Owners: "
+        f"function on real surfaces, not random CDFs. Key = one of {KEY_POOL} real keys made by "
+        f"`scheme.create_key` on generated models `blob(5, seed)` (seeds {POOL_SEED} on; "
+        f"{meta.get('pool_s', 0):.1f} s), dealt round robin, so a key's cell table follows a "
+        "real surface and a suspect it was not made for fills it as another real model would; "
+        "sealed per asset by the repository's AES-GCM sealing. Owners: "
         "10 of a pool of 50 (which includes the 10 real owners); payload "
         "`owner_codeword(secret, owner, n_bits)` packed like `ingest`. The first 99 fillers go "
         "through `Repository.add_asset(..., key_blob=...)` + `record_issue`; the Repository has "
@@ -677,7 +689,9 @@ def main(argv: list[str] | None = None) -> int:
                 shortlist_k=settings.shortlist_k,
             )
             timed = {k: files[k] for k in ("marked", "unmarked", "foreign")}
-            filler = Filler(real_key)
+            pool, meta["pool_s"] = key_pool(real_key.n_bits, settings.target_snr_db)
+            print(f"  key pool: {KEY_POOL} keys in {meta['pool_s']:.1f} s", flush=True)
+            filler = Filler(pool)
             for size in sizes:
                 build[size] = grow(repo, filler, size)
                 print(f"{size} assets (grown in {build[size]:.1f} s):", flush=True)
