@@ -375,7 +375,7 @@ def _cells(key: AssetKey, table: np.ndarray, normals: np.ndarray | None = None) 
         np.ascontiguousarray(lattice.rotation.T / lattice.spacing),  # as Lattice.cubes
         np.ascontiguousarray(lattice.offset, np.float64),
         kernels.cell_index(table),
-        np.ascontiguousarray(cell_centres(key, table)),
+        np.ascontiguousarray(cell_centres(key, table, lattice)),
         np.ascontiguousarray(cell_normals(key) if normals is None else normals, np.float64),
     )
 
@@ -420,9 +420,10 @@ def _statistics(u, faces, area, cells: _Cells, record: bool = False):
     return (W, S, samples) if record else (W, S)
 
 
-def cell_centres(key: AssetKey, table: np.ndarray) -> np.ndarray:
-    """(c, 3) canonical coordinates of the centres of the table's cells."""
-    lattice = lattice_of(key)
+def cell_centres(key: AssetKey, table: np.ndarray, lattice: Lattice | None = None) -> np.ndarray:
+    """(c, 3) canonical coordinates of the centres of the table's cells (``lattice``: the key's,
+    if the caller has it)."""
+    lattice = lattice_of(key) if lattice is None else lattice
     x = unpack(table).astype(np.float64) + 0.5 - lattice.offset
     return apply_3x3(x * lattice.spacing, lattice.rotation)
 
