@@ -18,7 +18,9 @@ buffers to tracemalloc; the tracing slows Python, so that run is not timed).
 
 meshmark's hot loops are numba kernels compiled on first use and cached on disk. Every worker runs
 with ``NUMBA_CACHE_DIR`` in the run's temporary folder: the first size is first timed once on that
-empty cache (the compile cost a fresh machine pays once, reported apart), then every size is
+empty cache (the compile cost a fresh machine pays once, reported apart; meshes above
+``kernels.VERTEX_TABLE_LIMIT`` vertices take another compiled path, warmed by one untimed run of
+the first such size), then every size is
 measured with the kernels compiled, as every later run on a machine is.
 
     python bench/speed/run.py                       # 10k, 100k, 500k; writes RESULTS.md
@@ -43,6 +45,8 @@ sys.path.insert(0, str(HERE.parent))
 
 import common  # noqa: E402
 import numpy as np  # noqa: E402
+
+from meshmark.core.kernels import VERTEX_TABLE_LIMIT  # noqa: E402
 
 SIZES = {"10k": 10_000, "100k": 100_000, "500k": 500_000, "1M": 1_000_000}
 # 1M is optional: on a shared 2-core machine its two subprocesses take about 15 minutes
@@ -334,6 +338,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     rows = []
     jit = None
+    warmed_large = False
     with tempfile.TemporaryDirectory(prefix="meshmark-speed-") as tmp:
         env = {**os.environ, "NUMBA_CACHE_DIR": os.path.join(tmp, "numba-cache")}
         for s in sizes:
@@ -353,6 +358,15 @@ def main(argv=None) -> int:
                     print(f"    empty numba cache: embed {jit['t_embed']:.2f} s", flush=True)
                 except (RuntimeError, subprocess.TimeoutExpired) as e:
                     jit = {"size": s, "error": f"failed: {str(e).splitlines()[0][:200]}"}
+            if len(V) > VERTEX_TABLE_LIMIT and not warmed_large:
+                # meshes above the limit take the kernels' other compiled path: compile it in an
+                # untimed run too, else the first such size times a compilation (measured: 3 s)
+                warmed_large = True
+                try:
+                    run_worker("timing", path, 1, args.timeout, env)
+                    print("    large-mesh kernels compiled (untimed run)", flush=True)
+                except (RuntimeError, subprocess.TimeoutExpired):
+                    pass  # the timed run below reports the failure
             try:
                 row.update(run_worker("timing", path, args.meshlab_repeats, args.timeout, env))
                 if not args.no_tracemalloc:
