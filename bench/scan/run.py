@@ -12,7 +12,8 @@ warm-up, which also refills the shortlist's signature cache that every growth in
 * ``marked``: one owner's delivered copy, byte for byte (the issued-copy hash lookup finds it);
 * ``unmarked``: the source file itself (same shape, so the real asset is shortlisted, no mark);
 * ``foreign``: a model never registered, ``blob(5, seed=11)`` (10,242 vertices, another shape
-  of the same family): every shortlisted key is tested under every pose it leaves open;
+  of the same family, the hardest kind for the fill gate: it fills other blobs' tables nearly
+  as their own models do);
 
 and checked once on ``marked+noise``: another owner's copy with uniform noise (0.1 % of the mean
 vertex-centroid distance), so the hash no longer matches and only the signature shortlist can
@@ -486,8 +487,9 @@ def _setup(meta: dict, sizes: list[int]) -> list[str]:
         f"- Timed files: **marked** = {MARKED_OWNER}'s delivered copy byte for byte (the "
         "issued-copy hash lookup also finds it); **unmarked** = the source file (same shape, so "
         "the real asset is shortlisted, but no mark); **foreign** = a model never registered, "
-        f"`blob(5, seed={FOREIGN_SEED})` (another shape of the same family: no pose hypothesis "
-        "coincides with another, so every one the ranking keeps is read). Each: one warm-up "
+        f"`blob(5, seed={FOREIGN_SEED})` (another shape of the same family, so it fills the "
+        "shortlisted keys' tables nearly as their own models do, and its real asset's rank is "
+        "None: it has none). Each: one warm-up "
         "(which also reloads the "
         f"shortlist's signature cache), then the median of {meta['runs']} `scan_file` calls "
         "(wall clock, including the audit-log write; process CPU time beside it because other "
