@@ -36,7 +36,10 @@ measured in bench/paper; the paper's own two-plane relation is the ``paper`` pro
   correction: the original's pose as stored in the key (copies cropped or decimated in place), the
   suspect's own canonical pose under the axis-sign patterns its skew leaves ambiguous (re-posed
   copies: embedding ends by restoring the original's exact pose so this reads the same), and axis
-  rescalings estimated from the covariance (non-uniformly scaled copies).
+  rescalings estimated from the covariance (non-uniformly scaled copies). A key reads only the
+  hypotheses that could carry its mark (``pose_hypotheses``): not a duplicate of one read, and
+  filling its table as its original did (measured from the geometry before any bit is read).
+  A suspect much coarser than its original is read on split faces (``meshmark.core.quadrature``).
 
 Known limits (bench/paper): uniform noise of 1 % of the mean radius and more at the paper's SNR;
 90 % simplification; a copy both cropped and re-posed or rescaled leaves no pose that the suspect
