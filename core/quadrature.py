@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 MAX_LEVELS = 3  # 64 faces per face at most
+MAX_FACES = 1 << 22  # and 4M faces in all (a 4M-face read is about what a 1M-vertex original costs)
 COARSER_THAN = 1.5  # split while the suspect's faces are this much larger than the original's
 
 
@@ -56,13 +57,17 @@ def refinement(faces: np.ndarray, n_vertices: int, levels: int) -> Refinement:
     return Refinement(levels, np.ascontiguousarray(F), tuple(rounds))
 
 
-def levels_for(suspect_scale: float, original_scale: float) -> int:
+def levels_for(suspect_scale: float, original_scale: float, n_faces: int = 0) -> int:
     """How many rounds bring the suspect's face size (``sqrt`` of the mean face area, in
-    canonical units) within ``COARSER_THAN`` of the original's; 0 if it already is or either is
-    unknown."""
+    canonical units) within ``COARSER_THAN`` of the original's, without splitting ``n_faces``
+    past ``MAX_FACES``; 0 if it already is or either size is unknown."""
     if not (original_scale > 0 and suspect_scale > 0):
         return 0
     levels = 0
-    while suspect_scale / 2.0**levels > COARSER_THAN * original_scale and levels < MAX_LEVELS:
+    while (
+        suspect_scale / 2.0**levels > COARSER_THAN * original_scale
+        and levels < MAX_LEVELS
+        and n_faces * 4 ** (levels + 1) <= MAX_FACES
+    ):
         levels += 1
     return levels

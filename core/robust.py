@@ -120,8 +120,10 @@ class RobustAnalysis:
 
     @cached_property
     def radius(self) -> float:
-        """Largest distance of a vertex from the centroid (bounds how far two poses differ)."""
-        return float(np.sqrt(np.max(np.sum((self.mesh.vertices - self.pose.origin) ** 2, axis=1))))
+        """Largest distance of a face's vertex from the centroid (bounds how far two poses differ
+        where anything is read: a stray unreferenced vertex does not count)."""
+        V = self.mesh.vertices[self.mesh.referenced]
+        return float(np.sqrt(np.max(np.sum((V - self.pose.origin) ** 2, axis=1))))
 
     @cached_property
     def own_sample_area(self) -> np.ndarray:
@@ -585,9 +587,10 @@ def pose_hypotheses(analysis: RobustAnalysis, key: AssetKey, reader: _Reader | N
     Coordinates are computed only for the hypotheses read.
 
     The hypotheses are fixed by the suspect alone (:func:`pose_count` counts them all for the
-    correction); two kinds are not read, which changes no score that could name an owner:
+    correction, so skipping some only raises the least probability); three kinds are not read,
+    which changes no score that could name an owner:
 
-    * a hypothesis within ``SAME_POSE`` QIM steps of one already yielded, at every vertex (the
+    * a hypothesis within ``SAME_POSE`` QIM steps of one already considered, at every vertex (the
       unmarked original in its own pose is also "in place" and "rescaled" by factors of 1): it
       would read the same votes. Each hypothesis is an affine map of the suspect's centred
       vertices, so the bound |du| <= |dA| max|v - c| + |dt| decides without a pass;
@@ -596,7 +599,11 @@ def pose_hypotheses(analysis: RobustAnalysis, key: AssetKey, reader: _Reader | N
       pattern the surface lies in the cells the original filled, in a wrong one only where a
       flipped surface happens to cross them. Measured on re-posed copies of blob(5), bunny,
       horse and dragon under noise, simplification and cropping (64 bits): wherever the own pose
-      named the owner, its pattern had the largest area, 12-50 % above the next.
+      named the owner, its pattern had the largest area, 12-50 % above the next;
+    * a hypothesis that fills the key's table less than ``FILL_GATE`` as well as the original did
+      by both of :func:`_filled`'s measures (for a key that recorded them): a cropped copy keeps
+      the fraction, a copy in a larger scene the area; every copy bench/paper names fills >= 0.967
+      of the original, a blob fills other blobs' real keys at most 0.94.
     """
     V = analysis.mesh.vertices
     original = stored_pose(key)
@@ -615,9 +622,11 @@ def pose_hypotheses(analysis: RobustAnalysis, key: AssetKey, reader: _Reader | N
     faces = _c_order(analysis.mesh.faces)
     record = _fill_record(key) if reader is not None and reader.cells is not None else None
 
-    def fills(u: np.ndarray, signs=None, weights=None) -> bool:
+    def fills(u: np.ndarray, signs=None, weights=None, face_area=None) -> bool:
         if record is None:
             return True
+        if weights is None and face_area is not None:
+            weights = kernels.vertex_areas(faces, face_area, len(u))
         cells = reader.cells if signs is None else reader.cells.flipped(signs)
         area, fraction = _filled(u, faces, cells, weights)
         return area >= FILL_GATE * record[0] or fraction >= FILL_GATE * record[1]
@@ -626,7 +635,7 @@ def pose_hypotheses(analysis: RobustAnalysis, key: AssetKey, reader: _Reader | N
     if fresh(F, (own.origin - original.origin) @ F):
         u = original.coordinates(V)
         face_area = kernels.face_areas(u, faces)
-        if fills(u, weights=kernels.vertex_areas(faces, face_area, len(u))):
+        if fills(u, face_area=face_area):
             yield "in-place", u, face_area / 3.0, None
     flips = ambiguous_sign_patterns(own)
     if reader is not None and reader.cells is not None and len(flips) > 1:
@@ -648,13 +657,14 @@ def pose_hypotheses(analysis: RobustAnalysis, key: AssetKey, reader: _Reader | N
             if fresh(A, (own.origin * factors - pose.origin) @ F):
                 u = pose.coordinates(V * factors)
                 face_area = kernels.face_areas(u, faces)
-                if fills(u, weights=kernels.vertex_areas(faces, face_area, len(u))):
+                if fills(u, face_area=face_area):
                     yield name, u, face_area / 3.0, None
 
 
 def _fill_record(key: AssetKey) -> tuple[float, float] | None:
     """How the original filled the key's table (area, fraction; see :func:`_filled`), if the
-    key recorded it (keys issued before it did read every pose hypothesis)."""
+    key recorded it (for keys issued before, no hypothesis is skipped for its filling; the
+    duplicate and axis-sign rules apply to every layout-5 key)."""
     if "filled_area" not in key.params:
         return None
     return float(key.params["filled_area"]), float(key.params["filled_fraction"])
@@ -736,14 +746,22 @@ def read_pose(
     return SoftBits(z=z, erased=~present, carriers=count)
 
 
-def _refinement_levels(analysis: RobustAnalysis, key: AssetKey) -> int:
-    """Splits that bring the suspect's faces near its original's size (0 for a key that did not
-    record that size: layout 4 and the first layout-5 keys read as they always did)."""
-    return levels_for(analysis.sample_scale, float(key.params.get("sample_scale", 0.0)))
+def _refinement_levels(analysis: RobustAnalysis, key: AssetKey, area=None) -> int:
+    """Splits that bring the suspect's faces near its original's size, measured in the pose
+    whose sample weights are ``area`` (default: the own pose); 0 for a key that did not record
+    that size (layout 4 and the first layout-5 keys read as they always did)."""
+    n_faces = len(analysis.mesh.faces)
+    scale = (analysis.sample_scale if area is None
+             else float(np.sqrt(3.0 * np.sum(area) / max(n_faces, 1))))  # fmt: skip
+    return levels_for(scale, float(key.params.get("sample_scale", 0.0)), n_faces)
 
 
-def _samples(analysis: RobustAnalysis, u, faces, area, levels: int):
-    """(coordinates, faces, sample weights or None) to read a pose hypothesis with."""
+def _samples(analysis: RobustAnalysis, key: AssetKey, u, faces, area):
+    """(coordinates, faces, sample weights or None) to read a pose hypothesis with: split
+    faces for a suspect much coarser, in this pose, than the key's original."""
+    if area is None:
+        area = _sample_area(u, faces)
+    levels = _refinement_levels(analysis, key, area)
     if levels == 0:
         return u, faces, area
     if u is analysis.own_coordinates:
@@ -754,16 +772,21 @@ def _samples(analysis: RobustAnalysis, u, faces, area, levels: int):
 
 
 def extract_all(analysis: RobustAnalysis, key: AssetKey) -> list[tuple[str, SoftBits]]:
-    """Soft bits under every pose hypothesis."""
+    """Soft bits under every pose hypothesis :func:`pose_hypotheses` keeps (none if no pose
+    fills the key's table)."""
     check_key(key)
     faces = _c_order(analysis.mesh.faces)
     reader = _reader(key)
-    levels = _refinement_levels(analysis, key)
     out = []
     for name, u, area, signs in pose_hypotheses(analysis, key, reader):
-        u, split_faces, area = _samples(analysis, u, faces, area, levels)
+        u, split_faces, area = _samples(analysis, key, u, faces, area)
         out.append((name, read_pose(u, split_faces, key, reader, area, signs)))
     return out
+
+
+def _nothing_read(n_bits: int) -> SoftBits:
+    """Every bit erased: what a suspect that fills no pose of the key's table gives."""
+    return SoftBits(np.zeros(n_bits), np.ones(n_bits, bool), np.zeros(n_bits, np.int64))
 
 
 def extract(analysis: RobustAnalysis, key: AssetKey) -> SoftBits:
@@ -772,8 +795,7 @@ def extract(analysis: RobustAnalysis, key: AssetKey) -> SoftBits:
     the key's table."""
     readings = extract_all(analysis, key)
     if not readings:
-        n = key.n_bits
-        return SoftBits(np.zeros(n), np.ones(n, bool), np.zeros(n, np.int64))
+        return _nothing_read(key.n_bits)
     return max(readings, key=lambda item: np.mean(np.abs(item[1].z)))[1]
 
 
@@ -795,9 +817,8 @@ def detect(
     owners = list(codewords)
     expected = np.array([codewords[o] for o in owners], bool).reshape(len(owners), key.n_bits)
     best: dict[str, MatchScore] = {}
-    levels = _refinement_levels(analysis, key)
     for _, u, area, signs in pose_hypotheses(analysis, key, reader):
-        u, split_faces, area = _samples(analysis, u, faces, area, levels)
+        u, split_faces, area = _samples(analysis, key, u, faces, area)
         soft = read_pose(u, split_faces, key, reader, area, signs)
         for owner, s in zip(owners, score_many(soft, expected, tries), strict=True):
             if owner not in best or s.log10_false_alarm < best[owner].log10_false_alarm:
@@ -809,7 +830,6 @@ def detect(
         ):
             break
     if not best and owners:  # no pose fills the key's table: nothing of the mark to compare
-        nothing = SoftBits(np.zeros(key.n_bits), np.ones(key.n_bits, bool),
-                           np.zeros(key.n_bits, np.int64))  # fmt: skip
-        best = dict(zip(owners, score_many(nothing, expected, tries), strict=True))
+        best = dict(zip(owners, score_many(_nothing_read(key.n_bits), expected, tries),
+                        strict=True))  # fmt: skip
     return best

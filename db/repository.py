@@ -12,6 +12,7 @@ import json
 import logging
 import secrets
 from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -61,6 +62,19 @@ def signature_bytes(signature: np.ndarray | bytes) -> bytes:
     if vector.size == 0 or not np.all(np.isfinite(vector)):
         raise RegistryError("asset signature must be a non-empty finite vector")
     return vector.tobytes()
+
+
+@dataclass(frozen=True)
+class SealedKey:
+    """An asset's key as stored: encrypted under the master key ``master_key_id``."""
+
+    asset_id: str
+    master_key_id: str
+    nonce: bytes
+    ciphertext: bytes
+
+    def __repr__(self) -> str:  # no ciphertext in logs either
+        return f"SealedKey(asset_id={self.asset_id!r}, master_key_id={self.master_key_id!r})"
 
 
 class Repository:
@@ -234,17 +248,25 @@ class Repository:
             raise RegistryError(f"no key stored for asset {asset_id}")
         return self._unseal(row)
 
-    def load_keys(self, asset_ids: Iterable[str]) -> dict[str, bytes]:
-        """Decrypt the key blobs of several assets in one query (a scan's shortlist); assets
-        without a stored key are absent from the result."""
+    def sealed_keys(self, asset_ids: Iterable[str]) -> dict[str, SealedKey]:
+        """The sealed key blobs of several assets in one query (a scan's shortlist), nothing
+        decrypted yet (:meth:`open_key` opens one when it is used); assets without a stored key
+        are absent from the result."""
         ids = list(dict.fromkeys(asset_ids))
         if not ids:
             return {}
         with self.registry.read() as session:
-            rows = list(session.scalars(select(AssetKey).where(AssetKey.asset_id.in_(ids))))
-        return {row.asset_id: self._unseal(row) for row in rows}
+            rows = session.scalars(select(AssetKey).where(AssetKey.asset_id.in_(ids)))
+            return {
+                r.asset_id: SealedKey(r.asset_id, r.master_key_id, r.nonce, r.ciphertext)
+                for r in rows
+            }
 
-    def _unseal(self, row: AssetKey) -> bytes:
+    def open_key(self, sealed: SealedKey) -> bytes:
+        """Decrypt one key blob of :meth:`sealed_keys`."""
+        return self._unseal(sealed)
+
+    def _unseal(self, row: AssetKey | SealedKey) -> bytes:
         ours = self.registry.master_key_id
         if row.master_key_id != ours:
             raise RegistryError(

@@ -126,7 +126,7 @@ def scan_file(path: str | Path, *, settings: Settings, repo: Repository) -> Scan
     issued = repo.owners_of_assets(asset_ids)
     plan = [(asset_id, issued[asset_id]) for asset_id in asset_ids if asset_id in issued]
     n_candidates = sum(len(owners) for _, owners in plan)
-    sealed = repo.load_keys(asset_id for asset_id, _ in plan)
+    sealed = repo.sealed_keys(asset_id for asset_id, _ in plan)  # opened one by one, if tested
 
     analyses: dict[str, Any] = {}
     candidates: list[Candidate] = []
@@ -135,7 +135,7 @@ def scan_file(path: str | Path, *, settings: Settings, repo: Repository) -> Scan
     for asset_id, owners in plan:
         if asset_id not in sealed:
             raise RegistryError(f"no key stored for asset {asset_id}")
-        key = AssetKey.from_bytes(sealed.pop(asset_id))  # holds the secret: never log it
+        key = AssetKey.from_bytes(repo.open_key(sealed.pop(asset_id)))  # the secret: never log it
         if key.profile not in analyses:  # a file the profile cannot analyse is the file's error
             analyses[key.profile] = scheme.analyze(mesh, profile=key.profile)
         try:

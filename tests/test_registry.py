@@ -761,5 +761,9 @@ def test_a_shortlist_loads_its_owners_and_keys_in_one_query_each(repo: Repositor
     owners = repo.owners_of_assets([two, one, bare, "a-nope"])
     assert owners == {one: ["carol", "alice"], two: ["bob"]}
     assert owners[one] == list(dict.fromkeys(i.owner_id for i in repo.issues_for_asset(one)))
-    assert repo.load_keys([one, two, bare, one]) == {one: KEY_BLOB, two: KEY_BLOB[::-1]}
-    assert repo.owners_of_assets([]) == {} and repo.load_keys([]) == {}
+    sealed = repo.sealed_keys([one, two, bare, one])
+    assert set(sealed) == {one, two}
+    assert KEY_BLOB not in sealed[one].ciphertext and KEY_BLOB.hex() not in repr(sealed[one])
+    assert repo.open_key(sealed[one]) == KEY_BLOB
+    assert repo.open_key(sealed[two]) == KEY_BLOB[::-1]
+    assert repo.owners_of_assets([]) == {} and repo.sealed_keys([]) == {}

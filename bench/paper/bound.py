@@ -1,35 +1,38 @@
-"""What any detector could reach on the paper's noise attacks, at the paper's SNR: a bound.
+"""What a detector could reach on the paper's noise attacks, at the paper's SNR: a bound.
 
     /work/venv/bin/python bench/paper/bound.py [--results bench/paper/results.json]
                                                [--out bench/paper/BOUND.md]
 
-Table 4 asks 100 % of 256 bits at 1 % uniform noise and 99.8 % at 2 %. This script asks what
-the best detector could do there, one that even knows the original (non-blind), and compares
-it with the paper's figure and with meshmark's measured one (``bench/paper/results.json``,
-written by ``bench/paper/run.py``).
+Table 4 asks 100 % of 256 bits at 1 % uniform noise and 99.8 % at 2 %. This script computes the
+best mean bit accuracy that noise of the same variance allows, and sets it beside the paper's
+figure and meshmark's measured one (``bench/paper/results.json``, from ``bench/paper/run.py``).
 
 The bound, per model, payload and noise-bearing attack (Tables 4, 8 and 9):
 
 * mark energy E = sum |v - c|^2 x 10^(-SNR / 10), the SNR being the paper's Table 2 value
-  (eq. 29, centred: what the benchmark embeds at), spread as favourably as possible for the
-  attack: uniformly over the vertices (a crop of a fraction of the vertices removes that
-  fraction of it) and over the three axes (a scaling by f multiplies it by mean(f^2));
-* noise as the benchmark adds it (Wang et al. 2010): uniform per coordinate, amplitude A =
-  level x mean vertex-centroid distance of the mesh it is added to (cropped and scaled first),
-  so variance sigma^2 = A^2 / 3;
-* **uncoded**: a bit decided from a linear statistic of the displacement (correlation with the
-  bit's mark, which also covers the paper's votes and any QIM of averaged quantities) has an
-  SNR of at most E_b / sigma^2 (Cauchy-Schwarz), and an equal split E_b = E' / B is best for
-  the mean accuracy (Q(sqrt(x)) is convex): accuracy <= Phi(sqrt(E' / B) / sigma);
-* **coded**: with the whole payload coded jointly, Fano's inequality with the capacity of the
-  3N' coordinates as a Gaussian channel of that noise variance, C = 3N' / 2 log2(1 + P /
-  sigma^2): a bit error rate p with H(p) >= 1 - C / B;
+  (eq. 29, centred: what the benchmark embeds at), placed as favourably for the detector as the
+  attack allows: spread over the vertices (a crop of a fraction of them removes that fraction of
+  it: the embedder does not know where the cut will be) and put on the axis a scaling stretches
+  most (a scaling by f multiplies it by max(f^2));
+* noise as the benchmark adds it (Wang et al. 2010): per coordinate, amplitude A = level x mean
+  vertex-centroid distance of the mesh it is added to (cropped and scaled first), variance
+  sigma^2 = A^2 / 3;
+* **uncoded**: a bit decided from a statistic linear in the displacement (a correlation with the
+  bit's mark; the paper's votes and any QIM of averaged quantities are of this kind) has an SNR
+  of at most E_b / sigma^2 (Cauchy-Schwarz), and is near Gaussian when it sums many vertices;
+  an equal split E_b = E' / B is best for the mean accuracy (Q(sqrt(x)) is convex): accuracy
+  <= Phi(sqrt(E' / B) / sigma);
+* **coded**: the whole payload coded jointly, through Gaussian noise of that variance: Fano's
+  inequality with the capacity of the 3N' coordinates, C = 3N' / 2 log2(1 + P / sigma^2), gives
+  a bit error rate p with H(p) >= 1 - C / B. This also bounds every uncoded decoder, and holds
+  for any detector, blind or not, if the noise is Gaussian;
 * the bound printed is the larger (the more permissive) of the two.
 
-What it does not cover: a detector that knows the original exactly and exploits the bounded
-support of uniform noise per coordinate (the capacity of a uniform-noise channel is higher than
-the Gaussian one of the same variance). No blind detector knows the host to that precision, and
-none of the paper's steps looks at individual coordinates that way.
+What it does not cover: the benchmark's noise is uniform, and for a given variance Gaussian noise
+is the hardest; a decoder that knew the host to a fraction of the mark and looked at single
+coordinates could use the edges of the uniform distribution and do better. The bound is for
+noise of the benchmark's variance, and for detectors that see it through sums over many
+vertices, as the paper's and meshmark's do.
 """
 
 from __future__ import annotations
@@ -94,10 +97,15 @@ def noise_level(steps: list) -> float | None:
     return levels[0] if levels else None
 
 
-def measured(results: dict, model: str, bits: int, aid: str) -> float | None:
+def measured(results: dict, model: str, bits: int, aid: str) -> str:
+    """meshmark robust's bit accuracy in that cell, "-" if not measured."""
     job = results.get(f"{model}/{bits}/robust", {})
     row = job.get("attacks", {}).get(aid, {})
-    return row.get("accuracy")
+    if row.get("accuracy") is None:
+        return "-"
+    if row.get("erased") == bits:
+        return "0 (all erased: no pose read)"
+    return f"{100 * row['accuracy']:.1f}"
 
 
 def main(argv=None) -> int:
@@ -118,7 +126,7 @@ def main(argv=None) -> int:
                 V0 = meshes[model]
                 energy = np.sum((V0 - V0.mean(axis=0)) ** 2) * 10 ** (-PAPER_SNR[bits][model] / 10)
                 V, kept, factors = geometry_after(V0, steps)
-                energy *= kept * float(np.mean(factors**2))
+                energy *= kept * float(np.max(factors**2))
                 sigma = level * np.linalg.norm(V - V.mean(axis=0), axis=1).mean() / math.sqrt(3)
                 b = accuracy_bound(energy, 3 * len(V), bits, sigma)
                 over = paper[model] > 100 * b["bound"] + 0.05
@@ -127,7 +135,7 @@ def main(argv=None) -> int:
                 rows.append((table, aid, bits, model, paper[model], b, over,
                              measured(results, model, bits, aid)))  # fmt: skip
     lines = [
-        "# bench/paper: the best any linear detector could do on the noise attacks",
+        "# bench/paper: the best a detector could do on the noise attacks, at the paper's SNR",
         "",
         f"- command: `{command_line()}` (from the repository root)",
         f"- date: {now()}; revision {git_revision()}",
@@ -135,9 +143,10 @@ def main(argv=None) -> int:
         f"- models: `{common.models_dir()}` (read as bench/paper reads them); meshmark's "
         f"figures from `{args.results}` (bench/paper/run.py's last run)",
         "- how the bound is computed, and what it does not cover: the docstring of "
-        "`bench/paper/bound.py` (mark energy at the paper's Table 2 SNR spread as favourably as "
-        "possible, non-blind; uncoded Phi(sqrt(E/B)/sigma) or coded by Fano with the Gaussian "
-        "capacity, whichever is larger).",
+        "`bench/paper/bound.py` (mark energy at the paper's Table 2 SNR placed as favourably as "
+        "the attack allows; noise of the benchmark's variance; uncoded Phi(sqrt(E/B)/sigma) for "
+        "a linear statistic, or coded by Fano with the Gaussian capacity, whichever is larger; "
+        "not covered: a non-blind decoder exploiting the edges of the uniform noise).",
         "",
         "Bit accuracy, %: **paper's figure / upper bound / meshmark robust (measured)**; "
         "**over** = the paper's figure is above the bound.",
@@ -145,8 +154,7 @@ def main(argv=None) -> int:
         "| table | attack | bits | model | paper | bound (uncoded / coded) | meshmark | |",
         "|---|---|---:|---|---:|---|---:|---|",
     ]
-    for table, aid, bits, model, fig, b, over, got in rows:
-        got_s = "-" if got is None else f"{100 * got:.1f}"
+    for table, aid, bits, model, fig, b, over, got_s in rows:
         lines.append(
             f"| {table} | {aid} | {bits} | {model} | {fig:g} | {100 * b['bound']:.1f} "
             f"({100 * b['uncoded']:.1f} / {100 * b['coded']:.1f}) | {got_s} | "

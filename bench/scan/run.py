@@ -281,7 +281,11 @@ class PhaseTimers:
         (scan_mod, "_audit", "audit write"),
     ]
     NESTED = [(scan_mod, "shape_signature", "  of which signature")]
-    REPO_METHODS = [("owners_of_assets", "plan (owners)"), ("load_keys", "key load (decrypt)")]
+    REPO_METHODS = [
+        ("owners_of_assets", "plan (owners)"),
+        ("sealed_keys", "key load (decrypt)"),
+        ("open_key", "key load (decrypt)"),
+    ]
 
     def __init__(self, repo: Repository) -> None:
         self.repo = repo
@@ -599,9 +603,9 @@ def render(meta: dict, rows: dict, noisy: dict, k1: dict, build: dict, prof: str
         "",
         "`shortlist` = shape signature + `Repository.shortlist` (cache-stamp query, L2 over the "
         "signature matrix) + the issued-copy hash lookup. `plan` = `Repository.owners_of_assets`, "
-        "one query for the whole shortlist; `key load` = `Repository.load_keys`, one query and "
-        "an AES-GCM decryption per shortlisted key (the JSON parse of each key tested is in "
-        "`other`). `key tests (detect)` = `scheme.detect` per "
+        "one query for the whole shortlist; `key load` = `Repository.sealed_keys`, one query for "
+        "the shortlist, and `Repository.open_key`, an AES-GCM decryption per key tested (the "
+        "JSON parse of each is in `other`). `key tests (detect)` = `scheme.detect` per "
         "shortlisted asset: one robust `read_pose` of the whole suspect per pose hypothesis, "
         "and the scoring of every owner.",
         "",

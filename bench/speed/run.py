@@ -353,6 +353,7 @@ def main(argv=None) -> int:
                 flush=True,
             )
             if jit is None and not args.no_cold:  # the first size, on the still empty cache
+                warmed_large = len(V) > VERTEX_TABLE_LIMIT  # that path compiled here too
                 try:
                     jit = {"size": s, **run_worker("timing", path, 1, args.timeout, env)}
                     print(f"    empty numba cache: embed {jit['t_embed']:.2f} s", flush=True)
