@@ -583,8 +583,8 @@ def pose_hypotheses(analysis: RobustAnalysis, key: AssetKey, reader: _Reader | N
     """The suspect's pose hypotheses worth reading under ``key``, most likely first (a leak
     usually keeps the delivered coordinates), each as (name, u, area, signs): read the canonical
     coordinates ``u * signs`` (``signs`` None: ``u``; :func:`read_pose` reads an axis-sign
-    pattern of the own pose without copying it), with ``area`` their samples' weights if known.
-    Coordinates are computed only for the hypotheses read.
+    pattern of the own pose without copying it), with ``area`` their samples' weights.
+    Coordinates are computed only for the hypotheses considered.
 
     The hypotheses are fixed by the suspect alone (:func:`pose_count` counts them all for the
     correction, so skipping some only raises the least probability); three kinds are not read,
@@ -640,7 +640,7 @@ def pose_hypotheses(analysis: RobustAnalysis, key: AssetKey, reader: _Reader | N
     flips = ambiguous_sign_patterns(own)
     if reader is not None and reader.cells is not None and len(flips) > 1:
         u = analysis.own_coordinates
-        filled = [_windowed_area(u, analysis.weights, reader.cells.flipped(s)) for s in flips]
+        filled = [_filled(u, faces, reader.cells.flipped(s), analysis.weights)[0] for s in flips]
         order = np.argsort(filled)[::-1]
         flips = [flips[i] for i in order if filled[i] >= FLIP_KEEP * filled[order[0]]]
     for signs in flips:
@@ -679,14 +679,6 @@ def _filled(u: np.ndarray, faces: np.ndarray, cells: _Cells, weights=None) -> tu
         weights = kernels.vertex_areas(faces, kernels.face_areas(u, faces), len(u))
     windowed, in_box = kernels.filled(u, weights, cells.M, cells.offset, cells.index)
     return windowed, (windowed / in_box if in_box > 0 else 0.0)
-
-
-def _windowed_area(u: np.ndarray, weights: np.ndarray, cells: _Cells) -> float:
-    """Vertex weight that falls in the table's cells, each vertex counted with its window: how
-    much of the surface a pose puts where the original had it (a vertex pass, not a read)."""
-    _, window = kernels.vertex_cells(u, cells.M, cells.offset, cells.index)
-    # not np.dot: OpenBLAS's threads wait for a busy core (measured 5-9 ms a call under load)
-    return float(np.sum(window * weights))
 
 
 def pose_count(analysis: RobustAnalysis) -> int:
@@ -758,9 +750,8 @@ def _refinement_levels(analysis: RobustAnalysis, key: AssetKey, area=None) -> in
 
 def _samples(analysis: RobustAnalysis, key: AssetKey, u, faces, area):
     """(coordinates, faces, sample weights or None) to read a pose hypothesis with: split
-    faces for a suspect much coarser, in this pose, than the key's original."""
-    if area is None:
-        area = _sample_area(u, faces)
+    faces for a suspect much coarser, in this pose, than the key's original (``area``: the
+    hypothesis's sample weights, as :func:`pose_hypotheses` yields them)."""
     levels = _refinement_levels(analysis, key, area)
     if levels == 0:
         return u, faces, area
