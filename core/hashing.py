@@ -1,8 +1,8 @@
-"""Keys, keyed permutations and the ES hash table (PAPER.md section 2).
+"""Keyed pseudo-randomness under an asset's secret, and the owners' codewords.
 
-Default: a PRF built from HMAC-SHA256 (key derivation) and AES-256 in CTR mode (stream), under the
-asset's 256-bit secret. The ``paper`` profile keeps the paper's construction: a DES key derived from
-the bucket mask K itself (which makes the "key" guessable from the model; kept only for comparison).
+A PRF built from HMAC-SHA256 (key derivation) and AES-256 in CTR mode (stream), under the asset's
+256-bit secret. The ``paper`` profile's DES permutation and ES hash table live in
+:mod:`meshmark.core.paper.hashing`.
 """
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import hashlib
 import hmac
 
 import numpy as np
-from Crypto.Cipher import AES, DES
+from Crypto.Cipher import AES
 
 SECRET_BYTES = 32
 
@@ -45,13 +45,6 @@ def keyed_permutation(secret: bytes, label: str, n: int) -> np.ndarray:
     return np.argsort(raw, kind="stable").astype(np.int64)
 
 
-def des_permutation(bucket_mask: np.ndarray, n: int) -> np.ndarray:
-    """The paper's permutation: DES keyed by a digest of the bucket mask K, over counters."""
-    des_key = hashlib.sha256(np.packbits(bucket_mask.astype(np.uint8)).tobytes()).digest()[:8]
-    cipher = DES.new(des_key, DES.MODE_ECB)
-    counters = np.arange(n, dtype=">u8").tobytes()
-    raw = np.frombuffer(cipher.encrypt(counters), dtype=">u8")
-    return np.argsort(raw, kind="stable").astype(np.int64)
 
 
 def owner_codeword(secret: bytes, owner_id: str, n_bits: int) -> np.ndarray:
@@ -61,16 +54,3 @@ def owner_codeword(secret: bytes, owner_id: str, n_bits: int) -> np.ndarray:
     false-alarm probability of :mod:`meshmark.core.statistics` exact.
     """
     return prf_bits(secret, "owner:" + owner_id, n_bits)
-
-
-def bucket_index(es_normalised: np.ndarray, n_buckets: int) -> np.ndarray:
-    """Closest of ``n_buckets`` uniform buckets over [0, 1] for each normalised ES (int64)."""
-    idx = np.floor(np.clip(es_normalised, 0.0, 1.0) * n_buckets).astype(np.int64)
-    return np.minimum(idx, n_buckets - 1)
-
-
-def bucket_mask(buckets: np.ndarray, n_buckets: int) -> np.ndarray:
-    """(n_buckets,) bool: K of the paper, True where some edge vertex falls in the bucket."""
-    mask = np.zeros(n_buckets, dtype=bool)
-    mask[buckets] = True
-    return mask

@@ -101,7 +101,7 @@ class Mesh:
     def vertex_normals(self) -> np.ndarray:
         """(n, 3) float64: area-weighted face normals averaged at vertices, unit (or zero)."""
         N = self.vertex_face_matrix @ self.face_cross  # |cross| = 2 area: area weighting
-        return _normalize_rows(N)
+        return normalize_rows(N)
 
     @cached_property
     def adjacency(self) -> sp.csr_matrix:
@@ -149,7 +149,7 @@ class Mesh:
         return Mesh(V, self.faces)
 
 
-def _normalize_rows(X: np.ndarray) -> np.ndarray:
+def normalize_rows(X: np.ndarray) -> np.ndarray:
     norm = np.linalg.norm(X, axis=1, keepdims=True)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(norm > 0, X / np.where(norm > 0, norm, 1.0), 0.0)

@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from meshmark.core import scheme
+from meshmark.core import api
 from meshmark.core.errors import MeshmarkError, RegistryError
 from meshmark.core.hashing import owner_codeword
 from meshmark.core.keys import AssetKey
@@ -221,7 +221,7 @@ def _ingest(
         n_bits=n_bits,
     )
     profile = key.profile if key is not None else settings.profile
-    analysis = scheme.analyze(analysis_mesh.mesh, profile=profile)
+    analysis = api.analyze(analysis_mesh.mesh, profile=profile)
     new_asset = asset is None
     if asset is None:
         asset, key = _register(
@@ -237,10 +237,10 @@ def _ingest(
     assert key is not None
 
     # Every copy first, then every write: a failure in embedding leaves no partial delivery.
-    marked: dict[str, tuple[np.ndarray, np.ndarray, scheme.EmbedResult]] = {}
+    marked: dict[str, tuple[np.ndarray, np.ndarray, api.EmbedResult]] = {}
     for owner_id in owners:
         codeword = owner_codeword(key.secret, owner_id, key.n_bits)
-        result = scheme.embed(analysis, key, codeword, target_snr_db=target_snr_db)
+        result = api.embed(analysis, key, codeword, target_snr_db=target_snr_db)
         positions = apply_displacement(document.positions, analysis_mesh, result.vertices)
         marked[owner_id] = (codeword, positions, result)
 
@@ -299,7 +299,7 @@ def _register(
     """Register a new asset with a fresh key, its strength calibrated for ``target_snr_db`` (every
     later copy of the asset is marked at that strength or weaker); a concurrent registration of
     the same file wins."""
-    key = scheme.create_key(analysis, n_bits=n_bits, target_snr_db=target_snr_db)
+    key = api.create_key(analysis, n_bits=n_bits, target_snr_db=target_snr_db)
     try:
         asset = repo.add_asset(
             source_sha256=source_sha256,

@@ -4,7 +4,7 @@ A scan reads the file once, welds it, computes its shape signature and, per embe
 among the shortlisted assets, one key-independent analysis. The ``shortlist_k`` assets nearest by
 signature (plus any asset whose issued copy has exactly this file's hash) are tested: each key is
 decrypted, every owner that was issued a copy of the asset becomes a candidate, and
-``scheme.detect`` scores them all with the Bonferroni correction for the total number of
+``api.detect`` scores them all with the Bonferroni correction for the total number of
 (asset, owner) pairs planned (the scan may stop at the first match: every probability already
 counts the pairs it did not reach). So the cost is flat in the registry size (the shortlist) and the
 reported probability is honest about how many candidates were looked at. Every scan is appended
@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from meshmark.core import scheme
+from meshmark.core import api
 from meshmark.core.errors import MeshmarkError, RegistryError
 from meshmark.core.hashing import owner_codeword
 from meshmark.core.keys import AssetKey
@@ -137,10 +137,10 @@ def scan_file(path: str | Path, *, settings: Settings, repo: Repository) -> Scan
             raise RegistryError(f"no key stored for asset {asset_id}")
         key = AssetKey.from_bytes(repo.open_key(sealed.pop(asset_id)))  # the secret: never log it
         if key.profile not in analyses:  # a file the profile cannot analyse is the file's error
-            analyses[key.profile] = scheme.analyze(mesh, profile=key.profile)
+            analyses[key.profile] = api.analyze(mesh, profile=key.profile)
         try:
             codewords = {owner: owner_codeword(key.secret, owner, key.n_bits) for owner in owners}
-            scores = scheme.detect(
+            scores = api.detect(
                 analyses[key.profile], key, codewords, n_candidates=n_candidates,
                 stop_below=settings.match_threshold,
             )
@@ -196,9 +196,9 @@ def verify_file(
     file_sha256 = sha256_file(path)
     mesh = _read_analysis_mesh(path)
     key = load_asset_key(repo, asset.id)
-    analysis = scheme.analyze(mesh, profile=key.profile)
+    analysis = api.analyze(mesh, profile=key.profile)
     codeword = owner_codeword(key.secret, owner_id, key.n_bits)
-    score = scheme.detect(analysis, key, {owner_id: codeword}, n_candidates=1)[owner_id]
+    score = api.detect(analysis, key, {owner_id: codeword}, n_candidates=1)[owner_id]
     candidate = Candidate(asset.id, owner_id, score, verdict_for(score, settings.match_threshold))
     _audit(
         repo,

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from scipy.stats import binom
 
-from meshmark.core import scheme
+from meshmark.core import api
 from meshmark.core.hashing import owner_codeword
 from meshmark.core.keys import AssetKey
 from meshmark.core.mesh import Mesh
@@ -35,7 +35,7 @@ N_OTHER_SECRETS = 40
 
 
 def analysis_of(mesh: Mesh):
-    return scheme.analyze(weld_and_clean(mesh.vertices, mesh.faces).mesh)
+    return api.analyze(weld_and_clean(mesh.vertices, mesh.faces).mesh)
 
 
 def random_codewords(rng: np.random.Generator, n: int, n_bits: int, prefix: str):
@@ -48,21 +48,21 @@ def innocent_probabilities() -> dict[str, np.ndarray]:
     rng = np.random.default_rng(20240601)
     original = blob(subdivisions=4)
     original_analysis = analysis_of(original)
-    key = scheme.create_key(original_analysis)
-    marked_vertices = scheme.embed(
+    key = api.create_key(original_analysis)
+    marked_vertices = api.embed(
         original_analysis, key, owner_codeword(key.secret, "alice", key.n_bits)
     ).vertices
-    marked_analysis = scheme.analyze(
+    marked_analysis = api.analyze(
         Mesh.from_arrays(marked_vertices, original_analysis.mesh.faces)
     )
     # sanity: the mark is there for alice, so the draws below are innocent for a reason
-    alice = scheme.detect(
+    alice = api.detect(
         marked_analysis, key, {"alice": owner_codeword(key.secret, "alice", key.n_bits)}
     )["alice"]
     assert alice.false_alarm_probability <= MATCH_THRESHOLD
 
     def probabilities(analysis, asset_key, codewords) -> np.ndarray:
-        scores = scheme.detect(analysis, asset_key, codewords, n_candidates=1)
+        scores = api.detect(analysis, asset_key, codewords, n_candidates=1)
         return np.array([s.false_alarm_probability for s in scores.values()])
 
     # A key's fill record lets detect skip the poses that do not fill its table (on a mesh the

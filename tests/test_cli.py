@@ -21,7 +21,7 @@ from typing import Any
 
 import pytest
 
-from meshmark.core import scheme
+from meshmark.core import api
 from meshmark.core.hashing import owner_codeword
 from meshmark.core.mesh import Mesh
 from meshmark.core.shapes import blob
@@ -227,8 +227,8 @@ def _mark_directly(home: Path, asset_id: str, owner_id: str, source: Path, targe
         repo.registry.close()
     document = read_mesh(source)
     analysis_mesh = weld_and_clean(document.positions, document.faces)
-    analysis = scheme.analyze(analysis_mesh.mesh, profile=key.profile)
-    marked = scheme.embed(analysis, key, owner_codeword(key.secret, owner_id, key.n_bits))
+    analysis = api.analyze(analysis_mesh.mesh, profile=key.profile)
+    marked = api.embed(analysis, key, owner_codeword(key.secret, owner_id, key.n_bits))
     document.write(target, apply_displacement(document.positions, analysis_mesh, marked.vertices))
 
 

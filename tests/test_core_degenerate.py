@@ -7,7 +7,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from meshmark.core import scheme
+from meshmark.core import api
 from meshmark.core.errors import (
     DegenerateMeshError,
     InvalidMeshError,
@@ -30,14 +30,14 @@ def flat_patch(n: int = 20) -> Mesh:
 @pytest.mark.parametrize("profile", ["robust", "paper"])
 def test_flat_patch_is_refused_as_degenerate(profile):
     with pytest.raises(DegenerateMeshError, match="flat"):
-        scheme.analyze(flat_patch(), profile)
+        api.analyze(flat_patch(), profile)
 
 
 @pytest.mark.parametrize("profile", ["robust", "paper"])
 def test_one_triangle_is_refused(profile):
     mesh = Mesh.from_arrays([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])
     with pytest.raises(DegenerateMeshError):
-        scheme.analyze(mesh, profile)
+        api.analyze(mesh, profile)
 
 
 @pytest.mark.parametrize(
@@ -60,7 +60,7 @@ def test_invalid_arrays_raise_a_one_line_reason(vertices, faces, reason):
 def test_zero_area_faces_everywhere_are_refused():
     V = np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]], float)
     with pytest.raises(DegenerateMeshError, match="zero area"):
-        scheme.analyze(Mesh.from_arrays(V, [[0, 1, 2], [1, 2, 3]]))
+        api.analyze(Mesh.from_arrays(V, [[0, 1, 2], [1, 2, 3]]))
 
 
 @pytest.mark.parametrize("profile", ["robust", "paper"])
@@ -68,7 +68,7 @@ def test_isolated_vertices_and_zero_area_faces_do_not_disturb_a_good_mesh(profil
     good = icosphere(4)
     V = np.vstack([good.vertices, [[5.0, 5.0, 5.0], [6.0, 6.0, 6.0]]])  # two isolated vertices
     F = np.vstack([good.faces, [[0, 0, 1]]])  # a zero-area face
-    analysis = scheme.analyze(Mesh.from_arrays(V, F), profile)
+    analysis = api.analyze(Mesh.from_arrays(V, F), profile)
     assert analysis.mesh.n_vertices == len(V)
 
 
@@ -84,19 +84,19 @@ def test_non_manifold_edges_give_a_defined_result():
     Fb = np.where(Fb == shift + b.faces[0][1], e1, Fb)
     mesh = Mesh.from_arrays(np.vstack([a.vertices, Vb]), np.vstack([a.faces, Fb]))
     for profile in ("robust", "paper"):
-        analysis = scheme.analyze(mesh, profile)
+        analysis = api.analyze(mesh, profile)
         assert analysis.mesh is mesh
 
 
 def test_fewer_vertices_than_the_payload_needs_is_a_clear_error():
     mesh = icosphere(2)  # 162 vertices
     with pytest.raises(MeshTooSmallError, match="cannot carry 256 bits"):
-        scheme.create_key(scheme.analyze(mesh), 256)
+        api.create_key(api.analyze(mesh), 256)
 
 
 def test_unknown_profile_is_a_clear_error():
     with pytest.raises(MeshmarkError, match="unknown profile"):
-        scheme.analyze(icosphere(2), "nope")
+        api.analyze(icosphere(2), "nope")
 
 
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -113,8 +113,8 @@ def test_random_triangle_soups_never_crash(n, m, seed, scale):
     mesh = Mesh.from_arrays(V, F)
     for profile in ("robust", "paper"):
         try:
-            analysis = scheme.analyze(mesh, profile)
-            key = scheme.create_key(analysis, 8, target_snr_db=40.0)
+            analysis = api.analyze(mesh, profile)
+            key = api.create_key(analysis, 8, target_snr_db=40.0)
             assert key.n_bits == 8 and key.profile == profile
         except MeshmarkError as err:  # a typed refusal with a one-line reason is defined too
             assert str(err) and "\n" not in str(err)
@@ -124,9 +124,9 @@ def test_marking_a_copy_twice_with_the_same_key_is_idempotent_in_its_bits():
     from meshmark.core.hashing import owner_codeword
 
     mesh = blob(4, seed=5)
-    analysis = scheme.analyze(mesh)
-    key = scheme.create_key(analysis, 16, target_snr_db=55.0)
+    analysis = api.analyze(mesh)
+    key = api.create_key(analysis, 16, target_snr_db=55.0)
     bits = owner_codeword(key.secret, "x", 16)
-    once = mesh.with_vertices(scheme.embed(analysis, key, bits, 55.0).vertices)
-    twice = once.with_vertices(scheme.embed(scheme.analyze(once), key, bits, 55.0).vertices)
-    assert np.array_equal(scheme.extract(scheme.analyze(twice), key).bits, bits)
+    once = mesh.with_vertices(api.embed(analysis, key, bits, 55.0).vertices)
+    twice = once.with_vertices(api.embed(api.analyze(once), key, bits, 55.0).vertices)
+    assert np.array_equal(api.extract(api.analyze(twice), key).bits, bits)

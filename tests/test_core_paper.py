@@ -112,15 +112,15 @@ def test_smallest_move_meets_condition_22_exactly():
 def test_paper_profile_round_trip_runs_and_reports_its_accuracy():
     """The faithful profile is measured, not promised: it must run end to end and return one soft
     value per bit; its accuracy is reported in bench/paper, not asserted here beyond chance."""
-    from meshmark.core import scheme
+    from meshmark.core import api
     from meshmark.core.hashing import prf_bits
 
     mesh = rounded_box(5)
-    analysis = scheme.analyze(mesh, "paper")
-    key = scheme.create_key(analysis, 64)
+    analysis = api.analyze(mesh, "paper")
+    key = api.create_key(analysis, 64)
     bits = prf_bits(key.secret, "test", 64)
-    marked = scheme.embed(analysis, key, bits, 50.0)
-    soft = scheme.extract(scheme.analyze(mesh.with_vertices(marked.vertices), "paper"), key)
+    marked = api.embed(analysis, key, bits, 50.0)
+    soft = api.extract(api.analyze(mesh.with_vertices(marked.vertices), "paper"), key)
     assert soft.z.shape == (64,)
     assert marked.snr_db >= 50.0 or marked.strength == paper.STRENGTH_RANGE[0]
 

@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from meshmark.core import kernels, quadrature, robust, scheme
+from meshmark.core import api, kernels, quadrature, robust
 from meshmark.core.hashing import prf_bits
 from meshmark.core.shapes import _split, blob, icosphere
 from meshmark.plugins import attacks
@@ -46,22 +46,22 @@ def test_the_suspect_is_split_until_its_faces_are_near_the_originals(ratio, leve
 
 def test_a_coarse_copy_is_read_on_split_faces_and_a_fine_one_as_it_is() -> None:
     mesh = blob(5, seed=2)
-    analysis = scheme.analyze(mesh)
-    key = scheme.create_key(analysis, 64, secret=b"q" * 32)
+    analysis = api.analyze(mesh)
+    key = api.create_key(analysis, 64, secret=b"q" * 32)
     assert key.params["sample_scale"] == pytest.approx(analysis.sample_scale)
     unrecorded = dataclasses.replace(
         key, params={k: v for k, v in key.params.items() if k != "sample_scale"}
     )
     bits = prf_bits(b"o" * 32, "owner", 64)
-    marked = mesh.with_vertices(scheme.embed(analysis, key, bits).vertices)
+    marked = mesh.with_vertices(api.embed(analysis, key, bits).vertices)
 
-    fine = scheme.analyze(marked)
+    fine = api.analyze(marked)
     assert robust._refinement_levels(fine, key) == 0
     for (_, a), (_, b) in zip(robust.extract_all(fine, key), robust.extract_all(fine, unrecorded),
                               strict=True):  # fmt: skip
         assert np.array_equal(a.z, b.z)
 
-    coarse = scheme.analyze(attacks.simplify(marked, 0.7))
+    coarse = api.analyze(attacks.simplify(marked, 0.7))
     assert robust._refinement_levels(coarse, key) == 1
     assert robust._refinement_levels(coarse, unrecorded) == 0
     split = dict(robust.extract_all(coarse, key))["in-place"]

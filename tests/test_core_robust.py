@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from meshmark.core import robust, scheme
+from meshmark.core import api, robust
 from meshmark.core.hashing import prf_bits
 from meshmark.core.lattice import Lattice
 from meshmark.core.metrics import snr_db
@@ -18,9 +18,9 @@ def test_calibration_spends_the_snr_budget():
     (measured 0.07 dB here; the earlier search: a median of 0.28 dB on 16 such keys)."""
     gaps = []
     for mesh in (blob(4, seed=3), rounded_box(4), box(12)):
-        analysis = scheme.analyze(mesh)
+        analysis = api.analyze(mesh)
         for i in range(3):
-            key = scheme.create_key(analysis, 32, secret=bytes([i + 1]) * 32, target_snr_db=55.0)
+            key = api.create_key(analysis, 32, secret=bytes([i + 1]) * 32, target_snr_db=55.0)
             probe = prf_bits(key.secret, "robust:calibration", key.n_bits)
             gaps.append(snr_db(mesh.vertices, robust.embed(analysis, key, probe)) - 55.0)
     assert min(gaps) >= 0.0
@@ -32,8 +32,8 @@ def test_patches_oblique_to_the_radius_are_writable():
     own patch normal leaves almost every well-filled cell writable (a radial statistic lost the
     oblique ones)."""
     mesh = box(16)
-    analysis = scheme.analyze(mesh)
-    key = scheme.create_key(analysis, 32, secret=b"s" * 32, target_snr_db=55.0)
+    analysis = api.analyze(mesh)
+    key = api.create_key(analysis, 32, secret=b"s" * 32, target_snr_db=55.0)
     u = robust.stored_pose(key).coordinates(mesh.vertices)
     area = robust._sample_area(u, robust._c_order(mesh.faces))
     lattice = robust.lattice_of(key)
@@ -45,8 +45,8 @@ def test_patches_oblique_to_the_radius_are_writable():
 
 
 def test_every_cell_is_read_along_a_unit_normal_stored_in_the_key():
-    analysis = scheme.analyze(blob(4, seed=5))
-    key = scheme.create_key(analysis, 32, target_snr_db=55.0)
+    analysis = api.analyze(blob(4, seed=5))
+    key = api.create_key(analysis, 32, target_snr_db=55.0)
     normals = robust.cell_normals(key)
     assert normals.shape == (len(robust._table(key)[0]), 3)
     assert np.allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-6)
@@ -56,26 +56,26 @@ def test_a_costly_pose_restoration_is_skipped_and_the_copy_still_reads():
     """A model whose principal variances tie (a cube-like box) turns freely under the mark's tiny
     change of covariance: restoring its pose would cost more than the mark, so it is left."""
     mesh = box(14, size=(1.0, 1.0, 1.0))
-    analysis = scheme.analyze(mesh)
-    key = scheme.create_key(analysis, 32, secret=b"r" * 32, target_snr_db=55.0)
+    analysis = api.analyze(mesh)
+    key = api.create_key(analysis, 32, secret=b"r" * 32, target_snr_db=55.0)
     bits = prf_bits(b"o" * 32, "owner", 32)
-    result = scheme.embed(analysis, key, bits, target_snr_db=55.0)
+    result = api.embed(analysis, key, bits, target_snr_db=55.0)
     assert result.snr_db >= 55.0
-    read = scheme.extract(scheme.analyze(mesh.with_vertices(result.vertices)), key)
+    read = api.extract(api.analyze(mesh.with_vertices(result.vertices)), key)
     assert np.array_equal(read.bits, bits)
 
 
 def test_lattice_spacing_is_what_the_key_says():
-    analysis = scheme.analyze(blob(4, seed=2))
-    key = scheme.create_key(analysis, 32, target_snr_db=55.0)
+    analysis = api.analyze(blob(4, seed=2))
+    key = api.create_key(analysis, 32, target_snr_db=55.0)
     assert isinstance(robust.lattice_of(key), Lattice)
     assert robust.lattice_of(key).spacing == key.params["spacing"]
 
 
 def test_detect_with_no_owner_to_score_returns_nothing():
-    analysis = scheme.analyze(blob(4, seed=2))
-    key = scheme.create_key(analysis, 32, secret=b"d" * 32, target_snr_db=55.0)
-    assert scheme.detect(analysis, key, {}, n_candidates=1, stop_below=1e-6) == {}
+    analysis = api.analyze(blob(4, seed=2))
+    key = api.create_key(analysis, 32, secret=b"d" * 32, target_snr_db=55.0)
+    assert api.detect(analysis, key, {}, n_candidates=1, stop_below=1e-6) == {}
 
 
 def _reposed_blob_copy():
@@ -84,10 +84,10 @@ def _reposed_blob_copy():
     from meshmark.plugins import attacks
 
     mesh = blob(5)
-    analysis = scheme.analyze(mesh)
-    key = scheme.create_key(analysis, 64, secret=b"p" * 32)
+    analysis = api.analyze(mesh)
+    key = api.create_key(analysis, 64, secret=b"p" * 32)
     bits = prf_bits(b"o" * 32, "owner", 64)
-    marked = mesh.with_vertices(scheme.embed(analysis, key, bits).vertices)
+    marked = mesh.with_vertices(api.embed(analysis, key, bits).vertices)
     return analysis, key, bits, attacks.random_rigid(marked, seed=5, scale=1.7)
 
 
@@ -106,7 +106,7 @@ def test_a_reposed_copy_is_read_first_in_its_right_sign_pattern():
     """The pattern whose surface fills the key's cells is read first and names the owner; the
     hypotheses not read could not have named anyone (each, read, scores worse)."""
     _, key, bits, copy = _reposed_blob_copy()
-    suspect = scheme.analyze(copy)
+    suspect = api.analyze(copy)
     reader = robust._reader(key)
     faces = robust._c_order(copy.faces)
     read = [name for name, *_ in robust.pose_hypotheses(suspect, key, reader)]
@@ -118,13 +118,13 @@ def test_a_reposed_copy_is_read_first_in_its_right_sign_pattern():
     assert read[0] == right  # the stored pose puts the rotated copy outside the table: not read
     assert all(agreement[name] < 0.8 for name in every if name not in read)
     codeword = {"owner": bits}
-    assert scheme.detect(suspect, key, codeword)["owner"].false_alarm_probability < 1e-12
+    assert api.detect(suspect, key, codeword)["owner"].false_alarm_probability < 1e-12
 
 
 def test_a_sign_pattern_read_in_place_equals_reading_the_flipped_copy():
     """read_pose(u, signs=s) flips the key's cells instead of the suspect: bitwise the same."""
     analysis, key, _, copy = _reposed_blob_copy()
-    suspect = scheme.analyze(copy)
+    suspect = api.analyze(copy)
     reader = robust._reader(key)
     faces = robust._c_order(copy.faces)
     u, area = suspect.own_coordinates, suspect.own_sample_area
@@ -155,20 +155,20 @@ def test_poses_that_do_not_fill_the_keys_table_are_not_read() -> None:
 
     _, key, bits, _ = _reposed_blob_copy()
     reader = robust._reader(key)
-    other = scheme.analyze(rounded_box(5))
+    other = api.analyze(rounded_box(5))
     assert list(robust.pose_hypotheses(other, key, reader)) == []
-    assert scheme.detect(other, key, {"owner": bits})["owner"].false_alarm_probability == 1.0
-    assert np.all(scheme.extract(other, key).erased)
+    assert api.detect(other, key, {"owner": bits})["owner"].false_alarm_probability == 1.0
+    assert np.all(api.extract(other, key).erased)
 
     mesh = blob(5)
-    marked = mesh.with_vertices(scheme.embed(scheme.analyze(mesh), key, bits).vertices)
+    marked = mesh.with_vertices(api.embed(api.analyze(mesh), key, bits).vertices)
     lo, hi = marked.vertices.min(axis=0), marked.vertices.max(axis=0)
     P, PF = _ground_plane(lo - 0.5 * (hi - lo), hi + 0.5 * (hi - lo), lo[1] + 0.1 * (hi[1] - lo[1]))
     scene = Mesh.from_arrays(np.vstack([marked.vertices, P]),
                              np.vstack([marked.faces, PF + len(marked.vertices)]))  # fmt: skip
     for copy in (attacks.crop(marked, 0.4), scene):
-        suspect = scheme.analyze(copy)
+        suspect = api.analyze(copy)
         assert [name for name, *_ in robust.pose_hypotheses(suspect, key, reader)][:1] == [
             "in-place"
         ]
-        assert scheme.detect(suspect, key, {"owner": bits})["owner"].false_alarm_probability < 1e-6
+        assert api.detect(suspect, key, {"owner": bits})["owner"].false_alarm_probability < 1e-6

@@ -4,7 +4,7 @@ For each model x payload x profile: a key at the paper's Table 2 SNR, one keyed 
 codeword embedded, the achieved SNR (eq. 29, centred), RMS and MeshLab Hausdorff distance relative
 to the bounding-box diagonal; then every attack of Table 3 at the paper's levels, with the blind
 bit accuracy (erased bits count as wrong) as meshmark's detection ratio, and the -log10 false-alarm
-probability of the true owner against the best of 20 wrong owners (scheme.detect, 21 candidates).
+probability of the true owner against the best of 20 wrong owners (api.detect, 21 candidates).
 
     python bench/paper/run.py                 # everything (writes bench/paper/RESULTS.md + PNG)
     python bench/paper/run.py --quick         # bunny, 256 bits, a few attacks, no files written
@@ -234,7 +234,7 @@ def apply_attack(mesh, steps):
 
 
 def run_job(model: str, n_bits: int, profile: str, attack_ids: list[str]) -> dict:
-    from meshmark.core import scheme
+    from meshmark.core import api
     from meshmark.core.errors import MeshmarkError
     from meshmark.core.hashing import owner_codeword
     from meshmark.core.metrics import bit_accuracy, bounding_box_diagonal, rms_relative, snr_db
@@ -248,10 +248,10 @@ def run_job(model: str, n_bits: int, profile: str, attack_ids: list[str]) -> dic
     out["target_snr_db"] = target
     try:
         t = time.perf_counter()
-        analysis = scheme.analyze(mesh, profile)
+        analysis = api.analyze(mesh, profile)
         out["t_analyze"] = time.perf_counter() - t
         t = time.perf_counter()
-        key = scheme.create_key(
+        key = api.create_key(
             analysis, n_bits, secret=_secret(model, n_bits, profile), target_snr_db=target
         )
         out["t_key"] = time.perf_counter() - t
@@ -263,7 +263,7 @@ def run_job(model: str, n_bits: int, profile: str, attack_ids: list[str]) -> dic
     codewords = {CODEWORD_OWNER: bits}
     codewords.update({w: owner_codeword(key.secret, w, n_bits) for w in WRONG_OWNERS})
     t = time.perf_counter()
-    res = scheme.embed(analysis, key, bits, target_snr_db=target)
+    res = api.embed(analysis, key, bits, target_snr_db=target)
     out["t_embed"] = time.perf_counter() - t
     marked = mesh.with_vertices(res.vertices)
     diag = bounding_box_diagonal(mesh.vertices)
@@ -286,11 +286,11 @@ def run_job(model: str, n_bits: int, profile: str, attack_ids: list[str]) -> dic
         try:
             suspect = apply_attack(marked, steps)
             row["vertices"] = suspect.n_vertices
-            a2 = scheme.analyze(suspect, profile)
-            soft = scheme.extract(a2, key)
+            a2 = api.analyze(suspect, profile)
+            soft = api.extract(a2, key)
             row["accuracy"] = bit_accuracy(bits, soft.bits, soft.erased)
             row["erased"] = int(np.count_nonzero(soft.erased))
-            scores = scheme.detect(a2, key, codewords, N_CANDIDATES)
+            scores = api.detect(a2, key, codewords, N_CANDIDATES)
             row["owner_nlog10_pfa"] = 0.0 - scores[CODEWORD_OWNER].log10_false_alarm + 0.0
             row["wrong_nlog10_pfa"] = (
                 max(0.0 - scores[w].log10_false_alarm for w in WRONG_OWNERS) + 0.0
@@ -350,19 +350,19 @@ def render(results: dict, args, attack_ids: list[str], wall: float, header: dict
     )
     L.append(f"- payloads: {', '.join(map(str, bitss))} bits; profiles: {', '.join(profiles)}")
     L.append(
-        "- each job: key at the paper's Table 2 SNR (`scheme.create_key(..., target_snr_db)`), "
+        "- each job: key at the paper's Table 2 SNR (`api.create_key(..., target_snr_db)`), "
         f"owner codeword `owner_codeword(secret, '{CODEWORD_OWNER}', n_bits)` (a keyed random "
-        "codeword) embedded with `scheme.embed`; fixed secrets (SHA-256 of model/bits/profile), "
+        "codeword) embedded with `api.embed`; fixed secrets (SHA-256 of model/bits/profile), "
         f"noise seed {NOISE_SEED}, crop along +x (the low-x side is removed)."
     )
     L.append(
-        "- **detection ratio** = blind bit accuracy of `scheme.extract` on the attacked copy, "
+        "- **detection ratio** = blind bit accuracy of `api.extract` on the attacked copy, "
         "erased bits counted as wrong (`metrics.bit_accuracy`). The paper's D_w (eq. 31) counts "
         "carrier votes; meshmark's public API returns per-bit decisions, so this is the stricter "
         "per-bit figure."
     )
     L.append(
-        "- **-log10 P_fa** from `scheme.detect(..., n_candidates=21)`: the true owner against the "
+        "- **-log10 P_fa** from `api.detect(..., n_candidates=21)`: the true owner against the "
         "best of 20 wrong owners' codewords (Bonferroni over the 21 candidates and, for robust, "
         "its pose hypotheses). Owner >= 6 with wrong owners near 0 is a confident identification."
     )
@@ -463,7 +463,7 @@ def render(results: dict, args, attack_ids: list[str], wall: float, header: dict
         if "robust" in profiles:
             L.append(
                 "-log10 P_fa (robust): **true owner / best of 20 wrong owners** "
-                "(eN: N bits erased by `scheme.extract`, counted wrong above).\n"
+                "(eN: N bits erased by `api.extract`, counted wrong above).\n"
             )
             L.append("| model | bits | " + " | ".join(e[2] for e in entries) + " |")
             L.append("|---|---|" + "---|" * len(entries))

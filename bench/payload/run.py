@@ -21,9 +21,9 @@ copies, on the same models, key, attacks and extractor:
    (``score_many`` on the ECC book) - what the code's structure does to registry matching, with
    the caveat that its binomial p carries no guarantee on copies of other registered owners.
 
-Both copies are embedded with ``scheme.embed`` under one key created as bench/paper creates it (64
+Both copies are embedded with ``api.embed`` under one key created as bench/paper creates it (64
 bits, robust profile, the paper's SNR, bench/paper's fixed secret), attacked with bench/paper's
-``ATTACKS`` via its ``apply_attack``, and read with ``scheme.extract`` (the blind read-out under
+``ATTACKS`` via its ``apply_attack``, and read with ``api.extract`` (the blind read-out under
 the most confident pose; its pose choice does not look at any codeword, so Bonferroni over the N
 owners alone is valid for it).
 
@@ -286,15 +286,15 @@ def read_ecc(soft, b: dict, true_serial: int | None) -> dict:
 
 
 def run_model(model: str, attack_ids: list[str], n_pairs: int, n_seeds: int = 0) -> dict:
-    from meshmark.core import robust, scheme
+    from meshmark.core import api, robust
     from meshmark.core.errors import MeshmarkError
 
     t0 = time.perf_counter()
     mesh = common.load_mesh(model)
     target = paper.PAPER_SNR[N_BITS][model]
-    analysis = scheme.analyze(mesh, PROFILE)
+    analysis = api.analyze(mesh, PROFILE)
     secret = paper._secret(model, N_BITS, PROFILE)
-    key = scheme.create_key(analysis, N_BITS, secret=secret, target_snr_db=target)
+    key = api.create_key(analysis, N_BITS, secret=secret, target_snr_db=target)
     b = books(key.secret)
     t = b["serial"]
     out: dict = {
@@ -307,7 +307,7 @@ def run_model(model: str, attack_ids: list[str], n_pairs: int, n_seeds: int = 0)
     }
 
     def embed(bits):
-        res = scheme.embed(analysis, key, bits, target_snr_db=target)
+        res = api.embed(analysis, key, bits, target_snr_db=target)
         return mesh.with_vertices(res.vertices), res.snr_db
 
     marked = {}
@@ -317,10 +317,10 @@ def run_model(model: str, attack_ids: list[str], n_pairs: int, n_seeds: int = 0)
     marked["ecc"], out["snr_ecc"] = embed(b["ecc"][t])
 
     def read(m):
-        return scheme.extract(scheme.analyze(m, PROFILE), key)
+        return api.extract(api.analyze(m, PROFILE), key)
 
     # the unmarked original, read with the key: every owner is innocent
-    soft = scheme.extract(analysis, key)
+    soft = api.extract(analysis, key)
     ml = read_ml(soft, b["prf"])
     out["unmarked"] = {
         "ml_best_nlp": max(ml["nlp_true"], ml["nlp_wrong"]),
@@ -534,7 +534,7 @@ def render(
         f"- models: `{common.MODELS_DIR}` ({', '.join(r['model'] for r in results)}); "
         f"{N_BITS} bits, profile {PROFILE}, key as bench/paper makes it (its secret, "
         "`create_key(..., target_snr_db=paper SNR)`); bench/paper's `ATTACKS` through its "
-        "`apply_attack`; every reading is `scheme.extract` of the attacked copy."
+        "`apply_attack`; every reading is `api.extract` of the attacked copy."
     )
     L.append(
         f"- **ML**: copy marked with `owner_codeword(secret, '{TRUE_OWNER}', 64)`; "
@@ -543,7 +543,7 @@ def render(
         f"p <= {THRESHOLD:g}. Cell: identified | -log10 p true / best wrong | raw bit accuracy %."
     )
     L.append(
-        "- **ECC**: second copy (same key, second `scheme.embed`) marked with serial t: 10 bits + "
+        "- **ECC**: second copy (same key, second `api.embed`) marked with serial t: 10 bits + "
         "CRC-16/CCITT + 6 tail bits, rate-1/2 K=7 (171, 133) convolutional code, XOR "
         f"`prf_bits(secret, '{ecc.MASK_LABEL}', 64)`; soft Viterbi on z (erased = 0), then the "
         "CRC. Cell: decoded (yes / no / **WRONG** (serial) = passing CRC on another registered "
@@ -553,8 +553,8 @@ def render(
         "other registered owners; shown for what the Viterbi + CRC decoder leaves on the table)."
     )
     L.append(
-        "- pose: both methods read the one `scheme.extract` reading (the most confident pose, "
-        "chosen without looking at any codeword). The product's `scheme.detect` instead scores "
+        "- pose: both methods read the one `api.extract` reading (the most confident pose, "
+        "chosen without looking at any codeword). The product's `api.detect` instead scores "
         "every pose hypothesis and pays for them in the Bonferroni factor, so bench/paper's "
         "-log10 p differ a little from the ML column here. An ECC decoder trying the same poses "
         "would multiply its CRC false passes by their number."

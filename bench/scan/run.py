@@ -26,7 +26,7 @@ Filler assets (what is synthetic):
 * signature: ``shape_signature`` of a generated shape, ``blob(3, seed)`` (642 vertices) with a
   distinct seed per asset (never the real asset's seed 7): the real function on real, varied
   surfaces, so the same range and shape as a real model's signature;
-* key: one of a pool of ``KEY_POOL`` real keys, each made by ``scheme.create_key`` on its own
+* key: one of a pool of ``KEY_POOL`` real keys, each made by ``api.create_key`` on its own
   generated model ``blob(5, seed)`` (seeds 2000 on; same profile, bits and SNR as the real
   asset), dealt round robin: a real key's cell table follows its own surface, so a suspect it
   was not made for fills it as a different real model would (a fresh secret on the real
@@ -65,7 +65,7 @@ from pathlib import Path
 
 import numpy as np
 
-from meshmark.core import scheme
+from meshmark.core import api
 from meshmark.core.hashing import owner_codeword
 from meshmark.core.keys import AssetKey as CoreAssetKey
 from meshmark.core.shapes import blob
@@ -149,8 +149,8 @@ def key_pool(n_bits: int, snr_db: float) -> tuple[list[CoreAssetKey], float]:
     t0 = time.perf_counter()
     pool = []
     for j in range(KEY_POOL):
-        analysis = scheme.analyze(blob(5, seed=POOL_SEED + j))
-        pool.append(scheme.create_key(analysis, n_bits, target_snr_db=snr_db))
+        analysis = api.analyze(blob(5, seed=POOL_SEED + j))
+        pool.append(api.create_key(analysis, n_bits, target_snr_db=snr_db))
     return pool, time.perf_counter() - t0
 
 
@@ -275,9 +275,9 @@ class PhaseTimers:
         (scan_mod, "sha256_file", "hash file"),
         (scan_mod, "_read_analysis_mesh", "read + weld"),
         (scan_mod, "_shortlist", "shortlist"),
-        (scheme, "analyze", "analysis"),
+        (api, "analyze", "analysis"),
         (scan_mod, "owner_codeword", "codewords"),
-        (scheme, "detect", "key tests (detect)"),
+        (api, "detect", "key tests (detect)"),
         (scan_mod, "_audit", "audit write"),
     ]
     NESTED = [(scan_mod, "shape_signature", "  of which signature")]
@@ -478,7 +478,7 @@ def _setup(meta: dict, sizes: list[int]) -> list[str]:
         "- Filler assets: signature = `shape_signature` of a generated shape `blob(3, seed)` "
         "(642 vertices, a distinct seed per asset, never the real asset's seed 7): the real "
         f"function on real surfaces, not random CDFs. Key = one of {KEY_POOL} real keys made by "
-        f"`scheme.create_key` on generated models `blob(5, seed)` (seeds {POOL_SEED} on; "
+        f"`api.create_key` on generated models `blob(5, seed)` (seeds {POOL_SEED} on; "
         f"{meta.get('pool_s', 0):.1f} s), dealt round robin, so a key's cell table follows a "
         "real surface and a suspect it was not made for fills it as another real model would; "
         "sealed per asset by the repository's AES-GCM sealing. Owners: "
@@ -605,7 +605,7 @@ def render(meta: dict, rows: dict, noisy: dict, k1: dict, build: dict, prof: str
         "signature matrix) + the issued-copy hash lookup. `plan` = `Repository.owners_of_assets`, "
         "one query for the whole shortlist; `key load` = `Repository.sealed_keys`, one query for "
         "the shortlist, and `Repository.open_key`, an AES-GCM decryption per key tested (the "
-        "JSON parse of each is in `other`). `key tests (detect)` = `scheme.detect` per "
+        "JSON parse of each is in `other`). `key tests (detect)` = `api.detect` per "
         "shortlisted asset: one robust `read_pose` of the whole suspect per pose hypothesis, "
         "and the scoring of every owner.",
         "",

@@ -97,7 +97,7 @@ def worker_timing(path: str, meshlab_repeats: int) -> dict:
     """Fresh process: embed step (time + maxrss delta), extract step, MeshLab curvature."""
     import pymeshlab
 
-    from meshmark.core import scheme
+    from meshmark.core import api
     from meshmark.core.hashing import owner_codeword
     from meshmark.core.mesh import Mesh
     from meshmark.core.metrics import bit_accuracy
@@ -110,11 +110,11 @@ def worker_timing(path: str, meshlab_repeats: int) -> dict:
     bits = owner_codeword(secret, "owner-0", N_BITS)
     base = _maxrss_bytes()
     t = time.perf_counter()
-    an = scheme.analyze(mesh)
+    an = api.analyze(mesh)
     t_an = time.perf_counter() - t
-    key = scheme.create_key(an, N_BITS, secret=secret, target_snr_db=SNR_DB)
+    key = api.create_key(an, N_BITS, secret=secret, target_snr_db=SNR_DB)
     t_key = time.perf_counter() - t - t_an
-    res = scheme.embed(an, key, bits, target_snr_db=SNR_DB)
+    res = api.embed(an, key, bits, target_snr_db=SNR_DB)
     out["t_embed"] = time.perf_counter() - t
     out["t_embed_parts"] = {
         "analyze": t_an,
@@ -127,7 +127,7 @@ def worker_timing(path: str, meshlab_repeats: int) -> dict:
     marked = mesh.with_vertices(res.vertices)
     del an, res
     t = time.perf_counter()
-    soft = scheme.extract(scheme.analyze(marked), key)
+    soft = api.extract(api.analyze(marked), key)
     out["t_extract"] = time.perf_counter() - t
     out["bit_accuracy"] = bit_accuracy(bits, soft.bits, soft.erased)
     times = []
@@ -147,7 +147,7 @@ def worker_tracemalloc(path: str) -> dict:
     """Fresh process: tracemalloc peak of analyze + create_key + embed."""
     import tracemalloc
 
-    from meshmark.core import scheme
+    from meshmark.core import api
     from meshmark.core.hashing import owner_codeword
     from meshmark.core.mesh import Mesh
 
@@ -157,9 +157,9 @@ def worker_tracemalloc(path: str) -> dict:
     bits = owner_codeword(secret, "owner-0", N_BITS)
     tracemalloc.start()
     base, _ = tracemalloc.get_traced_memory()
-    an = scheme.analyze(mesh)
-    key = scheme.create_key(an, N_BITS, secret=secret, target_snr_db=SNR_DB)
-    scheme.embed(an, key, bits, target_snr_db=SNR_DB)
+    an = api.analyze(mesh)
+    key = api.create_key(an, N_BITS, secret=secret, target_snr_db=SNR_DB)
+    api.embed(an, key, bits, target_snr_db=SNR_DB)
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     return {"tracemalloc_peak": peak - base}

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from meshmark.core.mesh import Mesh, _normalize_rows
+from meshmark.core.mesh import Mesh, normalize_rows
 
 
 def ring_neighbourhoods(mesh: Mesh, r: int = 3) -> sp.csr_matrix:
@@ -34,14 +34,14 @@ def ring_neighbourhoods(mesh: Mesh, r: int = 3) -> sp.csr_matrix:
 
 def averaged_normals(mesh: Mesh, rings: sp.csr_matrix) -> np.ndarray:
     """(n, 3) unit mean of the vertex normals over each neighbourhood (the paper's n-bar)."""
-    return _normalize_rows(rings @ mesh.vertex_normals)
+    return normalize_rows(rings @ mesh.vertex_normals)
 
 
 def local_edge_length(mesh: Mesh, rings: sp.csr_matrix) -> np.ndarray:
     """(n,) mean length of the edges incident to the vertices of each neighbourhood.
 
     A local length scale: it makes edge strength scale-free without a global quantity that cropping
-    would move (PAPER.md section 1, last open point).
+    would move (docs/PAPER.md section 1, last open point).
     """
     E = mesh.edges
     lengths = np.linalg.norm(mesh.vertices[E[:, 0]] - mesh.vertices[E[:, 1]], axis=1)

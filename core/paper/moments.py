@@ -1,4 +1,4 @@
-"""3D moment preservation: each neighbourhood represented by two points (PAPER.md eqs. 1-16).
+"""3D moment preservation: each neighbourhood represented by two points (docs/PAPER.md eqs. 1-16).
 
 The paper takes the moments in world axes, which makes ``k``, ``v1`` and ``v2`` depend on the
 model's orientation. Here they are taken in a local frame per neighbourhood:
@@ -8,8 +8,7 @@ model's orientation. Here they are taken in a local frame per neighbourhood:
   chosen so that the third moment of the coordinates along it is non-negative;
 * ``y`` = ``z`` x ``x``.
 
-Measured on bunny.ply: with world axes the edge set overlaps itself by Jaccard 0.21 after one random
-rotation, with this frame by 1.00 (``tests/test_invariance.py`` checks it on generated meshes).
+so the edge set does not change when the model is rotated (docs/DESIGN.md, "The paper profile").
 """
 
 from __future__ import annotations
@@ -19,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from meshmark.core.mesh import Mesh, _normalize_rows
+from meshmark.core.mesh import Mesh, normalize_rows
 
 
 @dataclass(frozen=True)
@@ -87,12 +86,12 @@ def local_frames(
     _, vecs = np.linalg.eigh(cov)
     x = vecs[:, :, 2]
     x = x - np.sum(x * z, axis=1, keepdims=True) * z  # numerical hygiene
-    x = _normalize_rows(x)
+    x = normalize_rows(x)
     # A neighbourhood whose normals do not vary (flat) has no preferred x: take any tangent.
     flat = np.linalg.norm(x, axis=1) < 0.5
     if np.any(flat):
         helper = np.where(np.abs(z[flat, 0:1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]])
-        x[flat] = _normalize_rows(
+        x[flat] = normalize_rows(
             helper - np.sum(helper * z[flat], axis=1, keepdims=True) * z[flat]
         )
     rel = (

@@ -1,4 +1,4 @@
-"""Edge strength and edge vertices (PAPER.md eqs. 17-21), vectorised over all vertices."""
+"""Edge strength and edge vertices (docs/PAPER.md eqs. 17-21), vectorised over all vertices."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from meshmark.core.mesh import Mesh, _normalize_rows
-from meshmark.core.moments import MomentFit, NeighbourhoodPairs
+from meshmark.core.mesh import Mesh, normalize_rows
+from meshmark.core.paper.moments import MomentFit, NeighbourhoodPairs
 
 
 @dataclass(frozen=True)
@@ -52,8 +52,8 @@ def two_planes(
     sum2 = np.column_stack([np.bincount(pairs.centre, N[:, c] * (1 - w1), n) for c in range(3)])
     count1 = np.bincount(pairs.centre, w1, n)
     count2 = pairs.count - count1
-    n1 = _normalize_rows(sum1)
-    n2 = _normalize_rows(sum2)
+    n1 = normalize_rows(sum1)
+    n2 = normalize_rows(sum2)
     valid = fit.valid & (count1 > 0) & (count2 > 0) & (scale > 0)
     valid &= (np.linalg.norm(n1, axis=1) > 0.5) & (np.linalg.norm(n2, axis=1) > 0.5)
     d1 = -np.sum(n1 * fit.v1, axis=1)
@@ -76,9 +76,8 @@ def edge_vertices(es: np.ndarray, valid: np.ndarray, floor: float = ES_FLOOR) ->
     """(n,) bool: ES above tau = max(mean ES over valid vertices, ``floor``).
 
     The paper's tau is the mean alone, which calls half of any smooth surface "edges"; ES is
-    scale-free here (plane distances in local edge lengths), so an absolute floor is meaningful:
-    measured on generated meshes, crease vertices of a box have median ES 0.32 (10th percentile
-    0.20), a finely tessellated sphere's valid vertices 0.09-0.16.
+    scale-free here (plane distances in local edge lengths), so an absolute floor is meaningful
+    (the floor's measurements: docs/DESIGN.md, "The paper profile").
     """
     if not np.any(valid):
         return np.zeros_like(valid)

@@ -1,29 +1,33 @@
-"""The ``paper`` profile: Kuo et al. 2009 as faithfully as its text allows (PAPER.md 1-3).
+"""The ``paper`` profile: Kuo et al. 2009 as faithfully as its text allows (docs/PAPER.md 1-3).
 
-Choices where the paper is open (each measured in bench/paper and tests/test_paper_profile.py):
-moments in a local frame (``meshmark.core.moments``), Euclidean distance for GD (17), plane
-distances in local edge lengths (a scale-free ES that cropping does not move), degenerate
-neighbourhoods (no real k, k = 1, an empty class) excluded from the edge set, the ES hash over
-[0, ES_max of the original], and the exact smallest move along the averaged normal for (22).
-Reported as it measures: it is not the default.
+Choices where the paper is open (docs/DESIGN.md, "The paper profile"; tested in
+tests/test_core_paper.py): moments in a local frame (:mod:`meshmark.core.paper.moments`),
+Euclidean distance for GD (eq. 17), plane distances in local edge lengths (a scale-free ES that
+cropping does not move), degenerate neighbourhoods (no real k, k = 1, an empty class) excluded
+from the edge set, the ES hash over [0, ES_max of the original], and the exact smallest move along
+the averaged normal for condition (22). Reported as it measures: it is not the default.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
-from meshmark.core.edges import TwoPlanes, edge_strength, edge_vertices, two_planes
-from meshmark.core.errors import MeshTooSmallError
-from meshmark.core.hashing import bucket_index, bucket_mask, des_permutation
+from meshmark.core.errors import MeshmarkError, MeshTooSmallError
 from meshmark.core.keys import AssetKey
 from meshmark.core.mesh import Mesh
-from meshmark.core.moments import MomentFit, NeighbourhoodPairs, moment_fit
-from meshmark.core.statistics import SoftBits
-from meshmark.core.topology import averaged_normals, local_edge_length, ring_neighbourhoods
+from meshmark.core.metrics import snr_db
+from meshmark.core.paper.edges import TwoPlanes, edge_strength, edge_vertices, two_planes
+from meshmark.core.paper.hashing import bucket_index, bucket_mask, des_permutation
+from meshmark.core.paper.moments import MomentFit, NeighbourhoodPairs, moment_fit
+from meshmark.core.paper.topology import averaged_normals, local_edge_length, ring_neighbourhoods
+from meshmark.core.profile import Analysis, EmbedResult
+from meshmark.core.statistics import MatchScore, SoftBits, score
 
 PROFILE = "paper"
+SCHEMA = 1  # of the key's params; a key without one is of schema 1 (the only one so far)
 DEFAULTS: dict = {"rings": 3, "n_buckets": 4096, "passes": 2}
 STRENGTH_RANGE = (1e-3, 2.0)  # alpha of (22), in local edge lengths
 STRENGTH_STEPS = 10
@@ -33,6 +37,7 @@ STRENGTH_STEPS = 10
 class PaperAnalysis:
     """Everything section 3.1 computes, for all vertices."""
 
+    profile: ClassVar[str] = PROFILE
     mesh: Mesh
     normals_bar: np.ndarray
     fit: MomentFit
@@ -53,9 +58,29 @@ def analyze(mesh: Mesh, params: dict | None = None) -> PaperAnalysis:
     return PaperAnalysis(mesh, nbar, fit, planes, es, edge_vertices(es, planes.valid))
 
 
+def _own(analysis: Analysis) -> PaperAnalysis:
+    if not isinstance(analysis, PaperAnalysis):
+        raise MeshmarkError(
+            f"a {analysis.profile}-profile analysis cannot be read as a {PROFILE} one"
+        )
+    return analysis
+
+
+def read_key(key: AssetKey) -> AssetKey:
+    """The one reader of this profile's key params: refuses a schema this meshmark does not know
+    (a key written by a newer one)."""
+    schema = key.params.get("schema", 1)
+    if schema != SCHEMA:
+        raise MeshmarkError(
+            f"this asset's key uses paper-profile schema {schema}, this meshmark reads schema "
+            f"{SCHEMA}: upgrade meshmark"
+        )
+    return key
+
+
 def key_params(analysis: PaperAnalysis, n_bits: int, params: dict | None = None) -> dict:
     """ES range and the bucket mask K of the original (the paper's key)."""
-    p = {**DEFAULTS, **(params or {})}
+    p = {**DEFAULTS, **(params or {}), "schema": SCHEMA}
     es = analysis.es[analysis.is_edge]
     if len(es) == 0:
         raise MeshTooSmallError("no edge vertices: the paper's scheme has no carriers")
@@ -101,7 +126,7 @@ def _carrier_bits(analysis: PaperAnalysis, key: AssetKey) -> tuple[np.ndarray, n
 def smallest_move(a1, b1, a2, b2, target_sign, alpha) -> np.ndarray:
     """Smallest |beta| with s (|a1 + b1 beta| - |a2 + b2 beta|) >= alpha, vectorised; NaN if none.
 
-    ``H_l(v + beta nbar) = a_l + b_l beta`` is linear in beta (PAPER.md after eq. 26), so each
+    ``H_l(v + beta nbar) = a_l + b_l beta`` is linear in beta (docs/PAPER.md after eq. 26), so each
     of the four sign patterns gives a candidate in closed form; this replaces the paper's eqs.
     (24), (26),
     which divide by zero when p1 = p2 or n1 = n2.
@@ -121,7 +146,48 @@ def smallest_move(a1, b1, a2, b2, target_sign, alpha) -> np.ndarray:
     return best
 
 
-def embed(analysis: PaperAnalysis, key: AssetKey, bits: np.ndarray, alpha: float) -> np.ndarray:
+def create_key(
+    analysis: Analysis,
+    n_bits: int,
+    secret: bytes,
+    params: dict | None = None,
+    target_snr_db: float = 0.0,
+) -> AssetKey:
+    """A key of the original: its ES range and bucket mask (the strength is searched per copy, so
+    ``target_snr_db`` does not enter the key)."""
+    return AssetKey(secret, PROFILE, n_bits, key_params(_own(analysis), n_bits, params))
+
+
+def embed(
+    analysis: Analysis, key: AssetKey, bits: np.ndarray, target_snr_db: float
+) -> EmbedResult:
+    """Write ``bits`` at the largest alpha of condition (22) whose SNR meets the target: a
+    bisection on log alpha (the SNR falls monotonically, up to embedding noise, as alpha grows);
+    the smallest alpha of ``STRENGTH_RANGE`` if none does."""
+    mine, key = _own(analysis), read_key(key)
+    original = mine.mesh.vertices
+
+    def attempt(alpha: float) -> tuple[np.ndarray, float]:
+        V = mark(mine, key, bits, alpha)
+        return V, snr_db(original, V)
+
+    lo, hi = STRENGTH_RANGE
+    best = None
+    for _ in range(STRENGTH_STEPS):
+        mid = float(np.sqrt(lo * hi))
+        V, s = attempt(mid)
+        if s >= target_snr_db:
+            best = (V, s, mid)
+            lo = mid
+        else:
+            hi = mid
+    if best is None:
+        V, s = attempt(STRENGTH_RANGE[0])
+        best = (V, s, STRENGTH_RANGE[0])
+    return EmbedResult(best[0], best[1], best[2])
+
+
+def mark(analysis: PaperAnalysis, key: AssetKey, bits: np.ndarray, alpha: float) -> np.ndarray:
     """Move each carrier by the smallest step along nbar that meets (22), in ``passes`` rounds
     (the planes are refit between rounds, since neighbours' moves shift them)."""
     mesh = analysis.mesh
@@ -152,8 +218,9 @@ def embed(analysis: PaperAnalysis, key: AssetKey, bits: np.ndarray, alpha: float
     return V
 
 
-def extract(analysis: PaperAnalysis, key: AssetKey) -> SoftBits:
+def extract(analysis: Analysis, key: AssetKey) -> SoftBits:
     """Eq. (27): each edge vertex votes sign(|H1| - |H2|) for its bucket's bit; majority wins."""
+    analysis, key = _own(analysis), read_key(key)
     carriers, bit = _carrier_bits(analysis, key)
     h1, h2 = analysis.planes.distances(analysis.mesh.vertices)
     vote = (np.abs(h1) - np.abs(h2))[carriers] >= 0
@@ -163,6 +230,19 @@ def extract(analysis: PaperAnalysis, key: AssetKey) -> SoftBits:
     with np.errstate(invalid="ignore", divide="ignore"):
         z = np.where(total > 0, (2 * ones - total) / np.sqrt(total), 0.0)
     return SoftBits(z=z, erased=total == 0, carriers=total.astype(np.int64))
+
+
+def detect(
+    analysis: Analysis,
+    key: AssetKey,
+    codewords: dict[str, np.ndarray],
+    n_candidates: int,
+    stop_below: float | None = None,
+) -> dict[str, MatchScore]:
+    """Every owner's score against the one read-out (one pose: ``stop_below`` has nothing to
+    skip)."""
+    soft = extract(analysis, key)
+    return {owner: score(soft, bits, n_candidates) for owner, bits in codewords.items()}
 
 
 def predict_omitted(soft: SoftBits, side: int | None = None) -> np.ndarray:

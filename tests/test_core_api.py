@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from meshmark.core import scheme
+from meshmark.core import api
 from meshmark.core.hashing import owner_codeword
 from meshmark.core.keys import AssetKey
 from meshmark.core.metrics import snr_db
@@ -19,15 +19,15 @@ SNR_DB = 60.0
 @pytest.fixture(scope="module")
 def marked():
     mesh = blob(5, seed=11)
-    analysis = scheme.analyze(mesh)
-    key = scheme.create_key(analysis, N_BITS, target_snr_db=SNR_DB)
+    analysis = api.analyze(mesh)
+    key = api.create_key(analysis, N_BITS, target_snr_db=SNR_DB)
     bits = owner_codeword(key.secret, "alice", N_BITS)
-    result = scheme.embed(analysis, key, bits, SNR_DB)
+    result = api.embed(analysis, key, bits, SNR_DB)
     return mesh, key, bits, mesh.with_vertices(result.vertices), result
 
 
 def read_bits(mesh, key):
-    return scheme.extract(scheme.analyze(mesh), key)
+    return api.extract(api.analyze(mesh), key)
 
 
 def test_embedding_meets_the_target_snr(marked):
@@ -74,28 +74,28 @@ def test_scan_names_owner_after_30_percent_simplification_and_light_noise(marked
     _, key, bits, copy, _ = marked
     leaked = attacks.simplify(attacks.add_noise(copy, 0.002, seed=1), 0.3)
     others = {f"o{i}": owner_codeword(key.secret, f"o{i}", N_BITS) for i in range(20)}
-    scores = scheme.detect(scheme.analyze(leaked), key, {"alice": bits, **others}, 21)
+    scores = api.detect(api.analyze(leaked), key, {"alice": bits, **others}, 21)
     assert scores["alice"].false_alarm_probability <= 1e-6
     assert all(s.false_alarm_probability > 1e-6 for o, s in scores.items() if o != "alice")
 
 
 def test_scan_names_owner_after_cropping_half_the_model(marked):
     _, key, bits, copy, _ = marked
-    scores = scheme.detect(scheme.analyze(attacks.crop(copy, 0.5)), key, {"alice": bits}, 1)
+    scores = api.detect(api.analyze(attacks.crop(copy, 0.5)), key, {"alice": bits}, 1)
     assert scores["alice"].false_alarm_probability <= 1e-6
 
 
 def test_unmarked_model_gives_no_match(marked):
     mesh, key, bits, _, _ = marked
-    scores = scheme.detect(scheme.analyze(mesh), key, {"alice": bits}, 1)
+    scores = api.detect(api.analyze(mesh), key, {"alice": bits}, 1)
     assert scores["alice"].false_alarm_probability > 1e-6
 
 
 def test_a_different_key_reads_nothing(marked):
     _, key, bits, copy, _ = marked
-    analysis = scheme.analyze(copy)
-    other = scheme.create_key(scheme.analyze(blob(5, seed=11)), N_BITS, target_snr_db=SNR_DB)
-    scores = scheme.detect(
+    analysis = api.analyze(copy)
+    other = api.create_key(api.analyze(blob(5, seed=11)), N_BITS, target_snr_db=SNR_DB)
+    scores = api.detect(
         analysis, other, {"alice": owner_codeword(other.secret, "alice", N_BITS)}, 1
     )
     assert scores["alice"].false_alarm_probability > 1e-6
@@ -111,9 +111,9 @@ def test_key_round_trips_and_never_shows_its_secret(marked):
 
 def test_key_creation_is_deterministic_given_the_secret():
     mesh = blob(4, seed=2)
-    analysis = scheme.analyze(mesh)
-    a = scheme.create_key(analysis, 32, secret=b"s" * 32, target_snr_db=55.0)
-    b = scheme.create_key(analysis, 32, secret=b"s" * 32, target_snr_db=55.0)
+    analysis = api.analyze(mesh)
+    a = api.create_key(analysis, 32, secret=b"s" * 32, target_snr_db=55.0)
+    b = api.create_key(analysis, 32, secret=b"s" * 32, target_snr_db=55.0)
     assert a.to_bytes() == b.to_bytes()
 
 
@@ -123,10 +123,10 @@ def test_a_perfect_sphere_with_no_stable_pose_is_still_marked_and_read():
     from meshmark.core.shapes import icosphere
 
     mesh = icosphere(4)
-    analysis = scheme.analyze(mesh)
-    key = scheme.create_key(analysis, 32, target_snr_db=SNR_DB)
+    analysis = api.analyze(mesh)
+    key = api.create_key(analysis, 32, target_snr_db=SNR_DB)
     bits = owner_codeword(key.secret, "alice", 32)
-    result = scheme.embed(analysis, key, bits, SNR_DB)
+    result = api.embed(analysis, key, bits, SNR_DB)
     assert result.snr_db >= SNR_DB
     assert np.array_equal(read_bits(mesh.with_vertices(result.vertices), key).bits, bits)
 
@@ -139,6 +139,6 @@ def test_only_ambiguous_axis_signs_are_tried_and_the_correction_counts_what_is_t
     unsure_one = CanonicalPose(np.zeros(3), np.eye(3), np.ones(3), np.array([0.9, 0.01, 0.7]))
     assert len(ambiguous_sign_patterns(sure)) == 1
     assert len(ambiguous_sign_patterns(unsure_one)) == 2
-    analysis = scheme.analyze(blob(4, seed=5))
-    key = scheme.create_key(analysis, 16, target_snr_db=55.0)
+    analysis = api.analyze(blob(4, seed=5))
+    key = api.create_key(analysis, 16, target_snr_db=55.0)
     assert len(list(robust.pose_hypotheses(analysis, key))) <= robust.pose_count(analysis)

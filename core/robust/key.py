@@ -1,0 +1,180 @@
+"""The robust profile's key: its parameters, the synchronisation data measured on the original
+(the pose, the lattice spacing, the cell table), and the one reader of its params.
+
+Every function of the profile reads a key through :func:`read_key`, which refuses a layout this
+meshmark cannot read and upgrades the keys issued before the params carried a schema number, so
+that nothing else tests which fields a key has.
+
+Key generations (``params["schema"]``; docs/DESIGN.md, "Key schema"):
+
+* schema 1, no ``schema`` field: every layout-5 key issued before it. ``compensation``,
+  ``sample_scale``, ``filled_area`` and ``filled_fraction`` may be absent; absent, they read as
+  such keys always did: no distortion compensation (1.0), no split faces for coarse suspects
+  (``sample_scale`` 0), no pose skipped for how it fills the table (no fill record, None).
+* schema 2: every field present.
+"""
+
+from __future__ import annotations
+
+import base64
+import functools
+from dataclasses import replace
+
+import numpy as np
+
+from meshmark.core import kernels
+from meshmark.core.canonical import CanonicalPose
+from meshmark.core.errors import MeshmarkError, MeshTooSmallError
+from meshmark.core.keys import AssetKey
+from meshmark.core.lattice import Lattice
+from meshmark.core.robust.analysis import RobustAnalysis, c_order, sample_area
+from meshmark.core.robust.cells import (
+    MIN_GAIN,
+    cell_hash,
+    cells_of,
+    filled,
+    lattice_cube_areas,
+    lattice_of,
+    measured_gain,
+)
+
+LAYOUT = 5  # params["version"]: the cells' statistic; keys of other layouts are refused
+SCHEMA = 2  # params["schema"]: which fields the params hold (see the module's docstring)
+DEFAULTS: dict = {
+    "cells_per_bit": 4,
+    "min_vertices_per_bit": 8,
+    "pose_rounds": 2,
+    "iterations": 3,
+    "min_cell_weight": 0.25,
+    # distortion-compensated QIM (Chen and Wornell): each cell goes this far to its coset, the
+    # saved energy buys a larger step at the same SNR (docs/DESIGN.md, "Distortion compensation")
+    "compensation": 0.75,
+}
+# what a schema-1 key lacking a field reads as (the behaviour of the keys issued without it)
+_SCHEMA_1_ABSENT: dict = {
+    "compensation": 1.0,
+    "sample_scale": 0.0,
+    "filled_area": None,
+    "filled_fraction": None,
+}
+
+
+def read_key(key: AssetKey) -> AssetKey:
+    """``key`` with params of the current schema: refuses a layout or schema this meshmark cannot
+    read, with a reason a user can act on; fills a schema-1 key's absent fields with what such
+    keys always read as. A key of the current schema is returned as it is."""
+    p = key.params
+    layout = p.get("version")
+    if layout != LAYOUT:
+        newer = isinstance(layout, int) and layout > LAYOUT
+        shown = "unknown" if layout is None else layout
+        raise MeshmarkError(
+            f"this asset's key uses robust-profile layout {shown}, this meshmark reads layout "
+            f"{LAYOUT} only" + (": upgrade meshmark" if newer else "")
+        )
+    schema = p.get("schema", 1)
+    if schema == SCHEMA:
+        return key
+    if schema != 1:
+        raise MeshmarkError(
+            f"this asset's key uses robust-profile schema {schema}, this meshmark reads schemas "
+            f"1 to {SCHEMA}: upgrade meshmark"
+        )
+    return replace(key, params={**_SCHEMA_1_ABSENT, **p, "schema": SCHEMA})
+
+
+def with_params(key: AssetKey, extra: dict) -> AssetKey:
+    """``key`` with ``extra`` params added or replaced."""
+    return AssetKey(key.secret, key.profile, key.n_bits, {**key.params, **extra})
+
+
+def stored_pose(key: AssetKey) -> CanonicalPose:
+    """The original's canonical pose, as the key recorded it."""
+    return CanonicalPose.from_params(key.params)
+
+
+def fill_record(key: AssetKey) -> tuple[float, float] | None:
+    """How the original filled the key's table (area, fraction; see :func:`cells.filled`), or
+    None for a key that did not record it (no pose is then skipped for its filling)."""
+    p = read_key(key).params
+    if p["filled_area"] is None:
+        return None
+    return float(p["filled_area"]), float(p["filled_fraction"])
+
+
+def key_params(analysis: RobustAnalysis, n_bits: int, params: dict | None = None) -> dict:
+    """Key-free synchronisation data: the original's pose and a lattice spacing that gives about
+    ``cells_per_bit`` well-filled cells per bit."""
+    p = {**DEFAULTS, **(params or {})}
+    used = int(np.count_nonzero(analysis.weights > 0))
+    if used < n_bits * p["min_vertices_per_bit"]:
+        raise MeshTooSmallError(
+            f"too small for a robust mark: {used} distinct vertices cannot carry {n_bits} bits "
+            f"(needs at least {n_bits * p['min_vertices_per_bit']}; try fewer --bits)"
+        )
+    faces = c_order(analysis.mesh.faces)
+    u, area = analysis.own_coordinates, analysis.own_sample_area
+    wanted = n_bits * p["cells_per_bit"]
+
+    @functools.cache  # the bisection usually ends on a spacing it has tried
+    def well_filled(spacing: float) -> tuple[int, float]:
+        _, W = lattice_cube_areas(u, faces, area, Lattice(np.eye(3), np.zeros(3), spacing))
+        reference = float(np.median(W))
+        return int(np.count_nonzero(p["min_cell_weight"] * reference <= W)), reference
+
+    total = float(np.repeat(area, 3).sum())  # summed as the samples' weights, to the last digit
+    guess = float(np.sqrt(2.3 * total / wanted))  # a cubic lattice meets ~2.3 A / h^2 cubes
+    lo, hi = guess / 2.0, guess * 2.0  # the count is monotone in the spacing: bisect
+    for _ in range(9):
+        mid = float(np.sqrt(lo * hi))
+        lo, hi = (mid, hi) if well_filled(mid)[0] > wanted else (lo, mid)
+    return {
+        **p,
+        "version": LAYOUT,
+        "schema": SCHEMA,
+        **analysis.pose.to_params(),
+        "spacing": lo,
+        "reference_cell_area": well_filled(lo)[1],
+        "sample_scale": analysis.sample_scale,  # a suspect much coarser is read on split faces
+    }
+
+
+def cell_table(analysis: RobustAnalysis, key: AssetKey) -> dict:
+    """The cells of the original that can be read and written, and the bit of each.
+
+    Like the paper's bucket mask K, this part of the key is measured on the original. Cells are
+    dealt to bits round robin in a keyed order, so every bit gets as many (a bit with none would be
+    lost before any attack); a cell absent from the table is never read.
+    """
+    lattice = lattice_of(key)
+    u = stored_pose(key).coordinates(analysis.mesh.vertices)
+    faces = c_order(analysis.mesh.faces)
+    area = sample_area(u, faces)
+    ids, W = lattice_cube_areas(u, faces, area, lattice)
+    cells = cells_of(key, ids, normals=np.zeros((len(ids), 3)))
+    acc, samples = kernels.cell_moments(u, faces, area, cells.M, cells.offset, cells.index,
+                                        cells.centres, record=True)  # fmt: skip
+    assert samples is not None  # recorded
+    cells = replace(cells, normals=np.ascontiguousarray(kernels.patch_normals(acc)))
+    _, S0 = kernels.patch_offsets(acc, cells.centres, cells.normals)
+    layout = kernels.vertex_cells(u, cells.M, cells.offset, cells.index)
+    gain = measured_gain(u, faces, cells, layout, samples, 1e-4 * lattice.spacing, S0)
+    usable = (key.params["min_cell_weight"] * key.params["reference_cell_area"] <= W) & (
+        gain >= MIN_GAIN
+    )
+    keep = ids[usable]
+    if len(keep) < key.n_bits:
+        raise MeshTooSmallError(f"the surface holds {len(keep)} usable cells for {key.n_bits} bits")
+    order = np.argsort(cell_hash(key, keep)[:, 0], kind="stable")
+    bits = np.empty(len(keep), np.int64)
+    bits[order] = np.arange(len(keep)) % key.n_bits
+    area_filled, fraction = filled(u, faces, cells_of(key, keep, normals=cells.normals[usable]))
+    return {
+        "filled_area": area_filled,  # how the original fills its table: a pose that does not,
+        "filled_fraction": fraction,  # is not read
+        "cells": base64.b64encode(keep.astype("<i8").tobytes()).decode("ascii"),
+        "cell_bits": base64.b64encode(bits.astype("<u2").tobytes()).decode("ascii"),
+        "cell_normals": base64.b64encode(cells.normals[usable].astype("<f4").tobytes()).decode(
+            "ascii"
+        ),
+    }

@@ -1,0 +1,114 @@
+"""Reading the mark: per-bit soft values under one pose, the blind read-out, and every owner's
+score over the pose hypotheses."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from meshmark.core.keys import AssetKey
+from meshmark.core.profile import Analysis
+from meshmark.core.robust.analysis import RobustAnalysis, c_order, own, sample_area
+from meshmark.core.robust.cells import Reader, reader_of, statistics
+from meshmark.core.robust.key import read_key
+from meshmark.core.robust.poses import pose_count, pose_hypotheses, samples
+from meshmark.core.statistics import MatchScore, SoftBits, score_many
+
+SOFT_SCALE = 3.0  # a cell exactly on a coset reads as a vote of +-3
+
+
+def read_pose(
+    u: np.ndarray,
+    faces: np.ndarray,
+    key: AssetKey,
+    reader: Reader | None = None,
+    area: np.ndarray | None = None,
+    signs: np.ndarray | None = None,
+) -> SoftBits:
+    """Per-bit soft values under one pose: each cell's coset vote (+-3 on a coset centre),
+    weighted by how much of its surface is there, summed over the bit's cells. ``reader``: the
+    key's (:func:`cells.reader_of`), if the caller has it; ``area``: the samples' weights of
+    ``u``, if the caller has them; ``signs``: read the pose ``u * signs`` (the same values,
+    without the copy)."""
+    key = read_key(key)
+    reader = reader_of(key) if reader is None else reader
+    table_bits, dither = reader.table_bits, reader.dither
+    u, faces = np.ascontiguousarray(u, np.float64), c_order(faces)
+    area = sample_area(u, faces) if area is None else area
+    cells = reader.cells if signs is None else reader.cells.flipped(signs)
+    W, S = statistics(u, faces, area, cells)
+    phase = S / float(key.params["qim_step"]) - dither
+    vote = -SOFT_SCALE * np.cos(2.0 * np.pi * phase)  # bit 0 at phase 0, bit 1 at phase 1/2
+    reference = float(key.params["reference_cell_area"])
+    reliability = np.clip(W / reference, 0.0, 1.0)
+    reliability[reference * key.params["min_cell_weight"] > W] = 0.0
+    n = key.n_bits
+    num = np.bincount(table_bits, reliability * vote, n)
+    den = np.sqrt(np.bincount(table_bits, reliability**2, n))
+    count = np.bincount(table_bits, (reliability > 0).astype(np.float64), n).astype(np.int64)
+    present = den > 0
+    z = np.where(present, num / np.where(present, den, 1.0), 0.0)
+    return SoftBits(z=z, erased=~present, carriers=count)
+
+
+def extract_all(analysis: RobustAnalysis, key: AssetKey) -> list[tuple[str, SoftBits]]:
+    """Soft bits under every pose hypothesis :func:`pose_hypotheses` keeps (none if no pose
+    fills the key's table)."""
+    key = read_key(key)
+    faces = c_order(analysis.mesh.faces)
+    reader = reader_of(key)
+    out = []
+    for name, u, area, signs in pose_hypotheses(analysis, key, reader):
+        u, split_faces, split_area = samples(analysis, key, u, faces, area)
+        out.append((name, read_pose(u, split_faces, key, reader, split_area, signs)))
+    return out
+
+
+def _nothing_read(n_bits: int) -> SoftBits:
+    """Every bit erased: what a suspect that fills no pose of the key's table gives."""
+    return SoftBits(np.zeros(n_bits), np.ones(n_bits, bool), np.zeros(n_bits, np.int64))
+
+
+def extract(analysis: Analysis, key: AssetKey) -> SoftBits:
+    """Blind read-out under the most confident pose (mean |z|: a reading off the lattice
+    scatters, an aligned one sits near the coset centres); every bit erased if no pose fills
+    the key's table."""
+    readings = extract_all(own(analysis), key)
+    if not readings:
+        return _nothing_read(key.n_bits)
+    return max(readings, key=lambda item: np.mean(np.abs(item[1].z)))[1]
+
+
+def detect(
+    analysis: Analysis,
+    key: AssetKey,
+    codewords: dict[str, np.ndarray],
+    n_candidates: int,
+    stop_below: float | None = None,
+) -> dict[str, MatchScore]:
+    """Best score of each owner over the pose hypotheses, Bonferroni-corrected for all
+    ``pose_count`` of them whether tried or not; with ``stop_below``, the poses after the first
+    whose best owner reaches that probability are not tried (the bound stays valid: it already
+    counts them)."""
+    mine, key = own(analysis), read_key(key)
+    faces = c_order(mine.mesh.faces)
+    tries = n_candidates * pose_count(mine)
+    reader = reader_of(key)
+    owners = list(codewords)
+    expected = np.array([codewords[o] for o in owners], bool).reshape(len(owners), key.n_bits)
+    best: dict[str, MatchScore] = {}
+    for _, u, area, signs in pose_hypotheses(mine, key, reader):
+        u, split_faces, split_area = samples(mine, key, u, faces, area)
+        soft = read_pose(u, split_faces, key, reader, split_area, signs)
+        for owner, s in zip(owners, score_many(soft, expected, tries), strict=True):
+            if owner not in best or s.log10_false_alarm < best[owner].log10_false_alarm:
+                best[owner] = s
+        if (
+            stop_below is not None
+            and best
+            and min(s.false_alarm_probability for s in best.values()) <= stop_below
+        ):
+            break
+    if not best and owners:  # no pose fills the key's table: nothing of the mark to compare
+        best = dict(zip(owners, score_many(_nothing_read(key.n_bits), expected, tries),
+                        strict=True))  # fmt: skip
+    return best

@@ -1,0 +1,138 @@
+"""Robust keys already in registries read exactly as they did, whatever their generation; keys of
+a layout or schema this meshmark does not know are refused with a reason.
+
+The fixture (tests/data/robust_key_v0.npz, .json) was written by meshmark at 6edefd0, before keys
+carried a schema number: a 32-bit key of ``blob(4, seed=23)`` at 55 dB as that revision serialised
+it, the original, four suspects (the copy marked for "fixture-owner"; it moved rigidly and noised;
+simplified 80 %; cropped 30 %), and what 6edefd0 read from each suspect under the key and under it
+stripped to each earlier key generation: soft bits, the poses read, the owners' scores, and the
+SHA-256 of the copy it embedded for "other-a".
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from meshmark.core import api, robust
+from meshmark.core.errors import MeshmarkError
+from meshmark.core.hashing import owner_codeword
+from meshmark.core.keys import AssetKey
+from meshmark.core.mesh import Mesh
+
+DATA = Path(__file__).parent / "data"
+SUSPECTS = ("marked", "noisy-moved", "simplified", "cropped")
+# the fields each earlier generation of layout-5 keys lacked (cumulative)
+GENERATIONS = {
+    "current": set(),
+    "no-fill-record": {"filled_area", "filled_fraction"},
+    "no-sample-scale": {"filled_area", "filled_fraction", "sample_scale"},
+    "no-compensation": {"filled_area", "filled_fraction", "sample_scale", "compensation"},
+}
+
+
+@pytest.fixture(scope="module")
+def fixture():
+    data = np.load(DATA / "robust_key_v0.npz")
+    expected = json.loads((DATA / "robust_key_v0.json").read_text())
+    key = AssetKey.from_bytes(data["key"].tobytes())
+    original = Mesh(data["original"], data["faces"])
+    suspects = {s: Mesh(data[f"{s}_vertices"], data[f"{s}_faces"]) for s in SUSPECTS}
+    return key, original, suspects, expected
+
+
+def _generation(key: AssetKey, name: str) -> AssetKey:
+    drop = GENERATIONS[name]
+    return AssetKey(key.secret, key.profile, key.n_bits,
+                    {k: v for k, v in key.params.items() if k not in drop})  # fmt: skip
+
+
+def test_the_fixture_predates_the_schema_number(fixture):
+    key = fixture[0]
+    assert "schema" not in key.params
+    assert key.params["version"] == robust.LAYOUT
+
+
+def test_a_new_key_carries_the_current_schema_and_every_field(fixture):
+    _, original, _, _ = fixture
+    key = api.create_key(api.analyze(original), 32, secret=b"s" * 32, target_snr_db=55.0)
+    assert key.params["schema"] == robust.SCHEMA
+    assert robust.read_key(key) is key
+    assert {"compensation", "sample_scale", "filled_area", "filled_fraction"} <= set(key.params)
+    assert AssetKey.from_bytes(key.to_bytes()) == key
+
+
+@pytest.mark.parametrize("generation", list(GENERATIONS))
+def test_an_old_key_is_upgraded_on_read_to_what_it_always_meant(fixture, generation):
+    key = _generation(fixture[0], generation)
+    upgraded = robust.read_key(key)
+    assert upgraded.params["schema"] == robust.SCHEMA
+    assert {k: v for k, v in upgraded.params.items() if k in key.params} == key.params
+    absent = GENERATIONS[generation]
+    assert ("filled_area" in absent) == (upgraded.params["filled_area"] is None)
+    if "sample_scale" in absent:
+        assert upgraded.params["sample_scale"] == 0.0
+    if "compensation" in absent:
+        assert upgraded.params["compensation"] == 1.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("generation", list(GENERATIONS))
+def test_an_old_key_reads_and_marks_exactly_as_before(fixture, generation):
+    key, original, suspects, expected = fixture
+    key, want = _generation(key, generation), expected[generation]
+    codewords = {o: owner_codeword(key.secret, o, key.n_bits)
+                 for o in ("fixture-owner", "other-a", "other-b")}  # fmt: skip
+    for name, suspect in suspects.items():
+        analysis = api.analyze(suspect)
+        soft = api.extract(analysis, key)
+        assert soft.z.tolist() == want[name]["z"], name
+        assert soft.erased.tolist() == want[name]["erased"], name
+        assert soft.carriers.tolist() == want[name]["carriers"], name
+        assert [p for p, _ in robust.extract_all(analysis, key)] == want[name]["poses"], name
+        scores = api.detect(analysis, key, codewords, n_candidates=3)
+        assert {o: s.log10_false_alarm for o, s in scores.items()} == want[name]["log10_p"], name
+    result = api.embed(api.analyze(original), key, codewords["other-a"], target_snr_db=55.0)
+    vertices = np.ascontiguousarray(result.vertices, "<f8")
+    assert hashlib.sha256(vertices.tobytes()).hexdigest() == want["embed_sha256"]
+    assert result.snr_db == want["embed_snr_db"]
+
+
+def test_the_generations_differ_where_the_upgrade_must_keep_them_apart(fixture):
+    """The fixture can tell a wrong default from the right one: each generation's readings differ
+    from the next one's somewhere (poses skipped, split faces, compensation)."""
+    expected = fixture[3]
+    names = list(GENERATIONS)
+    for newer, older in zip(names, names[1:], strict=False):
+        assert expected[newer] != expected[older], (newer, older)
+
+
+def test_a_key_of_an_unknown_layout_is_refused_with_a_reason(fixture):
+    key, _, suspects, _ = fixture
+    analysis = api.analyze(suspects["marked"])
+    for layout, hint in ((99, "upgrade meshmark"), (4, "reads layout 5 only")):
+        other = AssetKey(key.secret, key.profile, key.n_bits, {**key.params, "version": layout})
+        with pytest.raises(MeshmarkError, match=f"layout {layout}.*{hint}"):
+            api.extract(analysis, other)
+        with pytest.raises(MeshmarkError, match=f"layout {layout}"):
+            api.embed(analysis, other, np.zeros(key.n_bits, bool))
+
+
+def test_the_retired_layout_4_key_is_refused_not_misread():
+    data = np.load(DATA / "robust_layout4.npz")
+    key = AssetKey.from_bytes(data["key"].tobytes())
+    marked = Mesh(data["marked"], data["faces"])
+    with pytest.raises(MeshmarkError, match="layout 4"):
+        api.detect(api.analyze(marked), key, {"legacy-owner": np.zeros(key.n_bits, bool)})
+
+
+def test_a_key_of_a_newer_schema_is_refused(fixture):
+    key = fixture[0]
+    newer = AssetKey(key.secret, key.profile, key.n_bits,
+                     {**key.params, "schema": robust.SCHEMA + 1})  # fmt: skip
+    with pytest.raises(MeshmarkError, match="schema"):
+        robust.read_key(newer)
