@@ -32,6 +32,7 @@ N_UNMARKED_ORIGINAL = 600
 N_PER_UNMARKED_MESH = 200
 UNMARKED_SEEDS = (101, 102, 103, 104, 105)
 N_OTHER_SECRETS = 40
+GATED = "other unmarked meshes, poses skipped by the fill record"
 
 
 def analysis_of(mesh: Mesh):
@@ -70,7 +71,8 @@ def innocent_probabilities() -> dict[str, np.ndarray]:
     # keys issued before the record: the draws below are taken that way, so they test the
     # statistics of real readings, not the skipping.
     reads_all = AssetKey(key.secret, key.profile, key.n_bits,
-                         {k: v for k, v in key.params.items() if not k.startswith("filled_")})
+                         {k: v for k, v in key.params.items()
+                          if not k.startswith("filled_") and k != "schema"})  # fmt: skip
 
     draws = {
         "wrong owner on a marked copy": probabilities(
@@ -99,13 +101,19 @@ def innocent_probabilities() -> dict[str, np.ndarray]:
     gated = [probabilities(analysis_of(blob(subdivisions=4, seed=seed)), key,
                            random_codewords(rng, 20, key.n_bits, f"g{seed}-"))
              for seed in UNMARKED_SEEDS]  # fmt: skip
-    draws["other unmarked meshes, poses skipped by the fill record"] = np.concatenate(gated)
+    draws[GATED] = np.concatenate(gated)
     return draws
 
 
-def test_at_least_1000_innocent_draws(innocent_probabilities) -> None:
-    total = sum(len(p) for p in innocent_probabilities.values())
-    assert total >= 1000
+def test_the_levels_are_tested_on_at_least_1000_real_readings(innocent_probabilities) -> None:
+    """The rate tests below have power only over draws that read something: the fill record's
+    skipped poses give p = 1 by construction (every pose of a mesh the key was not made for is
+    skipped here), so they are not counted; and a detector that reported p = 1 for every reading
+    would pass the rate tests, so the real readings must reach below 1 (hundreds of them do)."""
+    assert np.all(innocent_probabilities[GATED] == 1.0)
+    real = np.concatenate([p for kind, p in innocent_probabilities.items() if kind != GATED])
+    assert len(real) >= 1000
+    assert np.count_nonzero(real < 1.0) >= 100
 
 
 def test_no_innocent_draw_matches_at_1e_6(innocent_probabilities) -> None:

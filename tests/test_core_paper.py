@@ -109,20 +109,37 @@ def test_smallest_move_meets_condition_22_exactly():
     assert np.all(np.abs(beta[check]) <= shortest[check] + 0.01)
 
 
-def test_paper_profile_round_trip_runs_and_reports_its_accuracy():
-    """The faithful profile is measured, not promised: it must run end to end and return one soft
-    value per bit; its accuracy is reported in bench/paper, not asserted here beyond chance."""
+def test_one_pass_moves_only_edge_vertices_along_their_normal_to_meet_condition_22():
+    """What the paper's embedding does (section 3.2): each edge vertex (a carrier) moves along its
+    averaged normal n-bar by the smallest step that gives |H1| - |H2| its bit's sign with margin
+    alpha (condition 22, in the planes of the original); nothing else moves. Whether the copy
+    then reads its bits is measured in bench/paper, not promised here."""
     from meshmark.core import api
     from meshmark.core.hashing import prf_bits
 
     mesh = rounded_box(5)
     analysis = api.analyze(mesh, "paper")
-    key = api.create_key(analysis, 64)
+    key = api.create_key(analysis, 64, secret=b"p" * 32, params={"passes": 1})
     bits = prf_bits(key.secret, "test", 64)
     marked = api.embed(analysis, key, bits, 50.0)
-    soft = api.extract(api.analyze(mesh.with_vertices(marked.vertices), "paper"), key)
-    assert soft.z.shape == (64,)
-    assert marked.snr_db >= 50.0 or marked.strength == paper.STRENGTH_RANGE[0]
+    assert marked.snr_db >= 50.0
+    alpha = marked.strength
+    assert paper.STRENGTH_RANGE[0] < alpha < paper.STRENGTH_RANGE[1]
+
+    move = marked.vertices - mesh.vertices
+    moved = np.linalg.norm(move, axis=1) > 0
+    assert np.count_nonzero(moved) > 0 and not np.any(moved & ~analysis.is_edge)
+    along = np.cross(move[moved], analysis.normals_bar[moved])
+    assert np.allclose(along, 0.0, atol=1e-12)
+
+    carriers, bit = paper.carrier_bits(analysis, key)
+    want = np.where(bits[bit], 1.0, -1.0)
+    h1, h2 = analysis.planes.distances(marked.vertices)
+    margin = want * (np.abs(h1) - np.abs(h2))[carriers]
+    assert np.all(margin[moved[carriers]] >= alpha - 1e-9)
+    h1, h2 = analysis.planes.distances(mesh.vertices)
+    before = want * (np.abs(h1) - np.abs(h2))[carriers]
+    assert np.all(before[moved[carriers]] < alpha)  # only carriers that did not meet it moved
 
 
 def test_omitted_bits_are_predicted_from_their_image_neighbours():

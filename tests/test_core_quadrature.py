@@ -49,21 +49,21 @@ def test_a_coarse_copy_is_read_on_split_faces_and_a_fine_one_as_it_is() -> None:
     analysis = api.analyze(mesh)
     key = api.create_key(analysis, 64, secret=b"q" * 32)
     assert key.params["sample_scale"] == pytest.approx(analysis.sample_scale)
-    unrecorded = dataclasses.replace(
-        key, params={k: v for k, v in key.params.items() if k != "sample_scale"}
+    unrecorded = dataclasses.replace(  # as keys issued before the record (schema 1)
+        key, params={k: v for k, v in key.params.items() if k not in ("sample_scale", "schema")}
     )
     bits = prf_bits(b"o" * 32, "owner", 64)
     marked = mesh.with_vertices(api.embed(analysis, key, bits).vertices)
 
     fine = api.analyze(marked)
-    assert robust._refinement_levels(fine, key) == 0
+    assert robust.refinement_levels(fine, key) == 0
     for (_, a), (_, b) in zip(robust.extract_all(fine, key), robust.extract_all(fine, unrecorded),
                               strict=True):  # fmt: skip
         assert np.array_equal(a.z, b.z)
 
     coarse = api.analyze(attacks.simplify(marked, 0.7))
-    assert robust._refinement_levels(coarse, key) == 1
-    assert robust._refinement_levels(coarse, unrecorded) == 0
+    assert robust.refinement_levels(coarse, key) == 1
+    assert robust.refinement_levels(coarse, unrecorded) == 0
     split = dict(robust.extract_all(coarse, key))["in-place"]
     as_is = dict(robust.extract_all(coarse, unrecorded))["in-place"]
     assert not np.array_equal(split.z, as_is.z)

@@ -3,26 +3,29 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
-from meshmark.core import api, robust
+from meshmark.core import api, kernels, robust
+from meshmark.core.canonical import ambiguous_sign_patterns
 from meshmark.core.hashing import prf_bits
-from meshmark.core.lattice import Lattice
+from meshmark.core.lattice import Lattice, cube_areas, sample_points
 from meshmark.core.metrics import snr_db
 from meshmark.core.shapes import blob, box, rounded_box
 
 
+@pytest.mark.slow
 def test_calibration_spends_the_snr_budget():
     """The key's QIM step puts the calibration codeword at or above the target SNR, and close to
     it: budget left unused is mark strength given away. SNR(step) jumps where a cell's nearest
     coset changes, so single keys can settle a jump above; the median over fixed keys is tight
-    (measured 0.07 dB here; the earlier search: a median of 0.28 dB on 16 such keys)."""
+    (docs/DESIGN.md, "QIM and its calibration")."""
     gaps = []
     for mesh in (blob(4, seed=3), rounded_box(4), box(12)):
         analysis = api.analyze(mesh)
         for i in range(3):
             key = api.create_key(analysis, 32, secret=bytes([i + 1]) * 32, target_snr_db=55.0)
             probe = prf_bits(key.secret, "robust:calibration", key.n_bits)
-            gaps.append(snr_db(mesh.vertices, robust.embed(analysis, key, probe)) - 55.0)
+            gaps.append(snr_db(mesh.vertices, robust.mark(analysis, key, probe)) - 55.0)
     assert min(gaps) >= 0.0
     assert float(np.median(gaps)) < 0.2
 
@@ -35,20 +38,20 @@ def test_patches_oblique_to_the_radius_are_writable():
     analysis = api.analyze(mesh)
     key = api.create_key(analysis, 32, secret=b"s" * 32, target_snr_db=55.0)
     u = robust.stored_pose(key).coordinates(mesh.vertices)
-    area = robust._sample_area(u, robust._c_order(mesh.faces))
-    lattice = robust.lattice_of(key)
-    _, W = robust._cube_areas(u, robust._c_order(mesh.faces), area, lattice)
+    area = kernels.face_areas(u, mesh.faces) / 3.0  # each of a face's three samples
+    _, W = cube_areas(sample_points(u, mesh.faces), np.repeat(area, 3), robust.lattice_of(key))
     threshold = key.params["min_cell_weight"] * key.params["reference_cell_area"]
     well_filled = int(np.count_nonzero(threshold <= W))
-    kept = len(robust._table(key)[0])
+    kept = len(robust.reader_of(key).table_bits)
     assert kept >= 0.9 * well_filled
 
 
 def test_every_cell_is_read_along_a_unit_normal_stored_in_the_key():
     analysis = api.analyze(blob(4, seed=5))
     key = api.create_key(analysis, 32, target_snr_db=55.0)
-    normals = robust.cell_normals(key)
-    assert normals.shape == (len(robust._table(key)[0]), 3)
+    reader = robust.reader_of(key)
+    normals = reader.cells.normals
+    assert normals.shape == (len(reader.table_bits), 3)
     assert np.allclose(np.linalg.norm(normals, axis=1), 1.0, atol=1e-6)
 
 
@@ -95,8 +98,8 @@ def test_the_original_in_its_own_pose_is_read_once():
     """The unmarked original is also its own canonical pose and its own rescaling by 1: one
     reading, not eight (the correction still counts every hypothesis)."""
     analysis, key, _, _ = _reposed_blob_copy()
-    assert len(robust.ambiguous_sign_patterns(analysis.pose)) == 8
-    reader = robust._reader(key)
+    assert len(ambiguous_sign_patterns(analysis.pose)) == 8
+    reader = robust.reader_of(key)
     names = [name for name, *_ in robust.pose_hypotheses(analysis, key, reader)]
     assert names == ["in-place"]
     assert robust.pose_count(analysis) == 11
@@ -107,8 +110,8 @@ def test_a_reposed_copy_is_read_first_in_its_right_sign_pattern():
     hypotheses not read could not have named anyone (each, read, scores worse)."""
     _, key, bits, copy = _reposed_blob_copy()
     suspect = api.analyze(copy)
-    reader = robust._reader(key)
-    faces = robust._c_order(copy.faces)
+    reader = robust.reader_of(key)
+    faces = copy.faces
     read = [name for name, *_ in robust.pose_hypotheses(suspect, key, reader)]
     every = {name: robust.read_pose(u, faces, key, reader, area, signs)
              for name, u, area, signs in robust.pose_hypotheses(suspect, key)}  # fmt: skip
@@ -125,10 +128,10 @@ def test_a_sign_pattern_read_in_place_equals_reading_the_flipped_copy():
     """read_pose(u, signs=s) flips the key's cells instead of the suspect: bitwise the same."""
     analysis, key, _, copy = _reposed_blob_copy()
     suspect = api.analyze(copy)
-    reader = robust._reader(key)
-    faces = robust._c_order(copy.faces)
+    reader = robust.reader_of(key)
+    faces = copy.faces
     u, area = suspect.own_coordinates, suspect.own_sample_area
-    for signs in robust.ambiguous_sign_patterns(suspect.pose):
+    for signs in ambiguous_sign_patterns(suspect.pose):
         flipped = robust.read_pose(u, faces, key, reader, area, signs)
         copied = robust.read_pose(u * signs, faces, key, reader, area)
         assert np.array_equal(flipped.z, copied.z)
@@ -154,7 +157,7 @@ def test_poses_that_do_not_fill_the_keys_table_are_not_read() -> None:
     from meshmark.plugins import attacks
 
     _, key, bits, _ = _reposed_blob_copy()
-    reader = robust._reader(key)
+    reader = robust.reader_of(key)
     other = api.analyze(rounded_box(5))
     assert list(robust.pose_hypotheses(other, key, reader)) == []
     assert api.detect(other, key, {"owner": bits})["owner"].false_alarm_probability == 1.0

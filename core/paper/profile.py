@@ -106,7 +106,7 @@ def _hit_buckets(key: AssetKey) -> tuple[np.ndarray, np.ndarray]:
     return hit, bit_of_hit
 
 
-def _carrier_bits(analysis: PaperAnalysis, key: AssetKey) -> tuple[np.ndarray, np.ndarray]:
+def carrier_bits(analysis: PaperAnalysis, key: AssetKey) -> tuple[np.ndarray, np.ndarray]:
     """Edge vertices and the bit each carries: its ES mapped to the closest hit bucket (step 3)."""
     hit, bit_of_hit = _hit_buckets(key)
     R = key.params["n_buckets"]
@@ -194,7 +194,7 @@ def mark(analysis: PaperAnalysis, key: AssetKey, bits: np.ndarray, alpha: float)
     current = analysis
     V = mesh.vertices.copy()
     for _ in range(int(key.params["passes"])):
-        carriers, bit = _carrier_bits(current, key)
+        carriers, bit = carrier_bits(current, key)
         want = np.where(np.asarray(bits, bool)[bit], 1.0, -1.0)
         pl = current.planes
         v = V[carriers]
@@ -221,7 +221,7 @@ def mark(analysis: PaperAnalysis, key: AssetKey, bits: np.ndarray, alpha: float)
 def extract(analysis: Analysis, key: AssetKey) -> SoftBits:
     """Eq. (27): each edge vertex votes sign(|H1| - |H2|) for its bucket's bit; majority wins."""
     analysis, key = _own(analysis), read_key(key)
-    carriers, bit = _carrier_bits(analysis, key)
+    carriers, bit = carrier_bits(analysis, key)
     h1, h2 = analysis.planes.distances(analysis.mesh.vertices)
     vote = (np.abs(h1) - np.abs(h2))[carriers] >= 0
     n = key.n_bits
