@@ -2,7 +2,7 @@
 instead of a dozen numpy temporaries.
 
 Each function computes what the numpy code in :mod:`meshmark.core.lattice`,
-:mod:`meshmark.core.canonical` and :mod:`meshmark.core.robust` wrote out, with the same formulas
+:mod:`meshmark.core.canonical` and :mod:`meshmark.core.robust` write out, with the same formulas
 in the same order where that keeps the result bitwise equal (lattice coordinates, windows, cube
 areas, vertex weights), and to floating-point noise where one pass replaces several (a cell's
 moments are taken about its centre, whose distance to any of its points is below a cell's
@@ -11,7 +11,7 @@ need (a record of the layout, second moments, a binary search instead of a grid)
 that are None, which numba compiles out. Single-threaded by design: the pipeline's parallelism
 is processes, and threads here would compete with them. Pure functions over numpy arrays;
 compiled on first use and cached beside the module (``cache=True``; a first run on a machine
-compiles for about 6 s, see bench/speed).
+compiles for several seconds: bench/speed/RESULTS.md).
 """
 
 from __future__ import annotations
@@ -24,8 +24,8 @@ import numpy as np
 _BIAS = 1 << 20  # as lattice.pack
 GRID_LIMIT = 1 << 24  # largest dense cell index (entries; int32) before falling back to a search
 _N_MOMENTS = 10  # W, 3 x sum w dx, 6 x sum w dx dx (dx: a sample's offset from its cell's centre)
-# most vertices for which _moments reads a per-vertex lattice table (it stays in cache: measured
-# 1.27x at 10k vertices, 1.1x at 41k, none at 164k, slower at 655k)
+# most vertices for which _moments reads a per-vertex lattice table: it pays while the table
+# stays in cache (docs/DESIGN.md, "Speed")
 VERTEX_TABLE_LIMIT = 1 << 15
 _SIXTH = 1.0 / 6.0  # (a + b + c) / 6 as a product: a division costs a dozen products
 _PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
@@ -47,13 +47,13 @@ class CellIndex:
     @property
     def search(self) -> np.ndarray | None:
         """The table, for the loops to search, when there is no grid; None (a type the loops'
-        compilation prunes on) when there is: measured 3.5x faster than a run-time test."""
+        compilation prunes on) when there is, which is faster than a run-time test."""
         return self.table if self.grid.size == 0 else None
 
 
 def _ro(a):
     """``a`` as a read-only C-contiguous view: the loops see one array type whatever the caller's
-    flags (each type is a compilation of its own: measured, the first run compiled twice over)."""
+    flags (each type is a compilation of its own, which a first run would otherwise pay twice)."""
     a = np.ascontiguousarray(a)
     if a.flags.writeable:
         a = a.view()
@@ -96,7 +96,7 @@ def _find(b0, b1, b2, grid, lo, dims, table):
     i1 = b1 - lo[1]
     i2 = b2 - lo[2]
     if i0 < 0 or i1 < 0 or i2 < 0 or i0 >= dims[0] or i1 >= dims[1] or i2 >= dims[2]:
-        return -1  # outside the table's box (tested first: measured 5x faster than after)
+        return -1  # outside the table's box (tested first: most lookups end here)
     if table is not None:  # no dense grid: binary search (pruned when compiled for a grid)
         key = ((b0 + _BIAS) << 42) | ((b1 + _BIAS) << 21) | (b2 + _BIAS)
         first, last = 0, table.size
@@ -190,7 +190,7 @@ def _moments(u, faces, area, M, off, grid, lo, dims, table, centres, rec_s, rec_
     as ``_moments_at`` sums them (the same values). ``L``: ``_vertex_lattice``, or None.
 
     A face whose corners share a cube has its three samples in it (a cube is convex): one lookup,
-    and none of the work for a cube outside the table (measured: a third of the faces). A
+    and none of the work for a cube outside the table (often a large share of the faces). A
     sample's lattice coordinates are those of its face's corners combined as the sample is (the
     same point to rounding). Sums run in registers while consecutive samples stay in one cell."""
     acc = np.zeros((centres.shape[0], _N_MOMENTS))
@@ -366,20 +366,33 @@ class SampleLayout:
     weight: np.ndarray  # (k,) float64
 
 
-def cell_moments(u, faces, area, M, off, index: CellIndex, centres, record=False, second=True):
+def cell_moments(
+    u: np.ndarray,
+    faces: np.ndarray,
+    area: np.ndarray,
+    M: np.ndarray,
+    off: np.ndarray,
+    index: CellIndex,
+    centres: np.ndarray,
+    record: bool = False,
+    second: bool = True,
+) -> tuple[np.ndarray, SampleLayout | None]:
     """(c, 10) windowed moments of the samples of ``u`` about each table cell's centre (without
     ``second``, the second moments are left 0: the patch offsets need only the first, and the
     loop runs measurably faster without); with ``record``, also the samples'
     :class:`SampleLayout` (else None)."""
     centres = np.ascontiguousarray(centres, np.float64)
-    rec = (np.empty(3 * len(faces), np.int32), np.empty(3 * len(faces), np.int32),
-           np.empty(3 * len(faces))) if record else (None, None, None)  # fmt: skip
+    rec_s = np.empty(3 * len(faces), np.int32) if record else None
+    rec_j = np.empty(3 * len(faces), np.int32) if record else None
+    rec_w = np.empty(3 * len(faces)) if record else None
     u, M, off = _ro(u), _ro(M), _ro(off)
     acc, count, _ = _moments(u, _ro(faces), _ro(area), M, off, index.grid, index.lo, index.dims,
-                             index.search, _ro(centres), *rec, _SECOND if second else None, None,
+                             index.search, _ro(centres), rec_s, rec_j, rec_w,
+                             _SECOND if second else None, None,
                              _vertex_table(u, M, off, index))  # fmt: skip
-    layout = SampleLayout(rec[0][:count], rec[1][:count], rec[2][:count]) if record else None
-    return acc, layout
+    if rec_s is None or rec_j is None or rec_w is None:
+        return acc, None
+    return acc, SampleLayout(rec_s[:count], rec_j[:count], rec_w[:count])
 
 
 def cell_moments_pair(u, u2, faces, area, M, off, index: CellIndex, centres):
@@ -403,7 +416,7 @@ def cell_moments_at(up, faces, layout: SampleLayout, centres, second=True):
 
 def patch_offsets(acc, centres, normals):
     """W (c,) and S (c,): each cell's windowed area and the offset of its patch's mean point
-    along the cell's ``normals`` (c, 3) (see robust._statistics)."""
+    along the cell's ``normals`` (c, 3) (see robust.cells.statistics)."""
     W = acc[:, 0]
     has = W > 0
     d = acc[:, 1:4] / np.where(has, W, 1.0)[:, None]
@@ -432,7 +445,9 @@ def _vertex_cells(u, M, off, grid, lo, dims, table, cell, window):
         window[i] = win if j >= 0 else 0.0
 
 
-def vertex_cells(u, M, off, index: CellIndex):
+def vertex_cells(
+    u: np.ndarray, M: np.ndarray, off: np.ndarray, index: CellIndex
+) -> tuple[np.ndarray, np.ndarray]:
     """Table index (n,) (-1 if none) and window (n,) (0 if none) of every vertex."""
     cell, window = np.empty(len(u), np.int64), np.empty(len(u))
     _vertex_cells(_ro(u), _ro(M), _ro(off), index.grid, index.lo, index.dims, index.search, cell,
@@ -478,9 +493,16 @@ def _normal_move(u0, eps, cell, window, normals, out):
         out[i, 2] = u0[i, 2] + shift * normals[j, 2]
 
 
-def normal_move(u0, eps, cell, window, normals, out=None):
-    """``u0`` moved along its cell's normal by ``eps[cell] * window`` (robust.embed's update),
-    written to ``out`` if given (a fresh buffer costs its page faults: measured 4 ms at 500k)."""
+def normal_move(
+    u0: np.ndarray,
+    eps: np.ndarray,
+    cell: np.ndarray,
+    window: np.ndarray,
+    normals: np.ndarray,
+    out: np.ndarray | None = None,
+) -> np.ndarray:
+    """``u0`` moved along its cell's normal by ``eps[cell] * window`` (robust.mark's update),
+    written to ``out`` if given (a fresh buffer costs its page faults)."""
     out = np.empty_like(u0) if out is None else out
     _normal_move(_ro(u0), _ro(eps), _ro(cell), _ro(window),
                  _ro(np.ascontiguousarray(normals, np.float64)), out)  # fmt: skip
@@ -707,7 +729,7 @@ def _vertex_areas(faces, face_area, out):
         out[faces[f, 2]] += t
 
 
-def vertex_areas(faces, face_area, n):
+def vertex_areas(faces: np.ndarray, face_area: np.ndarray, n: int) -> np.ndarray:
     """(n,) one third of the area of the faces around each vertex, summed in face order (as the
     vertex-face incidence product)."""
     out = np.zeros(n)
@@ -731,7 +753,7 @@ def _face_areas(u, faces, out):
         out[f] = 0.5 * np.sqrt(x * x + y * y + z * z)
 
 
-def face_areas(u, faces):
+def face_areas(u: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(m,) triangle areas of ``u``, as 0.5 |(b - a) x (c - a)| (Mesh.face_areas' values)."""
     out = np.empty(len(faces))
     _face_areas(_ro(u), _ro(faces), out)

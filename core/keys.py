@@ -1,8 +1,11 @@
 """The per-asset key: the secret and the synchronisation data measured on the original.
 
-Like the paper's K, part of the key depends on the original mesh (for the default profile: the range
-of whitened radii that the bins partition). It travels with the registry, never with the model, and
-is stored encrypted (``meshmark.db``). Its ``repr`` never shows the secret.
+Like the paper's K, part of the key depends on the original mesh (for the default profile: the
+original's canonical pose, the lattice spacing and the table of usable cells; for the paper
+profile: the ES range and bucket mask). Which params a key holds is each profile's business, read
+in one place per profile (``robust.read_key``, ``paper.read_key``). The key travels with the
+registry, never with the model, and is stored encrypted (``meshmark.db``). Its ``repr`` never
+shows the secret.
 """
 
 from __future__ import annotations

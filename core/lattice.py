@@ -4,9 +4,8 @@ A cell is a cube of a randomly rotated and offset cubic lattice in canonical coo
 counts in its cube with a window ``prod_d 4 f_d (1 - f_d)`` (f its position in the cube): 1 at the
 centre, 0 on the faces, so a point that noise or resampling moves across a face carries no weight
 on either side. Statistics are surface integrals (three-point Gauss rule per face), not vertex sums:
-simplification resamples the same surface and moves them about five times less (measured on
-bunny.ply at 50 %, on the mean radius of a cell, layout 4's statistic: median change 0.00093
-against 0.0045).
+simplification resamples the same surface and moves them much less (docs/DESIGN.md, "A cell's
+statistic").
 """
 
 from __future__ import annotations
@@ -38,7 +37,7 @@ class Lattice:
 
 def apply_3x3(points: np.ndarray, M: np.ndarray) -> np.ndarray:
     """``points @ M`` for (n, 3) x (3, 3), written out: BLAS threads on a product this thin cost
-    more than the product (measured: 10x slower under load with OpenBLAS's default threads)."""
+    more than the product (docs/DESIGN.md, "Speed")."""
     return points[:, 0:1] * M[0] + points[:, 1:2] * M[1] + points[:, 2:3] * M[2]
 
 

@@ -1,4 +1,4 @@
-"""Quality and robustness measures (PAPER.md eqs. 29 and 31), relative where units would mislead.
+"""Quality and robustness measures (docs/PAPER.md eqs. 29 and 31), relative where units mislead.
 
 The Hausdorff distance uses MeshLab's filter and therefore lives in
 ``meshmark.plugins.meshlab_metrics``; this module stays pure numpy.

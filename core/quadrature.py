@@ -2,8 +2,7 @@
 
 A cell's statistic is a surface integral taken with three samples per face. A copy simplified to
 a tenth of its faces has faces as large as a cell, and three samples per face integrate a cell's
-window poorly (measured on dragon.ply, 256 bits, 70 % simplification: 71.5 % of the bits read
-with the suspect's own faces, 81.6 % with each face split in four). Splitting every face into
+window poorly (docs/DESIGN.md, "Coarse suspects"). Splitting every face into
 four at its edge midpoints leaves the surface exactly where it is (a midpoint lies on its face)
 and only adds samples; being linear, it commutes with every pose map, so the split is done on
 whatever coordinates a pose hypothesis gives. A suspect as fine as its original is read as it
