@@ -142,3 +142,20 @@ def test_only_ambiguous_axis_signs_are_tried_and_the_correction_counts_what_is_t
     analysis = api.analyze(blob(4, seed=5))
     key = api.create_key(analysis, 16, target_snr_db=55.0)
     assert len(list(robust.pose_hypotheses(analysis, key))) <= robust.pose_count(analysis)
+
+
+def test_every_profile_is_reached_through_the_interface_by_name():
+    from meshmark.core import paper, robust
+    from meshmark.core.errors import MeshmarkError
+
+    assert {"robust": robust, "paper": paper} == api.PROFILES
+    analysis = api.analyze(blob(3, seed=1))
+    assert analysis.profile == "robust" == api.DEFAULT_PROFILE
+    with pytest.raises(MeshmarkError, match="unknown profile 'nope'"):
+        api.analyze(analysis.mesh, "nope")
+    stray = AssetKey(b"k" * 32, "nope", 8, {})
+    with pytest.raises(MeshmarkError, match="unknown profile 'nope'"):
+        api.extract(analysis, stray)
+    paper_key = AssetKey(b"k" * 32, "paper", 8, {})
+    with pytest.raises(MeshmarkError, match="robust-profile analysis cannot be read as a paper"):
+        api.extract(analysis, paper_key)
