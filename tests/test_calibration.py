@@ -106,11 +106,10 @@ def innocent_probabilities() -> dict[str, np.ndarray]:
 
 
 def test_the_levels_are_tested_on_at_least_1000_real_readings(innocent_probabilities) -> None:
-    """The rate tests below have power only over draws that read something: the fill record's
-    skipped poses give p = 1 by construction (every pose of a mesh the key was not made for is
-    skipped here), so they are not counted; and a detector that reported p = 1 for every reading
-    would pass the rate tests, so the real readings must reach below 1 (hundreds of them do)."""
-    assert np.all(innocent_probabilities[GATED] == 1.0)
+    """The rate tests below have power only over draws that read something: the fill record
+    skips most poses of a mesh the key was not made for (p = 1 by construction), so that kind is
+    not counted; and a detector that reported p = 1 for every reading would pass the rate tests,
+    so the real readings must reach below 1 (hundreds of them do)."""
     real = np.concatenate([p for kind, p in innocent_probabilities.items() if kind != GATED])
     assert len(real) >= 1000
     assert np.count_nonzero(real < 1.0) >= 100

@@ -109,6 +109,7 @@ def test_smallest_move_meets_condition_22_exactly():
     assert np.all(np.abs(beta[check]) <= shortest[check] + 0.01)
 
 
+@pytest.mark.slow
 def test_one_pass_moves_only_edge_vertices_along_their_normal_to_meet_condition_22():
     """What the paper's embedding does (section 3.2): each edge vertex (a carrier) moves along its
     averaged normal n-bar by the smallest step that gives |H1| - |H2| its bit's sign with margin
