@@ -1,6 +1,10 @@
-"""Typed errors: every one carries the file (when known) and a one-line reason.
+"""The common error base, and the core's own errors (the mesh itself cannot carry a mark).
 
-The CLI turns any :class:`MeshmarkError` into ``<file>: <reason>`` on stderr and exit code 2.
+Every error meshmark raises on purpose is a :class:`MeshmarkError` carrying the file (when known)
+and a one-line reason; the CLI turns any of them into ``<file>: <reason>`` on stderr and exit code
+2. Each layer defines its own beside its code: :mod:`meshmark.db.errors` (``RegistryError``),
+:mod:`meshmark.plugins.formats.errors` (``UnsupportedFormatError``, ``CorruptFileError``),
+:mod:`meshmark.pipeline.errors` (``ConfigError``, ``EmbedError``, ``UnsafePathError``).
 """
 
 from __future__ import annotations
@@ -33,19 +37,3 @@ class DegenerateMeshError(MeshmarkError):
 
 class MeshTooSmallError(MeshmarkError):
     """The mesh has fewer carriers than the payload needs."""
-
-
-class UnsupportedFormatError(MeshmarkError):
-    """The file's format, or a feature inside it, cannot be read or written faithfully."""
-
-
-class CorruptFileError(MeshmarkError):
-    """The file claims a supported format but cannot be parsed (truncated, garbled)."""
-
-
-class RegistryError(MeshmarkError):
-    """The registry is missing, locked, or holds no such record."""
-
-
-class UnsafePathError(MeshmarkError):
-    """A path escapes the folder it must stay in (symlink or ``..``)."""

@@ -20,7 +20,7 @@ from pathlib import Path
 
 from Crypto.Cipher import AES
 
-from meshmark.core.errors import RegistryError
+from meshmark.db.errors import RegistryError
 
 log = logging.getLogger(__name__)
 

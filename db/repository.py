@@ -22,8 +22,8 @@ from sqlalchemy import LargeBinary, func, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from meshmark.core.errors import RegistryError
 from meshmark.db import crypto
+from meshmark.db.errors import RegistryError
 from meshmark.db.models import (
     JOB_DONE,
     JOB_FAILED,

@@ -27,8 +27,8 @@ from sqlalchemy.engine import URL, Connection, Engine, make_url
 from sqlalchemy.exc import DBAPIError, SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 
-from meshmark.core.errors import RegistryError
 from meshmark.db import crypto
+from meshmark.db.errors import RegistryError
 from meshmark.db.models import AssetKey
 
 log = logging.getLogger(__name__)

@@ -47,8 +47,8 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from meshmark.core.errors import MeshmarkError
 from meshmark.db.session import default_url
+from meshmark.pipeline.errors import ConfigError
 
 ENV_HOME = "MESHMARK_HOME"
 ENV_DB = "MESHMARK_DB"
@@ -57,10 +57,6 @@ ENV_CONFIG = "MESHMARK_CONFIG"
 CONFIG_FILE_NAME = "meshmark.toml"
 DEFAULT_HOME = "~/.meshmark"
 EXECUTORS = ("inprocess", "celery")
-
-
-class ConfigError(MeshmarkError):
-    """The config file or a setting is unusable (names the file and the key)."""
 
 
 @dataclass(frozen=True)

@@ -40,10 +40,11 @@ from typing import Any, TextIO
 from watchdog.events import FileSystemEvent, FileSystemEventHandler
 from watchdog.observers import Observer
 
-from meshmark.core.errors import MeshmarkError, UnsafePathError
+from meshmark.core.errors import MeshmarkError
 from meshmark.db.models import JOB_DONE, JOB_FAILED
 from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings
+from meshmark.pipeline.errors import UnsafePathError
 from meshmark.pipeline.files import sha256_file
 from meshmark.pipeline.jobs import (
     IGNORED_PREFIXES,

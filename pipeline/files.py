@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 from plyfile import PlyData, PlyElement
 
-from meshmark.core.errors import CorruptFileError
 from meshmark.plugins.formats.base import atomic_write
+from meshmark.plugins.formats.errors import CorruptFileError
 
 _CHUNK = 1 << 20
 

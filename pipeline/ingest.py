@@ -20,10 +20,11 @@ from typing import Any
 import numpy as np
 
 from meshmark.core import scheme
-from meshmark.core.errors import MeshmarkError, RegistryError
+from meshmark.core.errors import MeshmarkError
 from meshmark.core.hashing import owner_codeword
 from meshmark.core.keys import AssetKey
 from meshmark.core.signature import shape_signature
+from meshmark.db.errors import RegistryError
 from meshmark.db.models import OWNER_ACTIVE, Asset
 from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings, load_settings

@@ -34,10 +34,12 @@ from typing import Any
 
 from sqlalchemy import and_, or_, select, update
 
-from meshmark.core.errors import MeshmarkError, RegistryError, UnsafePathError
+from meshmark.core.errors import MeshmarkError
+from meshmark.db.errors import RegistryError
 from meshmark.db.models import JOB_DONE, JOB_FAILED, JOB_PENDING, JOB_RUNNING, Job, utcnow
 from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings
+from meshmark.pipeline.errors import UnsafePathError
 from meshmark.pipeline.files import sha256_file
 
 # A running job's heartbeat interval, and the silence after which its worker counts as dead.

@@ -20,12 +20,13 @@ from pathlib import Path
 from typing import Any
 
 from meshmark.core import scheme
-from meshmark.core.errors import MeshmarkError, RegistryError
+from meshmark.core.errors import MeshmarkError
 from meshmark.core.hashing import owner_codeword
 from meshmark.core.keys import AssetKey
 from meshmark.core.mesh import Mesh
 from meshmark.core.signature import shape_signature
 from meshmark.core.statistics import MatchScore
+from meshmark.db.errors import RegistryError
 from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings
 from meshmark.pipeline.files import sha256_file

@@ -26,7 +26,8 @@ from meshmark.core.hashing import owner_codeword
 from meshmark.core.mesh import Mesh
 from meshmark.core.shapes import blob
 from meshmark.pipeline.cli import main
-from meshmark.pipeline.config import ConfigError, load_settings
+from meshmark.pipeline.config import load_settings
+from meshmark.pipeline.errors import ConfigError
 from meshmark.pipeline.files import write_ply_mesh
 from meshmark.pipeline.ingest import load_asset_key
 from meshmark.pipeline.registry import open_repository

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from meshmark.core.errors import RegistryError
 from meshmark.db import crypto
+from meshmark.db.errors import RegistryError
 
 BLOB = b"asset-secret:\x00\x01\x02" + bytes(range(200))
 

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from plyfile import PlyData, PlyElement
 
-from meshmark.core.errors import CorruptFileError, UnsupportedFormatError
 from meshmark.plugins.formats import available_formats, format_for, read_mesh
+from meshmark.plugins.formats.errors import CorruptFileError, UnsupportedFormatError
 from meshmark.plugins.formats.gltf import read_accessor
 
 try:

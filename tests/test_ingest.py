@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from meshmark.core.errors import CorruptFileError, MeshmarkError
+from meshmark.core.errors import MeshmarkError
 from meshmark.core.mesh import Mesh
 from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings, load_settings
@@ -15,6 +15,7 @@ from meshmark.pipeline.files import sha256_file
 from meshmark.pipeline.ingest import IngestError, ingest_file, load_asset_key
 from meshmark.pipeline.registry import open_repository
 from meshmark.plugins.formats import read_mesh
+from meshmark.plugins.formats.errors import CorruptFileError
 
 
 @pytest.fixture

@@ -30,8 +30,9 @@ from alembic.runtime.migration import MigrationContext
 from sqlalchemy import create_engine, event, insert, inspect, select, text, update
 from sqlalchemy.engine import make_url
 
-from meshmark.core.errors import MeshmarkError, RegistryError
+from meshmark.core.errors import MeshmarkError
 from meshmark.db import crypto
+from meshmark.db.errors import RegistryError
 from meshmark.db.models import Asset, AssetKey, Base, Job
 from meshmark.db.repository import Repository, new_asset_id
 from meshmark.db.session import alembic_config, head_revision, open_registry

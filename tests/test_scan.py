@@ -159,7 +159,7 @@ def test_verify_reports_one_pair_whatever_the_verdict(
 def test_verify_refuses_unknown_asset_or_owner(
     issued, settings: Settings, repo: Repository
 ) -> None:
-    from meshmark.core.errors import RegistryError
+    from meshmark.db.errors import RegistryError
 
     with pytest.raises(RegistryError, match="no asset"):
         verify_file(issued["alice"].output, "a-000000000000", "alice",

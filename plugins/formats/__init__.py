@@ -9,8 +9,9 @@ from __future__ import annotations
 from importlib.metadata import entry_points
 from pathlib import Path
 
-from meshmark.core.errors import CorruptFileError, MeshmarkError, UnsupportedFormatError
+from meshmark.core.errors import MeshmarkError
 from meshmark.plugins.formats.base import MeshDocument, MeshFormat
+from meshmark.plugins.formats.errors import CorruptFileError, UnsupportedFormatError
 
 ENTRY_POINT_GROUP = "meshmark.formats"
 

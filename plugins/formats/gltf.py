@@ -35,12 +35,12 @@ import DracoPy
 import numpy as np
 import pygltflib
 
-from meshmark.core.errors import CorruptFileError, UnsupportedFormatError
 from meshmark.plugins.formats.base import (
     atomic_write_bytes,
     check_new_positions,
     copy_sidecar,
 )
+from meshmark.plugins.formats.errors import CorruptFileError, UnsupportedFormatError
 
 GLB_MAGIC = b"glTF"
 CHUNK_JSON = 0x4E4F534A

@@ -13,13 +13,13 @@ from pathlib import Path
 
 import numpy as np
 
-from meshmark.core.errors import CorruptFileError
 from meshmark.plugins.formats.base import (
     atomic_write_bytes,
     check_new_positions,
     copy_sidecar,
     triangulate_fan,
 )
+from meshmark.plugins.formats.errors import CorruptFileError
 
 _TOKEN = re.compile(rb"\S+")
 _PLAIN_DECIMAL = re.compile(rb"^[+-]?\d*\.(\d+)$")

@@ -13,13 +13,13 @@ from pathlib import Path
 import numpy as np
 from plyfile import PlyData, PlyElement, PlyListProperty
 
-from meshmark.core.errors import CorruptFileError, UnsupportedFormatError
 from meshmark.plugins.formats.base import (
     atomic_write,
     atomic_write_bytes,
     check_new_positions,
     triangulate_fan,
 )
+from meshmark.plugins.formats.errors import CorruptFileError, UnsupportedFormatError
 
 _FACE_LISTS = ("vertex_indices", "vertex_index")
 
