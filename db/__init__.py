@@ -1,8 +1,9 @@
 """The registry: owners, assets and their encrypted keys, issued copies, scans, the job journal.
 
-``open_registry(url, home, create=False)`` gives a :class:`Registry`; :class:`Repository` holds
-the use cases over it. SQLite by default, PostgreSQL by URL; the schema is managed by the Alembic
-migrations shipped in :mod:`meshmark.db.migrations`.
+``open_database(url, home, create=False)`` gives a :class:`Database` (engine, sessions, master
+key); :class:`Repository` holds the use cases over it, the job journal as ``repo.journal``. SQLite
+by default, PostgreSQL by URL; the schema is managed by the Alembic migrations shipped in
+:mod:`meshmark.db.migrations`.
 """
 
 from meshmark.db.crypto import (
@@ -11,6 +12,9 @@ from meshmark.db.crypto import (
     load_master_key,
     master_key_id,
 )
+from meshmark.db.database import Database, default_url, head_revision, open_database
+from meshmark.db.errors import RegistryError
+from meshmark.db.journal import Journal
 from meshmark.db.models import (
     JOB_DONE,
     JOB_FAILED,
@@ -19,14 +23,13 @@ from meshmark.db.models import (
     OWNER_ACTIVE,
     OWNER_DISABLED,
     Asset,
-    AssetKey,
+    AssetKeyRow,
     IssuedCopy,
     Job,
     Owner,
     Scan,
 )
 from meshmark.db.repository import Repository, new_asset_id
-from meshmark.db.session import Registry, default_url, head_revision, open_registry
 
 __all__ = [
     "JOB_DONE",
@@ -36,11 +39,13 @@ __all__ = [
     "OWNER_ACTIVE",
     "OWNER_DISABLED",
     "Asset",
-    "AssetKey",
+    "AssetKeyRow",
+    "Database",
     "IssuedCopy",
     "Job",
+    "Journal",
     "Owner",
-    "Registry",
+    "RegistryError",
     "Repository",
     "Scan",
     "decrypt_key_blob",
@@ -50,5 +55,5 @@ __all__ = [
     "load_master_key",
     "master_key_id",
     "new_asset_id",
-    "open_registry",
+    "open_database",
 ]

@@ -149,8 +149,11 @@ class Asset(Base):
         return f"Asset(id={self.id!r}, name={self.name!r}, profile={self.profile!r})"
 
 
-class AssetKey(Base):
-    """The per-asset secret, AES-GCM encrypted under the master key (never stored in clear)."""
+class AssetKeyRow(Base):
+    """The per-asset secret, AES-GCM encrypted under the master key (never stored in clear).
+
+    A row of ``asset_keys``; the key itself, once opened, is :class:`meshmark.core.keys.AssetKey`.
+    """
 
     __tablename__ = "asset_keys"
 
@@ -164,7 +167,7 @@ class AssetKey(Base):
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
 
     def __repr__(self) -> str:
-        return f"AssetKey(asset_id={self.asset_id!r}, master_key_id={self.master_key_id!r})"
+        return f"AssetKeyRow(asset_id={self.asset_id!r}, master_key_id={self.master_key_id!r})"
 
 
 class IssuedCopy(Base):

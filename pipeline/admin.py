@@ -11,10 +11,10 @@ from typing import Any
 
 from meshmark.core.errors import MeshmarkError
 from meshmark.db import crypto
+from meshmark.db.database import safe_url
 from meshmark.db.repository import Repository
-from meshmark.db.session import safe_url
 from meshmark.pipeline.config import Settings
-from meshmark.pipeline.registry import open_repository
+from meshmark.pipeline.connect import open_repository
 
 
 def init_registry(settings: Settings) -> dict[str, Any]:
@@ -24,10 +24,10 @@ def init_registry(settings: Settings) -> dict[str, Any]:
         return {
             "db": safe_url(settings.db_url),
             "home": str(settings.home),
-            "master_key_id": repo.registry.master_key_id,
+            "master_key_id": repo.database.master_key_id,
         }
     finally:
-        repo.registry.close()
+        repo.close()
 
 
 def rotate_master_key(repo: Repository, new_key_file: Path | None = None) -> dict[str, Any]:
@@ -37,9 +37,9 @@ def rotate_master_key(repo: Repository, new_key_file: Path | None = None) -> dic
     ``MESHMARK_MASTER_KEY``, the new key is written base64 to ``new_key_file`` (created 0600,
     never overwritten) for the operator to move into the environment: it is never printed.
     """
-    registry = repo.registry
-    old = registry.master_key
-    from_env = registry.master_key_from_env
+    database = repo.database
+    old = database.master_key
+    from_env = database.master_key_from_env
     if from_env and new_key_file is None:
         raise MeshmarkError(
             f"the master key comes from {crypto.MASTER_KEY_ENV}: give --new-key-file PATH to "

@@ -22,15 +22,14 @@ from typing import Any
 from meshmark.db.models import JOB_DONE, JOB_FAILED
 from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings
+from meshmark.pipeline.executors import open_executor
 from meshmark.pipeline.files import sha256_file
-from meshmark.pipeline.jobs import (
+from meshmark.pipeline.inbox import plan_folder
+from meshmark.pipeline.worker import (
     OUTCOME_ABANDONED,
     OUTCOME_BUSY,
     JobOutcome,
     enqueue,
-    open_executor,
-    plan_folder,
-    release_jobs,
     reset_dead_local_workers,
 )
 
@@ -109,7 +108,7 @@ def run_batch(
     summary.jobs = len(plans)
     if on_planned:
         on_planned(len(plans))
-    reset_dead_local_workers(repo)
+    reset_dead_local_workers(repo.journal)
 
     hashes: dict[Path, str] = {}
     to_run: list[int] = []
@@ -126,7 +125,7 @@ def run_batch(
                 progress(None)
             continue
         if job.state == JOB_FAILED:
-            repo.retry_job(job.id)
+            repo.journal.retry(job.id)
         to_run.append(job.id)
 
     # Each file's first owner before any file's second: the first pass registers every asset
@@ -137,7 +136,7 @@ def run_batch(
     to_run.sort(key=lambda job_id: (owner_pass.get(job_id, 0), rank[job_id]))
 
     executor = open_executor(settings, repo, workers)
-    summary.workers = getattr(executor, "workers", 0)
+    summary.workers = executor.workers
     finished: dict[int, JobOutcome] = {}
     retry_at: dict[int, float] = {}
     try:
@@ -147,7 +146,7 @@ def run_batch(
             for outcome in executor.poll(0.5):
                 if outcome.state in (OUTCOME_BUSY, OUTCOME_ABANDONED):
                     if outcome.state == OUTCOME_ABANDONED:  # its process died: free the claim
-                        release_jobs(repo, [outcome.job_id])
+                        repo.journal.release([outcome.job_id])
                     retry_at[outcome.job_id] = time.monotonic() + _BUSY_RETRY_SECONDS
                     continue
                 finished[outcome.job_id] = outcome
@@ -162,7 +161,7 @@ def run_batch(
             if not executor.outstanding() and retry_at:
                 time.sleep(0.1)
     except BaseException:
-        release_jobs(repo, executor.close(cancel=True))
+        repo.journal.release(executor.close(cancel=True))
         raise
     executor.close()
     summary.seconds = time.monotonic() - started

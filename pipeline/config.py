@@ -47,7 +47,7 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from meshmark.db.session import default_url
+from meshmark.db.database import default_url
 from meshmark.pipeline.errors import ConfigError
 
 ENV_HOME = "MESHMARK_HOME"

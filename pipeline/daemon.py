@@ -45,22 +45,23 @@ from meshmark.db.models import JOB_DONE, JOB_FAILED
 from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings
 from meshmark.pipeline.errors import UnsafePathError
+from meshmark.pipeline.executors import Executor, open_executor
 from meshmark.pipeline.files import sha256_file
-from meshmark.pipeline.jobs import (
+from meshmark.pipeline.inbox import (
     IGNORED_PREFIXES,
+    JobPlan,
+    is_ignored,
+    move_aside,
+    plan_inbox_file,
+    quarantine,
+    walk_models,
+)
+from meshmark.pipeline.worker import (
     OUTCOME_ABANDONED,
     OUTCOME_BUSY,
     JobOutcome,
-    JobPlan,
     enqueue,
-    is_ignored,
-    move_aside,
-    open_executor,
-    plan_inbox_file,
-    quarantine,
-    release_jobs,
     reset_dead_local_workers,
-    walk_models,
 )
 
 RESCAN_SECONDS = 5.0  # safety net under the events (network shares, lost inotify events)
@@ -129,7 +130,7 @@ class Daemon:
         repo: Repository,
         archive: bool = True,
         log: EventLog | None = None,
-        executor: Any | None = None,
+        executor: Executor | None = None,
     ) -> None:
         self.inbox = Path(os.path.abspath(inbox))
         self.outbox = Path(os.path.abspath(outbox))
@@ -159,7 +160,7 @@ class Daemon:
         """Watch until ``stop`` is set, then abandon cleanly (see the module docstring)."""
         self.inbox.mkdir(parents=True, exist_ok=True)
         self.outbox.mkdir(parents=True, exist_ok=True)
-        resumed = reset_dead_local_workers(self.repo)
+        resumed = reset_dead_local_workers(self.repo.journal)
         executor = self._executor or open_executor(self.settings, self.repo)
         handler = _Inbox()
         observer = Observer()
@@ -190,7 +191,7 @@ class Daemon:
         finally:
             observer.stop()
             abandoned = executor.close(cancel=True, grace=SHUTDOWN_GRACE_SECONDS)
-            released = release_jobs(self.repo, abandoned)
+            released = self.repo.journal.release(abandoned)
             observer.join(timeout=2.0)
             self.log("stopped", abandoned=released or None,
                      queued=len(self._in_flight) or None)
@@ -234,7 +235,7 @@ class Daemon:
                 ready.append(path)
         return ready
 
-    def take(self, path: Path, executor: Any) -> None:
+    def take(self, path: Path, executor: Executor) -> None:
         """Step 3: plan, journal and hand the job to the executor (or settle it at once)."""
         arrival = self._arrivals.pop(path)
         try:
@@ -257,19 +258,19 @@ class Daemon:
             self._put_away(flight)
             return
         if job.state == JOB_FAILED:  # dropped again (the owner may exist now): one more try
-            self.repo.retry_job(job.id)
+            self.repo.journal.retry(job.id)
         self._in_flight[job.id] = flight
         self.log("queued", file=path, owner=plan.owner_id, job=job.id)
         executor.submit(job.id)
 
-    def settle(self, outcome: JobOutcome, executor: Any) -> None:
+    def settle(self, outcome: JobOutcome, executor: Executor) -> None:
         """Step 5: log the outcome; archive a delivered input, quarantine a refused one."""
         flight = self._in_flight.get(outcome.job_id)
         if flight is None:
             return
         if outcome.state in (OUTCOME_BUSY, OUTCOME_ABANDONED):
             if outcome.state == OUTCOME_ABANDONED:
-                release_jobs(self.repo, [outcome.job_id])
+                self.repo.journal.release([outcome.job_id])
             self._retry_at[outcome.job_id] = time.monotonic() + _BUSY_RETRY_SECONDS
             return
         del self._in_flight[outcome.job_id]
@@ -291,7 +292,7 @@ class Daemon:
 
     # ------------------------------------------------------------------ helpers
 
-    def _resubmit_due(self, executor: Any) -> None:
+    def _resubmit_due(self, executor: Executor) -> None:
         now = time.monotonic()
         for job_id, when in list(self._retry_at.items()):
             if when <= now:

@@ -16,12 +16,12 @@ from typing import Any
 
 from meshmark.core.mesh import Mesh
 from meshmark.core.shapes import blob
-from meshmark.db.session import default_url
+from meshmark.db.database import default_url
 from meshmark.pipeline.admin import init_registry
 from meshmark.pipeline.config import Settings, load_settings
+from meshmark.pipeline.connect import open_repository
+from meshmark.pipeline.embed import embed_file
 from meshmark.pipeline.files import write_ply_mesh
-from meshmark.pipeline.ingest import ingest_file
-from meshmark.pipeline.registry import open_repository
 from meshmark.pipeline.scan import MATCH, NO_MATCH, scan_file
 from meshmark.plugins import attacks
 from meshmark.plugins.formats import read_mesh
@@ -110,7 +110,7 @@ def _run(home: Path, say: Callable[[str], None]) -> DemoReport:
         for owner_id, name, email in DEMO_OWNERS:
             repo.add_owner(owner_id, name=name, email=email)
         say("embedding one copy per owner")
-        issued = ingest_file(
+        issued = embed_file(
             source, [o for o, _, _ in DEMO_OWNERS], home / "delivered",
             settings=settings, repo=repo,
         )
@@ -136,6 +136,6 @@ def _run(home: Path, say: Callable[[str], None]) -> DemoReport:
         say("scanning an unmarked model")
         report.unmarked_scan = scan_file(unmarked_file, settings=settings, repo=repo).to_dict()
     finally:
-        repo.registry.close()
+        repo.close()
     report.seconds = time.perf_counter() - started
     return report

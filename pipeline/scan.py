@@ -29,8 +29,8 @@ from meshmark.core.statistics import MatchScore
 from meshmark.db.errors import RegistryError
 from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings
+from meshmark.pipeline.embed import load_asset_key
 from meshmark.pipeline.files import sha256_file
-from meshmark.pipeline.ingest import load_asset_key
 from meshmark.plugins.cleaning import weld_and_clean
 from meshmark.plugins.formats import read_mesh
 
@@ -122,8 +122,8 @@ def scan_file(path: str | Path, *, settings: Settings, repo: Repository) -> Scan
     asset_ids = _shortlist(repo, mesh, file_sha256, settings.shortlist_k)
 
     # Load the candidates first: the correction needs their total before any is scored. One
-    # query each for the owners and the keys of the whole shortlist (per asset they cost more
-    # than a key's test: measured 25 of 270 ms at 16 assets).
+    # query each for the owners and the keys of the whole shortlist, not one per asset (see
+    # bench/scan/RESULTS.md for what that costs).
     issued = repo.owners_of_assets(asset_ids)
     plan = [(asset_id, issued[asset_id]) for asset_id in asset_ids if asset_id in issued]
     n_candidates = sum(len(owners) for _, owners in plan)

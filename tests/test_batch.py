@@ -15,9 +15,10 @@ from meshmark.core.shapes import icosphere
 from meshmark.db.models import Job, utcnow
 from meshmark.pipeline.batch import run_batch
 from meshmark.pipeline.config import load_settings
+from meshmark.pipeline.connect import open_repository
 from meshmark.pipeline.files import sha256_file, write_ply_mesh
-from meshmark.pipeline.jobs import JobPlan, claim_job, enqueue, run_job
-from meshmark.pipeline.registry import open_repository
+from meshmark.pipeline.inbox import JobPlan
+from meshmark.pipeline.worker import LEASE_SECONDS, enqueue, run_job
 
 OWNERS = ["alice", "bob", "carol"]
 
@@ -34,7 +35,7 @@ def env(meshmark_home: Path, tmp_path: Path) -> Any:
         write_ply_mesh(models / f"kind{i % 2}" / f"m{i}.ply", mesh.vertices * (1 + 0.1 * i),
                        mesh.faces)
     yield settings, repo, models, tmp_path / "outbox"
-    repo.registry.close()
+    repo.close()
 
 
 def outputs(outbox: Path) -> list[str]:
@@ -82,7 +83,7 @@ def test_failures_are_reported_and_inputs_left_untouched(env: Any) -> None:
     assert "unknown owner 'nobody'" in reasons[("m0.ply", "nobody")]
     assert "PLY" in reasons[("bad.ply", "alice")]
     assert bad.read_bytes() == b"ply\nnot really"
-    assert repo.job_counts()["failed"] == 6
+    assert repo.journal.counts()["failed"] == 6
 
 
 def test_a_job_held_by_a_dead_process_is_resumed_not_skipped(env: Any) -> None:
@@ -90,10 +91,11 @@ def test_a_job_held_by_a_dead_process_is_resumed_not_skipped(env: Any) -> None:
     source = models / "kind0" / "m0.ply"
     job = enqueue(repo, JobPlan(source, "alice", outbox / "alice" / "kind0" / "m0.ply",
                                 Path("kind0/m0.ply")))
-    assert claim_job(repo, job.id, f"{socket.gethostname()}:999999999")  # a pid that is gone
+    gone = f"{socket.gethostname()}:999999999"  # a pid that no longer exists
+    assert repo.journal.claim(job.id, gone, LEASE_SECONDS)
     summary = run_batch(models, outbox, owner_ids=["alice"], settings=settings, repo=repo)
     assert summary.delivered == 4 and summary.failed == 0
-    assert repo.get_job(job.id).attempts == 2
+    assert repo.journal.get(job.id).attempts == 2
 
 
 def test_claims_are_exclusive_done_jobs_are_noops_and_silent_holders_lose_their_job(
@@ -102,9 +104,10 @@ def test_claims_are_exclusive_done_jobs_are_noops_and_silent_holders_lose_their_
     settings, repo, models, outbox = env
     source = models / "kind1" / "m1.ply"
     job = enqueue(repo, JobPlan(source, "bob", outbox / "bob" / "m1.ply", Path("m1.ply")))
-    assert claim_job(repo, job.id, "remote:1")
-    assert not claim_job(repo, job.id, "remote:2")  # a redelivered message: no second owner
-    with repo.registry.write() as session:  # remote:1 went silent a minute ago
+    assert repo.journal.claim(job.id, "remote:1", LEASE_SECONDS)
+    # a redelivered message: no second owner
+    assert not repo.journal.claim(job.id, "remote:2", LEASE_SECONDS)
+    with repo.database.write() as session:  # remote:1 went silent a minute ago
         session.execute(update(Job).where(Job.id == job.id)
                         .values(updated_at=utcnow() - timedelta(seconds=60)))
     outcome = run_job(job.id, settings=settings, repo=repo, worker="remote:2")

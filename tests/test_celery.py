@@ -26,9 +26,8 @@ import pytest
 
 from meshmark.core.shapes import icosphere
 from meshmark.pipeline.config import load_settings
+from meshmark.pipeline.connect import open_repository
 from meshmark.pipeline.files import sha256_file, write_ply_mesh
-from meshmark.pipeline.jobs import running_jobs
-from meshmark.pipeline.registry import open_repository
 
 pytestmark = pytest.mark.services
 
@@ -95,7 +94,7 @@ def _children(pid: int) -> list[int]:
 def _start_worker(name: str, env: dict[str, str], log: Path) -> subprocess.Popen[bytes]:
     celery = Path(sys.executable).with_name("celery")
     return subprocess.Popen(
-        [str(celery), "-A", "meshmark.plugins.executors.celery_app", "worker",
+        [str(celery), "-A", "meshmark.pipeline.tasks", "worker",
          "--concurrency", "1", "-Q", "meshmark", "-n", f"{name}@%h", "--loglevel", "INFO",
          "--without-gossip", "--without-mingle"],
         env=env, stdout=log.open("wb"), stderr=subprocess.STDOUT,
@@ -153,9 +152,9 @@ def test_two_celery_workers_deliver_150_copies_exactly_once_when_one_is_killed(
         killed_job = None
         deadline = time.monotonic() + 90
         while killed_job is None and time.monotonic() < deadline:
-            done = repo.job_counts()["done"]
+            done = repo.journal.counts()["done"]
             pids = {f"{host}:{pid}" for pid in _children(victim.pid)}
-            held = [j for j in running_jobs(repo) if j.worker in pids]
+            held = [j for j in repo.journal.running() if j.worker in pids]
             if held and done >= 15:
                 os.killpg(victim.pid, signal.SIGKILL)
                 killed_job = held[0].id
@@ -165,7 +164,7 @@ def test_two_celery_workers_deliver_150_copies_exactly_once_when_one_is_killed(
         victim.wait(timeout=10)
 
         driver.join(timeout=150)
-        assert not driver.is_alive(), f"batch did not finish: {repo.job_counts()}"
+        assert not driver.is_alive(), f"batch did not finish: {repo.journal.counts()}"
     finally:
         for worker in workers:
             if worker.poll() is None:
@@ -181,8 +180,8 @@ def test_two_celery_workers_deliver_150_copies_exactly_once_when_one_is_killed(
     summary = result["summary"]
     assert summary.failed == 0, summary.failures
     assert summary.delivered + summary.skipped == 3 * N_FILES
-    assert repo.job_counts() == {"pending": 0, "running": 0, "done": 150, "failed": 0}
-    assert repo.get_job(killed_job).attempts >= 2  # the killed worker's job was redone
+    assert repo.journal.counts() == {"pending": 0, "running": 0, "done": 150, "failed": 0}
+    assert repo.journal.get(killed_job).attempts >= 2  # the killed worker's job was redone
 
     issued = [issue for owner in OWNERS for issue in repo.issues_for_owner(owner)]
     per_copy = Counter((i.asset_id, i.owner_id) for i in issued)
@@ -196,4 +195,4 @@ def test_two_celery_workers_deliver_150_copies_exactly_once_when_one_is_killed(
         assert sha256_file(issue.output_path) == issue.output_sha256
     assert not list(outbox.rglob(".*.tmp"))  # no half-written leftovers under real names
     assert elapsed < 170
-    repo.registry.close()
+    repo.close()

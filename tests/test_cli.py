@@ -27,10 +27,10 @@ from meshmark.core.mesh import Mesh
 from meshmark.core.shapes import blob
 from meshmark.pipeline.cli import main
 from meshmark.pipeline.config import load_settings
+from meshmark.pipeline.connect import open_repository
+from meshmark.pipeline.embed import load_asset_key
 from meshmark.pipeline.errors import ConfigError
 from meshmark.pipeline.files import write_ply_mesh
-from meshmark.pipeline.ingest import load_asset_key
-from meshmark.pipeline.registry import open_repository
 from meshmark.plugins import attacks
 from meshmark.plugins.cleaning import apply_displacement, weld_and_clean
 from meshmark.plugins.formats import read_mesh
@@ -225,7 +225,7 @@ def _mark_directly(home: Path, asset_id: str, owner_id: str, source: Path, targe
     try:
         key = load_asset_key(repo, asset_id)
     finally:
-        repo.registry.close()
+        repo.close()
     document = read_mesh(source)
     analysis_mesh = weld_and_clean(document.positions, document.faces)
     analysis = scheme.analyze(analysis_mesh.mesh, profile=key.profile)
@@ -354,7 +354,7 @@ def test_keys_never_appear_in_outputs_or_logs(story) -> None:
     try:
         keys = [load_asset_key(repo, a["id"]) for a in story["assets_list"]]
     finally:
-        repo.registry.close()
+        repo.close()
     master = (story["cli"].home / "master.key").read_bytes()
     secrets = [master] + [k.secret for k in keys]
     forms = set()

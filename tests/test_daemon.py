@@ -1,13 +1,18 @@
-"""Specification of the drop-folder daemon: a real ``meshmark watch`` on temporary folders.
+"""Specification of the drop-folder daemon on temporary folders.
 
-Each test runs the daemon as a subprocess (stability 0.5 s, 32-bit payloads so a job takes a
-fraction of a second) and reads its JSON log lines; the journal is read through the registry.
+Most tests run :class:`~meshmark.pipeline.daemon.Daemon` in a thread of the test process with an
+executor that runs each job at once in that thread (the real ``run_job``, no process pool), and
+read its JSON events from memory; one end-to-end test (``slow``) runs a real ``meshmark watch``
+subprocess and stops it with SIGTERM. Stability 0.5 s and 32-bit payloads, so a job takes a
+fraction of a second; the journal is read through the registry.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import queue
 import signal
 import subprocess
 import sys
@@ -20,11 +25,15 @@ from typing import Any
 import pytest
 
 from meshmark.core.shapes import icosphere
-from meshmark.pipeline.config import load_settings
+from meshmark.db.repository import Repository
+from meshmark.pipeline.config import Settings, load_settings
+from meshmark.pipeline.connect import open_repository
+from meshmark.pipeline.daemon import Daemon, EventLog
 from meshmark.pipeline.errors import UnsafePathError
+from meshmark.pipeline.executors.base import Executor
 from meshmark.pipeline.files import sha256_file, write_ply_mesh
-from meshmark.pipeline.jobs import inside, is_ignored, plan_inbox_file
-from meshmark.pipeline.registry import open_repository
+from meshmark.pipeline.inbox import is_ignored, plan_inbox_file, relative_inside
+from meshmark.pipeline.worker import JobOutcome, run_job
 
 STABILITY = 0.5
 OWNERS = ("alice", "bob")
@@ -33,7 +42,157 @@ OWNERS = ("alice", "bob")
 # ------------------------------------------------------------------------------ helpers
 
 
-class WatchDaemon:
+class InlineExecutor(Executor):
+    """Runs the daemon's jobs in the test's main thread (the real ``run_job``, no pool).
+
+    The daemon's thread submits and polls; the test thread does the work whenever it waits for
+    events (:meth:`serve`), as a pool process's main thread would: pymeshlab and the numerical
+    libraries are not run off the main thread in production either.
+    """
+
+    name = "inline"
+
+    def __init__(self, settings: Settings, repo: Repository) -> None:
+        self.settings, self.repo = settings, repo
+        self._queued: queue.SimpleQueue[int] = queue.SimpleQueue()
+        self._finished: queue.SimpleQueue[JobOutcome] = queue.SimpleQueue()
+        self._outstanding: set[int] = set()
+
+    def run(self, job_id: int) -> JobOutcome:
+        return run_job(job_id, settings=self.settings, repo=self.repo, worker="inline:1")
+
+    def serve(self) -> None:
+        """Do every job submitted so far (called from the test's main thread)."""
+        while True:
+            try:
+                job_id = self._queued.get_nowait()
+            except queue.Empty:
+                return
+            self._finished.put(self.run(job_id))
+
+    def submit(self, job_id: int) -> None:
+        self._outstanding.add(job_id)
+        self._queued.put(job_id)
+
+    def poll(self, timeout: float) -> list[JobOutcome]:
+        finished = []
+        with contextlib.suppress(queue.Empty):
+            finished.append(self._finished.get(timeout=timeout) if timeout > 0
+                            else self._finished.get_nowait())
+            while True:
+                finished.append(self._finished.get_nowait())
+        for outcome in finished:
+            self._outstanding.discard(outcome.job_id)
+        return finished
+
+    def outstanding(self) -> set[int]:
+        return set(self._outstanding)
+
+    def close(self, *, cancel: bool = False, grace: float = 5.0) -> list[int]:
+        return sorted(self._outstanding)  # never started: the daemon releases them
+
+
+class RegistryDownExecutor(InlineExecutor):
+    """Every job fails for the system's sake (a registry that went away), not the input's."""
+
+    def run(self, job_id: int) -> JobOutcome:
+        job = self.repo.journal.get(job_id)
+        return JobOutcome(job_id, "failed", job.owner_id, job.input_path, job.output_path,
+                          error="registry at sqlite:///x: database is locked", permanent=False)
+
+
+class _Lines:
+    """A stream that keeps each JSON line the daemon's EventLog writes."""
+
+    def __init__(self) -> None:
+        self.events: list[dict[str, Any]] = []
+
+    def write(self, text: str) -> int:
+        self.events.extend(json.loads(line) for line in text.splitlines() if line)
+        return len(text)
+
+    def flush(self) -> None:
+        pass
+
+
+class Events:
+    """What both daemon runners offer a test: the events, waiting for some, stopping."""
+
+    events: list[dict[str, Any]]
+
+    def alive(self) -> bool:
+        raise NotImplementedError
+
+    def stop(self, timeout: float = 15) -> float:
+        raise NotImplementedError
+
+    def serve(self) -> None:
+        """Work the test thread does while it waits (the in-process executor's jobs)."""
+
+    def wait_for(self, predicate: Callable[[dict[str, Any]], bool], timeout: float = 60,
+                 count: int = 1) -> list[dict[str, Any]]:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            self.serve()
+            found = [e for e in list(self.events) if predicate(e)]
+            if len(found) >= count:
+                return found
+            if not self.alive():
+                break
+            time.sleep(0.05)
+        self.stop()
+        raise AssertionError(f"timed out waiting for {count} event(s); {self.describe()}")
+
+    def describe(self) -> str:
+        return f"events={self.events}"
+
+    def of(self, event: str) -> list[dict[str, Any]]:
+        return [e for e in self.events if e["event"] == event]
+
+
+class ThreadDaemon(Events):
+    """:class:`Daemon` in a thread of this process, with an executor of the test's choice."""
+
+    def __init__(self, setup: dict[str, Any], executor: Executor | None = None,
+                 archive: bool = True) -> None:
+        self._lines = _Lines()
+        self.events = self._lines.events
+        self._stop = threading.Event()
+        self.executor = executor or InlineExecutor(setup["settings"], setup["repo"])
+        self.daemon = Daemon(
+            setup["inbox"], setup["outbox"], settings=setup["settings"], repo=setup["repo"],
+            archive=archive, log=EventLog(self._lines),  # type: ignore[arg-type]
+            executor=self.executor,
+        )
+        self.error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+        self.wait_for(lambda e: e["event"] == "started", timeout=30)
+
+    def _run(self) -> None:
+        try:
+            self.daemon.run(self._stop)
+        except BaseException as exc:  # reported by stop()
+            self.error = exc
+
+    def alive(self) -> bool:
+        return self._thread.is_alive()
+
+    def serve(self) -> None:
+        if isinstance(self.executor, InlineExecutor):
+            self.executor.serve()
+
+    def stop(self, timeout: float = 15) -> float:
+        started = time.monotonic()
+        self._stop.set()
+        self._thread.join(timeout=timeout)
+        assert not self._thread.is_alive(), "the daemon did not stop"
+        if self.error is not None:
+            raise self.error
+        return time.monotonic() - started
+
+
+class WatchDaemon(Events):
     """``meshmark watch`` in a subprocess, its JSON events collected by a reader thread."""
 
     def __init__(self, env: dict[str, str], inbox: Path, outbox: Path, *extra: str) -> None:
@@ -54,20 +213,11 @@ class WatchDaemon:
         for line in self.process.stdout:
             self.events.append(json.loads(line))
 
-    def wait_for(self, predicate: Callable[[dict[str, Any]], bool], timeout: float = 60,
-                 count: int = 1) -> list[dict[str, Any]]:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            found = [e for e in list(self.events) if predicate(e)]
-            if len(found) >= count:
-                return found
-            if self.process.poll() is not None:
-                break
-            time.sleep(0.05)
-        self.stop()
-        raise AssertionError(
-            f"timed out waiting for {count} event(s); events={self.events} stderr={self.stderr}"
-        )
+    def alive(self) -> bool:
+        return self.process.poll() is None
+
+    def describe(self) -> str:
+        return f"events={self.events} stderr={self.stderr}"
 
     def stop(self, timeout: float = 15) -> float:
         """SIGTERM; returns the seconds until it exited."""
@@ -84,13 +234,11 @@ class WatchDaemon:
             self._reader.join(timeout=5)
         return time.monotonic() - started
 
-    def of(self, event: str) -> list[dict[str, Any]]:
-        return [e for e in self.events if e["event"] == event]
-
 
 @pytest.fixture
 def setup(tmp_path: Path, meshmark_home: Path, cli_env: dict[str, str]) -> dict[str, Any]:
-    settings = load_settings(home=meshmark_home, environ={})
+    settings = load_settings(home=meshmark_home, environ={}, n_bits=32,
+                             stability_seconds=STABILITY)
     repo = open_repository(settings, create=True)
     for owner in OWNERS:
         repo.add_owner(owner)
@@ -98,11 +246,28 @@ def setup(tmp_path: Path, meshmark_home: Path, cli_env: dict[str, str]) -> dict[
     for folder in folders.values():
         folder.mkdir()
     yield {"repo": repo, "settings": settings, "env": cli_env, **folders}
-    repo.registry.close()
+    repo.close()
 
 
 @pytest.fixture
-def daemons(setup: dict[str, Any]) -> Iterator[Callable[..., WatchDaemon]]:
+def daemons(setup: dict[str, Any]) -> Iterator[Callable[..., ThreadDaemon]]:
+    """``daemons(executor=None, archive=True)``: a daemon started in a thread of this process."""
+    started: list[ThreadDaemon] = []
+
+    def start(executor: Executor | None = None, archive: bool = True) -> ThreadDaemon:
+        daemon = ThreadDaemon(setup, executor, archive)
+        started.append(daemon)
+        return daemon
+
+    yield start
+    for daemon in started:
+        if daemon.alive():
+            daemon.stop()
+
+
+@pytest.fixture
+def watch_processes(setup: dict[str, Any]) -> Iterator[Callable[..., WatchDaemon]]:
+    """``watch_processes(*flags)``: a real ``meshmark watch`` subprocess."""
     started: list[WatchDaemon] = []
 
     def start(*extra: str) -> WatchDaemon:
@@ -143,9 +308,9 @@ def test_paths_with_dotdot_or_leading_out_through_a_symlink_are_refused(tmp_path
     outside.mkdir()
     (inbox / "alice" / "evil").symlink_to(outside)
     with pytest.raises(UnsafePathError):
-        inside(inbox, inbox / "alice" / ".." / ".." / "outside" / "x.ply")
+        relative_inside(inbox, inbox / "alice" / ".." / ".." / "outside" / "x.ply")
     with pytest.raises(UnsafePathError):
-        inside(inbox, inbox / "alice" / "evil" / "x.ply")
+        relative_inside(inbox, inbox / "alice" / "evil" / "x.ply")
     with pytest.raises(UnsafePathError):
         plan_inbox_file(inbox, tmp_path / "outbox", inbox / "loose.ply")  # no owner folder
     plan = plan_inbox_file(inbox, tmp_path / "outbox", inbox / "alice" / "chairs" / "a.ply")
@@ -159,11 +324,11 @@ def test_hidden_temporary_and_partial_names_are_not_files_yet() -> None:
     assert not is_ignored(Path("chair.ply"))
 
 
-# ------------------------------------------------------------------------------ end to end
+# ------------------------------------------------------------------------------ in-process
 
 
 def test_slow_copy_is_processed_once_after_it_completes(
-    setup: dict[str, Any], daemons: Callable[..., WatchDaemon], tmp_path: Path
+    setup: dict[str, Any], daemons: Callable[..., ThreadDaemon], tmp_path: Path
 ) -> None:
     daemon = daemons()
     data = model_bytes(tmp_path)
@@ -187,7 +352,7 @@ def test_slow_copy_is_processed_once_after_it_completes(
     assert not daemon.of("quarantined") and not daemon.of("failed")
     output = setup["outbox"] / "alice" / "slow.ply"
     assert output.is_file()
-    assert setup["repo"].job_counts() == {"pending": 0, "running": 0, "done": 1, "failed": 0}
+    assert setup["repo"].journal.counts() == {"pending": 0, "running": 0, "done": 1, "failed": 0}
     [issue] = setup["repo"].issues_for_owner("alice")
     assert issue.output_sha256 == sha256_file(output)
     archived = setup["settings"].archive_dir / "alice" / "slow.ply"
@@ -195,7 +360,7 @@ def test_slow_copy_is_processed_once_after_it_completes(
 
 
 def test_corrupt_file_is_quarantined_with_its_reason_and_bytes_kept(
-    setup: dict[str, Any], daemons: Callable[..., WatchDaemon], tmp_path: Path
+    setup: dict[str, Any], daemons: Callable[..., ThreadDaemon], tmp_path: Path
 ) -> None:
     daemon = daemons()
     garbage = b"ply\nformat binary_little_endian 1.0\nelement vertex 99\n\x00\x01garbage"
@@ -212,12 +377,12 @@ def test_corrupt_file_is_quarantined_with_its_reason_and_bytes_kept(
     assert {e["owner"] for e in events} == {"alice", "nobody"}
     assert not (setup["inbox"] / "alice" / "broken.ply").exists()
     assert not list(setup["outbox"].rglob("*.ply"))
-    failures = {j.owner_id: j.error for j in setup["repo"].recent_failures()}
+    failures = {j.owner_id: j.error for j in setup["repo"].journal.recent_failures()}
     assert set(failures) == {"alice", "nobody"}
 
 
 def test_files_present_at_startup_are_picked_up_and_temporary_files_ignored(
-    setup: dict[str, Any], daemons: Callable[..., WatchDaemon], tmp_path: Path
+    setup: dict[str, Any], daemons: Callable[..., ThreadDaemon], tmp_path: Path
 ) -> None:
     data = model_bytes(tmp_path)
     drop(setup["inbox"], "alice/a.ply", data)
@@ -236,10 +401,12 @@ def test_files_present_at_startup_are_picked_up_and_temporary_files_ignored(
     assert (setup["inbox"] / "alice" / "c.ply.part").exists()
 
 
+@pytest.mark.slow
 def test_sigterm_exits_within_seconds_and_a_restart_finishes_the_rest_redoing_nothing(
-    setup: dict[str, Any], daemons: Callable[..., WatchDaemon], tmp_path: Path
+    setup: dict[str, Any], watch_processes: Callable[..., WatchDaemon], tmp_path: Path
 ) -> None:
-    daemon = daemons("--keep-inputs")
+    """End to end: the real CLI, its process pool, its signal handling."""
+    daemon = watch_processes("--keep-inputs")
     for i in range(8):
         drop(setup["inbox"], f"{OWNERS[i % 2]}/m{i}.ply", model_bytes(tmp_path, 1.0 + 0.1 * i))
     daemon.wait_for(lambda e: e["event"] == "delivered")
@@ -247,22 +414,22 @@ def test_sigterm_exits_within_seconds_and_a_restart_finishes_the_rest_redoing_no
     assert daemon.process.returncode == 0, daemon.stderr
     assert seconds < 8.0
     assert daemon.of("stopped")
-    counts = setup["repo"].job_counts()
+    counts = setup["repo"].journal.counts()
     assert counts["running"] == 0 and counts["failed"] == 0  # abandoned jobs went back
 
     first_outputs = {p: p.stat().st_mtime_ns for p in setup["outbox"].rglob("*.ply")}
-    again = daemons("--keep-inputs")
+    again = watch_processes("--keep-inputs")
     again.wait_for(lambda e: e["event"] in ("delivered", "skipped"), count=8)
     time.sleep(2 * STABILITY)
     again.stop()
     assert len(again.of("skipped")) == len(first_outputs)  # done before: not redone
     for path, mtime in first_outputs.items():
         assert path.stat().st_mtime_ns == mtime
-    assert setup["repo"].job_counts() == {"pending": 0, "running": 0, "done": 8, "failed": 0}
+    assert setup["repo"].journal.counts() == {"pending": 0, "running": 0, "done": 8, "failed": 0}
     issued = [i for owner in OWNERS for i in setup["repo"].issues_for_owner(owner)]
     assert len(issued) == 8 and len({i.output_path for i in issued}) == 8
 
-    third = daemons("--keep-inputs")  # a third start with every input still in place
+    third = watch_processes("--keep-inputs")  # a third start with every input still in place
     time.sleep(4 * STABILITY + 1.0)
     third.wait_for(lambda e: e["event"] == "skipped", count=8)
     third.stop()
@@ -270,7 +437,7 @@ def test_sigterm_exits_within_seconds_and_a_restart_finishes_the_rest_redoing_no
 
 
 def test_symlink_escaping_the_inbox_is_refused(
-    setup: dict[str, Any], daemons: Callable[..., WatchDaemon], tmp_path: Path
+    setup: dict[str, Any], daemons: Callable[..., ThreadDaemon], tmp_path: Path
 ) -> None:
     secret = tmp_path / "elsewhere" / "secret.ply"
     secret.parent.mkdir()
@@ -283,11 +450,24 @@ def test_symlink_escaping_the_inbox_is_refused(
     assert event["outcome"] == "refused" and "symlink" in event["reason"]
     assert secret.is_file()  # the target is untouched
     assert not list(setup["outbox"].rglob("*.ply"))
-    assert setup["repo"].job_counts()["done"] == 0
+    assert setup["repo"].journal.counts()["done"] == 0
+
+
+def test_a_failure_of_the_system_leaves_the_input_in_place_and_does_not_retake_it(
+    setup: dict[str, Any], daemons: Callable[..., ThreadDaemon], tmp_path: Path
+) -> None:
+    daemon = daemons(RegistryDownExecutor(setup["settings"], setup["repo"]))
+    target = drop(setup["inbox"], "alice/a.ply", model_bytes(tmp_path))
+    [failed] = daemon.wait_for(lambda e: e["event"] == "failed")
+    time.sleep(3 * STABILITY)
+    daemon.stop()
+    assert failed["outcome"] == "failed" and "database is locked" in failed["error"]
+    assert target.is_file() and not daemon.of("quarantined") and not daemon.of("archived")
+    assert len(daemon.of("queued")) == 1  # unchanged since: not taken again
 
 
 def test_status_shows_queue_counts_and_recent_failures(
-    setup: dict[str, Any], daemons: Callable[..., WatchDaemon], run_cli: Callable[..., Any],
+    setup: dict[str, Any], daemons: Callable[..., ThreadDaemon], run_cli: Callable[..., Any],
     tmp_path: Path,
 ) -> None:
     daemon = daemons()

@@ -12,8 +12,8 @@ from test_formats import FLOAT, SHORT, UINT, GltfBuilder, quat
 
 from meshmark.core.shapes import blob
 from meshmark.pipeline.config import load_settings
-from meshmark.pipeline.ingest import ingest_file
-from meshmark.pipeline.registry import open_repository
+from meshmark.pipeline.connect import open_repository
+from meshmark.pipeline.embed import embed_file
 from meshmark.pipeline.scan import scan_file
 from meshmark.plugins.formats import read_mesh
 
@@ -106,7 +106,7 @@ def test_marked_copy_keeps_its_encoding_and_scans_to_its_owner(
     for owner in ("alice", "bob"):
         repo.add_owner(owner)
     source = ENCODINGS[encoding](tmp_path, *surface)
-    issued = ingest_file(source, ["alice", "bob"], tmp_path / "out", settings=settings, repo=repo)
+    issued = embed_file(source, ["alice", "bob"], tmp_path / "out", settings=settings, repo=repo)
     assert [i.owner_id for i in issued] == ["alice", "bob"]
     for issue in issued:
         copy = Path(issue.output)

@@ -32,10 +32,10 @@ from sqlalchemy.engine import make_url
 
 from meshmark.core.errors import MeshmarkError
 from meshmark.db import crypto
+from meshmark.db.database import alembic_config, head_revision, open_database
 from meshmark.db.errors import RegistryError
-from meshmark.db.models import Asset, AssetKey, Base, Job
+from meshmark.db.models import Asset, AssetKeyRow, Base, Job
 from meshmark.db.repository import Repository, new_asset_id
-from meshmark.db.session import alembic_config, head_revision, open_registry
 
 PG_URL = os.environ.get("MESHMARK_TEST_PG_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test")
 TABLES = {"owners", "assets", "asset_keys", "issued_copies", "scans", "jobs", "alembic_version"}
@@ -104,9 +104,9 @@ def home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
 
 @pytest.fixture
 def repo(backend_url: str, home: Path) -> Iterator[Repository]:
-    registry = open_registry(backend_url, home, create=True)
-    yield Repository(registry)
-    registry.close()
+    database = open_database(backend_url, home, create=True)
+    yield Repository(database)
+    database.close()
 
 
 def _signature(seed: int, dim: int = 16) -> np.ndarray:
@@ -133,14 +133,14 @@ def _add_asset(repo: Repository, seed: int, **extra: Any) -> str:
 def test_init_creates_every_table_at_head_and_repeating_it_changes_nothing(
     backend_url: str, home: Path
 ) -> None:
-    registry = open_registry(backend_url, home, create=True)
-    repo = Repository(registry)
+    database = open_database(backend_url, home, create=True)
+    repo = Repository(database)
     repo.add_owner("alice")
-    assert registry.current_revision() == head_revision()
-    assert set(inspect(registry.engine).get_table_names()) >= TABLES
-    registry.close()
+    assert database.current_revision() == head_revision()
+    assert set(inspect(database.engine).get_table_names()) >= TABLES
+    database.close()
 
-    again = open_registry(backend_url, home, create=True)  # `meshmark init` twice
+    again = open_database(backend_url, home, create=True)  # `meshmark init` twice
     with again.engine.begin() as conn:  # and a raw Alembic upgrade on top
         config = alembic_config(backend_url)
         config.attributes["connection"] = conn
@@ -151,14 +151,14 @@ def test_init_creates_every_table_at_head_and_repeating_it_changes_nothing(
 
 
 def test_models_match_what_the_migrations_create(repo: Repository) -> None:
-    with repo.registry.engine.connect() as conn:
+    with repo.database.engine.connect() as conn:
         diff = compare_metadata(MigrationContext.configure(conn), Base.metadata)
     assert diff == []
 
 
 def test_opening_a_registry_never_initialised_says_run_init(backend_url: str, home: Path) -> None:
     with pytest.raises(RegistryError, match=r"no registry at .*: run `meshmark init`"):
-        open_registry(backend_url, home)
+        open_database(backend_url, home)
     if backend_url.startswith("sqlite"):
         assert not Path(make_url(backend_url).database or "").exists()  # no empty file left
 
@@ -166,7 +166,7 @@ def test_opening_a_registry_never_initialised_says_run_init(backend_url: str, ho
 def test_unreachable_database_is_a_registry_error_without_password(home: Path) -> None:
     url = "postgresql+psycopg://meshmark:s3cr3t-pw@127.0.0.1:1/none?connect_timeout=2"
     with pytest.raises(RegistryError) as info:
-        open_registry(url, home)
+        open_database(url, home)
     assert "s3cr3t-pw" not in str(info.value)
     assert isinstance(info.value, MeshmarkError)
 
@@ -174,29 +174,29 @@ def test_unreachable_database_is_a_registry_error_without_password(home: Path) -
 def test_sqlite_connections_use_wal_foreign_keys_and_busy_timeout(
     tmp_path: Path, home: Path
 ) -> None:
-    registry = open_registry(f"sqlite:///{tmp_path / 'r.db'}", home, create=True)
-    with registry.read() as session:
+    database = open_database(f"sqlite:///{tmp_path / 'r.db'}", home, create=True)
+    with database.read() as session:
         assert session.execute(text("PRAGMA journal_mode")).scalar() == "wal"
         assert session.execute(text("PRAGMA foreign_keys")).scalar() == 1
         assert session.execute(text("PRAGMA busy_timeout")).scalar() >= 30_000
-    registry.close()
+    database.close()
 
 
 def test_sqlite_write_transactions_begin_immediate(tmp_path: Path, home: Path) -> None:
-    registry = open_registry(f"sqlite:///{tmp_path / 'r.db'}", home, create=True)
+    database = open_database(f"sqlite:///{tmp_path / 'r.db'}", home, create=True)
     statements: list[str] = []
     event.listen(
-        registry.engine,
+        database.engine,
         "before_cursor_execute",
         lambda _c, _cur, statement, *_a: statements.append(statement),
     )
-    repo = Repository(registry)
-    repo.enqueue_job(input_path="in.obj", input_sha256="0" * 64, owner_id="o", output_path="o")
+    repo = Repository(database)
+    repo.journal.enqueue(input_path="in.obj", input_sha256="0" * 64, owner_id="o", output_path="o")
     assert "BEGIN IMMEDIATE" in statements
     statements.clear()
     repo.list_owners()
     assert "BEGIN DEFERRED" in statements and "BEGIN IMMEDIATE" not in statements
-    registry.close()
+    database.close()
 
 
 # ------------------------------------------------------------------------------ owners
@@ -247,10 +247,10 @@ def test_asset_key_round_trips_encrypted_at_rest(repo: Repository) -> None:
     repo.store_key(later, KEY_BLOB[::-1])
     assert repo.load_key(with_key) == KEY_BLOB
     assert repo.load_key(later) == KEY_BLOB[::-1]
-    with repo.registry.read() as session:
-        row = session.get(AssetKey, with_key)
+    with repo.database.read() as session:
+        row = session.get(AssetKeyRow, with_key)
         assert KEY_BLOB not in row.ciphertext
-        assert row.master_key_id == crypto.master_key_id(repo.registry.master_key)
+        assert row.master_key_id == crypto.master_key_id(repo.database.master_key)
     with pytest.raises(RegistryError, match="no key stored for asset a-nope"):
         repo.load_key("a-nope")
     with pytest.raises(RegistryError, match="no asset a-nope"):
@@ -260,18 +260,18 @@ def test_asset_key_round_trips_encrypted_at_rest(repo: Repository) -> None:
 def test_tampered_or_moved_key_ciphertext_is_detected(repo: Repository) -> None:
     one = _add_asset(repo, 1, key_blob=KEY_BLOB)
     two = _add_asset(repo, 2, key_blob=b"other")
-    with repo.registry.write() as session:
-        row = session.get(AssetKey, one)
+    with repo.database.write() as session:
+        row = session.get(AssetKeyRow, one)
         flipped = bytearray(row.ciphertext)
         flipped[5] ^= 0x04
         row.ciphertext = bytes(flipped)
-        source = session.get(AssetKey, two)
+        source = session.get(AssetKeyRow, two)
         moved = (source.nonce, source.ciphertext)
     message = f"cannot decrypt the key of asset {one}: wrong master key or tampered registry"
     with pytest.raises(RegistryError, match=message):
         repo.load_key(one)
-    with repo.registry.write() as session:  # asset two's sealed key copied onto asset one
-        row = session.get(AssetKey, one)
+    with repo.database.write() as session:  # asset two's sealed key copied onto asset one
+        row = session.get(AssetKeyRow, one)
         row.nonce, row.ciphertext = moved
     with pytest.raises(RegistryError, match=message):
         repo.load_key(one)
@@ -280,19 +280,19 @@ def test_tampered_or_moved_key_ciphertext_is_detected(repo: Repository) -> None:
 def test_wrong_master_key_is_refused(
     backend_url: str, home: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    registry = open_registry(backend_url, home, create=True)
-    asset_id = _add_asset(Repository(registry), 1, key_blob=KEY_BLOB)
-    registry.close()
+    database = open_database(backend_url, home, create=True)
+    asset_id = _add_asset(Repository(database), 1, key_blob=KEY_BLOB)
+    database.close()
     other = crypto.generate_master_key()
     monkeypatch.setenv(crypto.MASTER_KEY_ENV, base64.b64encode(other).decode())
-    registry = open_registry(backend_url, home)
+    database = open_database(backend_url, home)
     with pytest.raises(RegistryError, match=f"key of asset {asset_id} is encrypted under"):
-        Repository(registry).load_key(asset_id)
-    with registry.write() as session:  # a forged key id still does not open it
-        session.get(AssetKey, asset_id).master_key_id = crypto.master_key_id(other)
+        Repository(database).load_key(asset_id)
+    with database.write() as session:  # a forged key id still does not open it
+        session.get(AssetKeyRow, asset_id).master_key_id = crypto.master_key_id(other)
     with pytest.raises(RegistryError, match="wrong master key or tampered registry"):
-        Repository(registry).load_key(asset_id)
-    registry.close()
+        Repository(database).load_key(asset_id)
+    database.close()
 
 
 def test_keys_never_appear_in_logs_reprs_exports_or_errors(
@@ -306,20 +306,20 @@ def test_keys_never_appear_in_logs_reprs_exports_or_errors(
         repo.load_key(asset_id)
         export = tmp_path / "export.json"
         repo.export_registry(export)
-        with repo.registry.write() as session:
-            row = session.get(AssetKey, asset_id)
+        with repo.database.write() as session:
+            row = session.get(AssetKeyRow, asset_id)
             row.ciphertext = row.ciphertext[:-1] + bytes([row.ciphertext[-1] ^ 1])
         with pytest.raises(RegistryError) as info:
             repo.load_key(asset_id)
     finally:
         logging.getLogger("sqlalchemy.engine").setLevel(logging.WARNING)
-    master = repo.registry.master_key
-    with repo.registry.read() as session:
-        key_row = session.get(AssetKey, asset_id)
+    master = repo.database.master_key
+    with repo.database.read() as session:
+        key_row = session.get(AssetKeyRow, asset_id)
     texts = {
         "logs": caplog.text,
         "reprs": " ".join(
-            repr(x) for x in (repo, repo.registry, key_row, repo.get_asset(asset_id))
+            repr(x) for x in (repo, repo.database, key_row, repo.get_asset(asset_id))
         ),
         "export": export.read_text(),
         "error": str(info.value) + repr(info.value),
@@ -363,9 +363,9 @@ def test_shortlist_of_10000_assets_takes_milliseconds(repo: Repository) -> None:
         }
         for i in range(10_000)
     ]
-    with repo.registry.write() as session:
+    with repo.database.write() as session:
         session.execute(insert(Asset), rows)
-    repo.registry.invalidate_signatures()
+    repo.database.invalidate_signatures()
     target = 4321
     assert repo.shortlist(signatures[target], 5)[0] == f"a-{target:012x}"  # loads the cache
     timings = []  # the fastest of 20 calls: robust to a loaded test machine
@@ -405,8 +405,8 @@ def test_issued_copies_are_recorded_once_and_listed_per_asset(repo: Repository) 
 
 
 def test_foreign_keys_are_enforced(repo: Repository) -> None:
-    with pytest.raises(RegistryError, match="registry at"), repo.registry.write() as session:
-        session.add(AssetKey(asset_id="a-ghost", nonce=b"n", ciphertext=b"c", master_key_id="x"))
+    with pytest.raises(RegistryError, match="registry at"), repo.database.write() as session:
+        session.add(AssetKeyRow(asset_id="a-ghost", nonce=b"n", ciphertext=b"c", master_key_id="x"))
 
 
 def test_scans_form_an_audit_log_newest_first(repo: Repository) -> None:
@@ -430,7 +430,7 @@ def test_scans_form_an_audit_log_newest_first(repo: Repository) -> None:
 
 
 def _job(repo: Repository, i: int, owner: str = "alice") -> Job:
-    return repo.enqueue_job(
+    return repo.journal.enqueue(
         input_path=f"in/{owner}/m{i}.obj",
         input_sha256=f"{i:064x}",
         owner_id=owner,
@@ -439,28 +439,34 @@ def _job(repo: Repository, i: int, owner: str = "alice") -> Job:
 
 
 def test_job_journal_life_cycle(repo: Repository) -> None:
+    journal = repo.journal
     jobs = [_job(repo, i) for i in range(4)]
     assert _job(repo, 0).id == jobs[0].id  # idempotent enqueue
-    assert repo.job_counts() == {"pending": 4, "running": 0, "done": 0, "failed": 0}
-    claimed = [repo.claim_next_job("w1") for _ in range(3)]
-    assert [j.id for j in claimed] == [j.id for j in jobs[:3]]  # oldest first
+    assert journal.counts() == {"pending": 4, "running": 0, "done": 0, "failed": 0}
+    assert [journal.claim(j.id, "w1", lease=60) for j in jobs[:3]] == [True] * 3
+    assert not journal.claim(jobs[0].id, "w2", lease=60)  # held under a fresh heartbeat
+    claimed = [journal.get(j.id) for j in jobs[:3]]
     assert all(j.state == "running" and j.worker == "w1" and j.attempts == 1 for j in claimed)
-    repo.mark_job_done(claimed[0].id)
-    repo.mark_job_failed(claimed[1].id, "m1.obj: not a mesh")
-    assert repo.reset_running_jobs("w2") == 0
-    assert repo.reset_running_jobs("w1") == 1  # worker w1 restarted holding job 3
-    assert repo.job_counts() == {"pending": 2, "running": 0, "done": 1, "failed": 1}
-    assert [(j.id, j.error) for j in repo.recent_failures()] == [
+    assert journal.touch(jobs[2].id, "w1") and not journal.touch(jobs[2].id, "w2")
+    journal.mark_done(claimed[0].id)
+    journal.mark_failed(claimed[1].id, "m1.obj: not a mesh")
+    assert not journal.claim(claimed[0].id, "w2", lease=0)  # done stays done, whatever the lease
+    assert journal.reset_running("w2") == 0
+    assert journal.reset_running("w1") == 1  # worker w1 restarted holding job 3
+    assert journal.counts() == {"pending": 2, "running": 0, "done": 1, "failed": 1}
+    assert [(j.id, j.error) for j in journal.recent_failures()] == [
         (claimed[1].id, "m1.obj: not a mesh")
     ]
-    again = repo.claim_next_job("w2")
-    assert again.id == claimed[2].id and again.attempts == 2
-    assert repo.claim_next_job("w2").id == jobs[3].id
-    assert repo.claim_next_job("w2") is None
-    assert repo.reset_running_jobs() == 2
-    assert repo.retry_job(claimed[1].id).state == "pending"
+    assert journal.claim(claimed[2].id, "w2", lease=60)
+    assert journal.get(claimed[2].id).attempts == 2
+    assert journal.claim(jobs[3].id, "w2", lease=60)
+    assert {j.id for j in journal.running()} == {claimed[2].id, jobs[3].id}
+    assert journal.release([jobs[3].id, claimed[0].id]) == 1  # only running jobs go back
+    assert journal.reset_running() == 1
+    assert journal.retry(claimed[1].id).state == "pending"
+    assert journal.counts() == {"pending": 3, "running": 0, "done": 1, "failed": 0}
     with pytest.raises(RegistryError, match="no job 999"):
-        repo.mark_job_done(999)
+        journal.mark_done(999)
 
 
 # ------------------------------------------------------------------------------ backups, rotation
@@ -495,18 +501,18 @@ def test_export_then_import_restores_the_registry(
         "jobs": 1,
     }
     document = json.loads(export.read_text())
-    assert document["master_key_id"] == repo.registry.master_key_id
+    assert document["master_key_id"] == repo.database.master_key_id
 
     # Restore on a fresh registry that shares the master key (through the environment).
-    monkeypatch.setenv(crypto.MASTER_KEY_ENV, base64.b64encode(repo.registry.master_key).decode())
-    target = Repository(open_registry(new_database(), tmp_path / "h2", True))
+    monkeypatch.setenv(crypto.MASTER_KEY_ENV, base64.b64encode(repo.database.master_key).decode())
+    target = Repository(open_database(new_database(), tmp_path / "h2", True))
     assert target.import_registry(export) == counts
     assert target.import_registry(export) == dict.fromkeys(counts, 0)  # idempotent
     assert target.load_key(asset_id) == KEY_BLOB
     assert target.get_owner("alice").name == "Alice"
     assert target.issues_for_asset(asset_id)[0].params == {"k": [1, 2]}
     assert target.shortlist(_signature(1), 1) == [asset_id]
-    target.registry.close()
+    target.close()
 
 
 def test_import_refuses_another_master_key_unless_told(
@@ -518,10 +524,10 @@ def test_import_refuses_another_master_key_unless_told(
     asset_id = _add_asset(repo, 1, key_blob=KEY_BLOB)
     export = tmp_path / "backup.json"
     repo.export_registry(export)
-    source_master = repo.registry.master_key
+    source_master = repo.database.master_key
 
     monkeypatch.setenv(crypto.MASTER_KEY_ENV, base64.b64encode(os.urandom(32)).decode())
-    target = Repository(open_registry(new_database(), tmp_path / "h2", True))
+    target = Repository(open_database(new_database(), tmp_path / "h2", True))
     with pytest.raises(RegistryError, match="sealed under master key"):
         target.import_registry(export)
     assert target.count_assets() == 0
@@ -529,13 +535,13 @@ def test_import_refuses_another_master_key_unless_told(
         target.import_registry(export, source_master_key=os.urandom(32))
     target.import_registry(export, source_master_key=source_master)  # re-sealed under ours
     assert target.load_key(asset_id) == KEY_BLOB
-    target.registry.close()
+    target.close()
 
-    third = Repository(open_registry(new_database(), tmp_path / "h3", True))
+    third = Repository(open_database(new_database(), tmp_path / "h3", True))
     third.import_registry(export, allow_foreign_master_key=True)  # stored as-is
     with pytest.raises(RegistryError, match="encrypted under master key"):
         third.load_key(asset_id)
-    third.registry.close()
+    third.close()
     with pytest.raises(RegistryError, match="not a meshmark registry export"):
         export.write_text("[]")
         repo.import_registry(export)
@@ -545,7 +551,7 @@ def test_rotating_the_master_key_reseals_every_key_and_replaces_the_file(
     repo: Repository, backend_url: str, home: Path
 ) -> None:
     ids = [_add_asset(repo, seed, key_blob=KEY_BLOB + bytes([seed])) for seed in range(5)]
-    old = repo.registry.master_key
+    old = repo.database.master_key
     new_id = repo.rotate_master_key(old)
     key_file = home / crypto.MASTER_KEY_FILE
     assert crypto.master_key_id(key_file.read_bytes()) == new_id != crypto.master_key_id(old)
@@ -553,10 +559,10 @@ def test_rotating_the_master_key_reseals_every_key_and_replaces_the_file(
     assert sorted(p.name for p in home.iterdir() if "key" in p.name) == ["master.key"]
     assert [repo.load_key(i) for i in ids] == [KEY_BLOB + bytes([s]) for s in range(5)]
 
-    reopened = open_registry(backend_url, home)  # reads the new file
+    reopened = open_database(backend_url, home)  # reads the new file
     assert Repository(reopened).load_key(ids[2]) == KEY_BLOB + bytes([2])
     with reopened.read() as session:
-        assert set(session.scalars(select(AssetKey.master_key_id))) == {new_id}
+        assert set(session.scalars(select(AssetKeyRow.master_key_id))) == {new_id}
     reopened.close()
     with pytest.raises(RegistryError, match="not the one in the key file"):
         repo.rotate_master_key(old)
@@ -572,7 +578,7 @@ def test_rotation_interrupted_after_commit_is_finished_on_next_open(
     # Simulate a crash between the database commit and the rename of the new key file.
     crypto.write_master_key_file(pending, key_file.read_bytes())
     crypto.write_master_key_file(key_file, old)
-    reopened = open_registry(backend_url, home)
+    reopened = open_database(backend_url, home)
     assert Repository(reopened).load_key(asset_id) == KEY_BLOB
     assert key_file.read_bytes() != old and not pending.exists()
     reopened.close()
@@ -582,14 +588,14 @@ def test_rotation_with_the_key_in_the_environment_needs_write_key_file_false(
     repo: Repository, backend_url: str, home: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     asset_id = _add_asset(repo, 1, key_blob=KEY_BLOB)
-    old = repo.registry.master_key
+    old = repo.database.master_key
     monkeypatch.setenv(crypto.MASTER_KEY_ENV, base64.b64encode(old).decode())
     with pytest.raises(RegistryError, match="write_key_file=False"):
         repo.rotate_master_key(old)
     new = crypto.generate_master_key()
     repo.rotate_master_key(old, new, write_key_file=False)
     monkeypatch.setenv(crypto.MASTER_KEY_ENV, base64.b64encode(new).decode())
-    reopened = open_registry(backend_url, home)
+    reopened = open_database(backend_url, home)
     assert Repository(reopened).load_key(asset_id) == KEY_BLOB
     reopened.close()
 
@@ -597,9 +603,11 @@ def test_rotation_with_the_key_in_the_environment_needs_write_key_file_false(
 def test_failed_rotation_leaves_the_old_key_working(repo: Repository, home: Path) -> None:
     one = _add_asset(repo, 1, key_blob=KEY_BLOB)
     _add_asset(repo, 2, key_blob=KEY_BLOB)
-    with repo.registry.write() as session:  # a corrupt row makes the rotation abort
-        session.execute(update(AssetKey).where(AssetKey.asset_id != one).values(nonce=b"x" * 12))
-    old = repo.registry.master_key
+    with repo.database.write() as session:  # a corrupt row makes the rotation abort
+        session.execute(
+            update(AssetKeyRow).where(AssetKeyRow.asset_id != one).values(nonce=b"x" * 12)
+        )
+    old = repo.database.master_key
     with pytest.raises(RegistryError, match="tampered"):
         repo.rotate_master_key(old)
     assert (home / crypto.MASTER_KEY_FILE).read_bytes() == old
@@ -656,8 +664,8 @@ def _run_two(target: Any, args: list[tuple[Any, ...]]) -> list[Any]:
 def _writer_process(url: str, home: str, tag: str, n: int, start: Callable[[], None]) -> list[int]:
     """Init (both at once), then hammer: owners, assets with keys, issues, scans, shared jobs."""
     start()
-    registry = open_registry(url, Path(home), create=True)
-    repo = Repository(registry)
+    database = open_database(url, Path(home), create=True)
+    repo = Repository(database)
     job_ids = []
     for i in range(n):
         repo.add_owner(f"{tag}-{i}")
@@ -680,26 +688,29 @@ def _writer_process(url: str, home: str, tag: str, n: int, start: Callable[[], N
         )
         repo.record_scan(file_sha256=f"{i:064x}", file_name=tag, verdict="no_match")
         # Both processes enqueue the same keys: each must end up as exactly one job.
-        job = repo.enqueue_job(
+        job = repo.journal.enqueue(
             input_path=f"in/{i}", input_sha256=f"{i:064x}", owner_id="o", output_path=f"out/{i}"
         )
         job_ids.append(job.id)
-    registry.close()
+    database.close()
     return job_ids
 
 
-def _claimer_process(url: str, home: str, worker: str, start: Callable[[], None]) -> list[int]:
-    """Claim jobs until none is left; returns the ids this worker got."""
-    registry = open_registry(url, Path(home))
-    repo = Repository(registry)
-    repo.job_counts()  # connection made before the start signal
+def _claimer_process(
+    url: str, home: str, worker: str, job_ids: list[int], start: Callable[[], None]
+) -> list[int]:
+    """Try to claim every job, as a redelivered message would; returns the ids this worker got."""
+    database = open_database(url, Path(home))
+    repo = Repository(database)
+    repo.journal.counts()  # connection made before the start signal
     start()
     claimed = []
-    while (job := repo.claim_next_job(worker)) is not None:
-        claimed.append(job.id)
-        time.sleep(0.001)  # the work itself, outside any transaction, as in the daemon
-        repo.mark_job_done(job.id)
-    registry.close()
+    for job_id in job_ids:
+        if repo.journal.claim(job_id, worker, lease=60):
+            claimed.append(job_id)
+            time.sleep(0.001)  # the work itself, outside any transaction, as in the daemon
+            repo.journal.mark_done(job_id)
+    database.close()
     return claimed
 
 
@@ -710,35 +721,36 @@ def test_two_processes_initialising_and_writing_at_once_lose_nothing(
     job_ids_a, job_ids_b = _run_two(
         _writer_process, [(backend_url, str(home), "A", n), (backend_url, str(home), "B", n)]
     )
-    registry = open_registry(backend_url, home)
-    repo = Repository(registry)
+    database = open_database(backend_url, home)
+    repo = Repository(database)
     assert len(repo.list_owners()) == 2 * n
     assert repo.count_assets() == 2 * n
     assert len(repo.recent_scans(limit=1000)) == 2 * n
     assert job_ids_a == job_ids_b and len(set(job_ids_a)) == n  # one job per key
-    assert repo.job_counts()["pending"] == n
+    assert repo.journal.counts()["pending"] == n
     for tag in "AB":
         asset = repo.find_asset_by_hash(f"{tag}{7:063x}")
         assert repo.load_key(asset.id) == f"{tag}7".encode()
         assert [i.owner_id for i in repo.issues_for_asset(asset.id)] == [f"{tag}-7"]
-    registry.close()
+    database.close()
 
 
 def test_each_job_is_claimed_by_exactly_one_of_two_processes(backend_url: str, home: Path) -> None:
-    registry = open_registry(backend_url, home, create=True)
-    repo = Repository(registry)
-    all_ids = {_job(repo, i).id for i in range(100)}
+    database = open_database(backend_url, home, create=True)
+    repo = Repository(database)
+    all_ids = sorted(_job(repo, i).id for i in range(100))
     got_a, got_b = _run_two(
-        _claimer_process, [(backend_url, str(home), "wA"), (backend_url, str(home), "wB")]
+        _claimer_process,
+        [(backend_url, str(home), "wA", all_ids), (backend_url, str(home), "wB", all_ids)],
     )
     assert not set(got_a) & set(got_b)
     assert sorted(got_a + got_b) == sorted(all_ids)
-    assert repo.job_counts() == {"pending": 0, "running": 0, "done": 100, "failed": 0}
-    with registry.read() as session:
+    assert repo.journal.counts() == {"pending": 0, "running": 0, "done": 100, "failed": 0}
+    with database.read() as session:
         assert set(session.scalars(select(Job.attempts))) == {1}
         workers = dict(session.execute(select(Job.id, Job.worker)).all())
     assert {workers[i] for i in got_a} == {"wA"} and {workers[i] for i in got_b} == {"wB"}
-    registry.close()
+    database.close()
 
 
 def test_asset_ids_are_a_dash_and_12_random_hex_digits() -> None:

@@ -11,8 +11,8 @@ from meshmark.core.mesh import Mesh
 from meshmark.core.shapes import blob
 from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings, load_settings
-from meshmark.pipeline.ingest import IssueResult, ingest_file
-from meshmark.pipeline.registry import open_repository
+from meshmark.pipeline.connect import open_repository
+from meshmark.pipeline.embed import IssueResult, embed_file
 from meshmark.pipeline.scan import MATCH, NO_MATCH, scan_file, verify_file
 from meshmark.plugins import attacks
 from meshmark.plugins.formats import read_mesh
@@ -36,9 +36,9 @@ def world(tmp_path_factory: pytest.TempPathFactory, blob_mesh: Mesh):
         repository.add_owner(owner)
     model = root / "models" / "blob.ply"
     write_ply_mesh(model, blob_mesh.vertices, blob_mesh.faces)
-    results = ingest_file(model, list(OWNERS), root / "out", settings=settings, repo=repository)
+    results = embed_file(model, list(OWNERS), root / "out", settings=settings, repo=repository)
     yield settings, repository, model, {r.owner_id: r for r in results}
-    repository.registry.close()
+    repository.close()
 
 
 @pytest.fixture
@@ -140,7 +140,7 @@ def test_scan_with_an_empty_registry_is_no_match(blob_ply: Path, meshmark_home: 
     try:
         result = scan_file(blob_ply, settings=settings, repo=repo)
     finally:
-        repo.registry.close()
+        repo.close()
     assert (result.verdict, result.best, result.pairs_tested) == (NO_MATCH, None, 0)
     assert result.to_dict()["best"] is None
 
@@ -177,7 +177,7 @@ def test_scan_corrects_for_every_candidate_tried(
     Last in the module: it issues one more copy of the shared asset."""
     before = scan_file(issued["bob"].output, settings=settings, repo=repo)
     repo.add_owner("dave")
-    ingest_file(source, ["dave"], tmp_path / "dave.ply", settings=settings, repo=repo)
+    embed_file(source, ["dave"], tmp_path / "dave.ply", settings=settings, repo=repo)
     after = scan_file(issued["bob"].output, settings=settings, repo=repo)
     assert after.pairs_tested == before.pairs_tested + 1
     shift = after.best.score.log10_false_alarm - before.best.score.log10_false_alarm

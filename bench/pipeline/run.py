@@ -28,8 +28,8 @@ from pathlib import Path
 from meshmark.core.shapes import blob
 from meshmark.pipeline.batch import run_batch
 from meshmark.pipeline.config import load_settings
+from meshmark.pipeline.connect import open_repository
 from meshmark.pipeline.files import write_ply_mesh
-from meshmark.pipeline.registry import open_repository
 
 OWNERS = ("alice", "bob", "carol", "dave", "erin")
 
@@ -62,14 +62,14 @@ def throughput(root: Path, models: Path, owners: list[str], workers: int, bits: 
             workers=workers,
         )
     finally:
-        repo.registry.close()
+        repo.close()
     assert summary.failed == 0, summary.failures
     return summary.to_dict()
 
 
 def latency(root: Path, drops: int, bits: int, stability: float) -> list[float]:
     settings, repo = fresh_home(root, "home-daemon", ["alice"], bits)
-    repo.registry.close()
+    repo.close()
     inbox, outbox = root / "inbox", root / "outbox"
     (inbox / "alice").mkdir(parents=True)
     env = {k: v for k, v in os.environ.items() if not k.startswith("MESHMARK_")}

@@ -4,7 +4,7 @@
                                             [--out bench/scan/RESULTS.md] [--json FILE]
 
 One real asset: ``meshmark.core.shapes.blob(5)`` (10,242 vertices) written as PLY and marked with
-the real ``ingest_file`` for 10 owners, in a fresh SQLite registry under a temporary home (robust
+the real ``embed_file`` for 10 owners, in a fresh SQLite registry under a temporary home (robust
 profile, default settings: 64 bits, 60 dB, ``shortlist_k`` 16). The registry then grows in place
 to each size, and at each size the real ``scan_file`` is timed (median of ``--runs`` after one
 warm-up, which also refills the shortlist's signature cache that every growth invalidates) on
@@ -74,9 +74,9 @@ from meshmark.db.models import Asset, IssuedCopy, utcnow
 from meshmark.db.repository import Repository, new_asset_id
 from meshmark.pipeline import scan as scan_mod
 from meshmark.pipeline.config import Settings, load_settings
+from meshmark.pipeline.connect import open_repository
+from meshmark.pipeline.embed import embed_file, load_asset_key
 from meshmark.pipeline.files import write_ply_mesh
-from meshmark.pipeline.ingest import ingest_file, load_asset_key
-from meshmark.pipeline.registry import open_repository
 from meshmark.plugins.formats import read_mesh
 
 HERE = Path(__file__).resolve().parent
@@ -179,7 +179,7 @@ def add_through_api(repo: Repository, f: dict) -> None:
 
 def add_batch(repo: Repository, fillers: list[dict]) -> None:
     """One transaction: assets, then their sealed keys and issued copies (ORM, db.models)."""
-    with repo.registry.write() as session:
+    with repo.database.write() as session:
         now_ = utcnow()
         session.add_all(
             Asset(
@@ -211,7 +211,7 @@ def add_batch(repo: Repository, fillers: list[dict]) -> None:
             for f in fillers
             for owner, payload, out_hash in f["issues"]
         )
-    repo.registry.invalidate_signatures()
+    repo.database.invalidate_signatures()
 
 
 def grow(repo: Repository, filler: Filler, target: int) -> float:
@@ -237,9 +237,9 @@ def make_files(root: Path, settings: Settings, repo: Repository) -> tuple[dict, 
     source = root / "models" / "blob.ply"
     write_ply_mesh(source, mesh.vertices, mesh.faces)
     t0 = time.perf_counter()
-    issued = ingest_file(source, REAL_OWNERS, root / "out", settings=settings, repo=repo)
+    issued = embed_file(source, REAL_OWNERS, root / "out", settings=settings, repo=repo)
     print(
-        f"  ingest_file: {mesh.n_vertices} vertices, {len(issued)} owners, "
+        f"  embed_file: {mesh.n_vertices} vertices, {len(issued)} owners, "
         f"{time.perf_counter() - t0:.1f} s",
         flush=True,
     )
@@ -470,7 +470,7 @@ def _setup(meta: dict, sizes: list[int]) -> list[str]:
         "## Setup",
         "",
         f"- Model: `meshmark.core.shapes.blob(5)`, {meta['n_vertices']:,} vertices / "
-        f"{meta['n_faces']:,} faces, written as PLY and marked with the real `ingest_file` for "
+        f"{meta['n_faces']:,} faces, written as PLY and marked with the real `embed_file` for "
         f"10 owners (robust profile, {meta['n_bits']} bits, {meta['snr']:g} dB) in a fresh "
         "SQLite registry under a temporary home (real master key, Alembic schema).",
         f"- One registry grown in place {grown} assets, 10 issued copies per asset; default "
@@ -636,7 +636,7 @@ def render(meta: dict, rows: dict, noisy: dict, k1: dict, build: dict, prof: str
     lines += [f"| {size:,} | {build[size]:.1f} |" for size in sizes]
     lines += [
         "",
-        f"Real asset (`ingest_file`, 10 owners): {meta['ingest_s']:.1f} s. Filler signatures "
+        f"Real asset (`embed_file`, 10 owners): {meta['ingest_s']:.1f} s. Filler signatures "
         f"(`blob(3)` + `shape_signature`): {meta['signature_s']:.1f} s of the growth in all.",
         "",
     ]
@@ -731,7 +731,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"\ncProfile of one marked scan at {sizes[-1]} assets (cumulative):")
             print(cumulative)
         finally:
-            repo.registry.close()
+            repo.close()
     meta["runtime_s"] = time.perf_counter() - start
     load = os.getloadavg()
     meta["load_end"] = f"load average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f}"

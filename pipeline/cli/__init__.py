@@ -6,9 +6,8 @@ parse, call a use case of :mod:`meshmark.pipeline`, print a rich table or ``--js
 ``meshmark: <file>: <reason>``, with a traceback only under ``--debug``.
 
 Adding commands: a module ``meshmark.pipeline.cli.<name>`` listed in :data:`COMMAND_MODULES`
-defines ``register(app)`` and calls ``app.command(...)`` or ``app.add_typer(...)`` there. The
-daemon commands (``watch``, ``batch``, ``status``) plug in the same way: modules named in
-:data:`OPTIONAL_COMMAND_MODULES` are registered when they exist and skipped while they do not.
+defines ``register(app)`` and calls ``app.command(...)`` or ``app.add_typer(...)`` there (the
+``owners``, ``assets`` and ``keys`` groups are typer sub-apps added below).
 """
 
 from __future__ import annotations
@@ -26,10 +25,10 @@ from meshmark.pipeline.cli import assets, keys, owners
 from meshmark.pipeline.cli.common import CliState
 
 COMMAND_MODULES = (
-    "meshmark.pipeline.cli.registry",
+    "meshmark.pipeline.cli.admin",
     "meshmark.pipeline.cli.marking",
     "meshmark.pipeline.cli.demo",
-    "meshmark.pipeline.cli.ingest_commands",
+    "meshmark.pipeline.cli.dropfolder",
 )
 EXIT_ERROR = 2
 

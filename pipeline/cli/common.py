@@ -48,13 +48,13 @@ class CliState:
     @contextmanager
     def repository(self, settings: Settings | None = None) -> Iterator[Repository]:
         """The open registry (closed on exit); a missing one is a RegistryError."""
-        from meshmark.pipeline.registry import open_repository
+        from meshmark.pipeline.connect import open_repository
 
         repo = open_repository(settings or self.settings())
         try:
             yield repo
         finally:
-            repo.registry.close()
+            repo.close()
 
 
 def state(ctx: typer.Context) -> CliState:

@@ -55,12 +55,12 @@ def embed(
 
     Registers the asset if the file is new (the same file reuses its asset and key).
     """
-    from meshmark.pipeline.ingest import ingest_file
+    from meshmark.pipeline.embed import embed_file
 
     cli = state(ctx)
     settings = cli.settings()
     with cli.repository(settings) as repo:
-        results = ingest_file(
+        results = embed_file(
             input_path,
             owners,
             out,

@@ -1,6 +1,8 @@
 """The embed use case: one source file in, one marked copy per owner out, every copy recorded.
 
-    results = ingest_file("chair.glb", ["alice", "bob"], "out/", settings=settings, repo=repo)
+    results = embed_file("chair.glb", ["alice", "bob"], "out/", settings=settings, repo=repo)
+
+(The Celery task running it keeps its historical name, ``meshmark.ingest_file``.)
 
 Steps: check the owners and the output paths (before anything is read or written), read the file
 with its format plugin, weld and clean it into the analysis mesh, analyse it once, register the
@@ -28,8 +30,9 @@ from meshmark.db.errors import RegistryError
 from meshmark.db.models import OWNER_ACTIVE, Asset
 from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings, load_settings
+from meshmark.pipeline.connect import open_repository
+from meshmark.pipeline.errors import EmbedError
 from meshmark.pipeline.files import sha256_file, write_obj_mesh, write_ply_mesh
-from meshmark.pipeline.registry import open_repository
 from meshmark.plugins.cleaning import apply_displacement, weld_and_clean
 from meshmark.plugins.formats import format_for, read_mesh
 
@@ -37,10 +40,6 @@ log = logging.getLogger(__name__)
 
 
 CLEAN_WRITERS = {".ply": write_ply_mesh, ".obj": write_obj_mesh}
-
-
-class IngestError(MeshmarkError):
-    """The request itself is unusable (owners, output paths, asset): nothing was written."""
 
 
 @dataclass(frozen=True)
@@ -85,35 +84,35 @@ def output_paths(input_path: Path, owner_ids: list[str], out: Path) -> dict[str,
     if len(owner_ids) == 1 and not out.is_dir():
         paths = {owner_ids[0]: out}
         if format_for(out).name != format_for(input_path).name:
-            raise IngestError(
+            raise EmbedError(
                 f"output must keep the input's format ({input_path.suffix}), got {out.suffix!r}",
                 str(out),
             )
     else:
         if out.exists() and not out.is_dir():
-            raise IngestError("output for several owners must be a folder", str(out))
+            raise EmbedError("output for several owners must be a folder", str(out))
         paths = {owner: out / owner / input_path.name for owner in owner_ids}
     source = input_path.resolve()
     for path in paths.values():
         if path.resolve() == source:
-            raise IngestError("output would overwrite the input", str(path))
+            raise EmbedError("output would overwrite the input", str(path))
     return paths
 
 
 def _check_owners(repo: Repository, owner_ids: list[str]) -> list[str]:
     """Distinct owner ids, in order; every one must exist and be active."""
     if not owner_ids:
-        raise IngestError("no owner given")
+        raise EmbedError("no owner given")
     unique = list(dict.fromkeys(owner_ids))
     for owner_id in unique:
         try:
             owner = repo.get_owner(owner_id)
         except RegistryError:
-            raise IngestError(
+            raise EmbedError(
                 f"unknown owner {owner_id!r}: add it with `meshmark owners add`"
             ) from None
         if owner.status != OWNER_ACTIVE:
-            raise IngestError(f"owner {owner_id!r} is disabled")
+            raise EmbedError(f"owner {owner_id!r} is disabled")
     return unique
 
 
@@ -142,11 +141,11 @@ def _resolve_asset(
         if asset is None:
             return None, None
     if n_bits is not None and n_bits != asset.n_bits:
-        raise IngestError(f"asset {asset.id} carries {asset.n_bits} bits, not {n_bits}")
+        raise EmbedError(f"asset {asset.id} carries {asset.n_bits} bits, not {n_bits}")
     return asset, load_asset_key(repo, asset.id)
 
 
-def ingest_file(
+def embed_file(
     path: str | Path,
     owner_ids: list[str],
     out: str | Path,
@@ -164,7 +163,7 @@ def ingest_file(
     its own and a different explicit value is refused. ``target_snr_db`` defaults to the settings.
     ``clean_output`` delivers the welded, cleaned analysis mesh (positions and triangles only, PLY
     or OBJ) instead of the input file with moved positions, for stores that want it.
-    Raises :class:`IngestError` (bad request), a format error (unreadable input) or a
+    Raises :class:`EmbedError` (bad request), a format error (unreadable input) or a
     RegistryError; in each case no file is written.
     """
     settings = settings or load_settings()
@@ -172,7 +171,7 @@ def ingest_file(
     repo = repo or open_repository(settings)
     try:
         try:
-            return _ingest(
+            return _embed(
                 Path(path),
                 list(owner_ids),
                 Path(out),
@@ -189,10 +188,10 @@ def ingest_file(
             raise
     finally:
         if owns_repo:
-            repo.registry.close()
+            repo.close()
 
 
-def _ingest(
+def _embed(
     path: Path,
     owner_ids: list[str],
     out: Path,
@@ -205,7 +204,7 @@ def _ingest(
     repo: Repository,
 ) -> list[IssueResult]:
     if clean_output and path.suffix.lower() not in CLEAN_WRITERS:
-        raise IngestError(
+        raise EmbedError(
             f"--clean-output writes PLY or OBJ, not {path.suffix or 'files without a suffix'}"
         )
     owners = _check_owners(repo, owner_ids)

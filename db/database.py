@@ -1,6 +1,6 @@
-"""Opening the registry: engines, sessions and the Alembic upgrade.
+"""The registry's database: engines, sessions, the master key and the Alembic upgrade.
 
-One :class:`Registry` per process (engines and their pools do not survive ``fork``; open it again
+One :class:`Database` per process (engines and their pools do not survive ``fork``; open it again
 in each worker). SQLite gets WAL, foreign keys and a busy timeout on every connection, and its write
 transactions start with ``BEGIN IMMEDIATE`` so that two processes queue for the write lock instead
 of failing half-way through a read-then-write transaction. PostgreSQL is reached through psycopg 3
@@ -29,7 +29,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from meshmark.db import crypto
 from meshmark.db.errors import RegistryError
-from meshmark.db.models import AssetKey
+from meshmark.db.models import AssetKeyRow
 
 log = logging.getLogger(__name__)
 
@@ -126,8 +126,8 @@ def make_engine(url: str | URL) -> Engine:
     return create_engine(parsed, **kwargs)
 
 
-class Registry:
-    """An open registry: the engine, the home directory, the master key (loaded when needed).
+class Database:
+    """The open registry database: the engine, the home directory, the master key (read on use).
 
     Use :meth:`read` for queries and :meth:`write` for anything that changes rows; both yield an
     ORM session committed (or rolled back) on exit. Objects stay readable after the session
@@ -149,7 +149,7 @@ class Registry:
         self.signature_cache_stamp: tuple[Any, ...] | None = None
 
     def __repr__(self) -> str:
-        return f"Registry(url={safe_url(self.url)!r}, home={str(self.home)!r})"
+        return f"Database(url={safe_url(self.url)!r}, home={str(self.home)!r})"
 
     @property
     def dialect(self) -> str:
@@ -187,7 +187,7 @@ class Registry:
             return
         new_id = crypto.master_key_id(crypto.read_master_key_file(pending))
         with self.read() as session:
-            used = set(session.scalars(select(AssetKey.master_key_id).distinct()))
+            used = set(session.scalars(select(AssetKeyRow.master_key_id).distinct()))
         if new_id in used:
             pending.replace(self.master_key_path)
             log.warning("finished an interrupted master key rotation (now %s)", new_id)
@@ -250,7 +250,7 @@ class Registry:
         """Release every pooled connection."""
         self.engine.dispose()
 
-    def __enter__(self) -> Registry:
+    def __enter__(self) -> Database:
         return self
 
     def __exit__(self, *exc_info: object) -> None:
@@ -275,7 +275,7 @@ def _sqlite_file(url: URL) -> Path | None:
     return Path(url.database)
 
 
-def open_registry(url: str | None, home: Path, create: bool = False) -> Registry:
+def open_database(url: str | None, home: Path, create: bool = False) -> Database:
     """Open the registry at ``url`` (default: SQLite in ``home``); with ``create``, init it.
 
     ``create`` makes the home directory and the master key (unless ``MESHMARK_MASTER_KEY`` is
@@ -301,25 +301,25 @@ def open_registry(url: str | None, home: Path, create: bool = False) -> Registry
         engine = make_engine(parsed)
     except Exception as exc:
         raise RegistryError(f"cannot use registry URL {shown}: {describe_db_error(exc)}") from exc
-    registry = Registry(str(url), home, engine)
+    database = Database(str(url), home, engine)
     try:
         if create:
             crypto.load_master_key(home, create=True)  # never overwrites an existing key
             upgrade(engine, str(url))
             log.info("registry at %s is at revision %s", shown, head_revision())
         else:
-            _check_initialised(registry, shown)
+            _check_initialised(database, shown)
     except SQLAlchemyError as exc:
         engine.dispose()
         raise RegistryError(f"cannot open registry at {shown}: {describe_db_error(exc)}") from exc
     except BaseException:
         engine.dispose()
         raise
-    return registry
+    return database
 
 
-def _check_initialised(registry: Registry, shown: str) -> None:
-    with registry.engine.connect() as conn:
+def _check_initialised(database: Database, shown: str) -> None:
+    with database.engine.connect() as conn:
         if not inspect(conn).has_table("alembic_version"):
             raise RegistryError(f"no registry at {shown}: run `meshmark init`")
         current = MigrationContext.configure(conn).get_current_revision()

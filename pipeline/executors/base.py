@@ -1,7 +1,7 @@
 """The executor interface: where journaled jobs run (a local process pool, Celery workers).
 
-An executor only carries job ids; the work itself is the pipeline's ``run_job`` and the truth
-about a job is the registry's journal. So swapping executors is configuration
+An executor only carries job ids; the work itself is :func:`meshmark.pipeline.worker.run_job` and
+the truth about a job is the registry's journal. So swapping executors is configuration
 (``[daemon] executor = "inprocess" | "celery"``), and a lost worker costs a retry, never a
 duplicate or a gap.
 
@@ -14,30 +14,35 @@ duplicate or a gap.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import Any, Protocol
+from typing import Protocol
+
+from meshmark.pipeline.worker import JobOutcome
 
 
-class JournalView(Protocol):
-    """What an executor without result channel (Celery) reads back from the journal."""
+class OutcomeSource(Protocol):
+    """What an executor without a result channel (Celery) reads back from the journal."""
 
-    def outcome(self, job_id: int) -> Any | None:
+    def outcome(self, job_id: int) -> JobOutcome | None:
         """The job's outcome if it is done or failed, else None."""
+        ...
 
     def abandoned(self, job_id: int) -> bool:
         """True if the job is running under a heartbeat older than its lease (a dead worker)."""
+        ...
 
 
 class Executor(ABC):
-    """Runs job ids somewhere and reports their outcomes (objects the runner returns)."""
+    """Runs job ids somewhere and reports their :class:`~meshmark.pipeline.worker.JobOutcome`."""
 
     name: str = "executor"
+    workers: int = 0  # local worker processes (0: they run elsewhere)
 
     @abstractmethod
     def submit(self, job_id: int) -> None:
         """Queue a job; submitting one already queued or done is harmless (the journal decides)."""
 
     @abstractmethod
-    def poll(self, timeout: float) -> list[Any]:
+    def poll(self, timeout: float) -> list[JobOutcome]:
         """Wait up to ``timeout`` seconds; return the outcomes that finished since the last poll."""
 
     @abstractmethod

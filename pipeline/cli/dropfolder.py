@@ -113,8 +113,8 @@ def status(
 ) -> None:
     """Queue counts of the job journal and the most recent failures."""
     with state(ctx).repository() as repo:
-        counts = repo.job_counts()
-        failures = repo.recent_failures(limit)
+        counts = repo.journal.counts()
+        failures = repo.journal.recent_failures(limit)
     if as_json:
         print_json({"counts": counts, "recent_failures": [j.to_dict() for j in failures]})
         return

@@ -5,8 +5,8 @@ interpreter is the same on Linux and macOS. Each pool process ignores SIGINT and
 Ctrl-C or systemd stop reaches only the driver, which decides to finish or abandon the work.
 
 Processes, not threads, give the parallelism: each pool process gets its share of the CPUs for
-OpenMP/BLAS (``OMP_NUM_THREADS`` etc., unless already set), because N processes each spinning
-up one thread per CPU oversubscribe the machine and ran slower with 2 workers than with 1.
+OpenMP/BLAS (``OMP_NUM_THREADS`` etc., unless already set), because N processes each spinning up
+one thread per CPU oversubscribe the machine (measured in ``bench/pipeline/RESULTS.md``).
 """
 
 from __future__ import annotations
@@ -16,13 +16,14 @@ import os
 import signal
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
-from typing import Any
 
-from meshmark.plugins.executors.base import Executor
+from meshmark.pipeline.config import Settings
+from meshmark.pipeline.executors.base import Executor
+from meshmark.pipeline.worker import JobOutcome
 
-Runner = Callable[[int, Any], Any]
+Runner = Callable[[int, Settings], JobOutcome]  # a module-level function: pickled to the pool
+OnError = Callable[[int, BaseException], JobOutcome]
 _THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
-OnError = Callable[[int, BaseException], Any]
 
 
 def _start_worker(thread_limits: dict[str, str]) -> None:
@@ -39,19 +40,20 @@ def _start_worker(thread_limits: dict[str, str]) -> None:
 
 
 class InProcessExecutor(Executor):
-    """``workers`` local processes running ``runner(job_id, context)`` (both picklable)."""
+    """``workers`` local processes running ``runner(job_id, settings)`` (both picklable)."""
 
     name = "inprocess"
 
     def __init__(
-        self, runner: Runner, context: Any, workers: int = 2, on_error: OnError | None = None
+        self, runner: Runner, settings: Settings, workers: int = 2,
+        on_error: OnError | None = None,
     ) -> None:
         self._runner = runner
-        self._context = context
+        self._settings = settings
         self._on_error = on_error
         self.workers = max(1, int(workers))
         self._pool = self._new_pool()
-        self._futures: dict[Future[Any], int] = {}
+        self._futures: dict[Future[JobOutcome], int] = {}
 
     def _new_pool(self) -> ProcessPoolExecutor:
         # The CPUs shared among the processes; a limit the user set explicitly is kept.
@@ -70,13 +72,13 @@ class InProcessExecutor(Executor):
         if getattr(self._pool, "_broken", False):  # a worker died (OOM killer): start afresh
             self._pool.shutdown(wait=False, cancel_futures=True)
             self._pool = self._new_pool()
-        self._futures[self._pool.submit(self._runner, job_id, self._context)] = job_id
+        self._futures[self._pool.submit(self._runner, job_id, self._settings)] = job_id
 
-    def poll(self, timeout: float) -> list[Any]:
+    def poll(self, timeout: float) -> list[JobOutcome]:
         if not self._futures:
             return []
         done, _ = wait(list(self._futures), timeout=timeout, return_when=FIRST_COMPLETED)
-        outcomes = []
+        outcomes: list[JobOutcome] = []
         for future in done:
             job_id = self._futures.pop(future)
             try:
