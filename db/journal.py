@@ -16,7 +16,7 @@ import logging
 from collections.abc import Iterable
 from datetime import timedelta
 
-from sqlalchemy import and_, func, or_, select, update
+from sqlalchemy import Update, and_, func, or_, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -167,10 +167,9 @@ class Journal:
             job.updated_at = utcnow()
         return job
 
-    def _changed(self, statement: object) -> int:
+    def _changed(self, statement: Update) -> int:
         with self.database.write() as session:
-            result = session.execute(statement)  # type: ignore[call-overload]
-            return int(getattr(result, "rowcount", 0) or 0)
+            return int(getattr(session.execute(statement), "rowcount", 0) or 0)
 
     # ---------------------------------------------------------------- reading jobs
 

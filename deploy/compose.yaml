@@ -27,7 +27,7 @@ services:
 
   worker:
     <<: *meshmark
-    command: ["celery", "-A", "meshmark.plugins.executors.celery_app", "worker",
+    command: ["celery", "-A", "meshmark.pipeline.tasks", "worker",
               "--concurrency", "1", "-Q", "meshmark", "--without-gossip", "--without-mingle"]
     deploy:
       replicas: 2

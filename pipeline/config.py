@@ -167,8 +167,9 @@ def _read_toml(path: Path, *, required: bool) -> dict[str, Any]:
         raise ConfigError(f"cannot read config: {' '.join(str(exc).split())}", str(path)) from None
     values: dict[str, Any] = {}
     for key, value in document.items():
+        items: list[tuple[str, Any]]
         if isinstance(value, dict) and key in _TOML_KEYS and key != "":
-            table, items = key, value.items()
+            table, items = key, list(value.items())
         else:
             table, items = "", [(key, value)]
         for name, item in items:

@@ -130,6 +130,7 @@ def _resolve_asset(
     n_bits: int | None,
 ) -> tuple[Asset | None, AssetKey | None]:
     """The registered asset to reuse (``--asset`` or the same source file), with its key."""
+    asset: Asset | None
     if asset_id is not None:
         asset = repo.get_asset(asset_id)
         if asset.source_sha256 != source_sha256:
