@@ -38,8 +38,8 @@ Filler assets (what is synthetic):
 
 The first 99 fillers go through the Repository API (``add_asset(..., key_blob=...)`` and
 ``record_issue``); the Repository has no bulk API, so the rest are inserted in batches of 1,000
-through the ORM session ``registry.write()`` with the ``db.models`` classes (``Asset``,
-``AssetKey`` via ``Repository._seal``, ``IssuedCopy``), then ``invalidate_signatures()``.
+through the ORM session ``database.write()`` with the ``db.models`` classes (``Asset``,
+``AssetKeyRow`` via ``Repository._seal``, ``IssuedCopy``), then ``invalidate_signatures()``.
 
 Where the time goes: timers wrapped around the functions ``scan_file`` calls (module attributes
 patched at run time, pipeline code untouched), in the timed runs themselves.
@@ -486,8 +486,8 @@ def _setup(meta: dict, sizes: list[int]) -> list[str]:
         "`owner_codeword(secret, owner, n_bits)` packed like `ingest`. The first 99 fillers go "
         "through `Repository.add_asset(..., key_blob=...)` + `record_issue`; the Repository has "
         "no bulk API, so the rest are inserted in batches of 1,000 through the ORM session "
-        "`registry.write()` with the `db.models` classes `Asset`, `AssetKey` (sealed with "
-        "`Repository._seal`) and `IssuedCopy`, then `registry.invalidate_signatures()`.",
+        "`database.write()` with the `db.models` classes `Asset`, `AssetKeyRow` (sealed with "
+        "`Repository._seal`) and `IssuedCopy`, then `database.invalidate_signatures()`.",
         f"- Timed files: **marked** = {MARKED_OWNER}'s delivered copy byte for byte (the "
         "issued-copy hash lookup also finds it); **unmarked** = the source file (same shape, so "
         "the real asset is shortlisted, but no mark); **foreign** = a model never registered, "
