@@ -346,7 +346,9 @@ def test_shortlist_returns_nearest_signatures_and_sees_new_assets(repo: Reposito
     assert repo.shortlist(np.zeros(5, np.float32), 3) == []  # no signature of that length
 
 
-def test_shortlist_of_10000_assets_takes_milliseconds(repo: Repository) -> None:
+def test_shortlist_of_10000_assets_is_served_from_memory_after_the_first_call(repo: Repository) -> None:
+    """The signature matrix is loaded once; later shortlists only check that the assets table is
+    unchanged and never read the signatures again (speed is measured in bench/scan)."""
     rng = np.random.default_rng(0)
     signatures = rng.normal(size=(10_000, 32)).astype(np.float32)
     rows = [
@@ -368,14 +370,20 @@ def test_shortlist_of_10000_assets_takes_milliseconds(repo: Repository) -> None:
     repo.database.invalidate_signatures()
     target = 4321
     assert repo.shortlist(signatures[target], 5)[0] == f"a-{target:012x}"  # loads the cache
-    timings = []  # the fastest of 20 calls: robust to a loaded test machine
-    for _ in range(20):
-        start = time.perf_counter()
-        found = repo.shortlist(signatures[target] + np.float32(0.01), 10)
-        timings.append(time.perf_counter() - start)
-    per_call = min(timings)
+    statements: list[str] = []
+
+    def count(conn: Any, cursor: Any, statement: str, *args: Any) -> None:
+        statements.append(statement)
+
+    event.listen(repo.database.engine, "before_cursor_execute", count)
+    try:
+        for _ in range(20):
+            found = repo.shortlist(signatures[target] + np.float32(0.01), 10)
+    finally:
+        event.remove(repo.database.engine, "before_cursor_execute", count)
     assert found[0] == f"a-{target:012x}"
-    assert per_call < 0.02, f"shortlist took {per_call * 1000:.1f} ms"
+    assert statements, "the staleness check should still run"
+    assert not [sql for sql in statements if "signature" in sql.lower()]
 
 
 # ------------------------------------------------------------------------------ issues, scans
