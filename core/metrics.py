@@ -1,7 +1,7 @@
 """Quality and robustness measures (PAPER.md eqs. 29 and 31), relative where units would mislead.
 
 The Hausdorff distance uses MeshLab's filter and therefore lives in
-``meshmark.plugins.meshlab_metrics``; this module stays pure numpy.
+``meshmark.testing.meshlab_metrics``; this module stays pure numpy.
 """
 
 from __future__ import annotations

@@ -39,7 +39,7 @@ class Refinement:
 
 def refinement(faces: np.ndarray, n_vertices: int, levels: int) -> Refinement:
     """Split every face of ``faces`` (m, 3) into four, ``levels`` times (shared midpoints
-    merged, as :func:`meshmark.core.shapes.icosphere` splits)."""
+    merged, as :func:`meshmark.testing.shapes.icosphere` splits)."""
     F = np.asarray(faces, np.int64)
     n = int(n_vertices)
     rounds = []

@@ -15,16 +15,15 @@ from pathlib import Path
 from typing import Any
 
 from meshmark.core.mesh import Mesh
-from meshmark.core.shapes import blob
 from meshmark.db.session import default_url
 from meshmark.pipeline.admin import init_registry
 from meshmark.pipeline.config import Settings, load_settings
-from meshmark.pipeline.files import write_ply_mesh
 from meshmark.pipeline.ingest import ingest_file
 from meshmark.pipeline.registry import open_repository
 from meshmark.pipeline.scan import MATCH, NO_MATCH, scan_file
-from meshmark.plugins import attacks
-from meshmark.plugins.formats import read_mesh
+from meshmark.plugins.formats import read_mesh, write_ply_mesh
+from meshmark.testing import attacks
+from meshmark.testing.shapes import blob
 
 DEMO_OWNERS = (
     ("alice", "Alice Archer", "alice@example.com"),

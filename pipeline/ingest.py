@@ -27,10 +27,10 @@ from meshmark.core.signature import shape_signature
 from meshmark.db.models import OWNER_ACTIVE, Asset
 from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings, load_settings
-from meshmark.pipeline.files import sha256_file, write_obj_mesh, write_ply_mesh
+from meshmark.pipeline.files import sha256_file
 from meshmark.pipeline.registry import open_repository
 from meshmark.plugins.cleaning import apply_displacement, weld_and_clean
-from meshmark.plugins.formats import format_for, read_mesh
+from meshmark.plugins.formats import format_for, read_mesh, write_obj_mesh, write_ply_mesh
 
 log = logging.getLogger(__name__)
 

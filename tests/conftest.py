@@ -1,4 +1,7 @@
-"""Shared fixtures: an isolated meshmark home, generated meshes on disk, and a CLI runner.
+"""Shared fixtures: an isolated meshmark home, generated meshes on disk, registries, a CLI runner.
+
+Generated meshes come from :mod:`meshmark.testing.shapes`, hand-built glTF files from
+:mod:`meshmark.testing.gltf`; test modules import those, never each other.
 
 Nothing here touches the user's ``~/.meshmark`` or ``/work/shared``: every test that uses
 ``meshmark_home`` gets a fresh home and an environment without ``MESHMARK_*`` variables.
@@ -11,21 +14,47 @@ import subprocess
 import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
 from meshmark.core.mesh import Mesh
-from meshmark.core.shapes import blob
+from meshmark.pipeline.config import load_settings
+from meshmark.pipeline.registry import open_repository
+from meshmark.plugins.formats import write_ply_mesh
+from meshmark.testing.shapes import blob
 
 MESHMARK_ENV = ("MESHMARK_HOME", "MESHMARK_DB", "MESHMARK_MASTER_KEY", "MESHMARK_CONFIG")
 
 
+OWNERS = ("alice", "bob", "carol")
+
+
 def write_ply(path: Path, mesh: Mesh) -> Path:
     """Write ``mesh`` as a binary PLY file and return its path."""
-    from meshmark.pipeline.files import write_ply_mesh
-
     write_ply_mesh(path, mesh.vertices, mesh.faces)
     return path
+
+
+def open_registry(home: Path, owners: tuple[str, ...] = OWNERS, **overrides: Any):
+    """(settings, repository) of a new registry under ``home`` holding ``owners``.
+
+    ``overrides`` go to :func:`load_settings` (``n_bits=32``...); the caller closes the
+    repository (``repo.registry.close()``), or uses the ``registry`` fixture that does.
+    """
+    settings = load_settings(home=home, environ={}, **overrides)
+    repo = open_repository(settings, create=True)
+    for owner in owners:
+        repo.add_owner(owner)
+    return settings, repo
+
+
+@pytest.fixture
+def registry(meshmark_home: Path) -> Iterator[tuple[Any, Any]]:
+    """(settings, repository) in this test's home, with owners alice, bob and carol."""
+    settings, repo = open_registry(meshmark_home)
+    yield settings, repo
+    repo.registry.close()
 
 
 @pytest.fixture(name="write_ply")

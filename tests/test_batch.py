@@ -11,13 +11,14 @@ from typing import Any
 import pytest
 from sqlalchemy import update
 
-from meshmark.core.shapes import icosphere
 from meshmark.db.models import Job, utcnow
 from meshmark.pipeline.batch import run_batch
 from meshmark.pipeline.config import load_settings
-from meshmark.pipeline.files import sha256_file, write_ply_mesh
+from meshmark.pipeline.files import sha256_file
 from meshmark.pipeline.jobs import JobPlan, claim_job, enqueue, run_job
 from meshmark.pipeline.registry import open_repository
+from meshmark.plugins.formats import write_ply_mesh
+from meshmark.testing.shapes import icosphere
 
 OWNERS = ["alice", "bob", "carol"]
 

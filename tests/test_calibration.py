@@ -18,8 +18,8 @@ from meshmark.core import scheme
 from meshmark.core.hashing import owner_codeword
 from meshmark.core.keys import AssetKey
 from meshmark.core.mesh import Mesh
-from meshmark.core.shapes import blob
 from meshmark.plugins.cleaning import weld_and_clean
+from meshmark.testing.shapes import blob
 
 MATCH_THRESHOLD = 1e-6
 LEVELS = (1e-1, 1e-2, 1e-3)

@@ -8,7 +8,7 @@ import pytest
 from meshmark.core.errors import DegenerateMeshError, InvalidMeshError
 from meshmark.core.mesh import Mesh
 from meshmark.plugins.cleaning import apply_displacement, weld_and_clean
-from meshmark.plugins.meshlab_metrics import hausdorff_distance
+from meshmark.testing.meshlab_metrics import hausdorff_distance
 
 CUBE_CORNERS = np.array(
     [[x, y, z] for x in (0.0, 1.0) for y in (0.0, 1.0) for z in (0.0, 1.0)], dtype=np.float64

@@ -24,15 +24,14 @@ import pytest
 from meshmark.core import scheme
 from meshmark.core.hashing import owner_codeword
 from meshmark.core.mesh import Mesh
-from meshmark.core.shapes import blob
 from meshmark.pipeline.cli import main
 from meshmark.pipeline.config import ConfigError, load_settings
-from meshmark.pipeline.files import write_ply_mesh
 from meshmark.pipeline.ingest import load_asset_key
 from meshmark.pipeline.registry import open_repository
-from meshmark.plugins import attacks
 from meshmark.plugins.cleaning import apply_displacement, weld_and_clean
-from meshmark.plugins.formats import read_mesh
+from meshmark.plugins.formats import read_mesh, write_ply_mesh
+from meshmark.testing import attacks
+from meshmark.testing.shapes import blob
 
 OWNERS = ("o1", "o2", "o3", "o4", "o5")
 ATTACKS = {

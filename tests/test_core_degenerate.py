@@ -15,7 +15,7 @@ from meshmark.core.errors import (
     MeshTooSmallError,
 )
 from meshmark.core.mesh import Mesh
-from meshmark.core.shapes import blob, icosphere
+from meshmark.testing.shapes import blob, icosphere
 
 
 def flat_patch(n: int = 20) -> Mesh:

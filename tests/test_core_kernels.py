@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from meshmark.core import kernels
-from meshmark.core.shapes import blob
+from meshmark.testing.shapes import blob
 
 _BIAS = 1 << 20
 

@@ -16,8 +16,8 @@ from meshmark.core.errors import MeshmarkError
 from meshmark.core.hashing import owner_codeword
 from meshmark.core.keys import AssetKey
 from meshmark.core.mesh import Mesh
-from meshmark.core.shapes import blob
-from meshmark.plugins.attacks import add_noise, random_rigid
+from meshmark.testing.attacks import add_noise, random_rigid
+from meshmark.testing.shapes import blob
 
 FIXTURE = Path(__file__).parent / "data" / "robust_layout4.npz"
 

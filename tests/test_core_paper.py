@@ -8,8 +8,8 @@ from scipy.sparse.csgraph import dijkstra
 
 from meshmark.core import paper
 from meshmark.core.paper import smallest_move
-from meshmark.core.shapes import box, extruded_polygon, icosphere, rounded_box
-from meshmark.plugins import attacks
+from meshmark.testing import attacks
+from meshmark.testing.shapes import box, extruded_polygon, icosphere, rounded_box
 
 
 def sharp_vertices(mesh, degrees: float = 20.0) -> np.ndarray:

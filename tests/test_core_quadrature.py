@@ -9,8 +9,8 @@ import pytest
 
 from meshmark.core import kernels, quadrature, robust, scheme
 from meshmark.core.hashing import prf_bits
-from meshmark.core.shapes import _split, blob, icosphere
-from meshmark.plugins import attacks
+from meshmark.testing import attacks
+from meshmark.testing.shapes import _split, blob, icosphere
 
 
 @pytest.mark.parametrize("levels", [1, 2])

@@ -8,7 +8,7 @@ from meshmark.core import robust, scheme
 from meshmark.core.hashing import prf_bits
 from meshmark.core.lattice import Lattice
 from meshmark.core.metrics import snr_db
-from meshmark.core.shapes import blob, box, rounded_box
+from meshmark.testing.shapes import blob, box, rounded_box
 
 
 def test_calibration_spends_the_snr_budget():
@@ -81,7 +81,7 @@ def test_detect_with_no_owner_to_score_returns_nothing():
 def _reposed_blob_copy():
     """An asset of blob(5) (all three axis signs ambiguous), a copy marked for one owner, and that
     copy rotated, moved and rescaled (read in its own pose)."""
-    from meshmark.plugins import attacks
+    from meshmark.testing import attacks
 
     mesh = blob(5)
     analysis = scheme.analyze(mesh)
@@ -151,7 +151,7 @@ def test_poses_that_do_not_fill_the_keys_table_are_not_read() -> None:
     read and every owner gets p = 1. A cropped copy, and a copy standing on a ground plane in a
     scene (more surface in the table's box, not less in its cells), still fill it and read."""
     from meshmark.core.mesh import Mesh
-    from meshmark.plugins import attacks
+    from meshmark.testing import attacks
 
     _, key, bits, _ = _reposed_blob_copy()
     reader = robust._reader(key)

@@ -9,8 +9,8 @@ from meshmark.core import scheme
 from meshmark.core.hashing import owner_codeword
 from meshmark.core.keys import AssetKey
 from meshmark.core.metrics import snr_db
-from meshmark.core.shapes import blob
-from meshmark.plugins import attacks
+from meshmark.testing import attacks
+from meshmark.testing.shapes import blob
 
 N_BITS = 64
 SNR_DB = 60.0
@@ -120,7 +120,7 @@ def test_key_creation_is_deterministic_given_the_secret():
 def test_a_perfect_sphere_with_no_stable_pose_is_still_marked_and_read():
     """Equal principal variances leave the pose free to turn: the mark must not try to restore it
     (which would rotate the whole model) and must still meet the SNR and read back."""
-    from meshmark.core.shapes import icosphere
+    from meshmark.testing.shapes import icosphere
 
     mesh = icosphere(4)
     analysis = scheme.analyze(mesh)

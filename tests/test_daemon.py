@@ -20,11 +20,12 @@ from typing import Any
 import pytest
 
 from meshmark.core.errors import UnsafePathError
-from meshmark.core.shapes import icosphere
 from meshmark.pipeline.config import load_settings
-from meshmark.pipeline.files import sha256_file, write_ply_mesh
+from meshmark.pipeline.files import sha256_file
 from meshmark.pipeline.jobs import inside, is_ignored, plan_inbox_file
 from meshmark.pipeline.registry import open_repository
+from meshmark.plugins.formats import write_ply_mesh
+from meshmark.testing.shapes import icosphere
 
 STABILITY = 0.5
 OWNERS = ("alice", "bob")

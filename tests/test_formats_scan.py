@@ -8,14 +8,12 @@ import DracoPy
 import numpy as np
 import pytest
 from plyfile import PlyData, PlyElement
-from test_formats import FLOAT, SHORT, UINT, GltfBuilder, quat
 
-from meshmark.core.shapes import blob
-from meshmark.pipeline.config import load_settings
 from meshmark.pipeline.ingest import ingest_file
-from meshmark.pipeline.registry import open_repository
 from meshmark.pipeline.scan import scan_file
 from meshmark.plugins.formats import read_mesh
+from meshmark.testing.gltf import FLOAT, SHORT, UINT, GltfBuilder, quat
+from meshmark.testing.shapes import blob
 
 
 @pytest.fixture(scope="module")
@@ -99,12 +97,9 @@ ENCODINGS = {
 
 @pytest.mark.parametrize("encoding", list(ENCODINGS))
 def test_marked_copy_keeps_its_encoding_and_scans_to_its_owner(
-    encoding, surface, tmp_path, meshmark_home
+    encoding, surface, tmp_path, registry
 ):
-    settings = load_settings()
-    repo = open_repository(settings, create=True)
-    for owner in ("alice", "bob"):
-        repo.add_owner(owner)
+    settings, repo = registry
     source = ENCODINGS[encoding](tmp_path, *surface)
     issued = ingest_file(source, ["alice", "bob"], tmp_path / "out", settings=settings, repo=repo)
     assert [i.owner_id for i in issued] == ["alice", "bob"]

@@ -10,25 +10,20 @@ import pytest
 from meshmark.core.errors import CorruptFileError, MeshmarkError
 from meshmark.core.mesh import Mesh
 from meshmark.db.repository import Repository
-from meshmark.pipeline.config import Settings, load_settings
+from meshmark.pipeline.config import Settings
 from meshmark.pipeline.files import sha256_file
 from meshmark.pipeline.ingest import IngestError, ingest_file, load_asset_key
-from meshmark.pipeline.registry import open_repository
 from meshmark.plugins.formats import read_mesh
 
 
 @pytest.fixture
-def settings(meshmark_home: Path) -> Settings:
-    return load_settings(home=meshmark_home, environ={})
+def settings(registry) -> Settings:
+    return registry[0]
 
 
 @pytest.fixture
-def repo(settings: Settings):
-    repository = open_repository(settings, create=True)
-    for owner in ("alice", "bob", "carol"):
-        repository.add_owner(owner)
-    yield repository
-    repository.registry.close()
+def repo(registry):
+    return registry[1]
 
 
 @pytest.fixture
@@ -171,9 +166,8 @@ def test_ingest_opens_the_registry_from_settings_when_not_given(
 def test_clean_output_delivers_the_welded_mesh_and_it_scans_to_its_owner(
     suffix: str, tmp_path: Path, settings: Settings, repo: Repository, blob_mesh
 ) -> None:
-    from meshmark.pipeline.files import write_obj_mesh, write_ply_mesh
     from meshmark.pipeline.scan import scan_file
-    from meshmark.plugins.formats import read_mesh
+    from meshmark.plugins.formats import read_mesh, write_obj_mesh, write_ply_mesh
 
     # a source with split seams: every face has its own three vertices (like a UV-mapped export)
     F = blob_mesh.faces

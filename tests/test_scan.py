@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 
 from meshmark.core.mesh import Mesh
-from meshmark.core.shapes import blob
 from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings, load_settings
 from meshmark.pipeline.ingest import IssueResult, ingest_file
 from meshmark.pipeline.registry import open_repository
 from meshmark.pipeline.scan import MATCH, NO_MATCH, scan_file, verify_file
-from meshmark.plugins import attacks
 from meshmark.plugins.formats import read_mesh
+from meshmark.testing import attacks
+from meshmark.testing.shapes import blob
 
 OWNERS = ("alice", "bob", "carol")
 CANDIDATE_FIELDS = {
@@ -27,7 +27,7 @@ CANDIDATE_FIELDS = {
 @pytest.fixture(scope="module")
 def world(tmp_path_factory: pytest.TempPathFactory, blob_mesh: Mesh):
     """One registry, one 10k-vertex asset, one marked copy per owner (built once: keys cost)."""
-    from meshmark.pipeline.files import write_ply_mesh
+    from meshmark.plugins.formats import write_ply_mesh
 
     root = tmp_path_factory.mktemp("scan")
     settings = load_settings(home=root / "home", environ={})

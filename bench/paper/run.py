@@ -213,7 +213,7 @@ def attack_id(family: str, label: str) -> str:
 
 
 def apply_attack(mesh, steps):
-    from meshmark.plugins import attacks
+    from meshmark.testing import attacks
 
     for kind, arg in steps:
         if kind == "noise":
@@ -238,7 +238,7 @@ def run_job(model: str, n_bits: int, profile: str, attack_ids: list[str]) -> dic
     from meshmark.core.errors import MeshmarkError
     from meshmark.core.hashing import owner_codeword
     from meshmark.core.metrics import bit_accuracy, bounding_box_diagonal, rms_relative, snr_db
-    from meshmark.plugins.meshlab_metrics import hausdorff_distance
+    from meshmark.testing.meshlab_metrics import hausdorff_distance
 
     t0 = time.perf_counter()
     out: dict = {"model": model, "bits": n_bits, "profile": profile, "attacks": {}}

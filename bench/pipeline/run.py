@@ -25,11 +25,11 @@ import time
 from datetime import datetime
 from pathlib import Path
 
-from meshmark.core.shapes import blob
 from meshmark.pipeline.batch import run_batch
 from meshmark.pipeline.config import load_settings
-from meshmark.pipeline.files import write_ply_mesh
 from meshmark.pipeline.registry import open_repository
+from meshmark.plugins.formats import write_ply_mesh
+from meshmark.testing.shapes import blob
 
 OWNERS = ("alice", "bob", "carol", "dave", "erin")
 

@@ -3,7 +3,7 @@
     /work/venv/bin/python bench/scan/run.py [--sizes 1,100,1000,10000] [--runs 5] [--no-k1]
                                             [--out bench/scan/RESULTS.md] [--json FILE]
 
-One real asset: ``meshmark.core.shapes.blob(5)`` (10,242 vertices) written as PLY and marked with
+One real asset: ``meshmark.testing.shapes.blob(5)`` (10,242 vertices) written as PLY and marked with
 the real ``ingest_file`` for 10 owners, in a fresh SQLite registry under a temporary home (robust
 profile, default settings: 64 bits, 60 dB, ``shortlist_k`` 16). The registry then grows in place
 to each size, and at each size the real ``scan_file`` is timed (median of ``--runs`` after one
@@ -68,16 +68,15 @@ import numpy as np
 from meshmark.core import scheme
 from meshmark.core.hashing import owner_codeword
 from meshmark.core.keys import AssetKey as CoreAssetKey
-from meshmark.core.shapes import blob
 from meshmark.core.signature import shape_signature
 from meshmark.db.models import Asset, IssuedCopy, utcnow
 from meshmark.db.repository import Repository, new_asset_id
 from meshmark.pipeline import scan as scan_mod
 from meshmark.pipeline.config import Settings, load_settings
-from meshmark.pipeline.files import write_ply_mesh
 from meshmark.pipeline.ingest import ingest_file, load_asset_key
 from meshmark.pipeline.registry import open_repository
-from meshmark.plugins.formats import read_mesh
+from meshmark.plugins.formats import read_mesh, write_ply_mesh
+from meshmark.testing.shapes import blob
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))  # bench/common.py
@@ -469,7 +468,7 @@ def _setup(meta: dict, sizes: list[int]) -> list[str]:
     return [
         "## Setup",
         "",
-        f"- Model: `meshmark.core.shapes.blob(5)`, {meta['n_vertices']:,} vertices / "
+        f"- Model: `meshmark.testing.shapes.blob(5)`, {meta['n_vertices']:,} vertices / "
         f"{meta['n_faces']:,} faces, written as PLY and marked with the real `ingest_file` for "
         f"10 owners (robust profile, {meta['n_bits']} bits, {meta['snr']:g} dB) in a fresh "
         "SQLite registry under a temporary home (real master key, Alembic schema).",

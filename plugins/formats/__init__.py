@@ -1,5 +1,9 @@
 """Mesh file formats: built-in OBJ, PLY and glTF/GLB readers, plus third-party entry points.
 
+:func:`read_mesh` reads any supported file into a document that rewrites it with new vertex
+positions only; :func:`write_ply_mesh` and :func:`write_obj_mesh` write a bare triangle mesh from
+scratch (generated meshes, cleaned copies).
+
 A third party adds a format by declaring an entry point in the ``meshmark.formats`` group whose
 object is a :class:`~meshmark.plugins.formats.base.MeshFormat` class (or instance).
 """
@@ -11,10 +15,20 @@ from pathlib import Path
 
 from meshmark.core.errors import CorruptFileError, MeshmarkError, UnsupportedFormatError
 from meshmark.plugins.formats.base import MeshDocument, MeshFormat
+from meshmark.plugins.formats.obj import write_obj_mesh
+from meshmark.plugins.formats.ply import write_ply_mesh
 
 ENTRY_POINT_GROUP = "meshmark.formats"
 
-__all__ = ["MeshDocument", "MeshFormat", "available_formats", "format_for", "read_mesh"]
+__all__ = [
+    "MeshDocument",
+    "MeshFormat",
+    "available_formats",
+    "format_for",
+    "read_mesh",
+    "write_obj_mesh",
+    "write_ply_mesh",
+]
 
 
 def _builtin_formats() -> dict[str, MeshFormat]:

@@ -15,6 +15,7 @@ import numpy as np
 
 from meshmark.core.errors import CorruptFileError
 from meshmark.plugins.formats.base import (
+    atomic_write,
     atomic_write_bytes,
     check_new_positions,
     copy_sidecar,
@@ -205,3 +206,16 @@ def _mtl_textures(mtl: Path) -> list[str]:
         if len(tokens) >= 2 and tokens[0].lower().startswith(_MTL_MAPS):
             names.append(tokens[-1].decode("utf-8", "replace"))
     return names
+
+
+def write_obj_mesh(path: str | Path, vertices: np.ndarray, faces: np.ndarray) -> None:
+    """Write a bare triangle mesh as OBJ: ``v`` lines (shortest round-trip repr), then ``f``.
+
+    The counterpart of :func:`~meshmark.plugins.formats.ply.write_ply_mesh` for generated
+    meshes; written atomically.
+    """
+    V = np.asarray(vertices, dtype=np.float64)
+    F = np.asarray(faces, dtype=np.int64) + 1
+    text = "".join(f"v {x!r} {y!r} {z!r}\n" for x, y, z in V.tolist())
+    text += "".join(f"f {a} {b} {c}\n" for a, b, c in F.tolist())
+    atomic_write(Path(path), lambda handle: handle.write(text.encode("ascii")))

@@ -181,3 +181,30 @@ def _same_layout(element: PlyElement, data: np.ndarray) -> PlyElement:
     out = PlyElement(element.name, element.properties, len(data), comments=list(element.comments))
     out.data = data
     return out
+
+
+def write_ply_mesh(path: str | Path, vertices: np.ndarray, faces: np.ndarray) -> None:
+    """Write a bare triangle mesh as binary little-endian PLY (atomically).
+
+    The readers only rewrite files they read; generated meshes (the demo, tests, a leak
+    simulated by an attack, a cleaned copy) need a writer from scratch.
+
+    Parameters
+    ----------
+    path : str or Path
+        Destination.
+    vertices : (n, 3) float
+        Positions, stored as float32 like most exporters do.
+    faces : (m, 3) int
+        Triangles, stored as ``uchar`` counts and ``int`` indices.
+    """
+    V = np.asarray(vertices, dtype=np.float64)
+    F = np.asarray(faces, dtype=np.int64)
+    vertex = np.empty(len(V), dtype=[("x", "f4"), ("y", "f4"), ("z", "f4")])
+    vertex["x"], vertex["y"], vertex["z"] = V[:, 0], V[:, 1], V[:, 2]
+    face = np.empty(len(F), dtype=[("vertex_indices", "i4", (3,))])
+    face["vertex_indices"] = F
+    ply = PlyData(
+        [PlyElement.describe(vertex, "vertex"), PlyElement.describe(face, "face")], text=False
+    )
+    atomic_write(Path(path), ply.write)

@@ -1,0 +1,158 @@
+"""glTF 2.0 (``.gltf`` with external or data-URI buffers, and ``.glb``).
+
+Only POSITION data changes, with its accessor ``min``/``max``. The JSON is edited as the plain
+dictionary it was parsed into, not round-tripped through pygltflib's dataclasses, because that
+round trip adds default fields (``byteOffset: 0``, ``normalized: false``) and would change more
+than positions; pygltflib supplies the component-type constants.
+
+Rules
+-----
+- ``positions`` are world space: each mesh is placed by the node matrix (``matrix`` or TRS,
+  parents applied) of its **first instance** in scene order; a mesh used by several nodes is
+  marked once, in the frame of that first node. Meshes no node uses are left alone.
+- Skins are ignored (the node transform is used); morph targets stay byte-for-byte.
+- Quantised positions (KHR_mesh_quantization: BYTE/SHORT, normalised or not) are read through the
+  node's dequantisation transform and written back in their component type, rounded and clamped.
+- Points and lines primitives are not part of ``positions``/``faces`` and stay byte-for-byte;
+  strips and fans are triangulated for ``faces`` only.
+- Draco (KHR_draco_mesh_compression) primitives are decoded with DracoPy and re-encoded with
+  the input's position quantisation (see :mod:`.draco`).
+- Sparse POSITION accessors, meshopt compression and unknown required extensions raise
+  :class:`UnsupportedFormatError` naming the feature.
+
+Modules: :mod:`.container` (JSON, GLB chunks, buffers, extensions), :mod:`.accessors`
+(typed buffer views), :mod:`.scene` (node transforms), :mod:`.geometry` (blocks of positions and
+their triangles), :mod:`.draco`.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from urllib.parse import unquote
+
+import numpy as np
+
+from meshmark.core.errors import CorruptFileError, UnsupportedFormatError
+from meshmark.plugins.formats.base import (
+    atomic_write_bytes,
+    check_new_positions,
+    copy_sidecar,
+)
+from meshmark.plugins.formats.gltf import draco
+from meshmark.plugins.formats.gltf.accessors import read_accessor, write_positions
+from meshmark.plugins.formats.gltf.container import (
+    GLB_MAGIC,
+    check_version_and_extensions,
+    glb_bytes,
+    load_buffers,
+    parse_glb,
+    parse_json,
+)
+from meshmark.plugins.formats.gltf.geometry import Block, collect_geometry
+from meshmark.plugins.formats.gltf.scene import apply, to_local
+
+__all__ = ["GltfDocument", "GltfFormat", "read_accessor"]
+
+
+@dataclass
+class GltfDocument:
+    """A loaded glTF or GLB file (see :class:`~meshmark.plugins.formats.base.MeshDocument`)."""
+
+    path: Path
+    positions: np.ndarray
+    faces: np.ndarray
+    gltf: dict
+    buffers: list[bytes]
+    is_glb: bool
+    blocks: list[Block] = field(default_factory=list)
+    format_name: str = "gltf"
+
+    def write(self, out_path: Path, new_positions: np.ndarray) -> None:
+        """Write a copy whose only differences are POSITION data and its accessor min/max.
+
+        Parameters
+        ----------
+        out_path : Path
+            Destination (``.glb`` or ``.gltf``, matching the input's container); atomic.
+            External buffers are written, and external images copied, beside it.
+        new_positions : (n, 3) float64
+            New world-space positions, in the order of ``positions``.
+        """
+        out_path = Path(out_path)
+        P = check_new_positions(new_positions, len(self.positions))
+        gltf = json.loads(json.dumps(self.gltf))  # deep copy of plain JSON
+        buffers = [bytearray(b) for b in self.buffers]
+        for block in self.blocks:
+            world_new = P[block.offset : block.offset + len(block.local)]
+            local_new = to_local(block.local, block.world, world_new, self._world(block))
+            if block.draco is None:
+                write_positions(gltf, buffers, block.accessor, block.local, local_new)
+            else:
+                draco.write_positions(gltf, buffers, block.accessor, block.draco, local_new)
+        if self.is_glb:
+            atomic_write_bytes(out_path, glb_bytes(gltf, buffers))
+        else:
+            self._write_gltf(out_path, gltf, buffers)
+
+    def _world(self, block: Block) -> np.ndarray:
+        return self.positions[block.offset : block.offset + len(block.local)]
+
+    def _write_gltf(self, out_path: Path, gltf: dict, buffers: list[bytearray]) -> None:
+        src_dir, out_dir = self.path.parent, out_path.parent
+        for i, buf in enumerate(gltf.get("buffers", [])):
+            uri = buf.get("uri")
+            if uri is None:
+                raise UnsupportedFormatError(f"buffer {i} has no uri in a .gltf file")
+            if uri.startswith("data:"):
+                head = uri.split(",", 1)[0]
+                buf["uri"] = head + "," + base64.b64encode(bytes(buffers[i])).decode("ascii")
+                continue
+            target = out_dir / unquote(uri)
+            if bytes(buffers[i]) == self.buffers[i]:
+                copy_sidecar(src_dir / unquote(uri), target)
+                continue
+            if target.resolve() == (src_dir / unquote(uri)).resolve():
+                # never overwrite the input's own buffer: give this copy a name of its own
+                new_name = f"{out_path.stem}_{Path(unquote(uri)).name}"
+                uri = str(Path(unquote(uri)).with_name(new_name).as_posix())
+                buf["uri"] = uri
+                target = out_dir / uri
+            atomic_write_bytes(target, bytes(buffers[i]))
+        for image in gltf.get("images", []):
+            uri = image.get("uri")
+            if uri and not uri.startswith("data:"):
+                copy_sidecar(src_dir / unquote(uri), out_dir / unquote(uri))
+        indent = 2 if b"\n" in self._source_json_sample() else None
+        text = json.dumps(gltf, indent=indent, ensure_ascii=False)
+        atomic_write_bytes(out_path, text.encode("utf-8"))
+
+    def _source_json_sample(self) -> bytes:
+        with open(self.path, "rb") as handle:
+            return handle.read(4096)
+
+
+class GltfFormat:
+    """glTF 2.0 reader (``.gltf``, ``.glb``)."""
+
+    name = "gltf"
+    suffixes = (".gltf", ".glb")
+
+    def read(self, path: Path) -> GltfDocument:
+        """Parse ``path`` and decode every triangle primitive's positions into world space."""
+        path = Path(path)
+        data = path.read_bytes()
+        is_glb = data[:4] == GLB_MAGIC
+        if is_glb:
+            gltf, bin_chunk = parse_glb(data)
+        else:
+            gltf, bin_chunk = parse_json(data), None
+        check_version_and_extensions(gltf)
+        buffers = load_buffers(gltf, bin_chunk, path.parent)
+        blocks, faces = collect_geometry(gltf, buffers)
+        if not blocks:
+            raise CorruptFileError("no triangle mesh with POSITION data in any scene node")
+        positions = np.vstack([apply(b.world, b.local) for b in blocks])
+        return GltfDocument(path, positions, faces, gltf, buffers, is_glb, blocks)
