@@ -38,7 +38,7 @@ def crop(mesh: Mesh, fraction_removed: float, axis: int | np.ndarray = 0) -> Mes
     """Cut by a plane normal to ``axis`` (an index or a direction) so that ``fraction_removed`` of
     the vertices go; keeps the faces whose three corners stay, renumbers the vertices."""
     V = mesh.vertices
-    direction = np.eye(3)[axis] if np.isscalar(axis) else np.asarray(axis, float)
+    direction = np.asarray(axis, float) if np.ndim(axis) else np.eye(3)[int(axis)]
     height = V @ direction
     cut = np.quantile(height, fraction_removed)
     keep = height >= cut

@@ -69,7 +69,7 @@ def check_new_positions(new_positions: np.ndarray, n: int) -> np.ndarray:
     return P
 
 
-def atomic_write(out_path: Path, write: Callable[[BinaryIO], None]) -> None:
+def atomic_write(out_path: Path, write: Callable[[BinaryIO], object]) -> None:
     """Call ``write(file)`` on a temporary file beside ``out_path``, then ``os.replace`` it.
 
     The temporary file lives in the destination folder so the final rename never crosses file

@@ -85,8 +85,8 @@ class ObjDocument:
 class ObjFormat:
     """Wavefront OBJ reader (``.obj``)."""
 
-    name = "obj"
-    suffixes = (".obj",)
+    name: str = "obj"
+    suffixes: tuple[str, ...] = (".obj",)
 
     def read(self, path: Path) -> ObjDocument:
         """Parse ``path``; raises :class:`CorruptFileError` on malformed ``v`` or ``f`` lines."""

@@ -72,8 +72,8 @@ class PlyDocument:
 class PlyFormat:
     """Stanford PLY reader (``.ply``)."""
 
-    name = "ply"
-    suffixes = (".ply",)
+    name: str = "ply"
+    suffixes: tuple[str, ...] = (".ply",)
 
     def read(self, path: Path) -> PlyDocument:
         """Parse ``path`` fully into memory (no memory map: the input may be replaced later)."""

@@ -137,8 +137,8 @@ class GltfDocument:
 class GltfFormat:
     """glTF 2.0 reader (``.gltf``, ``.glb``)."""
 
-    name = "gltf"
-    suffixes = (".gltf", ".glb")
+    name: str = "gltf"
+    suffixes: tuple[str, ...] = (".gltf", ".glb")
 
     def read(self, path: Path) -> GltfDocument:
         """Parse ``path`` and decode every triangle primitive's positions into world space."""

@@ -12,7 +12,7 @@ import pygltflib
 
 from meshmark.core.errors import CorruptFileError, UnsupportedFormatError
 
-COMPONENT_DTYPES = {
+COMPONENT_DTYPES: dict[int, np.dtype] = {
     pygltflib.BYTE: np.dtype("<i1"),
     pygltflib.UNSIGNED_BYTE: np.dtype("<u1"),
     pygltflib.SHORT: np.dtype("<i2"),

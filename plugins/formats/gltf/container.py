@@ -74,7 +74,7 @@ def glb_bytes(gltf: dict, buffers: list[bytearray]) -> bytes:
         gltf["buffers"][0]["byteLength"] = len(buffers[0])
     text = json.dumps(gltf, separators=(",", ":"), ensure_ascii=False).encode("utf-8")
     text += b" " * (-len(text) % 4)
-    chunks = [struct.pack("<II", len(text), CHUNK_JSON), text]
+    chunks: list[bytes | bytearray] = [struct.pack("<II", len(text), CHUNK_JSON), text]
     if has_bin:
         padding = -len(buffers[0]) % 4
         chunks += [struct.pack("<II", len(buffers[0]) + padding, CHUNK_BIN), buffers[0]]
