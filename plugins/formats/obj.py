@@ -1,8 +1,9 @@
 """Wavefront OBJ: only the numbers of ``v`` lines change; every other byte is copied.
 
-The file is kept as its raw lines (LF or CRLF preserved); a ``v`` line is rewritten by replacing
-the spans of its x, y, z tokens, so extra columns (``v x y z r g b``) and spacing survive.
-Line continuations (a trailing backslash) are not supported on ``v`` and ``f`` lines.
+The file is kept as its bytes; a written copy replaces the x, y, z text of the ``v`` lines whose
+vertex moved, so line endings (LF or CRLF), extra columns (``v x y z r g b``), spacing and
+comments survive. A ``#`` token comments out the rest of its line. Line continuations (a trailing
+backslash) are not supported on ``v`` and ``f`` lines.
 """
 
 from __future__ import annotations
@@ -21,6 +22,19 @@ from meshmark.plugins.formats.base import (
     copy_sidecar,
     triangulate_fan,
 )
+from meshmark.plugins.formats.text import (
+    NotPlain,
+    as_array,
+    decimal_places,
+    fan_triangles,
+    first_slash_or_end,
+    format_numbers,
+    line_numbers,
+    parse_floats,
+    parse_ints,
+    splice,
+    tokenize,
+)
 
 _TOKEN = re.compile(rb"\S+")
 _PLAIN_DECIMAL = re.compile(rb"^[+-]?\d*\.(\d+)$")
@@ -30,26 +44,27 @@ _MTL_MAPS = (b"map_", b"bump", b"disp", b"decal", b"refl", b"norm")
 
 
 @dataclass
-class _VertexLine:
-    line_index: int
-    spans: list[tuple[int, int]]  # byte spans of the x, y, z tokens within the line
-    decimals: int | None  # decimals to print, None: shortest repr
-
-
-@dataclass
 class ObjDocument:
-    """A loaded OBJ file (see :class:`~meshmark.plugins.formats.base.MeshDocument`)."""
+    """A loaded OBJ file (see :class:`~meshmark.plugins.formats.base.MeshDocument`).
+
+    ``spans`` holds the byte offsets [start, end) of each ``v`` line's x, y, z text, in file
+    order; ``decimals`` the decimals each line was written with (-1: none, shortest repr).
+    """
 
     path: Path
     positions: np.ndarray
     faces: np.ndarray
-    lines: list[bytes]
-    vertex_lines: list[_VertexLine]
+    data: bytes
+    spans: np.ndarray  # (n, 3, 2) int64
+    decimals: np.ndarray  # (n,) int64
     material_libraries: list[str] = field(default_factory=list)
     format_name: str = "obj"
 
     def write(self, out_path: Path, new_positions: np.ndarray) -> None:
         """Write the file with new ``v`` coordinates, then copy .mtl files and textures.
+
+        Only the x, y, z text of vertices that moved is replaced (with as many decimals as
+        their line had, or the shortest repr); every other byte is copied.
 
         Parameters
         ----------
@@ -60,14 +75,10 @@ class ObjDocument:
         """
         out_path = Path(out_path)
         P = check_new_positions(new_positions, len(self.positions))
-        lines = list(self.lines)
-        for k, vline in enumerate(self.vertex_lines):
-            if np.array_equal(P[k], self.positions[k]):
-                continue  # unchanged vertices keep their exact original text
-            lines[vline.line_index] = _rewrite_vertex_line(
-                self.lines[vline.line_index], vline, P[k]
-            )
-        atomic_write_bytes(out_path, b"".join(lines))
+        moved = np.flatnonzero(np.any(self.positions != P, axis=1))
+        spans = self.spans[moved].reshape(-1, 2)
+        texts = format_numbers(P[moved], np.repeat(self.decimals[moved], 3))
+        atomic_write_bytes(out_path, splice(self.data, spans[:, 0], spans[:, 1], texts))
         self._copy_materials(out_path.parent)
 
     def _copy_materials(self, out_dir: Path) -> None:
@@ -89,44 +100,132 @@ class ObjFormat:
     suffixes: tuple[str, ...] = (".obj",)
 
     def read(self, path: Path) -> ObjDocument:
-        """Parse ``path``; raises :class:`CorruptFileError` on malformed ``v`` or ``f`` lines."""
+        """Parse ``path``; raises :class:`CorruptFileError` on malformed ``v`` or ``f`` lines.
+
+        The whole buffer is parsed with numpy (:func:`_parse_fast`); a file it does not accept
+        (``nan`` coordinates, a malformed line...) is parsed again line by line
+        (:func:`_parse_exact`), which gives the same result or the error with its line number.
+        """
         path = Path(path)
         data = path.read_bytes()
-        lines = _split_lines(data)
-        positions: list[tuple[float, float, float]] = []
-        vertex_lines: list[_VertexLine] = []
-        faces: list[tuple[int, int, int]] = []
-        libraries: list[str] = []
-        for i, line in enumerate(lines):
-            tokens = list(_TOKEN.finditer(line))
-            if not tokens:
-                continue
-            keyword = tokens[0].group()
-            if keyword == b"v":
-                vline, xyz = _parse_vertex(i, tokens)
-                vertex_lines.append(vline)
-                positions.append(xyz)
-            elif keyword == b"f":
-                corners = [_face_index(t.group(), len(positions), i) for t in tokens[1:]]
-                faces.extend(triangulate_fan(corners))
-            elif keyword == b"mtllib":
-                libraries.extend(t.group().decode("utf-8", "replace") for t in tokens[1:])
-        if not positions:
+        try:
+            parsed = _parse_fast(data)
+        except NotPlain:
+            parsed = _parse_exact(data)
+        positions, faces, spans, decimals, libraries = parsed
+        if len(positions) == 0:
             raise CorruptFileError("no vertex ('v') lines found", str(path))
-        F = np.array(faces, dtype=np.int64).reshape(-1, 3)
-        if len(F) and F.max() >= len(positions):
+        if len(faces) and faces.max() >= len(positions):
             raise CorruptFileError(
-                f"a face refers to vertex {F.max() + 1} but the file has {len(positions)}",
+                f"a face refers to vertex {faces.max() + 1} but the file has {len(positions)}",
                 str(path),
             )
-        return ObjDocument(
-            path=path,
-            positions=np.array(positions, dtype=np.float64),
-            faces=F,
-            lines=lines,
-            vertex_lines=vertex_lines,
-            material_libraries=libraries,
-        )
+        return ObjDocument(path, positions, faces, data, spans, decimals, libraries)
+
+
+_Parsed = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[str]]
+
+
+def _parse_fast(data: bytes) -> _Parsed:
+    """Positions, faces, ``v`` spans, decimals and mtllib names, vectorised over the buffer.
+
+    Raises :class:`NotPlain` for anything :func:`_parse_exact` must look at. A token starting
+    with ``#`` comments out the rest of its line.
+    """
+    buf = as_array(data)
+    starts, ends = tokenize(buf)
+    line = line_numbers(buf, starts)
+    comment = buf[starts] == ord("#")
+    if comment.any():
+        first = np.ones(len(starts), dtype=bool)
+        first[1:] = line[1:] != line[:-1]
+        line_head = np.maximum.accumulate(np.where(first, np.arange(len(starts)), 0))
+        seen = np.cumsum(comment)
+        keep = seen - seen[line_head] + comment[line_head] == 0
+        starts, ends, line = starts[keep], ends[keep], line[keep]
+    n = len(starts)
+    first = np.ones(n, dtype=bool)
+    first[1:] = line[1:] != line[:-1]
+    lengths = ends - starts
+    head = buf[starts]
+    is_v = first & (lengths == 1) & (head == ord("v"))
+    is_f = first & (lengths == 1) & (head == ord("f"))
+    libraries = [
+        token.decode("utf-8", "replace")
+        for i in np.flatnonzero(first & (lengths == 6) & (head == ord("m")))
+        if data[starts[i] : ends[i]] == b"mtllib"
+        for token in _rest_of_line(data, starts, ends, line, int(i))
+    ]
+
+    v = np.flatnonzero(is_v)
+    if len(v) and (v[-1] + 3 >= n or np.any(line[np.minimum(v + 3, n - 1)] != line[v])):
+        raise NotPlain("a 'v' line with fewer than 3 coordinates")
+    coord = (v[:, None] + np.arange(1, 4)).ravel()
+    positions = parse_floats(data, starts[coord], ends[coord]).reshape(-1, 3)
+    code = decimal_places(buf, starts[coord], ends[coord]).reshape(-1, 3)
+    decimals = np.where(np.any(code == -2, axis=1), -1, code.max(axis=1, initial=-1))
+    spans = np.stack([starts[coord], ends[coord]], axis=1).reshape(-1, 3, 2)
+
+    owner = np.maximum.accumulate(np.where(first, np.arange(n), 0)) if n else np.zeros(0, int)
+    corner = ~first & is_f[owner]
+    corner_tokens = np.flatnonzero(corner)
+    corner_starts = starts[corner_tokens]
+    k = parse_ints(buf, corner_starts, first_slash_or_end(buf, corner_starts, ends[corner_tokens]))
+    defined = np.cumsum(is_v)[owner[corner_tokens]]  # 'v' lines before each corner's line
+    index = np.where(k < 0, defined + k, k - 1)
+    if np.any(index < 0):
+        raise NotPlain("an invalid face index")
+    f = np.flatnonzero(is_f)
+    counts = np.bincount(np.searchsorted(f, owner[corner_tokens]), minlength=len(f))
+    faces = fan_triangles(index, counts).reshape(-1, 3).astype(np.int64)
+    return positions, faces, spans, decimals.astype(np.int64), libraries
+
+
+def _rest_of_line(data, starts, ends, line, i: int) -> list[bytes]:
+    out = []
+    j = i + 1
+    while j < len(starts) and line[j] == line[i]:
+        out.append(data[starts[j] : ends[j]])
+        j += 1
+    return out
+
+
+def _parse_exact(data: bytes) -> _Parsed:
+    """The line-by-line parser: handles every token Python's ``float`` and ``int`` accept and
+    words each error with its line number."""
+    lines = _split_lines(data)
+    offsets = np.cumsum([0] + [len(line) for line in lines])
+    positions: list[tuple[float, ...]] = []
+    spans: list[list[tuple[int, int]]] = []
+    decimals: list[int] = []
+    faces: list[tuple[int, int, int]] = []
+    libraries: list[str] = []
+    for i, line in enumerate(lines):
+        tokens = list(_TOKEN.finditer(line))
+        if not tokens:
+            continue
+        keyword = tokens[0].group()
+        if keyword == b"v":
+            xyz, line_spans, places = _parse_vertex(i, tokens)
+            positions.append(xyz)
+            spans.append([(offsets[i] + a, offsets[i] + b) for a, b in line_spans])
+            decimals.append(-1 if places is None else places)
+        elif keyword == b"f":
+            corners = []
+            for t in tokens[1:]:
+                if t.group().startswith(b"#"):
+                    break
+                corners.append(_face_index(t.group(), len(positions), i))
+            faces.extend(triangulate_fan(corners))
+        elif keyword == b"mtllib":
+            libraries.extend(t.group().decode("utf-8", "replace") for t in tokens[1:])
+    return (
+        np.array(positions, dtype=np.float64).reshape(-1, 3),
+        np.array(faces, dtype=np.int64).reshape(-1, 3),
+        np.array(spans, dtype=np.int64).reshape(-1, 3, 2),
+        np.array(decimals, dtype=np.int64),
+        libraries,
+    )
 
 
 def _split_lines(data: bytes) -> list[bytes]:
@@ -138,16 +237,17 @@ def _split_lines(data: bytes) -> list[bytes]:
     return lines
 
 
-def _parse_vertex(i: int, tokens: list[re.Match[bytes]]) -> tuple[_VertexLine, tuple]:
-    if len(tokens) < 4:
+def _parse_vertex(
+    i: int, tokens: list[re.Match[bytes]]
+) -> tuple[tuple[float, ...], list[tuple[int, int]], int | None]:
+    if len(tokens) < 4 or any(t.group().startswith(b"#") for t in tokens[1:4]):
         raise CorruptFileError(f"line {i + 1}: a 'v' line needs 3 coordinates")
     coords = [t.group() for t in tokens[1:4]]
     try:
         xyz = tuple(float(c) for c in coords)
     except ValueError:
         raise CorruptFileError(f"line {i + 1}: bad vertex coordinate in 'v' line") from None
-    spans = [t.span() for t in tokens[1:4]]
-    return _VertexLine(i, spans, _decimals(coords)), xyz
+    return xyz, [t.span() for t in tokens[1:4]], _decimals(coords)
 
 
 def _decimals(coords: list[bytes]) -> int | None:
@@ -177,23 +277,6 @@ def _face_index(token: bytes, n_vertices: int, i: int) -> int:
     return k
 
 
-def _format_coordinate(value: float, decimals: int | None) -> bytes:
-    if decimals is None:
-        return repr(float(value)).encode()
-    return f"{value:.{decimals}f}".encode()
-
-
-def _rewrite_vertex_line(line: bytes, vline: _VertexLine, xyz: np.ndarray) -> bytes:
-    out = []
-    cursor = 0
-    for (start, end), value in zip(vline.spans, xyz, strict=True):
-        out.append(line[cursor:start])
-        out.append(_format_coordinate(float(value), vline.decimals))
-        cursor = end
-    out.append(line[cursor:])
-    return b"".join(out)
-
-
 def _mtl_textures(mtl: Path) -> list[str]:
     """File names referenced by texture statements of an .mtl file (empty if unreadable)."""
     try:
@@ -214,8 +297,8 @@ def write_obj_mesh(path: str | Path, vertices: np.ndarray, faces: np.ndarray) ->
     The counterpart of :func:`~meshmark.plugins.formats.ply.write_ply_mesh` for generated
     meshes; written atomically.
     """
-    V = np.asarray(vertices, dtype=np.float64)
-    F = np.asarray(faces, dtype=np.int64) + 1
-    text = "".join(f"v {x!r} {y!r} {z!r}\n" for x, y, z in V.tolist())
-    text += "".join(f"f {a} {b} {c}\n" for a, b, c in F.tolist())
+    V = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    F = np.asarray(faces, dtype=np.int64).reshape(-1, 3) + 1
+    text = ("v %r %r %r\n" * len(V)) % tuple(V.ravel().tolist())
+    text += ("f %d %d %d\n" * len(F)) % tuple(F.ravel().tolist())
     atomic_write(Path(path), lambda handle: handle.write(text.encode("ascii")))
