@@ -42,6 +42,7 @@ def outputs(outbox: Path) -> list[str]:
     return sorted(str(p.relative_to(outbox)) for p in outbox.rglob("*.ply"))
 
 
+@pytest.mark.slow
 def test_batch_delivers_every_copy_once_and_a_second_run_redoes_nothing(env: Any) -> None:
     settings, repo, models, outbox = env
     summary = run_batch(models, outbox, owner_ids=OWNERS, settings=settings, repo=repo)
@@ -59,6 +60,7 @@ def test_batch_delivers_every_copy_once_and_a_second_run_redoes_nothing(env: Any
     assert all(sha256_file(i.output_path) == i.output_sha256 for i in issues)
 
 
+@pytest.mark.slow
 def test_batch_without_owners_reads_the_inbox_layout(env: Any, tmp_path: Path) -> None:
     settings, repo, models, outbox = env
     inbox = tmp_path / "inbox"
@@ -71,6 +73,7 @@ def test_batch_without_owners_reads_the_inbox_layout(env: Any, tmp_path: Path) -
     assert outputs(outbox) == ["alice/sub/m0.ply", "bob/sub/m0.ply"]
 
 
+@pytest.mark.slow
 def test_failures_are_reported_and_inputs_left_untouched(env: Any) -> None:
     settings, repo, models, outbox = env
     bad = models / "bad.ply"
@@ -86,6 +89,7 @@ def test_failures_are_reported_and_inputs_left_untouched(env: Any) -> None:
     assert repo.job_counts()["failed"] == 6
 
 
+@pytest.mark.slow
 def test_a_job_held_by_a_dead_process_is_resumed_not_skipped(env: Any) -> None:
     settings, repo, models, outbox = env
     source = models / "kind0" / "m0.ply"
@@ -115,6 +119,7 @@ def test_claims_are_exclusive_done_jobs_are_noops_and_silent_holders_lose_their_
     assert len(repo.issues_for_owner("bob")) == 1
 
 
+@pytest.mark.slow
 def test_cli_batch_prints_a_json_summary(env: Any, run_cli: Any) -> None:
     _settings, _repo, models, outbox = env
     result = run_cli("batch", models, "--owner", "alice", "--owner", "bob", "--out", outbox,

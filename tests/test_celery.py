@@ -104,6 +104,7 @@ def _start_worker(name: str, env: dict[str, str], log: Path) -> subprocess.Popen
     )
 
 
+@pytest.mark.slow
 def test_two_celery_workers_deliver_150_copies_exactly_once_when_one_is_killed(
     tmp_path: Path, redis_url: str, pg_url: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:

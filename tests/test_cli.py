@@ -237,12 +237,14 @@ CANDIDATE_FIELDS = {
 }
 
 
+@pytest.mark.slow
 def test_init_prints_db_and_home(story) -> None:
     assert story["init"]["home"] == str(story["cli"].home)
     assert story["init"]["db"].startswith("sqlite:///")
     assert (story["cli"].home / "master.key").stat().st_mode & 0o077 == 0
 
 
+@pytest.mark.slow
 def test_embed_for_five_owners_writes_one_copy_each(story) -> None:
     embed = story["embed"]
     assert [e["owner_id"] for e in embed] == list(OWNERS)
@@ -256,6 +258,7 @@ def test_embed_for_five_owners_writes_one_copy_each(story) -> None:
     assert story["other_embed"]["asset_id"] != story["asset_id"]
 
 
+@pytest.mark.slow
 def test_scan_names_the_right_owner_after_each_attack(story) -> None:
     run = story["scan_leaks"]
     results = run.json()
@@ -273,6 +276,7 @@ def test_scan_names_the_right_owner_after_each_attack(story) -> None:
     assert run.returncode == 0, run.stderr
 
 
+@pytest.mark.slow
 def test_unmarked_differently_keyed_and_foreign_owner_models_are_no_match(story) -> None:
     run = story["scan_suspects"]
     assert run.returncode == 1, run.stderr
@@ -286,6 +290,7 @@ def test_unmarked_differently_keyed_and_foreign_owner_models_are_no_match(story)
     assert "no match" in story["scan_one_unmarked"].stdout
 
 
+@pytest.mark.slow
 def test_verify_tests_one_pair_with_exit_codes(story) -> None:
     right, wrong = story["verify_right"], story["verify_wrong"]
     assert right.returncode == 0 and right.json()["verdict"] == "match"
@@ -303,6 +308,7 @@ def assert_one_line_error(run: Run, path: Path) -> None:
     assert "Traceback" not in run.stderr and run.stdout == ""
 
 
+@pytest.mark.slow
 def test_truncated_and_non_mesh_files_exit_2_with_one_line(story) -> None:
     truncated, not_a_mesh, text_file = story["broken"]
     assert_one_line_error(story["scan_truncated"], truncated)
@@ -312,6 +318,7 @@ def test_truncated_and_non_mesh_files_exit_2_with_one_line(story) -> None:
     assert not (story["root"] / "x.ply").exists()
 
 
+@pytest.mark.slow
 def test_scan_of_several_files_reports_the_good_ones_and_exits_2_on_any_error(story) -> None:
     run = story["scan_mixed"]
     assert run.returncode == 2
@@ -320,12 +327,14 @@ def test_scan_of_several_files_reports_the_good_ones_and_exits_2_on_any_error(st
     assert run.stderr.strip().startswith(f"meshmark: {story['broken'][0]}: ")
 
 
+@pytest.mark.slow
 def test_missing_registry_is_an_error_telling_to_init(story) -> None:
     run = story["no_registry"]
     assert run.returncode == 2 and "meshmark init" in run.stderr
     assert len(run.stderr.strip().splitlines()) == 1 and "Traceback" not in run.stderr
 
 
+@pytest.mark.slow
 def test_admin_commands_print_records(story) -> None:
     assert [o["id"] for o in story["owners_list"]] == sorted([*OWNERS, "outsider"])
     shown = story["owners_show"]
@@ -344,6 +353,7 @@ def test_admin_commands_print_records(story) -> None:
     assert "disabled" in story["embed_disabled"].stderr
 
 
+@pytest.mark.slow
 def test_keys_never_appear_in_outputs_or_logs(story) -> None:
     debug = story["scan_debug"]
     assert debug.returncode == 0 and "INFO meshmark.pipeline.scan" in debug.stderr  # logs on
@@ -370,6 +380,7 @@ def test_keys_never_appear_in_outputs_or_logs(story) -> None:
         assert not any(s in data for s in secrets)
 
 
+@pytest.mark.slow
 def test_demo_tells_the_whole_story_offline(tmp_path: Path) -> None:
     env = {k: v for k, v in os.environ.items() if k not in MESHMARK_ENV}
     env["MESHMARK_DB"] = "sqlite:////nonexistent/must-not-be-used.db"

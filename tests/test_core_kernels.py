@@ -113,6 +113,7 @@ def vertex_table(request, monkeypatch):
 @pytest.mark.parametrize("seed", [3, 11])
 @pytest.mark.parametrize("second", [False, True])
 @pytest.mark.parametrize("index", ["grid", "search"])
+@pytest.mark.slow
 def test_cell_moments_equal_the_plain_sums(seed, second, index, vertex_table):
     u, faces, area, M, off, table, centres = _case(seed)
     ref, records, _ = _reference(u, faces, area, M, off, table, centres, second)
@@ -132,6 +133,7 @@ def test_cell_moments_equal_the_plain_sums(seed, second, index, vertex_table):
 
 
 @pytest.mark.parametrize("index", ["grid", "search"])
+@pytest.mark.slow
 def test_cell_moments_pair_equal_the_plain_sums(index, vertex_table):
     u, faces, area, M, off, table, centres = _case(5)
     u2 = u + np.random.default_rng(0).normal(scale=1e-3, size=u.shape)

@@ -109,6 +109,7 @@ def test_smallest_move_meets_condition_22_exactly():
     assert np.all(np.abs(beta[check]) <= shortest[check] + 0.01)
 
 
+@pytest.mark.slow
 def test_paper_profile_round_trip_runs_and_reports_its_accuracy():
     """The faithful profile is measured, not promised: it must run end to end and return one soft
     value per bit; its accuracy is reported in bench/paper, not asserted here beyond chance."""

@@ -67,6 +67,7 @@ def test_erased_bits_are_left_out_and_counted():
     assert (s.bits_total, s.bits_agree, s.erasures) == (2, 2, 1)
 
 
+@pytest.mark.slow
 def test_reported_probability_is_calibrated_on_random_codewords():
     """10,000 independent codewords against one fixed reading: the rate at which the reported
     probability is <= a level stays below the level (plus 3 binomial standard errors)."""

@@ -163,6 +163,7 @@ def test_hidden_temporary_and_partial_names_are_not_files_yet() -> None:
 # ------------------------------------------------------------------------------ end to end
 
 
+@pytest.mark.slow
 def test_slow_copy_is_processed_once_after_it_completes(
     setup: dict[str, Any], daemons: Callable[..., WatchDaemon], tmp_path: Path
 ) -> None:
@@ -195,6 +196,7 @@ def test_slow_copy_is_processed_once_after_it_completes(
     assert archived.read_bytes() == data and not target.exists()  # archived, never deleted
 
 
+@pytest.mark.slow
 def test_corrupt_file_is_quarantined_with_its_reason_and_bytes_kept(
     setup: dict[str, Any], daemons: Callable[..., WatchDaemon], tmp_path: Path
 ) -> None:
@@ -217,6 +219,7 @@ def test_corrupt_file_is_quarantined_with_its_reason_and_bytes_kept(
     assert set(failures) == {"alice", "nobody"}
 
 
+@pytest.mark.slow
 def test_files_present_at_startup_are_picked_up_and_temporary_files_ignored(
     setup: dict[str, Any], daemons: Callable[..., WatchDaemon], tmp_path: Path
 ) -> None:
@@ -237,6 +240,7 @@ def test_files_present_at_startup_are_picked_up_and_temporary_files_ignored(
     assert (setup["inbox"] / "alice" / "c.ply.part").exists()
 
 
+@pytest.mark.slow
 def test_sigterm_exits_within_seconds_and_a_restart_finishes_the_rest_redoing_nothing(
     setup: dict[str, Any], daemons: Callable[..., WatchDaemon], tmp_path: Path
 ) -> None:
@@ -270,6 +274,7 @@ def test_sigterm_exits_within_seconds_and_a_restart_finishes_the_rest_redoing_no
     assert not third.of("delivered") and not third.of("queued")
 
 
+@pytest.mark.slow
 def test_symlink_escaping_the_inbox_is_refused(
     setup: dict[str, Any], daemons: Callable[..., WatchDaemon], tmp_path: Path
 ) -> None:
@@ -287,6 +292,7 @@ def test_symlink_escaping_the_inbox_is_refused(
     assert setup["repo"].job_counts()["done"] == 0
 
 
+@pytest.mark.slow
 def test_status_shows_queue_counts_and_recent_failures(
     setup: dict[str, Any], daemons: Callable[..., WatchDaemon], run_cli: Callable[..., Any],
     tmp_path: Path,

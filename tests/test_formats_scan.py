@@ -96,6 +96,7 @@ ENCODINGS = {
 
 
 @pytest.mark.parametrize("encoding", list(ENCODINGS))
+@pytest.mark.slow
 def test_marked_copy_keeps_its_encoding_and_scans_to_its_owner(
     encoding, surface, tmp_path, registry
 ):

@@ -163,6 +163,7 @@ def test_ingest_opens_the_registry_from_settings_when_not_given(
 
 
 @pytest.mark.parametrize("suffix", [".ply", ".obj"])
+@pytest.mark.slow
 def test_clean_output_delivers_the_welded_mesh_and_it_scans_to_its_owner(
     suffix: str, tmp_path: Path, settings: Settings, repo: Repository, blob_mesh
 ) -> None:

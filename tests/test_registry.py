@@ -702,6 +702,7 @@ def _claimer_process(url: str, home: str, worker: str, start: Callable[[], None]
     return claimed
 
 
+@pytest.mark.slow
 def test_two_processes_initialising_and_writing_at_once_lose_nothing(
     backend_url: str, home: Path
 ) -> None:
@@ -723,6 +724,7 @@ def test_two_processes_initialising_and_writing_at_once_lose_nothing(
     registry.close()
 
 
+@pytest.mark.slow
 def test_each_job_is_claimed_by_exactly_one_of_two_processes(backend_url: str, home: Path) -> None:
     registry = open_registry(backend_url, home, create=True)
     repo = Repository(registry)

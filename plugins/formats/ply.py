@@ -359,7 +359,7 @@ def _splice_binary(ply: PlyData, raw: bytes, P: np.ndarray) -> bytes | None:
 
 
 def _splice_text(doc: PlyDocument, P: np.ndarray) -> bytes:
-    """The ASCII input with only the x, y, z tokens of moved vertices rewritten.
+    """The ASCII input with only the x, y, z tokens whose value changed rewritten.
 
     Values are cast to the property's type first; float32 is printed with 9 significant
     digits, float64 as the shortest repr, integers as integers: each reads back to exactly the
@@ -367,16 +367,17 @@ def _splice_text(doc: PlyDocument, P: np.ndarray) -> bytes:
     """
     assert doc.text_spans is not None
     vertex = doc.ply["vertex"]
-    moved = np.flatnonzero(np.any(doc.positions != P, axis=1))
-    texts = np.empty((len(moved), 3), dtype=object)
+    changed = doc.positions != P  # per coordinate: an unchanged one keeps its text
+    texts = np.empty(changed.shape, dtype=object)
     for axis, name in enumerate("xyz"):
+        rows = np.flatnonzero(changed[:, axis])
         dtype = vertex.data.dtype[name]
-        values = _cast(P[moved, axis], dtype)
+        values = _cast(P[rows, axis], dtype)
         pattern = "%d\n" if dtype.kind in "iu" else ("%.9g\n" if dtype.itemsize == 4 else "%r\n")
         text = (pattern * len(values)) % tuple(values.tolist())
-        texts[:, axis] = text.encode("ascii").split(b"\n")[:-1]
-    spans = doc.text_spans[moved].reshape(-1, 2)
-    return splice(doc.raw, spans[:, 0], spans[:, 1], texts.ravel().tolist())
+        texts[rows, axis] = text.encode("ascii").split(b"\n")[:-1]
+    spans = doc.text_spans[changed]
+    return splice(doc.raw, spans[:, 0], spans[:, 1], texts[changed].tolist())
 
 
 def _refuse_plyfile_big_endian_bug(ply: PlyData) -> None:
