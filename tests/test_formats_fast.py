@@ -290,3 +290,10 @@ def test_glb_container_length_field_is_checked(tmp_path):
     path.write_bytes(bytes(data))
     with pytest.raises(CorruptFileError, match="truncated"):
         read_mesh(path)
+
+
+@pytest.mark.parametrize("text", [False, True], ids=["binary", "ascii"])
+def test_ply_with_an_empty_face_element_reads_as_a_point_set(tmp_path, text):
+    path = mixed_ply(tmp_path / "m.ply", text, [])
+    doc = read_mesh(path)
+    assert doc.positions.shape == (8, 3) and doc.faces.shape == (0, 3)

@@ -1,5 +1,6 @@
 """Read and write time of meshmark's format plugins against pymeshlab's load and save of the same
-file, on a ~556k-vertex mesh (bunny.ply Loop-subdivided twice, threshold 0).
+file, on a ~556k-vertex mesh made as bench/speed/run.py makes its sizes (bunny.ply reduced by
+quadric edge collapse, then Loop-subdivided three times, threshold 0).
 
 The mesh is written once per encoding: binary PLY (``write_ply_mesh``), ASCII PLY and OBJ (saved
 by pymeshlab, so both tools read a file neither wrote specially for itself) and GLB (float32
@@ -42,14 +43,14 @@ from meshmark.testing.gltf import FLOAT, UINT, GltfBuilder  # noqa: E402
 
 ENCODINGS = ("ply-binary", "ply-ascii", "obj", "glb")
 TARGET_RATIO = 2.0
+N_VERTICES = 556_000  # the issue's file: bunny-35k Loop-subdivided twice
 
 
-def make_mesh() -> tuple[np.ndarray, np.ndarray]:
-    ms = pymeshlab.MeshSet()
-    ms.load_new_mesh(str(common.models_dir() / "bunny.ply"))
-    ms.meshing_surface_subdivision_loop(iterations=2, threshold=pymeshlab.PercentageValue(0.0))
-    m = ms.current_mesh()
-    return np.asarray(m.vertex_matrix(), np.float64), np.asarray(m.face_matrix(), np.int64)
+def make_mesh() -> tuple[np.ndarray, np.ndarray, str]:
+    """bench/speed's 500k-class mesh recipe (run.make_mesh) at the issue's 556k vertices."""
+    import run
+
+    return run.make_mesh(N_VERTICES)
 
 
 def write_inputs(folder: Path, V: np.ndarray, F: np.ndarray) -> dict[str, Path]:
@@ -102,7 +103,7 @@ def render(result: dict) -> str:
     lines = [
         "# bench/speed: format readers and writers against pymeshlab",
         "",
-        f"Mesh: bunny.ply Loop-subdivided twice: {result['n_vertices']:,} vertices, "
+        f"Mesh: bunny.ply, {result['recipe']}: {result['n_vertices']:,} vertices, "
         f"{result['n_faces']:,} triangles. Median of {result['repeats']} rounds; in each round "
         "every encoding is timed with meshmark then pymeshlab, so the ratios compare times "
         "taken under the same machine load. Target: every ratio <= "
@@ -148,8 +149,8 @@ def main() -> None:
     parser.add_argument("--out", default=str(HERE / "FORMATS.md"), help="'-' prints only")
     args = parser.parse_args()
     load_start = " ".join(Path("/proc/loadavg").read_text().split()[:3])
-    V, F = make_mesh()
-    print(f"[formats] mesh: {len(V):,} vertices, {len(F):,} faces", flush=True)
+    V, F, recipe = make_mesh()
+    print(f"[formats] mesh: {len(V):,} vertices, {len(F):,} faces ({recipe})", flush=True)
     with tempfile.TemporaryDirectory(prefix="meshmark-formats-") as tmp:
         folder = Path(tmp)
         paths = write_inputs(folder, V, F)
@@ -174,6 +175,7 @@ def main() -> None:
     result = {
         "n_vertices": len(V),
         "n_faces": len(F),
+        "recipe": recipe,
         "repeats": args.repeats,
         "rows": rows,
         "machine": common.machine(),

@@ -157,7 +157,7 @@ def _list_free_dtype(element: PlyElement, byte_order: str, lengths: dict[str, in
         if isinstance(p, PlyListProperty):
             len_dtype, val_dtype = p.list_dtype(byte_order)
             fields.append((f"{p.name}\nlen", len_dtype))
-            fields.append((p.name, val_dtype, (lengths[p.name],)))
+            fields.append((p.name, val_dtype, (lengths.get(p.name, 0),)))
         else:
             fields.append((p.name, p.dtype(byte_order)))
     return np.dtype(fields)
@@ -185,7 +185,8 @@ def _read_binary(ply: PlyData, raw: bytes, offset: int) -> None:
         for name, k in lengths.items():
             if np.any(records[f"{name}\nlen"] != k):
                 raise NotPlain("lists of different lengths")
-        element.data = records[[p.name for p in element.properties]] if lengths else records
+        has_lists = _has_lists(element)
+        element.data = records[[p.name for p in element.properties]] if has_lists else records
         offset += element.count * dtype.itemsize
 
 
