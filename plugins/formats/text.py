@@ -68,13 +68,13 @@ def parse_ints(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndar
     lengths = ends - begin
     if lengths.min() < 1 or lengths.max() > 18:
         raise NotPlain("empty or long integer")
-    if np.any(_any_in_span(np.flatnonzero(~_DIGIT[buf]), begin, ends)):
-        raise NotPlain("not a plain integer")
     value = np.zeros(len(starts), dtype=np.int64)
     last = len(buf) - 1
     for j in range(int(lengths.max())):
         inside = j < lengths
         digit = buf[np.minimum(begin + j, last)].astype(np.int64) - 48
+        if np.any(inside & ((digit < 0) | (digit > 9))):
+            raise NotPlain("not a plain integer")
         value = np.where(inside, value * 10 + digit, value)
     return sign * value
 
