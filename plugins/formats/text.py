@@ -37,8 +37,14 @@ def tokenize(buf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def line_numbers(buf: np.ndarray, starts: np.ndarray) -> np.ndarray:
-    """0-based line of each offset (lines end at ``\\n``)."""
-    return np.searchsorted(np.flatnonzero(buf == _NEWLINE), starts)
+    """0-based line of each token start (lines end at ``\\n``); ``starts`` must be sorted.
+
+    A token opens a new line when a newline lies between it and the previous token, so one
+    search per newline (not per token) marks them.
+    """
+    newlines = np.flatnonzero(buf == _NEWLINE)
+    opens = np.bincount(np.searchsorted(starts, newlines), minlength=len(starts) + 1)
+    return np.cumsum(opens[:-1])
 
 
 def _any_in_span(positions: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
@@ -84,21 +90,26 @@ def decimal_places(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.
 
     "Otherwise" is an exponent, ``nan``, ``inf`` or a dot with no digit after it: spans with
     no fixed-decimal text to imitate (``[+-]digits.digits`` and ``[+-]digits`` have one).
+    Works on a (spans, longest) matrix of the spans' bytes, never on the whole buffer.
     """
     code = np.full(len(starts), -1, dtype=np.int64)
     if len(starts) == 0:
         return code
-    plain = _DIGIT | _SIGN | _WHITESPACE
+    lengths = ends - starts
+    width = int(lengths.max())
+    if width > 64:  # keeps the byte matrix small; such numbers go to the exact parser
+        raise NotPlain("a very long number")
+    column = np.arange(width)
+    inside = column[None, :] < lengths[:, None]
+    chars = buf[np.minimum(starts[:, None] + column[None, :], len(buf) - 1)]
+    plain = _DIGIT | _SIGN
     plain[_DOT] = True
-    odd = _any_in_span(np.flatnonzero(~plain[buf]), starts, ends)
-    dots = np.flatnonzero(buf == _DOT)
-    has_dot = _any_in_span(dots, starts, ends)
-    if len(dots):
-        dot_at = dots[np.minimum(np.searchsorted(dots, starts), len(dots) - 1)]
-        after = ends - dot_at - 1
-        code[has_dot] = after[has_dot]
-        odd |= has_dot & (after == 0)
-    code[odd] = -2
+    odd = np.any(inside & ~plain[chars], axis=1)
+    dot = inside & (chars == _DOT)
+    has_dot = dot.any(axis=1)
+    after = lengths - np.argmax(dot, axis=1) - 1
+    code[has_dot] = after[has_dot]
+    code[odd | (has_dot & (after == 0))] = -2
     return code
 
 
