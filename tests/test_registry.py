@@ -722,6 +722,7 @@ def _claimer_process(
     return claimed
 
 
+@pytest.mark.slow
 def test_two_processes_initialising_and_writing_at_once_lose_nothing(
     backend_url: str, home: Path
 ) -> None:
@@ -743,6 +744,7 @@ def test_two_processes_initialising_and_writing_at_once_lose_nothing(
     database.close()
 
 
+@pytest.mark.slow
 def test_each_job_is_claimed_by_exactly_one_of_two_processes(backend_url: str, home: Path) -> None:
     database = open_database(backend_url, home, create=True)
     repo = Repository(database)
