@@ -29,8 +29,6 @@ from meshmark.pipeline.config import load_settings
 from meshmark.pipeline.connect import open_repository
 from meshmark.pipeline.embed import load_asset_key
 from meshmark.pipeline.errors import ConfigError
-from meshmark.plugins.formats import write_ply_mesh
-from meshmark.testing import attacks
 from meshmark.plugins.cleaning import apply_displacement, weld_and_clean
 from meshmark.plugins.formats import read_mesh, write_ply_mesh
 from meshmark.testing import attacks

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from plyfile import PlyData, PlyElement
 
-from meshmark.core.errors import CorruptFileError
 from meshmark.plugins.formats import read_mesh, write_obj_mesh, write_ply_mesh
+from meshmark.plugins.formats.errors import CorruptFileError
 from meshmark.testing.gltf import FLOAT, UINT, GltfBuilder, grid_surface
 from meshmark.testing.shapes import icosphere
 

@@ -346,7 +346,9 @@ def test_shortlist_returns_nearest_signatures_and_sees_new_assets(repo: Reposito
     assert repo.shortlist(np.zeros(5, np.float32), 3) == []  # no signature of that length
 
 
-def test_shortlist_of_10000_assets_is_served_from_memory_after_the_first_call(repo: Repository) -> None:
+def test_shortlist_of_10000_assets_is_served_from_memory_after_the_first_call(
+    repo: Repository,
+) -> None:
     """The signature matrix is loaded once; later shortlists only check that the assets table is
     unchanged and never read the signatures again (speed is measured in bench/scan)."""
     rng = np.random.default_rng(0)

@@ -18,6 +18,7 @@ from meshmark.plugins.formats.base import (
     atomic_write_bytes,
     check_new_positions,
 )
+from meshmark.plugins.formats.errors import CorruptFileError, UnsupportedFormatError
 from meshmark.plugins.formats.text import (
     NotPlain,
     as_array,
@@ -28,7 +29,6 @@ from meshmark.plugins.formats.text import (
     splice,
     tokenize,
 )
-from meshmark.plugins.formats.errors import CorruptFileError, UnsupportedFormatError
 
 _FACE_LISTS = ("vertex_indices", "vertex_index")
 

@@ -35,12 +35,12 @@ from urllib.parse import unquote
 
 import numpy as np
 
-from meshmark.plugins.formats.errors import CorruptFileError, UnsupportedFormatError
 from meshmark.plugins.formats.base import (
     atomic_write_bytes,
     check_new_positions,
     copy_sidecar,
 )
+from meshmark.plugins.formats.errors import CorruptFileError, UnsupportedFormatError
 from meshmark.plugins.formats.gltf import draco
 from meshmark.plugins.formats.gltf.accessors import read_accessor, write_positions
 from meshmark.plugins.formats.gltf.container import (
