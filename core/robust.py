@@ -824,3 +824,101 @@ def detect(
         best = dict(zip(owners, score_many(_nothing_read(key.n_bits), expected, tries),
                         strict=True))  # fmt: skip
     return best
+
+
+# --- evidence ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CellReading:
+    """Where one owner's mark was read on a suspect, cell by cell (for an evidence report).
+
+    ``pose`` the hypothesis read (the one that gives the owner's codeword its best score);
+    ``coordinates`` (n, 3) the suspect's vertices in the key's canonical frame under that pose;
+    ``axis_scale`` (3,) the original's standard deviation along each canonical axis
+    (``coordinates * axis_scale`` is the suspect undistorted, in the original's units);
+    ``soft`` the pose's :func:`read_pose`; ``tries`` the Bonferroni factor its scores carry
+    (candidates x :func:`pose_count`); per table cell (c,): ``centres`` (c, 3) canonical,
+    ``cell_bits`` the bit it carries, ``reliability`` in [0, 1] (0: not read), ``vote`` in
+    [-3, 3] (positive reads bit 1); ``expected`` (n_bits,) bool the owner's codeword;
+    ``vertex_cell`` (n,) the table cell of each vertex (-1: in none).
+    """
+
+    pose: str
+    coordinates: np.ndarray
+    axis_scale: np.ndarray
+    soft: SoftBits
+    tries: int
+    centres: np.ndarray
+    cell_bits: np.ndarray
+    reliability: np.ndarray
+    vote: np.ndarray
+    expected: np.ndarray
+    vertex_cell: np.ndarray
+
+    @property
+    def agreement(self) -> np.ndarray:
+        """(c,) in [-1, 1]: how far each read cell's vote agrees with the owner's bit."""
+        sign = np.where(self.expected[self.cell_bits], 1.0, -1.0)
+        return sign * self.vote / SOFT_SCALE
+
+
+def read_cells(
+    analysis: RobustAnalysis,
+    key: AssetKey,
+    codewords: dict[str, np.ndarray],
+    owner: str,
+    n_candidates: int = 1,
+    stop_below: float | None = None,
+) -> CellReading | None:
+    """The reading :func:`detect` (same arguments) scores best for ``owner``, cell by cell: the
+    same poses in the same order, the same early stop, so its score is the one ``detect``
+    returned (tested). None for a layout-4 key or a suspect no pose of the key's table fills.
+    The cells' votes sum to the pose's :func:`read_pose` z (tested)."""
+    check_key(key)
+    if _is_layout_4(key):
+        return None
+    faces = _c_order(analysis.mesh.faces)
+    tries = n_candidates * pose_count(analysis)
+    reader = _reader(key)
+    owners = list(codewords)
+    expected = np.array([codewords[o] for o in owners], bool).reshape(len(owners), key.n_bits)
+    mine = owners.index(owner)
+    best = None
+    least = np.inf
+    for name, u, area, signs in pose_hypotheses(analysis, key, reader):
+        su, split_faces, sarea = _samples(analysis, key, u, faces, area)
+        soft = read_pose(su, split_faces, key, reader, sarea, signs)
+        scores = score_many(soft, expected, tries)
+        if best is None or scores[mine].log10_false_alarm < best[0]:
+            best = (scores[mine].log10_false_alarm, name, u, su, split_faces, sarea, signs, soft)
+        least = min(least, *(s.false_alarm_probability for s in scores))
+        if stop_below is not None and least <= stop_below:
+            break
+    if best is None:
+        return None
+    _, name, u, su, split_faces, sarea, signs, soft = best
+    cells = reader.cells if signs is None else reader.cells.flipped(signs)
+    sarea = _sample_area(su, split_faces) if sarea is None else sarea
+    W, S = _statistics(np.ascontiguousarray(su, np.float64), split_faces, sarea, cells)
+    phase = S / float(key.params["qim_step"]) - reader.dither
+    vote = -SOFT_SCALE * np.cos(2.0 * np.pi * phase)
+    reference = float(key.params["reference_cell_area"])
+    reliability = np.clip(W / reference, 0.0, 1.0)
+    reliability[reference * key.params["min_cell_weight"] > W] = 0.0
+    vertex_cell, _ = kernels.vertex_cells(np.ascontiguousarray(u, np.float64), cells.M,
+                                          cells.offset, cells.index)  # fmt: skip
+    coordinates = u if signs is None else u * signs
+    return CellReading(
+        pose=name,
+        coordinates=np.asarray(coordinates, np.float64),
+        axis_scale=1.0 / np.linalg.norm(stored_pose(key).frame, axis=1),
+        soft=soft,
+        tries=tries,
+        centres=reader.cells.centres.copy(),
+        cell_bits=reader.table_bits.copy(),
+        reliability=reliability,
+        vote=vote,
+        expected=expected[mine],
+        vertex_cell=vertex_cell,
+    )

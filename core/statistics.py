@@ -118,3 +118,49 @@ def score_many(soft: SoftBits, expected: np.ndarray, n_candidates: int = 1) -> l
         )
         for ki, lp in zip(k, log_p, strict=True)
     ]
+
+
+@dataclass(frozen=True)
+class NullDistribution:
+    """The distribution :func:`score_many` takes a candidate's probability from, for a plot.
+
+    ``weights`` : (n,) int64 grid weights of the compared (not erased) bits;
+    ``pmf`` : (sum weights + 1,) P(A = a) of the weighted agreement A of an independent uniform
+    codeword (an innocent model, or one marked for somebody else); ``observed`` : the candidate's
+    A; ``score`` : the candidate's :class:`MatchScore`, computed by :func:`score` itself (so the
+    figure a report prints is the scan's); ``n_candidates`` : its Bonferroni factor.
+    """
+
+    weights: np.ndarray
+    pmf: np.ndarray
+    observed: int
+    score: MatchScore
+    n_candidates: int
+
+    def log10_tail(self) -> np.ndarray:
+        """(sum weights + 1,) log10 P(A >= a), uncorrected (one test)."""
+        return log10_weighted_tails(self.weights)
+
+    def threshold_agreement(self, threshold: float) -> int | None:
+        """The least A whose corrected probability is at most ``threshold`` (None: no A is)."""
+        corrected = self.log10_tail() + math.log10(max(self.n_candidates, 1))
+        reach = np.flatnonzero(corrected <= math.log10(threshold))
+        return int(reach[0]) if len(reach) else None
+
+
+def null_distribution(
+    soft: SoftBits, expected: np.ndarray, n_candidates: int = 1
+) -> NullDistribution:
+    """The null distribution of the confidence-weighted agreement between ``soft`` and any
+    codeword, the agreement of ``expected`` (n,) bool, and its :func:`score`."""
+    expected = np.asarray(expected, bool)
+    use = ~soft.erased
+    q = quantised_weights(soft.z[use])
+    agree = soft.bits[use] == expected[use]
+    return NullDistribution(
+        weights=q,
+        pmf=kernels.weighted_pmf(q),
+        observed=int(agree.astype(np.int64) @ q),
+        score=score(soft, expected, n_candidates),
+        n_candidates=int(n_candidates),
+    )
