@@ -445,6 +445,18 @@ class Repository:
             session.flush()
         return scan
 
+    def record_report(self, scan_id: int, report: Mapping[str, Any]) -> Scan:
+        """Add an evidence report's record (``{"path", "sha256"}``, or ``{"path", "error"}``)
+        to a scan's audit entry, under ``result["report"]``; an entry keeps its first report."""
+        with self.registry.write() as session:
+            scan = session.get(Scan, scan_id)
+            if scan is None:
+                raise RegistryError(f"no scan {scan_id} in the audit log")
+            if "sha256" in (scan.result or {}).get("report", {}):
+                raise RegistryError(f"scan {scan_id} already has a report")
+            scan.result = {**(scan.result or {}), "report": dict(report)}  # a new value: saved
+        return scan
+
     def recent_scans(self, limit: int = 20) -> list[Scan]:
         """The newest scans, newest first."""
         query = select(Scan).order_by(Scan.scanned_at.desc(), Scan.id.desc()).limit(limit)

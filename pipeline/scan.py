@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -74,6 +74,7 @@ class ScanResult:
     assets_tested: int = 0
     pairs_tested: int = 0
     skipped_assets: list[str] = field(default_factory=list)
+    audit_id: int | None = None  # the audit log's entry (None if it could not be written)
 
     @property
     def best(self) -> Candidate | None:
@@ -113,8 +114,26 @@ def _shortlist(repo: Repository, mesh: Mesh, file_sha256: str, k: int) -> list[s
     return assets
 
 
+@dataclass(frozen=True)
+class ScanContext:
+    """What a scan computed that an evidence report draws again from: the analysis mesh, its
+    analyses per profile, and the arguments every candidate was scored with."""
+
+    mesh: Mesh
+    analyses: dict[str, Any]
+    n_candidates: int
+    stop_below: float | None
+
+
 def scan_file(path: str | Path, *, settings: Settings, repo: Repository) -> ScanResult:
     """Search the registry blindly for the asset and owner ``path`` was marked for."""
+    return scan_file_in_context(path, settings=settings, repo=repo)[0]
+
+
+def scan_file_in_context(
+    path: str | Path, *, settings: Settings, repo: Repository
+) -> tuple[ScanResult, ScanContext]:
+    """:func:`scan_file`, and what it computed (for :mod:`meshmark.pipeline.report`)."""
     path = Path(path)
     file_sha256 = sha256_file(path)
     mesh = _read_analysis_mesh(path)
@@ -171,14 +190,14 @@ def scan_file(path: str | Path, *, settings: Settings, repo: Repository) -> Scan
         pairs_tested=n_candidates,
         skipped_assets=skipped,
     )
-    _audit(repo, result, mode="scan")
+    result = replace(result, audit_id=_audit(repo, result, mode="scan"))
     best = result.best
     log.info(
         "scanned %s: %s (%d assets, %d pairs%s)", path, verdict, len(plan), n_candidates,
         f", best {best.asset_id}/{best.owner_id} log10 p {best.score.log10_false_alarm:.1f}"
         if best else "",
     )
-    return result
+    return result, ScanContext(mesh, analyses, n_candidates, settings.match_threshold)
 
 
 def verify_file(
@@ -190,6 +209,18 @@ def verify_file(
     repo: Repository,
 ) -> Candidate:
     """Test one (asset, owner) pair whatever the verdict (one candidate: no correction)."""
+    return verify_file_in_context(path, asset_id, owner_id, settings=settings, repo=repo)[0]
+
+
+def verify_file_in_context(
+    path: str | Path,
+    asset_id: str,
+    owner_id: str,
+    *,
+    settings: Settings,
+    repo: Repository,
+) -> tuple[Candidate, ScanResult, ScanContext]:
+    """:func:`verify_file`, the one-candidate result it audited and what it computed."""
     path = Path(path)
     asset = repo.get_asset(asset_id)
     repo.get_owner(owner_id)  # a typo in the id must not read as "no match"
@@ -200,22 +231,20 @@ def verify_file(
     codeword = owner_codeword(key.secret, owner_id, key.n_bits)
     score = scheme.detect(analysis, key, {owner_id: codeword}, n_candidates=1)[owner_id]
     candidate = Candidate(asset.id, owner_id, score, verdict_for(score, settings.match_threshold))
-    _audit(
-        repo,
-        ScanResult(path, file_sha256, candidate.verdict, [candidate], 1, 1),
-        mode="verify",
-    )
-    return candidate
+    result = ScanResult(path, file_sha256, candidate.verdict, [candidate], 1, 1)
+    result = replace(result, audit_id=_audit(repo, result, mode="verify"))
+    return candidate, result, ScanContext(mesh, {key.profile: analysis}, 1, None)
 
 
-def _audit(repo: Repository, result: ScanResult, *, mode: str) -> None:
-    """Append the scan to the audit log; a failing audit write must not hide the result."""
+def _audit(repo: Repository, result: ScanResult, *, mode: str) -> int | None:
+    """Append the scan to the audit log and return its id; a failing audit write must not hide
+    the result (None)."""
     best = result.best
     summary = result.to_dict()
     summary["mode"] = mode
     fap = best.score.false_alarm_probability if best is not None else None
     try:
-        repo.record_scan(
+        return repo.record_scan(
             file_sha256=result.file_sha256,
             file_name=str(result.file),
             verdict=result.verdict,
@@ -223,6 +252,7 @@ def _audit(repo: Repository, result: ScanResult, *, mode: str) -> None:
             best_owner_id=best.owner_id if best is not None else None,
             false_alarm_probability=fap if fap is None or math.isfinite(fap) else None,
             result=summary,
-        )
+        ).id
     except RegistryError as exc:
         log.warning("could not record the scan of %s in the audit log: %s", result.file, exc)
+        return None

@@ -30,6 +30,7 @@ COMMAND_MODULES = (
     "meshmark.pipeline.cli.marking",
     "meshmark.pipeline.cli.demo",
     "meshmark.pipeline.cli.ingest_commands",
+    "meshmark.pipeline.cli.report",
 )
 EXIT_ERROR = 2
 

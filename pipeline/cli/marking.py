@@ -109,23 +109,47 @@ def _scan_table(result: ScanResult) -> None:
     )
 
 
+REPORT_OPTION = typer.Option(
+    "--report", metavar="PATH.html",
+    help="Also write a self-contained, signed evidence report (HTML) here.",
+)
+
+
 def scan(
     ctx: typer.Context,
     files: Annotated[list[Path], typer.Argument(metavar="FILE...", help="Suspect models.")],
+    report: Annotated[Path | None, REPORT_OPTION] = None,
     as_json: Annotated[bool, JSON_OPTION] = False,
 ) -> None:
     """Search the whole registry blindly for each file's asset and owner.
 
     Exit 0 if every file matched, 1 if any did not, 2 if any could not be scanned (each error
-    is one line on stderr; with --json, files in error are left out of the list).
+    is one line on stderr; with --json, files in error are left out of the list). --report
+    takes one FILE; a report that cannot be written is an error (exit 2) after the scan, which
+    stays in the audit log.
     """
-    from meshmark.pipeline.scan import scan_file
+    from meshmark.pipeline.scan import scan_file, scan_file_in_context
 
     cli = state(ctx)
     settings = cli.settings()
     results: list[ScanResult] = []
     errors = 0
+    if report is not None and len(files) != 1:
+        raise MeshmarkError("--report writes the report of one FILE: scan one file at a time",
+                            str(report))  # fmt: skip
     with cli.repository(settings) as repo:
+        if report is not None:
+            from meshmark.pipeline.report import write_report
+
+            result, context = scan_file_in_context(files[0], settings=settings, repo=repo)
+            written = write_report(result, context, report, mode="scan", settings=settings,
+                                   repo=repo)  # fmt: skip
+            if as_json:
+                print_json({**result.to_dict(), "report": written.to_dict()})
+            else:
+                _scan_table(result)
+                typer.echo(f"report: {written.path} (sha256 {written.sha256})")
+            raise typer.Exit(EXIT_MATCH if result.verdict == "match" else EXIT_NO_MATCH)
         for path in files:
             try:
                 results.append(scan_file(path, settings=settings, repo=repo))
@@ -150,19 +174,31 @@ def verify(
     file: Annotated[Path, typer.Argument(metavar="FILE")],
     asset: Annotated[str, typer.Option("--asset", help="Asset id.")],
     owner: Annotated[str, typer.Option("--owner", help="Owner id.")],
+    report: Annotated[Path | None, REPORT_OPTION] = None,
     as_json: Annotated[bool, JSON_OPTION] = False,
 ) -> None:
     """Test one asset/owner pair, whatever the verdict. Exit 0 match, 1 no match, 2 error."""
-    from meshmark.pipeline.scan import verify_file
+    from meshmark.pipeline.scan import verify_file_in_context
 
     cli = state(ctx)
     settings = cli.settings()
+    written = None
     with cli.repository(settings) as repo:
-        candidate = verify_file(file, asset, owner, settings=settings, repo=repo)
+        candidate, result, context = verify_file_in_context(
+            file, asset, owner, settings=settings, repo=repo
+        )
+        if report is not None:
+            from meshmark.pipeline.report import write_report
+
+            written = write_report(result, context, report, mode="verify", settings=settings,
+                                   repo=repo)  # fmt: skip
+    document = candidate.to_dict()
+    if written is not None:
+        document["report"] = written.to_dict()
     if as_json:
-        print_json(candidate.to_dict())
+        print_json(document)
     else:
-        record(f"{file}: {candidate.verdict}", candidate.to_dict())
+        record(f"{file}: {candidate.verdict}", document)
     sys.stdout.flush()
     raise typer.Exit(EXIT_MATCH if candidate.verdict == "match" else EXIT_NO_MATCH)
 

@@ -1,0 +1,644 @@
+"""The report's content: what a scan (or verify) found, gathered into plain values for the page.
+
+Everything here comes from the scan's own result and the registry; the pictures and the null plot
+are drawn from what the core's public functions return for the very candidate the scan scored
+(``robust.read_cells``, ``statistics.null_distribution``), and the figures printed are the scan's.
+No key material: only the key's profile, layout and length are named. In a no-match report no
+customer is named (the registry's audit entry lists who was tested); in a match report the other
+customers of the asset are shown by score only, not by name.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import platform
+import socket
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from meshmark.core import robust, scheme
+from meshmark.core.canonical import canonical_pose, vertex_weights
+from meshmark.core.errors import MeshmarkError
+from meshmark.core.hashing import owner_codeword
+from meshmark.core.mesh import Mesh
+from meshmark.core.statistics import NullDistribution, null_distribution
+from meshmark.db.repository import Repository
+from meshmark.db.session import safe_url
+from meshmark.pipeline.config import Settings
+from meshmark.pipeline.files import sha256_file
+from meshmark.pipeline.ingest import load_asset_key
+from meshmark.pipeline.report import plots
+from meshmark.pipeline.report.render import View, png_bytes, render
+from meshmark.pipeline.scan import MATCH, Candidate, ScanContext, ScanResult
+from meshmark.plugins.formats import read_mesh
+
+log = logging.getLogger(__name__)
+
+METHOD_REFERENCES = (
+    "Kuo, Cheng, Wu, Chang, \u201cA Blind Robust Watermarking Scheme for 3D Triangular Mesh "
+    "Models Using 3D Edge Vertex Detection\u201d, Asian Journal of Health and Information "
+    "Sciences 4(1), 36\u201363, 2009: the scheme meshmark's marks descend from (keyed carriers "
+    "voting per bit, blind extraction with a key measured on the original).",
+    "meshmark's \u2018robust\u2019 profile: keyed lattice cells in the model's canonical pose "
+    "(principal axes), each cell's surface offset quantised (QIM); the false-alarm probability "
+    "is the exact tail of the confidence-weighted agreement under a uniform random code, "
+    "multiplied by the number of candidates and poses tried (Bonferroni).",
+)
+UNREAD_GREY = np.array([0.90, 0.90, 0.90])
+_SUPERSCRIPT = str.maketrans(
+    "0123456789-", "\u2070\u00b9\u00b2\u00b3\u2074\u2075\u2076\u2077\u2078\u2079\u207b"
+)
+
+
+@dataclass(frozen=True)
+class Picture:
+    """A figure of the page: PNG bytes, what it shows (``title``, ``caption``), its ``alt``."""
+
+    title: str
+    caption: str
+    png: bytes
+    alt: str
+    group: str = ""  # pictures of one group sit side by side
+
+
+@dataclass(frozen=True)
+class Row:
+    """One line of a table: ``label``, ``value`` and, for people, what it means."""
+
+    label: str
+    value: str
+    note: str = ""
+
+
+@dataclass(frozen=True)
+class Evidence:
+    """Everything the page says, in order."""
+
+    title: str
+    verdict: str
+    sentence: str
+    reasons: list[str]
+    figures: list[Row]
+    candidates: list[tuple[str, ...]]
+    candidates_note: str
+    pictures: list[Picture]
+    cell_map: bool
+    custody: list[Row]
+    checks: list[Row]
+    meanings: list[Row]
+    references: tuple[str, ...] = METHOD_REFERENCES
+    generated_at: str = ""
+    notes: list[str] = field(default_factory=list)
+
+
+def meshmark_version() -> str:
+    try:
+        return metadata.version("meshmark")
+    except metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def plain_probability(p: float, log10_p: float | None = None) -> str:
+    """A probability for people: 0.034, 1 in 2,900, 3.2 \u00d7 10\u207b\u00b9\u2079."""
+    log10_p = math.log10(p) if log10_p is None and p > 0 else log10_p
+    if log10_p is None or not math.isfinite(log10_p):
+        return "below 10\u207b\u00b3\u2070\u2070"
+    if log10_p >= -2:
+        return f"{10**log10_p:.2g}"
+    exponent = math.floor(log10_p)
+    mantissa = 10 ** (log10_p - exponent)
+    if mantissa >= 9.95:
+        mantissa, exponent = 1.0, exponent + 1
+    return f"{mantissa:.1f} \u00d7 10" + str(exponent).translate(_SUPERSCRIPT)
+
+
+def _date(value: datetime | None) -> str:
+    return value.astimezone(UTC).strftime("%-d %B %Y") if value else "an unrecorded date"
+
+
+def _stamp(value: datetime | None) -> str:
+    return value.astimezone(UTC).strftime("%Y-%m-%d %H:%M:%S UTC") if value else "not recorded"
+
+
+@dataclass(frozen=True)
+class _Reading:
+    """What the core read for the report's candidate (None parts: not available)."""
+
+    null: NullDistribution | None
+    cells: robust.CellReading | None
+    tries: int
+
+
+def _read_candidate(
+    candidate: Candidate, context: ScanContext, repo: Repository
+) -> tuple[_Reading, Any]:
+    """The candidate's reading again, as the scan scored it, and its key (kept in memory only)."""
+    key = load_asset_key(repo, candidate.asset_id)
+    analysis = context.analyses.get(key.profile)
+    if analysis is None:
+        analysis = scheme.analyze(context.mesh, profile=key.profile)
+    owners = repo.owners_of_assets([candidate.asset_id]).get(candidate.asset_id, [])
+    if context.n_candidates == 1 or candidate.owner_id not in owners:
+        owners = [candidate.owner_id]  # verify scored this one owner alone
+    codewords = {o: owner_codeword(key.secret, o, key.n_bits) for o in owners}
+    expected = codewords[candidate.owner_id]
+    if key.profile == robust.PROFILE:
+        cells = robust.read_cells(
+            analysis, key, codewords, candidate.owner_id, context.n_candidates, context.stop_below
+        )
+        if cells is None:
+            return _Reading(None, None, context.n_candidates * robust.pose_count(analysis)), key
+        null = null_distribution(cells.soft, expected, cells.tries)
+        return _Reading(null, cells, cells.tries), key
+    soft = scheme.extract(analysis, key)
+    return _Reading(
+        null_distribution(soft, expected, context.n_candidates), None, context.n_candidates
+    ), key
+
+
+def _rigid_own_pose(mesh: Mesh) -> np.ndarray:
+    """The mesh turned onto its own principal axes, undistorted (a viewpoint from the mesh)."""
+    try:
+        pose = canonical_pose(mesh.vertices, vertex_weights(mesh))
+    except MeshmarkError:
+        return np.asarray(mesh.vertices, np.float64)
+    R = pose.frame / np.linalg.norm(pose.frame, axis=1)[:, None]
+    return (mesh.vertices - pose.origin) @ R.T
+
+
+def _reference(
+    repo: Repository, candidate: Candidate, key
+) -> tuple[Mesh | None, np.ndarray | None, str]:
+    """The registered copy to draw beside the suspect: the candidate's issued copy, else any copy
+    of the asset, whose file is still where it was written and still has its recorded hash;
+    (mesh, its coordinates in the key's frame or None, a note)."""
+    issues = repo.issues_for_asset(candidate.asset_id)
+    issues.sort(key=lambda i: (i.owner_id != candidate.owner_id, -i.id))
+    missing = "the registry keeps no copy of the original's geometry"
+    for issue in issues:
+        path = Path(issue.output_path) if issue.output_path else None
+        if path is None or not path.is_file():
+            continue
+        try:
+            if sha256_file(path) != issue.output_sha256:
+                missing = f"the issued copy at {path} has changed since it was issued"
+                continue
+            document = read_mesh(path)
+        except MeshmarkError:
+            continue
+        mesh = Mesh.from_arrays(document.positions, document.faces)
+        if key.profile == robust.PROFILE:
+            pose = robust.stored_pose(key)
+            scale = 1.0 / np.linalg.norm(pose.frame, axis=1)
+            return mesh, pose.coordinates(mesh.vertices) * scale, "issued copy"
+        return mesh, _rigid_own_pose(mesh), "issued copy"
+    return None, None, missing + " and no issued copy's file is available to draw"
+
+
+def _cell_colours(mesh: Mesh, cells: robust.CellReading) -> np.ndarray:
+    """(m, 3) face colours: each vertex coloured by its cell's agreement (faded by how much of
+    the cell was there; grey where no cell was read), averaged over the face's corners."""
+    colours = np.tile(UNREAD_GREY, (len(mesh.vertices), 1))
+    inside = cells.vertex_cell >= 0
+    cell = cells.vertex_cell[inside]
+    read = cells.reliability[cell] > 0
+    colours[np.flatnonzero(inside)[read]] = plots.agreement_colours(
+        cells.agreement[cell[read]], cells.reliability[cell[read]]
+    )
+    return colours[mesh.faces].mean(axis=1)
+
+
+def _pictures(
+    candidate: Candidate | None,
+    reading: _Reading | None,
+    key,
+    context: ScanContext,
+    repo: Repository,
+    settings: Settings,
+    matched: bool,
+    labels: list[str],
+    ranked: list[Candidate],
+    notes: list[str],
+) -> list[Picture]:
+    mesh = context.mesh
+    cells = reading.cells if reading is not None else None
+    suspect = cells.coordinates * cells.axis_scale if cells is not None else _rigid_own_pose(mesh)
+    pictures: list[Picture] = []
+    reference = None
+    if candidate is not None and key is not None:
+        ref_mesh, ref_coords, note = _reference(repo, candidate, key)
+        if ref_mesh is not None:
+            reference = (ref_mesh, ref_coords)
+        else:
+            notes.append(f"No registered geometry is drawn beside the suspect: {note}.")
+    view = View.fitting(suspect, *([reference[1]] if reference else []))
+    side = (420, 360) if reference else (560, 420)
+    pose_note = (
+        f"read in pose \u2018{cells.pose}\u2019"
+        if cells is not None
+        else "on its own principal axes"
+    )
+    pictures.append(
+        Picture(
+            "The suspect file",
+            f"{mesh.n_vertices:,} vertices, {mesh.n_faces:,} faces, {pose_note}.",
+            png_bytes(render(suspect, mesh.faces, view, size=side)),
+            "Rendering of the suspect model",
+            group="models",
+        )
+    )
+    if reference is not None:
+        ref_mesh, ref_coords = reference
+        who = "the copy issued to this customer" if matched else "a copy issued of this asset"
+        pictures.append(
+            Picture(
+                "The registered asset",
+                f"{who} (asset {candidate.asset_id}), drawn from the same viewpoint, in the "
+                "frame the asset's key recorded.",
+                png_bytes(render(ref_coords, ref_mesh.faces, view, size=side)),
+                "Rendering of the registered asset's issued copy",
+                group="models",
+            )
+        )
+    if cells is not None:
+        whose = "this customer\u2019s" if matched else "the candidate\u2019s"
+        read = cells.reliability > 0
+        weight = float(np.sum(cells.reliability[read]))
+        agree = float(np.sum((cells.reliability * (cells.agreement > 0))[read]))
+        pictures.append(
+            Picture(
+                "Where the mark was read",
+                f"{int(read.sum())} of the key's {len(read)} cells were read on this file; each "
+                f"is coloured by how well it agreed with {whose} code (green agrees, red "
+                "disagrees, grey: not read). "
+                f"{agree / weight:.0%} of the read weight agrees."
+                if weight > 0
+                else "None of the key's cells could be read on this file.",
+                png_bytes(
+                    render(
+                        suspect,
+                        mesh.faces,
+                        view,
+                        size=(560, 420),
+                        face_colours=_cell_colours(mesh, cells),
+                    )
+                ),
+                "The suspect coloured by the agreement of each region with the code",
+            )
+        )
+    if reading is not None and reading.null is not None and candidate is not None:
+        pictures.append(
+            Picture(
+                "How an unrelated model would score",
+                "The exact distribution of the agreement an unmarked model, or one marked for "
+                "somebody else, reaches with this code (grey), the agreement this file reached "
+                "(solid line) and the least agreement a match needs after the correction for every "
+                "candidate and pose tried (dashed).",
+                plots.null_plot(reading.null, settings.match_threshold, matched=matched),
+                "Null distribution of the agreement with the observed value marked",
+                group="chart",
+            )
+        )
+    if labels:
+        pictures.append(
+            Picture(
+                "The candidates side by side",
+                "The evidence for every candidate the scan scored (longer bar: stronger); only a "
+                "bar past the dashed threshold is a match.",
+                plots.candidates_plot(
+                    labels,
+                    [c.score.log10_false_alarm for c in ranked],
+                    settings.match_threshold,
+                    0 if matched else None,
+                ),
+                "Bar chart of the candidates' evidence",
+                group="chart",
+            )
+        )
+    return pictures
+
+
+def gather(
+    result: ScanResult,
+    context: ScanContext,
+    *,
+    mode: str,
+    settings: Settings,
+    repo: Repository,
+    report_path: Path,
+    signing_key_id: str,
+) -> Evidence:
+    """The report's content for ``result`` (a scan, or a verify's one candidate)."""
+    now = datetime.now(UTC)
+    best = result.best
+    matched = result.verdict == MATCH and best is not None
+    notes: list[str] = []
+    reading, key = (None, None)
+    if best is not None:
+        try:
+            reading, key = _read_candidate(best, context, repo)
+        except MeshmarkError as exc:  # the figures stand on the scan's result alone
+            notes.append(f"The candidate could not be read again for the pictures ({exc.reason}).")
+        if reading is not None and reading.null is not None and reading.null.score != best.score:
+            log.warning("the report's reading of %s differs from the scan's score", result.file)
+            notes.append("The re-read for the null plot differs from the scan; plot left out.")
+            reading = _Reading(None, reading.cells, reading.tries)
+    asset = repo.get_asset(best.asset_id) if best is not None else None
+    owner = repo.get_owner(best.owner_id) if matched else None
+    issue = None
+    if best is not None:
+        mine = [i for i in repo.issues_for_asset(best.asset_id) if i.owner_id == best.owner_id]
+        issue = mine[-1] if mine else None
+
+    ranked = list(result.candidates)
+    labels = []
+    for i, c in enumerate(ranked):
+        if matched and i == 0:
+            labels.append(f"{c.owner_id} (asset {c.asset_id})")
+        elif matched and c.asset_id == best.asset_id:
+            labels.append(f"another customer #{i} of this asset")
+        else:
+            labels.append(f"candidate #{i + 1} (asset {c.asset_id})")
+
+    threshold = settings.match_threshold
+    if matched:
+        assert owner is not None and asset is not None
+        who = f"customer {owner.name} ({owner.id})" if owner.name else f"customer {owner.id}"
+        issued_on = _date(issue.issued_at if issue else None)
+        p = plain_probability(best.score.false_alarm_probability, best.score.log10_false_alarm)
+        sentence = (
+            f"This file carries the mark issued to {who} with asset "
+            f"{asset.name or asset.id} ({asset.id}) on {issued_on}; "
+            f"an unrelated model would agree this well with probability {p}."
+        )
+        reasons = []
+    else:
+        sentence = (
+            "No match: no customer's mark was found in this file, and no customer is accused."
+        )
+        reasons = _no_match_reasons(result, best, threshold)
+
+    figures = _figures(result, best, reading, threshold, mode)
+    custody = _custody(
+        result, context, best, asset, owner, issue, key, settings, mode, now, signing_key_id
+    )
+    pictures = _pictures(
+        best, reading, key, context, repo, settings, matched, labels, ranked, notes
+    )
+    candidates = [
+        (
+            labels[i],
+            c.asset_id,
+            f"{c.score.bits_agree} / {c.score.bits_total}",
+            str(c.score.erasures),
+            plain_probability(c.score.false_alarm_probability, c.score.log10_false_alarm),
+            "match" if c.verdict == MATCH else "no match",
+        )
+        for i, c in enumerate(ranked)
+    ]
+    return Evidence(
+        title="meshmark evidence report: " + ("match" if matched else "no match"),
+        verdict=MATCH if matched else "no_match",
+        sentence=sentence,
+        reasons=reasons,
+        figures=figures,
+        candidates=candidates,
+        candidates_note=(
+            "Customers other than the one named are shown by their scores only."
+            if matched
+            else "No customer is named in a report without a match; audit entry "
+            f"{result.audit_id if result.audit_id is not None else '(not recorded)'} of the "
+            "registry lists the candidates tested."
+        ),
+        pictures=pictures,
+        cell_map=reading is not None and reading.cells is not None,
+        custody=custody,
+        checks=_checks(result, best, mode, report_path, signing_key_id),
+        meanings=_meanings(),
+        generated_at=_stamp(now),
+        notes=notes,
+    )
+
+
+def _no_match_reasons(result: ScanResult, best: Candidate | None, threshold: float) -> list[str]:
+    reasons = []
+    if best is None:
+        if result.assets_tested == 0 and result.pairs_tested == 0:
+            reasons.append(
+                "No registered asset that has been issued to a customer is close "
+                "enough in shape to this file to be tested."
+            )
+        else:
+            reasons.append("No candidate could be scored.")
+    else:
+        s = best.score
+        p = plain_probability(s.false_alarm_probability, s.log10_false_alarm)
+        if s.bits_total == 0:
+            reasons.append(
+                f"The best candidate (asset {best.asset_id}) has nothing to compare: none of its "
+                "key's cells is filled by this file as by the original (a different model, or "
+                f"too little of it). Its probability is {p}."
+            )
+        else:
+            reasons.append(
+                f"The best candidate (asset {best.asset_id}) agrees on {s.bits_agree} of the "
+                f"{s.bits_total} bits read ({s.erasures} erased): an unrelated model would agree "
+                f"this well with probability {p}, which is not below the match threshold "
+                f"{threshold:g}."
+            )
+    reasons.append(
+        f"{result.pairs_tested} (asset, customer) pair(s) of {result.assets_tested} "
+        "asset(s) were tested."
+    )
+    if result.skipped_assets:
+        reasons.append(
+            f"{len(result.skipped_assets)} asset(s) could not be tested with this "
+            "meshmark: " + ", ".join(result.skipped_assets) + "."
+        )
+    return reasons
+
+
+def _figures(result, best, reading, threshold, mode) -> list[Row]:
+    if best is None:
+        return [
+            Row("Candidates tested", str(result.pairs_tested)),
+            Row("Match threshold", f"{threshold:g}"),
+        ]
+    s = best.score
+    tries = reading.tries if reading is not None else result.pairs_tested
+    return [
+        Row(
+            "Bits compared",
+            str(s.bits_total),
+            "bits of the code that could be read on this file and compared",
+        ),
+        Row(
+            "Bits agreeing",
+            f"{s.bits_agree} ({s.bit_accuracy:.1%})",
+            "an unrelated model agrees on about half, by chance",
+        ),
+        Row("Bits erased", str(s.erasures), "bits with nothing left of their carriers"),
+        Row(
+            "False-alarm probability",
+            plain_probability(s.false_alarm_probability, s.log10_false_alarm),
+            "the chance that a model not marked for this customer agrees this well, already "
+            "multiplied by the number of tries below",
+        ),
+        Row(
+            "Corrected for",
+            f"{result.pairs_tested} candidate(s)"
+            + (
+                f" \u00d7 {tries // max(result.pairs_tested, 1)} pose(s) = {tries} tries"
+                if tries != result.pairs_tested
+                else ""
+            ),
+            "every (asset, customer) pair and reading pose the " + mode + " could have tried",
+        ),
+        Row(
+            "Match threshold",
+            f"{threshold:g}",
+            "a match is declared only when the false-alarm probability is at most this",
+        ),
+    ]
+
+
+def _custody(
+    result, context, best, asset, owner, issue, key, settings, mode, now, signing_key_id
+) -> list[Row]:
+    mesh = context.mesh
+    size = Path(result.file).stat().st_size if Path(result.file).is_file() else None
+    rows = [
+        Row("Suspect file", str(result.file)),
+        Row("Suspect SHA-256", result.file_sha256),
+        Row("Suspect size", f"{size:,} bytes" if size is not None else "not available"),
+        Row(
+            "Suspect geometry",
+            f"{mesh.n_vertices:,} vertices, {mesh.n_faces:,} faces "
+            "(after welding seams and cleaning)",
+        ),
+    ]
+    if asset is not None:
+        rows += [
+            Row("Asset", f"{asset.name or '(unnamed)'} ({asset.id})"),
+            Row("Original SHA-256", asset.source_sha256, "the source file the store registered"),
+            Row("Asset registered", _stamp(asset.created_at)),
+        ]
+    if issue is not None and owner is not None:
+        version = issue.params.get("meshmark_version")
+        rows += [
+            Row("Customer", f"{owner.name or '(no name)'} ({owner.id})"),
+            Row(
+                "Issued copy SHA-256",
+                issue.output_sha256,
+                "identical to the suspect's hash only if the file was leaked unmodified",
+            ),
+            Row("Issued", _stamp(issue.issued_at)),
+            Row(
+                "Issued by",
+                f"meshmark {version}"
+                if version
+                else "meshmark (version not recorded: issued before meshmark recorded it)",
+            ),
+        ]
+    if key is not None:
+        layout = key.params.get("version")
+        rows.append(
+            Row(
+                "Key profile",
+                f"{key.profile}"
+                + (f", layout {layout}" if layout else "")
+                + f", {key.n_bits} bits",
+            )
+        )
+    rows += [
+        Row("Scan", f"meshmark {mode}, {_stamp(now)}"),
+        Row(
+            "Scanned on",
+            f"{socket.gethostname()} ({platform.system()} {platform.machine()}, "
+            f"Python {platform.python_version()})",
+        ),
+        Row("Scanned by", f"meshmark {meshmark_version()}"),
+        Row("Registry", safe_url(settings.db_url)),
+        Row(
+            "Audit entry",
+            str(result.audit_id)
+            if result.audit_id is not None
+            else "not recorded (the audit log could not be written)",
+        ),
+        Row(
+            "Report signed by",
+            f"Ed25519 key {signing_key_id}",
+            "compare with the fingerprint `meshmark report public-key` prints",
+        ),
+    ]
+    return rows
+
+
+def _checks(result, best, mode, report_path: Path, signing_key_id: str) -> list[Row]:
+    name = Path(result.file).name
+    if mode == "verify" and best is not None:
+        rerun = f"meshmark verify {name} --asset {best.asset_id} --owner <customer id> --json"
+    else:
+        rerun = f"meshmark scan {name} --json"
+    report = report_path.name
+    return [
+        Row("Is it the same file?", f"sha256sum {name}", "must print the suspect SHA-256 above"),
+        Row(
+            "Re-run the scan", rerun, "on the store's registry: prints the same verdict and figures"
+        ),
+        Row(
+            "Was this report altered?",
+            f"meshmark report verify {report}",
+            "exit 0 and \u201cvalid\u201d if every byte is as signed",
+        ),
+        Row(
+            "Without meshmark",
+            f"head -n -1 {report} > signed.bin; tail -n 1 {report} | "
+            "sed 's/.*sig=\\([^ ]*\\).*/\\1/' | base64 -d > sig.bin; openssl pkeyutl -verify "
+            "-pubin -inkey meshmark-report.pub.pem -rawin -in signed.bin -sigfile sig.bin",
+            f"with the public key the store exports (fingerprint {signing_key_id})",
+        ),
+    ]
+
+
+def _meanings() -> list[Row]:
+    return [
+        Row(
+            "The mark",
+            "",
+            "Every copy the store sells carries an invisible pattern of tiny shifts of its "
+            "surface, different for each customer. Nothing is added to the file: only vertex "
+            "positions move, by far less than the model's detail.",
+        ),
+        Row(
+            "Bits",
+            "",
+            "The pattern spells a code of 64 or more bits per customer, each written in several "
+            "places of the surface. Reading a leaked file recovers as many bits as survived.",
+        ),
+        Row(
+            "Agreement",
+            "",
+            "The scan compares what it read with each candidate customer's code. A file not "
+            "marked for that customer agrees on about half the bits, like coin flips.",
+        ),
+        Row(
+            "False-alarm probability",
+            "",
+            "How likely a file not marked for that customer would agree at least this well, "
+            "computed exactly, then multiplied by every candidate and pose tried. A match "
+            "needs it below the threshold; a tiny number means chance cannot explain it.",
+        ),
+        Row(
+            "Erased bits",
+            "",
+            "Bits whose places on the surface are gone (cut off, or too damaged): they count "
+            "neither for nor against.",
+        ),
+    ]
