@@ -2,7 +2,8 @@
 
 A sculpted-looking blob is written as PLY, a registry is initialised, three owners each get a
 marked copy, one copy leaks through an attack (noise, then decimation), and the scan names its
-owner with the false-alarm probability; an unmarked model of another shape gives no match.
+owner with the false-alarm probability (and writes the signed evidence report of that scan); an
+unmarked model of another shape gives no match.
 """
 
 from __future__ import annotations
@@ -22,7 +23,8 @@ from meshmark.pipeline.config import Settings, load_settings
 from meshmark.pipeline.files import write_ply_mesh
 from meshmark.pipeline.ingest import ingest_file
 from meshmark.pipeline.registry import open_repository
-from meshmark.pipeline.scan import MATCH, NO_MATCH, scan_file
+from meshmark.pipeline.report import signing, write_report
+from meshmark.pipeline.scan import MATCH, NO_MATCH, scan_file, scan_file_in_context
 from meshmark.plugins import attacks
 from meshmark.plugins.formats import read_mesh
 
@@ -35,6 +37,7 @@ LEAKER = "bob"
 NOISE_LEVEL = 0.003  # 0.3 % of the mean vertex-centroid distance
 SIMPLIFICATION = 0.30  # 30 % of the faces collapsed
 UNMARKED_SEED = 11
+DEFAULT_REPORT = "meshmark-demo-report.html"  # in the current folder when the home is temporary
 
 
 @dataclass
@@ -48,6 +51,7 @@ class DemoReport:
     attack: str = ""
     leak_scan: dict[str, Any] = field(default_factory=dict)
     unmarked_scan: dict[str, Any] = field(default_factory=dict)
+    report: dict[str, Any] = field(default_factory=dict)
     seconds: float = 0.0
 
     @property
@@ -75,6 +79,7 @@ class DemoReport:
             "named_owner": self.named_owner,
             "leak_scan": self.leak_scan,
             "unmarked_scan": self.unmarked_scan,
+            "report": self.report,
             "seconds": round(self.seconds, 2),
         }
 
@@ -82,17 +87,22 @@ class DemoReport:
 def run_demo(
     home: Path | None = None,
     *,
+    report_path: Path | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> DemoReport:
-    """Play the story in ``home`` (a temporary folder, removed afterwards, when None)."""
+    """Play the story in ``home`` (a temporary folder, removed afterwards, when None). The leak's
+    evidence report goes to ``report_path`` (default ``<home>/reports/found-online.html``, or
+    :data:`DEFAULT_REPORT` in the current folder for a temporary home), signed by the demo
+    home's own key, whose public key is written beside it (``<report>.pub.pem``)."""
     if home is not None:
         Path(home).mkdir(parents=True, exist_ok=True)
-        return _run(Path(home), progress or (lambda _: None))
+        report_path = report_path or Path(home) / "reports" / "found-online.html"
+        return _run(Path(home), Path(report_path), progress or (lambda _: None))
     with tempfile.TemporaryDirectory(prefix="meshmark-demo-") as tmp:
-        return _run(Path(tmp), progress or (lambda _: None))
+        return _run(Path(tmp), Path(report_path or DEFAULT_REPORT), progress or (lambda _: None))
 
 
-def _run(home: Path, say: Callable[[str], None]) -> DemoReport:
+def _run(home: Path, report_path: Path, say: Callable[[str], None]) -> DemoReport:
     started = time.perf_counter()
     # Never the user's registry: the demo's database is in its own home, whatever MESHMARK_DB says.
     settings: Settings = load_settings(home=home, db_url=default_url(home), environ={})
@@ -128,7 +138,15 @@ def _run(home: Path, say: Callable[[str], None]) -> DemoReport:
         leak_file = home / "leaked" / "found-online.ply"
         write_ply_mesh(leak_file, leaked.vertices, leaked.faces)
         say("scanning the leak")
-        report.leak_scan = scan_file(leak_file, settings=settings, repo=repo).to_dict()
+        leak_result, context = scan_file_in_context(leak_file, settings=settings, repo=repo)
+        report.leak_scan = leak_result.to_dict()
+        say("writing the leak's evidence report")
+        report_path.parent.mkdir(parents=True, exist_ok=True)
+        written = write_report(leak_result, context, report_path, mode="scan", settings=settings,
+                               repo=repo)  # fmt: skip
+        public_key = report_path.with_name(report_path.name + ".pub.pem")
+        public_key.write_text(signing.public_key_pem(home), encoding="ascii")
+        report.report = {**written.to_dict(), "public_key": str(public_key)}
 
         unmarked = blob(seed=UNMARKED_SEED)
         unmarked_file = home / "leaked" / "unrelated.ply"

@@ -29,6 +29,7 @@ from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings, load_settings
 from meshmark.pipeline.files import sha256_file, write_obj_mesh, write_ply_mesh
 from meshmark.pipeline.registry import open_repository
+from meshmark.pipeline.version import meshmark_version
 from meshmark.plugins.cleaning import apply_displacement, weld_and_clean
 from meshmark.plugins.formats import format_for, read_mesh
 
@@ -266,6 +267,7 @@ def _ingest(
                 "snr_db": float(result.snr_db),
                 "strength": float(result.strength),
                 "source_sha256": source_sha256,
+                "meshmark_version": meshmark_version(),
             },
         )
         log.info("issued %s of asset %s to %s (%.1f dB)", target, asset.id, owner_id, result.snr_db)

@@ -15,17 +15,27 @@ def demo(
         Path | None,
         typer.Option(help="Keep the demo's registry and files here (default: a temporary folder)."),
     ] = None,
+    report_path: Annotated[
+        Path | None,
+        typer.Option(
+            "--report",
+            metavar="PATH.html",
+            help="Write the leak's evidence report here (default: <home>/reports/"
+            "found-online.html, or ./meshmark-demo-report.html with a temporary home).",
+        ),
+    ] = None,
     as_json: Annotated[bool, JSON_OPTION] = False,
 ) -> None:
-    """Generate a model, mark it for 3 owners, leak one copy through an attack, scan it.
+    """Generate a model, mark it for 3 owners, leak one copy through an attack, scan it, and
+    write the leak's signed evidence report (its path is printed).
 
-    Uses its own registry (never --db/MESHMARK_DB). Exit 2 if the leak is not attributed to
-    its owner or the unmarked model matches.
+    Uses its own registry and signing key (never --db/MESHMARK_DB, never the home's key). Exit 2
+    if the leak is not attributed to its owner or the unmarked model matches.
     """
     from meshmark.pipeline.demo import run_demo
 
     say = (lambda _: None) if as_json else (lambda m: console.print(f"[dim]demo:[/] {m}"))
-    report = run_demo(home, progress=say)
+    report = run_demo(home, report_path=report_path, progress=say)
     if as_json:
         print_json(report.to_dict())
     else:
@@ -55,6 +65,12 @@ def _summary(report) -> None:  # noqa: ANN001 - DemoReport, imported lazily
             f"[bold green]The leak names {report.named_owner}[/] (false-alarm probability "
             f"{probability(best['false_alarm_probability'])}); the unmarked model gives no match. "
             f"{report.seconds:.1f} s."
+        )
+    if report.report:
+        console.print(
+            f"Evidence report: {report.report['path']} (check it with `meshmark report verify "
+            f"{report.report['path']} --public-key {report.report['public_key']}`)",
+            soft_wrap=True,
         )
     else:
         console.print(f"[bold red]Demo failed:[/] named {report.named_owner!r}, "

@@ -16,7 +16,6 @@ import platform
 import socket
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +35,7 @@ from meshmark.pipeline.ingest import load_asset_key
 from meshmark.pipeline.report import plots
 from meshmark.pipeline.report.render import View, png_bytes, render
 from meshmark.pipeline.scan import MATCH, Candidate, ScanContext, ScanResult
+from meshmark.pipeline.version import meshmark_version
 from meshmark.plugins.formats import read_mesh
 
 log = logging.getLogger(__name__)
@@ -95,13 +95,6 @@ class Evidence:
     references: tuple[str, ...] = METHOD_REFERENCES
     generated_at: str = ""
     notes: list[str] = field(default_factory=list)
-
-
-def meshmark_version() -> str:
-    try:
-        return metadata.version("meshmark")
-    except metadata.PackageNotFoundError:
-        return "unknown"
 
 
 def plain_probability(p: float, log10_p: float | None = None) -> str:

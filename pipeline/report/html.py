@@ -8,8 +8,9 @@ import base64
 from html import escape
 from itertools import groupby
 
-from meshmark.pipeline.report.evidence import Evidence, Picture, Row, meshmark_version
+from meshmark.pipeline.report.evidence import Evidence, Picture, Row
 from meshmark.pipeline.report.plots import agreement_colours
+from meshmark.pipeline.version import meshmark_version
 
 CSS = """
 :root { color-scheme: light; }
