@@ -436,7 +436,8 @@ def _no_match_reasons(result: ScanResult, best: Candidate | None, threshold: flo
             reasons.append(
                 f"The best candidate (asset {best.asset_id}) has nothing to compare: none of its "
                 "key's cells is filled by this file as by the original (a different model, or "
-                f"too little of it). Its probability is {p}."
+                f"too little of it). Its false-alarm probability is {p}, not below the match "
+                f"threshold {threshold:g}."
             )
         else:
             reasons.append(
