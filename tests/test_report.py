@@ -304,6 +304,25 @@ def test_a_render_shows_the_model_on_a_white_ground(small_blob_mesh: Mesh) -> No
     assert np.abs(flipped.astype(int) - image.astype(int)).max() <= 1
 
 
+def test_pictures_never_mirror_the_model(world, small_blob_mesh: Mesh) -> None:
+    from meshmark.core import robust
+    from meshmark.pipeline.report import evidence
+
+    def linear_part(V, X):
+        A, *_ = np.linalg.lstsq(np.c_[V, np.ones(len(V))], X, rcond=None)
+        return A[:3]
+
+    for seed in range(4):  # blobs whose principal axes come out either handed
+        mesh = blob(3, seed=seed)
+        A = linear_part(mesh.vertices, evidence._rigid_own_pose(mesh))
+        assert np.linalg.det(A) > 0 and np.allclose(A.T @ A, np.eye(3), atol=1e-9)
+    key = load_asset_key(world["repo"], world["result"].best.asset_id)
+    V = small_blob_mesh.vertices
+    pose = robust.stored_pose(key)
+    X = pose.coordinates(V) / np.linalg.norm(pose.frame, axis=1) * evidence._handedness(key)
+    assert np.linalg.det(linear_part(V, X)) > 0
+
+
 # ------------------------------------------------------------------ in a real browser
 
 

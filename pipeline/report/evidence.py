@@ -162,7 +162,38 @@ def _rigid_own_pose(mesh: Mesh) -> np.ndarray:
     except MeshmarkError:
         return np.asarray(mesh.vertices, np.float64)
     R = pose.frame / np.linalg.norm(pose.frame, axis=1)[:, None]
+    if np.linalg.det(R) < 0:  # principal axes signed by skew may be left-handed: never mirror
+        R[2] *= -1.0
     return (mesh.vertices - pose.origin) @ R.T
+
+
+def _drawable(path: Path) -> Mesh:
+    """A file's triangles to draw. PLY and OBJ through MeshLab's loader (plyfile reads a
+    delivered 500k-vertex PLY's face lists one by one: measured 41 of a report's 54 s at 164k
+    vertices, on a loaded machine), other formats through the format plugins."""
+    if path.suffix.lower() in (".ply", ".obj"):
+        import pymeshlab
+
+        try:
+            ms = pymeshlab.MeshSet()
+            ms.load_new_mesh(str(path))
+            m = ms.current_mesh()
+            V = np.asarray(m.vertex_matrix(), np.float64)
+            F = np.ascontiguousarray(m.face_matrix(), np.int64)
+            if len(F):
+                return Mesh.from_arrays(V, F)
+        except pymeshlab.PyMeshLabException:
+            pass
+    document = read_mesh(path)
+    return Mesh.from_arrays(document.positions, document.faces)
+
+
+def _handedness(key) -> np.ndarray:
+    """(3,) signs that make the key's canonical frame right-handed (a picture never mirrors)."""
+    if key is None or key.profile != robust.PROFILE:
+        return np.ones(3)
+    frame = robust.stored_pose(key).frame
+    return np.array([1.0, 1.0, -1.0 if np.linalg.det(frame) < 0 else 1.0])
 
 
 def _reference(
@@ -182,14 +213,14 @@ def _reference(
             if sha256_file(path) != issue.output_sha256:
                 missing = f"the issued copy at {path} has changed since it was issued"
                 continue
-            document = read_mesh(path)
+            mesh = _drawable(path)
         except MeshmarkError:
             continue
-        mesh = Mesh.from_arrays(document.positions, document.faces)
         if key.profile == robust.PROFILE:
             pose = robust.stored_pose(key)
             scale = 1.0 / np.linalg.norm(pose.frame, axis=1)
-            return mesh, pose.coordinates(mesh.vertices) * scale, "issued copy"
+            coordinates = pose.coordinates(mesh.vertices) * scale * _handedness(key)
+            return mesh, coordinates, "issued copy"
         return mesh, _rigid_own_pose(mesh), "issued copy"
     return None, None, missing + " and no issued copy's file is available to draw"
 
@@ -221,7 +252,10 @@ def _pictures(
 ) -> list[Picture]:
     mesh = context.mesh
     cells = reading.cells if reading is not None else None
-    suspect = cells.coordinates * cells.axis_scale if cells is not None else _rigid_own_pose(mesh)
+    if cells is not None:
+        suspect = cells.coordinates * cells.axis_scale * _handedness(key)
+    else:
+        suspect = _rigid_own_pose(mesh)
     pictures: list[Picture] = []
     reference = None
     if candidate is not None and key is not None:
