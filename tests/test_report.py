@@ -367,7 +367,9 @@ def test_the_report_in_a_real_browser_offline(world, tmp_path, which) -> None:
             if which == "match":
                 shot = Path(os.environ.get("MESHMARK_README_SCREENSHOT") or tmp_path / "r.png")
                 page.screenshot(
-                    path=str(shot), clip={"x": 0, "y": 0, "width": 1100, "height": 1250}
+                    path=str(shot),
+                    full_page=True,
+                    clip={"x": 0, "y": 0, "width": 1100, "height": 1500},
                 )
             pdf = page.pdf(format="A4")
             letter = page.pdf(format="Letter")
