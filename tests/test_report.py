@@ -26,9 +26,9 @@ from meshmark.core.mesh import Mesh
 from meshmark.core.shapes import blob
 from meshmark.db import crypto
 from meshmark.pipeline.config import load_settings
+from meshmark.pipeline.connect import open_repository
+from meshmark.pipeline.embed import embed_file, load_asset_key
 from meshmark.pipeline.files import write_ply_mesh
-from meshmark.pipeline.ingest import ingest_file, load_asset_key
-from meshmark.pipeline.registry import open_repository
 from meshmark.pipeline.report import ReportError, signing, verify_report, write_report
 from meshmark.pipeline.report.render import View, rasterise, render
 from meshmark.pipeline.scan import scan_file_in_context, verify_file_in_context
@@ -50,7 +50,7 @@ def world(tmp_path_factory: pytest.TempPathFactory, blob_mesh: Mesh):
         repo.add_owner(owner_id, name=name)
     model = root / "models" / "sculpture.ply"
     write_ply_mesh(model, blob_mesh.vertices, blob_mesh.faces)
-    issued = {r.owner_id: r for r in ingest_file(model, [o for o, _ in OWNERS], root / "out",
+    issued = {r.owner_id: r for r in embed_file(model, [o for o, _ in OWNERS], root / "out",
                                                  settings=settings, repo=repo)}  # fmt: skip
     document = read_mesh(issued["bob"].output)
     leaked = attacks.simplify(
@@ -74,7 +74,7 @@ def world(tmp_path_factory: pytest.TempPathFactory, blob_mesh: Mesh):
         "unrelated": unrelated, "result": result, "match": match,
         "none_result": none_result, "no_match": no_match,
     }  # fmt: skip
-    repo.registry.close()
+    repo.close()
 
 
 def cli(world, *args: object) -> subprocess.CompletedProcess[str]:

@@ -102,9 +102,9 @@ def main() -> None:
 def full_report(V: np.ndarray, F: np.ndarray) -> list[tuple[str, float]]:
     """(step, seconds) of a real scan and its report on the 500k mesh (one run each)."""
     from meshmark.pipeline.config import load_settings
+    from meshmark.pipeline.connect import open_repository
+    from meshmark.pipeline.embed import embed_file
     from meshmark.pipeline.files import write_ply_mesh
-    from meshmark.pipeline.ingest import ingest_file
-    from meshmark.pipeline.registry import open_repository
     from meshmark.pipeline.report import write_report
     from meshmark.pipeline.scan import scan_file_in_context
 
@@ -117,7 +117,7 @@ def full_report(V: np.ndarray, F: np.ndarray) -> list[tuple[str, float]]:
             source = root / "bunny-500k.ply"
             write_ply_mesh(source, V, F)
             t = time.perf_counter()
-            issued = ingest_file(source, ["acme"], root / "acme.ply", settings=settings, repo=repo)
+            issued = embed_file(source, ["acme"], root / "acme.ply", settings=settings, repo=repo)
             t_embed = time.perf_counter() - t
             t = time.perf_counter()
             result, context = scan_file_in_context(issued[0].output, settings=settings, repo=repo)
@@ -129,7 +129,7 @@ def full_report(V: np.ndarray, F: np.ndarray) -> list[tuple[str, float]]:
             t_report = time.perf_counter() - t
             size = written.path.stat().st_size
         finally:
-            repo.registry.close()
+            repo.close()
     return [
         ("(full) embed the 500k asset for one owner", t_embed),
         ("(full) scan its copy", t_scan),

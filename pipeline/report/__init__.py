@@ -19,7 +19,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from meshmark.core.errors import MeshmarkError, RegistryError
+from meshmark.core.errors import MeshmarkError
+from meshmark.db.errors import RegistryError
 from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings
 from meshmark.pipeline.scan import ScanContext, ScanResult

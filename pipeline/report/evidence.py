@@ -27,11 +27,11 @@ from meshmark.core.errors import MeshmarkError
 from meshmark.core.hashing import owner_codeword
 from meshmark.core.mesh import Mesh
 from meshmark.core.statistics import NullDistribution, null_distribution
+from meshmark.db.database import safe_url
 from meshmark.db.repository import Repository
-from meshmark.db.session import safe_url
 from meshmark.pipeline.config import Settings
+from meshmark.pipeline.embed import load_asset_key
 from meshmark.pipeline.files import sha256_file
-from meshmark.pipeline.ingest import load_asset_key
 from meshmark.pipeline.report import plots
 from meshmark.pipeline.report.render import View, png_bytes, render
 from meshmark.pipeline.scan import MATCH, Candidate, ScanContext, ScanResult
