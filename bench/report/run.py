@@ -31,6 +31,13 @@ import common  # noqa: E402
 import numpy as np  # noqa: E402
 
 TARGET_SECONDS = 5.0
+NOTE = (
+    "`write_report` (with `--full`) is everything after the scan: the candidate read again "
+    "cell by cell under its key (as the scan read it), the issued copy loaded and hashed, "
+    "three renders, two charts, the page, its signature and the audit record. All timings "
+    "are on a 2-core machine shared with other jobs (load average below): expect them "
+    "several times shorter on an idle one."
+)
 
 
 def best_of(fn, repeats: int) -> tuple[float, object]:
@@ -87,6 +94,8 @@ def main() -> None:
         "",
         f"Target {'met' if plain + coloured < TARGET_SECONDS else 'NOT met'}: both renders of "
         f"the suspect take {plain + coloured:.2f} s.",
+        "",
+        NOTE,
         "",
         f"Command: `{common.command_line()}`",
         "",
