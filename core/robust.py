@@ -898,7 +898,9 @@ def read_cells(
     if best is None:
         return None
     _, name, u, su, split_faces, sarea, signs, soft = best
-    cells = reader.cells if signs is None else reader.cells.flipped(signs)
+    table = reader.cells
+    assert table is not None  # a layout-5 key's reader has its cells
+    cells = table if signs is None else table.flipped(signs)
     sarea = _sample_area(su, split_faces) if sarea is None else sarea
     W, S = _statistics(np.ascontiguousarray(su, np.float64), split_faces, sarea, cells)
     phase = S / float(key.params["qim_step"]) - reader.dither
@@ -915,7 +917,7 @@ def read_cells(
         axis_scale=1.0 / np.linalg.norm(stored_pose(key).frame, axis=1),
         soft=soft,
         tries=tries,
-        centres=reader.cells.centres.copy(),
+        centres=table.centres.copy(),
         cell_bits=reader.table_bits.copy(),
         reliability=reliability,
         vote=vote,

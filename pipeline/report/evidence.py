@@ -14,6 +14,7 @@ import logging
 import math
 import platform
 import socket
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -85,7 +86,7 @@ class Evidence:
     sentence: str
     reasons: list[str]
     figures: list[Row]
-    candidates: list[tuple[str, ...]]
+    candidates: Sequence[tuple[str, ...]]
     candidates_note: str
     pictures: list[Picture]
     cell_map: bool
@@ -257,10 +258,10 @@ def _pictures(
     else:
         suspect = _rigid_own_pose(mesh)
     pictures: list[Picture] = []
-    reference = None
+    reference: tuple[Mesh, np.ndarray] | None = None
     if candidate is not None and key is not None:
         ref_mesh, ref_coords, note = _reference(repo, candidate, key)
-        if ref_mesh is not None:
+        if ref_mesh is not None and ref_coords is not None:
             reference = (ref_mesh, ref_coords)
         else:
             notes.append(f"No registered geometry is drawn beside the suspect: {note}.")
@@ -280,7 +281,7 @@ def _pictures(
             group="models",
         )
     )
-    if reference is not None:
+    if reference is not None and candidate is not None:
         ref_mesh, ref_coords = reference
         who = "the copy issued to this customer" if matched else "a copy issued of this asset"
         pictures.append(
@@ -377,7 +378,7 @@ def gather(
             notes.append("The re-read for the null plot differs from the scan; plot left out.")
             reading = _Reading(None, reading.cells, reading.tries)
     asset = repo.get_asset(best.asset_id) if best is not None else None
-    owner = repo.get_owner(best.owner_id) if matched else None
+    owner = repo.get_owner(best.owner_id) if matched and best is not None else None
     issue = None
     if best is not None:
         mine = [i for i in repo.issues_for_asset(best.asset_id) if i.owner_id == best.owner_id]
@@ -388,14 +389,14 @@ def gather(
     for i, c in enumerate(ranked):
         if matched and i == 0:
             labels.append(f"{c.owner_id} (asset {c.asset_id})")
-        elif matched and c.asset_id == best.asset_id:
+        elif matched and best is not None and c.asset_id == best.asset_id:
             labels.append(f"another customer #{i} of this asset")
         else:
             labels.append(f"candidate #{i + 1} (asset {c.asset_id})")
 
     threshold = settings.match_threshold
     if matched:
-        assert owner is not None and asset is not None
+        assert owner is not None and asset is not None and best is not None
         who = f"customer {owner.name} ({owner.id})" if owner.name else f"customer {owner.id}"
         issued_on = _date(issue.issued_at if issue else None)
         p = plain_probability(best.score.false_alarm_probability, best.score.log10_false_alarm)

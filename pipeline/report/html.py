@@ -8,6 +8,8 @@ import base64
 from html import escape
 from itertools import groupby
 
+import numpy as np
+
 from meshmark.pipeline.report.evidence import Evidence, Picture, Row
 from meshmark.pipeline.report.plots import agreement_colours
 from meshmark.pipeline.version import meshmark_version
@@ -81,7 +83,7 @@ def _figure(p: Picture) -> str:
 def _legend() -> str:
     stops = []
     for t in (-1.0, -0.5, 0.0, 0.5, 1.0):
-        r, g, b = (agreement_colours([t], [1.0])[0] * 255).round().astype(int)
+        r, g, b = (agreement_colours(np.array([t]), np.ones(1))[0] * 255).round().astype(int)
         stops.append(f"rgb({r},{g},{b}) {int((t + 1) * 50)}%")
     return (
         '<div class="legend"><span>disagrees</span>'
