@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from scipy.stats import binom
 
-from meshmark.core import scheme
+from meshmark.core import api
 from meshmark.core.hashing import owner_codeword
 from meshmark.core.keys import AssetKey
 from meshmark.core.mesh import Mesh
@@ -32,10 +32,11 @@ N_UNMARKED_ORIGINAL = 600
 N_PER_UNMARKED_MESH = 200
 UNMARKED_SEEDS = (101, 102, 103, 104, 105)
 N_OTHER_SECRETS = 40
+GATED = "other unmarked meshes, poses skipped by the fill record"
 
 
 def analysis_of(mesh: Mesh):
-    return scheme.analyze(weld_and_clean(mesh.vertices, mesh.faces).mesh)
+    return api.analyze(weld_and_clean(mesh.vertices, mesh.faces).mesh)
 
 
 def random_codewords(rng: np.random.Generator, n: int, n_bits: int, prefix: str):
@@ -48,21 +49,21 @@ def innocent_probabilities() -> dict[str, np.ndarray]:
     rng = np.random.default_rng(20240601)
     original = blob(subdivisions=4)
     original_analysis = analysis_of(original)
-    key = scheme.create_key(original_analysis)
-    marked_vertices = scheme.embed(
+    key = api.create_key(original_analysis)
+    marked_vertices = api.embed(
         original_analysis, key, owner_codeword(key.secret, "alice", key.n_bits)
     ).vertices
-    marked_analysis = scheme.analyze(
+    marked_analysis = api.analyze(
         Mesh.from_arrays(marked_vertices, original_analysis.mesh.faces)
     )
     # sanity: the mark is there for alice, so the draws below are innocent for a reason
-    alice = scheme.detect(
+    alice = api.detect(
         marked_analysis, key, {"alice": owner_codeword(key.secret, "alice", key.n_bits)}
     )["alice"]
     assert alice.false_alarm_probability <= MATCH_THRESHOLD
 
     def probabilities(analysis, asset_key, codewords) -> np.ndarray:
-        scores = scheme.detect(analysis, asset_key, codewords, n_candidates=1)
+        scores = api.detect(analysis, asset_key, codewords, n_candidates=1)
         return np.array([s.false_alarm_probability for s in scores.values()])
 
     # A key's fill record lets detect skip the poses that do not fill its table (on a mesh the
@@ -70,7 +71,8 @@ def innocent_probabilities() -> dict[str, np.ndarray]:
     # keys issued before the record: the draws below are taken that way, so they test the
     # statistics of real readings, not the skipping.
     reads_all = AssetKey(key.secret, key.profile, key.n_bits,
-                         {k: v for k, v in key.params.items() if not k.startswith("filled_")})
+                         {k: v for k, v in key.params.items()
+                          if not k.startswith("filled_") and k != "schema"})  # fmt: skip
 
     draws = {
         "wrong owner on a marked copy": probabilities(
@@ -99,13 +101,18 @@ def innocent_probabilities() -> dict[str, np.ndarray]:
     gated = [probabilities(analysis_of(blob(subdivisions=4, seed=seed)), key,
                            random_codewords(rng, 20, key.n_bits, f"g{seed}-"))
              for seed in UNMARKED_SEEDS]  # fmt: skip
-    draws["other unmarked meshes, poses skipped by the fill record"] = np.concatenate(gated)
+    draws[GATED] = np.concatenate(gated)
     return draws
 
 
-def test_at_least_1000_innocent_draws(innocent_probabilities) -> None:
-    total = sum(len(p) for p in innocent_probabilities.values())
-    assert total >= 1000
+def test_the_levels_are_tested_on_at_least_1000_real_readings(innocent_probabilities) -> None:
+    """The rate tests below have power only over draws that read something: the fill record
+    skips most poses of a mesh the key was not made for (p = 1 by construction), so that kind is
+    not counted; and a detector that reported p = 1 for every reading would pass the rate tests,
+    so the real readings must reach below 1 (hundreds of them do)."""
+    real = np.concatenate([p for kind, p in innocent_probabilities.items() if kind != GATED])
+    assert len(real) >= 1000
+    assert np.count_nonzero(real < 1.0) >= 100
 
 
 def test_no_innocent_draw_matches_at_1e_6(innocent_probabilities) -> None:

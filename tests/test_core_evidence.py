@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from meshmark.core import robust, scheme
+from meshmark.core import api, robust
 from meshmark.core.hashing import owner_codeword
 from meshmark.core.mesh import Mesh
 from meshmark.core.shapes import blob
@@ -22,10 +22,10 @@ OWNERS = ("alice", "bob", "carol")
 def marked():
     """blob(4) marked for bob at 55 dB, its key and every owner's codeword."""
     mesh = blob(4, seed=5)
-    analysis = scheme.analyze(mesh)
-    key = scheme.create_key(analysis, 32, secret=b"e" * 32, target_snr_db=55.0)
+    analysis = api.analyze(mesh)
+    key = api.create_key(analysis, 32, secret=b"e" * 32, target_snr_db=55.0)
     codewords = {o: owner_codeword(key.secret, o, key.n_bits) for o in OWNERS}
-    V = scheme.embed(analysis, key, codewords["bob"], target_snr_db=55.0).vertices
+    V = api.embed(analysis, key, codewords["bob"], target_snr_db=55.0).vertices
     return Mesh.from_arrays(V, mesh.faces), key, codewords
 
 
@@ -37,8 +37,8 @@ def test_read_cells_reads_the_pose_and_score_detect_reports(marked, attack):
     elif attack == "reposed":
         rotation, _ = np.linalg.qr(np.random.default_rng(3).normal(size=(3, 3)))
         mesh = Mesh.from_arrays(mesh.vertices @ rotation.T * 2.5 + 7.0, mesh.faces)
-    analysis = scheme.analyze(mesh)
-    scores = scheme.detect(analysis, key, codewords, n_candidates=3, stop_below=1e-6)
+    analysis = api.analyze(mesh)
+    scores = api.detect(analysis, key, codewords, n_candidates=3, stop_below=1e-6)
     for owner in OWNERS:
         reading = robust.read_cells(analysis, key, codewords, owner, 3, stop_below=1e-6)
         assert reading is not None
@@ -50,7 +50,7 @@ def test_read_cells_reads_the_pose_and_score_detect_reports(marked, attack):
 
 def test_cell_votes_sum_to_the_bits_read(marked):
     mesh, key, codewords = marked
-    analysis = scheme.analyze(attacks.add_noise(mesh, 0.002, seed=2))
+    analysis = api.analyze(attacks.add_noise(mesh, 0.002, seed=2))
     r = robust.read_cells(analysis, key, codewords, "bob")
     num = np.bincount(r.cell_bits, r.reliability * r.vote, key.n_bits)
     den = np.sqrt(np.bincount(r.cell_bits, r.reliability**2, key.n_bits))
@@ -60,7 +60,7 @@ def test_cell_votes_sum_to_the_bits_read(marked):
 
 def test_the_owners_cells_agree_and_cover_the_surface(marked):
     mesh, key, codewords = marked
-    analysis = scheme.analyze(mesh)
+    analysis = api.analyze(mesh)
     own = robust.read_cells(analysis, key, codewords, "bob")
     other = robust.read_cells(analysis, key, codewords, "alice")
     read = own.reliability > 0
@@ -78,9 +78,9 @@ def test_the_owners_cells_agree_and_cover_the_surface(marked):
 
 def test_an_unrelated_model_reads_nothing_or_disagrees(marked):
     _, key, codewords = marked
-    analysis = scheme.analyze(blob(4, seed=11))
+    analysis = api.analyze(blob(4, seed=11))
     reading = robust.read_cells(analysis, key, codewords, "bob")
-    scores = scheme.detect(analysis, key, codewords)
+    scores = api.detect(analysis, key, codewords)
     if reading is None:
         assert scores["bob"].bits_total == 0
     else:
@@ -89,7 +89,7 @@ def test_an_unrelated_model_reads_nothing_or_disagrees(marked):
 
 def test_null_distribution_is_the_one_the_score_comes_from(marked):
     mesh, key, codewords = marked
-    analysis = scheme.analyze(attacks.add_noise(mesh, 0.003, seed=4))
+    analysis = api.analyze(attacks.add_noise(mesh, 0.003, seed=4))
     reading = robust.read_cells(analysis, key, codewords, "bob", 3)
     null = null_distribution(reading.soft, codewords["bob"], reading.tries)
     assert null.score == score(reading.soft, codewords["bob"], reading.tries)

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from meshmark.core import robust, scheme
+from meshmark.core import api, robust
 from meshmark.core.canonical import canonical_pose, vertex_weights
 from meshmark.core.errors import MeshmarkError
 from meshmark.core.hashing import owner_codeword
@@ -136,7 +136,7 @@ def _read_candidate(
     key = load_asset_key(repo, candidate.asset_id)
     analysis = context.analyses.get(key.profile)
     if analysis is None:
-        analysis = scheme.analyze(context.mesh, profile=key.profile)
+        analysis = api.analyze(context.mesh, profile=key.profile)
     owners = repo.owners_of_assets([candidate.asset_id]).get(candidate.asset_id, [])
     if context.n_candidates == 1 or candidate.owner_id not in owners:
         owners = [candidate.owner_id]  # verify scored this one owner alone
@@ -150,7 +150,7 @@ def _read_candidate(
             return _Reading(None, None, context.n_candidates * robust.pose_count(analysis)), key
         null = null_distribution(cells.soft, expected, cells.tries)
         return _Reading(null, cells, cells.tries), key
-    soft = scheme.extract(analysis, key)
+    soft = api.extract(analysis, key)
     return _Reading(
         null_distribution(soft, expected, context.n_candidates), None, context.n_candidates
     ), key
