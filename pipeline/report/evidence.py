@@ -147,6 +147,7 @@ def _read_candidate(
             analysis, key, codewords, candidate.owner_id, context.n_candidates, context.stop_below
         )
         if cells is None:
+            assert isinstance(analysis, robust.RobustAnalysis)
             return _Reading(None, None, context.n_candidates * robust.pose_count(analysis)), key
         null = null_distribution(cells.soft, expected, cells.tries)
         return _Reading(null, cells, cells.tries), key
