@@ -24,10 +24,11 @@ from typing import Any
 
 import pytest
 
-from meshmark.core.shapes import icosphere
 from meshmark.pipeline.config import load_settings
 from meshmark.pipeline.connect import open_repository
-from meshmark.pipeline.files import sha256_file, write_ply_mesh
+from meshmark.pipeline.files import sha256_file
+from meshmark.plugins.formats import write_ply_mesh
+from meshmark.testing.shapes import icosphere
 
 pytestmark = pytest.mark.services
 
@@ -102,6 +103,7 @@ def _start_worker(name: str, env: dict[str, str], log: Path) -> subprocess.Popen
     )
 
 
+@pytest.mark.slow
 def test_two_celery_workers_deliver_150_copies_exactly_once_when_one_is_killed(
     tmp_path: Path, redis_url: str, pg_url: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -11,9 +11,9 @@ import pytest
 from meshmark.core import api, robust
 from meshmark.core.hashing import owner_codeword
 from meshmark.core.mesh import Mesh
-from meshmark.core.shapes import blob
 from meshmark.core.statistics import null_distribution, score
-from meshmark.plugins import attacks
+from meshmark.testing import attacks
+from meshmark.testing.shapes import blob
 
 OWNERS = ("alice", "bob", "carol")
 

@@ -24,16 +24,17 @@ from typing import Any
 
 import pytest
 
-from meshmark.core.shapes import icosphere
 from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings, load_settings
 from meshmark.pipeline.connect import open_repository
 from meshmark.pipeline.daemon import Daemon, EventLog
 from meshmark.pipeline.errors import UnsafePathError
 from meshmark.pipeline.executors.base import Executor
-from meshmark.pipeline.files import sha256_file, write_ply_mesh
+from meshmark.pipeline.files import sha256_file
 from meshmark.pipeline.inbox import is_ignored, plan_inbox_file, relative_inside
 from meshmark.pipeline.worker import JobOutcome, run_job
+from meshmark.plugins.formats import write_ply_mesh
+from meshmark.testing.shapes import icosphere
 
 STABILITY = 0.5
 OWNERS = ("alice", "bob")
@@ -327,6 +328,7 @@ def test_hidden_temporary_and_partial_names_are_not_files_yet() -> None:
 # ------------------------------------------------------------------------------ in-process
 
 
+@pytest.mark.slow
 def test_slow_copy_is_processed_once_after_it_completes(
     setup: dict[str, Any], daemons: Callable[..., ThreadDaemon], tmp_path: Path
 ) -> None:
@@ -359,6 +361,7 @@ def test_slow_copy_is_processed_once_after_it_completes(
     assert archived.read_bytes() == data and not target.exists()  # archived, never deleted
 
 
+@pytest.mark.slow
 def test_corrupt_file_is_quarantined_with_its_reason_and_bytes_kept(
     setup: dict[str, Any], daemons: Callable[..., ThreadDaemon], tmp_path: Path
 ) -> None:
@@ -381,6 +384,7 @@ def test_corrupt_file_is_quarantined_with_its_reason_and_bytes_kept(
     assert set(failures) == {"alice", "nobody"}
 
 
+@pytest.mark.slow
 def test_files_present_at_startup_are_picked_up_and_temporary_files_ignored(
     setup: dict[str, Any], daemons: Callable[..., ThreadDaemon], tmp_path: Path
 ) -> None:
@@ -435,6 +439,7 @@ def test_sigterm_stops_the_daemon_and_a_restart_finishes_the_rest_redoing_nothin
     assert not third.of("delivered") and not third.of("queued")
 
 
+@pytest.mark.slow
 def test_symlink_escaping_the_inbox_is_refused(
     setup: dict[str, Any], daemons: Callable[..., ThreadDaemon], tmp_path: Path
 ) -> None:
@@ -465,6 +470,7 @@ def test_a_failure_of_the_system_leaves_the_input_in_place_and_does_not_retake_i
     assert len(daemon.of("queued")) == 1  # unchanged since: not taken again
 
 
+@pytest.mark.slow
 def test_status_shows_queue_counts_and_recent_failures(
     setup: dict[str, Any], daemons: Callable[..., ThreadDaemon], run_cli: Callable[..., Any],
     tmp_path: Path,

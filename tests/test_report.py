@@ -23,17 +23,16 @@ import numpy as np
 import pytest
 
 from meshmark.core.mesh import Mesh
-from meshmark.core.shapes import blob
 from meshmark.db import crypto
 from meshmark.pipeline.config import load_settings
 from meshmark.pipeline.connect import open_repository
 from meshmark.pipeline.embed import embed_file, load_asset_key
-from meshmark.pipeline.files import write_ply_mesh
 from meshmark.pipeline.report import ReportError, signing, verify_report, write_report
 from meshmark.pipeline.report.render import View, rasterise, render
 from meshmark.pipeline.scan import scan_file_in_context, verify_file_in_context
-from meshmark.plugins import attacks
-from meshmark.plugins.formats import read_mesh
+from meshmark.plugins.formats import read_mesh, write_ply_mesh
+from meshmark.testing import attacks
+from meshmark.testing.shapes import blob
 
 OWNERS = (("alice", "Alice Archer"), ("bob", "Bob Builder"), ("carol", "Carol Carver"))
 CHROMIUM = Path(os.environ.get("MESHMARK_CHROMIUM", "/usr/bin/chromium"))

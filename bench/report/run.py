@@ -113,9 +113,9 @@ def full_report(V: np.ndarray, F: np.ndarray) -> list[tuple[str, float]]:
     from meshmark.pipeline.config import load_settings
     from meshmark.pipeline.connect import open_repository
     from meshmark.pipeline.embed import embed_file
-    from meshmark.pipeline.files import write_ply_mesh
     from meshmark.pipeline.report import write_report
     from meshmark.pipeline.scan import scan_file_in_context
+    from meshmark.plugins.formats import write_ply_mesh
 
     with tempfile.TemporaryDirectory(prefix="meshmark-bench-report-") as tmp:
         root = Path(tmp)

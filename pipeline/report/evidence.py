@@ -170,9 +170,10 @@ def _rigid_own_pose(mesh: Mesh) -> np.ndarray:
 
 
 def _drawable(path: Path) -> Mesh:
-    """A file's triangles to draw. PLY and OBJ through MeshLab's loader (plyfile reads a
-    delivered 500k-vertex PLY's face lists one by one: measured 41 of a report's 54 s at 164k
-    vertices, on a loaded machine), other formats through the format plugins."""
+    """A file's triangles to draw. PLY and OBJ through MeshLab's loader (chosen when the PLY
+    plugin read face lists one by one through plyfile: 41 of a report's 54 s at 164k vertices;
+    the plugins' fast readers merged since may make this unnecessary, not re-measured), other
+    formats through the format plugins."""
     if path.suffix.lower() in (".ply", ".obj"):
         import pymeshlab
 
