@@ -33,6 +33,7 @@ from meshmark.core.robust.embedding import (
     embedding_plan,
     mark,
 )
+from meshmark.core.robust.evidence import CellReading, read_cells
 from meshmark.core.robust.key import (
     DEFAULTS,
     LAYOUT,
@@ -49,6 +50,7 @@ __all__ = [
     "LAYOUT",
     "PROFILE",
     "SCHEMA",
+    "CellReading",
     "EmbeddingPlan",
     "Reader",
     "RobustAnalysis",
@@ -66,6 +68,7 @@ __all__ = [
     "pose_count",
     "pose_hypotheses",
     "read_key",
+    "read_cells",
     "read_pose",
     "reader_of",
     "refinement_levels",

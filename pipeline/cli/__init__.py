@@ -29,6 +29,7 @@ COMMAND_MODULES = (
     "meshmark.pipeline.cli.marking",
     "meshmark.pipeline.cli.demo",
     "meshmark.pipeline.cli.dropfolder",
+    "meshmark.pipeline.cli.report",
 )
 EXIT_ERROR = 2
 
