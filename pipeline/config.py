@@ -20,8 +20,9 @@ Environment
 TOML file
 ---------
 Top-level keys: ``db``, ``profile``, ``n_bits``, ``target_snr_db``, ``match_threshold``,
-``shortlist_k``, ``report_candidates``. A ``[daemon]`` table: ``stability_seconds``, ``archive``,
-``quarantine``, ``executor`` (``"inprocess"`` or ``"celery"``), ``broker_url``, ``workers``.
+``shortlist_k``, ``report_candidates``, ``asset_roots``. A ``[daemon]`` table:
+``stability_seconds``, ``archive``, ``quarantine``, ``executor`` (``"inprocess"`` or
+``"celery"``), ``broker_url``, ``workers``.
 Relative folder paths are relative to the home directory. Unknown keys are an error, so a typo
 never silently falls back to a default. The home itself cannot be set in the file (the file is
 found through the home).
@@ -35,7 +36,10 @@ Fields
 many candidates a scan reports (10); daemon: ``stability_seconds`` (5) a dropped file must stay
 unchanged this long before it is taken, ``archive_dir`` / ``quarantine_dir`` (``<home>/archive``,
 ``<home>/quarantine``) where processed and refused inputs go, ``executor``, ``broker_url``
-(Celery broker, e.g. ``redis://127.0.0.1:6379/0``), ``workers`` (in-process pool size, 2).
+(Celery broker, e.g. ``redis://127.0.0.1:6379/0``), ``workers`` (in-process pool size, 2);
+``asset_roots`` (none) folders besides an input's own folder tree that its side files (OBJ
+materials and textures, glTF buffers and images) may come from (see
+:mod:`meshmark.plugins.formats.safety`).
 """
 
 from __future__ import annotations
@@ -82,6 +86,7 @@ class Settings:
     executor: str = "inprocess"
     broker_url: str | None = None
     workers: int = 2
+    asset_roots: tuple[Path, ...] = ()
 
     def with_overrides(self, **overrides: Any) -> Settings:
         """A copy with some fields replaced (``None`` values ignored), validated again."""
@@ -98,6 +103,7 @@ _TOML_KEYS: dict[str, dict[str, str]] = {
         "match_threshold": "match_threshold",
         "shortlist_k": "shortlist_k",
         "report_candidates": "report_candidates",
+        "asset_roots": "asset_roots",
     },
     "daemon": {
         "stability_seconds": "stability_seconds",
@@ -122,6 +128,7 @@ _FIELD_TYPES: dict[str, tuple[type, ...]] = {
     "executor": (str,),
     "broker_url": (str,),
     "workers": (int,),
+    "asset_roots": (list,),
 }
 
 
@@ -186,6 +193,11 @@ def _read_toml(path: Path, *, required: bool) -> dict[str, Any]:
                     f"config key {name!r} must be {' or '.join(t.__name__ for t in allowed)}",
                     str(path),
                 )
+            if target == "asset_roots":
+                if not all(isinstance(root, str) for root in item):
+                    raise ConfigError("config key 'asset_roots' must be a list of folders",
+                                      str(path))
+                item = tuple(item)
             values[target] = item
     return values
 
@@ -210,6 +222,7 @@ def _validated(settings: Settings) -> Settings:
         archive_dir=under_home(settings.archive_dir),
         quarantine_dir=under_home(settings.quarantine_dir),
         workers=int(settings.workers),
+        asset_roots=tuple(under_home(p) for p in settings.asset_roots),
     )
     source = str(checked.config_file) if checked.config_file else None
     if checked.n_bits < 8:

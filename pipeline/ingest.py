@@ -31,6 +31,7 @@ from meshmark.pipeline.files import sha256_file, write_obj_mesh, write_ply_mesh
 from meshmark.pipeline.registry import open_repository
 from meshmark.plugins.cleaning import apply_displacement, weld_and_clean
 from meshmark.plugins.formats import format_for, read_mesh
+from meshmark.plugins.formats.safety import side_policy
 
 log = logging.getLogger(__name__)
 
@@ -171,17 +172,20 @@ def ingest_file(
     repo = repo or open_repository(settings)
     try:
         try:
-            return _ingest(
-                Path(path),
-                list(owner_ids),
-                Path(out),
-                asset_id=asset_id,
-                n_bits=n_bits,
-                target_snr_db=settings.target_snr_db if target_snr_db is None else target_snr_db,
-                clean_output=clean_output,
-                settings=settings,
-                repo=repo,
-            )
+            with side_policy(asset_roots=settings.asset_roots, protected=(settings.home,)):
+                return _ingest(
+                    Path(path),
+                    list(owner_ids),
+                    Path(out),
+                    asset_id=asset_id,
+                    n_bits=n_bits,
+                    target_snr_db=(
+                        settings.target_snr_db if target_snr_db is None else target_snr_db
+                    ),
+                    clean_output=clean_output,
+                    settings=settings,
+                    repo=repo,
+                )
         except MeshmarkError as err:  # name the file, whichever layer refused it
             if err.path is None:
                 err.with_path(str(path))

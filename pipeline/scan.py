@@ -32,6 +32,7 @@ from meshmark.pipeline.files import sha256_file
 from meshmark.pipeline.ingest import load_asset_key
 from meshmark.plugins.cleaning import weld_and_clean
 from meshmark.plugins.formats import read_mesh
+from meshmark.plugins.formats.safety import side_policy
 
 log = logging.getLogger(__name__)
 
@@ -99,8 +100,9 @@ def verdict_for(score: MatchScore, threshold: float) -> str:
     return MATCH if score.false_alarm_probability <= threshold else NO_MATCH
 
 
-def _read_analysis_mesh(path: Path) -> Mesh:
-    document = read_mesh(path)
+def _read_analysis_mesh(path: Path, settings: Settings) -> Mesh:
+    with side_policy(asset_roots=settings.asset_roots, protected=(settings.home,)):
+        document = read_mesh(path)
     return weld_and_clean(document.positions, document.faces).mesh
 
 
@@ -117,7 +119,7 @@ def scan_file(path: str | Path, *, settings: Settings, repo: Repository) -> Scan
     """Search the registry blindly for the asset and owner ``path`` was marked for."""
     path = Path(path)
     file_sha256 = sha256_file(path)
-    mesh = _read_analysis_mesh(path)
+    mesh = _read_analysis_mesh(path, settings)
     asset_ids = _shortlist(repo, mesh, file_sha256, settings.shortlist_k)
 
     # Load the candidates first: the correction needs their total before any is scored. One
@@ -194,7 +196,7 @@ def verify_file(
     asset = repo.get_asset(asset_id)
     repo.get_owner(owner_id)  # a typo in the id must not read as "no match"
     file_sha256 = sha256_file(path)
-    mesh = _read_analysis_mesh(path)
+    mesh = _read_analysis_mesh(path, settings)
     key = load_asset_key(repo, asset.id)
     analysis = scheme.analyze(mesh, profile=key.profile)
     codeword = owner_codeword(key.secret, owner_id, key.n_bits)

@@ -15,6 +15,7 @@ from typing import BinaryIO, Protocol, runtime_checkable
 import numpy as np
 
 from meshmark.core.errors import InvalidMeshError
+from meshmark.plugins.formats.safety import read_regular
 
 
 @runtime_checkable
@@ -96,9 +97,13 @@ def atomic_write_bytes(out_path: Path, data: bytes) -> None:
 
 
 def copy_sidecar(source: Path, target: Path) -> None:
-    """Copy a referenced file (material, texture, buffer) beside an output unless already there."""
-    if not source.is_file() or target.exists():
+    """Copy a side file (material, texture, buffer) beside an output unless already there.
+
+    ``source`` must come from :func:`~meshmark.plugins.formats.safety.side_file_source` (a
+    checked regular file); it is read without following a symlink swapped in since.
+    """
+    if os.path.lexists(target):
         return
-    if target.resolve() == source.resolve():
+    if os.path.realpath(target) == os.path.realpath(source):
         return
-    atomic_write_bytes(target, source.read_bytes())
+    atomic_write_bytes(target, read_regular(Path(source), "side file"))

@@ -41,6 +41,7 @@ from meshmark.plugins.formats.base import (
     check_new_positions,
     copy_sidecar,
 )
+from meshmark.plugins.formats.safety import read_regular, side_file_source
 
 GLB_MAGIC = b"glTF"
 CHUNK_JSON = 0x4E4F534A
@@ -154,7 +155,9 @@ class GltfDocument:
                 continue
             target = out_dir / unquote(uri)
             if bytes(buffers[i]) == self.buffers[i]:
-                copy_sidecar(src_dir / unquote(uri), target)
+                source = side_file_source(src_dir, unquote(uri))
+                if source is not None:
+                    copy_sidecar(source, target)
                 continue
             if target.resolve() == (src_dir / unquote(uri)).resolve():
                 # never overwrite the input's own buffer: give this copy a name of its own
@@ -166,7 +169,9 @@ class GltfDocument:
         for image in gltf.get("images", []):
             uri = image.get("uri")
             if uri and not uri.startswith("data:"):
-                copy_sidecar(src_dir / unquote(uri), out_dir / unquote(uri))
+                source = side_file_source(src_dir, unquote(uri))
+                if source is not None:
+                    copy_sidecar(source, out_dir / unquote(uri))
         indent = 2 if b"\n" in self._source_json_sample() else None
         text = json.dumps(gltf, indent=indent, ensure_ascii=False)
         atomic_write_bytes(out_path, text.encode("utf-8"))
@@ -193,6 +198,7 @@ class GltfFormat:
             gltf, bin_chunk = _parse_json(data), None
         _check_version_and_extensions(gltf)
         buffers = _load_buffers(gltf, bin_chunk, path.parent)
+        _check_images(gltf, path.parent)
         blocks, faces = _collect_geometry(gltf, buffers)
         if not blocks:
             raise CorruptFileError("no triangle mesh with POSITION data in any scene node")
@@ -278,16 +284,24 @@ def _load_buffers(gltf: dict, bin_chunk: bytes | None, folder: Path) -> list[byt
             except (IndexError, ValueError):
                 raise CorruptFileError(f"buffer {i} has a malformed data URI") from None
         else:
-            file = folder / unquote(uri)
-            if not file.is_file():
+            file = side_file_source(folder, unquote(uri))
+            if file is None:
                 raise CorruptFileError(f"external buffer {uri!r} not found")
-            data = file.read_bytes()
+            data = read_regular(file, "side file")
         if len(data) < int(buf.get("byteLength", 0)):
             raise CorruptFileError(
                 f"buffer {i} is truncated: {len(data)} of {buf.get('byteLength')} bytes"
             )
         buffers.append(bytes(data))
     return buffers
+
+
+def _check_images(gltf: dict, folder: Path) -> None:
+    """Refuse, at read time, image files a copy could not take safely (see ``safety``)."""
+    for image in gltf.get("images", []):
+        uri = image.get("uri") if isinstance(image, dict) else None
+        if isinstance(uri, str) and not uri.startswith("data:"):
+            side_file_source(folder, unquote(uri))
 
 
 # --- scene graph ---------------------------------------------------------------------------

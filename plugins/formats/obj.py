@@ -7,6 +7,7 @@ Line continuations (a trailing backslash) are not supported on ``v`` and ``f`` l
 
 from __future__ import annotations
 
+import posixpath
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,6 +21,7 @@ from meshmark.plugins.formats.base import (
     copy_sidecar,
     triangulate_fan,
 )
+from meshmark.plugins.formats.safety import read_regular, side_file_source
 
 _TOKEN = re.compile(rb"\S+")
 _PLAIN_DECIMAL = re.compile(rb"^[+-]?\d*\.(\d+)$")
@@ -46,6 +48,8 @@ class ObjDocument:
     vertex_lines: list[_VertexLine]
     material_libraries: list[str] = field(default_factory=list)
     format_name: str = "obj"
+    # (name relative to the input's folder, checked real path) of every mtl file and texture
+    side_files: list[tuple[str, Path]] = field(default_factory=list)
 
     def write(self, out_path: Path, new_positions: np.ndarray) -> None:
         """Write the file with new ``v`` coordinates, then copy .mtl files and textures.
@@ -73,12 +77,8 @@ class ObjDocument:
         src_dir = self.path.parent
         if out_dir.resolve() == src_dir.resolve():
             return
-        for name in self.material_libraries:
-            mtl = src_dir / name
-            copy_sidecar(mtl, out_dir / name)
-            for texture in _mtl_textures(mtl):
-                if not Path(texture).is_absolute():
-                    copy_sidecar(mtl.parent / texture, out_dir / Path(name).parent / texture)
+        for name, source in self.side_files:
+            copy_sidecar(source, out_dir / name)
 
 
 class ObjFormat:
@@ -125,6 +125,7 @@ class ObjFormat:
             lines=lines,
             vertex_lines=vertex_lines,
             material_libraries=libraries,
+            side_files=_side_files(path.parent, libraries),
         )
 
 
@@ -193,14 +194,28 @@ def _rewrite_vertex_line(line: bytes, vline: _VertexLine, xyz: np.ndarray) -> by
     return b"".join(out)
 
 
-def _mtl_textures(mtl: Path) -> list[str]:
-    """File names referenced by texture statements of an .mtl file (empty if unreadable)."""
-    try:
-        lines = mtl.read_bytes().splitlines()
-    except OSError:
-        return []
+def _side_files(src_dir: Path, libraries: list[str]) -> list[tuple[str, Path]]:
+    """Every existing mtl file and texture the OBJ names, each checked (see ``safety``)."""
+    found: list[tuple[str, Path]] = []
+    for name in libraries:
+        mtl = side_file_source(src_dir, name)
+        if mtl is None:
+            continue
+        found.append((name, mtl))
+        for texture in _mtl_textures(read_regular(mtl, "side file")):
+            if Path(texture).is_absolute():
+                continue
+            relative = posixpath.normpath(posixpath.join(posixpath.dirname(name), texture))
+            source = side_file_source(src_dir, relative)
+            if source is not None:
+                found.append((relative, source))
+    return found
+
+
+def _mtl_textures(data: bytes) -> list[str]:
+    """File names referenced by texture statements of an .mtl file's bytes."""
     names = []
-    for line in lines:
+    for line in data.splitlines():
         tokens = line.split()
         if len(tokens) >= 2 and tokens[0].lower().startswith(_MTL_MAPS):
             names.append(tokens[-1].decode("utf-8", "replace"))

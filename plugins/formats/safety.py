@@ -1,0 +1,126 @@
+"""The checks every format plugin shares when it touches a file other than its own input.
+
+Side files (an OBJ's ``mtllib`` and texture maps, a glTF's external buffers and images) are named
+by the input, so a hostile input names whatever it likes: ``/home/me/.meshmark/master.key``, a
+symlink to it, ``../../elsewhere``, a FIFO. The rules, in one place:
+
+* **Sources** (:func:`side_file_source`): a side file is taken only if it resolves (symlinks
+  followed) to a **regular file** inside the input's own folder tree or under one of the
+  :attr:`SidePolicy.asset_roots` an admin configured, and never inside a protected folder
+  (the meshmark home). Anything else is an :class:`UnsafePathError` naming the side file, so
+  ``embed`` fails before writing and the daemon quarantines the input. A side file that does not
+  exist is skipped, as before.
+* **Reading** (:func:`read_regular`): opened without blocking and without following a final
+  symlink, checked to be a regular file on the open descriptor, so a FIFO or a device swapped in
+  after the check cannot hang the reader.
+
+The policy in force is a context variable: the pipeline sets it from its settings around a read
+and a write (:func:`side_policy`); without it the default home (``$MESHMARK_HOME`` or
+``~/.meshmark``) is protected and there are no extra asset roots.
+"""
+
+from __future__ import annotations
+
+import os
+import stat
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
+from dataclasses import dataclass
+from pathlib import Path
+
+from meshmark.core.errors import UnsafePathError
+
+_CHUNK = 1 << 20
+
+
+@dataclass(frozen=True)
+class SidePolicy:
+    """Where side files may come from (besides the input's own folder) and what is off limits."""
+
+    asset_roots: tuple[Path, ...] = ()
+    protected: tuple[Path, ...] = ()
+
+
+def _default_policy() -> SidePolicy:
+    homes = {Path(os.path.expanduser("~/.meshmark"))}
+    if os.environ.get("MESHMARK_HOME"):
+        homes.add(Path(os.path.expanduser(os.environ["MESHMARK_HOME"])))
+    return SidePolicy(protected=tuple(sorted(homes)))
+
+
+_POLICY: ContextVar[SidePolicy | None] = ContextVar("meshmark_side_policy", default=None)
+
+
+def current_policy() -> SidePolicy:
+    """The policy set by :func:`side_policy`, or the default one."""
+    return _POLICY.get() or _default_policy()
+
+
+@contextmanager
+def side_policy(
+    *, asset_roots: Iterable[Path] = (), protected: Iterable[Path] = ()
+) -> Iterator[SidePolicy]:
+    """Use this policy for side files read or copied inside the ``with`` block."""
+    policy = SidePolicy(tuple(Path(p) for p in asset_roots), tuple(Path(p) for p in protected))
+    token = _POLICY.set(policy)
+    try:
+        yield policy
+    finally:
+        _POLICY.reset(token)
+
+
+def _within(path: Path, root: Path) -> bool:
+    return path == root or root in path.parents
+
+
+def _real(path: Path) -> Path:
+    return Path(os.path.realpath(path))
+
+
+def side_file_source(base_dir: Path, name: str) -> Path | None:
+    """The real path of side file ``name`` (relative to ``base_dir``), or None if it is absent.
+
+    Raises :class:`UnsafePathError` when it exists but is not a regular file inside the input's
+    folder tree (or an asset root), or lies inside a protected folder.
+    """
+    if "\x00" in name:
+        raise UnsafePathError(f"side file name {name!r} contains a NUL byte")
+    base = Path(os.path.abspath(base_dir))
+    candidate = Path(os.path.normpath(base / name))
+    if not os.path.lexists(candidate):
+        return None
+    real = _real(candidate)
+    policy = current_policy()
+    for protected in policy.protected:
+        if _within(real, _real(protected)):
+            raise UnsafePathError(f"side file {name!r} lies inside the meshmark home")
+    roots = [_real(base), *(_real(root) for root in policy.asset_roots)]
+    if not any(_within(real, root) for root in roots):
+        how = "a symlink leading" if os.path.islink(candidate) or real != candidate else "a path"
+        raise UnsafePathError(f"side file {name!r} is {how} outside the input's folder")
+    try:
+        info = os.stat(real)
+    except OSError as exc:
+        raise UnsafePathError(f"side file {name!r} cannot be read: {exc.strerror}") from None
+    if not stat.S_ISREG(info.st_mode):
+        raise UnsafePathError(f"side file {name!r} is not a regular file")
+    return real
+
+
+def read_regular(path: Path, what: str = "file") -> bytes:
+    """The bytes of a regular file; a FIFO, device or socket is refused without blocking."""
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0)
+    try:
+        fd = os.open(path, flags | getattr(os, "O_NOFOLLOW", 0))
+    except OSError as exc:
+        raise UnsafePathError(f"{what} cannot be opened: {exc.strerror}", str(path)) from None
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise UnsafePathError(f"{what} is not a regular file", str(path))
+        chunks = []
+        while chunk := os.read(fd, _CHUNK):
+            chunks.append(chunk)
+        return b"".join(chunks)
+    finally:
+        os.close(fd)

@@ -1,0 +1,174 @@
+"""Small self-contained mesh files for the hardening tests (no fixture, no meshmark.core.shapes).
+
+``bumpy_sphere()`` is a 2,562-vertex surface that carries a 64-bit mark; the writers put it on
+disk as OBJ, PLY (ASCII or binary), glTF (external or embedded buffer) and GLB, with hooks to
+add side files (``mtllib``, ``map_Kd``, extra buffers, images) so a test can make them hostile.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import struct
+from pathlib import Path
+
+import numpy as np
+
+
+def bumpy_sphere(subdivisions: int = 4, seed: int = 7) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 3) float64 vertices and (m, 3) int64 faces of a lumpy closed surface."""
+    t = (1.0 + 5**0.5) / 2.0
+    V = np.array(
+        [[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t],
+         [0, -1, -t], [0, 1, -t], [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]], float,
+    )  # fmt: skip
+    F = np.array(
+        [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4],
+         [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8],
+         [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]], np.int64,
+    )  # fmt: skip
+    V /= np.linalg.norm(V, axis=1, keepdims=True)
+    for _ in range(subdivisions):
+        edges = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+        unique, inverse = np.unique(edges, axis=0, return_inverse=True)
+        mid = len(V) + inverse.reshape(3, -1).T
+        V = np.vstack([V, 0.5 * (V[unique[:, 0]] + V[unique[:, 1]])])
+        a, b, c = F[:, 0], F[:, 1], F[:, 2]
+        ab, bc, ca = mid[:, 0], mid[:, 1], mid[:, 2]
+        F = np.vstack([np.column_stack(x) for x in ((a, ab, ca), (b, bc, ab), (c, ca, bc),
+                                                    (ab, bc, ca))])
+        V /= np.linalg.norm(V, axis=1, keepdims=True)
+    rng = np.random.default_rng(seed)
+    centres = rng.normal(size=(6, 3))
+    centres /= np.linalg.norm(centres, axis=1, keepdims=True)
+    bumps = sum(0.25 * np.exp(-8.0 * np.sum((V - c) ** 2, axis=1)) for c in centres)
+    V = V * (1.0 + bumps)[:, None] * np.array([1.0, 0.8, 0.6])
+    return V, F
+
+
+def obj_text(V: np.ndarray, F: np.ndarray, header: str = "") -> str:
+    """OBJ text: ``header`` lines (e.g. ``mtllib m.mtl``), then ``v`` and ``f`` lines."""
+    lines = [header] if header else []
+    lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in V.tolist()]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in F.tolist()]
+    return "\n".join(lines) + "\n"
+
+
+def write_obj(path: Path, V: np.ndarray, F: np.ndarray, header: str = "") -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(obj_text(V, F, header))
+    return path
+
+
+def ply_bytes(V: np.ndarray, F: np.ndarray, *, binary: bool = True,
+              vertex_count: int | None = None, face_count: int | None = None) -> bytes:
+    """A PLY file; the header's counts can be made to lie with ``vertex_count``/``face_count``."""
+    fmt = "binary_little_endian" if binary else "ascii"
+    head = (
+        f"ply\nformat {fmt} 1.0\nelement vertex {len(V) if vertex_count is None else vertex_count}"
+        "\nproperty float x\nproperty float y\nproperty float z\n"
+        f"element face {len(F) if face_count is None else face_count}\n"
+        "property list uchar int vertex_indices\nend_header\n"
+    ).encode()
+    if not binary:
+        body = "".join(f"{x} {y} {z}\n" for x, y, z in V.astype(np.float32).tolist())
+        body += "".join(f"3 {a} {b} {c}\n" for a, b, c in F.tolist())
+        return head + body.encode()
+    vertex = V.astype("<f4").tobytes()
+    face = np.zeros(len(F), dtype=[("n", "u1"), ("i", "<i4", (3,))])
+    face["n"], face["i"] = 3, F
+    return head + vertex + face.tobytes()
+
+
+def gltf_document(V: np.ndarray, F: np.ndarray) -> tuple[dict, bytes]:
+    """glTF JSON (one mesh, one node) and its binary buffer (positions then uint32 indices)."""
+    positions = V.astype("<f4").tobytes()
+    indices = F.astype("<u4").tobytes()
+    blob = positions + indices
+    document = {
+        "asset": {"version": "2.0", "generator": "meshmark hardening tests"},
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": [{"mesh": 0}],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "indices": 1}]}],
+        "accessors": [
+            {"bufferView": 0, "componentType": 5126, "count": len(V), "type": "VEC3",
+             "min": V.min(axis=0).astype(np.float32).tolist(),
+             "max": V.max(axis=0).astype(np.float32).tolist()},
+            {"bufferView": 1, "componentType": 5125, "count": F.size, "type": "SCALAR"},
+        ],
+        "bufferViews": [
+            {"buffer": 0, "byteOffset": 0, "byteLength": len(positions)},
+            {"buffer": 0, "byteOffset": len(positions), "byteLength": len(indices)},
+        ],
+        "buffers": [{"byteLength": len(blob)}],
+    }
+    return document, blob
+
+
+def glb_bytes(document: dict, blob: bytes | None) -> bytes:
+    text = json.dumps(document).encode()
+    text += b" " * (-len(text) % 4)
+    body = struct.pack("<II", len(text), 0x4E4F534A) + text
+    if blob is not None:
+        padded = blob + b"\0" * (-len(blob) % 4)
+        body += struct.pack("<II", len(padded), 0x004E4942) + padded
+    return struct.pack("<4sII", b"glTF", 2, 12 + len(body)) + body
+
+
+def write_glb(path: Path, V: np.ndarray, F: np.ndarray) -> Path:
+    document, blob = gltf_document(V, F)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(glb_bytes(document, blob))
+    return path
+
+
+def write_gltf(path: Path, V: np.ndarray, F: np.ndarray, *, embedded: bool = False,
+               extra: dict | None = None) -> Path:
+    """A .gltf with its buffer in ``<stem>.bin`` (or a data URI); ``extra`` merges into the JSON
+    (e.g. ``{"images": [{"uri": "tex.png"}]}``)."""
+    document, blob = gltf_document(V, F)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if embedded:
+        uri = "data:application/octet-stream;base64," + base64.b64encode(blob).decode()
+    else:
+        uri = path.stem + ".bin"
+        (path.parent / uri).write_bytes(blob)
+    document["buffers"] = [{"byteLength": len(blob), "uri": uri}]
+    for key, value in (extra or {}).items():
+        if isinstance(value, list) and isinstance(document.get(key), list):
+            document[key] = document[key] + value
+        else:
+            document[key] = value
+    path.write_text(json.dumps(document, indent=2))
+    return path
+
+
+def call_with_deadline(function, seconds: float, fifos: tuple[Path, ...] = ()):
+    """``function()`` in a thread; if it has not returned after ``seconds``, the FIFOs it may be
+    blocked on are opened for writing and closed (unblocking it) and AssertionError is raised.
+    Returns ``function``'s result or re-raises its exception."""
+    import contextlib
+    import os
+    import threading
+
+    box: dict = {}
+
+    def run() -> None:
+        try:
+            box["value"] = function()
+        except BaseException as exc:  # handed back to the caller
+            box["error"] = exc
+
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    thread.join(seconds)
+    if thread.is_alive():
+        for fifo in fifos:
+            with contextlib.suppress(OSError):
+                os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))
+        thread.join(5.0)
+        raise AssertionError(f"still blocked after {seconds} s")
+    if "error" in box:
+        raise box["error"]
+    return box.get("value")
