@@ -41,6 +41,7 @@ from meshmark.db.models import (
     UTCDateTime,
     utcnow,
 )
+from meshmark.db.owner_ids import check_owner_id
 from meshmark.db.session import Registry, head_revision
 
 log = logging.getLogger(__name__)
@@ -89,9 +90,9 @@ class Repository:
     # ---------------------------------------------------------------- owners
 
     def add_owner(self, owner_id: str, name: str | None = None, email: str | None = None) -> Owner:
-        """Register a customer; its id is kept exactly as given."""
-        if not owner_id or owner_id != owner_id.strip() or "/" in owner_id:
-            raise RegistryError(f"invalid owner id {owner_id!r}: empty, padded or with '/'")
+        """Register a customer; its id is kept exactly as given and must follow
+        :mod:`meshmark.db.owner_ids` (it names the owner's folders)."""
+        check_owner_id(owner_id)
         try:
             with self.registry.write() as session:
                 if session.get(Owner, owner_id) is not None:

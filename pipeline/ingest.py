@@ -25,6 +25,7 @@ from meshmark.core.hashing import owner_codeword
 from meshmark.core.keys import AssetKey
 from meshmark.core.signature import shape_signature
 from meshmark.db.models import OWNER_ACTIVE, Asset
+from meshmark.db.owner_ids import owner_id_problem
 from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings, load_settings
 from meshmark.pipeline.files import sha256_file, write_obj_mesh, write_ply_mesh
@@ -93,6 +94,9 @@ def output_paths(input_path: Path, owner_ids: list[str], out: Path) -> dict[str,
         if out.exists() and not out.is_dir():
             raise IngestError("output for several owners must be a folder", str(out))
         paths = {owner: out / owner / input_path.name for owner in owner_ids}
+        for owner, path in paths.items():  # an owner id is one plain folder name
+            if path.parent.parent != out or path.parent.name != owner:
+                raise IngestError(f"owner id {ascii(owner)} is not a folder name", str(out))
     source = input_path.resolve()
     for path in paths.values():
         if path.resolve() == source:
@@ -105,6 +109,10 @@ def _check_owners(repo: Repository, owner_ids: list[str]) -> list[str]:
     if not owner_ids:
         raise IngestError("no owner given")
     unique = list(dict.fromkeys(owner_ids))
+    for owner_id in unique:  # every id is a folder name: check them all before any lookup
+        problem = owner_id_problem(owner_id)
+        if problem is not None:
+            raise IngestError(f"invalid owner id {ascii(owner_id)[:80]}: {problem}")
     for owner_id in unique:
         try:
             owner = repo.get_owner(owner_id)

@@ -36,6 +36,7 @@ from sqlalchemy import and_, or_, select, update
 
 from meshmark.core.errors import MeshmarkError, RegistryError, UnsafePathError
 from meshmark.db.models import JOB_DONE, JOB_FAILED, JOB_PENDING, JOB_RUNNING, Job, utcnow
+from meshmark.db.owner_ids import owner_id_problem
 from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings
 from meshmark.pipeline.files import sha256_file
@@ -129,6 +130,9 @@ def plan_inbox_file(inbox: Path, outbox: Path, path: Path) -> JobPlan:
     if len(relative.parts) < 2:
         raise UnsafePathError("a file must be inside INBOX/<owner-id>/", str(path))
     owner_id, rest = relative.parts[0], Path(*relative.parts[1:])
+    problem = owner_id_problem(owner_id)
+    if problem is not None:
+        raise UnsafePathError(f"invalid owner id {ascii(owner_id)[:80]}: {problem}", str(path))
     output = Path(os.path.abspath(outbox)) / owner_id / rest
     inside(outbox, output)
     return JobPlan(Path(os.path.abspath(path)), owner_id, output, rest)

@@ -14,12 +14,15 @@ app = typer.Typer(help="Manage owners (the customers copies are marked for).", n
 @app.command("add")
 def add(
     ctx: typer.Context,
-    owner_id: Annotated[str, typer.Argument(metavar="ID", help="The customer's own identifier.")],
+    owner_id: Annotated[str, typer.Argument(metavar="ID", help=(
+        "The customer's own identifier, also its folder name under every OUTBOX: "
+        "letters, digits and - _ . @, not starting with a dot, at most 200 characters "
+        "(255 UTF-8 bytes), Unicode NFC, no control or bidi characters."))],
     name: Annotated[str | None, typer.Option(help="Display name.")] = None,
     email: Annotated[str | None, typer.Option(help="Contact e-mail.")] = None,
     as_json: Annotated[bool, JSON_OPTION] = False,
 ) -> None:
-    """Register an owner."""
+    """Register an owner (see ID for the characters an owner id may use)."""
     with state(ctx).repository() as repo:
         owner = repo.add_owner(owner_id, name=name, email=email)
     if as_json:

@@ -41,7 +41,7 @@ from meshmark.plugins.formats.base import (
     check_new_positions,
     copy_sidecar,
 )
-from meshmark.plugins.formats.safety import read_regular, side_file_source
+from meshmark.plugins.formats.safety import read_regular, side_file_source, side_file_target
 
 GLB_MAGIC = b"glTF"
 CHUNK_JSON = 0x4E4F534A
@@ -145,6 +145,9 @@ class GltfDocument:
 
     def _write_gltf(self, out_path: Path, gltf: dict, buffers: list[bytearray]) -> None:
         src_dir, out_dir = self.path.parent, out_path.parent
+        # Every destination is planned (and refused if it leaves out_dir) before any write.
+        writes: list[tuple[Path, bytes]] = []
+        copies: list[tuple[Path, Path]] = []
         for i, buf in enumerate(gltf.get("buffers", [])):
             uri = buf.get("uri")
             if uri is None:
@@ -153,25 +156,29 @@ class GltfDocument:
                 head = uri.split(",", 1)[0]
                 buf["uri"] = head + "," + base64.b64encode(bytes(buffers[i])).decode("ascii")
                 continue
-            target = out_dir / unquote(uri)
+            target = side_file_target(out_dir, unquote(uri))
             if bytes(buffers[i]) == self.buffers[i]:
                 source = side_file_source(src_dir, unquote(uri))
                 if source is not None:
-                    copy_sidecar(source, target)
+                    copies.append((source, target))
                 continue
             if target.resolve() == (src_dir / unquote(uri)).resolve():
                 # never overwrite the input's own buffer: give this copy a name of its own
                 new_name = f"{out_path.stem}_{Path(unquote(uri)).name}"
                 uri = str(Path(unquote(uri)).with_name(new_name).as_posix())
                 buf["uri"] = uri
-                target = out_dir / uri
-            atomic_write_bytes(target, bytes(buffers[i]))
+                target = side_file_target(out_dir, uri)
+            writes.append((target, bytes(buffers[i])))
         for image in gltf.get("images", []):
             uri = image.get("uri")
             if uri and not uri.startswith("data:"):
                 source = side_file_source(src_dir, unquote(uri))
                 if source is not None:
-                    copy_sidecar(source, out_dir / unquote(uri))
+                    copies.append((source, side_file_target(out_dir, unquote(uri))))
+        for target, data in writes:
+            atomic_write_bytes(target, data)
+        for source, target in copies:
+            copy_sidecar(source, target)
         indent = 2 if b"\n" in self._source_json_sample() else None
         text = json.dumps(gltf, indent=indent, ensure_ascii=False)
         atomic_write_bytes(out_path, text.encode("utf-8"))

@@ -21,7 +21,7 @@ from meshmark.plugins.formats.base import (
     copy_sidecar,
     triangulate_fan,
 )
-from meshmark.plugins.formats.safety import read_regular, side_file_source
+from meshmark.plugins.formats.safety import read_regular, side_file_source, side_file_target
 
 _TOKEN = re.compile(rb"\S+")
 _PLAIN_DECIMAL = re.compile(rb"^[+-]?\d*\.(\d+)$")
@@ -70,15 +70,16 @@ class ObjDocument:
             lines[vline.line_index] = _rewrite_vertex_line(
                 self.lines[vline.line_index], vline, P[k]
             )
+        copies = self._material_copies(out_path.parent)  # refused before anything is written
         atomic_write_bytes(out_path, b"".join(lines))
-        self._copy_materials(out_path.parent)
+        for source, target in copies:
+            copy_sidecar(source, target)
 
-    def _copy_materials(self, out_dir: Path) -> None:
+    def _material_copies(self, out_dir: Path) -> list[tuple[Path, Path]]:
         src_dir = self.path.parent
         if out_dir.resolve() == src_dir.resolve():
-            return
-        for name, source in self.side_files:
-            copy_sidecar(source, out_dir / name)
+            return []
+        return [(source, side_file_target(out_dir, name)) for name, source in self.side_files]
 
 
 class ObjFormat:

@@ -108,6 +108,25 @@ def side_file_source(base_dir: Path, name: str) -> Path | None:
     return real
 
 
+def side_file_target(out_dir: Path, name: str) -> Path:
+    """Where side file ``name`` goes beside an output in ``out_dir``: inside it, or refused.
+
+    The name is normalised first (``a/../b`` is ``b``); one that climbs out of ``out_dir``, or a
+    folder on the way that is a symlink leading out, is an :class:`UnsafePathError`.
+    """
+    out = Path(os.path.abspath(out_dir))
+    target = Path(os.path.normpath(out / name))
+    if not _within(target, out) or target == out:
+        raise UnsafePathError(f"side file {name!r} would be written outside the output folder")
+    probe = target.parent
+    while not os.path.lexists(probe) and probe != out:
+        probe = probe.parent
+    if not _within(_real(probe), _real(out)):
+        raise UnsafePathError(f"side file {name!r} would be written through a symlink leading "
+                              "outside the output folder")
+    return target
+
+
 def read_regular(path: Path, what: str = "file") -> bytes:
     """The bytes of a regular file; a FIFO, device or socket is refused without blocking."""
     flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0)
