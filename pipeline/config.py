@@ -20,7 +20,8 @@ Environment
 TOML file
 ---------
 Top-level keys: ``db``, ``profile``, ``n_bits``, ``target_snr_db``, ``match_threshold``,
-``shortlist_k``, ``report_candidates``, ``asset_roots``. A ``[daemon]`` table:
+``shortlist_k``, ``report_candidates``, ``asset_roots``, ``max_vertices``, ``max_faces``. A
+``[daemon]`` table:
 ``stability_seconds``, ``archive``, ``quarantine``, ``executor`` (``"inprocess"`` or
 ``"celery"``), ``broker_url``, ``workers``.
 Relative folder paths are relative to the home directory. Unknown keys are an error, so a typo
@@ -39,7 +40,8 @@ unchanged this long before it is taken, ``archive_dir`` / ``quarantine_dir`` (``
 (Celery broker, e.g. ``redis://127.0.0.1:6379/0``), ``workers`` (in-process pool size, 2);
 ``asset_roots`` (none) folders besides an input's own folder tree that its side files (OBJ
 materials and textures, glTF buffers and images) may come from (see
-:mod:`meshmark.plugins.formats.safety`).
+:mod:`meshmark.plugins.formats.safety`); ``max_vertices`` / ``max_faces`` (20,000,000 each) the
+largest mesh any reader accepts (a file declaring more is refused before it is parsed).
 """
 
 from __future__ import annotations
@@ -87,6 +89,8 @@ class Settings:
     broker_url: str | None = None
     workers: int = 2
     asset_roots: tuple[Path, ...] = ()
+    max_vertices: int = 20_000_000
+    max_faces: int = 20_000_000
 
     def with_overrides(self, **overrides: Any) -> Settings:
         """A copy with some fields replaced (``None`` values ignored), validated again."""
@@ -104,6 +108,8 @@ _TOML_KEYS: dict[str, dict[str, str]] = {
         "shortlist_k": "shortlist_k",
         "report_candidates": "report_candidates",
         "asset_roots": "asset_roots",
+        "max_vertices": "max_vertices",
+        "max_faces": "max_faces",
     },
     "daemon": {
         "stability_seconds": "stability_seconds",
@@ -129,6 +135,8 @@ _FIELD_TYPES: dict[str, tuple[type, ...]] = {
     "broker_url": (str,),
     "workers": (int,),
     "asset_roots": (list,),
+    "max_vertices": (int,),
+    "max_faces": (int,),
 }
 
 
@@ -223,6 +231,8 @@ def _validated(settings: Settings) -> Settings:
         quarantine_dir=under_home(settings.quarantine_dir),
         workers=int(settings.workers),
         asset_roots=tuple(under_home(p) for p in settings.asset_roots),
+        max_vertices=int(settings.max_vertices),
+        max_faces=int(settings.max_faces),
     )
     source = str(checked.config_file) if checked.config_file else None
     if checked.n_bits < 8:
@@ -233,6 +243,8 @@ def _validated(settings: Settings) -> Settings:
         )
     if checked.shortlist_k < 1 or checked.report_candidates < 1 or checked.workers < 1:
         raise ConfigError("shortlist_k, report_candidates and workers must be >= 1", source)
+    if checked.max_vertices < 1 or checked.max_faces < 1:
+        raise ConfigError("max_vertices and max_faces must be >= 1", source)
     if checked.executor not in EXECUTORS:
         raise ConfigError(
             f"executor must be one of {', '.join(EXECUTORS)}, got {checked.executor!r}", source

@@ -32,7 +32,7 @@ from meshmark.pipeline.files import sha256_file, write_obj_mesh, write_ply_mesh
 from meshmark.pipeline.registry import open_repository
 from meshmark.plugins.cleaning import apply_displacement, weld_and_clean
 from meshmark.plugins.formats import format_for, read_mesh
-from meshmark.plugins.formats.safety import side_policy
+from meshmark.plugins.formats.safety import read_limits, side_policy
 
 log = logging.getLogger(__name__)
 
@@ -180,7 +180,8 @@ def ingest_file(
     repo = repo or open_repository(settings)
     try:
         try:
-            with side_policy(asset_roots=settings.asset_roots, protected=(settings.home,)):
+            with side_policy(asset_roots=settings.asset_roots, protected=(settings.home,)), \
+                    read_limits(max_vertices=settings.max_vertices, max_faces=settings.max_faces):
                 return _ingest(
                     Path(path),
                     list(owner_ids),

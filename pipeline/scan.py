@@ -32,7 +32,7 @@ from meshmark.pipeline.files import sha256_file
 from meshmark.pipeline.ingest import load_asset_key
 from meshmark.plugins.cleaning import weld_and_clean
 from meshmark.plugins.formats import read_mesh
-from meshmark.plugins.formats.safety import side_policy
+from meshmark.plugins.formats.safety import read_limits, side_policy
 
 log = logging.getLogger(__name__)
 
@@ -101,7 +101,8 @@ def verdict_for(score: MatchScore, threshold: float) -> str:
 
 
 def _read_analysis_mesh(path: Path, settings: Settings) -> Mesh:
-    with side_policy(asset_roots=settings.asset_roots, protected=(settings.home,)):
+    with side_policy(asset_roots=settings.asset_roots, protected=(settings.home,)), \
+            read_limits(max_vertices=settings.max_vertices, max_faces=settings.max_faces):
         document = read_mesh(path)
     return weld_and_clean(document.positions, document.faces).mesh
 

@@ -172,3 +172,19 @@ def call_with_deadline(function, seconds: float, fifos: tuple[Path, ...] = ()):
     if "error" in box:
         raise box["error"]
     return box.get("value")
+
+
+def run_limited(code: str, memory_bytes: int, timeout: float = 120.0):
+    """Run ``code`` in a fresh Python under ``RLIMIT_AS = memory_bytes``; the completed process.
+
+    The child's environment is the parent's, so the editable meshmark install is importable.
+    """
+    import resource
+    import subprocess
+    import sys
+
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_AS, (memory_bytes, memory_bytes))
+
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=timeout, preexec_fn=limit)

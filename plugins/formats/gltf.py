@@ -41,7 +41,12 @@ from meshmark.plugins.formats.base import (
     check_new_positions,
     copy_sidecar,
 )
-from meshmark.plugins.formats.safety import read_regular, side_file_source, side_file_target
+from meshmark.plugins.formats.safety import (
+    check_counts,
+    read_regular,
+    side_file_source,
+    side_file_target,
+)
 
 GLB_MAGIC = b"glTF"
 CHUNK_JSON = 0x4E4F534A
@@ -210,6 +215,7 @@ class GltfFormat:
         if not blocks:
             raise CorruptFileError("no triangle mesh with POSITION data in any scene node")
         positions = np.vstack([_apply(b.world, b.local) for b in blocks])
+        check_counts(len(positions), len(faces))
         return GltfDocument(path, positions, faces, gltf, buffers, is_glb, blocks)
 
 
@@ -415,6 +421,7 @@ def _read_block(gltf, buffers, prim, draco, world, offset, where) -> _Block:
         raise UnsupportedFormatError(f"{where}: sparse POSITION accessors are not supported")
     if accessor.get("type") != "VEC3":
         raise CorruptFileError(f"{where}: POSITION accessor is not VEC3")
+    check_counts(int(accessor.get("count", 0)), 0)
     raw = read_accessor(gltf, buffers, accessor_index)
     return _Block(accessor_index, world, _dequantize(raw, accessor), offset)
 
@@ -436,12 +443,31 @@ def read_accessor(gltf: dict, buffers: list[bytes], index: int) -> np.ndarray:
         raise UnsupportedFormatError(f"accessor {index} has no bufferView (implicit zeros)")
     start, stride, data = _accessor_layout(gltf, buffers, accessor, dtype.itemsize * ncomp)
     count = int(accessor["count"])
+    row = dtype.itemsize * ncomp
+    _check_accessor_bounds(gltf, buffers, accessor, index, count, start, stride, row)
     rows = start + np.arange(count, dtype=np.int64)[:, None] * stride
-    idx = rows + np.arange(dtype.itemsize * ncomp, dtype=np.int64)[None, :]
-    if count and idx[-1, -1] >= len(data):
-        raise CorruptFileError(f"accessor {index} reads past the end of its buffer")
+    idx = rows + np.arange(row, dtype=np.int64)[None, :]
     raw = np.frombuffer(data, dtype=np.uint8)[idx]
     return raw.view(dtype).reshape(count, ncomp)
+
+
+def _check_accessor_bounds(gltf, buffers, accessor, index, count, start, stride, row) -> None:
+    """Every declared count, offset and stride against the bytes present, before allocating."""
+    if count < 0 or start < 0 or stride <= 0:
+        raise CorruptFileError(f"accessor {index} has a negative count, offset or stride")
+    view_index = accessor["bufferView"]
+    view = gltf["bufferViews"][view_index]
+    view_start = int(view.get("byteOffset", 0))
+    view_length = int(view.get("byteLength", 0))
+    buffer = buffers[view["buffer"]]
+    if view_start < 0 or view_length < 0 or view_start + view_length > len(buffer):
+        raise CorruptFileError(f"bufferView {view_index} runs past the end of its buffer")
+    end = start + (count - 1) * stride + row if count else start
+    if end > view_start + view_length:
+        raise CorruptFileError(
+            f"accessor {index} declares {count} elements, more than its bufferView "
+            f"{view_index} holds"
+        )
 
 
 def _accessor_layout(gltf, buffers, accessor, element_size) -> tuple[int, int, bytes]:
@@ -479,6 +505,7 @@ def _primitive_triangles(gltf, buffers, prim, block: _Block, mode: int, where: s
     if block.draco is not None:
         return np.asarray(block.draco.mesh.faces, dtype=np.int64).reshape(-1, 3)
     if "indices" in prim:
+        check_counts(0, int(gltf["accessors"][prim["indices"]].get("count", 0)) // 3)
         indices = read_accessor(gltf, buffers, prim["indices"]).ravel().astype(np.int64)
     else:
         indices = np.arange(len(block.local), dtype=np.int64)

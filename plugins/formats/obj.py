@@ -21,7 +21,12 @@ from meshmark.plugins.formats.base import (
     copy_sidecar,
     triangulate_fan,
 )
-from meshmark.plugins.formats.safety import read_regular, side_file_source, side_file_target
+from meshmark.plugins.formats.safety import (
+    check_counts,
+    read_regular,
+    side_file_source,
+    side_file_target,
+)
 
 _TOKEN = re.compile(rb"\S+")
 _PLAIN_DECIMAL = re.compile(rb"^[+-]?\d*\.(\d+)$")
@@ -92,6 +97,7 @@ class ObjFormat:
         """Parse ``path``; raises :class:`CorruptFileError` on malformed ``v`` or ``f`` lines."""
         path = Path(path)
         data = path.read_bytes()
+        check_counts(_count_statements(data, b"v"), _count_statements(data, b"f"))
         lines = _split_lines(data)
         positions: list[tuple[float, float, float]] = []
         vertex_lines: list[_VertexLine] = []
@@ -114,6 +120,7 @@ class ObjFormat:
         if not positions:
             raise CorruptFileError("no vertex ('v') lines found", str(path))
         F = np.array(faces, dtype=np.int64).reshape(-1, 3)
+        check_counts(len(positions), len(F))
         if len(F) and F.max() >= len(positions):
             raise CorruptFileError(
                 f"a face refers to vertex {F.max() + 1} but the file has {len(positions)}",
@@ -128,6 +135,12 @@ class ObjFormat:
             material_libraries=libraries,
             side_files=_side_files(path.parent, libraries),
         )
+
+
+def _count_statements(data: bytes, keyword: bytes) -> int:
+    """How many lines start with ``keyword`` and a blank: a cheap bound checked before parsing."""
+    count = sum(data.count(b"\n" + keyword + blank) for blank in (b" ", b"\t"))
+    return count + int(data.startswith(keyword + b" ") or data.startswith(keyword + b"\t"))
 
 
 def _split_lines(data: bytes) -> list[bytes]:

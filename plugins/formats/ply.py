@@ -20,6 +20,7 @@ from meshmark.plugins.formats.base import (
     check_new_positions,
     triangulate_fan,
 )
+from meshmark.plugins.formats.safety import check_counts, check_ply_header
 
 _FACE_LISTS = ("vertex_indices", "vertex_index")
 
@@ -83,12 +84,15 @@ class PlyFormat:
                 raise CorruptFileError("not a PLY file (missing 'ply' magic)", str(path))
             handle.seek(0)
             raw = handle.read()
+            check_ply_header(raw)  # lying counts refused before plyfile allocates for them
             try:
                 ply = PlyData.read(io.BytesIO(raw), mmap=False)
             except Exception as err:
                 reason = " ".join(str(err).split()) or type(err).__name__
                 raise CorruptFileError(f"cannot parse PLY: {reason}", str(path)) from err
-        return PlyDocument(path, _positions(ply, path), _faces(ply, path), ply, raw)
+        document = PlyDocument(path, _positions(ply, path), _faces(ply, path), ply, raw)
+        check_counts(len(document.positions), len(document.faces))
+        return document
 
 
 def _positions(ply: PlyData, path: Path) -> np.ndarray:

@@ -29,7 +29,7 @@ from contextvars import ContextVar
 from dataclasses import dataclass
 from pathlib import Path
 
-from meshmark.core.errors import UnsafePathError
+from meshmark.core.errors import CorruptFileError, UnsafePathError
 
 _CHUNK = 1 << 20
 
@@ -143,3 +143,96 @@ def read_regular(path: Path, what: str = "file") -> bytes:
         return b"".join(chunks)
     finally:
         os.close(fd)
+
+
+# --- size ceilings ---------------------------------------------------------------------------
+
+DEFAULT_MAX_VERTICES = 20_000_000
+DEFAULT_MAX_FACES = 20_000_000
+
+
+@dataclass(frozen=True)
+class ReadLimits:
+    """The largest mesh a reader accepts (far above real assets; an admin may lower it)."""
+
+    max_vertices: int = DEFAULT_MAX_VERTICES
+    max_faces: int = DEFAULT_MAX_FACES
+
+
+_LIMITS: ContextVar[ReadLimits | None] = ContextVar("meshmark_read_limits", default=None)
+
+
+def current_limits() -> ReadLimits:
+    """The ceilings in force (see :func:`read_limits`)."""
+    return _LIMITS.get() or ReadLimits()
+
+
+@contextmanager
+def read_limits(
+    *, max_vertices: int | None = None, max_faces: int | None = None
+) -> Iterator[ReadLimits]:
+    """Use these ceilings for every file read inside the ``with`` block."""
+    base = current_limits()
+    limits = ReadLimits(
+        base.max_vertices if max_vertices is None else int(max_vertices),
+        base.max_faces if max_faces is None else int(max_faces),
+    )
+    token = _LIMITS.set(limits)
+    try:
+        yield limits
+    finally:
+        _LIMITS.reset(token)
+
+
+def check_counts(vertices: int, faces: int) -> None:
+    """A CorruptFileError if a file declares (or holds) more than the ceilings allow."""
+    limits = current_limits()
+    if vertices > limits.max_vertices:
+        raise CorruptFileError(
+            f"{vertices} vertices is more than the limit of {limits.max_vertices} vertices"
+        )
+    if faces > limits.max_faces:
+        raise CorruptFileError(f"{faces} faces is more than the limit of {limits.max_faces} faces")
+
+
+_PLY_SIZES = {
+    "char": 1, "int8": 1, "uchar": 1, "uint8": 1, "short": 2, "int16": 2, "ushort": 2,
+    "uint16": 2, "int": 4, "int32": 4, "uint": 4, "uint32": 4, "float": 4, "float32": 4,
+    "double": 8, "float64": 8,
+}  # fmt: skip
+
+
+def check_ply_header(raw: bytes) -> None:
+    """Refuse a PLY whose header declares more rows than its body can hold, before parsing.
+
+    A binary row takes at least the sum of its scalar sizes plus one count per list; an ASCII
+    row at least two bytes (a value and a line end). So a lying header costs nothing.
+    """
+    end = raw.find(b"end_header")
+    if end < 0:
+        return  # the parser reports it
+    body_start = raw.find(b"\n", end)
+    body = len(raw) - (body_start + 1 if body_start >= 0 else len(raw))
+    binary = b"format binary" in raw[:end]
+    needed, counts = 0, {}
+    element, count, row = None, 0, 0
+    for line in raw[:end].splitlines() + [b"element __end__ 0"]:
+        words = line.split()
+        if len(words) >= 3 and words[0] == b"element":
+            if element is not None:
+                needed += count * (row if binary else 2)
+                counts[element] = count
+            try:
+                element, count, row = words[1].decode("ascii", "replace"), int(words[2]), 0
+            except ValueError:
+                raise CorruptFileError(f"PLY element {words[1]!r} has a bad count") from None
+            if count < 0:
+                raise CorruptFileError(f"PLY element {element!r} declares a negative count")
+        elif len(words) >= 3 and words[0] == b"property" and element is not None:
+            kind = words[2] if words[1] == b"list" else words[1]
+            row += _PLY_SIZES.get(kind.decode("ascii", "replace"), 1)
+    check_counts(counts.get("vertex", 0), counts.get("face", 0))
+    if needed > body:
+        raise CorruptFileError(
+            f"PLY header declares {needed} bytes of rows but the file holds {body}"
+        )
