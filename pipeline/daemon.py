@@ -238,11 +238,15 @@ class Daemon:
         arrival = self._arrivals.pop(path)
         try:
             plan = plan_inbox_file(self.inbox, self.outbox, path)
+            digest = sha256_file(path)  # refuses a FIFO or device without blocking
         except UnsafePathError as exc:
             self._quarantine(path, None, exc.reason, arrival.noticed_at, outcome="refused")
             return
+        except MeshmarkError as exc:  # vanished or unreadable: look again when it changes
+            self.log("error", file=path, owner=None, outcome="failed", error=str(exc))
+            self._remember(path)
+            return
         try:
-            digest = sha256_file(path)
             job = enqueue(self.repo, plan, digest)
         except MeshmarkError as exc:
             self.log("error", file=path, owner=plan.owner_id, outcome="failed", error=str(exc))

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import hashlib
+import os
+import stat
 from pathlib import Path
 
 import numpy as np
 from plyfile import PlyData, PlyElement
 
-from meshmark.core.errors import CorruptFileError
+from meshmark.core.errors import CorruptFileError, UnsafePathError
 from meshmark.plugins.formats.base import atomic_write
 
 _CHUNK = 1 << 20
@@ -18,11 +20,21 @@ def sha256_file(path: str | Path) -> str:
     """Hex SHA-256 of a file's bytes: identifies a source asset, a delivered copy, a scan."""
     digest = hashlib.sha256()
     try:
-        with open(path, "rb") as handle:
+        # Non-blocking open, then "regular file?" on the descriptor: a FIFO, a device or
+        # /dev/zero behind a symlink is refused at once instead of hanging the caller.
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except OSError as exc:
+        raise CorruptFileError(f"cannot read file: {exc.strerror or exc}", str(path)) from None
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise UnsafePathError("not a regular file (a FIFO, device or socket)", str(path))
+        with os.fdopen(fd, "rb", closefd=False) as handle:
             for chunk in iter(lambda: handle.read(_CHUNK), b""):
                 digest.update(chunk)
     except OSError as exc:
         raise CorruptFileError(f"cannot read file: {exc.strerror or exc}", str(path)) from None
+    finally:
+        os.close(fd)
     return digest.hexdigest()
 
 

@@ -9,7 +9,12 @@ from __future__ import annotations
 from importlib.metadata import entry_points
 from pathlib import Path
 
-from meshmark.core.errors import CorruptFileError, MeshmarkError, UnsupportedFormatError
+from meshmark.core.errors import (
+    CorruptFileError,
+    MeshmarkError,
+    UnsafePathError,
+    UnsupportedFormatError,
+)
 from meshmark.plugins.formats.base import MeshDocument, MeshFormat
 
 ENTRY_POINT_GROUP = "meshmark.formats"
@@ -70,8 +75,10 @@ def read_mesh(path: str | Path) -> MeshDocument:
     """
     path = Path(path)
     fmt = format_for(path)
+    if not path.exists():
+        raise CorruptFileError("file not found", str(path))
     if not path.is_file():
-        raise CorruptFileError("file not found or not a regular file", str(path))
+        raise UnsafePathError("not a regular file (a FIFO, device or socket)", str(path))
     if path.stat().st_size == 0:
         raise CorruptFileError("file is empty", str(path))
     try:
