@@ -46,6 +46,7 @@ largest mesh any reader accepts (a file declaring more is refused before it is p
 
 from __future__ import annotations
 
+import math
 import os
 import tomllib
 from collections.abc import Mapping
@@ -63,6 +64,11 @@ ENV_CONFIG = "MESHMARK_CONFIG"
 CONFIG_FILE_NAME = "meshmark.toml"
 DEFAULT_HOME = "~/.meshmark"
 EXECUTORS = ("inprocess", "celery")
+# The ranges --snr / --bits (and the settings) accept: below 20 dB a copy is visibly deformed,
+# above 100 dB the move is below what float32 / 6-decimal files keep; fewer than 8 bits cannot
+# name an owner reliably, more than 4096 is beyond what a mesh's cells carry.
+MIN_SNR_DB, MAX_SNR_DB = 20.0, 100.0
+MIN_N_BITS, MAX_N_BITS = 8, 4096
 
 
 class ConfigError(MeshmarkError):
@@ -210,6 +216,23 @@ def _read_toml(path: Path, *, required: bool) -> dict[str, Any]:
     return values
 
 
+def check_snr_db(value: float, source: str | None = None) -> float:
+    """``value`` if it is a finite SNR in [MIN_SNR_DB, MAX_SNR_DB]; a ConfigError otherwise."""
+    snr = float(value)
+    if not math.isfinite(snr) or not MIN_SNR_DB <= snr <= MAX_SNR_DB:
+        raise ConfigError(
+            f"target SNR must be {MIN_SNR_DB:g}-{MAX_SNR_DB:g} dB, got {value!r}", source
+        )
+    return snr
+
+
+def check_n_bits(value: int, source: str | None = None) -> int:
+    """``value`` if it is a payload length in [MIN_N_BITS, MAX_N_BITS]; a ConfigError otherwise."""
+    if isinstance(value, bool) or int(value) != value or not MIN_N_BITS <= value <= MAX_N_BITS:
+        raise ConfigError(f"payload bits must be {MIN_N_BITS}-{MAX_N_BITS}, got {value!r}", source)
+    return int(value)
+
+
 def _validated(settings: Settings) -> Settings:
     """Normalise types and paths; reject values no command could work with."""
     home = Path(settings.home).expanduser()
@@ -235,8 +258,8 @@ def _validated(settings: Settings) -> Settings:
         max_faces=int(settings.max_faces),
     )
     source = str(checked.config_file) if checked.config_file else None
-    if checked.n_bits < 8:
-        raise ConfigError(f"n_bits must be at least 8, got {checked.n_bits}", source)
+    check_n_bits(checked.n_bits, source)
+    check_snr_db(checked.target_snr_db, source)
     if not 0.0 < checked.match_threshold < 1.0:
         raise ConfigError(
             f"match_threshold must be in (0, 1), got {checked.match_threshold}", source

@@ -27,7 +27,7 @@ from meshmark.core.signature import shape_signature
 from meshmark.db.models import OWNER_ACTIVE, Asset
 from meshmark.db.owner_ids import owner_id_problem
 from meshmark.db.repository import Repository
-from meshmark.pipeline.config import Settings, load_settings
+from meshmark.pipeline.config import Settings, check_n_bits, check_snr_db, load_settings
 from meshmark.pipeline.files import sha256_file, write_obj_mesh, write_ply_mesh
 from meshmark.pipeline.registry import open_repository
 from meshmark.plugins.cleaning import apply_displacement, weld_and_clean
@@ -176,6 +176,10 @@ def ingest_file(
     RegistryError; in each case no file is written.
     """
     settings = settings or load_settings()
+    if target_snr_db is not None:
+        check_snr_db(target_snr_db)
+    if n_bits is not None:
+        check_n_bits(n_bits)
     owns_repo = repo is None
     repo = repo or open_repository(settings)
     try:

@@ -20,7 +20,9 @@ STABILITY_OPTION = typer.Option(
 )
 EXECUTOR_OPTION = typer.Option("--executor", help="inprocess (default) or celery.")
 WORKERS_OPTION = typer.Option("--workers", help="Local worker processes (default 2).")
-BITS_OPTION = typer.Option("--bits", help="Payload bits of new assets (default from settings: 64).")
+BITS_OPTION = typer.Option(
+    "--bits", help="Payload bits of new assets, 8-4096 (default from settings: 64)."
+)
 
 
 def watch(

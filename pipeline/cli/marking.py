@@ -36,10 +36,12 @@ def embed(
         str | None, typer.Option("--asset", help="Reuse this registered asset (and its key).")
     ] = None,
     bits: Annotated[
-        int | None, typer.Option(help="Payload bits of a new asset (default from settings: 64).")
+        int | None,
+        typer.Option(help="Payload bits of a new asset, 8-4096 (default from settings: 64)."),
     ] = None,
     snr: Annotated[
-        float | None, typer.Option(help="Target SNR in dB of each copy (default 60).")
+        float | None,
+        typer.Option(help="Target SNR of each copy, 20-100 dB (default from settings: 60)."),
     ] = None,
     clean_output: Annotated[
         bool,
