@@ -14,7 +14,7 @@ import os
 import sqlite3
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import Any
 
@@ -269,6 +269,21 @@ def upgrade(engine: Engine, url: str) -> None:
         command.upgrade(config, "head")
 
 
+def make_private_folder(folder: Path) -> None:
+    """Create ``folder`` (and parents) if missing; a folder created here is mode 0700."""
+    folder = Path(folder)
+    if folder.is_dir():
+        return
+    folder.mkdir(parents=True, exist_ok=True, mode=0o700)
+    os.chmod(folder, 0o700)
+
+
+def create_private_file(path: Path) -> None:
+    """Create an empty file readable by its owner only, unless it exists already."""
+    with suppress(FileExistsError):
+        os.close(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600))
+
+
 def _sqlite_file(url: URL) -> Path | None:
     if url.get_backend_name() != "sqlite" or url.database in (None, "", ":memory:"):
         return None
@@ -291,9 +306,10 @@ def open_registry(url: str | None, home: Path, create: bool = False) -> Registry
         raise RegistryError(f"not a database URL: {shown}") from exc
     sqlite_file = _sqlite_file(parsed)
     if create:
-        home.mkdir(parents=True, exist_ok=True)
+        make_private_folder(home)
         if sqlite_file is not None:
             sqlite_file.parent.mkdir(parents=True, exist_ok=True)
+            create_private_file(sqlite_file)  # SQLite gives its -wal and -shm the same mode
     elif sqlite_file is not None and not sqlite_file.exists():
         # Connecting would create an empty file; refuse before that happens.
         raise RegistryError(f"no registry at {shown}: run `meshmark init`")
