@@ -638,7 +638,7 @@ class Repository:
         path = Path(path)
         try:
             document = json.loads(Path(path).read_text(encoding="utf-8"))
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError, RecursionError) as exc:
             raise RegistryError(f"cannot read registry export: {exc}", path=str(path)) from None
         if not isinstance(document, dict) or document.get("format") != EXPORT_FORMAT:
             raise RegistryError("not a meshmark registry export", path=str(path))

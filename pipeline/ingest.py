@@ -203,6 +203,13 @@ def ingest_file(
             if err.path is None:
                 err.with_path(str(path))
             raise
+        except (ArithmeticError, ValueError, IndexError, TypeError, MemoryError,
+                RecursionError) as exc:  # a hostile mesh's arithmetic corner: still one line
+            reason = " ".join(str(exc).split())
+            raise MeshmarkError(
+                f"internal error: {type(exc).__name__}{': ' + reason if reason else ''}",
+                str(path),
+            ) from exc
     finally:
         if owns_repo:
             repo.registry.close()

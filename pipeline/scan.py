@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -118,7 +120,29 @@ def _shortlist(repo: Repository, mesh: Mesh, file_sha256: str, k: int) -> list[s
 
 def scan_file(path: str | Path, *, settings: Settings, repo: Repository) -> ScanResult:
     """Search the registry blindly for the asset and owner ``path`` was marked for."""
-    path = Path(path)
+    with naming_the_file(path):
+        return _scan_file(Path(path), settings=settings, repo=repo)
+
+
+@contextmanager
+def naming_the_file(path: str | Path) -> Iterator[None]:
+    """Every error raised inside names ``path``: meshmark's own errors get it attached, any
+    other (an arithmetic corner of a hostile mesh) becomes one MeshmarkError saying so."""
+    try:
+        yield
+    except MeshmarkError as err:
+        if err.path is None:
+            err.with_path(str(path))
+        raise
+    except (ArithmeticError, ValueError, IndexError, TypeError, MemoryError,
+            RecursionError) as exc:
+        reason = " ".join(str(exc).split())
+        raise MeshmarkError(
+            f"internal error: {type(exc).__name__}{': ' + reason if reason else ''}", str(path)
+        ) from exc
+
+
+def _scan_file(path: Path, *, settings: Settings, repo: Repository) -> ScanResult:
     file_sha256 = sha256_file(path)
     mesh = _read_analysis_mesh(path, settings)
     asset_ids = _shortlist(repo, mesh, file_sha256, settings.shortlist_k)
@@ -193,7 +217,13 @@ def verify_file(
     repo: Repository,
 ) -> Candidate:
     """Test one (asset, owner) pair whatever the verdict (one candidate: no correction)."""
-    path = Path(path)
+    with naming_the_file(path):
+        return _verify_file(Path(path), asset_id, owner_id, settings=settings, repo=repo)
+
+
+def _verify_file(
+    path: Path, asset_id: str, owner_id: str, *, settings: Settings, repo: Repository
+) -> Candidate:
     asset = repo.get_asset(asset_id)
     repo.get_owner(owner_id)  # a typo in the id must not read as "no match"
     file_sha256 = sha256_file(path)

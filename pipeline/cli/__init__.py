@@ -23,7 +23,7 @@ import typer
 
 from meshmark.core.errors import MeshmarkError
 from meshmark.pipeline.cli import assets, keys, owners
-from meshmark.pipeline.cli.common import CliState
+from meshmark.pipeline.cli.common import CliState, one_line
 
 COMMAND_MODULES = (
     "meshmark.pipeline.cli.registry",
@@ -71,14 +71,28 @@ def root(
     ctx.obj = CliState(db=db, home=home, config=config, debug=debug)
 
 
+class _OneLineFormatter(logging.Formatter):
+    """Each record is one line: a file name's newline cannot forge a second record."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        text = super().format(record)
+        if record.exc_info:  # --debug tracebacks stay readable
+            return text
+        return one_line(text)
+
+
 def configure_logging(debug: bool) -> None:
-    """Warnings (debug: everything) on stderr; no module logs key material (see meshmark.db)."""
-    logging.basicConfig(
-        level=logging.DEBUG if debug else logging.WARNING,
-        stream=sys.stderr,
-        format="meshmark: %(levelname)s %(name)s: %(message)s",
-        force=True,
-    )
+    """Warnings (debug: everything) on stderr; no module logs key material (see meshmark.db).
+
+    Python warnings (numpy's overflow notes on a hostile mesh) go to the log: shown under
+    ``--debug`` only, so an error stays one line.
+    """
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(_OneLineFormatter("meshmark: %(levelname)s %(name)s: %(message)s"))
+    logging.basicConfig(level=logging.DEBUG if debug else logging.WARNING, handlers=[handler],
+                        force=True)
+    logging.captureWarnings(True)
+    logging.getLogger("py.warnings").setLevel(logging.DEBUG if debug else logging.ERROR)
 
 
 def _register_commands() -> None:
@@ -92,9 +106,11 @@ _register_commands()
 def error_line(err: BaseException) -> str:
     """The one line an error becomes on stderr."""
     if isinstance(err, MeshmarkError):
-        return f"meshmark: {err}"
+        return one_line(f"meshmark: {err}")
     reason = " ".join(str(err).split())
-    return f"meshmark: internal error: {type(err).__name__}{': ' + reason if reason else ''}"
+    return one_line(
+        f"meshmark: internal error: {type(err).__name__}{': ' + reason if reason else ''}"
+    )
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -57,6 +57,19 @@ class CliState:
             repo.registry.close()
 
 
+def one_line(text: str) -> str:
+    """``text`` as one printable line: control characters (a newline in a file name), bidi
+    overrides and undecodable bytes of a file name are shown escaped, never acted on."""
+    text = text.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+    out = []
+    for char in text:
+        if char.isprintable() or char == " ":
+            out.append(char)
+        else:
+            out.append(char.encode("unicode_escape").decode("ascii"))
+    return "".join(out)
+
+
 def state(ctx: typer.Context) -> CliState:
     """The invocation's global options (set by the root callback)."""
     obj = ctx.find_root().obj

@@ -9,7 +9,15 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 from meshmark.core.errors import MeshmarkError
-from meshmark.pipeline.cli.common import JSON_OPTION, print_json, probability, record, state, table
+from meshmark.pipeline.cli.common import (
+    JSON_OPTION,
+    one_line,
+    print_json,
+    probability,
+    record,
+    state,
+    table,
+)
 
 if TYPE_CHECKING:
     from meshmark.pipeline.scan import ScanResult
@@ -135,7 +143,7 @@ def scan(
                 if len(files) == 1:
                     raise
                 errors += 1
-                typer.echo(f"meshmark: {err}", err=True)
+                typer.echo(one_line(f"meshmark: {err}"), err=True)
     if as_json:
         documents = [r.to_dict() for r in results]
         print_json(documents[0] if len(files) == 1 else documents)

@@ -9,8 +9,11 @@ from __future__ import annotations
 from importlib.metadata import entry_points
 from pathlib import Path
 
+import numpy as np
+
 from meshmark.core.errors import (
     CorruptFileError,
+    InvalidMeshError,
     MeshmarkError,
     UnsafePathError,
     UnsupportedFormatError,
@@ -63,6 +66,19 @@ def format_for(path: str | Path) -> MeshFormat:
     )
 
 
+# Far beyond any real model in any unit, and far below where squares and sums overflow float64.
+MAX_COORDINATE = 1e15
+
+
+def check_coordinates(positions: np.ndarray) -> None:
+    """An InvalidMeshError unless every coordinate is finite and at most MAX_COORDINATE."""
+    P = np.asarray(positions, dtype=np.float64)
+    if P.size and not np.all(np.isfinite(P)):
+        raise InvalidMeshError("the file has NaN or infinite vertex coordinates")
+    if P.size and float(np.abs(P).max()) > MAX_COORDINATE:
+        raise InvalidMeshError(f"vertex coordinates beyond +-{MAX_COORDINATE:g}")
+
+
 def read_mesh(path: str | Path) -> MeshDocument:
     """Read any supported file.
 
@@ -82,7 +98,9 @@ def read_mesh(path: str | Path) -> MeshDocument:
     if path.stat().st_size == 0:
         raise CorruptFileError("file is empty", str(path))
     try:
-        return fmt.read(path)
+        document = fmt.read(path)
+        check_coordinates(document.positions)
+        return document
     except MeshmarkError as err:
         if err.path is None:
             err.with_path(str(path))
