@@ -11,6 +11,7 @@ from __future__ import annotations
 import base64
 import binascii
 import hashlib
+import hmac
 import logging
 import os
 import secrets
@@ -36,6 +37,14 @@ _KEY_ID_LABEL = b"meshmark/master-key-id/v1\x00"
 def master_key_id(master: bytes) -> str:
     """Public fingerprint of a master key (16 hex digits), stored beside every ciphertext."""
     return hashlib.sha256(_KEY_ID_LABEL + master).hexdigest()[:16]
+
+
+_CHECK_LABEL = b"meshmark/master-key-check/v1"
+
+
+def master_key_check(master: bytes) -> str:
+    """The check value a registry stores of its master key: HMAC-SHA256 of a fixed label."""
+    return hmac.new(bytes(master), _CHECK_LABEL, hashlib.sha256).hexdigest()
 
 
 def generate_master_key() -> bytes:
@@ -77,7 +86,8 @@ def read_master_key_file(path: Path) -> bytes:
         info = path.stat()
     except FileNotFoundError as exc:
         raise RegistryError(
-            f"no master key: run `meshmark init` or set {MASTER_KEY_ENV}", path=str(path)
+            f"no master key: restore it from your backup or set {MASTER_KEY_ENV} (a new "
+            "registry gets one from `meshmark init`, an existing one never does)", path=str(path)
         ) from exc
     mode = stat.S_IMODE(info.st_mode)
     if mode & 0o077:

@@ -275,3 +275,16 @@ class Job(Base):
 
     def __repr__(self) -> str:
         return f"Job(id={self.id!r}, state={self.state!r}, owner_id={self.owner_id!r})"
+
+
+class RegistrySetting(Base):
+    """A named value of the registry itself, e.g. ``master_key_check`` (never a secret: the
+    check value is an HMAC under the master key, which does not reveal the key)."""
+
+    __tablename__ = "registry_settings"
+
+    name: Mapped[str] = mapped_column(String(64), primary_key=True)
+    value: Mapped[str] = mapped_column(Text)
+
+    def __repr__(self) -> str:
+        return f"RegistrySetting(name={self.name!r})"

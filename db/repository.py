@@ -38,12 +38,13 @@ from meshmark.db.models import (
     IssuedCopy,
     Job,
     Owner,
+    RegistrySetting,
     Scan,
     UTCDateTime,
     utcnow,
 )
 from meshmark.db.owner_ids import check_owner_id
-from meshmark.db.session import Registry, head_revision
+from meshmark.db.session import MASTER_KEY_CHECK, Registry, head_revision
 
 log = logging.getLogger(__name__)
 
@@ -770,6 +771,12 @@ class Repository:
                         f"{len(foreign)} asset key(s) (first: {foreign[0]}) are sealed under "
                         "neither the old nor the new master key"
                     )
+                check = session.get(RegistrySetting, MASTER_KEY_CHECK)
+                if check is None:
+                    session.add(RegistrySetting(name=MASTER_KEY_CHECK,
+                                                value=crypto.master_key_check(new)))
+                else:
+                    check.value = crypto.master_key_check(new)
                 for row in rows:
                     if row.master_key_id == new_id:
                         continue

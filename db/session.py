@@ -9,6 +9,7 @@ of failing half-way through a read-then-write transaction. PostgreSQL is reached
 
 from __future__ import annotations
 
+import hmac
 import logging
 import os
 import sqlite3
@@ -24,16 +25,17 @@ from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
 from sqlalchemy import create_engine, event, inspect, select, text
 from sqlalchemy.engine import URL, Connection, Engine, make_url
-from sqlalchemy.exc import DBAPIError, SQLAlchemyError
+from sqlalchemy.exc import DBAPIError, IntegrityError, SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 
 from meshmark.core.errors import RegistryError
 from meshmark.db import crypto
-from meshmark.db.models import AssetKey
+from meshmark.db.models import AssetKey, RegistrySetting
 
 log = logging.getLogger(__name__)
 
 SQLITE_BUSY_TIMEOUT_S = 30.0
+MASTER_KEY_CHECK = "master_key_check"  # registry_settings row: crypto.master_key_check(master)
 MIGRATIONS_DIR = Path(__file__).resolve().parent / "migrations"
 # Arbitrary constant: serialises concurrent `meshmark init` runs against one PostgreSQL database.
 _PG_MIGRATION_LOCK = 0x6D6D_6462
@@ -177,8 +179,37 @@ class Registry:
         if self._master is None:
             if not self.master_key_from_env:
                 self._finish_interrupted_rotation()
-            self._master = crypto.load_master_key(self.home)
+            master = crypto.load_master_key(self.home)
+            self._check_master_key(master)
+            self._master = master
         return self._master
+
+    def _check_master_key(self, master: bytes) -> None:
+        """Refuse any key but this registry's: its stored check value, or (a registry from
+        before the check value) the key its asset keys are sealed under, recorded now."""
+        expected = crypto.master_key_check(master)
+        refused = RegistryError(
+            f"master key {crypto.master_key_id(master)} is not this registry's master key "
+            f"(registry at {safe_url(self.url)}): refusing to read or seal any key with it"
+        )
+        try:
+            with self.write() as session:
+                row = session.get(RegistrySetting, MASTER_KEY_CHECK)
+                if row is not None:
+                    if not hmac.compare_digest(row.value, expected):
+                        raise refused
+                    return
+                used = set(session.scalars(select(AssetKey.master_key_id).distinct()))
+                if used and crypto.master_key_id(master) not in used:
+                    raise refused
+                session.add(RegistrySetting(name=MASTER_KEY_CHECK, value=expected))
+        except RegistryError as exc:
+            if not isinstance(exc.__cause__, IntegrityError):
+                raise
+            with self.read() as session:  # another process recorded it first: compare with it
+                row = session.get(RegistrySetting, MASTER_KEY_CHECK)
+            if row is None or not hmac.compare_digest(row.value, expected):
+                raise refused from None
 
     def _finish_interrupted_rotation(self) -> None:
         """A rotation died between its commit and its rename: keep the key the rows need."""
@@ -320,11 +351,16 @@ def open_registry(url: str | None, home: Path, create: bool = False) -> Registry
     registry = Registry(str(url), home, engine)
     try:
         if create:
-            crypto.load_master_key(home, create=True)  # never overwrites an existing key
+            # An existing registry never gets a new key: that would split it in two.
+            existing = _has_been_initialised(engine)
+            crypto.load_master_key(home, create=not existing)  # never overwrites a key
             upgrade(engine, str(url))
+            _ = registry.master_key  # checks the key against the registry (or records it)
             log.info("registry at %s is at revision %s", shown, head_revision())
         else:
             _check_initialised(registry, shown)
+            if registry.master_key_from_env:
+                _ = registry.master_key  # a wrong MESHMARK_MASTER_KEY is refused at once
     except SQLAlchemyError as exc:
         engine.dispose()
         raise RegistryError(f"cannot open registry at {shown}: {describe_db_error(exc)}") from exc
@@ -332,6 +368,13 @@ def open_registry(url: str | None, home: Path, create: bool = False) -> Registry
         engine.dispose()
         raise
     return registry
+
+
+def _has_been_initialised(engine: Engine) -> bool:
+    with engine.connect() as conn:
+        if not inspect(conn).has_table("alembic_version"):
+            return False
+        return MigrationContext.configure(conn).get_current_revision() is not None
 
 
 def _check_initialised(registry: Registry, shown: str) -> None:

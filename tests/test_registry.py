@@ -284,11 +284,14 @@ def test_wrong_master_key_is_refused(
     registry.close()
     other = crypto.generate_master_key()
     monkeypatch.setenv(crypto.MASTER_KEY_ENV, base64.b64encode(other).decode())
+    # Issue 12 #6: the registry's check value refuses the wrong key as soon as it is opened.
+    with pytest.raises(RegistryError, match="not this registry's master key"):
+        open_registry(backend_url, home)
+    monkeypatch.delenv(crypto.MASTER_KEY_ENV)
     registry = open_registry(backend_url, home)
-    with pytest.raises(RegistryError, match=f"key of asset {asset_id} is encrypted under"):
-        Repository(registry).load_key(asset_id)
     with registry.write() as session:  # a forged key id still does not open it
         session.get(AssetKey, asset_id).master_key_id = crypto.master_key_id(other)
+    registry.set_master_key(other)  # as if the check were bypassed
     with pytest.raises(RegistryError, match="wrong master key or tampered registry"):
         Repository(registry).load_key(asset_id)
     registry.close()
