@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import unicodedata
 
-from meshmark.core.errors import RegistryError
+from meshmark.db.errors import RegistryError
 
 OWNER_ID_MAX_CHARS = 200
 OWNER_ID_MAX_BYTES = 255

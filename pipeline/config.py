@@ -54,8 +54,8 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
-from meshmark.core.errors import MeshmarkError
-from meshmark.db.session import default_url
+from meshmark.db.database import default_url
+from meshmark.pipeline.errors import ConfigError
 
 ENV_HOME = "MESHMARK_HOME"
 ENV_DB = "MESHMARK_DB"
@@ -69,10 +69,6 @@ EXECUTORS = ("inprocess", "celery")
 # name an owner reliably, more than 4096 is beyond what a mesh's cells carry.
 MIN_SNR_DB, MAX_SNR_DB = 20.0, 100.0
 MIN_N_BITS, MAX_N_BITS = 8, 4096
-
-
-class ConfigError(MeshmarkError):
-    """The config file or a setting is unusable (names the file and the key)."""
 
 
 @dataclass(frozen=True)
@@ -192,8 +188,9 @@ def _read_toml(path: Path, *, required: bool) -> dict[str, Any]:
         raise ConfigError(f"cannot read config: {' '.join(str(exc).split())}", str(path)) from None
     values: dict[str, Any] = {}
     for key, value in document.items():
+        items: list[tuple[str, Any]]
         if isinstance(value, dict) and key in _TOML_KEYS and key != "":
-            table, items = key, value.items()
+            table, items = key, list(value.items())
         else:
             table, items = "", [(key, value)]
         for name, item in items:

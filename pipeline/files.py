@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 from plyfile import PlyData, PlyElement
 
-from meshmark.core.errors import CorruptFileError, UnsafePathError
 from meshmark.plugins.formats.base import atomic_write
+from meshmark.plugins.formats.errors import CorruptFileError, UnsafeFileError
 
 _CHUNK = 1 << 20
 
@@ -27,7 +27,7 @@ def sha256_file(path: str | Path) -> str:
         raise CorruptFileError(f"cannot read file: {exc.strerror or exc}", str(path)) from None
     try:
         if not stat.S_ISREG(os.fstat(fd).st_mode):
-            raise UnsafePathError("not a regular file (a FIFO, device or socket)", str(path))
+            raise UnsafeFileError("not a regular file (a FIFO, device or socket)", str(path))
         with os.fdopen(fd, "rb", closefd=False) as handle:
             for chunk in iter(lambda: handle.read(_CHUNK), b""):
                 digest.update(chunk)

@@ -13,12 +13,14 @@ from pathlib import Path
 import pytest
 from meshfiles import bumpy_sphere, write_gltf, write_obj
 
-from meshmark.core.errors import MeshmarkError, RegistryError, UnsafePathError
+from meshmark.core.errors import MeshmarkError
+from meshmark.db.errors import RegistryError
 from meshmark.db.owner_ids import check_owner_id
 from meshmark.pipeline.config import Settings, load_settings
-from meshmark.pipeline.ingest import ingest_file
-from meshmark.pipeline.jobs import plan_inbox_file
-from meshmark.pipeline.registry import open_repository
+from meshmark.pipeline.connect import open_repository
+from meshmark.pipeline.embed import embed_file
+from meshmark.pipeline.inbox import plan_inbox_file
+from meshmark.plugins.formats.errors import UnsafeFileError as UnsafePathError
 from meshmark.plugins.formats.safety import side_policy
 
 
@@ -32,7 +34,7 @@ def repo(settings: Settings):
     repository = open_repository(settings, create=True)
     repository.add_owner("alice")
     yield repository
-    repository.registry.close()
+    repository.close()
 
 
 BAD_IDS = [
@@ -60,13 +62,13 @@ def test_owner_dot_dot_already_in_the_registry_cannot_write_above_the_output(
 ):
     from meshmark.db.models import Owner, utcnow
 
-    with repo.registry.write() as session:  # as an older meshmark let it in
+    with repo.database.write() as session:  # as an older meshmark let it in
         session.add(Owner(id="..", status="active", created_at=utcnow()))
     V, F = bumpy_sphere()
     source = write_obj(tmp_path / "in" / "m.obj", V, F)
     out = tmp_path / "deep" / "out"
     with pytest.raises(MeshmarkError, match="invalid owner id"):
-        ingest_file(source, ["alice", ".."], out, settings=settings, repo=repo)
+        embed_file(source, ["alice", ".."], out, settings=settings, repo=repo)
     assert not (tmp_path / "deep" / "m.obj").exists()
     assert not out.exists() or not any(out.rglob("*.obj"))
 

@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 from meshfiles import bumpy_sphere, glb_bytes, gltf_document, ply_bytes, run_limited, write_obj
 
-from meshmark.core.errors import CorruptFileError
 from meshmark.plugins.formats import read_mesh
+from meshmark.plugins.formats.errors import CorruptFileError
 from meshmark.plugins.formats.safety import read_limits
 
 CEILING = 1536 * 1024 * 1024

@@ -13,10 +13,10 @@ from pathlib import Path
 
 import pytest
 
-from meshmark.core.errors import RegistryError
 from meshmark.db import crypto
+from meshmark.db.database import open_database as open_registry
+from meshmark.db.errors import RegistryError
 from meshmark.db.repository import Repository
-from meshmark.db.session import open_registry
 
 BLOB = b"k" * 40
 

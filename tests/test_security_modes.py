@@ -7,7 +7,7 @@ import stat
 from pathlib import Path
 
 from meshmark.pipeline.config import load_settings
-from meshmark.pipeline.registry import open_repository
+from meshmark.pipeline.connect import open_repository
 
 
 def mode(path: Path) -> int:
@@ -29,6 +29,6 @@ def test_init_creates_a_private_home_and_registry(meshmark_home: Path, tmp_path:
         export = tmp_path / "export.json"
         repo.export_registry(export)
         assert mode(export) == 0o600
-        repo.registry.close()
+        repo.database.close()
     finally:
         os.umask(old)

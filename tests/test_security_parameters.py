@@ -16,8 +16,8 @@ from meshmark.pipeline.config import (
     ConfigError,
     load_settings,
 )
-from meshmark.pipeline.ingest import ingest_file
-from meshmark.pipeline.registry import open_repository
+from meshmark.pipeline.connect import open_repository
+from meshmark.pipeline.embed import embed_file
 
 
 @pytest.fixture
@@ -30,7 +30,7 @@ def repo(settings):
     repository = open_repository(settings, create=True)
     repository.add_owner("alice")
     yield repository
-    repository.registry.close()
+    repository.close()
 
 
 @pytest.fixture
@@ -46,7 +46,7 @@ def model(tmp_path: Path) -> Path:
                                  MIN_SNR_DB - 0.5, MAX_SNR_DB + 0.5])
 def test_out_of_range_snr_is_refused_and_records_nothing(tmp_path, model, settings, repo, snr):
     with pytest.raises(MeshmarkError, match="SNR"):
-        ingest_file(model, ["alice"], tmp_path / "out.ply", target_snr_db=snr,
+        embed_file(model, ["alice"], tmp_path / "out.ply", target_snr_db=snr,
                     settings=settings, repo=repo)
     assert repo.count_assets() == 0 and not (tmp_path / "out.ply").exists()
 
@@ -55,7 +55,7 @@ def test_out_of_range_snr_is_refused_and_records_nothing(tmp_path, model, settin
 def test_out_of_range_bits_are_refused_and_register_nothing(tmp_path, model, settings, repo,
                                                             bits):
     with pytest.raises(MeshmarkError, match="bits"):
-        ingest_file(model, ["alice"], tmp_path / "out.ply", n_bits=bits, settings=settings,
+        embed_file(model, ["alice"], tmp_path / "out.ply", n_bits=bits, settings=settings,
                     repo=repo)
     assert repo.count_assets() == 0
 

@@ -13,12 +13,14 @@ from pathlib import Path
 import pytest
 from meshfiles import bumpy_sphere, call_with_deadline, write_gltf, write_obj
 
-from meshmark.core.errors import MeshmarkError, UnsafePathError
+from meshmark.core.errors import MeshmarkError
 from meshmark.db.models import JOB_FAILED
 from meshmark.pipeline.config import Settings, load_settings
-from meshmark.pipeline.ingest import ingest_file
-from meshmark.pipeline.jobs import JobPlan, enqueue, run_job
-from meshmark.pipeline.registry import open_repository
+from meshmark.pipeline.connect import open_repository
+from meshmark.pipeline.embed import embed_file
+from meshmark.pipeline.inbox import JobPlan
+from meshmark.pipeline.worker import enqueue, run_job
+from meshmark.plugins.formats.errors import UnsafeFileError as UnsafePathError
 
 
 @pytest.fixture
@@ -31,7 +33,7 @@ def repo(settings: Settings):
     repository = open_repository(settings, create=True)
     repository.add_owner("alice")
     yield repository
-    repository.registry.close()
+    repository.close()
 
 
 @pytest.fixture
@@ -57,7 +59,7 @@ def test_mtllib_symlink_to_the_master_key_is_refused(tmp_path, settings, repo, s
     (source.parent / "model.mtl").symlink_to(settings.home / "master.key")
     out = tmp_path / "out"
     with pytest.raises(UnsafePathError, match="model.mtl"):
-        ingest_file(source, ["alice"], out / "model.obj", settings=settings, repo=repo)
+        embed_file(source, ["alice"], out / "model.obj", settings=settings, repo=repo)
     assert leaked(out, secret) == []
     assert not (out / "model.obj").exists()
 
@@ -69,7 +71,7 @@ def test_texture_symlink_to_the_master_key_is_refused(tmp_path, settings, repo, 
     (source.parent / "tex" / "key.png").symlink_to(settings.home / "master.key")
     out = tmp_path / "out"
     with pytest.raises(UnsafePathError, match="key.png"):
-        ingest_file(source, ["alice"], out / "model.obj", settings=settings, repo=repo)
+        embed_file(source, ["alice"], out / "model.obj", settings=settings, repo=repo)
     assert leaked(out, secret) == []
 
 
@@ -81,7 +83,7 @@ def test_side_file_inside_the_home_is_refused_even_without_a_symlink(
     source = obj_with(tmp_path, f"mtllib {rel}")
     out = tmp_path / "delivered"
     with pytest.raises(UnsafePathError, match="home"):
-        ingest_file(source, ["alice"], out / "model.obj", settings=settings, repo=repo)
+        embed_file(source, ["alice"], out / "model.obj", settings=settings, repo=repo)
     assert leaked(out, secret) == []
 
 
@@ -94,14 +96,14 @@ def test_gltf_image_and_spare_buffer_symlinks_are_refused(tmp_path, settings, re
     source = write_gltf(folder / "scene.gltf", V, F, extra={"images": [{"uri": "look.png"}]})
     out = tmp_path / "out"
     with pytest.raises(UnsafePathError, match="look.png"):
-        ingest_file(source, ["alice"], out / "scene.gltf", settings=settings, repo=repo)
+        embed_file(source, ["alice"], out / "scene.gltf", settings=settings, repo=repo)
     assert leaked(out, secret) == []
 
     (folder / "spare.bin").symlink_to(key)
     source = write_gltf(folder / "scene2.gltf", V, F,
                         extra={"buffers": [{"uri": "spare.bin", "byteLength": 32}]})
     with pytest.raises(UnsafePathError, match="spare.bin"):
-        ingest_file(source, ["alice"], out / "scene2.gltf", settings=settings, repo=repo)
+        embed_file(source, ["alice"], out / "scene2.gltf", settings=settings, repo=repo)
     assert leaked(out, secret) == []
 
 
@@ -110,7 +112,7 @@ def test_a_fifo_side_file_is_refused_not_waited_for(tmp_path, settings, repo):
     fifo = source.parent / "model.mtl"
     os.mkfifo(fifo)
     with pytest.raises(UnsafePathError, match="regular file"):
-        call_with_deadline(lambda: ingest_file(
+        call_with_deadline(lambda: embed_file(
             source, ["alice"], tmp_path / "out" / "model.obj", settings=settings, repo=repo
         ), 60.0, (fifo,))
 
@@ -123,7 +125,7 @@ def test_side_files_inside_the_input_tree_are_still_copied(tmp_path, settings, r
     (source.parent / "tex" / "a.png").write_bytes(b"png")
     (source.parent / "alias.mtl").symlink_to("mat/model.mtl")  # a symlink that stays inside
     out = tmp_path / "out" / "model.obj"
-    ingest_file(source, ["alice"], out, settings=settings, repo=repo)
+    embed_file(source, ["alice"], out, settings=settings, repo=repo)
     assert (out.parent / "mat" / "model.mtl").read_text().startswith("newmtl a")
     assert (out.parent / "tex" / "a.png").read_bytes() == b"png"
 
@@ -145,5 +147,5 @@ def test_refusal_is_a_meshmark_error_naming_the_input(tmp_path, settings, repo):
     if not Path("/etc/hostname").is_file():
         pytest.skip("no /etc/hostname here")
     with pytest.raises(MeshmarkError) as caught:
-        ingest_file(source, ["alice"], tmp_path / "out" / "m.obj", settings=settings, repo=repo)
+        embed_file(source, ["alice"], tmp_path / "out" / "m.obj", settings=settings, repo=repo)
     assert str(source) in str(caught.value)

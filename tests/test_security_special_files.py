@@ -16,10 +16,10 @@ from meshfiles import bumpy_sphere, call_with_deadline, ply_bytes
 
 from meshmark.core.errors import MeshmarkError
 from meshmark.pipeline.config import load_settings
+from meshmark.pipeline.connect import open_repository
 from meshmark.pipeline.daemon import Daemon
+from meshmark.pipeline.embed import embed_file
 from meshmark.pipeline.files import sha256_file
-from meshmark.pipeline.ingest import ingest_file
-from meshmark.pipeline.registry import open_repository
 from meshmark.pipeline.scan import scan_file
 
 
@@ -33,7 +33,7 @@ def repo(settings):
     repository = open_repository(settings, create=True)
     repository.add_owner("alice")
     yield repository
-    repository.registry.close()
+    repository.close()
 
 
 @pytest.fixture
@@ -66,7 +66,7 @@ def test_scan_and_embed_of_special_files_fail_naming_the_file(fifo, zero, settin
                                (fifo,))
         assert str(path) in str(caught.value)
         with pytest.raises(MeshmarkError, match="not a regular file"):
-            call_with_deadline(lambda p=path: ingest_file(
+            call_with_deadline(lambda p=path: embed_file(
                 p, ["alice"], tmp_path / "out" / "x.ply", settings=settings, repo=repo
             ), 20.0, (fifo,))
 

@@ -11,14 +11,13 @@ from pathlib import Path
 
 import numpy as np
 
-from meshmark.core.errors import (
+from meshmark.core.errors import InvalidMeshError, MeshmarkError
+from meshmark.plugins.formats.base import MeshDocument, MeshFormat
+from meshmark.plugins.formats.errors import (
     CorruptFileError,
-    InvalidMeshError,
-    MeshmarkError,
-    UnsafePathError,
+    UnsafeFileError,
     UnsupportedFormatError,
 )
-from meshmark.plugins.formats.base import MeshDocument, MeshFormat
 
 ENTRY_POINT_GROUP = "meshmark.formats"
 
@@ -94,7 +93,7 @@ def read_mesh(path: str | Path) -> MeshDocument:
     if not path.exists():
         raise CorruptFileError("file not found", str(path))
     if not path.is_file():
-        raise UnsafePathError("not a regular file (a FIFO, device or socket)", str(path))
+        raise UnsafeFileError("not a regular file (a FIFO, device or socket)", str(path))
     if path.stat().st_size == 0:
         raise CorruptFileError("file is empty", str(path))
     try:

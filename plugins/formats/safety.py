@@ -7,7 +7,7 @@ symlink to it, ``../../elsewhere``, a FIFO. The rules, in one place:
 * **Sources** (:func:`side_file_source`): a side file is taken only if it resolves (symlinks
   followed) to a **regular file** inside the input's own folder tree or under one of the
   :attr:`SidePolicy.asset_roots` an admin configured, and never inside a protected folder
-  (the meshmark home). Anything else is an :class:`UnsafePathError` naming the side file, so
+  (the meshmark home). Anything else is an :class:`UnsafeFileError` naming the side file, so
   ``embed`` fails before writing and the daemon quarantines the input. A side file that does not
   exist is skipped, as before.
 * **Reading** (:func:`read_regular`): opened without blocking and without following a final
@@ -29,7 +29,7 @@ from contextvars import ContextVar
 from dataclasses import dataclass
 from pathlib import Path
 
-from meshmark.core.errors import CorruptFileError, UnsafePathError
+from meshmark.plugins.formats.errors import CorruptFileError, UnsafeFileError
 
 _CHUNK = 1 << 20
 
@@ -81,11 +81,11 @@ def _real(path: Path) -> Path:
 def side_file_source(base_dir: Path, name: str) -> Path | None:
     """The real path of side file ``name`` (relative to ``base_dir``), or None if it is absent.
 
-    Raises :class:`UnsafePathError` when it exists but is not a regular file inside the input's
+    Raises :class:`UnsafeFileError` when it exists but is not a regular file inside the input's
     folder tree (or an asset root), or lies inside a protected folder.
     """
     if "\x00" in name:
-        raise UnsafePathError(f"side file name {name!r} contains a NUL byte")
+        raise UnsafeFileError(f"side file name {name!r} contains a NUL byte")
     base = Path(os.path.abspath(base_dir))
     candidate = Path(os.path.normpath(base / name))
     if not os.path.lexists(candidate):
@@ -94,17 +94,17 @@ def side_file_source(base_dir: Path, name: str) -> Path | None:
     policy = current_policy()
     for protected in policy.protected:
         if _within(real, _real(protected)):
-            raise UnsafePathError(f"side file {name!r} lies inside the meshmark home")
+            raise UnsafeFileError(f"side file {name!r} lies inside the meshmark home")
     roots = [_real(base), *(_real(root) for root in policy.asset_roots)]
     if not any(_within(real, root) for root in roots):
         how = "a symlink leading" if os.path.islink(candidate) or real != candidate else "a path"
-        raise UnsafePathError(f"side file {name!r} is {how} outside the input's folder")
+        raise UnsafeFileError(f"side file {name!r} is {how} outside the input's folder")
     try:
         info = os.stat(real)
     except OSError as exc:
-        raise UnsafePathError(f"side file {name!r} cannot be read: {exc.strerror}") from None
+        raise UnsafeFileError(f"side file {name!r} cannot be read: {exc.strerror}") from None
     if not stat.S_ISREG(info.st_mode):
-        raise UnsafePathError(f"side file {name!r} is not a regular file")
+        raise UnsafeFileError(f"side file {name!r} is not a regular file")
     return real
 
 
@@ -112,17 +112,17 @@ def side_file_target(out_dir: Path, name: str) -> Path:
     """Where side file ``name`` goes beside an output in ``out_dir``: inside it, or refused.
 
     The name is normalised first (``a/../b`` is ``b``); one that climbs out of ``out_dir``, or a
-    folder on the way that is a symlink leading out, is an :class:`UnsafePathError`.
+    folder on the way that is a symlink leading out, is an :class:`UnsafeFileError`.
     """
     out = Path(os.path.abspath(out_dir))
     target = Path(os.path.normpath(out / name))
     if not _within(target, out) or target == out:
-        raise UnsafePathError(f"side file {name!r} would be written outside the output folder")
+        raise UnsafeFileError(f"side file {name!r} would be written outside the output folder")
     probe = target.parent
     while not os.path.lexists(probe) and probe != out:
         probe = probe.parent
     if not _within(_real(probe), _real(out)):
-        raise UnsafePathError(f"side file {name!r} would be written through a symlink leading "
+        raise UnsafeFileError(f"side file {name!r} would be written through a symlink leading "
                               "outside the output folder")
     return target
 
@@ -133,10 +133,10 @@ def read_regular(path: Path, what: str = "file") -> bytes:
     try:
         fd = os.open(path, flags | getattr(os, "O_NOFOLLOW", 0))
     except OSError as exc:
-        raise UnsafePathError(f"{what} cannot be opened: {exc.strerror}", str(path)) from None
+        raise UnsafeFileError(f"{what} cannot be opened: {exc.strerror}", str(path)) from None
     try:
         if not stat.S_ISREG(os.fstat(fd).st_mode):
-            raise UnsafePathError(f"{what} is not a regular file", str(path))
+            raise UnsafeFileError(f"{what} is not a regular file", str(path))
         chunks = []
         while chunk := os.read(fd, _CHUNK):
             chunks.append(chunk)

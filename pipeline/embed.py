@@ -1,6 +1,8 @@
 """The embed use case: one source file in, one marked copy per owner out, every copy recorded.
 
-    results = ingest_file("chair.glb", ["alice", "bob"], "out/", settings=settings, repo=repo)
+    results = embed_file("chair.glb", ["alice", "bob"], "out/", settings=settings, repo=repo)
+
+(The Celery task running it keeps its historical name, ``meshmark.ingest_file``.)
 
 Steps: check the owners and the output paths (before anything is read or written), read the file
 with its format plugin, weld and clean it into the analysis mesh, analyse it once, register the
@@ -19,17 +21,19 @@ from typing import Any
 
 import numpy as np
 
-from meshmark.core import scheme
-from meshmark.core.errors import MeshmarkError, RegistryError
+from meshmark.core import api
+from meshmark.core.errors import MeshmarkError
 from meshmark.core.hashing import owner_codeword
 from meshmark.core.keys import AssetKey
 from meshmark.core.signature import shape_signature
+from meshmark.db.errors import RegistryError
 from meshmark.db.models import OWNER_ACTIVE, Asset
 from meshmark.db.owner_ids import owner_id_problem
 from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings, check_n_bits, check_snr_db, load_settings
+from meshmark.pipeline.connect import open_repository
+from meshmark.pipeline.errors import EmbedError
 from meshmark.pipeline.files import sha256_file, write_obj_mesh, write_ply_mesh
-from meshmark.pipeline.registry import open_repository
 from meshmark.plugins.cleaning import apply_displacement, weld_and_clean
 from meshmark.plugins.formats import format_for, read_mesh
 from meshmark.plugins.formats.safety import read_limits, side_policy
@@ -38,10 +42,6 @@ log = logging.getLogger(__name__)
 
 
 CLEAN_WRITERS = {".ply": write_ply_mesh, ".obj": write_obj_mesh}
-
-
-class IngestError(MeshmarkError):
-    """The request itself is unusable (owners, output paths, asset): nothing was written."""
 
 
 @dataclass(frozen=True)
@@ -86,42 +86,42 @@ def output_paths(input_path: Path, owner_ids: list[str], out: Path) -> dict[str,
     if len(owner_ids) == 1 and not out.is_dir():
         paths = {owner_ids[0]: out}
         if format_for(out).name != format_for(input_path).name:
-            raise IngestError(
+            raise EmbedError(
                 f"output must keep the input's format ({input_path.suffix}), got {out.suffix!r}",
                 str(out),
             )
     else:
         if out.exists() and not out.is_dir():
-            raise IngestError("output for several owners must be a folder", str(out))
+            raise EmbedError("output for several owners must be a folder", str(out))
         paths = {owner: out / owner / input_path.name for owner in owner_ids}
         for owner, path in paths.items():  # an owner id is one plain folder name
             if path.parent.parent != out or path.parent.name != owner:
-                raise IngestError(f"owner id {ascii(owner)} is not a folder name", str(out))
+                raise EmbedError(f"owner id {ascii(owner)} is not a folder name", str(out))
     source = input_path.resolve()
     for path in paths.values():
         if path.resolve() == source:
-            raise IngestError("output would overwrite the input", str(path))
+            raise EmbedError("output would overwrite the input", str(path))
     return paths
 
 
 def _check_owners(repo: Repository, owner_ids: list[str]) -> list[str]:
     """Distinct owner ids, in order; every one must exist and be active."""
     if not owner_ids:
-        raise IngestError("no owner given")
+        raise EmbedError("no owner given")
     unique = list(dict.fromkeys(owner_ids))
     for owner_id in unique:  # every id is a folder name: check them all before any lookup
         problem = owner_id_problem(owner_id)
         if problem is not None:
-            raise IngestError(f"invalid owner id {ascii(owner_id)[:80]}: {problem}")
+            raise EmbedError(f"invalid owner id {ascii(owner_id)[:80]}: {problem}")
     for owner_id in unique:
         try:
             owner = repo.get_owner(owner_id)
         except RegistryError:
-            raise IngestError(
+            raise EmbedError(
                 f"unknown owner {owner_id!r}: add it with `meshmark owners add`"
             ) from None
         if owner.status != OWNER_ACTIVE:
-            raise IngestError(f"owner {owner_id!r} is disabled")
+            raise EmbedError(f"owner {owner_id!r} is disabled")
     return unique
 
 
@@ -139,6 +139,7 @@ def _resolve_asset(
     n_bits: int | None,
 ) -> tuple[Asset | None, AssetKey | None]:
     """The registered asset to reuse (``--asset`` or the same source file), with its key."""
+    asset: Asset | None
     if asset_id is not None:
         asset = repo.get_asset(asset_id)
         if asset.source_sha256 != source_sha256:
@@ -150,11 +151,11 @@ def _resolve_asset(
         if asset is None:
             return None, None
     if n_bits is not None and n_bits != asset.n_bits:
-        raise IngestError(f"asset {asset.id} carries {asset.n_bits} bits, not {n_bits}")
+        raise EmbedError(f"asset {asset.id} carries {asset.n_bits} bits, not {n_bits}")
     return asset, load_asset_key(repo, asset.id)
 
 
-def ingest_file(
+def embed_file(
     path: str | Path,
     owner_ids: list[str],
     out: str | Path,
@@ -172,7 +173,7 @@ def ingest_file(
     its own and a different explicit value is refused. ``target_snr_db`` defaults to the settings.
     ``clean_output`` delivers the welded, cleaned analysis mesh (positions and triangles only, PLY
     or OBJ) instead of the input file with moved positions, for stores that want it.
-    Raises :class:`IngestError` (bad request), a format error (unreadable input) or a
+    Raises :class:`EmbedError` (bad request), a format error (unreadable input) or a
     RegistryError; in each case no file is written.
     """
     settings = settings or load_settings()
@@ -186,7 +187,7 @@ def ingest_file(
         try:
             with side_policy(asset_roots=settings.asset_roots, protected=(settings.home,)), \
                     read_limits(max_vertices=settings.max_vertices, max_faces=settings.max_faces):
-                return _ingest(
+                return _embed(
                     Path(path),
                     list(owner_ids),
                     Path(out),
@@ -212,10 +213,10 @@ def ingest_file(
             ) from exc
     finally:
         if owns_repo:
-            repo.registry.close()
+            repo.close()
 
 
-def _ingest(
+def _embed(
     path: Path,
     owner_ids: list[str],
     out: Path,
@@ -228,7 +229,7 @@ def _ingest(
     repo: Repository,
 ) -> list[IssueResult]:
     if clean_output and path.suffix.lower() not in CLEAN_WRITERS:
-        raise IngestError(
+        raise EmbedError(
             f"--clean-output writes PLY or OBJ, not {path.suffix or 'files without a suffix'}"
         )
     owners = _check_owners(repo, owner_ids)
@@ -245,7 +246,7 @@ def _ingest(
         n_bits=n_bits,
     )
     profile = key.profile if key is not None else settings.profile
-    analysis = scheme.analyze(analysis_mesh.mesh, profile=profile)
+    analysis = api.analyze(analysis_mesh.mesh, profile=profile)
     new_asset = asset is None
     if asset is None:
         asset, key = _register(
@@ -261,10 +262,10 @@ def _ingest(
     assert key is not None
 
     # Every copy first, then every write: a failure in embedding leaves no partial delivery.
-    marked: dict[str, tuple[np.ndarray, np.ndarray, scheme.EmbedResult]] = {}
+    marked: dict[str, tuple[np.ndarray, np.ndarray, api.EmbedResult]] = {}
     for owner_id in owners:
         codeword = owner_codeword(key.secret, owner_id, key.n_bits)
-        result = scheme.embed(analysis, key, codeword, target_snr_db=target_snr_db)
+        result = api.embed(analysis, key, codeword, target_snr_db=target_snr_db)
         positions = apply_displacement(document.positions, analysis_mesh, result.vertices)
         marked[owner_id] = (codeword, positions, result)
 
@@ -323,7 +324,7 @@ def _register(
     """Register a new asset with a fresh key, its strength calibrated for ``target_snr_db`` (every
     later copy of the asset is marked at that strength or weaker); a concurrent registration of
     the same file wins."""
-    key = scheme.create_key(analysis, n_bits=n_bits, target_snr_db=target_snr_db)
+    key = api.create_key(analysis, n_bits=n_bits, target_snr_db=target_snr_db)
     try:
         asset = repo.add_asset(
             source_sha256=source_sha256,
