@@ -15,6 +15,7 @@ is written, so an embedding failure leaves nothing behind.
 from __future__ import annotations
 
 import logging
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -34,8 +35,10 @@ from meshmark.pipeline.config import Settings, check_n_bits, check_snr_db, load_
 from meshmark.pipeline.connect import open_repository
 from meshmark.pipeline.errors import EmbedError
 from meshmark.pipeline.files import sha256_file, write_obj_mesh, write_ply_mesh
+from meshmark.pipeline.inbox import sweep_temp_outputs
 from meshmark.plugins.cleaning import apply_displacement, weld_and_clean
 from meshmark.plugins.formats import format_for, read_mesh
+from meshmark.plugins.formats.base import before_publish
 from meshmark.plugins.formats.safety import read_limits, side_policy
 
 log = logging.getLogger(__name__)
@@ -273,26 +276,45 @@ def _embed(
     for owner_id in owners:
         codeword, positions, result = marked[owner_id]
         target = targets[owner_id]
-        if clean_output:
-            CLEAN_WRITERS[path.suffix.lower()](target, result.vertices, analysis_mesh.mesh.faces)
-        else:
-            document.write(target, positions)
-        output_sha256 = sha256_file(target)
-        repo.record_issue(
-            asset_id=asset.id,
-            owner_id=owner_id,
-            payload_hex=np.packbits(codeword.astype(np.uint8), bitorder="little").tobytes().hex(),
-            output_sha256=output_sha256,
-            output_path=str(target),
-            params={
-                "profile": key.profile,
-                "n_bits": key.n_bits,
-                "target_snr_db": target_snr_db,
-                "snr_db": float(result.snr_db),
-                "strength": float(result.strength),
-                "source_sha256": source_sha256,
-            },
-        )
+        sweep_temp_outputs(target)  # what a killed run left beside it
+        recorded: list[str] = []
+
+        def record(final: Path, temporary: Path, owner_id: str = owner_id,
+                   target: Path = target, codeword: np.ndarray = codeword,
+                   result: api.EmbedResult = result, recorded: list[str] = recorded) -> None:
+            # Issue 12 #7: the copy is recorded while it is still a temporary file, so every
+            # file a customer can find under its final name is attributable, even after kill -9.
+            if os.path.abspath(final) != os.path.abspath(target):
+                return  # a side file (material, buffer): not the marked copy itself
+            digest = sha256_file(temporary)
+            repo.record_issue(
+                asset_id=asset.id,
+                owner_id=owner_id,
+                payload_hex=np.packbits(codeword.astype(np.uint8), bitorder="little")
+                .tobytes().hex(),
+                output_sha256=digest,
+                output_path=str(target),
+                params={
+                    "profile": key.profile,
+                    "n_bits": key.n_bits,
+                    "target_snr_db": target_snr_db,
+                    "snr_db": float(result.snr_db),
+                    "strength": float(result.strength),
+                    "source_sha256": source_sha256,
+                },
+            )
+            recorded.append(digest)
+
+        with before_publish(record):
+            if clean_output:
+                CLEAN_WRITERS[path.suffix.lower()](
+                    target, result.vertices, analysis_mesh.mesh.faces
+                )
+            else:
+                document.write(target, positions)
+        if not recorded:  # a third-party writer that bypasses atomic_write: record it now
+            record(target, target)
+        output_sha256 = recorded[-1]
         log.info("issued %s of asset %s to %s (%.1f dB)", target, asset.id, owner_id, result.snr_db)
         results.append(
             IssueResult(

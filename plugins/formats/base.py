@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import os
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
 from pathlib import Path
 from typing import BinaryIO, Protocol, runtime_checkable
 
@@ -70,6 +72,22 @@ def check_new_positions(new_positions: np.ndarray, n: int) -> np.ndarray:
     return P
 
 
+_BEFORE_PUBLISH: ContextVar[Callable[[Path, Path], None] | None] = ContextVar(
+    "meshmark_before_publish", default=None
+)
+
+
+@contextmanager
+def before_publish(hook: Callable[[Path, Path], None]) -> Iterator[None]:
+    """Inside the block, :func:`atomic_write` calls ``hook(final_path, temporary_path)`` after
+    the temporary file is complete and synced and before it is renamed to its final name."""
+    token = _BEFORE_PUBLISH.set(hook)
+    try:
+        yield
+    finally:
+        _BEFORE_PUBLISH.reset(token)
+
+
 def atomic_write(out_path: Path, write: Callable[[BinaryIO], None]) -> None:
     """Call ``write(file)`` on a temporary file beside ``out_path``, then ``os.replace`` it.
 
@@ -85,6 +103,9 @@ def atomic_write(out_path: Path, write: Callable[[BinaryIO], None]) -> None:
             handle.flush()
             os.fsync(handle.fileno())
         os.chmod(tmp_name, 0o644)  # mkstemp's 0600 would hide deliveries from other services
+        hook = _BEFORE_PUBLISH.get()
+        if hook is not None:  # e.g. record the issue before the copy is visible (embed)
+            hook(out_path, Path(tmp_name))
         os.replace(tmp_name, out_path)
     except BaseException:
         Path(tmp_name).unlink(missing_ok=True)
