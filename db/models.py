@@ -73,6 +73,48 @@ class UTCDateTime(TypeDecorator[datetime]):
         return value.replace(tzinfo=UTC) if value.tzinfo is None else value.astimezone(UTC)
 
 
+_PATH_MARK = "\ufffe"  # a Unicode noncharacter: starts only the escaped form of a path
+
+
+class LosslessPath(TypeDecorator[str]):
+    """A file path as text, losslessly: a name that is not UTF-8 (held by Python as
+    surrogateescape) is stored as ``U+FFFE`` + its bytes with ``\\`` and ``\\xNN`` escapes,
+    and read back as the same str. Every other path is stored as it is."""
+
+    impl = Text
+    cache_ok = True
+
+    def process_bind_param(self, value: str | None, dialect: Dialect) -> str | None:
+        if value is None:
+            return None
+        value = str(value)
+        try:
+            value.encode("utf-8")
+            if not value.startswith(_PATH_MARK):
+                return value
+        except UnicodeEncodeError:
+            pass
+        raw = value.encode("utf-8", "surrogateescape").replace(b"\\", b"\\\\")
+        return _PATH_MARK + raw.decode("utf-8", "backslashreplace")
+
+    def process_result_value(self, value: str | None, dialect: Dialect) -> str | None:
+        if value is None or not value.startswith(_PATH_MARK):
+            return value
+        out = bytearray()
+        text, i = value[len(_PATH_MARK):], 0
+        while i < len(text):
+            if text.startswith("\\\\", i):
+                out += b"\\"
+                i += 2
+            elif text.startswith("\\x", i):
+                out.append(int(text[i + 2 : i + 4], 16))
+                i += 4
+            else:
+                out += text[i].encode("utf-8")
+                i += 1
+        return bytes(out).decode("utf-8", "surrogateescape")
+
+
 class Base(DeclarativeBase):
     """Declarative base sharing one metadata with stable constraint names."""
 
@@ -184,7 +226,7 @@ class IssuedCopy(Base):
     owner_id: Mapped[str] = mapped_column(String(200), ForeignKey("owners.id"), index=True)
     payload_hex: Mapped[str] = mapped_column(Text)
     output_sha256: Mapped[str] = mapped_column(String(64))
-    output_path: Mapped[str | None] = mapped_column(Text)
+    output_path: Mapped[str | None] = mapped_column(LosslessPath())
     params: Mapped[dict[str, Any]] = mapped_column(JSON, default=dict)
     issued_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
 
@@ -212,7 +254,7 @@ class Scan(Base):
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
     file_sha256: Mapped[str] = mapped_column(String(64), index=True)
-    file_name: Mapped[str | None] = mapped_column(Text)
+    file_name: Mapped[str | None] = mapped_column(LosslessPath())
     verdict: Mapped[str] = mapped_column(String(32))
     best_asset_id: Mapped[str | None] = mapped_column(String(64))
     best_owner_id: Mapped[str | None] = mapped_column(String(200))
@@ -249,10 +291,10 @@ class Job(Base):
     )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
-    input_path: Mapped[str] = mapped_column(Text)
+    input_path: Mapped[str] = mapped_column(LosslessPath())
     input_sha256: Mapped[str] = mapped_column(String(64))
     owner_id: Mapped[str] = mapped_column(String(200))
-    output_path: Mapped[str] = mapped_column(Text)
+    output_path: Mapped[str] = mapped_column(LosslessPath())
     state: Mapped[str] = mapped_column(String(16), default=JOB_PENDING)
     attempts: Mapped[int] = mapped_column(Integer, default=0)
     error: Mapped[str | None] = mapped_column(Text)
