@@ -33,7 +33,7 @@ from meshmark.db.owner_ids import owner_id_problem
 from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings, check_n_bits, check_snr_db, load_settings
 from meshmark.pipeline.connect import open_repository
-from meshmark.pipeline.errors import EmbedError
+from meshmark.pipeline.errors import EmbedError, OutputError
 from meshmark.pipeline.files import sha256_file, write_obj_mesh, write_ply_mesh
 from meshmark.pipeline.inbox import sweep_temp_outputs
 from meshmark.plugins.cleaning import apply_displacement, weld_and_clean
@@ -207,6 +207,11 @@ def embed_file(
             if err.path is None:
                 err.with_path(str(path))
             raise
+        except OSError as exc:  # reading was checked already: this is the output side
+            where = exc.filename if exc.filename is not None else out
+            raise OutputError(
+                f"cannot write the output: {exc.strerror or type(exc).__name__}", str(where)
+            ) from exc
         except (ArithmeticError, ValueError, IndexError, TypeError, MemoryError,
                 RecursionError) as exc:  # a hostile mesh's arithmetic corner: still one line
             reason = " ".join(str(exc).split())

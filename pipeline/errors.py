@@ -14,5 +14,10 @@ class EmbedError(MeshmarkError):
     """An embed request itself is unusable (owners, output paths, asset): nothing was written."""
 
 
+class OutputError(MeshmarkError):
+    """The output side failed (a file where a folder should be, a full disk, no permission):
+    not the input's fault, so the daemon leaves the input in place and the job retryable."""
+
+
 class UnsafePathError(UnsafeFileError):
     """A path escapes the folder it must stay in (symlink or ``..``), or is not a regular file."""

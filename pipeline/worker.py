@@ -30,6 +30,7 @@ from meshmark.db.journal import Journal
 from meshmark.db.models import JOB_DONE, JOB_FAILED, JOB_RUNNING, Job, utcnow
 from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings
+from meshmark.pipeline.errors import OutputError
 from meshmark.pipeline.files import sha256_file
 from meshmark.pipeline.inbox import JobPlan, sweep_temp_outputs
 
@@ -169,7 +170,7 @@ def run_job(
             )
             asset = repo.get_asset(issue.asset_id)
         journal.mark_done(job_id)
-    except RegistryError as exc:
+    except (RegistryError, OutputError) as exc:  # the system's fault: the input stays, retryable
         _try_mark_failed(journal, job_id, str(exc))
         return JobOutcome(job_id, JOB_FAILED, **base, error=str(exc), permanent=False,
                           seconds=time.monotonic() - started)
