@@ -551,7 +551,11 @@ def test_import_refuses_another_master_key_unless_told(
     target.close()
 
     third = Repository(open_database(new_database(), tmp_path / "h3", True))
-    third.import_registry(export, allow_foreign_master_key=True)  # stored as-is
+    with pytest.raises(RegistryError, match="give that key"):  # issue 12 #8: unverifiable
+        third.import_registry(export, allow_foreign_master_key=True)
+    third.import_registry(  # verified with the source key, stored as-is
+        export, allow_foreign_master_key=True, source_master_key=source_master
+    )
     with pytest.raises(RegistryError, match="encrypted under master key"):
         third.load_key(asset_id)
     third.close()

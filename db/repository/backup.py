@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import base64
+import hashlib
+import hmac
 import json
 import logging
 import os
@@ -34,6 +36,18 @@ log = logging.getLogger(__name__)
 
 EXPORT_FORMAT = "meshmark-registry"
 EXPORT_VERSION = 1
+
+
+_EXPORT_LABEL = b"meshmark/export-signature/v1"
+
+
+def export_signature(master: bytes, document: Mapping[str, Any]) -> str:
+    """HMAC-SHA256 of the export's canonical JSON (everything but ``signature``) under a key
+    derived from the master key."""
+    key = hmac.new(bytes(master), _EXPORT_LABEL, hashlib.sha256).digest()
+    body = {k: v for k, v in document.items() if k != "signature"}
+    canonical = json.dumps(body, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
+    return hmac.new(key, canonical.encode("ascii"), hashlib.sha256).hexdigest()
 
 
 class BackupRecords:
@@ -70,6 +84,7 @@ class BackupRecords:
             "master_key_id": self.database.master_key_id,
             "tables": tables,
         }
+        document["signature"] = export_signature(self.database.master_key, document)
         path = Path(path)
         tmp = path.with_name(path.name + ".tmp")
         tmp.unlink(missing_ok=True)
@@ -121,6 +136,27 @@ class BackupRecords:
                     "give the source master key or allow a foreign master key",
                     path=str(path),
                 )
+        # Issue 12 #8: nothing is merged unless the whole document carries the signature of the
+        # master key it was exported under (so an issued copy's owner cannot be changed).
+        signer = reseal_from if reseal_from is not None else (
+            self.database.master_key if theirs == ours else None
+        )
+        if signer is None:
+            raise RegistryError(
+                f"export is signed under master key {theirs}: give that key (--source-key-file) "
+                "to verify it, even to store its keys as they are", path=str(path),
+            )
+        claimed = document.pop("signature", None)
+        if not isinstance(claimed, str) or not hmac.compare_digest(
+            claimed, export_signature(signer, document)
+        ):
+            raise RegistryError(
+                "export signature does not verify: the file was changed after it was exported "
+                "(or was written by a meshmark without signed exports); nothing imported",
+                path=str(path),
+            )
+        if allow_foreign_master_key and reseal_from is not None:
+            reseal_from = None  # verified with the source key; its keys are stored as they are
         tables = document.get("tables", {})
         added = dict.fromkeys(
             ("owners", "assets", "asset_keys", "issued_copies", "scans", "jobs"), 0
