@@ -34,10 +34,10 @@ from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings, check_n_bits, check_snr_db, load_settings
 from meshmark.pipeline.connect import open_repository
 from meshmark.pipeline.errors import EmbedError, OutputError
-from meshmark.pipeline.files import sha256_file, write_obj_mesh, write_ply_mesh
+from meshmark.pipeline.files import sha256_file
 from meshmark.pipeline.inbox import sweep_temp_outputs
 from meshmark.plugins.cleaning import apply_displacement, weld_and_clean
-from meshmark.plugins.formats import format_for, read_mesh
+from meshmark.plugins.formats import format_for, read_mesh, write_obj_mesh, write_ply_mesh
 from meshmark.plugins.formats.base import before_publish
 from meshmark.plugins.formats.safety import read_limits, side_policy
 

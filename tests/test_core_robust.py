@@ -10,7 +10,7 @@ from meshmark.core.canonical import ambiguous_sign_patterns
 from meshmark.core.hashing import prf_bits
 from meshmark.core.lattice import Lattice, cube_areas, sample_points
 from meshmark.core.metrics import snr_db
-from meshmark.core.shapes import blob, box, rounded_box
+from meshmark.testing.shapes import blob, box, rounded_box
 
 
 @pytest.mark.slow
@@ -84,7 +84,7 @@ def test_detect_with_no_owner_to_score_returns_nothing():
 def _reposed_blob_copy():
     """An asset of blob(5) (all three axis signs ambiguous), a copy marked for one owner, and that
     copy rotated, moved and rescaled (read in its own pose)."""
-    from meshmark.plugins import attacks
+    from meshmark.testing import attacks
 
     mesh = blob(5)
     analysis = api.analyze(mesh)
@@ -154,7 +154,7 @@ def test_poses_that_do_not_fill_the_keys_table_are_not_read() -> None:
     read and every owner gets p = 1. A cropped copy, and a copy standing on a ground plane in a
     scene (more surface in the table's box, not less in its cells), still fill it and read."""
     from meshmark.core.mesh import Mesh
-    from meshmark.plugins import attacks
+    from meshmark.testing import attacks
 
     _, key, bits, _ = _reposed_blob_copy()
     reader = robust.reader_of(key)

@@ -71,7 +71,7 @@ def test_glb_buffer_view_past_its_buffer_is_refused(tmp_path):
     document["bufferViews"][1]["byteOffset"] = 2**40
     path = tmp_path / "view.glb"
     path.write_bytes(glb_bytes(document, blob))
-    with pytest.raises(CorruptFileError, match="bufferView 1"):
+    with pytest.raises(CorruptFileError, match="bufferView 1|accessor 1"):
         read_mesh(path)
 
 

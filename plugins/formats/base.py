@@ -88,7 +88,7 @@ def before_publish(hook: Callable[[Path, Path], None]) -> Iterator[None]:
         _BEFORE_PUBLISH.reset(token)
 
 
-def atomic_write(out_path: Path, write: Callable[[BinaryIO], None]) -> None:
+def atomic_write(out_path: Path, write: Callable[[BinaryIO], object]) -> None:
     """Call ``write(file)`` on a temporary file beside ``out_path``, then ``os.replace`` it.
 
     The temporary file lives in the destination folder so the final rename never crosses file
