@@ -47,7 +47,7 @@ def huge_count_glb(path: Path, count: int = 2_000_000_000) -> Path:
     return path
 
 
-@pytest.mark.parametrize(("count", "reason"), [(2_000_000_000, "limit"),
+@pytest.mark.parametrize(("count", "reason"), [(2_000_000_000, "accessor 0"),
                                                (10_000_000, "accessor 0")])
 def test_glb_with_huge_counts_is_refused_within_the_ceiling(tmp_path, count, reason):
     out = read_under_ceiling(huge_count_glb(tmp_path / "duck.glb", count))
@@ -77,7 +77,8 @@ def test_glb_buffer_view_past_its_buffer_is_refused(tmp_path):
 
 @pytest.mark.parametrize("binary", [True, False], ids=["binary", "ascii"])
 @pytest.mark.parametrize("which", ["vertex", "face"])
-@pytest.mark.parametrize(("count", "reason"), [(2_000_000_000, "limit"), (10_000_000, "declares")])
+@pytest.mark.parametrize(("count", "reason"),
+                         [(2_000_000_000, "declares"), (10_000_000, "declares")])
 def test_ply_header_counts_larger_than_the_file_are_refused(tmp_path, binary, which, count,
                                                             reason):
     V, F = bumpy_sphere(2)

@@ -111,9 +111,9 @@ class PlyFormat:
         except Exception as err:
             reason = " ".join(str(err).split()) or type(err).__name__
             raise CorruptFileError(f"cannot parse PLY: {reason}", str(path)) from err
+        _check_counts(ply, len(raw) - body, path)  # a lying header first, then the ceiling
         declared = {element.name: element.count for element in ply.elements}
-        check_counts(declared.get("vertex", 0), declared.get("face", 0))  # the admin's ceiling
-        _check_counts(ply, len(raw) - body, path)
+        check_counts(declared.get("vertex", 0), declared.get("face", 0))
         text_spans = None
         try:
             if ply.text:

@@ -80,8 +80,8 @@ def _read_block(
         raise UnsupportedFormatError(f"{where}: sparse POSITION accessors are not supported")
     if accessor.get("type") != "VEC3":
         raise CorruptFileError(f"{where}: POSITION accessor is not VEC3")
-    check_counts(int(accessor.get("count", 0)), 0)
-    raw = read_accessor(gltf, buffers, accessor_index)
+    raw = read_accessor(gltf, buffers, accessor_index)  # bounded by the buffer's bytes first
+    check_counts(len(raw), 0)
     return Block(accessor_index, world, dequantize(raw, accessor), offset)
 
 
@@ -92,8 +92,9 @@ def _primitive_triangles(
     if block.draco is not None:
         return np.asarray(block.draco.mesh.faces, dtype=np.int64).reshape(-1, 3)
     if "indices" in prim:
-        check_counts(0, int(gltf["accessors"][prim["indices"]].get("count", 0)) // 3)
-        indices = read_accessor(gltf, buffers, prim["indices"]).ravel().astype(np.int64)
+        view = read_accessor(gltf, buffers, prim["indices"])  # bounds checked, nothing copied
+        check_counts(0, len(view) // 3)
+        indices = view.ravel().astype(np.int64)
     else:
         indices = np.arange(len(block.local), dtype=np.int64)
     if len(indices) and indices.max() >= len(block.local):
