@@ -9,12 +9,13 @@ of failing half-way through a read-then-write transaction. PostgreSQL is reached
 
 from __future__ import annotations
 
+import hmac
 import logging
 import os
 import sqlite3
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from pathlib import Path
 from typing import Any
 
@@ -24,16 +25,17 @@ from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
 from sqlalchemy import create_engine, event, inspect, select, text
 from sqlalchemy.engine import URL, Connection, Engine, make_url
-from sqlalchemy.exc import DBAPIError, SQLAlchemyError
+from sqlalchemy.exc import DBAPIError, IntegrityError, SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 
 from meshmark.db import crypto
 from meshmark.db.errors import RegistryError
-from meshmark.db.models import AssetKeyRow
+from meshmark.db.models import AssetKeyRow, RegistrySetting
 
 log = logging.getLogger(__name__)
 
 SQLITE_BUSY_TIMEOUT_S = 30.0
+MASTER_KEY_CHECK = "master_key_check"  # registry_settings row: crypto.master_key_check(master)
 MIGRATIONS_DIR = Path(__file__).resolve().parent / "migrations"
 # Arbitrary constant: serialises concurrent `meshmark init` runs against one PostgreSQL database.
 _PG_MIGRATION_LOCK = 0x6D6D_6462
@@ -177,8 +179,37 @@ class Database:
         if self._master is None:
             if not self.master_key_from_env:
                 self._finish_interrupted_rotation()
-            self._master = crypto.load_master_key(self.home)
+            master = crypto.load_master_key(self.home)
+            self._check_master_key(master)
+            self._master = master
         return self._master
+
+    def _check_master_key(self, master: bytes) -> None:
+        """Refuse any key but this registry's: its stored check value, or (a registry from
+        before the check value) the key its asset keys are sealed under, recorded now."""
+        expected = crypto.master_key_check(master)
+        refused = RegistryError(
+            f"master key {crypto.master_key_id(master)} is not this registry's master key "
+            f"(registry at {safe_url(self.url)}): refusing to read or seal any key with it"
+        )
+        try:
+            with self.write() as session:
+                row = session.get(RegistrySetting, MASTER_KEY_CHECK)
+                if row is not None:
+                    if not hmac.compare_digest(row.value, expected):
+                        raise refused
+                    return
+                used = set(session.scalars(select(AssetKeyRow.master_key_id).distinct()))
+                if used and crypto.master_key_id(master) not in used:
+                    raise refused
+                session.add(RegistrySetting(name=MASTER_KEY_CHECK, value=expected))
+        except RegistryError as exc:
+            if not isinstance(exc.__cause__, IntegrityError):
+                raise
+            with self.read() as session:  # another process recorded it first: compare with it
+                row = session.get(RegistrySetting, MASTER_KEY_CHECK)
+            if row is None or not hmac.compare_digest(row.value, expected):
+                raise refused from None
 
     def _finish_interrupted_rotation(self) -> None:
         """A rotation died between its commit and its rename: keep the key the rows need."""
@@ -269,6 +300,21 @@ def upgrade(engine: Engine, url: str) -> None:
         command.upgrade(config, "head")
 
 
+def make_private_folder(folder: Path) -> None:
+    """Create ``folder`` (and parents) if missing; a folder created here is mode 0700."""
+    folder = Path(folder)
+    if folder.is_dir():
+        return
+    folder.mkdir(parents=True, exist_ok=True, mode=0o700)
+    os.chmod(folder, 0o700)
+
+
+def create_private_file(path: Path) -> None:
+    """Create an empty file readable by its owner only, unless it exists already."""
+    with suppress(FileExistsError):
+        os.close(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600))
+
+
 def _sqlite_file(url: URL) -> Path | None:
     if url.get_backend_name() != "sqlite" or url.database in (None, "", ":memory:"):
         return None
@@ -291,9 +337,10 @@ def open_database(url: str | None, home: Path, create: bool = False) -> Database
         raise RegistryError(f"not a database URL: {shown}") from exc
     sqlite_file = _sqlite_file(parsed)
     if create:
-        home.mkdir(parents=True, exist_ok=True)
+        make_private_folder(home)
         if sqlite_file is not None:
             sqlite_file.parent.mkdir(parents=True, exist_ok=True)
+            create_private_file(sqlite_file)  # SQLite gives its -wal and -shm the same mode
     elif sqlite_file is not None and not sqlite_file.exists():
         # Connecting would create an empty file; refuse before that happens.
         raise RegistryError(f"no registry at {shown}: run `meshmark init`")
@@ -304,11 +351,16 @@ def open_database(url: str | None, home: Path, create: bool = False) -> Database
     database = Database(str(url), home, engine)
     try:
         if create:
-            crypto.load_master_key(home, create=True)  # never overwrites an existing key
+            # An existing registry never gets a new key: that would split it in two.
+            existing = _has_been_initialised(engine)
+            crypto.load_master_key(home, create=not existing)  # never overwrites a key
             upgrade(engine, str(url))
+            _ = database.master_key  # checks the key against the registry (or records it)
             log.info("registry at %s is at revision %s", shown, head_revision())
         else:
             _check_initialised(database, shown)
+            if database.master_key_from_env:
+                _ = database.master_key  # a wrong MESHMARK_MASTER_KEY is refused at once
     except SQLAlchemyError as exc:
         engine.dispose()
         raise RegistryError(f"cannot open registry at {shown}: {describe_db_error(exc)}") from exc
@@ -316,6 +368,13 @@ def open_database(url: str | None, home: Path, create: bool = False) -> Database
         engine.dispose()
         raise
     return database
+
+
+def _has_been_initialised(engine: Engine) -> bool:
+    with engine.connect() as conn:
+        if not inspect(conn).has_table("alembic_version"):
+            return False
+        return MigrationContext.configure(conn).get_current_revision() is not None
 
 
 def _check_initialised(database: Database, shown: str) -> None:

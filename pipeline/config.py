@@ -20,8 +20,10 @@ Environment
 TOML file
 ---------
 Top-level keys: ``db``, ``profile``, ``n_bits``, ``target_snr_db``, ``match_threshold``,
-``shortlist_k``, ``report_candidates``. A ``[daemon]`` table: ``stability_seconds``, ``archive``,
-``quarantine``, ``executor`` (``"inprocess"`` or ``"celery"``), ``broker_url``, ``workers``.
+``shortlist_k``, ``report_candidates``, ``asset_roots``, ``max_vertices``, ``max_faces``. A
+``[daemon]`` table:
+``stability_seconds``, ``archive``, ``quarantine``, ``executor`` (``"inprocess"`` or
+``"celery"``), ``broker_url``, ``workers``.
 Relative folder paths are relative to the home directory. Unknown keys are an error, so a typo
 never silently falls back to a default. The home itself cannot be set in the file (the file is
 found through the home).
@@ -35,11 +37,16 @@ Fields
 many candidates a scan reports (10); daemon: ``stability_seconds`` (5) a dropped file must stay
 unchanged this long before it is taken, ``archive_dir`` / ``quarantine_dir`` (``<home>/archive``,
 ``<home>/quarantine``) where processed and refused inputs go, ``executor``, ``broker_url``
-(Celery broker, e.g. ``redis://127.0.0.1:6379/0``), ``workers`` (in-process pool size, 2).
+(Celery broker, e.g. ``redis://127.0.0.1:6379/0``), ``workers`` (in-process pool size, 2);
+``asset_roots`` (none) folders besides an input's own folder tree that its side files (OBJ
+materials and textures, glTF buffers and images) may come from (see
+:mod:`meshmark.plugins.formats.safety`); ``max_vertices`` / ``max_faces`` (20,000,000 each) the
+largest mesh any reader accepts (a file declaring more is refused before it is parsed).
 """
 
 from __future__ import annotations
 
+import math
 import os
 import tomllib
 from collections.abc import Mapping
@@ -57,6 +64,11 @@ ENV_CONFIG = "MESHMARK_CONFIG"
 CONFIG_FILE_NAME = "meshmark.toml"
 DEFAULT_HOME = "~/.meshmark"
 EXECUTORS = ("inprocess", "celery")
+# The ranges --snr / --bits (and the settings) accept: below 20 dB a copy is visibly deformed,
+# above 100 dB the move is below what float32 / 6-decimal files keep; fewer than 8 bits cannot
+# name an owner reliably, more than 4096 is beyond what a mesh's cells carry.
+MIN_SNR_DB, MAX_SNR_DB = 20.0, 100.0
+MIN_N_BITS, MAX_N_BITS = 8, 4096
 
 
 @dataclass(frozen=True)
@@ -78,6 +90,9 @@ class Settings:
     executor: str = "inprocess"
     broker_url: str | None = None
     workers: int = 2
+    asset_roots: tuple[Path, ...] = ()
+    max_vertices: int = 20_000_000
+    max_faces: int = 20_000_000
 
     def with_overrides(self, **overrides: Any) -> Settings:
         """A copy with some fields replaced (``None`` values ignored), validated again."""
@@ -94,6 +109,9 @@ _TOML_KEYS: dict[str, dict[str, str]] = {
         "match_threshold": "match_threshold",
         "shortlist_k": "shortlist_k",
         "report_candidates": "report_candidates",
+        "asset_roots": "asset_roots",
+        "max_vertices": "max_vertices",
+        "max_faces": "max_faces",
     },
     "daemon": {
         "stability_seconds": "stability_seconds",
@@ -118,6 +136,9 @@ _FIELD_TYPES: dict[str, tuple[type, ...]] = {
     "executor": (str,),
     "broker_url": (str,),
     "workers": (int,),
+    "asset_roots": (list,),
+    "max_vertices": (int,),
+    "max_faces": (int,),
 }
 
 
@@ -183,8 +204,30 @@ def _read_toml(path: Path, *, required: bool) -> dict[str, Any]:
                     f"config key {name!r} must be {' or '.join(t.__name__ for t in allowed)}",
                     str(path),
                 )
+            if target == "asset_roots":
+                if not all(isinstance(root, str) for root in item):
+                    raise ConfigError("config key 'asset_roots' must be a list of folders",
+                                      str(path))
+                item = tuple(item)
             values[target] = item
     return values
+
+
+def check_snr_db(value: float, source: str | None = None) -> float:
+    """``value`` if it is a finite SNR in [MIN_SNR_DB, MAX_SNR_DB]; a ConfigError otherwise."""
+    snr = float(value)
+    if not math.isfinite(snr) or not MIN_SNR_DB <= snr <= MAX_SNR_DB:
+        raise ConfigError(
+            f"target SNR must be {MIN_SNR_DB:g}-{MAX_SNR_DB:g} dB, got {value!r}", source
+        )
+    return snr
+
+
+def check_n_bits(value: int, source: str | None = None) -> int:
+    """``value`` if it is a payload length in [MIN_N_BITS, MAX_N_BITS]; a ConfigError otherwise."""
+    if isinstance(value, bool) or int(value) != value or not MIN_N_BITS <= value <= MAX_N_BITS:
+        raise ConfigError(f"payload bits must be {MIN_N_BITS}-{MAX_N_BITS}, got {value!r}", source)
+    return int(value)
 
 
 def _validated(settings: Settings) -> Settings:
@@ -207,16 +250,21 @@ def _validated(settings: Settings) -> Settings:
         archive_dir=under_home(settings.archive_dir),
         quarantine_dir=under_home(settings.quarantine_dir),
         workers=int(settings.workers),
+        asset_roots=tuple(under_home(p) for p in settings.asset_roots),
+        max_vertices=int(settings.max_vertices),
+        max_faces=int(settings.max_faces),
     )
     source = str(checked.config_file) if checked.config_file else None
-    if checked.n_bits < 8:
-        raise ConfigError(f"n_bits must be at least 8, got {checked.n_bits}", source)
+    check_n_bits(checked.n_bits, source)
+    check_snr_db(checked.target_snr_db, source)
     if not 0.0 < checked.match_threshold < 1.0:
         raise ConfigError(
             f"match_threshold must be in (0, 1), got {checked.match_threshold}", source
         )
     if checked.shortlist_k < 1 or checked.report_candidates < 1 or checked.workers < 1:
         raise ConfigError("shortlist_k, report_candidates and workers must be >= 1", source)
+    if checked.max_vertices < 1 or checked.max_faces < 1:
+        raise ConfigError("max_vertices and max_faces must be >= 1", source)
     if checked.executor not in EXECUTORS:
         raise ConfigError(
             f"executor must be one of {', '.join(EXECUTORS)}, got {checked.executor!r}", source

@@ -44,7 +44,6 @@ from meshmark.core.errors import MeshmarkError
 from meshmark.db.models import JOB_DONE, JOB_FAILED
 from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings
-from meshmark.pipeline.errors import UnsafePathError
 from meshmark.pipeline.executors import Executor, open_executor
 from meshmark.pipeline.files import sha256_file
 from meshmark.pipeline.inbox import (
@@ -63,6 +62,7 @@ from meshmark.pipeline.worker import (
     enqueue,
     reset_dead_local_workers,
 )
+from meshmark.plugins.formats.errors import UnsafeFileError
 
 RESCAN_SECONDS = 5.0  # safety net under the events (network shares, lost inotify events)
 SHUTDOWN_GRACE_SECONDS = 3.0
@@ -240,11 +240,15 @@ class Daemon:
         arrival = self._arrivals.pop(path)
         try:
             plan = plan_inbox_file(self.inbox, self.outbox, path)
-        except UnsafePathError as exc:
+            digest = sha256_file(path)  # refuses a FIFO or device without blocking
+        except UnsafeFileError as exc:  # (UnsafePathError is one)
             self._quarantine(path, None, exc.reason, arrival.noticed_at, outcome="refused")
             return
+        except MeshmarkError as exc:  # vanished or unreadable: look again when it changes
+            self.log("error", file=path, owner=None, outcome="failed", error=str(exc))
+            self._remember(path)
+            return
         try:
-            digest = sha256_file(path)
             job = enqueue(self.repo, plan, digest)
         except MeshmarkError as exc:
             self.log("error", file=path, owner=plan.owner_id, outcome="failed", error=str(exc))

@@ -15,6 +15,7 @@ is written, so an embedding failure leaves nothing behind.
 from __future__ import annotations
 
 import logging
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -28,14 +29,18 @@ from meshmark.core.keys import AssetKey
 from meshmark.core.signature import shape_signature
 from meshmark.db.errors import RegistryError
 from meshmark.db.models import OWNER_ACTIVE, Asset
+from meshmark.db.owner_ids import owner_id_problem
 from meshmark.db.repository import Repository
-from meshmark.pipeline.config import Settings, load_settings
+from meshmark.pipeline.config import Settings, check_n_bits, check_snr_db, load_settings
 from meshmark.pipeline.connect import open_repository
-from meshmark.pipeline.errors import EmbedError
+from meshmark.pipeline.errors import EmbedError, OutputError
 from meshmark.pipeline.files import sha256_file
+from meshmark.pipeline.inbox import sweep_temp_outputs
 from meshmark.pipeline.version import meshmark_version
 from meshmark.plugins.cleaning import apply_displacement, weld_and_clean
 from meshmark.plugins.formats import format_for, read_mesh, write_obj_mesh, write_ply_mesh
+from meshmark.plugins.formats.base import before_publish
+from meshmark.plugins.formats.safety import read_limits, side_policy
 
 log = logging.getLogger(__name__)
 
@@ -93,6 +98,9 @@ def output_paths(input_path: Path, owner_ids: list[str], out: Path) -> dict[str,
         if out.exists() and not out.is_dir():
             raise EmbedError("output for several owners must be a folder", str(out))
         paths = {owner: out / owner / input_path.name for owner in owner_ids}
+        for owner, path in paths.items():  # an owner id is one plain folder name
+            if path.parent.parent != out or path.parent.name != owner:
+                raise EmbedError(f"owner id {ascii(owner)} is not a folder name", str(out))
     source = input_path.resolve()
     for path in paths.values():
         if path.resolve() == source:
@@ -105,6 +113,10 @@ def _check_owners(repo: Repository, owner_ids: list[str]) -> list[str]:
     if not owner_ids:
         raise EmbedError("no owner given")
     unique = list(dict.fromkeys(owner_ids))
+    for owner_id in unique:  # every id is a folder name: check them all before any lookup
+        problem = owner_id_problem(owner_id)
+        if problem is not None:
+            raise EmbedError(f"invalid owner id {ascii(owner_id)[:80]}: {problem}")
     for owner_id in unique:
         try:
             owner = repo.get_owner(owner_id)
@@ -169,25 +181,45 @@ def embed_file(
     RegistryError; in each case no file is written.
     """
     settings = settings or load_settings()
+    if target_snr_db is not None:
+        check_snr_db(target_snr_db)
+    if n_bits is not None:
+        check_n_bits(n_bits)
     owns_repo = repo is None
     repo = repo or open_repository(settings)
     try:
         try:
-            return _embed(
-                Path(path),
-                list(owner_ids),
-                Path(out),
-                asset_id=asset_id,
-                n_bits=n_bits,
-                target_snr_db=settings.target_snr_db if target_snr_db is None else target_snr_db,
-                clean_output=clean_output,
-                settings=settings,
-                repo=repo,
-            )
+            with side_policy(asset_roots=settings.asset_roots, protected=(settings.home,)), \
+                    read_limits(max_vertices=settings.max_vertices, max_faces=settings.max_faces):
+                return _embed(
+                    Path(path),
+                    list(owner_ids),
+                    Path(out),
+                    asset_id=asset_id,
+                    n_bits=n_bits,
+                    target_snr_db=(
+                        settings.target_snr_db if target_snr_db is None else target_snr_db
+                    ),
+                    clean_output=clean_output,
+                    settings=settings,
+                    repo=repo,
+                )
         except MeshmarkError as err:  # name the file, whichever layer refused it
             if err.path is None:
                 err.with_path(str(path))
             raise
+        except OSError as exc:  # reading was checked already: this is the output side
+            where = exc.filename if exc.filename is not None else out
+            raise OutputError(
+                f"cannot write the output: {exc.strerror or type(exc).__name__}", str(where)
+            ) from exc
+        except (ArithmeticError, ValueError, IndexError, TypeError, MemoryError,
+                RecursionError) as exc:  # a hostile mesh's arithmetic corner: still one line
+            reason = " ".join(str(exc).split())
+            raise MeshmarkError(
+                f"internal error: {type(exc).__name__}{': ' + reason if reason else ''}",
+                str(path),
+            ) from exc
     finally:
         if owns_repo:
             repo.close()
@@ -250,27 +282,46 @@ def _embed(
     for owner_id in owners:
         codeword, positions, result = marked[owner_id]
         target = targets[owner_id]
-        if clean_output:
-            CLEAN_WRITERS[path.suffix.lower()](target, result.vertices, analysis_mesh.mesh.faces)
-        else:
-            document.write(target, positions)
-        output_sha256 = sha256_file(target)
-        repo.record_issue(
-            asset_id=asset.id,
-            owner_id=owner_id,
-            payload_hex=np.packbits(codeword.astype(np.uint8), bitorder="little").tobytes().hex(),
-            output_sha256=output_sha256,
-            output_path=str(target),
-            params={
-                "profile": key.profile,
-                "n_bits": key.n_bits,
-                "target_snr_db": target_snr_db,
-                "snr_db": float(result.snr_db),
-                "strength": float(result.strength),
-                "source_sha256": source_sha256,
-                "meshmark_version": meshmark_version(),
-            },
-        )
+        sweep_temp_outputs(target)  # what a killed run left beside it
+        recorded: list[str] = []
+
+        def record(final: Path, temporary: Path, owner_id: str = owner_id,
+                   target: Path = target, codeword: np.ndarray = codeword,
+                   result: api.EmbedResult = result, recorded: list[str] = recorded) -> None:
+            # Issue 12 #7: the copy is recorded while it is still a temporary file, so every
+            # file a customer can find under its final name is attributable, even after kill -9.
+            if os.path.abspath(final) != os.path.abspath(target):
+                return  # a side file (material, buffer): not the marked copy itself
+            digest = sha256_file(temporary)
+            repo.record_issue(
+                asset_id=asset.id,
+                owner_id=owner_id,
+                payload_hex=np.packbits(codeword.astype(np.uint8), bitorder="little")
+                .tobytes().hex(),
+                output_sha256=digest,
+                output_path=str(target),
+                params={
+                    "profile": key.profile,
+                    "n_bits": key.n_bits,
+                    "target_snr_db": target_snr_db,
+                    "snr_db": float(result.snr_db),
+                    "strength": float(result.strength),
+                    "source_sha256": source_sha256,
+                    "meshmark_version": meshmark_version(),
+                },
+            )
+            recorded.append(digest)
+
+        with before_publish(record):
+            if clean_output:
+                CLEAN_WRITERS[path.suffix.lower()](
+                    target, result.vertices, analysis_mesh.mesh.faces
+                )
+            else:
+                document.write(target, positions)
+        if not recorded:  # a third-party writer that bypasses atomic_write: record it now
+            record(target, target)
+        output_sha256 = recorded[-1]
         log.info("issued %s of asset %s to %s (%.1f dB)", target, asset.id, owner_id, result.snr_db)
         results.append(
             IssueResult(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from meshmark.core.errors import MeshmarkError
+from meshmark.plugins.formats.errors import UnsafeFileError
 
 
 class ConfigError(MeshmarkError):
@@ -13,5 +14,10 @@ class EmbedError(MeshmarkError):
     """An embed request itself is unusable (owners, output paths, asset): nothing was written."""
 
 
-class UnsafePathError(MeshmarkError):
-    """A path escapes the folder it must stay in (symlink or ``..``)."""
+class OutputError(MeshmarkError):
+    """The output side failed (a file where a folder should be, a full disk, no permission):
+    not the input's fault, so the daemon leaves the input in place and the job retryable."""
+
+
+class UnsafePathError(UnsafeFileError):
+    """A path escapes the folder it must stay in (symlink or ``..``), or is not a regular file."""

@@ -16,6 +16,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
+from meshmark.db.owner_ids import owner_id_problem
 from meshmark.pipeline.errors import UnsafePathError
 
 # Names a copier uses while a file is still arriving, or that are not models at all.
@@ -70,6 +71,9 @@ def plan_inbox_file(inbox: Path, outbox: Path, path: Path) -> JobPlan:
     if len(relative.parts) < 2:
         raise UnsafePathError("a file must be inside INBOX/<owner-id>/", str(path))
     owner_id, rest = relative.parts[0], Path(*relative.parts[1:])
+    problem = owner_id_problem(owner_id)
+    if problem is not None:
+        raise UnsafePathError(f"invalid owner id {ascii(owner_id)[:80]}: {problem}", str(path))
     output = Path(os.path.abspath(outbox)) / owner_id / rest
     relative_inside(outbox, output)
     return JobPlan(Path(os.path.abspath(path)), owner_id, output, rest)

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -33,6 +35,7 @@ from meshmark.pipeline.embed import load_asset_key
 from meshmark.pipeline.files import sha256_file
 from meshmark.plugins.cleaning import weld_and_clean
 from meshmark.plugins.formats import read_mesh
+from meshmark.plugins.formats.safety import read_limits, side_policy
 
 log = logging.getLogger(__name__)
 
@@ -101,8 +104,10 @@ def verdict_for(score: MatchScore, threshold: float) -> str:
     return MATCH if score.false_alarm_probability <= threshold else NO_MATCH
 
 
-def _read_analysis_mesh(path: Path) -> Mesh:
-    document = read_mesh(path)
+def _read_analysis_mesh(path: Path, settings: Settings) -> Mesh:
+    with side_policy(asset_roots=settings.asset_roots, protected=(settings.home,)), \
+            read_limits(max_vertices=settings.max_vertices, max_faces=settings.max_faces):
+        document = read_mesh(path)
     return weld_and_clean(document.positions, document.faces).mesh
 
 
@@ -135,9 +140,33 @@ def scan_file_in_context(
     path: str | Path, *, settings: Settings, repo: Repository
 ) -> tuple[ScanResult, ScanContext]:
     """:func:`scan_file`, and what it computed (for :mod:`meshmark.pipeline.report`)."""
-    path = Path(path)
+    with naming_the_file(path):
+        return _scan_file(Path(path), settings=settings, repo=repo)
+
+
+@contextmanager
+def naming_the_file(path: str | Path) -> Iterator[None]:
+    """Every error raised inside names ``path``: meshmark's own errors get it attached, any
+    other (an arithmetic corner of a hostile mesh) becomes one MeshmarkError saying so."""
+    try:
+        yield
+    except MeshmarkError as err:
+        if err.path is None:
+            err.with_path(str(path))
+        raise
+    except (ArithmeticError, ValueError, IndexError, TypeError, MemoryError,
+            RecursionError) as exc:
+        reason = " ".join(str(exc).split())
+        raise MeshmarkError(
+            f"internal error: {type(exc).__name__}{': ' + reason if reason else ''}", str(path)
+        ) from exc
+
+
+def _scan_file(
+    path: Path, *, settings: Settings, repo: Repository
+) -> tuple[ScanResult, ScanContext]:
     file_sha256 = sha256_file(path)
-    mesh = _read_analysis_mesh(path)
+    mesh = _read_analysis_mesh(path, settings)
     asset_ids = _shortlist(repo, mesh, file_sha256, settings.shortlist_k)
 
     # Load the candidates first: the correction needs their total before any is scored. One
@@ -222,11 +251,17 @@ def verify_file_in_context(
     repo: Repository,
 ) -> tuple[Candidate, ScanResult, ScanContext]:
     """:func:`verify_file`, the one-candidate result it audited and what it computed."""
-    path = Path(path)
+    with naming_the_file(path):
+        return _verify_file(Path(path), asset_id, owner_id, settings=settings, repo=repo)
+
+
+def _verify_file(
+    path: Path, asset_id: str, owner_id: str, *, settings: Settings, repo: Repository
+) -> tuple[Candidate, ScanResult, ScanContext]:
     asset = repo.get_asset(asset_id)
     repo.get_owner(owner_id)  # a typo in the id must not read as "no match"
     file_sha256 = sha256_file(path)
-    mesh = _read_analysis_mesh(path)
+    mesh = _read_analysis_mesh(path, settings)
     key = load_asset_key(repo, asset.id)
     analysis = api.analyze(mesh, profile=key.profile)
     codeword = owner_codeword(key.secret, owner_id, key.n_bits)

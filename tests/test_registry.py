@@ -285,11 +285,14 @@ def test_wrong_master_key_is_refused(
     database.close()
     other = crypto.generate_master_key()
     monkeypatch.setenv(crypto.MASTER_KEY_ENV, base64.b64encode(other).decode())
+    # Issue 12 #6: the registry's check value refuses the wrong key as soon as it is opened.
+    with pytest.raises(RegistryError, match="not this registry's master key"):
+        open_database(backend_url, home)
+    monkeypatch.delenv(crypto.MASTER_KEY_ENV)
     database = open_database(backend_url, home)
-    with pytest.raises(RegistryError, match=f"key of asset {asset_id} is encrypted under"):
-        Repository(database).load_key(asset_id)
     with database.write() as session:  # a forged key id still does not open it
         session.get(AssetKeyRow, asset_id).master_key_id = crypto.master_key_id(other)
+    database.set_master_key(other)  # as if the check were bypassed
     with pytest.raises(RegistryError, match="wrong master key or tampered registry"):
         Repository(database).load_key(asset_id)
     database.close()
@@ -548,7 +551,11 @@ def test_import_refuses_another_master_key_unless_told(
     target.close()
 
     third = Repository(open_database(new_database(), tmp_path / "h3", True))
-    third.import_registry(export, allow_foreign_master_key=True)  # stored as-is
+    with pytest.raises(RegistryError, match="give that key"):  # issue 12 #8: unverifiable
+        third.import_registry(export, allow_foreign_master_key=True)
+    third.import_registry(  # verified with the source key, stored as-is
+        export, allow_foreign_master_key=True, source_master_key=source_master
+    )
     with pytest.raises(RegistryError, match="encrypted under master key"):
         third.load_key(asset_id)
     third.close()

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import base64
+import hashlib
+import hmac
 import json
 import logging
+import os
 from collections.abc import Iterable, Mapping
 from datetime import datetime
 from pathlib import Path
@@ -13,7 +16,7 @@ from typing import Any
 from sqlalchemy import LargeBinary, select
 
 from meshmark.db import crypto
-from meshmark.db.database import Database, head_revision
+from meshmark.db.database import MASTER_KEY_CHECK, Database, head_revision
 from meshmark.db.errors import RegistryError
 from meshmark.db.journal import Journal
 from meshmark.db.models import (
@@ -22,6 +25,7 @@ from meshmark.db.models import (
     IssuedCopy,
     Job,
     Owner,
+    RegistrySetting,
     Scan,
     UTCDateTime,
     utcnow,
@@ -32,6 +36,18 @@ log = logging.getLogger(__name__)
 
 EXPORT_FORMAT = "meshmark-registry"
 EXPORT_VERSION = 1
+
+
+_EXPORT_LABEL = b"meshmark/export-signature/v1"
+
+
+def export_signature(master: bytes, document: Mapping[str, Any]) -> str:
+    """HMAC-SHA256 of the export's canonical JSON (everything but ``signature``) under a key
+    derived from the master key."""
+    key = hmac.new(bytes(master), _EXPORT_LABEL, hashlib.sha256).digest()
+    body = {k: v for k, v in document.items() if k != "signature"}
+    canonical = json.dumps(body, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
+    return hmac.new(key, canonical.encode("ascii"), hashlib.sha256).hexdigest()
 
 
 class BackupRecords:
@@ -68,9 +84,13 @@ class BackupRecords:
             "master_key_id": self.database.master_key_id,
             "tables": tables,
         }
+        document["signature"] = export_signature(self.database.master_key, document)
         path = Path(path)
         tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(document, indent=1, sort_keys=True), encoding="utf-8")
+        tmp.unlink(missing_ok=True)
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)  # owner-only from byte 0
+        with os.fdopen(fd, "w", encoding="utf-8") as handle:
+            handle.write(json.dumps(document, indent=1, sort_keys=True))
         tmp.replace(path)
         return {name: len(rows) for name, rows in tables.items()}
 
@@ -90,7 +110,7 @@ class BackupRecords:
         path = Path(path)
         try:
             document = json.loads(Path(path).read_text(encoding="utf-8"))
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError, RecursionError) as exc:
             raise RegistryError(f"cannot read registry export: {exc}", path=str(path)) from None
         if not isinstance(document, dict) or document.get("format") != EXPORT_FORMAT:
             raise RegistryError("not a meshmark registry export", path=str(path))
@@ -116,6 +136,27 @@ class BackupRecords:
                     "give the source master key or allow a foreign master key",
                     path=str(path),
                 )
+        # Issue 12 #8: nothing is merged unless the whole document carries the signature of the
+        # master key it was exported under (so an issued copy's owner cannot be changed).
+        signer = reseal_from if reseal_from is not None else (
+            self.database.master_key if theirs == ours else None
+        )
+        if signer is None:
+            raise RegistryError(
+                f"export is signed under master key {theirs}: give that key (--source-key-file) "
+                "to verify it, even to store its keys as they are", path=str(path),
+            )
+        claimed = document.pop("signature", None)
+        if not isinstance(claimed, str) or not hmac.compare_digest(
+            claimed, export_signature(signer, document)
+        ):
+            raise RegistryError(
+                "export signature does not verify: the file was changed after it was exported "
+                "(or was written by a meshmark without signed exports); nothing imported",
+                path=str(path),
+            )
+        if allow_foreign_master_key and reseal_from is not None:
+            reseal_from = None  # verified with the source key; its keys are stored as they are
         tables = document.get("tables", {})
         added = dict.fromkeys(
             ("owners", "assets", "asset_keys", "issued_copies", "scans", "jobs"), 0
@@ -220,6 +261,12 @@ class BackupRecords:
                         f"{len(foreign)} asset key(s) (first: {foreign[0]}) are sealed under "
                         "neither the old nor the new master key"
                     )
+                check = session.get(RegistrySetting, MASTER_KEY_CHECK)
+                if check is None:
+                    session.add(RegistrySetting(name=MASTER_KEY_CHECK,
+                                                value=crypto.master_key_check(new)))
+                else:
+                    check.value = crypto.master_key_check(new)
                 for row in rows:
                     if row.master_key_id == new_id:
                         continue

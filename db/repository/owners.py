@@ -10,6 +10,7 @@ from sqlalchemy.exc import IntegrityError
 from meshmark.db.database import Database
 from meshmark.db.errors import RegistryError
 from meshmark.db.models import OWNER_ACTIVE, OWNER_DISABLED, Owner, utcnow
+from meshmark.db.owner_ids import check_owner_id
 
 log = logging.getLogger(__name__)
 
@@ -20,9 +21,9 @@ class OwnerRecords:
     database: Database
 
     def add_owner(self, owner_id: str, name: str | None = None, email: str | None = None) -> Owner:
-        """Register a customer; its id is kept exactly as given."""
-        if not owner_id or owner_id != owner_id.strip() or "/" in owner_id:
-            raise RegistryError(f"invalid owner id {owner_id!r}: empty, padded or with '/'")
+        """Register a customer; its id is kept exactly as given and must follow
+        :mod:`meshmark.db.owner_ids` (it names the owner's folders)."""
+        check_owner_id(owner_id)
         try:
             with self.database.write() as session:
                 if session.get(Owner, owner_id) is not None:

@@ -9,7 +9,15 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 from meshmark.core.errors import MeshmarkError
-from meshmark.pipeline.cli.common import JSON_OPTION, print_json, probability, record, state, table
+from meshmark.pipeline.cli.common import (
+    JSON_OPTION,
+    one_line,
+    print_json,
+    probability,
+    record,
+    state,
+    table,
+)
 
 if TYPE_CHECKING:
     from meshmark.pipeline.scan import ScanResult
@@ -36,10 +44,12 @@ def embed(
         str | None, typer.Option("--asset", help="Reuse this registered asset (and its key).")
     ] = None,
     bits: Annotated[
-        int | None, typer.Option(help="Payload bits of a new asset (default from settings: 64).")
+        int | None,
+        typer.Option(help="Payload bits of a new asset, 8-4096 (default from settings: 64)."),
     ] = None,
     snr: Annotated[
-        float | None, typer.Option(help="Target SNR in dB of each copy (default 60).")
+        float | None,
+        typer.Option(help="Target SNR of each copy, 20-100 dB (default from settings: 60)."),
     ] = None,
     clean_output: Annotated[
         bool,
@@ -157,7 +167,7 @@ def scan(
                 if len(files) == 1:
                     raise
                 errors += 1
-                typer.echo(f"meshmark: {err}", err=True)
+                typer.echo(one_line(f"meshmark: {err}"), err=True)
     if as_json:
         documents = [r.to_dict() for r in results]
         print_json(documents[0] if len(files) == 1 else documents)

@@ -8,13 +8,16 @@ from __future__ import annotations
 
 import os
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
 from pathlib import Path
 from typing import BinaryIO, Protocol, runtime_checkable
 
 import numpy as np
 
 from meshmark.core.errors import InvalidMeshError
+from meshmark.plugins.formats.safety import read_regular
 
 
 @runtime_checkable
@@ -69,6 +72,22 @@ def check_new_positions(new_positions: np.ndarray, n: int) -> np.ndarray:
     return P
 
 
+_BEFORE_PUBLISH: ContextVar[Callable[[Path, Path], None] | None] = ContextVar(
+    "meshmark_before_publish", default=None
+)
+
+
+@contextmanager
+def before_publish(hook: Callable[[Path, Path], None]) -> Iterator[None]:
+    """Inside the block, :func:`atomic_write` calls ``hook(final_path, temporary_path)`` after
+    the temporary file is complete and synced and before it is renamed to its final name."""
+    token = _BEFORE_PUBLISH.set(hook)
+    try:
+        yield
+    finally:
+        _BEFORE_PUBLISH.reset(token)
+
+
 def atomic_write(out_path: Path, write: Callable[[BinaryIO], object]) -> None:
     """Call ``write(file)`` on a temporary file beside ``out_path``, then ``os.replace`` it.
 
@@ -84,6 +103,9 @@ def atomic_write(out_path: Path, write: Callable[[BinaryIO], object]) -> None:
             handle.flush()
             os.fsync(handle.fileno())
         os.chmod(tmp_name, 0o644)  # mkstemp's 0600 would hide deliveries from other services
+        hook = _BEFORE_PUBLISH.get()
+        if hook is not None:  # e.g. record the issue before the copy is visible (embed)
+            hook(out_path, Path(tmp_name))
         os.replace(tmp_name, out_path)
     except BaseException:
         Path(tmp_name).unlink(missing_ok=True)
@@ -96,9 +118,13 @@ def atomic_write_bytes(out_path: Path, data: bytes) -> None:
 
 
 def copy_sidecar(source: Path, target: Path) -> None:
-    """Copy a referenced file (material, texture, buffer) beside an output unless already there."""
-    if not source.is_file() or target.exists():
+    """Copy a side file (material, texture, buffer) beside an output unless already there.
+
+    ``source`` must come from :func:`~meshmark.plugins.formats.safety.side_file_source` (a
+    checked regular file); it is read without following a symlink swapped in since.
+    """
+    if os.path.lexists(target):
         return
-    if target.resolve() == source.resolve():
+    if os.path.realpath(target) == os.path.realpath(source):
         return
-    atomic_write_bytes(target, source.read_bytes())
+    atomic_write_bytes(target, read_regular(Path(source), "side file"))

@@ -8,6 +8,7 @@ backslash) are not supported on ``v`` and ``f`` lines.
 
 from __future__ import annotations
 
+import posixpath
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,6 +23,12 @@ from meshmark.plugins.formats.base import (
     triangulate_fan,
 )
 from meshmark.plugins.formats.errors import CorruptFileError
+from meshmark.plugins.formats.safety import (
+    check_counts,
+    read_regular,
+    side_file_source,
+    side_file_target,
+)
 from meshmark.plugins.formats.text import (
     NotPlain,
     as_array,
@@ -59,6 +66,8 @@ class ObjDocument:
     decimals: np.ndarray  # (n,) int64
     material_libraries: list[str] = field(default_factory=list)
     format_name: str = "obj"
+    # (name relative to the input's folder, checked real path) of every mtl file and texture
+    side_files: list[tuple[str, Path]] = field(default_factory=list)
 
     def write(self, out_path: Path, new_positions: np.ndarray) -> None:
         """Write the file with new ``v`` coordinates, then copy .mtl files and textures.
@@ -78,19 +87,16 @@ class ObjDocument:
         moved = np.flatnonzero(np.any(self.positions != P, axis=1))
         spans = self.spans[moved].reshape(-1, 2)
         texts = format_numbers(P[moved], np.repeat(self.decimals[moved], 3))
+        copies = self._material_copies(out_path.parent)  # refused before anything is written
         atomic_write_bytes(out_path, splice(self.data, spans[:, 0], spans[:, 1], texts))
-        self._copy_materials(out_path.parent)
+        for source, target in copies:
+            copy_sidecar(source, target)
 
-    def _copy_materials(self, out_dir: Path) -> None:
+    def _material_copies(self, out_dir: Path) -> list[tuple[Path, Path]]:
         src_dir = self.path.parent
         if out_dir.resolve() == src_dir.resolve():
-            return
-        for name in self.material_libraries:
-            mtl = src_dir / name
-            copy_sidecar(mtl, out_dir / name)
-            for texture in _mtl_textures(mtl):
-                if not Path(texture).is_absolute():
-                    copy_sidecar(mtl.parent / texture, out_dir / Path(name).parent / texture)
+            return []
+        return [(source, side_file_target(out_dir, name)) for name, source in self.side_files]
 
 
 class ObjFormat:
@@ -108,6 +114,7 @@ class ObjFormat:
         """
         path = Path(path)
         data = path.read_bytes()
+        check_counts(_count_statements(data, b"v"), _count_statements(data, b"f"))
         try:
             parsed = _parse_fast(data)
         except NotPlain:
@@ -120,7 +127,9 @@ class ObjFormat:
                 f"a face refers to vertex {faces.max() + 1} but the file has {len(positions)}",
                 str(path),
             )
-        return ObjDocument(path, positions, faces, data, spans, decimals, libraries)
+        check_counts(len(positions), len(faces))
+        return ObjDocument(path, positions, faces, data, spans, decimals, libraries,
+                           side_files=_side_files(path.parent, libraries))
 
 
 _Parsed = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[str]]
@@ -277,14 +286,34 @@ def _face_index(token: bytes, n_vertices: int, i: int) -> int:
     return k
 
 
-def _mtl_textures(mtl: Path) -> list[str]:
-    """File names referenced by texture statements of an .mtl file (empty if unreadable)."""
-    try:
-        lines = mtl.read_bytes().splitlines()
-    except OSError:
-        return []
+def _count_statements(data: bytes, keyword: bytes) -> int:
+    """How many lines start with ``keyword`` and a blank: a cheap bound checked before parsing."""
+    count = sum(data.count(b"\n" + keyword + blank) for blank in (b" ", b"\t"))
+    return count + int(data.startswith(keyword + b" ") or data.startswith(keyword + b"\t"))
+
+
+def _side_files(src_dir: Path, libraries: list[str]) -> list[tuple[str, Path]]:
+    """Every existing mtl file and texture the OBJ names, each checked (see ``safety``)."""
+    found: list[tuple[str, Path]] = []
+    for name in libraries:
+        mtl = side_file_source(src_dir, name)
+        if mtl is None:
+            continue
+        found.append((name, mtl))
+        for texture in _mtl_textures(read_regular(mtl, "side file")):
+            if Path(texture).is_absolute():
+                continue
+            relative = posixpath.normpath(posixpath.join(posixpath.dirname(name), texture))
+            source = side_file_source(src_dir, relative)
+            if source is not None:
+                found.append((relative, source))
+    return found
+
+
+def _mtl_textures(data: bytes) -> list[str]:
+    """File names referenced by texture statements of an .mtl file's bytes."""
     names = []
-    for line in lines:
+    for line in data.splitlines():
         tokens = line.split()
         if len(tokens) >= 2 and tokens[0].lower().startswith(_MTL_MAPS):
             names.append(tokens[-1].decode("utf-8", "replace"))

@@ -19,6 +19,7 @@ from meshmark.plugins.formats.base import (
     check_new_positions,
 )
 from meshmark.plugins.formats.errors import CorruptFileError, UnsupportedFormatError
+from meshmark.plugins.formats.safety import check_counts
 from meshmark.plugins.formats.text import (
     NotPlain,
     as_array,
@@ -110,7 +111,9 @@ class PlyFormat:
         except Exception as err:
             reason = " ".join(str(err).split()) or type(err).__name__
             raise CorruptFileError(f"cannot parse PLY: {reason}", str(path)) from err
-        _check_counts(ply, len(raw) - body, path)
+        _check_counts(ply, len(raw) - body, path)  # a lying header first, then the ceiling
+        declared = {element.name: element.count for element in ply.elements}
+        check_counts(declared.get("vertex", 0), declared.get("face", 0))
         text_spans = None
         try:
             if ply.text:

@@ -53,6 +53,7 @@ from meshmark.plugins.formats.gltf.container import (
 )
 from meshmark.plugins.formats.gltf.geometry import Block, collect_geometry
 from meshmark.plugins.formats.gltf.scene import apply, to_local
+from meshmark.plugins.formats.safety import check_counts, side_file_source, side_file_target
 
 __all__ = ["GltfDocument", "GltfFormat", "read_accessor"]
 
@@ -102,6 +103,9 @@ class GltfDocument:
 
     def _write_gltf(self, out_path: Path, gltf: dict, buffers: list[bytearray]) -> None:
         src_dir, out_dir = self.path.parent, out_path.parent
+        # Every destination is planned (and refused if it leaves out_dir) before any write.
+        writes: list[tuple[Path, bytes]] = []
+        copies: list[tuple[Path, Path]] = []
         for i, buf in enumerate(gltf.get("buffers", [])):
             uri = buf.get("uri")
             if uri is None:
@@ -110,21 +114,29 @@ class GltfDocument:
                 head = uri.split(",", 1)[0]
                 buf["uri"] = head + "," + base64.b64encode(bytes(buffers[i])).decode("ascii")
                 continue
-            target = out_dir / unquote(uri)
+            target = side_file_target(out_dir, unquote(uri))
             if bytes(buffers[i]) == self.buffers[i]:
-                copy_sidecar(src_dir / unquote(uri), target)
+                source = side_file_source(src_dir, unquote(uri))
+                if source is not None:
+                    copies.append((source, target))
                 continue
             if target.resolve() == (src_dir / unquote(uri)).resolve():
                 # never overwrite the input's own buffer: give this copy a name of its own
                 new_name = f"{out_path.stem}_{Path(unquote(uri)).name}"
                 uri = str(Path(unquote(uri)).with_name(new_name).as_posix())
                 buf["uri"] = uri
-                target = out_dir / uri
-            atomic_write_bytes(target, bytes(buffers[i]))
+                target = side_file_target(out_dir, uri)
+            writes.append((target, bytes(buffers[i])))
         for image in gltf.get("images", []):
             uri = image.get("uri")
             if uri and not uri.startswith("data:"):
-                copy_sidecar(src_dir / unquote(uri), out_dir / unquote(uri))
+                source = side_file_source(src_dir, unquote(uri))
+                if source is not None:
+                    copies.append((source, side_file_target(out_dir, unquote(uri))))
+        for target, data in writes:
+            atomic_write_bytes(target, data)
+        for source, target in copies:
+            copy_sidecar(source, target)
         indent = 2 if b"\n" in self._source_json_sample() else None
         text = json.dumps(gltf, indent=indent, ensure_ascii=False)
         atomic_write_bytes(out_path, text.encode("utf-8"))
@@ -132,6 +144,14 @@ class GltfDocument:
     def _source_json_sample(self) -> bytes:
         with open(self.path, "rb") as handle:
             return handle.read(4096)
+
+
+def _check_images(gltf: dict, folder: Path) -> None:
+    """Refuse, at read time, image files a copy could not take safely (see ``safety``)."""
+    for image in gltf.get("images", []):
+        uri = image.get("uri") if isinstance(image, dict) else None
+        if isinstance(uri, str) and not uri.startswith("data:"):
+            side_file_source(folder, unquote(uri))
 
 
 class GltfFormat:
@@ -151,8 +171,10 @@ class GltfFormat:
             gltf, bin_chunk = parse_json(data), None
         check_version_and_extensions(gltf)
         buffers = load_buffers(gltf, bin_chunk, path.parent)
+        _check_images(gltf, path.parent)
         blocks, faces = collect_geometry(gltf, buffers)
         if not blocks:
             raise CorruptFileError("no triangle mesh with POSITION data in any scene node")
         positions = np.vstack([apply(b.world, b.local) for b in blocks])
+        check_counts(len(positions), len(faces))
         return GltfDocument(path, positions, faces, gltf, buffers, is_glb, blocks)

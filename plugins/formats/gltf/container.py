@@ -10,6 +10,7 @@ from pathlib import Path
 from urllib.parse import unquote
 
 from meshmark.plugins.formats.errors import CorruptFileError, UnsupportedFormatError
+from meshmark.plugins.formats.safety import read_regular, side_file_source
 
 GLB_MAGIC = b"glTF"
 CHUNK_JSON = 0x4E4F534A
@@ -111,10 +112,10 @@ def load_buffers(gltf: dict, bin_chunk: bytes | None, folder: Path) -> list[byte
             except (IndexError, ValueError):
                 raise CorruptFileError(f"buffer {i} has a malformed data URI") from None
         else:
-            file = folder / unquote(uri)
-            if not file.is_file():
+            file = side_file_source(folder, unquote(uri))
+            if file is None:
                 raise CorruptFileError(f"external buffer {uri!r} not found")
-            data = file.read_bytes()
+            data = read_regular(file, "side file")
         if len(data) < int(buf.get("byteLength", 0)):
             raise CorruptFileError(
                 f"buffer {i} is truncated: {len(data)} of {buf.get('byteLength')} bytes"
