@@ -59,7 +59,7 @@ import numpy as np
 from Crypto.Cipher import AES
 from scipy.special import ndtri
 
-from meshmark.core import kernels
+from meshmark.core import informed, kernels
 from meshmark.core.canonical import (
     CanonicalPose,
     ambiguous_sign_patterns,
@@ -277,7 +277,8 @@ def calibrate_key(analysis: RobustAnalysis, key: AssetKey, target_snr_db: float)
             step = min(max(step, lo[0] * 1.0005), hi[0] / 1.0005)
         else:  # displacement ~ step: 20 dB per decade
             step *= 10.0 ** ((gap - CALIBRATION_TOLERANCE_DB / 2) / 20.0)
-    return _with(key, {"qim_step": lo[0] if lo is not None else step * 0.5})
+    final = {"qim_step": lo[0] if lo is not None else step * 0.5}
+    return _with(key, {**final, **informed.offsets_param(plan.S0)})  # for informed reading
 
 
 def _with(key: AssetKey, extra: dict) -> AssetKey:
@@ -694,11 +695,14 @@ class _Reader:
     table_bits: np.ndarray
     dither: np.ndarray
     cells: _Cells | None  # None for a layout-4 key, read by meshmark.core.layout4
+    offsets: np.ndarray | None = None  # the original's cell offsets (meshmark.core.informed)
 
 
 def _reader(key: AssetKey) -> _Reader:
     table, table_bits, dither = _table(key)
-    return _Reader(table_bits, dither, None if _is_layout_4(key) else _cells(key, table))
+    if _is_layout_4(key):
+        return _Reader(table_bits, dither, None)
+    return _Reader(table_bits, dither, _cells(key, table), informed.original_offsets(key.params))
 
 
 def read_pose(
@@ -724,6 +728,9 @@ def read_pose(
         area = _sample_area(u, faces) if area is None else area
         cells = reader.cells if signs is None else reader.cells.flipped(signs)
         W, S = _statistics(u, faces, area, cells)
+        if reader.offsets is not None:  # the key knows the original: informed reading
+            return informed.soft_bits(S, W, reader.offsets, dither, table_bits, key.params,
+                                      key.n_bits)  # fmt: skip
     phase = S / float(key.params["qim_step"]) - dither
     vote = -SOFT_SCALE * np.cos(2.0 * np.pi * phase)  # bit 0 at phase 0, bit 1 at phase 1/2
     reference = float(key.params["reference_cell_area"])

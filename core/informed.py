@@ -1,0 +1,94 @@
+"""Informed reading: the key remembers what the unmarked original read in every cell.
+
+The registry has the original when it makes an asset's key, and the key is encrypted at rest, so
+it can carry each table cell's unmarked offset ``S0`` (the statistic of
+:func:`meshmark.core.robust._statistics` on the original in the stored pose; 4 bytes a cell). The
+embedder moves each cell from ``S0`` to a target that depends only on ``S0``, the cell's dither,
+the QIM step, the compensation and the cell's bit, so the reader knows both values the mark could
+have put there:
+
+    t_b = S0 + compensation * (nearest point of bit b's coset to S0 - S0),   b = 0, 1
+
+and decides between them by a linear (Gaussian likelihood) test with no host interference and no
+wrap-around: per cell ``x = S - (t0 + t1) / 2`` and ``delta = t1 - t0``; per bit the log-likelihood
+ratio ``sum_c x_c delta_c / sigma_c^2`` over the bit's cells. Blind QIM reads the offset modulo the
+step, so once the attack's spread nears a quarter step its vote decays like
+``exp(-2 pi^2 sigma^2 / step^2)``; the linear test decays like ``1 / sigma`` and its cells add up
+coherently, which is what lets a bit's many cells outvote noise of several steps.
+
+``sigma_c`` is estimated from the suspect alone: ``sigma_c^2 = sigma^2 * reference / W_c`` (a
+cell's offset is a mean over its surface, so its spread falls with its area), with ``sigma^2`` the
+area-scaled mean of ``x^2 - delta^2 / 4`` over the cells read (the spread beyond the two
+hypotheses), floored at a small fraction of the step (what the embedder's fixed-point rounds leave).
+A cell's contribution is clipped (``CELL_CLIP``) so that one cell the attack moved far (cut through,
+folded by smoothing) cannot decide its bit alone.
+
+False alarms: nothing here reads a codeword. ``z`` is a function of the suspect and the key's
+table, dithers and original offsets; an owner's codeword is an independent keyed PRF of the owner
+id, so for an unmarked model or one marked for somebody else each bit's sign agrees with it with
+probability 1/2, independently, as for the blind reading: :mod:`meshmark.core.statistics`'s exact
+tail still applies unchanged.
+"""
+
+from __future__ import annotations
+
+import base64
+
+import numpy as np
+
+OFFSETS_FIELD = "cell_offsets"  # key field: float32 S0 per table cell, base64
+SIGMA_FLOOR = 0.02  # in QIM steps: the spread an unattacked copy still shows
+CELL_CLIP = 4.0  # largest |log-likelihood ratio| one cell contributes
+Z_SCALE = 0.5  # z = LLR / 2: the clip of statistics.SOFT_WEIGHT_CLIP then sits at P(error) ~ 0.2 %
+
+
+def offsets_param(S0: np.ndarray) -> dict:
+    """The key field of the original's offsets (c,), in table order."""
+    return {OFFSETS_FIELD: base64.b64encode(np.asarray(S0, "<f4").tobytes()).decode("ascii")}
+
+
+def original_offsets(params: dict) -> np.ndarray | None:
+    """(c,) float64 S0 of every table cell, or None for a key made before informed reading."""
+    raw = params.get(OFFSETS_FIELD)
+    if raw is None:
+        return None
+    return np.frombuffer(base64.b64decode(raw), "<f4").astype(np.float64)
+
+
+def hypotheses(S0, dither, step: float, compensation: float) -> tuple[np.ndarray, np.ndarray]:
+    """(t0, t1): where the embedder puts each cell for bit 0 and for bit 1."""
+    out = []
+    for half in (0.0, 0.5):
+        offset = (dither + half) * step
+        nearest = offset + np.round((S0 - offset) / step) * step
+        out.append(S0 + compensation * (nearest - S0))
+    return out[0], out[1]
+
+
+def cell_llr(S, W, S0, dither, params: dict, usable: np.ndarray) -> np.ndarray:
+    """(c,) each cell's log-likelihood ratio of bit 1 against bit 0 (0 where not ``usable``)."""
+    step = float(params["qim_step"])
+    t0, t1 = hypotheses(S0, dither, step, float(params.get("compensation", 1.0)))
+    x = S - 0.5 * (t0 + t1)
+    delta = t1 - t0
+    reference = float(params["reference_cell_area"])
+    area = np.where(usable, np.minimum(W, reference) / reference, 0.0)  # 1 / relative variance
+    if not np.any(usable):
+        return np.zeros(len(S))
+    excess = (x**2 - 0.25 * delta**2)[usable] * area[usable]
+    sigma2 = max(float(np.mean(excess)), (SIGMA_FLOOR * step) ** 2)
+    llr = x * delta * area / sigma2
+    return np.where(usable, np.clip(llr, -CELL_CLIP, CELL_CLIP), 0.0)
+
+
+def soft_bits(S, W, S0, dither, table_bits, params: dict, n_bits: int):
+    """Per-bit soft values for the statistics (``z`` = half the bit's log-likelihood ratio)."""
+    from meshmark.core.statistics import SoftBits
+
+    reference = float(params["reference_cell_area"])
+    usable = reference * float(params["min_cell_weight"]) <= W
+    llr = cell_llr(S, W, S0, dither, params, usable)
+    z = Z_SCALE * np.bincount(table_bits, llr, n_bits)
+    count = np.bincount(table_bits, usable.astype(np.float64), n_bits).astype(np.int64)
+    present = count > 0
+    return SoftBits(z=np.where(present, z, 0.0), erased=~present, carriers=count)
