@@ -93,6 +93,9 @@ DEFAULTS: dict = {
     # bits falls with it (cells >= paper 25 / 22 / 19): small cells converge worst.
     # (Under layout 4's radial statistic any compensation cost unattacked bits: not used.)
     "compensation": 0.75,
+    # how a cell's vertices move (move_directions): along the world normal (keys made before
+    # this field: along the canonical normal, which the whitened frame makes oblique)
+    "move": "world-normal",
 }
 SOFT_SCALE = 3.0  # a cell exactly on a coset reads as a vote of +-3
 MIN_GAIN = 0.15  # a cell whose own vertices barely move its statistic cannot be written cheaply
@@ -434,18 +437,43 @@ def cell_centres(key: AssetKey, table: np.ndarray, lattice: Lattice | None = Non
     return apply_3x3(x * lattice.spacing, lattice.rotation)
 
 
-def _measured_gain(u0, faces, cells: _Cells, layout, samples, delta: float, S0, out=None):
+def _measured_gain(
+    u0, faces, cells: _Cells, layout, samples, delta: float, S0, out=None, directions=None
+):
     """d S_j / d eps_j, measured by shifting every cell out by ``delta`` at once (cells barely
     interact: windows vanish where they meet), read as the detector reads. ``layout``: the
     vertices' cells and windows in ``u0``; ``samples``: the samples' (:func:`_statistics`);
-    ``out``: a buffer for the shifted vertices."""
-    u = kernels.normal_move(u0, np.full(len(S0), float(delta)), *layout, cells.normals, out=out)
+    ``out``: a buffer for the shifted vertices; ``directions``: the cells' move directions
+    (default: their normals)."""
+    directions = cells.normals if directions is None else directions
+    u = kernels.normal_move(u0, np.full(len(S0), float(delta)), *layout, directions, out=out)
     acc = kernels.cell_moments_at(u, faces, samples, cells.centres, second=False)
     _, S = kernels.patch_offsets(acc, cells.centres, cells.normals)
     return (S - S0) / delta
 
 
 # --- embedding -------------------------------------------------------------------------------
+
+WORLD_NORMAL = "world-normal"  # key field "move": how a cell's vertices are moved
+
+
+def move_directions(key: AssetKey, normals: np.ndarray, pose: CanonicalPose) -> np.ndarray:
+    """(c, 3) canonical direction each cell's vertices move along, scaled so that a unit shift
+    moves the cell's offset (read along ``normals``) by one.
+
+    Keys before ``"move": "world-normal"``: the canonical normal itself. Since then: the
+    direction that buys the offset at the least world-space energy, ``g = F F^T n / n^T F F^T n``
+    (``F`` the pose's frame: a canonical move ``du`` costs ``|F^-1 du|^2``), which is the
+    world surface normal mapped into the canonical frame. The canonical frame is whitened, so on
+    an elongated model a canonical normal is oblique in the world: the move along it paid for a
+    tangential part that moves no surface (horse.ply's axes are 1 : 0.54 : 0.32). The reader is
+    unchanged (it reads the offset along ``normals``); at the same SNR the step grows.
+    """
+    if key.params.get("move") != WORLD_NORMAL:
+        return normals
+    G = pose.frame @ pose.frame.T
+    g = normals @ G  # G symmetric
+    return np.ascontiguousarray(g / np.sum(g * normals, axis=1, keepdims=True))
 
 
 @dataclass(frozen=True)
@@ -536,6 +564,7 @@ def embed(
     # the marked and the restored copy of every round (a round's input is read before they are
     # rewritten; the last round's are returned): fresh arrays cost their page faults
     world = (np.empty_like(plan.u0), np.empty_like(plan.u0))
+    move = move_directions(key, cells.normals, pose)
     for round_ in range(int(key.params["pose_rounds"])):
         gain = None
         if round_ == 0:  # the original in the stored pose: the plan has it
@@ -544,7 +573,7 @@ def embed(
             u0 = pose.coordinates(V)
             layout = kernels.vertex_cells(u0, cells.M, cells.offset, cells.index)
             shifted = kernels.normal_move(u0, np.full(len(cells.centres), step), *layout,
-                                          cells.normals, out=buffer)  # fmt: skip
+                                          move, out=buffer)  # fmt: skip
             acc, moved = kernels.cell_moments_pair(u0, shifted, faces, area, cells.M, cells.offset,
                                                    cells.index, cells.centres)  # fmt: skip
             _, S = kernels.patch_offsets(acc, cells.centres, cells.normals)
@@ -554,7 +583,9 @@ def embed(
             # distortion compensation (Chen and Wornell): go only part of the way to the coset
             target = S + float(key.params.get("compensation", 1.0)) * (nearest - S)
         if gain is None:
-            gain = _measured_gain(u0, faces, cells, layout, samples, step, S, out=buffer)
+            gain = _measured_gain(
+                u0, faces, cells, layout, samples, step, S, out=buffer, directions=move
+            )
         movable = gain > 0.5 * MIN_GAIN
         eps = np.zeros(len(S))
         u = u0
@@ -566,7 +597,7 @@ def embed(
                 _, S = _statistics(u, faces, area, cells)
             change = np.where(movable, (target - S) / np.where(movable, gain, 1.0), 0.0)
             eps = np.clip(eps + change, -EPS_CLIP * step, EPS_CLIP * step)
-            u = kernels.normal_move(u0, eps, *layout, cells.normals, out=buffer)  # S read it
+            u = kernels.normal_move(u0, eps, *layout, move, out=buffer)  # S read it
         marked = kernels.affine(u, np.zeros(3), inverse, pose.origin, out=world[0])
         restored = restore_pose(marked, w, pose, out=world[1])
         # restoring turns and stretches the whole model: worth it only while that costs little

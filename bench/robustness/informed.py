@@ -99,7 +99,7 @@ def blind(key):
     return AssetKey(key.secret, key.profile, key.n_bits, params)
 
 
-def job(model: str, n_bits: int, seeds: int) -> dict:
+def job(model: str, n_bits: int, seeds: int, move: str = "world-normal") -> dict:
     from meshmark.core import scheme
     from meshmark.core.hashing import owner_codeword
     from meshmark.core.metrics import bit_accuracy, snr_db
@@ -109,7 +109,9 @@ def job(model: str, n_bits: int, seeds: int) -> dict:
     snr = target_snr(model, n_bits)
     analysis = scheme.analyze(mesh)
     secret = hashlib.sha256(f"meshmark bench/robustness {model} {n_bits}".encode()).digest()
-    key = scheme.create_key(analysis, n_bits, secret=secret, target_snr_db=snr)
+    key = scheme.create_key(
+        analysis, n_bits, secret=secret, target_snr_db=snr, params={"move": move}
+    )
     keys = {"blind": blind(key), "informed": key}
     code = {o: owner_codeword(key.secret, o, n_bits) for o in OWNERS + WRONG}
     copies = [scheme.embed(analysis, key, code[o], target_snr_db=snr).vertices for o in OWNERS]
@@ -165,7 +167,7 @@ def render(results: list[dict], args, wall: float) -> str:
         "",
         f"- command: `{common.command_line()}`",
         f"- date: {common.now()}; revision {common.git_revision()}",
-        f"- machine: {common.machine()}; wall {wall:.0f} s",
+        f"- machine: {common.machine()}; wall {wall:.0f} s; embedding move: {args.move}",
         "- what: `bench/robustness/informed.py`'s docstring. Cells: bit accuracy % (mean over "
         "noise seeds) and -log10 p of the true owner (collusion: best colluder) / of the best of "
         "20 wrong owners (worst seed: least owner, largest wrong). **named** = owner >= 6 and "
@@ -218,9 +220,18 @@ def main(argv=None) -> int:
     ap.add_argument("--bits", default="64,256")
     ap.add_argument("--seeds", type=int, default=3, help="noise seeds per noise level")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument(
+        "--move",
+        default="world-normal",
+        help="embedding direction (key field 'move'): world-normal (default) or canonical",
+    )
     ap.add_argument("--out", type=Path)
     args = ap.parse_args(argv)
-    jobs = [(m, int(b), args.seeds) for m in args.models.split(",") for b in args.bits.split(",")]
+    jobs = [
+        (m, int(b), args.seeds, args.move)
+        for m in args.models.split(",")
+        for b in args.bits.split(",")
+    ]
     t0 = time.perf_counter()
     with ProcessPoolExecutor(args.workers) as pool:
         results = list(pool.map(job, *zip(*jobs, strict=True)))
