@@ -18,8 +18,11 @@ coherently, which is what lets a bit's many cells outvote noise of several steps
 
 ``sigma_c`` is estimated from the suspect alone: ``sigma_c^2 = sigma^2 * reference / W_c`` (a
 cell's offset is a mean over its surface, so its spread falls with its area), with ``sigma^2`` the
-area-scaled mean of ``x^2 - delta^2 / 4`` over the cells read (the spread beyond the two
-hypotheses), floored at a small fraction of the step (what the embedder's fixed-point rounds leave).
+larger of two area-scaled means over the cells read: of ``x^2 - delta^2 / 4`` (the spread beyond
+the two hypotheses: unbiased for Gaussian spread, the estimate under noise) and of the squared
+distance to the nearer hypothesis (what an averaged copy shows: colluders who disagree leave a cell
+between the two, which the first mean would call noiseless and read as a confident vote); floored
+at a small fraction of the step (what the embedder's fixed-point rounds leave).
 A cell's contribution is clipped (``CELL_CLIP``) so that one cell the attack moved far (cut through,
 folded by smoothing) cannot decide its bit alone.
 
@@ -76,7 +79,8 @@ def cell_llr(S, W, S0, dither, params: dict, usable: np.ndarray) -> np.ndarray:
     if not np.any(usable):
         return np.zeros(len(S))
     excess = (x**2 - 0.25 * delta**2)[usable] * area[usable]
-    sigma2 = max(float(np.mean(excess)), (SIGMA_FLOOR * step) ** 2)
+    nearest = (np.abs(x) - 0.5 * np.abs(delta))[usable] ** 2 * area[usable]
+    sigma2 = max(float(np.mean(excess)), float(np.mean(nearest)), (SIGMA_FLOOR * step) ** 2)
     llr = x * delta * area / sigma2
     return np.where(usable, np.clip(llr, -CELL_CLIP, CELL_CLIP), 0.0)
 
