@@ -18,13 +18,21 @@ coherently, which is what lets a bit's many cells outvote noise of several steps
 
 ``sigma_c`` is estimated from the suspect alone: ``sigma_c^2 = sigma^2 * reference / W_c`` (a
 cell's offset is a mean over its surface, so its spread falls with its area), with ``sigma^2`` the
-larger of two area-scaled means over the cells read: of ``x^2 - delta^2 / 4`` (the spread beyond
-the two hypotheses: unbiased for Gaussian spread, the estimate under noise) and of the squared
-distance to the nearer hypothesis (what an averaged copy shows: colluders who disagree leave a cell
-between the two, which the first mean would call noiseless and read as a confident vote); floored
-at a small fraction of the step (what the embedder's fixed-point rounds leave).
-A cell's contribution is clipped (``CELL_CLIP``) so that one cell the attack moved far (cut through,
-folded by smoothing) cannot decide its bit alone.
+larger of two area-scaled estimates over the cells read: of ``x^2 - delta^2 / 4`` (the spread
+beyond the two hypotheses: unbiased for Gaussian spread, the estimate under noise) and of the
+squared distance to the nearer hypothesis (what an averaged copy shows: colluders who disagree
+leave a cell between the two, which the first would call noiseless and read as a confident vote);
+floored at a small fraction of the step (what the embedder's fixed-point rounds leave).
+
+Simplification, cropping and smoothing move a few cells far from both hypotheses (a cut through a
+cell, a collapsed feature) while the rest stay close: a Gaussian likelihood would let those few
+decide their bits with the largest votes, and inflate sigma for every other cell (measured on
+dragon.ply at 256 bits, 70 % simplification: 85 % of bits right, yet no owner named). So each cell
+is read under a mixture: the two hypotheses with weight 1 - ``OUTLIER``, and a component
+``OUTLIER_WIDTH`` times as wide centred between them; a cell far from both has a log-likelihood
+ratio near zero, as the blind reading's bounded cosine vote is. ``sigma^2`` starts from medians
+and is re-estimated ``SIGMA_ROUNDS`` times weighting each cell by its probability of being an
+inlier. Every quantity is the suspect's and the key's: no codeword enters.
 
 False alarms: nothing here reads a codeword. ``z`` is a function of the suspect and the key's
 table, dithers and original offsets; an owner's codeword is an independent keyed PRF of the owner
@@ -42,6 +50,9 @@ import numpy as np
 OFFSETS_FIELD = "cell_offsets"  # key field: float32 S0 per table cell, base64
 SIGMA_FLOOR = 0.02  # in QIM steps: the spread an unattacked copy still shows
 CELL_CLIP = 4.0  # largest |log-likelihood ratio| one cell contributes
+OUTLIER = 0.1  # prior share of cells the attack moved far from both hypotheses
+OUTLIER_WIDTH = 8.0  # their spread, in units of the inliers'
+SIGMA_ROUNDS = 3  # re-estimates of sigma with the outliers' responsibilities
 Z_SCALE = 0.5  # z = LLR / 2: the clip of statistics.SOFT_WEIGHT_CLIP then sits at P(error) ~ 0.2 %
 
 
@@ -72,17 +83,39 @@ def cell_llr(S, W, S0, dither, params: dict, usable: np.ndarray) -> np.ndarray:
     """(c,) each cell's log-likelihood ratio of bit 1 against bit 0 (0 where not ``usable``)."""
     step = float(params["qim_step"])
     t0, t1 = hypotheses(S0, dither, step, float(params.get("compensation", 1.0)))
-    x = S - 0.5 * (t0 + t1)
-    delta = t1 - t0
+    x = (S - 0.5 * (t0 + t1))[usable]
+    half = 0.5 * (t1 - t0)[usable]
     reference = float(params["reference_cell_area"])
-    area = np.where(usable, np.minimum(W, reference) / reference, 0.0)  # 1 / relative variance
-    if not np.any(usable):
-        return np.zeros(len(S))
-    excess = (x**2 - 0.25 * delta**2)[usable] * area[usable]
-    nearest = (np.abs(x) - 0.5 * np.abs(delta))[usable] ** 2 * area[usable]
-    sigma2 = max(float(np.mean(excess)), float(np.mean(nearest)), (SIGMA_FLOOR * step) ** 2)
-    llr = x * delta * area / sigma2
-    return np.where(usable, np.clip(llr, -CELL_CLIP, CELL_CLIP), 0.0)
+    area = np.minimum(W[usable], reference) / reference  # 1 / relative variance
+    out = np.zeros(len(S))
+    if len(x) == 0:
+        return out
+    beyond = (x**2 - half**2) * area  # spread beyond the two hypotheses
+    nearer = (np.abs(x) - np.abs(half)) ** 2 * area  # distance to the nearer one
+    floor = (SIGMA_FLOOR * step) ** 2
+    # robust start (medians of chi-square(1): 0.455), then responsibility-weighted means
+    sigma2 = max(float(np.median(beyond)) / 0.455, float(np.median(nearer)) / 0.455, floor)
+    for _ in range(SIGMA_ROUNDS):
+        l0, l1, lo = _log_densities(x, half, sigma2 / area)
+        inlier = np.log(0.5) + np.logaddexp(l0, l1)
+        resp = np.exp(inlier - np.logaddexp(inlier, lo))
+        total = max(float(np.sum(resp)), 1e-12)
+        sigma2 = max(
+            float(np.sum(resp * beyond)) / total, float(np.sum(resp * nearer)) / total, floor
+        )
+    l0, l1, lo = _log_densities(x, half, sigma2 / area)
+    llr = np.logaddexp(l1, lo) - np.logaddexp(l0, lo)
+    out[usable] = np.clip(llr, -CELL_CLIP, CELL_CLIP)
+    return out
+
+
+def _log_densities(x, half, var):
+    """Log densities of ``x`` under bit 0, bit 1 (weighted by 1 - OUTLIER) and the outlier
+    component (weighted by OUTLIER, OUTLIER_WIDTH times as wide), up to a shared constant."""
+    l0 = np.log1p(-OUTLIER) - 0.5 * (x + half) ** 2 / var
+    l1 = np.log1p(-OUTLIER) - 0.5 * (x - half) ** 2 / var
+    lo = np.log(OUTLIER / OUTLIER_WIDTH) - 0.5 * x**2 / (OUTLIER_WIDTH**2 * var)
+    return l0, l1, lo
 
 
 def soft_bits(S, W, S0, dither, table_bits, params: dict, n_bits: int):
