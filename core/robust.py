@@ -93,9 +93,7 @@ DEFAULTS: dict = {
     # bits falls with it (cells >= paper 25 / 22 / 19): small cells converge worst.
     # (Under layout 4's radial statistic any compensation cost unattacked bits: not used.)
     "compensation": 0.75,
-    # how a cell's vertices move (move_directions): along the world normal (keys made before
-    # this field: along the canonical normal, which the whitened frame makes oblique)
-    "move": "world-normal",
+    # (how a cell's vertices move: key field "move", see move_directions; opt-in, not default)
 }
 SOFT_SCALE = 3.0  # a cell exactly on a coset reads as a vote of +-3
 MIN_GAIN = 0.15  # a cell whose own vertices barely move its statistic cannot be written cheaply
@@ -461,13 +459,19 @@ def move_directions(key: AssetKey, normals: np.ndarray, pose: CanonicalPose) -> 
     """(c, 3) canonical direction each cell's vertices move along, scaled so that a unit shift
     moves the cell's offset (read along ``normals``) by one.
 
-    Keys before ``"move": "world-normal"``: the canonical normal itself. Since then: the
+    Default (no ``move`` field): the canonical normal itself. With ``"move": "world-normal"``
+    in the key's params (opt-in, ``create_key(..., params={"move": "world-normal"})``): the
     direction that buys the offset at the least world-space energy, ``g = F F^T n / n^T F F^T n``
     (``F`` the pose's frame: a canonical move ``du`` costs ``|F^-1 du|^2``), which is the
     world surface normal mapped into the canonical frame. The canonical frame is whitened, so on
-    an elongated model a canonical normal is oblique in the world: the move along it paid for a
+    an elongated model a canonical normal is oblique in the world: the move along it pays for a
     tangential part that moves no surface (horse.ply's axes are 1 : 0.54 : 0.32). The reader is
     unchanged (it reads the offset along ``normals``); at the same SNR the step grows.
+    Not the default: measured (bench/robustness/RESULTS.md, bench/paper) it buys 1-2 points of
+    bit accuracy under noise and smoothing, but a marked copy's vertices slide further within
+    the cells (in the canonical frame), so it fills the key's table less (horse.ply, 1024 bits:
+    0.26 of the box against the original's 0.274, canonical move 0.269) and two cropped and
+    noisy copies fell below the pose gate (``FILL_GATE``) and read nothing.
     """
     if key.params.get("move") != WORLD_NORMAL:
         return normals

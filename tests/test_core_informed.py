@@ -29,11 +29,11 @@ def marked():
     return mesh, analysis, key, bits, mesh.with_vertices(V)
 
 
-def test_new_keys_carry_the_original_offsets_and_the_move(marked) -> None:
+def test_new_keys_carry_the_original_offsets(marked) -> None:
     mesh, analysis, key, _, _ = marked
     S0 = informed.original_offsets(key.params)
     assert S0 is not None and len(S0) == len(robust._table(key)[0])
-    assert key.params["move"] == robust.WORLD_NORMAL
+    assert "move" not in key.params  # the world-normal move is opt-in
     plan = robust.embedding_plan(analysis, key)
     np.testing.assert_allclose(S0, plan.S0, rtol=0, atol=1e-6)  # float32 of what the plan reads
     assert informed.original_offsets(without(key, informed.OFFSETS_FIELD).params) is None
@@ -72,13 +72,14 @@ def test_informed_reading_outreads_blind_under_noise(marked) -> None:
     assert np.mean(gain) > 0.1
 
 
-def test_keys_before_the_move_field_embed_along_the_canonical_normal(marked) -> None:
+def test_the_world_normal_move_is_opt_in_and_moves_along_the_world_normal(marked) -> None:
     _, analysis, key, bits, copy = marked
-    old = without(key, "move")
     normals = robust._reader(key).cells.normals
     pose = robust.stored_pose(key)
-    np.testing.assert_array_equal(robust.move_directions(old, normals, pose), normals)
-    g = robust.move_directions(key, normals, pose)
+    np.testing.assert_array_equal(robust.move_directions(key, normals, pose), normals)
+    world = scheme.create_key(analysis, 64, secret=key.secret, params={"move": "world-normal"})
+    assert world.params["move"] == robust.WORLD_NORMAL
+    g = robust.move_directions(world, normals, pose)
     np.testing.assert_allclose(np.sum(g * normals, axis=1), 1.0)  # a unit shift moves S by one
     # in the world, the move is along the surface normal: F^-1 g is parallel to F^T n
     world_move = g @ np.linalg.inv(pose.frame).T
@@ -87,8 +88,10 @@ def test_keys_before_the_move_field_embed_along_the_canonical_normal(marked) -> 
         np.linalg.norm(world_move, axis=1) * np.linalg.norm(world_normal, axis=1)
     )
     np.testing.assert_allclose(np.abs(cos), 1.0, atol=1e-9)
-    V_old = scheme.embed(analysis, old, bits).vertices
-    assert not np.allclose(V_old, copy.vertices)  # the field changes how the copy is made
+    V = scheme.embed(analysis, world, bits).vertices
+    assert not np.allclose(V, copy.vertices)  # the field changes how the copy is made
+    soft = scheme.extract(scheme.analyze(copy.with_vertices(V)), world)
+    assert bit_accuracy(bits, soft.bits, soft.erased) == 1.0
 
 
 def test_innocent_codewords_on_attacked_informed_readings_are_calibrated(marked) -> None:

@@ -99,7 +99,7 @@ def blind(key):
     return AssetKey(key.secret, key.profile, key.n_bits, params)
 
 
-def job(model: str, n_bits: int, seeds: int, move: str = "world-normal") -> dict:
+def job(model: str, n_bits: int, seeds: int, move: str = "canonical") -> dict:
     from meshmark.core import scheme
     from meshmark.core.hashing import owner_codeword
     from meshmark.core.metrics import bit_accuracy, snr_db
@@ -222,8 +222,8 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument(
         "--move",
-        default="world-normal",
-        help="embedding direction (key field 'move'): world-normal (default) or canonical",
+        default="canonical",
+        help="embedding direction (key field 'move'): canonical (the default's) or world-normal",
     )
     ap.add_argument("--out", type=Path)
     args = ap.parse_args(argv)
