@@ -4,7 +4,7 @@ A scan reads the file once, welds it, computes its shape signature and, per embe
 among the shortlisted assets, one key-independent analysis. The ``shortlist_k`` assets nearest by
 signature (plus any asset whose issued copy has exactly this file's hash) are tested: each key is
 decrypted, every owner that was issued a copy of the asset becomes a candidate, and
-``scheme.detect`` scores them all with the Bonferroni correction for the total number of
+``api.detect`` scores them all with the Bonferroni correction for the total number of
 (asset, owner) pairs planned (the scan may stop at the first match: every probability already
 counts the pairs it did not reach). So the cost is flat in the registry size (the shortlist) and the
 reported probability is honest about how many candidates were looked at. Every scan is appended
@@ -19,17 +19,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from meshmark.core import scheme
-from meshmark.core.errors import MeshmarkError, RegistryError
+from meshmark.core import api
+from meshmark.core.errors import MeshmarkError
 from meshmark.core.hashing import owner_codeword
 from meshmark.core.keys import AssetKey
 from meshmark.core.mesh import Mesh
 from meshmark.core.signature import shape_signature
 from meshmark.core.statistics import MatchScore
+from meshmark.db.errors import RegistryError
 from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings
+from meshmark.pipeline.embed import load_asset_key
 from meshmark.pipeline.files import sha256_file
-from meshmark.pipeline.ingest import load_asset_key
 from meshmark.plugins.cleaning import weld_and_clean
 from meshmark.plugins.formats import read_mesh
 
@@ -121,8 +122,8 @@ def scan_file(path: str | Path, *, settings: Settings, repo: Repository) -> Scan
     asset_ids = _shortlist(repo, mesh, file_sha256, settings.shortlist_k)
 
     # Load the candidates first: the correction needs their total before any is scored. One
-    # query each for the owners and the keys of the whole shortlist (per asset they cost more
-    # than a key's test: measured 25 of 270 ms at 16 assets).
+    # query each for the owners and the keys of the whole shortlist, not one per asset (see
+    # bench/scan/RESULTS.md for what that costs).
     issued = repo.owners_of_assets(asset_ids)
     plan = [(asset_id, issued[asset_id]) for asset_id in asset_ids if asset_id in issued]
     n_candidates = sum(len(owners) for _, owners in plan)
@@ -137,10 +138,10 @@ def scan_file(path: str | Path, *, settings: Settings, repo: Repository) -> Scan
             raise RegistryError(f"no key stored for asset {asset_id}")
         key = AssetKey.from_bytes(repo.open_key(sealed.pop(asset_id)))  # the secret: never log it
         if key.profile not in analyses:  # a file the profile cannot analyse is the file's error
-            analyses[key.profile] = scheme.analyze(mesh, profile=key.profile)
+            analyses[key.profile] = api.analyze(mesh, profile=key.profile)
         try:
             codewords = {owner: owner_codeword(key.secret, owner, key.n_bits) for owner in owners}
-            scores = scheme.detect(
+            scores = api.detect(
                 analyses[key.profile], key, codewords, n_candidates=n_candidates,
                 stop_below=settings.match_threshold,
             )
@@ -196,9 +197,9 @@ def verify_file(
     file_sha256 = sha256_file(path)
     mesh = _read_analysis_mesh(path)
     key = load_asset_key(repo, asset.id)
-    analysis = scheme.analyze(mesh, profile=key.profile)
+    analysis = api.analyze(mesh, profile=key.profile)
     codeword = owner_codeword(key.secret, owner_id, key.n_bits)
-    score = scheme.detect(analysis, key, {owner_id: codeword}, n_candidates=1)[owner_id]
+    score = api.detect(analysis, key, {owner_id: codeword}, n_candidates=1)[owner_id]
     candidate = Candidate(asset.id, owner_id, score, verdict_for(score, settings.match_threshold))
     _audit(
         repo,

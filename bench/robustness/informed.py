@@ -1,4 +1,4 @@
-"""Blind against informed reading (``meshmark.core.informed``), same keys, same marked copies.
+"""Blind against informed reading (``meshmark.core.robust.informed``): same keys, same copies.
 
 For each model x payload: one key at the paper's Table 2 SNR (generated shapes: 60 dB) made as
 the product makes keys now (with the original's cell offsets), three owners' copies; each attack
@@ -92,15 +92,16 @@ def target_snr(model: str, n_bits: int) -> float:
 
 
 def blind(key):
-    from meshmark.core.informed import OFFSETS_FIELD
     from meshmark.core.keys import AssetKey
+    from meshmark.core.robust.informed import OFFSETS_FIELD
 
     params = {k: v for k, v in key.params.items() if k != OFFSETS_FIELD}
+    params["schema"] = 2  # the key as schema 2 wrote it: read blind
     return AssetKey(key.secret, key.profile, key.n_bits, params)
 
 
-def job(model: str, n_bits: int, seeds: int, move: str = "canonical") -> dict:
-    from meshmark.core import scheme
+def job(model: str, n_bits: int, seeds: int) -> dict:
+    from meshmark.core import api as scheme
     from meshmark.core.hashing import owner_codeword
     from meshmark.core.metrics import bit_accuracy, snr_db
     from meshmark.plugins import attacks
@@ -109,9 +110,7 @@ def job(model: str, n_bits: int, seeds: int, move: str = "canonical") -> dict:
     snr = target_snr(model, n_bits)
     analysis = scheme.analyze(mesh)
     secret = hashlib.sha256(f"meshmark bench/robustness {model} {n_bits}".encode()).digest()
-    key = scheme.create_key(
-        analysis, n_bits, secret=secret, target_snr_db=snr, params={"move": move}
-    )
+    key = scheme.create_key(analysis, n_bits, secret=secret, target_snr_db=snr)
     keys = {"blind": blind(key), "informed": key}
     code = {o: owner_codeword(key.secret, o, n_bits) for o in OWNERS + WRONG}
     copies = [scheme.embed(analysis, key, code[o], target_snr_db=snr).vertices for o in OWNERS]
@@ -167,7 +166,7 @@ def render(results: list[dict], args, wall: float) -> str:
         "",
         f"- command: `{common.command_line()}`",
         f"- date: {common.now()}; revision {common.git_revision()}",
-        f"- machine: {common.machine()}; wall {wall:.0f} s; embedding move: {args.move}",
+        f"- machine: {common.machine()}; wall {wall:.0f} s",
         "- what: `bench/robustness/informed.py`'s docstring. Cells: bit accuracy % (mean over "
         "noise seeds) and -log10 p of the true owner (collusion: best colluder) / of the best of "
         "20 wrong owners (worst seed: least owner, largest wrong). **named** = owner >= 6 and "
@@ -220,18 +219,9 @@ def main(argv=None) -> int:
     ap.add_argument("--bits", default="64,256")
     ap.add_argument("--seeds", type=int, default=3, help="noise seeds per noise level")
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument(
-        "--move",
-        default="canonical",
-        help="embedding direction (key field 'move'): canonical (the default's) or world-normal",
-    )
     ap.add_argument("--out", type=Path)
     args = ap.parse_args(argv)
-    jobs = [
-        (m, int(b), args.seeds, args.move)
-        for m in args.models.split(",")
-        for b in args.bits.split(",")
-    ]
+    jobs = [(m, int(b), args.seeds) for m in args.models.split(",") for b in args.bits.split(",")]
     t0 = time.perf_counter()
     with ProcessPoolExecutor(args.workers) as pool:
         results = list(pool.map(job, *zip(*jobs, strict=True)))
