@@ -15,8 +15,8 @@ from meshmark.core.robust import informed
 from meshmark.core.robust.analysis import sample_area
 from meshmark.core.robust.cells import statistics
 from meshmark.core.robust.embedding import embedding_plan
-from meshmark.core.shapes import blob
-from meshmark.plugins import attacks
+from meshmark.testing import attacks
+from meshmark.testing.shapes import blob
 
 
 def as_schema_2(key: AssetKey) -> AssetKey:

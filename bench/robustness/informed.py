@@ -78,7 +78,7 @@ def quantise(mesh, bits: int):
 
 def load(model: str):
     if model in SHAPES:
-        from meshmark.core import shapes
+        from meshmark.testing import shapes
 
         name, kw = SHAPES[model]
         return getattr(shapes, name)(**kw)
@@ -104,7 +104,7 @@ def job(model: str, n_bits: int, seeds: int) -> dict:
     from meshmark.core import api as scheme
     from meshmark.core.hashing import owner_codeword
     from meshmark.core.metrics import bit_accuracy, snr_db
-    from meshmark.plugins import attacks
+    from meshmark.testing import attacks
 
     mesh = load(model)
     snr = target_snr(model, n_bits)
