@@ -62,7 +62,8 @@ def test_a_new_key_carries_the_current_schema_and_every_field(fixture):
     key = api.create_key(api.analyze(original), 32, secret=b"s" * 32, target_snr_db=55.0)
     assert key.params["schema"] == robust.SCHEMA
     assert robust.read_key(key) is key
-    assert {"compensation", "sample_scale", "filled_area", "filled_fraction"} <= set(key.params)
+    assert {"compensation", "sample_scale", "filled_area", "filled_fraction",
+            "cell_offsets"} <= set(key.params)  # fmt: skip
     assert AssetKey.from_bytes(key.to_bytes()) == key
 
 
@@ -78,6 +79,7 @@ def test_an_old_key_is_upgraded_on_read_to_what_it_always_meant(fixture, generat
         assert upgraded.params["sample_scale"] == 0.0
     if "compensation" in absent:
         assert upgraded.params["compensation"] == 1.0
+    assert upgraded.params["cell_offsets"] is None  # every key before schema 3 reads blind
 
 
 @pytest.mark.slow

@@ -20,6 +20,7 @@ from meshmark.core import kernels
 from meshmark.core.hashing import derive_key, prf_uniform
 from meshmark.core.keys import AssetKey
 from meshmark.core.lattice import Lattice, apply_3x3, cube_areas, sample_points, unpack
+from meshmark.core.robust import informed
 
 MIN_GAIN = 0.15  # a cell whose own vertices barely move its statistic cannot be written cheaply
 
@@ -118,12 +119,14 @@ class Reader:
     table_bits: np.ndarray
     dither: np.ndarray
     cells: Cells
+    offsets: np.ndarray | None = None  # the original's cell offsets (meshmark.core.robust.informed)
 
 
 def reader_of(key: AssetKey) -> Reader:
     """The key's :class:`Reader`."""
     table = table_of(key)
-    return Reader(table.bits, table.dither, cells_of(key, table.ids))
+    offsets = informed.original_offsets(key.params)  # None: a key of schema 1 or 2 reads blind
+    return Reader(table.bits, table.dither, cells_of(key, table.ids), offsets)
 
 
 def lattice_cube_areas(

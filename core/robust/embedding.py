@@ -22,6 +22,7 @@ from meshmark.core.hashing import prf_bits
 from meshmark.core.keys import AssetKey
 from meshmark.core.metrics import snr_db
 from meshmark.core.profile import Analysis, EmbedResult
+from meshmark.core.robust import informed
 from meshmark.core.robust.analysis import PROFILE, RobustAnalysis, c_order, own, sample_area
 from meshmark.core.robust.cells import (
     MIN_GAIN,
@@ -194,7 +195,8 @@ def calibrate_key(analysis: RobustAnalysis, key: AssetKey, target_snr_db: float)
             step = min(max(step, lo[0] * 1.0005), hi[0] / 1.0005)
         else:  # displacement ~ step: 20 dB per decade
             step *= 10.0 ** ((gap - CALIBRATION_TOLERANCE_DB / 2) / 20.0)
-    return with_params(key, {"qim_step": lo[0] if lo is not None else step * 0.5})
+    final = {"qim_step": lo[0] if lo is not None else step * 0.5}
+    return with_params(key, {**final, **informed.offsets_param(plan.S0)})  # informed reading
 
 
 def create_key(

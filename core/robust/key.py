@@ -11,7 +11,10 @@ Key generations (``params["schema"]``; docs/DESIGN.md, "Key schema"):
   ``sample_scale``, ``filled_area`` and ``filled_fraction`` may be absent; absent, they read as
   such keys always did: no distortion compensation (1.0), no split faces for coarse suspects
   (``sample_scale`` 0), no pose skipped for how it fills the table (no fill record, None).
-* schema 2: every field present.
+* schema 2: every field present but ``cell_offsets``.
+* schema 3: ``cell_offsets`` (the original's offset in every table cell, float32, for informed
+  reading: :mod:`meshmark.core.robust.informed`). Absent (schemas 1 and 2, None after the
+  upgrade), the key reads blind, as such keys always did.
 """
 
 from __future__ import annotations
@@ -39,7 +42,7 @@ from meshmark.core.robust.cells import (
 )
 
 LAYOUT = 5  # params["version"]: the cells' statistic; keys of other layouts are refused
-SCHEMA = 2  # params["schema"]: which fields the params hold (see the module's docstring)
+SCHEMA = 3  # params["schema"]: which fields the params hold (see the module's docstring)
 DEFAULTS: dict = {
     "cells_per_bit": 4,
     "min_vertices_per_bit": 8,
@@ -50,13 +53,16 @@ DEFAULTS: dict = {
     # saved energy buys a larger step at the same SNR (docs/DESIGN.md, "Distortion compensation")
     "compensation": 0.75,
 }
-# what a schema-1 key lacking a field reads as (the behaviour of the keys issued without it)
+# what an older key lacking a field reads as (the behaviour of the keys issued without it)
+_SCHEMA_2_ABSENT: dict = {"cell_offsets": None}  # blind reading
 _SCHEMA_1_ABSENT: dict = {
     "compensation": 1.0,
     "sample_scale": 0.0,
     "filled_area": None,
     "filled_fraction": None,
+    **_SCHEMA_2_ABSENT,
 }
+_ABSENT = {1: _SCHEMA_1_ABSENT, 2: _SCHEMA_2_ABSENT}
 
 
 def read_key(key: AssetKey) -> AssetKey:
@@ -75,12 +81,12 @@ def read_key(key: AssetKey) -> AssetKey:
     schema = p.get("schema", 1)
     if schema == SCHEMA:
         return key
-    if schema != 1:
+    if schema not in _ABSENT:
         raise MeshmarkError(
             f"this asset's key uses robust-profile schema {schema}, this meshmark reads schemas "
             f"1 to {SCHEMA}: upgrade meshmark"
         )
-    return replace(key, params={**_SCHEMA_1_ABSENT, **p, "schema": SCHEMA})
+    return replace(key, params={**_ABSENT[schema], **p, "schema": SCHEMA})
 
 
 def with_params(key: AssetKey, extra: dict) -> AssetKey:

@@ -7,6 +7,7 @@ import numpy as np
 
 from meshmark.core.keys import AssetKey
 from meshmark.core.profile import Analysis
+from meshmark.core.robust import informed
 from meshmark.core.robust.analysis import RobustAnalysis, c_order, own, sample_area
 from meshmark.core.robust.cells import Reader, reader_of, statistics
 from meshmark.core.robust.key import read_key
@@ -36,6 +37,8 @@ def read_pose(
     area = sample_area(u, faces) if area is None else area
     cells = reader.cells if signs is None else reader.cells.flipped(signs)
     W, S = statistics(u, faces, area, cells)
+    if reader.offsets is not None:  # the key knows the original: informed reading
+        return informed.soft_bits(S, W, reader.offsets, dither, table_bits, key.params, key.n_bits)
     phase = S / float(key.params["qim_step"]) - dither
     vote = -SOFT_SCALE * np.cos(2.0 * np.pi * phase)  # bit 0 at phase 0, bit 1 at phase 1/2
     reference = float(key.params["reference_cell_area"])
