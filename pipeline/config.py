@@ -205,7 +205,7 @@ def _read_toml(path: Path, *, required: bool) -> dict[str, Any]:
                     str(path),
                 )
             if target == "asset_roots":
-                if not all(isinstance(root, str) for root in item):
+                if not isinstance(item, list) or not all(isinstance(root, str) for root in item):
                     raise ConfigError("config key 'asset_roots' must be a list of folders",
                                       str(path))
                 item = tuple(item)
