@@ -52,10 +52,9 @@ def test_cell_votes_sum_to_the_bits_read(marked):
     mesh, key, codewords = marked
     analysis = api.analyze(attacks.add_noise(mesh, 0.002, seed=2))
     r = robust.read_cells(analysis, key, codewords, "bob")
-    num = np.bincount(r.cell_bits, r.reliability * r.vote, key.n_bits)
-    den = np.sqrt(np.bincount(r.cell_bits, r.reliability**2, key.n_bits))
-    z = np.where(den > 0, num / np.where(den > 0, den, 1.0), 0.0)
-    np.testing.assert_allclose(z, r.soft.z, rtol=1e-12, atol=1e-12)
+    z = np.bincount(r.cell_bits, r.contribution, key.n_bits)
+    np.testing.assert_allclose(z, r.soft.z, rtol=1e-9, atol=1e-12)
+    assert np.all(np.abs(r.vote) <= 3.0)
 
 
 def test_the_owners_cells_agree_and_cover_the_surface(marked):

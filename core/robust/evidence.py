@@ -9,6 +9,7 @@ import numpy as np
 from meshmark.core import kernels
 from meshmark.core.keys import AssetKey
 from meshmark.core.profile import Analysis
+from meshmark.core.robust import informed
 from meshmark.core.robust.analysis import c_order, own, sample_area
 from meshmark.core.robust.cells import reader_of, statistics
 from meshmark.core.robust.key import read_key, stored_pose
@@ -28,7 +29,8 @@ class CellReading:
     ``soft`` the pose's :func:`read_pose`; ``tries`` the Bonferroni factor its scores carry
     (candidates x :func:`pose_count`); per table cell (c,): ``centres`` (c, 3) canonical,
     ``cell_bits`` the bit it carries, ``reliability`` in [0, 1] (0: not read), ``vote`` in
-    [-3, 3] (positive reads bit 1); ``expected`` (n_bits,) bool the owner's codeword;
+    [-3, 3] (positive reads bit 1), ``contribution`` each cell's share of its bit's z (they sum
+    to ``soft.z`` per bit, blind or informed); ``expected`` (n_bits,) bool the owner's codeword;
     ``vertex_cell`` (n,) the table cell of each vertex (-1: in none).
     """
 
@@ -41,6 +43,7 @@ class CellReading:
     cell_bits: np.ndarray
     reliability: np.ndarray
     vote: np.ndarray
+    contribution: np.ndarray
     expected: np.ndarray
     vertex_cell: np.ndarray
 
@@ -88,11 +91,22 @@ def read_cells(
     su = np.ascontiguousarray(su, np.float64)
     sarea = sample_area(su, split_faces) if sarea is None else sarea
     W, S = statistics(su, split_faces, sarea, cells)  # as read_pose reads them
-    phase = S / float(key.params["qim_step"]) - reader.dither
-    vote = -SOFT_SCALE * np.cos(2.0 * np.pi * phase)
     reference = float(key.params["reference_cell_area"])
     reliability = np.clip(W / reference, 0.0, 1.0)
     reliability[reference * key.params["min_cell_weight"] > W] = 0.0
+    if reader.offsets is not None:  # informed reading: a cell's z share is its LLR / 2
+        usable = reference * float(key.params["min_cell_weight"]) <= W  # as read_pose
+        contribution = informed.Z_SCALE * informed.cell_llr(
+            S, W, reader.offsets, reader.dither, key.params, usable
+        )
+        vote = SOFT_SCALE * np.tanh(contribution)  # tanh(LLR / 2): the cell's expected +-1
+    else:
+        phase = S / float(key.params["qim_step"]) - reader.dither
+        vote = -SOFT_SCALE * np.cos(2.0 * np.pi * phase)
+        den = np.sqrt(np.bincount(reader.table_bits, reliability**2, key.n_bits))
+        bit_den = den[reader.table_bits]
+        share = reliability * vote / np.where(bit_den > 0, bit_den, 1.0)
+        contribution = np.where(bit_den > 0, share, 0.0)
     vertex_cell, _ = kernels.vertex_cells(
         np.ascontiguousarray(u, np.float64), cells.M, cells.offset, cells.index
     )
@@ -107,6 +121,7 @@ def read_cells(
         cell_bits=reader.table_bits.copy(),
         reliability=reliability,
         vote=vote,
+        contribution=contribution,
         expected=expected[index],
         vertex_cell=vertex_cell,
     )
