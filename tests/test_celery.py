@@ -165,7 +165,9 @@ def test_two_celery_workers_deliver_150_copies_exactly_once_when_one_is_killed(
             tmp_path / "w1.log").read_text()[-2000:]
         victim.wait(timeout=10)
 
-        driver.join(timeout=150)
+        # a hang check, not a speed figure (bench/pipeline measures speed): one worker is left to
+        # do most of the 150 copies, each new asset's key costs seconds, children are recycled
+        driver.join(timeout=600)
         assert not driver.is_alive(), f"batch did not finish: {repo.journal.counts()}"
     finally:
         for worker in workers:
