@@ -2,7 +2,7 @@
 its normal on a QIM lattice.
 
 What it keeps from the paper: a keyed assignment of carriers to bits, many carriers voting per bit,
-blind extraction with a key whose synchronisation data was measured on the original (the paper's K;
+blind extraction with a key whose synchronisation data is computed from the original (the paper's K;
 here the original's canonical pose and its table of usable cells). What it replaces, and why, is
 recorded in docs/DESIGN.md (the paper's own two-plane relation is the ``paper`` profile):
 

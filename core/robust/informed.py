@@ -26,8 +26,8 @@ floored at a small fraction of the step (what the embedder's fixed-point rounds 
 
 Simplification, cropping and smoothing move a few cells far from both hypotheses (a cut through a
 cell, a collapsed feature) while the rest stay close: a Gaussian likelihood would let those few
-decide their bits with the largest votes, and inflate sigma for every other cell (measured on
-dragon.ply at 256 bits, 70 % simplification: 85 % of bits right, yet no owner named). So each cell
+decide their bits with the largest votes, and inflate sigma for every other cell (docs/DESIGN.md,
+"Informed reading", gives the case that showed it). So each cell
 is read under a mixture: the two hypotheses with weight 1 - ``OUTLIER``, and a component
 ``OUTLIER_WIDTH`` times as wide centred between them; a cell far from both has a log-likelihood
 ratio near zero, as the blind reading's bounded cosine vote is. ``sigma^2`` starts from medians

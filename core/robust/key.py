@@ -1,4 +1,4 @@
-"""The robust profile's key: its parameters, the synchronisation data measured on the original
+"""The robust profile's key: its parameters, the synchronisation data computed from the original
 (the pose, the lattice spacing, the cell table), and the one reader of its params.
 
 Every function of the profile reads a key through :func:`read_key`, which refuses a layout this
@@ -148,7 +148,7 @@ def key_params(analysis: RobustAnalysis, n_bits: int, params: dict | None = None
 def cell_table(analysis: RobustAnalysis, key: AssetKey) -> dict:
     """The cells of the original that can be read and written, and the bit of each.
 
-    Like the paper's bucket mask K, this part of the key is measured on the original. Cells are
+    Like the paper's bucket mask K, this part of the key is computed from the original. Cells are
     dealt to bits round robin in a keyed order, so every bit gets as many (a bit with none would be
     lost before any attack); a cell absent from the table is never read.
     """

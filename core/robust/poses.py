@@ -123,9 +123,9 @@ def pose_hypotheses(
 def refinement_levels(
     analysis: RobustAnalysis, key: AssetKey, area: np.ndarray | None = None
 ) -> int:
-    """Splits that bring the suspect's faces near its original's size, measured in the pose
-    whose sample weights are ``area`` (default: the own pose); 0 for a key that did not record
-    that size."""
+    """Splits that bring the suspect's faces near its original's size, with the suspect's face
+    size taken in the pose whose sample weights are ``area`` (default: the own pose); 0 for a key
+    that did not record the original's size."""
     n_faces = len(analysis.mesh.faces)
     scale = (analysis.sample_scale if area is None
              else float(np.sqrt(3.0 * np.sum(area) / max(n_faces, 1))))  # fmt: skip
