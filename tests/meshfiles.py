@@ -1,4 +1,4 @@
-"""Small self-contained mesh files for the hardening tests (no fixture, no meshmark.core.shapes).
+"""Small self-contained mesh files for the hardening tests (no fixture: plain arrays and bytes).
 
 ``bumpy_sphere()`` is a 2,562-vertex surface that carries a 64-bit mark; the writers put it on
 disk as OBJ, PLY (ASCII or binary), glTF (external or embedded buffer) and GLB, with hooks to
@@ -14,30 +14,13 @@ from pathlib import Path
 
 import numpy as np
 
+from meshmark.testing.shapes import icosphere
+
 
 def bumpy_sphere(subdivisions: int = 4, seed: int = 7) -> tuple[np.ndarray, np.ndarray]:
     """(n, 3) float64 vertices and (m, 3) int64 faces of a lumpy closed surface."""
-    t = (1.0 + 5**0.5) / 2.0
-    V = np.array(
-        [[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t],
-         [0, -1, -t], [0, 1, -t], [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]], float,
-    )  # fmt: skip
-    F = np.array(
-        [[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4],
-         [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8],
-         [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]], np.int64,
-    )  # fmt: skip
-    V /= np.linalg.norm(V, axis=1, keepdims=True)
-    for _ in range(subdivisions):
-        edges = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
-        unique, inverse = np.unique(edges, axis=0, return_inverse=True)
-        mid = len(V) + inverse.reshape(3, -1).T
-        V = np.vstack([V, 0.5 * (V[unique[:, 0]] + V[unique[:, 1]])])
-        a, b, c = F[:, 0], F[:, 1], F[:, 2]
-        ab, bc, ca = mid[:, 0], mid[:, 1], mid[:, 2]
-        F = np.vstack([np.column_stack(x) for x in ((a, ab, ca), (b, bc, ab), (c, ca, bc),
-                                                    (ab, bc, ca))])
-        V /= np.linalg.norm(V, axis=1, keepdims=True)
+    sphere = icosphere(subdivisions)
+    V, F = np.array(sphere.vertices, dtype=np.float64), np.asarray(sphere.faces, dtype=np.int64)
     rng = np.random.default_rng(seed)
     centres = rng.normal(size=(6, 3))
     centres /= np.linalg.norm(centres, axis=1, keepdims=True)
