@@ -57,6 +57,21 @@ def registry(meshmark_home: Path) -> Iterator[tuple[Any, Any]]:
     repo.close()
 
 
+@pytest.fixture
+def settings(meshmark_home: Path) -> Any:
+    """Settings of this test's home, the environment ignored (a module may override it)."""
+    return load_settings(home=meshmark_home, environ={})
+
+
+@pytest.fixture
+def repo(settings: Any) -> Iterator[Any]:
+    """A new registry under ``settings`` with one owner, alice (a module may override it)."""
+    repository = open_repository(settings, create=True)
+    repository.add_owner("alice")
+    yield repository
+    repository.close()
+
+
 @pytest.fixture(name="write_ply")
 def write_ply_fixture() -> Callable[[Path, Mesh], Path]:
     """``write_ply(path, mesh) -> path``: a generated mesh as a binary PLY file."""

@@ -6,31 +6,14 @@ place and the job retryable, with the reason; ``embed`` says so in one line nami
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 from meshfiles import bumpy_sphere, ply_bytes
 
 from meshmark.core.errors import MeshmarkError
 from meshmark.db.models import JOB_FAILED
-from meshmark.pipeline.config import load_settings
-from meshmark.pipeline.connect import open_repository
 from meshmark.pipeline.embed import embed_file
 from meshmark.pipeline.inbox import plan_inbox_file
 from meshmark.pipeline.worker import enqueue, run_job
-
-
-@pytest.fixture
-def settings(meshmark_home: Path):
-    return load_settings(home=meshmark_home, environ={})
-
-
-@pytest.fixture
-def repo(settings):
-    repository = open_repository(settings, create=True)
-    repository.add_owner("alice")
-    yield repository
-    repository.close()
 
 
 def test_an_unwritable_output_folder_is_not_the_inputs_fault(tmp_path, settings, repo):

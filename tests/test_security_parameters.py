@@ -16,21 +16,7 @@ from meshmark.pipeline.config import (
     ConfigError,
     load_settings,
 )
-from meshmark.pipeline.connect import open_repository
 from meshmark.pipeline.embed import embed_file
-
-
-@pytest.fixture
-def settings(meshmark_home: Path):
-    return load_settings(home=meshmark_home, environ={})
-
-
-@pytest.fixture
-def repo(settings):
-    repository = open_repository(settings, create=True)
-    repository.add_owner("alice")
-    yield repository
-    repository.close()
 
 
 @pytest.fixture

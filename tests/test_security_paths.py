@@ -10,11 +10,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import pytest
 from meshfiles import bumpy_sphere, ply_bytes
 
-from meshmark.pipeline.config import load_settings
-from meshmark.pipeline.connect import open_repository
 from meshmark.pipeline.embed import embed_file
 from meshmark.pipeline.files import sha256_file
 from meshmark.pipeline.inbox import plan_inbox_file
@@ -22,19 +19,6 @@ from meshmark.pipeline.scan import scan_file
 from meshmark.pipeline.worker import enqueue
 
 BAD = os.fsdecode(b"caf\xe9-\xff.ply")  # Latin-1 bytes: not UTF-8
-
-
-@pytest.fixture
-def settings(meshmark_home: Path):
-    return load_settings(home=meshmark_home, environ={})
-
-
-@pytest.fixture
-def repo(settings):
-    repository = open_repository(settings, create=True)
-    repository.add_owner("alice")
-    yield repository
-    repository.close()
 
 
 def mesh_file(path: Path) -> Path:
