@@ -89,6 +89,61 @@ def gltf_document(V: np.ndarray, F: np.ndarray) -> tuple[dict, bytes]:
     return document, blob
 
 
+def meshopt_gltf_document(
+    V: np.ndarray, F: np.ndarray, bits: int = 14, ext: str = "EXT_meshopt_compression",
+    version: int = 0,
+) -> tuple[dict, bytes]:
+    """Like :func:`gltf_document`, laid out as gltfpack does with meshopt compression.
+
+    Positions are ``bits``-bit unsigned integers (KHR_mesh_quantization, USHORT padded to 4
+    components, placed by the node's scale and translation) in an ATTRIBUTES stream (codec
+    ``version``), the triangles a TRIANGLES stream, both in buffer 0; buffer 1 is the fallback
+    placeholder. ``ext`` is EXT_ or KHR_meshopt_compression.
+    """
+    import meshopt
+
+    lo = V.min(axis=0)
+    step = float((V.max(axis=0) - lo).max()) / (2**bits - 1)
+    q = np.zeros((len(V), 4), "<u2")
+    q[:, :3] = np.rint((V - lo) / step)
+    indices = F.astype("<u4").ravel()
+    streams = [meshopt.encode_gltf_buffer(q, "ATTRIBUTES", version),
+               meshopt.encode_gltf_buffer(indices, "TRIANGLES")]
+    blob, offsets = b"", []
+    for stream in streams:
+        offsets.append(len(blob))
+        blob += stream + b"\0" * (-len(stream) % 4)
+    layout = [(len(V), 8, "ATTRIBUTES", 34962), (F.size, 4, "TRIANGLES", 34963)]
+    views, start = [], 0
+    for (count, stride, mode, target), offset, stream in zip(layout, offsets, streams, strict=True):
+        view = {"buffer": 1, "byteOffset": start, "byteLength": count * stride, "target": target,
+                "extensions": {ext: {"buffer": 0, "byteOffset": offset, "byteLength": len(stream),
+                                     "byteStride": stride, "mode": mode, "count": count}}}
+        if mode == "ATTRIBUTES":
+            view["byteStride"] = stride
+        views.append(view)
+        start += count * stride
+    stored = q[:, :3]
+    document = {
+        "asset": {"version": "2.0", "generator": "meshmark hardening tests"},
+        "extensionsUsed": ["KHR_mesh_quantization", ext],
+        "extensionsRequired": ["KHR_mesh_quantization", ext],
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": [{"mesh": 0, "translation": lo.tolist(), "scale": [step] * 3}],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "indices": 1}]}],
+        "accessors": [
+            {"bufferView": 0, "componentType": 5123, "count": len(V), "type": "VEC3",
+             "min": stored.min(axis=0).tolist(), "max": stored.max(axis=0).tolist()},
+            {"bufferView": 1, "componentType": 5125, "count": F.size, "type": "SCALAR"},
+        ],
+        "bufferViews": views,
+        "buffers": [{"byteLength": len(blob)},
+                    {"byteLength": start, "extensions": {ext: {"fallback": True}}}],
+    }
+    return document, blob
+
+
 def glb_bytes(document: dict, blob: bytes | None) -> bytes:
     text = json.dumps(document).encode()
     text += b" " * (-len(text) % 4)

@@ -478,12 +478,12 @@ def test_draco_primitive_is_decoded_and_reencoded_keeping_other_attributes_exact
     assert_valid_gltf(out)
 
 
-def test_meshopt_and_unknown_required_extensions_are_refused_by_name(tmp_path):
-    for name in ("EXT_meshopt_compression", "VENDOR_magic_geometry"):
-        builder, _ = two_mesh_scene()
-        builder.json["extensionsUsed"] = builder.json["extensionsRequired"] = [name]
-        with pytest.raises(UnsupportedFormatError, match=name):
-            read_mesh(builder.glb(tmp_path / f"{name}.glb"))
+def test_unknown_required_extensions_are_refused_by_name(tmp_path):
+    name = "VENDOR_magic_geometry"
+    builder, _ = two_mesh_scene()
+    builder.json["extensionsUsed"] = builder.json["extensionsRequired"] = [name]
+    with pytest.raises(UnsupportedFormatError, match=name):
+        read_mesh(builder.glb(tmp_path / f"{name}.glb"))
 
 
 def test_sparse_position_accessor_is_refused(tmp_path):

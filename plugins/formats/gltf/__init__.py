@@ -17,12 +17,15 @@ Rules
   strips and fans are triangulated for ``faces`` only.
 - Draco (KHR_draco_mesh_compression) primitives are decoded with DracoPy and re-encoded with
   the input's position quantisation (see :mod:`.draco`).
-- Sparse POSITION accessors, meshopt compression and unknown required extensions raise
+- meshopt-compressed bufferViews (EXT_ and KHR_meshopt_compression) are decoded on read; on
+  write the views holding positions are re-encoded in the same mode, filter and codec version,
+  every other compressed view keeps its bytes (see :mod:`.meshopt_views`).
+- Sparse POSITION accessors and unknown required extensions raise
   :class:`UnsupportedFormatError` naming the feature.
 
 Modules: :mod:`.container` (JSON, GLB chunks, buffers, extensions), :mod:`.accessors`
 (typed buffer views), :mod:`.scene` (node transforms), :mod:`.geometry` (blocks of positions and
-their triangles), :mod:`.draco`.
+their triangles), :mod:`.draco`, :mod:`.meshopt_views`.
 """
 
 from __future__ import annotations
@@ -41,8 +44,8 @@ from meshmark.plugins.formats.base import (
     copy_sidecar,
 )
 from meshmark.plugins.formats.errors import CorruptFileError, UnsupportedFormatError
-from meshmark.plugins.formats.gltf import draco
-from meshmark.plugins.formats.gltf.accessors import read_accessor, write_positions
+from meshmark.plugins.formats.gltf import draco, meshopt_views
+from meshmark.plugins.formats.gltf.accessors import read_accessor, set_min_max, write_positions
 from meshmark.plugins.formats.gltf.container import (
     GLB_MAGIC,
     check_version_and_extensions,
@@ -50,6 +53,7 @@ from meshmark.plugins.formats.gltf.container import (
     load_buffers,
     parse_glb,
     parse_json,
+    placeholder_buffers,
 )
 from meshmark.plugins.formats.gltf.geometry import Block, collect_geometry
 from meshmark.plugins.formats.gltf.scene import apply, to_local
@@ -70,6 +74,7 @@ class GltfDocument:
     is_glb: bool
     blocks: list[Block] = field(default_factory=list)
     format_name: str = "gltf"
+    meshopt: meshopt_views.MeshoptBuffers | None = None  # set when buffers hold decoded views
 
     def write(self, out_path: Path, new_positions: np.ndarray) -> None:
         """Write a copy whose only differences are POSITION data and its accessor min/max.
@@ -93,29 +98,43 @@ class GltfDocument:
                 write_positions(gltf, buffers, block.accessor, block.local, local_new)
             else:
                 draco.write_positions(gltf, buffers, block.accessor, block.draco, local_new)
-        if self.is_glb:
-            atomic_write_bytes(out_path, glb_bytes(gltf, buffers))
-        else:
-            self._write_gltf(out_path, gltf, buffers)
+        stored = self.buffers
+        if self.meshopt is not None:
+            stored, decoded = self.meshopt.stored, buffers
+            buffers = meshopt_views.encode(gltf, self.meshopt, self.buffers, decoded)
+            for block in self.blocks:  # bounds of what decoders see after re-encoding
+                if block.draco is None and self.meshopt.holds(gltf, block.accessor):
+                    accessor = gltf["accessors"][block.accessor]
+                    set_min_max(accessor, read_accessor(gltf, decoded, block.accessor))
+        self._write_files(out_path, gltf, buffers, stored)
 
     def _world(self, block: Block) -> np.ndarray:
         return self.positions[block.offset : block.offset + len(block.local)]
 
-    def _write_gltf(self, out_path: Path, gltf: dict, buffers: list[bytearray]) -> None:
+    def _write_files(
+        self, out_path: Path, gltf: dict, buffers: list[bytearray], stored: list[bytes]
+    ) -> None:
+        """The file, and beside it external buffers that changed and external images.
+
+        ``stored`` are the input's buffers as read from disk: an unchanged one is copied.
+        """
         src_dir, out_dir = self.path.parent, out_path.parent
         # Every destination is planned (and refused if it leaves out_dir) before any write.
         writes: list[tuple[Path, bytes]] = []
         copies: list[tuple[Path, Path]] = []
+        placeholders = self.meshopt.placeholders if self.meshopt is not None else set()
         for i, buf in enumerate(gltf.get("buffers", [])):
             uri = buf.get("uri")
             if uri is None:
+                if i in placeholders or (i == 0 and self.is_glb):
+                    continue  # no data (meshopt fallback), or the GLB BIN chunk
                 raise UnsupportedFormatError(f"buffer {i} has no uri in a .gltf file")
             if uri.startswith("data:"):
                 head = uri.split(",", 1)[0]
                 buf["uri"] = head + "," + base64.b64encode(bytes(buffers[i])).decode("ascii")
                 continue
             target = side_file_target(out_dir, unquote(uri))
-            if bytes(buffers[i]) == self.buffers[i]:
+            if bytes(buffers[i]) == stored[i]:
                 source = side_file_source(src_dir, unquote(uri))
                 if source is not None:
                     copies.append((source, target))
@@ -137,6 +156,9 @@ class GltfDocument:
             atomic_write_bytes(target, data)
         for source, target in copies:
             copy_sidecar(source, target)
+        if self.is_glb:
+            atomic_write_bytes(out_path, glb_bytes(gltf, buffers))
+            return
         indent = 2 if b"\n" in self._source_json_sample() else None
         text = json.dumps(gltf, indent=indent, ensure_ascii=False)
         atomic_write_bytes(out_path, text.encode("utf-8"))
@@ -170,11 +192,16 @@ class GltfFormat:
         else:
             gltf, bin_chunk = parse_json(data), None
         check_version_and_extensions(gltf)
-        buffers = load_buffers(gltf, bin_chunk, path.parent)
+        compressed = meshopt_views.used(gltf)
+        buffers = load_buffers(gltf, bin_chunk, path.parent, placeholders=compressed)
+        state = None
+        if compressed:
+            empty = placeholder_buffers(gltf, bin_chunk)
+            buffers, state = meshopt_views.decode(gltf, buffers, empty)
         _check_images(gltf, path.parent)
         blocks, faces = collect_geometry(gltf, buffers)
         if not blocks:
             raise CorruptFileError("no triangle mesh with POSITION data in any scene node")
         positions = np.vstack([apply(b.world, b.local) for b in blocks])
         check_counts(len(positions), len(faces))
-        return GltfDocument(path, positions, faces, gltf, buffers, is_glb, blocks)
+        return GltfDocument(path, positions, faces, gltf, buffers, is_glb, blocks, meshopt=state)

@@ -7,6 +7,8 @@ checking that the accessor's last element lies inside its buffer, so a lying ``c
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import pygltflib
 
@@ -24,7 +26,7 @@ TYPE_COMPONENTS = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}
 TRIANGLE_MODES = {pygltflib.TRIANGLES, pygltflib.TRIANGLE_STRIP, pygltflib.TRIANGLE_FAN}
 
 
-def read_accessor(gltf: dict, buffers: list[bytes], index: int) -> np.ndarray:
+def read_accessor(gltf: dict, buffers: Sequence[bytes | bytearray], index: int) -> np.ndarray:
     """Raw (count, components) values of a non-sparse accessor, in its component dtype.
 
     Honours ``byteStride`` (interleaved views). Raises :class:`CorruptFileError` if the data
@@ -44,7 +46,7 @@ def write_accessor_rows(
     _view(gltf, buffers, index)[rows] = values
 
 
-def _view(gltf: dict, buffers: list, index: int) -> np.ndarray:
+def _view(gltf: dict, buffers: Sequence, index: int) -> np.ndarray:
     accessor = gltf["accessors"][index]
     dtype = COMPONENT_DTYPES.get(accessor.get("componentType"))
     ncomp = TYPE_COMPONENTS.get(accessor.get("type"))
@@ -68,7 +70,7 @@ def _view(gltf: dict, buffers: list, index: int) -> np.ndarray:
     )
 
 
-def accessor_layout(gltf: dict, buffers: list, accessor: dict, element_size: int):
+def accessor_layout(gltf: dict, buffers: Sequence, accessor: dict, element_size: int):
     """(first byte, byte stride, buffer) of an accessor's elements."""
     view = gltf["bufferViews"][accessor["bufferView"]]
     start = int(view.get("byteOffset", 0)) + int(accessor.get("byteOffset", 0))

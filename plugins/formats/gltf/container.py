@@ -17,19 +17,19 @@ CHUNK_JSON = 0x4E4F534A
 CHUNK_BIN = 0x004E4942
 DRACO = "KHR_draco_mesh_compression"
 QUANTIZATION = "KHR_mesh_quantization"
+MESHOPT = ("EXT_meshopt_compression", "KHR_meshopt_compression")
 
 # Required extensions that do not touch geometry storage, so positions can be rewritten safely.
 HARMLESS_REQUIRED = {
     DRACO,
     QUANTIZATION,
+    *MESHOPT,
     "KHR_texture_transform",
     "KHR_texture_basisu",
     "EXT_texture_webp",
     "EXT_texture_avif",
     "KHR_lights_punctual",
 }
-# Used even optionally, these keep a second copy of positions that we could not update.
-REFUSED_EVEN_IF_OPTIONAL = {"EXT_meshopt_compression", "KHR_meshopt_compression"}
 
 
 def parse_json(data: bytes) -> dict:
@@ -85,25 +85,42 @@ def glb_bytes(gltf: dict, buffers: list[bytearray]) -> bytes:
 
 
 def check_version_and_extensions(gltf: dict) -> None:
-    """Refuse glTF 1.x, meshopt compression and required extensions we cannot keep intact."""
+    """Refuse glTF 1.x and required extensions we cannot keep intact."""
     version = str(gltf.get("asset", {}).get("version", ""))
     if not version.startswith("2."):
         raise UnsupportedFormatError(f"glTF version {version or '(missing)'}; only 2.x supported")
-    used = set(gltf.get("extensionsUsed", []))
-    for name in sorted(used & REFUSED_EVEN_IF_OPTIONAL):
-        raise UnsupportedFormatError(f"extension {name} (compressed buffers) is not supported")
     for name in sorted(gltf.get("extensionsRequired", [])):
         if name not in HARMLESS_REQUIRED and not name.startswith("KHR_materials_"):
             raise UnsupportedFormatError(f"required extension {name} is not supported")
 
 
-def load_buffers(gltf: dict, bin_chunk: bytes | None, folder: Path) -> list[bytes]:
-    """Every buffer's bytes, each at least its declared ``byteLength`` long."""
+def placeholder_buffers(gltf: dict, bin_chunk: bytes | None) -> set[int]:
+    """Buffers with no data: no uri, and not the GLB BIN chunk (meshopt fallback buffers)."""
+    return {
+        i
+        for i, buf in enumerate(gltf.get("buffers", []))
+        if isinstance(buf, dict)
+        and buf.get("uri") is None
+        and not (i == 0 and bin_chunk is not None)
+    }
+
+
+def load_buffers(
+    gltf: dict, bin_chunk: bytes | None, folder: Path, placeholders: bool = False
+) -> list[bytes]:
+    """Every buffer's bytes, each at least its declared ``byteLength`` long.
+
+    With ``placeholders`` (meshopt compression in use), a buffer without data is empty bytes
+    instead of an error; the decoder checks that only compressed views refer to it.
+    """
     buffers = []
     for i, buf in enumerate(gltf.get("buffers", [])):
         uri = buf.get("uri")
         if uri is None:
             if i != 0 or bin_chunk is None:
+                if placeholders:
+                    buffers.append(b"")
+                    continue
                 raise CorruptFileError(f"buffer {i} has no uri and there is no GLB BIN chunk")
             data = bin_chunk
         elif uri.startswith("data:"):

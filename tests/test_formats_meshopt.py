@@ -1,0 +1,395 @@
+"""meshopt-compressed glTF (EXT_/KHR_meshopt_compression): read, and written back in the same
+encoding with only the position data changed.
+
+Real fixtures come from gltfpack and gltf-transform (npm, see ``npm_tools``); hand-built ones
+from the Python ``meshopt`` encoder cover every mode and filter and the malformed cases.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import meshopt
+import numpy as np
+import pytest
+from meshfiles import bumpy_sphere, glb_bytes, meshopt_gltf_document
+from npm_tools import gltf_json, js_decode, run
+
+from meshmark.plugins.formats import read_mesh
+from meshmark.plugins.formats.errors import CorruptFileError, UnsupportedFormatError
+from meshmark.plugins.formats.gltf import read_accessor
+from meshmark.testing.gltf import FLOAT, UINT, GltfBuilder, tiny_png
+
+try:
+    from gltf_validator import assert_valid_gltf
+except ImportError:  # tests collected as a package
+    from tests.gltf_validator import assert_valid_gltf
+
+NAMES = ("EXT_meshopt_compression", "KHR_meshopt_compression")
+
+
+def plain_glb(path: Path, seed: int = 7) -> Path:
+    """An uncompressed textured GLB (positions, normals, UVs, material) for the npm tools."""
+    V, F = bumpy_sphere(4, seed=seed)
+    N = V / np.linalg.norm(V, axis=1, keepdims=True)
+    b = GltfBuilder()
+    attrs = {
+        "POSITION": b.accessor(V.astype(np.float32), "VEC3", FLOAT, bounds=True),
+        "NORMAL": b.accessor(N.astype(np.float32), "VEC3", FLOAT),
+        "TEXCOORD_0": b.accessor((V[:, :2] * 0.3 + 0.5).astype(np.float32), "VEC2", FLOAT),
+    }
+    image = b.view(tiny_png(), **{})
+    b.json["images"] = [{"bufferView": image, "mimeType": "image/png"}]
+    b.json["textures"] = [{"source": 0}]
+    b.json["materials"] = [{"pbrMetallicRoughness": {"baseColorTexture": {"index": 0}}}]
+    prim = {"attributes": attrs, "indices": b.accessor(F.astype(np.uint32).ravel(), "SCALAR", UINT),
+            "material": 0}  # fmt: skip
+    b.node(mesh=b.mesh([prim]), translation=[1.0, 2.0, 3.0])
+    return b.glb(path)
+
+
+# name -> (tool, output file name, options)
+TOOLS = {
+    "gltfpack-cc": ("gltfpack", "m.glb", ["-cc"]),
+    "gltfpack-float-exponential": ("gltfpack", "m.gltf", ["-cc", "-vpf"]),
+    "gltfpack-interleaved-normalized": ("gltfpack", "m.glb", ["-c", "-vi", "-vpn"]),
+    "gltfpack-fallback": ("gltfpack", "m.glb", ["-cf"]),
+    "gltfpack-khr": ("gltfpack", "m.glb", ["-cc", "-ce", "khr"]),
+    "gltf-transform": ("gltf-transform", "m.glb", []),
+}
+
+
+def compressed(tmp: Path, name: str) -> Path:
+    tool, out_name, options = TOOLS[name]
+    source = plain_glb(tmp / "plain.glb")
+    out = tmp / "packed" / out_name
+    out.parent.mkdir()
+    if tool == "gltfpack":
+        run("gltfpack", "-i", source, "-o", out, *options)
+    else:
+        run("gltf-transform", "meshopt", source, out)
+    return out
+
+
+def position_views(doc) -> set[int]:
+    return {
+        doc.gltf["accessors"][p["attributes"]["POSITION"]]["bufferView"]
+        for m in doc.gltf["meshes"] for p in m["primitives"]
+    }  # fmt: skip
+
+
+def extension(view: dict) -> tuple[str, dict] | None:
+    """(name, extension object) of a compressed view, None for a plain one."""
+    found = [(n, view["extensions"][n]) for n in NAMES if n in view.get("extensions", {})]
+    return found[0] if found else None
+
+
+def stream(doc, view: dict) -> bytes:
+    """A compressed view's stream, from the buffers as stored on disk."""
+    _, ext = extension(view)
+    start = ext.get("byteOffset", 0)
+    return bytes(doc.meshopt.stored[ext["buffer"]][start : start + ext["byteLength"]])
+
+
+def decoded_view(doc, index: int) -> bytes:
+    view = doc.gltf["bufferViews"][index]
+    start = view.get("byteOffset", 0)
+    return bytes(doc.buffers[view["buffer"]][start : start + view["byteLength"]])
+
+
+def comparable_json(path: Path) -> dict:
+    """The JSON without what a position write may change: position bounds, the streams'
+    offsets and lengths, buffer lengths and external buffer names."""
+    j = gltf_json(path)
+    for m in j["meshes"]:
+        for p in m["primitives"]:
+            j["accessors"][p["attributes"]["POSITION"]].pop("min", None)
+            j["accessors"][p["attributes"]["POSITION"]].pop("max", None)
+    for view in j["bufferViews"]:
+        for name in NAMES:
+            view.get("extensions", {}).get(name, {}).pop("byteOffset", None)
+            view.get("extensions", {}).get(name, {}).pop("byteLength", None)
+    for buf in j["buffers"]:
+        buf.pop("byteLength", None)
+        buf.pop("uri", None)
+    return j
+
+
+def interior_rows(stored: np.ndarray, margin: int = 64) -> np.ndarray:
+    """Rows whose quantised values are far from their integer type's limits (no clamping)."""
+    if stored.dtype.kind == "f":
+        return np.ones(len(stored), bool)
+    info = np.iinfo(stored.dtype)
+    s = stored.astype(np.int64)
+    return np.all((s >= info.min + margin) & (s <= info.max - margin), axis=1)
+
+
+@pytest.mark.parametrize("name", list(TOOLS))
+def test_marked_copy_keeps_its_meshopt_encoding_and_changes_only_positions(tmp_path, name):
+    src = compressed(tmp_path, name)
+    doc = read_mesh(src)
+    assert doc.meshopt is not None
+    (pos_view,) = position_views(doc)
+    accessor = doc.gltf["accessors"][doc.blocks[0].accessor]
+    stored_before = read_accessor(doc.gltf, doc.buffers, doc.blocks[0].accessor)
+    rng = np.random.default_rng(3)
+    extent = float(np.ptp(doc.positions, axis=0).max())
+    delta = np.zeros_like(doc.positions)
+    movable = np.flatnonzero(interior_rows(stored_before))
+    assert len(movable) > len(doc.positions) // 2
+    chosen = rng.choice(movable, size=len(movable) // 2, replace=False)
+    delta[chosen] = rng.normal(0, 1e-3 * extent, (len(chosen), 3))
+    out = tmp_path / "out" / src.name
+    out.parent.mkdir()
+    doc.write(out, doc.positions + delta)
+    back = read_mesh(out)
+
+    assert_valid_gltf(out)
+    assert comparable_json(out) == comparable_json(src)  # extensions, nodes, modes, filters...
+    # every other compressed view: the very same stream bytes
+    for i, view in enumerate(doc.gltf["bufferViews"]):
+        if extension(view) and i != pos_view:
+            assert stream(back, back.gltf["bufferViews"][i]) == stream(doc, view), i
+    assert stream(back, back.gltf["bufferViews"][pos_view]) != stream(
+        doc, doc.gltf["bufferViews"][pos_view])  # fmt: skip
+    # every other accessor decodes to the input's values (interleaved neighbours included)
+    for i, acc in enumerate(doc.gltf["accessors"]):
+        if i != doc.blocks[0].accessor and "bufferView" in acc:
+            before = read_accessor(doc.gltf, doc.buffers, i)
+            np.testing.assert_array_equal(read_accessor(back.gltf, back.buffers, i), before)
+    np.testing.assert_array_equal(back.faces, doc.faces)
+    # positions: same type and transform, moved by the displacement up to the input's grid
+    new_acc = back.gltf["accessors"][back.blocks[0].accessor]
+    for key in ("componentType", "normalized", "type", "byteOffset"):
+        assert new_acc.get(key) == accessor.get(key)
+    stored = read_accessor(back.gltf, back.buffers, back.blocks[0].accessor)
+    assert stored.dtype == stored_before.dtype
+    np.testing.assert_array_equal(np.delete(stored, chosen, 0), np.delete(stored_before, chosen, 0))
+    step = grid_step(doc, stored_before)
+    error = np.abs(back.positions - (doc.positions + delta))
+    assert error.max() <= step, (error.max(), step)
+    assert np.abs(back.positions[chosen] - doc.positions[chosen]).max() > 5 * step
+    # min/max are those of the stored values, as the spec asks
+    assert new_acc["min"] == stored.min(axis=0).tolist()
+    assert new_acc["max"] == stored.max(axis=0).tolist()
+    # meshoptimizer's own JavaScript decoder reads the new stream as meshmark does
+    _, ext = extension(back.gltf["bufferViews"][pos_view])
+    js = js_decode(stream(back, back.gltf["bufferViews"][pos_view]), ext["count"],
+                   ext["byteStride"], ext["mode"], ext.get("filter", "NONE"), tmp_path)  # fmt: skip
+    assert js == decoded_view(back, pos_view)
+
+
+def grid_step(doc, stored: np.ndarray) -> float:
+    """World-space length of one quantisation step of the positions (x1.01 for rounding)."""
+    world = doc.blocks[0].world[:3, :3]
+    scale = float(np.abs(np.linalg.svd(world, compute_uv=False)).max())
+    if stored.dtype.kind == "f":  # EXPONENTIAL: the coarsest mantissa step in use
+        _, ext = extension(doc.gltf["bufferViews"][next(iter(position_views(doc)))])
+        view = doc.gltf["bufferViews"][next(iter(position_views(doc)))]
+        raw = np.frombuffer(meshopt.decode_gltf_buffer(
+            stream(doc, view), ext["count"], ext["byteStride"], "ATTRIBUTES"), "<i4")
+        return 1.01 * scale * 2.0 ** float((raw >> 24).max())  # fmt: skip
+    accessor = doc.gltf["accessors"][doc.blocks[0].accessor]
+    unit = np.iinfo(stored.dtype).max if accessor.get("normalized") else 1
+    return 1.01 * scale / unit * np.sqrt(3) / 2
+
+
+def test_fallback_buffer_with_data_carries_the_new_positions(tmp_path):
+    src = compressed(tmp_path, "gltfpack-fallback")
+    doc = read_mesh(src)
+    out = tmp_path / "out" / "m.glb"
+    out.parent.mkdir()
+    doc.write(out, doc.positions * 1.001)
+    back = read_mesh(out)
+    fallback = next(i for i, b in enumerate(back.gltf["buffers"]) if "uri" in b)
+    raw = (out.parent / back.gltf["buffers"][fallback]["uri"]).read_bytes()
+    raw_before = (src.parent / doc.gltf["buffers"][fallback]["uri"]).read_bytes()
+    (pos_view,) = position_views(doc)
+    for i, view in enumerate(back.gltf["bufferViews"]):
+        if view["buffer"] != fallback:
+            continue
+        start = view.get("byteOffset", 0)
+        part = raw[start : start + view["byteLength"]]
+        if i == pos_view:  # an extension-unaware loader sees the marked positions
+            assert part == decoded_view(back, i)
+            assert part != raw_before[start : start + view["byteLength"]]
+        else:  # the rest as the input had it (gltfpack's index fallback is not rotated)
+            assert part == raw_before[start : start + view["byteLength"]], i
+
+
+def test_unchanged_positions_give_identical_streams(tmp_path):
+    src = compressed(tmp_path, "gltfpack-cc")
+    doc = read_mesh(src)
+    doc.write(tmp_path / "same.glb", doc.positions)
+    same = read_mesh(tmp_path / "same.glb")
+    assert same.meshopt.stored == doc.meshopt.stored
+    assert gltf_json(tmp_path / "same.glb") == gltf_json(src)
+
+
+# --- hand-built files: every mode and filter, and malformed streams --------------------------
+
+
+def every_filter_glb(path: Path) -> tuple[Path, dict]:
+    """A GLB whose views use ATTRIBUTES with each filter, TRIANGLES and INDICES."""
+    V, F = bumpy_sphere(3)
+    rng = np.random.default_rng(5)
+    normals = V / np.linalg.norm(V, axis=1, keepdims=True)
+    quats = rng.normal(size=(len(V), 4))
+    quats /= np.linalg.norm(quats, axis=1, keepdims=True)
+    scalars = rng.normal(size=(len(V), 1)).astype(np.float32)
+    document, blob = meshopt_gltf_document(V, F)
+    ext = "EXT_meshopt_compression"
+    n4 = np.column_stack([normals, np.ones(len(V))])
+    extra = [  # (rows, accessor fields, filter)
+        (meshopt.encode_filter_oct(n4, 4, 8), ("VEC3", 5120, True), "OCTAHEDRAL"),
+        (meshopt.encode_filter_quat(quats, 8, 12), ("VEC4", 5122, True), "QUATERNION"),
+        (meshopt.encode_filter_exp(scalars, 20, "Separate"), ("SCALAR", FLOAT, False),
+         "EXPONENTIAL"),
+    ]  # fmt: skip
+    start = document["buffers"][1]["byteLength"]
+    for rows, (kind, component, normalized), filt in extra:
+        encoded = meshopt.encode_gltf_buffer(rows, "ATTRIBUTES")
+        offset = len(blob)
+        blob += encoded + b"\0" * (-len(encoded) % 4)
+        stride = rows.shape[1]
+        document["bufferViews"].append({
+            "buffer": 1, "byteOffset": start, "byteLength": len(rows) * stride,
+            "byteStride": stride, "target": 34962, "extensions": {ext: {
+                "buffer": 0, "byteOffset": offset, "byteLength": len(encoded),
+                "byteStride": stride, "mode": "ATTRIBUTES", "filter": filt, "count": len(rows)}},
+        })  # fmt: skip
+        start += len(rows) * stride
+        document["accessors"].append({"bufferView": len(document["bufferViews"]) - 1,
+                                      "componentType": component, "count": len(rows),
+                                      "type": kind, "normalized": normalized})  # fmt: skip
+        if not normalized:
+            document["accessors"][-1].pop("normalized")
+    attributes = document["meshes"][0]["primitives"][0]["attributes"]
+    attributes["NORMAL"], attributes["_ROTATION"], attributes["_SCALAR"] = 2, 3, 4
+    loop = np.arange(len(V), dtype="<u2")  # a line loop over every vertex: INDICES mode
+    encoded = meshopt.encode_gltf_buffer(loop, "INDICES")
+    offset = len(blob)
+    blob += encoded + b"\0" * (-len(encoded) % 4)
+    document["bufferViews"].append({
+        "buffer": 1, "byteOffset": start, "byteLength": 2 * len(loop), "target": 34963,
+        "extensions": {ext: {"buffer": 0, "byteOffset": offset, "byteLength": len(encoded),
+                             "byteStride": 2, "mode": "INDICES", "count": len(loop)}},
+    })  # fmt: skip
+    start += 2 * len(loop)
+    start += -start % 4
+    document["accessors"].append({"bufferView": len(document["bufferViews"]) - 1,
+                                  "componentType": 5123, "count": len(loop), "type": "SCALAR"})
+    document["meshes"][0]["primitives"].append(
+        {"attributes": {"POSITION": 0}, "indices": len(document["accessors"]) - 1, "mode": 2})
+    document["buffers"] = [{"byteLength": len(blob)}, {**document["buffers"][1],
+                                                      "byteLength": start}]  # fmt: skip
+    path.write_bytes(glb_bytes(document, blob))
+    return path, {"V": V, "F": F, "normals": normals, "quats": quats, "scalars": scalars,
+                  "loop": loop}  # fmt: skip
+
+
+def test_every_mode_and_filter_decodes_to_the_encoded_values(tmp_path):
+    src, want = every_filter_glb(tmp_path / "filters.glb")
+    doc = read_mesh(src)
+    step = float(np.ptp(want["V"], axis=0).max()) / (2**14 - 1)
+    np.testing.assert_allclose(doc.positions, want["V"], atol=step)
+    assert doc.faces.shape == want["F"].shape  # the line loop is not surface
+    normals = read_accessor(doc.gltf, doc.buffers, 2)[:, :3] / 127.0
+    np.testing.assert_allclose(normals, want["normals"], atol=0.03)
+    quats = read_accessor(doc.gltf, doc.buffers, 3) / 32767.0
+    same_sign = np.sign(np.sum(quats * want["quats"], axis=1))[:, None]
+    np.testing.assert_allclose(quats * same_sign, want["quats"], atol=2e-3)
+    np.testing.assert_allclose(read_accessor(doc.gltf, doc.buffers, 4), want["scalars"],
+                               rtol=1e-5)  # fmt: skip
+    np.testing.assert_array_equal(read_accessor(doc.gltf, doc.buffers, 5).ravel(), want["loop"])
+    out = tmp_path / "filters_out.glb"
+    doc.write(out, doc.positions + 0.01)
+    back = read_mesh(out)
+    for i in (2, 3, 4, 5):
+        np.testing.assert_array_equal(
+            read_accessor(back.gltf, back.buffers, i), read_accessor(doc.gltf, doc.buffers, i))
+    assert_valid_gltf(out)
+
+
+def hand_built(mutate=None, blob_edit=None) -> bytes:
+    V, F = bumpy_sphere(2)
+    document, blob = meshopt_gltf_document(V, F)
+    if mutate:
+        mutate(document)
+    if blob_edit:
+        blob = blob_edit(document, blob)
+    return glb_bytes(document, blob)
+
+
+def _garble_positions(document: dict, blob: bytes) -> bytes:
+    ext = document["bufferViews"][0]["extensions"]["EXT_meshopt_compression"]
+    start = ext["byteOffset"]
+    junk = bytes((b * 37 + 11) % 256 for b in blob[start : start + ext["byteLength"]])
+    return blob[:start] + junk + blob[start + ext["byteLength"] :]
+
+
+CORRUPT = {
+    "garbled stream": (None, _garble_positions),
+    "truncated stream": (lambda d: d["bufferViews"][0]["extensions"][
+        "EXT_meshopt_compression"].update(byteLength=20), None),
+    "count lies": (lambda d: (d["bufferViews"][0]["extensions"]["EXT_meshopt_compression"]
+                              .update(count=2_000_000_000),
+                              d["bufferViews"][0].update(byteLength=16_000_000_000)), None),
+    "unknown mode": (lambda d: d["bufferViews"][1]["extensions"][
+        "EXT_meshopt_compression"].update(mode="ZIP"), None),
+    "stride not in fours": (lambda d: d["bufferViews"][0]["extensions"][
+        "EXT_meshopt_compression"].update(byteStride=6), None),
+    "stream past its buffer": (lambda d: d["bufferViews"][1]["extensions"][
+        "EXT_meshopt_compression"].update(byteOffset=10**9), None),
+    "plain view on placeholder": (lambda d: d["bufferViews"][1].pop("extensions"), None),
+    "quaternion filter on indices": (lambda d: d["bufferViews"][1]["extensions"][
+        "EXT_meshopt_compression"].update(filter="QUATERNION"), None),
+}
+
+
+@pytest.mark.parametrize("case", list(CORRUPT))
+def test_corrupt_meshopt_data_is_a_one_line_corrupt_file_error(tmp_path, case):
+    mutate, blob_edit = CORRUPT[case]
+    path = tmp_path / "bad.glb"
+    path.write_bytes(hand_built(mutate, blob_edit))
+    with pytest.raises(CorruptFileError) as info:
+        read_mesh(path)
+    assert "\n" not in str(info.value) and info.value.path == str(path)
+
+
+def test_khr_variant_and_its_codec_version_are_kept(tmp_path):
+    V, F = bumpy_sphere(3)
+    src = tmp_path / "khr.glb"
+    src.write_bytes(glb_bytes(*meshopt_gltf_document(V, F, ext=NAMES[1], version=1)))
+    doc = read_mesh(src)
+    assert stream(doc, doc.gltf["bufferViews"][0])[0] == 0xA1
+    out = tmp_path / "khr_out.glb"
+    doc.write(out, doc.positions + 0.003)
+    back = read_mesh(out)
+    assert stream(back, back.gltf["bufferViews"][0])[0] == 0xA1  # still the version-1 codec
+    assert stream(back, back.gltf["bufferViews"][1]) == stream(doc, doc.gltf["bufferViews"][1])
+    assert back.gltf["extensionsRequired"] == ["KHR_mesh_quantization", NAMES[1]]
+    step = float(np.ptp(V, axis=0).max()) / (2**14 - 1)
+    np.testing.assert_allclose(back.positions, doc.positions + 0.003, atol=step)
+
+
+def test_positions_under_an_octahedral_filter_are_read_but_not_rewritten(tmp_path):
+    V, F = bumpy_sphere(2)
+    document, blob = meshopt_gltf_document(V, F)
+    src = tmp_path / "oct.glb"
+    ext = document["bufferViews"][0]["extensions"]["EXT_meshopt_compression"]
+    n4 = np.column_stack([V / np.linalg.norm(V, axis=1, keepdims=True), np.ones(len(V))])
+    rows = meshopt.encode_filter_oct(n4, 8, 16)
+    encoded = meshopt.encode_gltf_buffer(rows, "ATTRIBUTES")
+    blob = blob + encoded
+    ext.update(byteOffset=len(blob) - len(encoded), byteLength=len(encoded), filter="OCTAHEDRAL")
+    document["accessors"][0].update(componentType=5122, normalized=True,
+                                    min=[-32767] * 3, max=[32767] * 3)  # fmt: skip
+    document["buffers"][0]["byteLength"] = len(blob)
+    src.write_bytes(glb_bytes(document, blob))
+    doc = read_mesh(src)  # a scan can read it
+    radius = np.linalg.norm(doc.positions - doc.blocks[0].world[:3, 3], axis=1)
+    np.testing.assert_allclose(radius / doc.blocks[0].world[0, 0], 1.0, rtol=1e-3)
+    with pytest.raises(UnsupportedFormatError, match="OCTAHEDRAL"):
+        doc.write(tmp_path / "oct_out.glb", doc.positions * 1.01)
+    assert not (tmp_path / "oct_out.glb").exists()
