@@ -15,6 +15,8 @@ import pytest
 from meshfiles import bumpy_sphere, glb_bytes, meshopt_gltf_document
 from npm_tools import gltf_json, js_decode, run
 
+from meshmark.pipeline.embed import embed_file
+from meshmark.pipeline.scan import scan_file
 from meshmark.plugins.formats import read_mesh
 from meshmark.plugins.formats.errors import CorruptFileError, UnsupportedFormatError
 from meshmark.plugins.formats.gltf import read_accessor
@@ -393,3 +395,35 @@ def test_positions_under_an_octahedral_filter_are_read_but_not_rewritten(tmp_pat
     with pytest.raises(UnsupportedFormatError, match="OCTAHEDRAL"):
         doc.write(tmp_path / "oct_out.glb", doc.positions * 1.01)
     assert not (tmp_path / "oct_out.glb").exists()
+
+
+# --- end to end: the owner is named from a meshopt-compressed copy ---------------------------
+
+
+def test_embedded_meshopt_copy_stays_meshopt_and_scans_to_its_owner(tmp_path, registry):
+    settings, repo = registry
+    src = compressed(tmp_path, "gltfpack-cc")
+    out = tmp_path / "marked" / "m.glb"
+    (issue,) = embed_file(src, ["alice"], out, settings=settings, repo=repo)
+    copy = Path(issue.output)
+    assert copy.suffix == ".glb"
+    assert gltf_json(copy)["extensionsRequired"] == gltf_json(src)["extensionsRequired"]
+    assert all(extension(v) for v in gltf_json(copy)["bufferViews"] if v["buffer"] == 1)
+    assert_valid_gltf(copy)
+    result = scan_file(copy, settings=settings, repo=repo)
+    assert result.verdict == "match"
+    assert (result.best.asset_id, result.best.owner_id) == (issue.asset_id, "alice")
+
+
+@pytest.mark.slow
+def test_marked_copy_compressed_by_gltfpack_after_delivery_scans_to_its_owner(tmp_path, registry):
+    settings, repo = registry
+    src = plain_glb(tmp_path / "model.glb", seed=11)
+    issued = embed_file(src, ["alice", "bob"], tmp_path / "marked", settings=settings, repo=repo)
+    bob = next(i for i in issued if i.owner_id == "bob")
+    leak = tmp_path / "leak.glb"
+    run("gltfpack", "-i", bob.output, "-o", leak, "-cc")  # reordered, quantised to 14 bits
+    assert read_mesh(leak).meshopt is not None
+    result = scan_file(leak, settings=settings, repo=repo)
+    assert result.verdict == "match"
+    assert (result.best.asset_id, result.best.owner_id) == (bob.asset_id, "bob")

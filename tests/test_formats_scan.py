@@ -7,6 +7,7 @@ from pathlib import Path
 import DracoPy
 import numpy as np
 import pytest
+from meshfiles import glb_bytes, meshopt_gltf_document
 from plyfile import PlyData, PlyElement
 
 from meshmark.pipeline.embed import embed_file
@@ -92,7 +93,14 @@ ENCODINGS = {
     "gltf-embedded": lambda p, V, F: write_gltf(p / "m.gltf", V, F, "float"),
     "glb-quantized": lambda p, V, F: write_gltf(p / "m.glb", V, F, "quantized"),
     "glb-draco": lambda p, V, F: write_gltf(p / "m.glb", V, F, "draco"),
+    "glb-meshopt": lambda p, V, F: write_meshopt(p / "m.glb", V, F),
 }
+
+
+def write_meshopt(path: Path, V, F) -> Path:
+    """EXT_meshopt_compression as gltfpack lays it out (16-bit positions here)."""
+    path.write_bytes(glb_bytes(*meshopt_gltf_document(V, F, bits=16)))
+    return path
 
 
 @pytest.mark.parametrize("encoding", list(ENCODINGS))
