@@ -17,7 +17,14 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from meshfiles import bumpy_sphere, glb_bytes, gltf_document, obj_text, ply_bytes
+from meshfiles import (
+    bumpy_sphere,
+    glb_bytes,
+    gltf_document,
+    meshopt_gltf_document,
+    obj_text,
+    ply_bytes,
+)
 
 
 @dataclass(frozen=True)
@@ -64,6 +71,30 @@ def _set(path: list, value) -> Callable[[dict], None]:
         for key in path[:-1]:
             target = target[key]
         target[path[-1]] = value
+
+    return mutate
+
+
+MESHOPT = "EXT_meshopt_compression"
+
+
+def _meshopt_glb(mutate: Callable[[dict], None] | None = None,
+                 garble: int | None = None) -> bytes:
+    """A meshopt-compressed GLB (gltfpack's layout); ``garble`` = a view whose stream is
+    scrambled (its header byte included, so no decoder can take it for a stream)."""
+    document, blob = meshopt_gltf_document(V, F)
+    if garble is not None:
+        ext = document["bufferViews"][garble]["extensions"][MESHOPT]
+        start, end = ext["byteOffset"], ext["byteOffset"] + ext["byteLength"]
+        blob = blob[:start] + bytes((b * 37 + 11) % 256 for b in blob[start:end]) + blob[end:]
+    if mutate:
+        mutate(document)
+    return glb_bytes(document, blob)
+
+
+def _meshopt_set(view: int, **fields) -> Callable[[dict], None]:
+    def mutate(document: dict) -> None:
+        document["bufferViews"][view]["extensions"][MESHOPT].update(fields)
 
     return mutate
 
@@ -224,6 +255,33 @@ def generate(folder: Path, home: Path) -> list[Case]:
     add("glb-1e300-positions", "m.glb", _glb(blob=(np.full_like(V, 3e38)).astype("<f4").tobytes()
                                              + F.astype("<u4").tobytes()))
     add("glb-flat", "m.glb", _glb(blob=_positions_blob(flat)))
+
+    # ---------------------------------------------------------------- GLB, meshopt-compressed
+    add("glb-meshopt-garbled-positions", "m.glb", _meshopt_glb(garble=0))
+    add("glb-meshopt-garbled-indices", "m.glb", _meshopt_glb(garble=1))
+    add("glb-meshopt-truncated-stream", "m.glb", _meshopt_glb(_meshopt_set(0, byteLength=40)))
+    add("glb-meshopt-count-2e9", "m.glb", _meshopt_glb(lambda d: (
+        _meshopt_set(0, count=2_000_000_000)(d),
+        d["bufferViews"][0].update(byteLength=16_000_000_000))))
+    add("glb-meshopt-index-count-1e7", "m.glb", _meshopt_glb(lambda d: (
+        _meshopt_set(1, count=30_000_000)(d), d["bufferViews"][1].update(byteLength=120_000_000),
+        d["accessors"][1].update(count=30_000_000))))
+    add("glb-meshopt-unknown-mode", "m.glb", _meshopt_glb(_meshopt_set(0, mode="ZSTD")))
+    add("glb-meshopt-stride-7", "m.glb", _meshopt_glb(lambda d: (
+        _meshopt_set(0, byteStride=7)(d),
+        d["bufferViews"][0].update(byteStride=7, byteLength=7 * len(V)))))
+    add("glb-meshopt-stream-offset-huge", "m.glb", _meshopt_glb(_meshopt_set(1,
+                                                                         byteOffset=2**40)))
+    add("glb-meshopt-fallback-2e12", "m.glb", _meshopt_glb(lambda d: (
+        d["buffers"][1].update(byteLength=2 * 10**12),
+        d["bufferViews"][1].update(byteOffset=2 * 10**12 - d["bufferViews"][1]["byteLength"]))))
+    add("glb-meshopt-plain-view-on-placeholder", "m.glb",
+        _meshopt_glb(lambda d: d["bufferViews"][1].pop("extensions")))
+    add("glb-meshopt-filter-on-indices", "m.glb", _meshopt_glb(_meshopt_set(1,
+                                                                        filter="EXPONENTIAL")))
+    add("glb-meshopt-both-extensions", "m.glb", _meshopt_glb(lambda d: d["bufferViews"][0][
+        "extensions"].update({"KHR_meshopt_compression": d["bufferViews"][0]["extensions"][
+            MESHOPT]})))
 
     # ---------------------------------------------------------------- special files and names
     p = add("special-fifo", "m.ply", None)

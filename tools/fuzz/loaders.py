@@ -6,7 +6,8 @@ another type, memory beyond libFuzzer's ``-rss_limit_mb``) is a finding.
     python tools/fuzz/loaders.py glb -max_total_time=3600 -jobs=2 corpus/glb   # longer
 
 Formats: ``obj``, ``ply``, ``gltf`` (JSON with a data-URI buffer), ``glb``. Each run starts from
-a small seed corpus generated here (a valid file of that format); give a corpus folder to keep
+a small seed corpus generated here (valid files of that format; glTF and GLB also
+meshopt-compressed, EXT_ and KHR_); give a corpus folder to keep
 what it learns between runs. Crashing inputs are written as ``crash-*`` in the working folder.
 """
 
@@ -38,19 +39,31 @@ def seeds(fmt: str) -> list[bytes]:
     import base64
     import json
 
-    from meshfiles import bumpy_sphere, glb_bytes, gltf_document, obj_text, ply_bytes
+    from meshfiles import (
+        bumpy_sphere,
+        glb_bytes,
+        gltf_document,
+        meshopt_gltf_document,
+        obj_text,
+        ply_bytes,
+    )
 
     V, F = bumpy_sphere(1)
     if fmt == "obj":
         return [obj_text(V, F, "mtllib none.mtl").encode()]
     if fmt == "ply":
         return [ply_bytes(V, F), ply_bytes(V, F, binary=False)]
-    document, blob = gltf_document(V, F)
+    # plain and meshopt-compressed (EXT_ with codec version 0, KHR_ with version 1)
+    documents = [gltf_document(V, F), meshopt_gltf_document(V, F),
+                 meshopt_gltf_document(V, F, ext="KHR_meshopt_compression", version=1)]
     if fmt == "glb":
-        return [glb_bytes(document, blob)]
-    uri = "data:application/octet-stream;base64," + base64.b64encode(blob).decode()
-    document["buffers"] = [{"byteLength": len(blob), "uri": uri}]
-    return [json.dumps(document).encode()]
+        return [glb_bytes(document, blob) for document, blob in documents]
+    out = []
+    for document, blob in documents:
+        uri = "data:application/octet-stream;base64," + base64.b64encode(blob).decode()
+        document["buffers"][0] = {"byteLength": len(blob), "uri": uri}
+        out.append(json.dumps(document).encode())
+    return out
 
 
 def make_target(fmt: str, folder: Path):

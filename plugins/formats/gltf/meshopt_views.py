@@ -217,7 +217,8 @@ def _targets(
         if target in placeholders:
             if end > 2 * held[target] + 4096:
                 raise UnsupportedFormatError(
-                    f"fallback buffer {target}: its views hold {held[target]} of {end} bytes"
+                    f"fallback buffer {target}: its views fill {held[target]} of the {end} "
+                    "bytes they span"
                 )
             logical[target] = bytearray(end)
         else:
