@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
@@ -11,6 +12,7 @@ import typer
 from meshmark.core.errors import MeshmarkError
 from meshmark.pipeline.cli.common import (
     JSON_OPTION,
+    CliState,
     one_line,
     print_json,
     probability,
@@ -20,6 +22,7 @@ from meshmark.pipeline.cli.common import (
 )
 
 if TYPE_CHECKING:
+    from meshmark.pipeline.config import Settings
     from meshmark.pipeline.scan import ScanResult
 
 EXIT_MATCH, EXIT_NO_MATCH, EXIT_ERROR = 0, 1, 2
@@ -125,49 +128,53 @@ REPORT_OPTION = typer.Option(
 )
 
 
+WORKERS_OPTION = typer.Option(
+    "--workers", min=1,
+    help="Processes scanning several FILEs at once (default: this machine's CPUs; 1 scans "
+    "them one after another in this process).",
+)
+
+
 def scan(
     ctx: typer.Context,
     files: Annotated[list[Path], typer.Argument(metavar="FILE...", help="Suspect models.")],
     report: Annotated[Path | None, REPORT_OPTION] = None,
+    workers: Annotated[int | None, WORKERS_OPTION] = None,
     as_json: Annotated[bool, JSON_OPTION] = False,
 ) -> None:
     """Search the whole registry blindly for each file's asset and owner.
 
     Exit 0 if every file matched, 1 if any did not, 2 if any could not be scanned (each error
-    is one line on stderr; with --json, files in error are left out of the list). --report
-    takes one FILE; a report that cannot be written is an error (exit 2) after the scan, which
-    stays in the audit log.
+    is one line on stderr; with --json, files in error are left out of the list). Results come
+    in the order of the FILEs whatever --workers is; on a terminal a progress bar shows on
+    stderr. --report takes one FILE; a report that cannot be written is an error (exit 2)
+    after the scan, which stays in the audit log.
     """
-    from meshmark.pipeline.scan import scan_file, scan_file_in_context
+    from meshmark.pipeline.scan import scan_file_in_context
 
     cli = state(ctx)
     settings = cli.settings()
-    results: list[ScanResult] = []
-    errors = 0
     if report is not None and len(files) != 1:
         raise MeshmarkError("--report writes the report of one FILE: scan one file at a time",
                             str(report))  # fmt: skip
-    with cli.repository(settings) as repo:
-        if report is not None:
-            from meshmark.pipeline.report import write_report
-
+    if len(files) == 1:
+        with cli.repository(settings) as repo:
             result, context = scan_file_in_context(files[0], settings=settings, repo=repo)
-            written = write_report(result, context, report, mode="scan", settings=settings,
-                                   repo=repo)  # fmt: skip
-            if as_json:
-                print_json({**result.to_dict(), "report": written.to_dict()})
-            else:
-                _scan_table(result)
-                typer.echo(f"report: {written.path} (sha256 {written.sha256})")
-            raise typer.Exit(EXIT_MATCH if result.verdict == "match" else EXIT_NO_MATCH)
-        for path in files:
-            try:
-                results.append(scan_file(path, settings=settings, repo=repo))
-            except MeshmarkError as err:
-                if len(files) == 1:
-                    raise
-                errors += 1
-                typer.echo(one_line(f"meshmark: {err}"), err=True)
+            if report is not None:
+                from meshmark.pipeline.report import write_report
+
+                written = write_report(result, context, report, mode="scan", settings=settings,
+                                       repo=repo)  # fmt: skip
+                if as_json:
+                    print_json({**result.to_dict(), "report": written.to_dict()})
+                else:
+                    _scan_table(result)
+                    typer.echo(f"report: {written.path} (sha256 {written.sha256})")
+                raise typer.Exit(EXIT_MATCH if result.verdict == "match" else EXIT_NO_MATCH)
+        results = [result]
+        errors = 0
+    else:
+        results, errors = _crawl(cli, settings, files, workers, as_json)
     if as_json:
         documents = [r.to_dict() for r in results]
         print_json(documents[0] if len(files) == 1 else documents)
@@ -177,6 +184,38 @@ def scan(
     if errors:
         raise typer.Exit(EXIT_ERROR)
     raise typer.Exit(EXIT_MATCH if all(r.verdict == "match" for r in results) else EXIT_NO_MATCH)
+
+
+def _crawl(
+    cli: CliState, settings: Settings, files: list[Path], workers: int | None, as_json: bool
+) -> tuple[list[ScanResult], int]:
+    """Scan several files (in worker processes unless ``workers`` is 1): the results in input
+    order, and how many files failed (each failure's line printed on stderr, in order)."""
+    from meshmark.pipeline import crawl
+    from meshmark.pipeline.cli import progress
+
+    n_workers = min(workers or crawl.default_workers(), len(files))
+    results: list[ScanResult] = []
+    errors = 0
+    with contextlib.ExitStack() as stack:
+        advance, say = stack.enter_context(
+            progress.scan_progress(len(files), progress.wanted(len(files), as_json))
+        )
+        if n_workers == 1:
+            repo = stack.enter_context(contextlib.closing(crawl.open_crawl_repository(settings)))
+            outcomes = crawl.scan_in_process(files, settings=settings, repo=repo,
+                                             on_done=lambda _o: advance())  # fmt: skip
+        else:
+            pool = stack.enter_context(crawl.ScanPool(settings, n_workers, debug=cli.debug))
+            crawl.open_crawl_repository(settings).close()  # no registry: one error, as ever
+            outcomes = pool.scan(files, on_done=lambda _o: advance())
+        for outcome in outcomes:
+            if outcome.result is not None:
+                results.append(outcome.result)
+            else:
+                errors += 1
+                say(one_line(f"meshmark: {outcome.error}"))
+    return results, errors
 
 
 def verify(
