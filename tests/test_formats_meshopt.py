@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import DracoPy
 import meshopt
 import numpy as np
 import pytest
@@ -427,3 +428,48 @@ def test_marked_copy_compressed_by_gltfpack_after_delivery_scans_to_its_owner(tm
     result = scan_file(leak, settings=settings, repo=repo)
     assert result.verdict == "match"
     assert (result.best.asset_id, result.best.owner_id) == (bob.asset_id, "bob")
+
+
+def test_draco_and_meshopt_in_one_buffer_are_both_rewritten(tmp_path):
+    """A Draco stream before meshopt streams in buffer 0: re-encoding the Draco data moves the
+    meshopt streams after it, which must still be found and kept."""
+    V, F = bumpy_sphere(2)
+    document, blob = meshopt_gltf_document(V, F)
+    P, T = bumpy_sphere(1, seed=3)
+    encoded = DracoPy.encode(P + 3, T.astype(np.uint32), quantization_bits=12, preserve_order=True)
+    pid = next(a["unique_id"] for a in DracoPy.decode(encoded).attributes
+               if a["attribute_type"] == 0)  # fmt: skip
+    head = encoded + b"\0" * (-len(encoded) % 8)
+    for view in document["bufferViews"]:
+        view["extensions"]["EXT_meshopt_compression"]["byteOffset"] += len(head)
+    blob = head + blob
+    document["buffers"][0]["byteLength"] = len(blob)
+    document["bufferViews"].append({"buffer": 0, "byteOffset": 0, "byteLength": len(encoded)})
+    document["accessors"] += [
+        {"componentType": FLOAT, "count": len(P), "type": "VEC3",
+         "min": (P + 3).min(0).tolist(), "max": (P + 3).max(0).tolist()},
+        {"componentType": UINT, "count": T.size, "type": "SCALAR"},
+    ]  # fmt: skip
+    draco_ext = {"bufferView": 2, "attributes": {"POSITION": pid}}
+    document["meshes"].append({"primitives": [{"attributes": {"POSITION": 2}, "indices": 3,
+                               "extensions": {"KHR_draco_mesh_compression": draco_ext}}]})
+    document["nodes"].append({"mesh": 1})
+    document["scenes"][0]["nodes"].append(1)
+    for key in ("extensionsUsed", "extensionsRequired"):
+        document[key].append("KHR_draco_mesh_compression")
+    src = tmp_path / "both.glb"
+    src.write_bytes(glb_bytes(document, blob))
+    doc = read_mesh(src)
+    assert len(doc.blocks) == 2
+    out = tmp_path / "both_out.glb"
+    noise = np.random.default_rng(2).normal(0, 0.002, doc.positions.shape)
+    moved = doc.positions * 0.98 + noise  # inward: unsigned positions are not clamped at 0
+    doc.write(out, moved)
+    back = read_mesh(out)
+    offset = back.gltf["bufferViews"][1]["extensions"]["EXT_meshopt_compression"]["byteOffset"]
+    assert offset != document["bufferViews"][1]["extensions"]["EXT_meshopt_compression"][
+        "byteOffset"]  # the Draco data changed length and moved the streams after it
+    np.testing.assert_allclose(back.positions, moved, atol=2e-3)
+    np.testing.assert_array_equal(back.faces, doc.faces)
+    assert stream(back, back.gltf["bufferViews"][1]) == stream(doc, doc.gltf["bufferViews"][1])
+    assert_valid_gltf(out)

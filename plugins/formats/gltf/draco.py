@@ -17,7 +17,7 @@ import numpy as np
 
 from meshmark.plugins.formats.errors import CorruptFileError, UnsupportedFormatError
 from meshmark.plugins.formats.gltf.accessors import buffer_view_bytes, set_min_max
-from meshmark.plugins.formats.gltf.container import DRACO
+from meshmark.plugins.formats.gltf.container import DRACO, MESHOPT
 
 
 @dataclass
@@ -123,7 +123,8 @@ def _extensions(gltf: dict, view_index: int) -> list[dict]:
 
 
 def _replace_buffer_view(gltf: dict, buffers: list[bytearray], view_index: int, data: bytes):
-    """Splice new bytes into a bufferView, shifting later views of the same buffer.
+    """Splice new bytes into a bufferView, shifting later views (and meshopt streams) of the
+    same buffer.
 
     Shifts are kept multiples of 8 so every later view keeps its alignment.
     """
@@ -140,4 +141,9 @@ def _replace_buffer_view(gltf: dict, buffers: list[bytearray], view_index: int, 
         later = int(other.get("byteOffset", 0)) >= old_end
         if i != view_index and other["buffer"] == buffer_index and later:
             other["byteOffset"] = int(other.get("byteOffset", 0)) + shift
+        for name in MESHOPT:  # meshopt streams stored in this buffer after the Draco data
+            ext = other.get("extensions", {}).get(name)
+            here = ext is not None and ext.get("buffer") == buffer_index
+            if here and int(ext.get("byteOffset", 0)) >= old_end:
+                ext["byteOffset"] = int(ext.get("byteOffset", 0)) + shift
     gltf["buffers"][buffer_index]["byteLength"] = len(buffers[buffer_index])
