@@ -473,3 +473,28 @@ def test_draco_and_meshopt_in_one_buffer_are_both_rewritten(tmp_path):
     np.testing.assert_array_equal(back.faces, doc.faces)
     assert stream(back, back.gltf["bufferViews"][1]) == stream(doc, doc.gltf["bufferViews"][1])
     assert_valid_gltf(out)
+
+
+def test_glb_with_placeholder_first_and_streams_in_an_external_buffer(tmp_path):
+    """Buffer 0 is the placeholder (so the GLB has no BIN chunk) and the streams live in a
+    side file: the copy writes its own side file and still has no BIN chunk."""
+    V, F = bumpy_sphere(2)
+    document, blob = meshopt_gltf_document(V, F)
+    document["buffers"] = [document["buffers"][1], {"byteLength": len(blob), "uri": "m.bin"}]
+    for view in document["bufferViews"]:
+        view["buffer"] = 0
+        view["extensions"]["EXT_meshopt_compression"]["buffer"] = 1
+    (tmp_path / "m.bin").write_bytes(blob)
+    src = tmp_path / "m.glb"
+    src.write_bytes(glb_bytes(document, None))
+    doc = read_mesh(src)
+    out = tmp_path / "out" / "m.glb"
+    out.parent.mkdir()
+    doc.write(out, doc.positions * 0.99)
+    assert (out.parent / "m.bin").read_bytes() != blob
+    assert gltf_json(out)["buffers"][0] == document["buffers"][0]
+    assert len(out.read_bytes()) == 20 + int.from_bytes(out.read_bytes()[12:16], "little")
+    step = float(np.ptp(V, axis=0).max()) / (2**14 - 1)
+    np.testing.assert_allclose(read_mesh(out).positions, doc.positions * 0.99, atol=step)
+    # (the Khronos validator flags buffer 0 without a BIN chunk, in the input as in the copy:
+    # the extension says a GLB's placeholder "should" be buffer 1 or above)

@@ -157,7 +157,7 @@ class GltfDocument:
         for source, target in copies:
             copy_sidecar(source, target)
         if self.is_glb:
-            atomic_write_bytes(out_path, glb_bytes(gltf, buffers))
+            atomic_write_bytes(out_path, glb_bytes(gltf, buffers, 0 in placeholders))
             return
         indent = 2 if b"\n" in self._source_json_sample() else None
         text = json.dumps(gltf, indent=indent, ensure_ascii=False)

@@ -68,9 +68,13 @@ def parse_glb(data: bytes) -> tuple[dict, bytes | None]:
     return gltf, bin_chunk
 
 
-def glb_bytes(gltf: dict, buffers: list[bytearray]) -> bytes:
-    """A GLB container: JSON chunk padded with spaces, BIN chunk (buffer 0) padded with zeros."""
+def glb_bytes(gltf: dict, buffers: list[bytearray], bin_is_placeholder: bool = False) -> bytes:
+    """A GLB container: JSON chunk padded with spaces, BIN chunk (buffer 0) padded with zeros.
+
+    ``bin_is_placeholder``: buffer 0 has no data (a meshopt fallback): no BIN chunk.
+    """
     has_bin = bool(gltf.get("buffers")) and "uri" not in gltf["buffers"][0]
+    has_bin = has_bin and not bin_is_placeholder
     if has_bin:
         gltf["buffers"][0]["byteLength"] = len(buffers[0])
     text = json.dumps(gltf, separators=(",", ":"), ensure_ascii=False).encode("utf-8")
