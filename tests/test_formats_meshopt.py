@@ -21,6 +21,7 @@ from meshmark.pipeline.scan import scan_file
 from meshmark.plugins.formats import read_mesh
 from meshmark.plugins.formats.errors import CorruptFileError, UnsupportedFormatError
 from meshmark.plugins.formats.gltf import read_accessor
+from meshmark.plugins.formats.gltf.meshopt_views import exponential_rows
 from meshmark.testing.gltf import FLOAT, UINT, GltfBuilder, tiny_png
 
 try:
@@ -498,3 +499,23 @@ def test_glb_with_placeholder_first_and_streams_in_an_external_buffer(tmp_path):
     np.testing.assert_allclose(read_mesh(out).positions, doc.positions * 0.99, atol=step)
     # (the Khronos validator flags buffer 0 without a BIN chunk, in the input as in the copy:
     # the extension says a GLB's placeholder "should" be buffer 1 or above)
+
+
+def test_exponential_requantisation_keeps_each_exponent_unless_the_mantissa_overflows():
+    values = np.array([[1.5, -0.25, 1000.0], [3.0, 0.0, -7.0]], np.float32)
+    raw = meshopt.encode_filter_exp(values, 12, "Separate").view("<i4")
+    decode = lambda words: meshopt.decode_gltf_buffer(  # noqa: E731
+        meshopt.encode_gltf_buffer(words, "ATTRIBUTES"), 2, 12, "ATTRIBUTES", "EXPONENTIAL"
+    ).view("<f4")
+    old = decode(raw)
+    new = old.copy()
+    new[0, 0] += 0.001  # small move: same exponent
+    new[1, 2] = -7.0 * 2**30  # far beyond 24 bits at the old exponent: exponent raised
+    words = exponential_rows(raw, old, new)
+    assert (words[0, 0] >> 24) == (raw[0, 0] >> 24)
+    assert (words[1, 2] >> 24) > (raw[1, 2] >> 24)
+    np.testing.assert_array_equal(np.delete(words.ravel(), [0, 5]), np.delete(raw.ravel(), [0, 5]))
+    got = decode(words)
+    step = 2.0 ** float(raw[0, 0] >> 24)
+    assert abs(got[0, 0] - new[0, 0]) <= step / 2
+    np.testing.assert_allclose(got[1, 2], new[1, 2], rtol=2**-22)

@@ -92,6 +92,19 @@ def _meshopt_glb(mutate: Callable[[dict], None] | None = None,
     return glb_bytes(document, blob)
 
 
+def _meshopt_gltf(garble: int | None) -> bytes:
+    """:func:`_meshopt_glb` as a .gltf with its stream buffer in a data URI."""
+    import base64
+
+    data = _meshopt_glb(garble=garble)
+    length = struct.unpack_from("<I", data, 12)[0]
+    document = json.loads(data[20 : 20 + length])
+    blob = data[20 + length + 8 :]
+    document["buffers"][0]["uri"] = ("data:application/octet-stream;base64,"
+                                     + base64.b64encode(blob).decode())
+    return json.dumps(document).encode()
+
+
 def _meshopt_set(view: int, **fields) -> Callable[[dict], None]:
     def mutate(document: dict) -> None:
         document["bufferViews"][view]["extensions"][MESHOPT].update(fields)
@@ -258,6 +271,7 @@ def generate(folder: Path, home: Path) -> list[Case]:
 
     # ---------------------------------------------------------------- GLB, meshopt-compressed
     add("glb-meshopt-garbled-positions", "m.glb", _meshopt_glb(garble=0))
+    add("gltf-meshopt-garbled-indices", "m.gltf", _meshopt_gltf(garble=1))
     add("glb-meshopt-garbled-indices", "m.glb", _meshopt_glb(garble=1))
     add("glb-meshopt-truncated-stream", "m.glb", _meshopt_glb(_meshopt_set(0, byteLength=40)))
     add("glb-meshopt-count-2e9", "m.glb", _meshopt_glb(lambda d: (
