@@ -7,6 +7,7 @@ from the Python ``meshopt`` encoder cover every mode and filter and the malforme
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import DracoPy
@@ -519,3 +520,50 @@ def test_exponential_requantisation_keeps_each_exponent_unless_the_mantissa_over
     step = 2.0 ** float(raw[0, 0] >> 24)
     assert abs(got[0, 0] - new[0, 0]) <= step / 2
     np.testing.assert_allclose(got[1, 2], new[1, 2], rtol=2**-22)
+
+
+def test_plain_positions_beside_fallback_data_in_one_buffer_are_written(tmp_path):
+    """The fallback buffer holds data, and also a second, uncompressed mesh: both meshes'
+    positions change, the fallback copy of the compressed one included."""
+    V, F = bumpy_sphere(2)
+    document, blob = meshopt_gltf_document(V, F)
+    probe = tmp_path / "probe.glb"
+    probe.write_bytes(glb_bytes(document, blob))
+    decoded = read_mesh(probe).buffers[1]  # what the fallback buffer must hold
+    P, T = bumpy_sphere(1, seed=4)
+    plain = (P + 4).astype("<f4").tobytes() + T.astype("<u4").tobytes()
+    fallback = bytes(decoded) + plain
+    start = len(decoded)
+    document["bufferViews"] += [
+        {"buffer": 1, "byteOffset": start, "byteLength": P.size * 4},
+        {"buffer": 1, "byteOffset": start + P.size * 4, "byteLength": T.size * 4},
+    ]
+    document["accessors"] += [
+        {"bufferView": 2, "componentType": FLOAT, "count": len(P), "type": "VEC3",
+         "min": (P + 4).min(0).tolist(), "max": (P + 4).max(0).tolist()},
+        {"bufferView": 3, "componentType": UINT, "count": T.size, "type": "SCALAR"},
+    ]  # fmt: skip
+    document["meshes"].append({"primitives": [{"attributes": {"POSITION": 2}, "indices": 3}]})
+    document["nodes"].append({"mesh": 1})
+    document["scenes"][0]["nodes"].append(1)
+    document["buffers"][0]["uri"] = "m.bin"
+    document["buffers"][1].update(uri="m.fallback.bin", byteLength=len(fallback))
+    (tmp_path / "m.bin").write_bytes(blob)
+    (tmp_path / "m.fallback.bin").write_bytes(fallback)
+    src = tmp_path / "m.gltf"
+    src.write_text(json.dumps(document))
+    doc = read_mesh(src)
+    out = tmp_path / "out" / "m.gltf"
+    out.parent.mkdir()
+    moved = doc.positions * 0.99
+    doc.write(out, moved)
+    back = read_mesh(out)
+    step = float(np.ptp(V, axis=0).max()) / (2**14 - 1)
+    np.testing.assert_allclose(back.positions, moved, atol=step)
+    written = (out.parent / "m.fallback.bin").read_bytes()
+    for i in (0, 2):  # a loader ignoring meshopt sees marked positions in both meshes
+        view = back.gltf["bufferViews"][i]
+        region = written[view["byteOffset"] : view["byteOffset"] + view["byteLength"]]
+        assert region == decoded_view(back, i)
+        assert region != fallback[view["byteOffset"] : view["byteOffset"] + view["byteLength"]]
+    assert_valid_gltf(out)

@@ -97,6 +97,7 @@ class GltfDocument:
             if block.draco is None:
                 write_positions(gltf, buffers, block.accessor, block.local, local_new)
             else:
+                self._check_draco_buffer(block)
                 draco.write_positions(gltf, buffers, block.accessor, block.draco, local_new)
         stored = self.buffers
         if self.meshopt is not None:
@@ -107,6 +108,14 @@ class GltfDocument:
                     accessor = gltf["accessors"][block.accessor]
                     set_min_max(accessor, read_accessor(gltf, decoded, block.accessor))
         self._write_files(out_path, gltf, buffers, stored)
+
+    def _check_draco_buffer(self, block: Block) -> None:
+        """Refuse to splice Draco data into a buffer meshopt views decode into."""
+        view = self.gltf["bufferViews"][block.draco.extension["bufferView"]] if block.draco else {}
+        if self.meshopt is not None and view.get("buffer") in self.meshopt.targets:
+            raise UnsupportedFormatError(
+                "Draco data shares a buffer with decoded meshopt views; cannot rewrite it"
+            )
 
     def _world(self, block: Block) -> np.ndarray:
         return self.positions[block.offset : block.offset + len(block.local)]

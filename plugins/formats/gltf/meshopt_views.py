@@ -253,10 +253,20 @@ def encode(
     what a decoder will see (EXPONENTIAL re-quantisation), so min/max can follow it. The
     bufferView and extension offsets in ``gltf`` follow any change of stream length.
     """
-    # a buffer no view decodes into is stored as edited (uncompressed positions, streams)
-    stored = [
-        bytearray(state.stored[i] if i in state.targets else after[i]) for i in range(len(after))
-    ]
+    # A buffer no view decodes into is stored as edited (uncompressed positions, streams); one
+    # with data that views decode into keeps its own bytes there (a fallback copy need not
+    # equal the decoded data) and takes edits elsewhere (plain views beside them).
+    stored = [bytearray(b) for b in after]
+    for i in state.targets:
+        if i in state.placeholders:
+            stored[i] = bytearray(state.stored[i])
+    for index in state.views:
+        view = gltf["bufferViews"][index]
+        target = view["buffer"]
+        if target not in state.placeholders:
+            start = int(view.get("byteOffset", 0))
+            end = start + int(view["byteLength"])
+            stored[target][start:end] = state.stored[target][start:end]
     for index in sorted(state.views):
         cv = state.views[index]
         view = gltf["bufferViews"][index]
