@@ -7,8 +7,10 @@ from the Python ``meshopt`` encoder cover every mode and filter and the malforme
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
+import DracoPy
 import meshopt
 import numpy as np
 import pytest
@@ -20,6 +22,7 @@ from meshmark.pipeline.scan import scan_file
 from meshmark.plugins.formats import read_mesh
 from meshmark.plugins.formats.errors import CorruptFileError, UnsupportedFormatError
 from meshmark.plugins.formats.gltf import read_accessor
+from meshmark.plugins.formats.gltf.meshopt_views import exponential_rows
 from meshmark.testing.gltf import FLOAT, UINT, GltfBuilder, tiny_png
 
 try:
@@ -427,3 +430,140 @@ def test_marked_copy_compressed_by_gltfpack_after_delivery_scans_to_its_owner(tm
     result = scan_file(leak, settings=settings, repo=repo)
     assert result.verdict == "match"
     assert (result.best.asset_id, result.best.owner_id) == (bob.asset_id, "bob")
+
+
+def test_draco_and_meshopt_in_one_buffer_are_both_rewritten(tmp_path):
+    """A Draco stream before meshopt streams in buffer 0: re-encoding the Draco data moves the
+    meshopt streams after it, which must still be found and kept."""
+    V, F = bumpy_sphere(2)
+    document, blob = meshopt_gltf_document(V, F)
+    P, T = bumpy_sphere(1, seed=3)
+    encoded = DracoPy.encode(P + 3, T.astype(np.uint32), quantization_bits=12, preserve_order=True)
+    pid = next(a["unique_id"] for a in DracoPy.decode(encoded).attributes
+               if a["attribute_type"] == 0)  # fmt: skip
+    head = encoded + b"\0" * (-len(encoded) % 8)
+    for view in document["bufferViews"]:
+        view["extensions"]["EXT_meshopt_compression"]["byteOffset"] += len(head)
+    blob = head + blob
+    document["buffers"][0]["byteLength"] = len(blob)
+    document["bufferViews"].append({"buffer": 0, "byteOffset": 0, "byteLength": len(encoded)})
+    document["accessors"] += [
+        {"componentType": FLOAT, "count": len(P), "type": "VEC3",
+         "min": (P + 3).min(0).tolist(), "max": (P + 3).max(0).tolist()},
+        {"componentType": UINT, "count": T.size, "type": "SCALAR"},
+    ]  # fmt: skip
+    draco_ext = {"bufferView": 2, "attributes": {"POSITION": pid}}
+    document["meshes"].append({"primitives": [{"attributes": {"POSITION": 2}, "indices": 3,
+                               "extensions": {"KHR_draco_mesh_compression": draco_ext}}]})
+    document["nodes"].append({"mesh": 1})
+    document["scenes"][0]["nodes"].append(1)
+    for key in ("extensionsUsed", "extensionsRequired"):
+        document[key].append("KHR_draco_mesh_compression")
+    src = tmp_path / "both.glb"
+    src.write_bytes(glb_bytes(document, blob))
+    doc = read_mesh(src)
+    assert len(doc.blocks) == 2
+    out = tmp_path / "both_out.glb"
+    noise = np.random.default_rng(2).normal(0, 0.002, doc.positions.shape)
+    moved = doc.positions * 0.98 + noise  # inward: unsigned positions are not clamped at 0
+    doc.write(out, moved)
+    back = read_mesh(out)
+    offset = back.gltf["bufferViews"][1]["extensions"]["EXT_meshopt_compression"]["byteOffset"]
+    assert offset != document["bufferViews"][1]["extensions"]["EXT_meshopt_compression"][
+        "byteOffset"]  # the Draco data changed length and moved the streams after it
+    np.testing.assert_allclose(back.positions, moved, atol=2e-3)
+    np.testing.assert_array_equal(back.faces, doc.faces)
+    assert stream(back, back.gltf["bufferViews"][1]) == stream(doc, doc.gltf["bufferViews"][1])
+    assert_valid_gltf(out)
+
+
+def test_glb_with_placeholder_first_and_streams_in_an_external_buffer(tmp_path):
+    """Buffer 0 is the placeholder (so the GLB has no BIN chunk) and the streams live in a
+    side file: the copy writes its own side file and still has no BIN chunk."""
+    V, F = bumpy_sphere(2)
+    document, blob = meshopt_gltf_document(V, F)
+    document["buffers"] = [document["buffers"][1], {"byteLength": len(blob), "uri": "m.bin"}]
+    for view in document["bufferViews"]:
+        view["buffer"] = 0
+        view["extensions"]["EXT_meshopt_compression"]["buffer"] = 1
+    (tmp_path / "m.bin").write_bytes(blob)
+    src = tmp_path / "m.glb"
+    src.write_bytes(glb_bytes(document, None))
+    doc = read_mesh(src)
+    out = tmp_path / "out" / "m.glb"
+    out.parent.mkdir()
+    doc.write(out, doc.positions * 0.99)
+    assert (out.parent / "m.bin").read_bytes() != blob
+    assert gltf_json(out)["buffers"][0] == document["buffers"][0]
+    assert len(out.read_bytes()) == 20 + int.from_bytes(out.read_bytes()[12:16], "little")
+    step = float(np.ptp(V, axis=0).max()) / (2**14 - 1)
+    np.testing.assert_allclose(read_mesh(out).positions, doc.positions * 0.99, atol=step)
+    # (the Khronos validator flags buffer 0 without a BIN chunk, in the input as in the copy:
+    # the extension says a GLB's placeholder "should" be buffer 1 or above)
+
+
+def test_exponential_requantisation_keeps_each_exponent_unless_the_mantissa_overflows():
+    values = np.array([[1.5, -0.25, 1000.0], [3.0, 0.0, -7.0]], np.float32)
+    raw = meshopt.encode_filter_exp(values, 12, "Separate").view("<i4")
+    decode = lambda words: meshopt.decode_gltf_buffer(  # noqa: E731
+        meshopt.encode_gltf_buffer(words, "ATTRIBUTES"), 2, 12, "ATTRIBUTES", "EXPONENTIAL"
+    ).view("<f4")
+    old = decode(raw)
+    new = old.copy()
+    new[0, 0] += 0.001  # small move: same exponent
+    new[1, 2] = -7.0 * 2**30  # far beyond 24 bits at the old exponent: exponent raised
+    words = exponential_rows(raw, old, new)
+    assert (words[0, 0] >> 24) == (raw[0, 0] >> 24)
+    assert (words[1, 2] >> 24) > (raw[1, 2] >> 24)
+    np.testing.assert_array_equal(np.delete(words.ravel(), [0, 5]), np.delete(raw.ravel(), [0, 5]))
+    got = decode(words)
+    step = 2.0 ** float(raw[0, 0] >> 24)
+    assert abs(got[0, 0] - new[0, 0]) <= step / 2
+    np.testing.assert_allclose(got[1, 2], new[1, 2], rtol=2**-22)
+
+
+def test_plain_positions_beside_fallback_data_in_one_buffer_are_written(tmp_path):
+    """The fallback buffer holds data, and also a second, uncompressed mesh: both meshes'
+    positions change, the fallback copy of the compressed one included."""
+    V, F = bumpy_sphere(2)
+    document, blob = meshopt_gltf_document(V, F)
+    probe = tmp_path / "probe.glb"
+    probe.write_bytes(glb_bytes(document, blob))
+    decoded = read_mesh(probe).buffers[1]  # what the fallback buffer must hold
+    P, T = bumpy_sphere(1, seed=4)
+    plain = (P + 4).astype("<f4").tobytes() + T.astype("<u4").tobytes()
+    fallback = bytes(decoded) + plain
+    start = len(decoded)
+    document["bufferViews"] += [
+        {"buffer": 1, "byteOffset": start, "byteLength": P.size * 4},
+        {"buffer": 1, "byteOffset": start + P.size * 4, "byteLength": T.size * 4},
+    ]
+    document["accessors"] += [
+        {"bufferView": 2, "componentType": FLOAT, "count": len(P), "type": "VEC3",
+         "min": (P + 4).min(0).tolist(), "max": (P + 4).max(0).tolist()},
+        {"bufferView": 3, "componentType": UINT, "count": T.size, "type": "SCALAR"},
+    ]  # fmt: skip
+    document["meshes"].append({"primitives": [{"attributes": {"POSITION": 2}, "indices": 3}]})
+    document["nodes"].append({"mesh": 1})
+    document["scenes"][0]["nodes"].append(1)
+    document["buffers"][0]["uri"] = "m.bin"
+    document["buffers"][1].update(uri="m.fallback.bin", byteLength=len(fallback))
+    (tmp_path / "m.bin").write_bytes(blob)
+    (tmp_path / "m.fallback.bin").write_bytes(fallback)
+    src = tmp_path / "m.gltf"
+    src.write_text(json.dumps(document))
+    doc = read_mesh(src)
+    out = tmp_path / "out" / "m.gltf"
+    out.parent.mkdir()
+    moved = doc.positions * 0.99
+    doc.write(out, moved)
+    back = read_mesh(out)
+    step = float(np.ptp(V, axis=0).max()) / (2**14 - 1)
+    np.testing.assert_allclose(back.positions, moved, atol=step)
+    written = (out.parent / "m.fallback.bin").read_bytes()
+    for i in (0, 2):  # a loader ignoring meshopt sees marked positions in both meshes
+        view = back.gltf["bufferViews"][i]
+        region = written[view["byteOffset"] : view["byteOffset"] + view["byteLength"]]
+        assert region == decoded_view(back, i)
+        assert region != fallback[view["byteOffset"] : view["byteOffset"] + view["byteLength"]]
+    assert_valid_gltf(out)
