@@ -9,8 +9,11 @@ still run. Workers write their own audit records (SQLite queues the writers, see
 :mod:`meshmark.db.database`); their log records are sent back with each file and logged by the
 calling process in input order, so stderr reads as it does in one process.
 
-Spawn, not fork, and one BLAS/OpenMP thread per worker: the same reasons as
-:mod:`meshmark.pipeline.executors.inprocess`.
+Workers are forked from a fork server (spawn where there is none) that has imported the scan
+stack once and loaded its compiled kernels (:mod:`meshmark.pipeline.crawl_preload`): a fresh
+interpreter, never the caller's process, so no registry engine, pymeshlab filter or thread of the
+caller's is inherited (the reasons :mod:`meshmark.pipeline.executors.inprocess` spawns), and the
+imports are paid once per crawl, not once per worker. One BLAS/OpenMP thread per worker.
 """
 
 from __future__ import annotations
@@ -20,7 +23,6 @@ import logging
 import multiprocessing
 import os
 import signal
-import sys
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
@@ -40,6 +42,7 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 _THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+_PRELOAD = "meshmark.pipeline.crawl_preload"
 _STOP_GRACE_S = 5.0
 
 
@@ -180,10 +183,17 @@ def _worker_main(conn: Connection, settings: Settings, limits: dict[str, str], d
     finally:
         repo.close()
         conn.close()
-        sys.stderr.flush()
         # Every result was sent after its audit record was committed: nothing is left to
         # finish, and the interpreter's teardown of numba and pymeshlab takes seconds.
         os._exit(0)
+
+
+def _context() -> multiprocessing.context.BaseContext:
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload([_PRELOAD])  # read when the server starts (once a process)
+    return context
 
 
 @dataclass
@@ -205,7 +215,7 @@ def _death(process: BaseProcess) -> str:
 
 
 class ScanPool:
-    """``workers`` spawned processes scanning files for one crawl (use as a context manager)."""
+    """``workers`` processes scanning files for one crawl (use as a context manager)."""
 
     def __init__(self, settings: Settings, workers: int, *, debug: bool = False) -> None:
         self.settings = settings
@@ -213,11 +223,21 @@ class ScanPool:
         self.debug = debug
         share = str(max(1, default_workers() // self.size))
         self._limits = {name: share for name in _THREAD_VARIABLES if name not in os.environ}
-        self._context = multiprocessing.get_context("spawn")
+        self._context = _context()
         self._workers: list[_Worker] = []
 
     def __enter__(self) -> ScanPool:
-        self._workers = [self._start() for _ in range(self.size)]
+        # The fork server (or each spawned worker) reads the limits when it imports numpy.
+        saved = {name: os.environ.get(name) for name in self._limits}
+        os.environ.update(self._limits)
+        try:
+            self._workers = [self._start() for _ in range(self.size)]
+        finally:
+            for name, value in saved.items():
+                if value is None:
+                    os.environ.pop(name, None)
+                else:
+                    os.environ[name] = value
         return self
 
     def __exit__(self, *exc_info: object) -> None:

@@ -9,6 +9,7 @@ same bytes on stdout and stderr and exit alike; a worker killed mid-file costs t
 from __future__ import annotations
 
 import json
+import os
 import signal
 import sqlite3
 import threading
@@ -71,7 +72,6 @@ def audit_count(settings: Any) -> int:
 @pytest.fixture(scope="module")
 def runs(world: dict[str, Any]) -> dict[int, Any]:
     """``scan --json`` of the suspects with 1 and 2 workers, and the audit records each added."""
-    import os
     import subprocess
     import sys
 
@@ -134,26 +134,25 @@ def test_a_killed_worker_costs_its_file_an_error_and_the_crawl_goes_on(world) ->
     signal.alarm(600)  # a hang fails the test instead of blocking the suite
     try:
         with crawl.ScanPool(settings, 2) as pool:
+            victim = pool._workers[0]
+            os.kill(victim.process.pid, signal.SIGSTOP)  # it cannot finish file 0 before the kill
             killed: list[int] = []
 
-            def kill_first_busy_worker() -> None:
+            def kill_when_busy() -> None:
                 deadline = time.monotonic() + 60
-                while time.monotonic() < deadline:
-                    for worker in list(pool._workers):
-                        if worker.task is not None and worker.task[0] == 0:
-                            killed.append(worker.process.pid)
-                            worker.process.kill()  # still importing: file 0 cannot be done
-                            return
+                while victim.task is None and time.monotonic() < deadline:
                     time.sleep(0.001)
+                killed.append(victim.task[0] if victim.task else -1)
+                victim.process.kill()
 
-            killer = threading.Thread(target=kill_first_busy_worker)
+            killer = threading.Thread(target=kill_when_busy)
             killer.start()
             outcomes = list(pool.scan(good))
             killer.join()
     finally:
         signal.alarm(0)
         signal.signal(signal.SIGALRM, previous)
-    assert killed
+    assert killed == [0]
     assert [o.index for o in outcomes] == [0, 1, 2, 3]
     assert outcomes[0].result is None
     died = f"{files[0]}: the worker process scanning it died (killed by SIGKILL)"
