@@ -34,6 +34,7 @@ from meshmark.core.errors import MeshmarkError
 from meshmark.db.repository import Repository, SealedKey
 
 if TYPE_CHECKING:
+    from multiprocessing.context import ForkServerContext, SpawnContext
     from multiprocessing.process import BaseProcess
 
     from meshmark.pipeline.config import Settings
@@ -188,7 +189,7 @@ def _worker_main(conn: Connection, settings: Settings, limits: dict[str, str], d
         os._exit(0)
 
 
-def _context() -> multiprocessing.context.BaseContext:
+def _context() -> ForkServerContext | SpawnContext:
     if "forkserver" not in multiprocessing.get_all_start_methods():
         return multiprocessing.get_context("spawn")
     context = multiprocessing.get_context("forkserver")
