@@ -6,14 +6,20 @@ then moves every original vertex with the analysis vertex it maps to, so seams n
 
 The original-to-analysis map is carried through pymeshlab as the per-vertex quality (an exact
 float64 integer); MeshLab's filters delete and split vertices but keep each one's quality.
+
+Most files need no repair once welded: when numpy finds nothing for any filter to do (no
+zero-area, duplicate or non-manifold face, no non-manifold vertex, no unreferenced vertex), the
+filters would return the welded mesh unchanged, so it is used as is and pymeshlab is not run
+(bench/speed/RESULTS.md has what that saves).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
+import numba
 import numpy as np
-import pymeshlab
 
 from meshmark.core.errors import DegenerateMeshError, InvalidMeshError
 from meshmark.core.mesh import Mesh
@@ -59,9 +65,11 @@ def weld_and_clean(positions: np.ndarray, faces: np.ndarray) -> AnalysisMesh:
         No face with non-zero area is left after cleaning.
     """
     V, F = _validated(positions, faces)
-    welded, weld_map = np.unique(V, axis=0, return_inverse=True)
-    weld_map = weld_map.reshape(-1).astype(np.int64)
-    V_clean, F_clean, origin = _meshlab_clean(welded, weld_map[F])
+    welded, weld_map = _weld(V)
+    F_welded = weld_map[F]
+    if _needs_no_repair(welded, F_welded):
+        return AnalysisMesh(Mesh.from_arrays(welded, F_welded), weld_map)
+    V_clean, F_clean, origin = _meshlab_clean(welded, F_welded)
     analysis_of_welded = np.full(len(welded), -1, dtype=np.int64)
     # a vertex MeshLab split (non-manifold repair) maps to its first copy
     first = np.unique(origin, return_index=True)
@@ -122,10 +130,88 @@ def _validated(positions: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np
     return V, F
 
 
+def _weld(V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(V, axis=0, return_inverse=True)``: the distinct rows in lexicographic order
+    and each row's index among them, by a lexsort of the columns (several times faster than
+    unique's sort of row records; rows equal as floats are one vertex either way)."""
+    order = np.lexsort((V[:, 2], V[:, 1], V[:, 0]))
+    S = V[order]
+    new = np.empty(len(S), dtype=bool)
+    new[:1] = True
+    np.any(S[1:] != S[:-1], axis=1, out=new[1:])
+    rank = np.cumsum(new) - 1
+    inverse = np.empty(len(V), dtype=np.int64)
+    inverse[order] = rank
+    return S[new], inverse
+
+
+def _needs_no_repair(V: np.ndarray, F: np.ndarray) -> bool:
+    """True only if none of :func:`_meshlab_clean`'s filters has anything to do on (V, F), whose
+    rows are distinct (welded): every vertex used, no face of zero area (VCG's test: the cross
+    product of two edges is 0; near-underflow products count as maybe 0), no two faces on one
+    vertex set, every edge on at most two faces and the faces around each vertex one fan."""
+    if len(F) == 0 or np.bincount(F.ravel(), minlength=len(V)).min() == 0:
+        return False
+    P0 = V[F[:, 0]]
+    cross = np.cross(V[F[:, 1]] - P0, V[F[:, 2]] - P0)
+    if np.abs(cross).max(axis=1).min() < 1e-140:
+        return False
+    corners = np.sort(F, axis=1)
+    if np.any(corners[:, 0] == corners[:, 1]) or np.any(corners[:, 1] == corners[:, 2]):
+        return False
+    n = np.int64(len(V))  # (a * n + b) fits int64 for any mesh read_limits lets in
+    by_set = corners[np.lexsort((corners[:, 2], corners[:, 1] + corners[:, 0] * n))]
+    if np.any(np.all(by_set[1:] == by_set[:-1], axis=1)):
+        return False
+    # the half-edge of corner h = 3 f + k runs from F[f, k] to F[f, (k + 1) % 3]
+    start = F.ravel()
+    h = np.arange(len(start))
+    h_next = h + 1
+    h_next[2::3] -= 3
+    end = start[h_next]
+    forward = start < end
+    keys = np.where(forward, start, end) * n + np.where(forward, end, start)
+    order = np.argsort(keys)
+    keys = keys[order]
+    same = keys[1:] == keys[:-1]
+    if np.any(same[1:] & same[:-1]):  # an edge on three or more faces
+        return False
+    # the corners around a vertex are one fan iff the faces sharing its edges link them all:
+    # the two faces on an edge (a, b) link their corners at a, and their corners at b
+    i = np.flatnonzero(same)
+    first, second = order[i], order[i + 1]
+    low = np.where(forward, h, h_next)  # corner of the edge's smaller vertex
+    high = np.where(forward, h_next, h)
+    links_a = np.concatenate([low[first], high[first]])
+    links_b = np.concatenate([low[second], high[second]])
+    return _count_sets(len(start), links_a, links_b) == len(V)
+
+
+@numba.njit(cache=True, nogil=True)
+def _count_sets(n, a, b):  # pragma: no cover - compiled
+    """Number of connected sets of ``n`` elements linked pairwise by ``a[i]``, ``b[i]``."""
+    parent = np.arange(n)
+    sets = n
+    for i in range(a.shape[0]):
+        x, y = a[i], b[i]
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        while parent[y] != y:
+            parent[y] = parent[parent[y]]
+            y = parent[y]
+        if x != y:
+            parent[max(x, y)] = min(x, y)
+            sets -= 1
+    return sets
+
+
 def _meshlab_clean(
     V: np.ndarray, F: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Run the cleaning filters; returns vertices, faces and each vertex's input index."""
+    import pymeshlab
+
     ms = pymeshlab.MeshSet()
     ms.add_mesh(
         pymeshlab.Mesh(
@@ -150,7 +236,7 @@ def _meshlab_clean(
     return V_out, F_out, origin
 
 
-def _origin_indices(out: pymeshlab.Mesh, V_in: np.ndarray, V_out: np.ndarray) -> np.ndarray:
+def _origin_indices(out: Any, V_in: np.ndarray, V_out: np.ndarray) -> np.ndarray:
     """Input index of each output vertex, from the carried quality (checked by position)."""
     origin = np.rint(np.asarray(out.vertex_scalar_array(), dtype=np.float64)).astype(np.int64)
     ok = (

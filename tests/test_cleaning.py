@@ -124,3 +124,87 @@ def test_hausdorff_is_zero_for_identical_meshes_and_tracks_a_shift():
     assert set(d) >= {"max", "mean", "rms"}
     assert d["max"] == pytest.approx(0.01, rel=1e-6)
     assert 0 < d["mean"] <= d["rms"] <= d["max"]
+
+
+def _reference(positions: np.ndarray, faces: np.ndarray):
+    """weld_and_clean as it was before its numpy fast path: np.unique, then every filter."""
+    from meshmark.plugins import cleaning
+
+    welded, weld_map = np.unique(positions, axis=0, return_inverse=True)
+    weld_map = weld_map.reshape(-1).astype(np.int64)
+    V, F, origin = cleaning._meshlab_clean(welded, weld_map[faces])
+    of_welded = np.full(len(welded), -1, dtype=np.int64)
+    first = np.unique(origin, return_index=True)
+    of_welded[first[0]] = first[1]
+    return V, F, of_welded[weld_map]
+
+
+def _bowtie() -> tuple[np.ndarray, np.ndarray]:
+    """Two closed tetrahedra sharing one vertex: edge-manifold, one non-manifold vertex."""
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1],
+                  [-1, 0, 0], [0, -1, 0], [0, 0, -1]], float)  # fmt: skip
+    tet = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    other = np.where(tet == 0, 0, tet + 3)
+    return V, np.vstack([tet, other[:, ::-1]])
+
+
+def _cases():
+    from meshmark.testing import shapes
+
+    rng = np.random.default_rng(3)
+    blob = shapes.blob(4, seed=5)
+    sphere = shapes.icosphere(3)
+    split = split_cube()
+    shuffled = rng.permutation(len(blob.vertices))
+    V_shuffled = blob.vertices[shuffled]
+    F_shuffled = np.argsort(shuffled)[blob.faces]
+    open_F = sphere.faces[sphere.vertices[sphere.faces].mean(axis=1)[:, 2] < 0.5]
+    used = np.unique(open_F)
+    remap = np.full(len(sphere.vertices), -1)
+    remap[used] = np.arange(len(used))
+    cases = {
+        "blob": (blob.vertices, blob.faces),
+        "shuffled blob": (V_shuffled, F_shuffled),
+        "box": (shapes.box(6).vertices, shapes.box(6).faces),
+        "open sphere": (sphere.vertices[used], remap[open_F]),
+        "split cube": split,
+        "bowtie": _bowtie(),
+        "isolated vertex": (np.vstack([sphere.vertices, [[5.0, 5, 5]]]), sphere.faces),
+        "duplicate face": (sphere.vertices, np.vstack([sphere.faces, sphere.faces[:1, ::-1]])),
+        "zero-area face": (sphere.vertices, np.vstack([sphere.faces, [[0, 0, 1]]])),
+        "non-manifold edge": (
+            np.vstack([sphere.vertices, [[0.0, 0.0, 3.0]]]),
+            np.vstack([sphere.faces, [[*sphere.faces[0, :2], len(sphere.vertices)]]]),
+        ),
+    }
+    return cases
+
+
+@pytest.mark.parametrize("name", list(_cases()))
+def test_weld_and_clean_is_bitwise_what_the_filters_give(name):
+    """The numpy fast path (skip pymeshlab when nothing needs repair) changes no bit."""
+    positions, faces = _cases()[name]
+    V, F, vertex_map = _reference(np.asarray(positions, float), np.asarray(faces))
+    got = weld_and_clean(positions, faces)
+    assert np.array_equal(got.mesh.vertices, V)
+    assert np.array_equal(got.mesh.faces, F)
+    assert np.array_equal(got.vertex_map, vertex_map)
+
+
+@pytest.mark.parametrize("name", ["bowtie", "isolated vertex", "duplicate face",
+                                  "zero-area face", "non-manifold edge"])  # fmt: skip
+def test_meshes_needing_repair_are_not_taken_as_clean(name):
+    from meshmark.plugins import cleaning
+
+    positions, faces = _cases()[name]
+    welded, weld_map = cleaning._weld(np.asarray(positions, float))
+    assert not cleaning._needs_no_repair(welded, weld_map[np.asarray(faces)])
+
+
+def test_clean_meshes_skip_the_filters():
+    from meshmark.plugins import cleaning
+
+    for name in ("blob", "shuffled blob", "box", "open sphere", "split cube"):
+        positions, faces = _cases()[name]
+        welded, weld_map = cleaning._weld(np.asarray(positions, float))
+        assert cleaning._needs_no_repair(welded, weld_map[np.asarray(faces)]), name
