@@ -8,11 +8,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
 
 from meshmark.core.errors import DegenerateMeshError, InvalidMeshError
+
+if TYPE_CHECKING:  # imported where used: `meshmark owners list` and the robust path skip scipy
+    import scipy.sparse as sp
 
 
 @dataclass(frozen=True, eq=False)
@@ -85,6 +88,8 @@ class Mesh:
     @cached_property
     def vertex_face_matrix(self) -> sp.csr_matrix:
         """(n, m) sparse incidence: 1 where vertex i is a corner of face f."""
+        import scipy.sparse as sp
+
         m = self.n_faces
         rows = self.faces.ravel()
         cols = np.repeat(np.arange(m), 3)
@@ -106,6 +111,8 @@ class Mesh:
     @cached_property
     def adjacency(self) -> sp.csr_matrix:
         """(n, n) sparse symmetric 0/1 matrix of mesh edges (no diagonal)."""
+        import scipy.sparse as sp
+
         F = self.faces
         i = np.concatenate([F[:, 0], F[:, 1], F[:, 2]])
         j = np.concatenate([F[:, 1], F[:, 2], F[:, 0]])
@@ -119,6 +126,8 @@ class Mesh:
     @cached_property
     def edges(self) -> np.ndarray:
         """(e, 2) int64: unique undirected edges, i < j."""
+        import scipy.sparse as sp
+
         A = sp.triu(self.adjacency, k=1).tocoo()
         return np.column_stack([A.row, A.col]).astype(np.int64)
 

@@ -14,11 +14,14 @@ so the edge set does not change when the model is rotated (docs/DESIGN.md, "The 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
 
 from meshmark.core.mesh import Mesh, normalize_rows
+
+if TYPE_CHECKING:  # scipy is imported where it is used: commands without a mesh skip it
+    import scipy.sparse as sp
 
 
 @dataclass(frozen=True)

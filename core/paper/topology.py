@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import scipy.sparse as sp
 
 from meshmark.core.mesh import Mesh, normalize_rows
+
+if TYPE_CHECKING:  # scipy is imported where it is used: commands without a mesh skip it
+    import scipy.sparse as sp
 
 
 def ring_neighbourhoods(mesh: Mesh, r: int = 3) -> sp.csr_matrix:
@@ -22,6 +26,8 @@ def ring_neighbourhoods(mesh: Mesh, r: int = 3) -> sp.csr_matrix:
     (n, n) csr_matrix of int8, 1 where vertex j is in N(v_i). Row i lists N(v_i).
     """
     n = mesh.n_vertices
+    import scipy.sparse as sp
+
     step = (mesh.adjacency + sp.identity(n, dtype=np.int8, format="csr")).astype(np.int32)
     reach = step
     for _ in range(r - 1):

@@ -14,7 +14,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from Crypto.Cipher import AES
-from scipy.special import ndtri
 
 from meshmark.core import kernels
 from meshmark.core.hashing import derive_key, prf_uniform
@@ -27,6 +26,8 @@ MIN_GAIN = 0.15  # a cell whose own vertices barely move its statistic cannot be
 
 def lattice_of(key: AssetKey) -> Lattice:
     """The keyed lattice: a PRF rotation and offset, the key's spacing."""
+    from scipy.special import ndtri  # here: importing scipy.special costs every command
+
     g = ndtri(prf_uniform(key.secret, "robust:lattice", 9).clip(1e-12, 1 - 1e-12))
     q, r = np.linalg.qr(g.reshape(3, 3))
     q = q * np.sign(np.diag(r))
