@@ -150,20 +150,10 @@ def _needs_no_repair(V: np.ndarray, F: np.ndarray) -> bool:
     rows are distinct (welded): every vertex used, no face of zero area (VCG's test: the cross
     product of two edges is 0; near-underflow products count as maybe 0), no two faces on one
     vertex set, every edge on at most two faces and the faces around each vertex one fan."""
-    if len(F) == 0 or np.bincount(F.ravel(), minlength=len(V)).min() == 0:
-        return False
-    P0 = V[F[:, 0]]
-    cross = np.cross(V[F[:, 1]] - P0, V[F[:, 2]] - P0)
-    if np.abs(cross).max(axis=1).min() < 1e-140:
-        return False
-    corners = np.sort(F, axis=1)
-    if np.any(corners[:, 0] == corners[:, 1]) or np.any(corners[:, 1] == corners[:, 2]):
-        return False
-    n = np.int64(len(V))  # (a * n + b) fits int64 for any mesh read_limits lets in
-    by_set = corners[np.lexsort((corners[:, 2], corners[:, 1] + corners[:, 0] * n))]
-    if np.any(np.all(by_set[1:] == by_set[:-1], axis=1)):
+    if len(F) == 0 or not _faces_plain(V, F):
         return False
     # the half-edge of corner h = 3 f + k runs from F[f, k] to F[f, (k + 1) % 3]
+    n = np.int64(len(V))  # a * n + b fits int64 for any mesh read_limits lets in
     start = F.ravel()
     h = np.arange(len(start))
     h_next = h + 1
@@ -176,15 +166,34 @@ def _needs_no_repair(V: np.ndarray, F: np.ndarray) -> bool:
     same = keys[1:] == keys[:-1]
     if np.any(same[1:] & same[:-1]):  # an edge on three or more faces
         return False
-    # the corners around a vertex are one fan iff the faces sharing its edges link them all:
-    # the two faces on an edge (a, b) link their corners at a, and their corners at b
     i = np.flatnonzero(same)
     first, second = order[i], order[i + 1]
+    h_third = h_next[h_next]
+    if np.any(start[h_third[first]] == start[h_third[second]]):  # two faces on one vertex set
+        return False
+    # the corners around a vertex are one fan iff the faces sharing its edges link them all:
+    # the two faces on an edge (a, b) link their corners at a, and their corners at b
     low = np.where(forward, h, h_next)  # corner of the edge's smaller vertex
     high = np.where(forward, h_next, h)
     links_a = np.concatenate([low[first], high[first]])
     links_b = np.concatenate([low[second], high[second]])
     return _count_sets(len(start), links_a, links_b) == len(V)
+
+
+@numba.njit(cache=True, nogil=True)
+def _faces_plain(V, F):  # pragma: no cover - compiled
+    """Every vertex on a face, and no face whose edge cross product may be 0 (three distinct
+    corners follow: a repeated corner makes it exactly 0)."""
+    used = np.zeros(V.shape[0], np.bool_)
+    for f in range(F.shape[0]):
+        a, b, c = F[f, 0], F[f, 1], F[f, 2]
+        used[a] = used[b] = used[c] = True
+        e0, e1, e2 = V[b, 0] - V[a, 0], V[b, 1] - V[a, 1], V[b, 2] - V[a, 2]
+        g0, g1, g2 = V[c, 0] - V[a, 0], V[c, 1] - V[a, 1], V[c, 2] - V[a, 2]
+        x = max(abs(e1 * g2 - e2 * g1), abs(e2 * g0 - e0 * g2), abs(e0 * g1 - e1 * g0))
+        if not x >= 1e-140:
+            return False
+    return used.all()
 
 
 @numba.njit(cache=True, nogil=True)
