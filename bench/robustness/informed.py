@@ -47,35 +47,6 @@ ATTACKS = [
     "collusion 2",
     "collusion 3",
 ]
-LAPLACIAN_LAMBDA = 0.03  # Wang et al. 2010's deformation factor
-
-
-def laplacian(mesh, iterations: int, lam: float = LAPLACIAN_LAMBDA):
-    """Uniform (umbrella) Laplacian smoothing: v += lam (mean of neighbours - v), repeated."""
-    import scipy.sparse as sp
-
-    F, n = mesh.faces, mesh.n_vertices
-    i = np.concatenate([F[:, 0], F[:, 1], F[:, 2], F[:, 1], F[:, 2], F[:, 0]])
-    j = np.concatenate([F[:, 1], F[:, 2], F[:, 0], F[:, 0], F[:, 1], F[:, 2]])
-    A = sp.coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n)).tocsr()
-    A.data[:] = 1.0  # duplicate edges summed: back to adjacency
-    deg = np.asarray(A.sum(axis=1)).ravel()
-    deg[deg == 0] = 1.0
-    V = mesh.vertices.copy()
-    for _ in range(iterations):
-        V = V + lam * (A @ V / deg[:, None] - V)
-    return mesh.with_vertices(V)
-
-
-def quantise(mesh, bits: int):
-    """Each coordinate rounded to 2^bits levels over the bounding box (Wang et al. 2010)."""
-    V = mesh.vertices
-    lo, hi = V.min(axis=0), V.max(axis=0)
-    levels = 2**bits - 1
-    q = np.rint((V - lo) / (hi - lo) * levels)
-    return mesh.with_vertices(lo + q * (hi - lo) / levels)
-
-
 def load(model: str):
     if model in SHAPES:
         from meshmark.testing import shapes
@@ -135,9 +106,10 @@ def job(model: str, n_bits: int, seeds: int) -> dict:
             elif attack.startswith("simplify"):
                 suspect, guilty = attacks.simplify(marked, 0.9), OWNERS[:1]
             elif attack.startswith("laplacian"):
-                suspect, guilty = laplacian(marked, int(attack.split()[1])), OWNERS[:1]
+                suspect = attacks.laplacian_smooth(marked, int(attack.split()[1]))
+                guilty = OWNERS[:1]
             elif attack.startswith("quantise"):
-                suspect, guilty = quantise(marked, 8), OWNERS[:1]
+                suspect, guilty = attacks.quantise(marked, 8), OWNERS[:1]
             elif attack.startswith("collusion"):
                 k = int(attack.split()[1])
                 suspect, guilty = mesh.with_vertices(np.mean(copies[:k], axis=0)), OWNERS[:k]
