@@ -9,20 +9,18 @@ of failing half-way through a read-then-write transaction. PostgreSQL is reached
 
 from __future__ import annotations
 
+import functools
 import hmac
 import logging
 import os
+import re
 import sqlite3
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager, suppress
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from alembic import command
-from alembic.config import Config
-from alembic.runtime.migration import MigrationContext
-from alembic.script import ScriptDirectory
 from sqlalchemy import create_engine, event, inspect, select, text
 from sqlalchemy.engine import URL, Connection, Engine, make_url
 from sqlalchemy.exc import DBAPIError, IntegrityError, SQLAlchemyError
@@ -31,6 +29,9 @@ from sqlalchemy.orm import Session, sessionmaker
 from meshmark.db import crypto
 from meshmark.db.errors import RegistryError
 from meshmark.db.models import AssetKeyRow, RegistrySetting
+
+if TYPE_CHECKING:  # Alembic is imported by init and upgrades only: opening a registry skips it
+    from alembic.config import Config
 
 log = logging.getLogger(__name__)
 
@@ -63,6 +64,8 @@ def describe_db_error(exc: BaseException) -> str:
 
 def alembic_config(url: str | None = None) -> Config:
     """An Alembic configuration pointing at the migrations shipped inside the package."""
+    from alembic.config import Config
+
     config = Config()
     # configparser interpolates '%': escape it in paths and URLs.
     config.set_main_option("script_location", str(MIGRATIONS_DIR).replace("%", "%%"))
@@ -71,11 +74,54 @@ def alembic_config(url: str | None = None) -> Config:
     return config
 
 
+@functools.cache
 def head_revision() -> str:
-    """The newest migration this version of meshmark ships."""
+    """The newest migration this version of meshmark ships.
+
+    Read from the migration files' ``revision`` / ``down_revision`` lines (the one revision no
+    other revises), which costs no Alembic import; Alembic's own reading when the files hold
+    anything else (branches, merges, other spellings)."""
+    revisions, revised = set(), set()
+    for path in (MIGRATIONS_DIR / "versions").glob("*.py"):
+        text = path.read_text(encoding="utf-8")
+        revision = _REVISION_LINE.findall(text)
+        down = _DOWN_REVISION_LINE.findall(text)
+        if path.name == "__init__.py" and not revision:
+            continue
+        if len(revision) != 1 or len(down) != 1:
+            return _alembic_head()
+        revisions.add(revision[0])
+        if down[0] != "None":
+            revised.add(down[0].strip("\"'"))
+    heads = revisions - revised
+    if len(heads) != 1 or not revised <= revisions:
+        return _alembic_head()
+    return heads.pop()
+
+
+_REVISION_LINE = re.compile(r"^revision(?:: str)? = ['\"]([^'\"]+)['\"]$", re.M)
+_DOWN_REVISION_LINE = re.compile(
+    r"^down_revision(?:: str \| None)? = (None|'[^']+'|\"[^\"]+\")$", re.M
+)
+
+
+def _alembic_head() -> str:
+    from alembic.script import ScriptDirectory
+
     head = ScriptDirectory.from_config(alembic_config()).get_current_head()
     assert head is not None, "no migrations shipped"
     return head
+
+
+def _current_revision(conn: Connection) -> str | None:
+    """The revision in ``alembic_version`` (None if the table is empty), read as Alembic's
+    MigrationContext reads it, which is asked when the table holds several (its error)."""
+    rows = conn.execute(text("SELECT version_num FROM alembic_version")).scalars().all()
+    if len(rows) <= 1:
+        return rows[0] if rows else None
+    from alembic.runtime.migration import MigrationContext
+
+    return MigrationContext.configure(conn).get_current_revision()
 
 
 def _ensure_wal(cursor: Any) -> None:
@@ -275,7 +321,9 @@ class Database:
     def current_revision(self) -> str | None:
         """The Alembic revision the database is at (None: never initialised)."""
         with self.engine.connect() as conn:
-            return MigrationContext.configure(conn).get_current_revision()
+            if not inspect(conn).has_table("alembic_version"):
+                return None
+            return _current_revision(conn)
 
     def close(self) -> None:
         """Release every pooled connection."""
@@ -290,6 +338,8 @@ class Database:
 
 def upgrade(engine: Engine, url: str) -> None:
     """Create or upgrade the schema to the newest shipped migration (idempotent)."""
+    from alembic import command
+
     config = alembic_config(url)
     opts = {"sqlite_begin": "IMMEDIATE"} if engine.dialect.name == "sqlite" else {}
     with engine.execution_options(**opts).begin() as conn:
@@ -374,14 +424,14 @@ def _has_been_initialised(engine: Engine) -> bool:
     with engine.connect() as conn:
         if not inspect(conn).has_table("alembic_version"):
             return False
-        return MigrationContext.configure(conn).get_current_revision() is not None
+        return _current_revision(conn) is not None
 
 
 def _check_initialised(database: Database, shown: str) -> None:
     with database.engine.connect() as conn:
         if not inspect(conn).has_table("alembic_version"):
             raise RegistryError(f"no registry at {shown}: run `meshmark init`")
-        current = MigrationContext.configure(conn).get_current_revision()
+        current = _current_revision(conn)
     head = head_revision()
     if current is None:
         raise RegistryError(f"no registry at {shown}: run `meshmark init`")
