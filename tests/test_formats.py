@@ -227,6 +227,15 @@ def test_registry_lists_builtins_and_picks_format_by_suffix(tmp_path):
     assert ".stl" in str(info.value) and info.value.path == str(tmp_path / "model.stl")
 
 
+def test_the_deferred_gltf_entry_names_the_real_format():
+    from meshmark.plugins.formats import GLTF
+    from meshmark.plugins.formats.gltf import GltfFormat
+
+    real = GLTF.load()
+    assert isinstance(real, GltfFormat)
+    assert (GLTF.name, GLTF.suffixes) == (real.name, real.suffixes)
+
+
 @pytest.mark.parametrize("name", ["empty.obj", "empty.ply", "empty.glb", "missing.gltf"])
 def test_empty_or_missing_files_raise_corrupt_file_error(tmp_path, name):
     path = tmp_path / name

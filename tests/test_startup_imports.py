@@ -15,8 +15,8 @@ from meshmark.pipeline.config import load_settings
 from meshmark.pipeline.connect import open_repository
 repo = open_repository(load_settings())
 repo.close()
-print(json.dumps(sorted(m for m in sys.modules if m.split(".")[0] in ("alembic", "scipy",
-                                                                      "pymeshlab"))))
+roots = ("alembic", "scipy", "pymeshlab", "pygltflib", "DracoPy")
+print(json.dumps(sorted(m for m in sys.modules if m.split(".")[0] in roots)))
 """
 
 
@@ -25,11 +25,12 @@ def test_head_revision_read_from_the_files_is_alembics():
     assert head_revision() == _alembic_head()
 
 
-def test_opening_a_registry_for_scan_imports_no_alembic_scipy_sparse_or_pymeshlab(
+def test_opening_a_registry_for_scan_imports_no_alembic_scipy_sparse_pymeshlab_or_gltf(
     run_cli, cli_env
 ):
     assert run_cli("init").returncode == 0
     out = subprocess.run([sys.executable, "-c", PROBE], env=cli_env, capture_output=True,
                          text=True, timeout=120, check=True)  # fmt: skip
     loaded = json.loads(out.stdout.strip().splitlines()[-1])
-    assert not [m for m in loaded if m.startswith(("alembic", "scipy.sparse", "pymeshlab"))]
+    unused = ("alembic", "scipy.sparse", "pymeshlab", "pygltflib", "DracoPy")
+    assert not [m for m in loaded if m.startswith(unused)]

@@ -10,6 +10,7 @@ object is a :class:`~meshmark.plugins.formats.base.MeshFormat` class (or instanc
 
 from __future__ import annotations
 
+import importlib
 from importlib.metadata import entry_points
 from pathlib import Path
 
@@ -38,12 +39,30 @@ __all__ = [
 ]
 
 
+class _DeferredFormat:
+    """A built-in format whose module is imported when a file of its kind is first read: glTF's
+    imports pygltflib and DracoPy, which a command on a PLY or OBJ file never uses."""
+
+    def __init__(self, name: str, suffixes: tuple[str, ...], target: str) -> None:
+        self.name, self.suffixes, self.target = name, suffixes, target
+
+    def load(self) -> MeshFormat:
+        """The format object itself (imports its module)."""
+        module, attr = self.target.split(":")
+        return getattr(importlib.import_module(module), attr)()
+
+    def read(self, path: Path) -> MeshDocument:
+        return self.load().read(path)
+
+
+GLTF = _DeferredFormat("gltf", (".gltf", ".glb"), "meshmark.plugins.formats.gltf:GltfFormat")
+
+
 def _builtin_formats() -> dict[str, MeshFormat]:
-    from meshmark.plugins.formats.gltf import GltfFormat
     from meshmark.plugins.formats.obj import ObjFormat
     from meshmark.plugins.formats.ply import PlyFormat
 
-    return {fmt.name: fmt for fmt in (ObjFormat(), PlyFormat(), GltfFormat())}
+    return {fmt.name: fmt for fmt in (ObjFormat(), PlyFormat(), GLTF)}
 
 
 def available_formats() -> dict[str, MeshFormat]:
@@ -52,7 +71,9 @@ def available_formats() -> dict[str, MeshFormat]:
     An entry point that fails to load is skipped, so one broken plugin cannot stop meshmark.
     """
     formats = _builtin_formats()
-    builtin_targets = {f"{type(f).__module__}:{type(f).__name__}" for f in formats.values()}
+    builtin_targets = {
+        getattr(f, "target", f"{type(f).__module__}:{type(f).__name__}") for f in formats.values()
+    }
     for ep in entry_points(group=ENTRY_POINT_GROUP):
         if ep.value in builtin_targets:
             continue  # our own pyproject declares the built-ins too
