@@ -373,6 +373,8 @@ def main(argv=None) -> int:
                     print(f"[wholeproc] {path.name}: {entry['error']}", flush=True)
                 result["files"].append(entry)
                 path.unlink()
+                if args.out:  # partial results survive an interrupted run
+                    Path(args.out).with_suffix(".json").write_text(json.dumps(result, indent=1))
     result["notes"].append(
         "GLB: pymeshlab loads glTF but has no glTF writer, so its GLB row saves binary PLY."
     )
