@@ -208,3 +208,41 @@ def test_clean_meshes_skip_the_filters():
         positions, faces = _cases()[name]
         welded, weld_map = cleaning._weld(np.asarray(positions, float))
         assert cleaning._needs_no_repair(welded, weld_map[np.asarray(faces)]), name
+
+
+def _seamed(mesh: Mesh, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """``mesh`` as a file holds it: every vertex of a random third of the faces duplicated
+    (a UV seam), vertices shuffled."""
+    rng = np.random.default_rng(seed)
+    V, F = np.asarray(mesh.vertices), np.asarray(mesh.faces).copy()
+    seam = rng.random(len(F)) < 1 / 3
+    extra = np.unique(F[seam])
+    copy_of = np.full(len(V), -1)
+    copy_of[extra] = len(V) + np.arange(len(extra))
+    F[seam] = copy_of[F[seam]]
+    V = np.vstack([V, V[extra]])
+    order = rng.permutation(len(V))
+    return V[order], np.argsort(order)[F]
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_key_and_marked_positions_are_bitwise_those_of_the_filters(seed):
+    """Through the whole embed chain (analyse, key with its calibration, embed, carry-back), the
+    fast cleaning gives the key and the marked file positions the filters' cleaning gives."""
+    from meshmark.core import api
+    from meshmark.plugins.cleaning import AnalysisMesh
+    from meshmark.testing import shapes
+
+    mesh = (shapes.blob(5, seed=7 + seed), shapes.rounded_box(5))[seed]
+    positions, faces = _seamed(mesh, seed)
+    V, F, vertex_map = _reference(positions, faces)
+    outputs = []
+    for cleaned in (weld_and_clean(positions, faces),
+                    AnalysisMesh(Mesh.from_arrays(V, F), vertex_map)):  # fmt: skip
+        analysis = api.analyze(cleaned.mesh)
+        key = api.create_key(analysis, 64, secret=bytes(range(32)), target_snr_db=50.0)
+        bits = np.arange(64) % 3 == 0
+        marked = api.embed(analysis, key, bits, target_snr_db=50.0).vertices
+        outputs.append((key.to_bytes(), apply_displacement(positions, cleaned, marked)))
+    assert outputs[0][0] == outputs[1][0]
+    assert np.array_equal(outputs[0][1], outputs[1][1])
