@@ -96,6 +96,13 @@ def stream(doc, view: dict) -> bytes:
     return bytes(doc.meshopt.stored[ext["buffer"]][start : start + ext["byteLength"]])
 
 
+def plain_view(doc, index: int) -> bytes:
+    """An uncompressed view's bytes as stored on disk."""
+    view = doc.gltf["bufferViews"][index]
+    start = view.get("byteOffset", 0)
+    return bytes(doc.meshopt.stored[view["buffer"]][start : start + view["byteLength"]])
+
+
 def decoded_view(doc, index: int) -> bytes:
     view = doc.gltf["bufferViews"][index]
     start = view.get("byteOffset", 0)
@@ -151,10 +158,13 @@ def test_marked_copy_keeps_its_meshopt_encoding_and_changes_only_positions(tmp_p
 
     assert_valid_gltf(out)
     assert comparable_json(out) == comparable_json(src)  # extensions, nodes, modes, filters...
-    # every other compressed view: the very same stream bytes
+    # every other compressed view: the very same stream bytes; plain views (the image) too
     for i, view in enumerate(doc.gltf["bufferViews"]):
         if extension(view) and i != pos_view:
             assert stream(back, back.gltf["bufferViews"][i]) == stream(doc, view), i
+        elif not extension(view):
+            assert plain_view(back, i) == plain_view(doc, i), i
+    assert any(not extension(v) for v in doc.gltf["bufferViews"])  # the PNG's view
     assert stream(back, back.gltf["bufferViews"][pos_view]) != stream(
         doc, doc.gltf["bufferViews"][pos_view])  # fmt: skip
     # every other accessor decodes to the input's values (interleaved neighbours included)
