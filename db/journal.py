@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Iterable
-from datetime import timedelta
+from datetime import datetime, timedelta
 
 from sqlalchemy import Update, and_, func, or_, select, update
 from sqlalchemy.exc import IntegrityError
@@ -96,20 +96,35 @@ class Journal:
         One conditional UPDATE: of two workers handed the same job, the second finds the row
         already changed and gets False.
         """
+        return self._changed(_claim_statement(job_id, worker, lease, utcnow())) == 1
+
+    def claim_many(self, job_ids: Iterable[int], worker: str, lease: float) -> list[int]:
+        """The jobs of ``job_ids`` this call took (see :meth:`claim`), in one transaction.
+
+        Each job is still its own conditional UPDATE, so what a concurrent claim took is not
+        taken twice; one commit for all of them is what a fan-out of several owners saves.
+        """
         now = utcnow()
+        claimed: list[int] = []
+        with self.database.write() as session:
+            for job_id in dict.fromkeys(job_ids):
+                statement = _claim_statement(job_id, worker, lease, now)
+                if int(getattr(session.execute(statement), "rowcount", 0) or 0) == 1:
+                    claimed.append(job_id)
+        return claimed
+
+    def touch_many(self, job_ids: Iterable[int], worker: str) -> int:
+        """Heartbeat of several running jobs ``worker`` holds; returns how many it still holds."""
+        ids = list(job_ids)
+        if not ids:
+            return 0
         statement = (
             update(Job)
-            .where(
-                Job.id == job_id,
-                or_(
-                    Job.state == JOB_PENDING,
-                    and_(Job.state == JOB_RUNNING, Job.updated_at < now - timedelta(seconds=lease)),
-                ),
-            )
-            .values(state=JOB_RUNNING, worker=worker, attempts=Job.attempts + 1, updated_at=now)
+            .where(Job.id.in_(ids), Job.state == JOB_RUNNING, Job.worker == worker)
+            .values(updated_at=utcnow())
             .execution_options(synchronize_session=False)
         )
-        return self._changed(statement) == 1
+        return self._changed(statement)
 
     def touch(self, job_id: int, worker: str) -> bool:
         """Heartbeat: refresh a running job ``worker`` holds; False if someone else took it."""
@@ -149,6 +164,19 @@ class Journal:
         """The job's outputs are written and recorded."""
         return self._finish(job_id, JOB_DONE, None)
 
+    def mark_done_many(self, job_ids: Iterable[int]) -> int:
+        """Several jobs' outputs are written and recorded (one transaction); returns how many."""
+        ids = list(job_ids)
+        if not ids:
+            return 0
+        statement = (
+            update(Job)
+            .where(Job.id.in_(ids))
+            .values(state=JOB_DONE, error=None, updated_at=utcnow())
+            .execution_options(synchronize_session=False)
+        )
+        return self._changed(statement)
+
     def mark_failed(self, job_id: int, error: str) -> Job:
         """The job failed with a readable reason (kept for :meth:`recent_failures`)."""
         return self._finish(job_id, JOB_FAILED, error)
@@ -181,6 +209,15 @@ class Journal:
             raise RegistryError(f"no job {job_id}")
         return job
 
+    def get_many(self, job_ids: Iterable[int]) -> list[Job]:
+        """The jobs of ``job_ids`` that exist, in the order given (one read)."""
+        ids = list(dict.fromkeys(job_ids))
+        if not ids:
+            return []
+        with self.database.read() as session:
+            found = {job.id: job for job in session.scalars(select(Job).where(Job.id.in_(ids)))}
+        return [found[i] for i in ids if i in found]
+
     def running(self) -> list[Job]:
         """Every job the journal says is running (restart: whose holder is gone?)."""
         with self.database.read() as session:
@@ -212,3 +249,19 @@ class Journal:
         )
         with self.database.read() as session:
             return list(session.scalars(query))
+
+
+def _claim_statement(job_id: int, worker: str, lease: float, now: datetime) -> Update:
+    """Pending, or running under a heartbeat older than ``lease``, becomes running by ``worker``."""
+    return (
+        update(Job)
+        .where(
+            Job.id == job_id,
+            or_(
+                Job.state == JOB_PENDING,
+                and_(Job.state == JOB_RUNNING, Job.updated_at < now - timedelta(seconds=lease)),
+            ),
+        )
+        .values(state=JOB_RUNNING, worker=worker, attempts=Job.attempts + 1, updated_at=now)
+        .execution_options(synchronize_session=False)
+    )

@@ -7,8 +7,10 @@
 With owners, every model under the folder goes to ``OUTBOX/<owner>/<relative path>``; without,
 the folder has the INBOX layout (``<owner>/<relative path>``). Every (input, owner, output) is a
 job in the registry's journal, so a second run over the same folder redoes nothing done and
-retries what failed. Unlike the daemon, a batch run never moves its inputs: failures are
-reported in the summary (and ``meshmark status``), the folder stays as the user left it.
+retries what failed; the jobs of one input run together in one worker, which reads, cleans,
+analyses and hashes the file once for all its owners. Unlike the daemon, a batch run never
+moves its inputs: failures are reported in the summary (and ``meshmark status``), the folder
+stays as the user left it.
 """
 
 from __future__ import annotations
@@ -111,7 +113,7 @@ def run_batch(
     reset_dead_local_workers(repo.journal)
 
     hashes: dict[Path, str] = {}
-    to_run: list[int] = []
+    to_run: dict[str, list[int]] = {}  # input hash -> its jobs to run, together
     jobs_of_file: dict[str, set[int]] = {}
     for plan in plans:
         digest = hashes.get(plan.input_path) or hashes.setdefault(
@@ -126,22 +128,17 @@ def run_batch(
             continue
         if job.state == JOB_FAILED:
             repo.journal.retry(job.id)
-        to_run.append(job.id)
-
-    # Each file's first owner before any file's second: the first pass registers every asset
-    # once, later passes reuse its key (in file order, two workers would race to create it).
-    rank = {job_id: i for i, job_id in enumerate(to_run)}
-    owner_pass = {job_id: n for ids in jobs_of_file.values()
-                  for n, job_id in enumerate(sorted(ids))}
-    to_run.sort(key=lambda job_id: (owner_pass.get(job_id, 0), rank[job_id]))
+        # One group per input's bytes: one worker reads and analyses it once for every owner
+        # (and registers its asset once: two workers would race to create it).
+        to_run.setdefault(digest, []).append(job.id)
 
     executor = open_executor(settings, repo, workers)
     summary.workers = executor.workers
     finished: dict[int, JobOutcome] = {}
     retry_at: dict[int, float] = {}
     try:
-        for job_id in to_run:
-            executor.submit(job_id)
+        for group in to_run.values():
+            executor.submit_many(group)
         while executor.outstanding() or retry_at:
             for outcome in executor.poll(0.5):
                 if outcome.state in (OUTCOME_BUSY, OUTCOME_ABANDONED):

@@ -10,7 +10,9 @@
    stay inside their roots (``..`` or a symlink leading out is refused and quarantined). The job
    (input hash, owner, output) goes into the registry's journal; one already done is not redone.
 4. **Run.** The executor (a local process pool, or Celery workers) claims the job, writes the
-   marked copy atomically (temporary file, then rename) and records the issue.
+   marked copy atomically (temporary file, then rename) and records the issue. Files that
+   turn stable together with the same bytes (one model dropped for several owners) go to one
+   worker as one group, which hashes them once per file and registers their asset once.
 5. **Settled.** Delivered: the input moves to the archive (or stays, ``archive=False``). Failed
    because of the input (corrupt, unsupported, unknown owner, too small): it moves to the
    quarantine with ``<name>.reason.txt`` beside it. Nothing is ever deleted.
@@ -181,8 +183,11 @@ class Daemon:
                         self.notice(handler.paths.get_nowait())
                     except queue.Empty:
                         break
+                taken: dict[str, list[int]] = {}
                 for path in self._stable_arrivals():
-                    self.take(path, executor)
+                    self.take(path, executor, taken)
+                for group in taken.values():  # the same bytes for several owners: read once
+                    executor.submit_many(group)
                 self._resubmit_due(executor)
                 for outcome in executor.poll(0.1 if self._in_flight else 0.0):
                     self.settle(outcome, executor)
@@ -235,8 +240,14 @@ class Daemon:
                 ready.append(path)
         return ready
 
-    def take(self, path: Path, executor: Executor) -> None:
-        """Step 3: plan, journal and hand the job to the executor (or settle it at once)."""
+    def take(
+        self, path: Path, executor: Executor, batch: dict[str, list[int]] | None = None
+    ) -> None:
+        """Step 3: plan, journal and hand the job to the executor (or settle it at once).
+
+        With ``batch`` (input hash -> job ids), the job is added there instead, for the caller to
+        submit the jobs of the same bytes together (one drop for several owners: one read).
+        """
         arrival = self._arrivals.pop(path)
         try:
             plan = plan_inbox_file(self.inbox, self.outbox, path)
@@ -265,7 +276,10 @@ class Daemon:
             self.repo.journal.retry(job.id)
         self._in_flight[job.id] = flight
         self.log("queued", file=path, owner=plan.owner_id, job=job.id)
-        executor.submit(job.id)
+        if batch is None:
+            executor.submit(job.id)
+        else:
+            batch.setdefault(digest, []).append(job.id)
 
     def settle(self, outcome: JobOutcome, executor: Executor) -> None:
         """Step 5: log the outcome; archive a delivered input, quarantine a refused one."""

@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import logging
 import os
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,6 +28,7 @@ from meshmark.core import api
 from meshmark.core.errors import MeshmarkError
 from meshmark.core.hashing import owner_codeword
 from meshmark.core.keys import AssetKey
+from meshmark.core.profile import Analysis
 from meshmark.core.signature import shape_signature
 from meshmark.db.errors import RegistryError
 from meshmark.db.models import OWNER_ACTIVE, Asset
@@ -37,9 +40,9 @@ from meshmark.pipeline.errors import EmbedError, OutputError
 from meshmark.pipeline.files import sha256_file
 from meshmark.pipeline.inbox import sweep_temp_outputs
 from meshmark.pipeline.version import meshmark_version
-from meshmark.plugins.cleaning import apply_displacement, weld_and_clean
+from meshmark.plugins.cleaning import AnalysisMesh, apply_displacement, weld_and_clean
 from meshmark.plugins.formats import format_for, read_mesh, write_obj_mesh, write_ply_mesh
-from meshmark.plugins.formats.base import before_publish
+from meshmark.plugins.formats.base import MeshDocument, before_publish
 from meshmark.plugins.formats.safety import read_limits, side_policy
 
 log = logging.getLogger(__name__)
@@ -118,15 +121,21 @@ def _check_owners(repo: Repository, owner_ids: list[str]) -> list[str]:
         if problem is not None:
             raise EmbedError(f"invalid owner id {ascii(owner_id)[:80]}: {problem}")
     for owner_id in unique:
-        try:
-            owner = repo.get_owner(owner_id)
-        except RegistryError:
-            raise EmbedError(
-                f"unknown owner {owner_id!r}: add it with `meshmark owners add`"
-            ) from None
-        if owner.status != OWNER_ACTIVE:
-            raise EmbedError(f"owner {owner_id!r} is disabled")
+        _check_owner(repo, owner_id)
     return unique
+
+
+def _check_owner(repo: Repository, owner_id: str) -> None:
+    """An owner that may receive a copy: a valid id, registered and active."""
+    problem = owner_id_problem(owner_id)
+    if problem is not None:
+        raise EmbedError(f"invalid owner id {ascii(owner_id)[:80]}: {problem}")
+    try:
+        owner = repo.get_owner(owner_id)
+    except RegistryError:
+        raise EmbedError(f"unknown owner {owner_id!r}: add it with `meshmark owners add`") from None
+    if owner.status != OWNER_ACTIVE:
+        raise EmbedError(f"owner {owner_id!r} is disabled")
 
 
 def load_asset_key(repo: Repository, asset_id: str) -> AssetKey:
@@ -185,68 +194,152 @@ def embed_file(
         check_snr_db(target_snr_db)
     if n_bits is not None:
         check_n_bits(n_bits)
+    snr = settings.target_snr_db if target_snr_db is None else target_snr_db
     owns_repo = repo is None
     repo = repo or open_repository(settings)
     try:
-        try:
-            with side_policy(asset_roots=settings.asset_roots, protected=(settings.home,)), \
-                    read_limits(max_vertices=settings.max_vertices, max_faces=settings.max_faces):
-                return _embed(
-                    Path(path),
-                    list(owner_ids),
-                    Path(out),
-                    asset_id=asset_id,
-                    n_bits=n_bits,
-                    target_snr_db=(
-                        settings.target_snr_db if target_snr_db is None else target_snr_db
-                    ),
-                    clean_output=clean_output,
-                    settings=settings,
-                    repo=repo,
+        with _embedding(Path(path), Path(out), settings):
+            if clean_output and Path(path).suffix.lower() not in CLEAN_WRITERS:
+                raise EmbedError(
+                    f"--clean-output writes PLY or OBJ, not "
+                    f"{Path(path).suffix or 'files without a suffix'}"
                 )
-        except MeshmarkError as err:  # name the file, whichever layer refused it
-            if err.path is None:
-                err.with_path(str(path))
-            raise
-        except OSError as exc:  # reading was checked already: this is the output side
-            where = exc.filename if exc.filename is not None else out
-            raise OutputError(
-                f"cannot write the output: {exc.strerror or type(exc).__name__}", str(where)
-            ) from exc
-        except (ArithmeticError, ValueError, IndexError, TypeError, MemoryError,
-                RecursionError) as exc:  # a hostile mesh's arithmetic corner: still one line
-            reason = " ".join(str(exc).split())
-            raise MeshmarkError(
-                f"internal error: {type(exc).__name__}{': ' + reason if reason else ''}",
-                str(path),
-            ) from exc
+            owners = _check_owners(repo, list(owner_ids))
+            targets = output_paths(Path(path), owners, Path(out))
+            source = _prepare(
+                Path(path), sha256_file(path), asset_id=asset_id, n_bits=n_bits,
+                target_snr_db=snr, clean_output=clean_output, settings=settings, repo=repo,
+            )
+            # Every copy first, then every write: a failure in embedding leaves no partial
+            # delivery.
+            marked = {owner_id: _mark(source, owner_id) for owner_id in owners}
+            return [_deliver(source, marked[o], targets[o], repo) for o in owners]
     finally:
         if owns_repo:
             repo.close()
 
 
-def _embed(
+def embed_copies(
+    path: str | Path,
+    targets: Mapping[str, str | Path],
+    *,
+    source_sha256: str | None = None,
+    settings: Settings,
+    repo: Repository,
+) -> dict[str, IssueResult | MeshmarkError]:
+    """One marked copy of ``path`` per owner at the given output paths, from one read.
+
+    The journal's fan-out (one input, several (owner, output) jobs): the file is read, cleaned,
+    analysed and hashed once (``source_sha256``, if the caller has just checked it, is not
+    computed again), then each owner's copy is marked, written and recorded as
+    :func:`embed_file` does. An owner's own failure (unknown or disabled owner, an output that
+    cannot be written, a registry failure while recording it) comes back as that owner's entry,
+    the others are still delivered; a failure of the input itself (unreadable, unsupported, too
+    small) raises, and then nothing is written.
+    """
+    path = Path(path)
+    results: dict[str, IssueResult | MeshmarkError] = {}
+    with _embedding(path, path, settings):
+        wanted: dict[str, Path] = {}
+        for owner_id, target in targets.items():
+            try:
+                _check_owner(repo, owner_id)
+                wanted[owner_id] = _checked_target(path, Path(target))
+            except MeshmarkError as exc:
+                results[owner_id] = exc
+        if wanted:
+            source = _prepare(
+                path, source_sha256 or sha256_file(path), asset_id=None, n_bits=None,
+                target_snr_db=settings.target_snr_db, clean_output=False, settings=settings,
+                repo=repo,
+            )
+            marked = {owner_id: _mark(source, owner_id) for owner_id in wanted}
+            for owner_id, target in wanted.items():
+                try:
+                    with _embedding(path, target, settings):
+                        results[owner_id] = _deliver(source, marked[owner_id], target, repo)
+                except MeshmarkError as exc:
+                    results[owner_id] = exc
+    return {owner_id: results[owner_id] for owner_id in targets}
+
+
+@contextmanager
+def _embedding(path: Path, out: Path, settings: Settings) -> Iterator[None]:
+    """The read limits and side-file policy of an embedding, and its errors made one line."""
+    try:
+        with side_policy(asset_roots=settings.asset_roots, protected=(settings.home,)), \
+                read_limits(max_vertices=settings.max_vertices, max_faces=settings.max_faces):
+            yield
+    except MeshmarkError as err:  # name the file, whichever layer refused it
+        if err.path is None:
+            err.with_path(str(path))
+        raise
+    except OSError as exc:  # reading was checked already: this is the output side
+        where = exc.filename if exc.filename is not None else out
+        raise OutputError(
+            f"cannot write the output: {exc.strerror or type(exc).__name__}", str(where)
+        ) from exc
+    except (ArithmeticError, ValueError, IndexError, TypeError, MemoryError,
+            RecursionError) as exc:  # a hostile mesh's arithmetic corner: still one line
+        reason = " ".join(str(exc).split())
+        raise MeshmarkError(
+            f"internal error: {type(exc).__name__}{': ' + reason if reason else ''}",
+            str(path),
+        ) from exc
+
+
+def _checked_target(input_path: Path, target: Path) -> Path:
+    """A journaled output path: the input's format, and not the input itself."""
+    if format_for(target).name != format_for(input_path).name:
+        raise EmbedError(
+            f"output must keep the input's format ({input_path.suffix}), got {target.suffix!r}",
+            str(target),
+        )
+    if target.resolve() == input_path.resolve():
+        raise EmbedError("output would overwrite the input", str(target))
+    return target
+
+
+@dataclass(frozen=True, eq=False)
+class _Source:
+    """One input read, cleaned and analysed once, with the asset and key all its copies share."""
+
+    path: Path
+    source_sha256: str
+    document: MeshDocument
+    analysis_mesh: AnalysisMesh
+    analysis: Analysis
+    asset: Asset
+    key: AssetKey
+    new_asset: bool
+    target_snr_db: float
+    clean_output: bool
+
+
+@dataclass(frozen=True, eq=False)
+class _Marked:
+    """One owner's marked copy, computed and not yet written."""
+
+    owner_id: str
+    codeword: np.ndarray
+    positions: np.ndarray
+    result: api.EmbedResult
+
+
+def _prepare(
     path: Path,
-    owner_ids: list[str],
-    out: Path,
+    source_sha256: str,
     *,
     asset_id: str | None,
     n_bits: int | None,
     target_snr_db: float,
-    clean_output: bool = False,
+    clean_output: bool,
     settings: Settings,
     repo: Repository,
-) -> list[IssueResult]:
-    if clean_output and path.suffix.lower() not in CLEAN_WRITERS:
-        raise EmbedError(
-            f"--clean-output writes PLY or OBJ, not {path.suffix or 'files without a suffix'}"
-        )
-    owners = _check_owners(repo, owner_ids)
-    targets = output_paths(path, owners, out)
-    source_sha256 = sha256_file(path)
+) -> _Source:
+    """Read, weld and clean, analyse; the asset to reuse, or a new one registered."""
     document = read_mesh(path)
     analysis_mesh = weld_and_clean(document.positions, document.faces)
-
     asset, key = _resolve_asset(
         repo,
         asset_id=asset_id,
@@ -269,75 +362,74 @@ def _embed(
             target_snr_db,
         )
     assert key is not None
+    return _Source(path, source_sha256, document, analysis_mesh, analysis, asset, key,
+                   new_asset, target_snr_db, clean_output)
 
-    # Every copy first, then every write: a failure in embedding leaves no partial delivery.
-    marked: dict[str, tuple[np.ndarray, np.ndarray, api.EmbedResult]] = {}
-    for owner_id in owners:
-        codeword = owner_codeword(key.secret, owner_id, key.n_bits)
-        result = api.embed(analysis, key, codeword, target_snr_db=target_snr_db)
-        positions = apply_displacement(document.positions, analysis_mesh, result.vertices)
-        marked[owner_id] = (codeword, positions, result)
 
-    results: list[IssueResult] = []
-    for owner_id in owners:
-        codeword, positions, result = marked[owner_id]
-        target = targets[owner_id]
-        sweep_temp_outputs(target)  # what a killed run left beside it
-        recorded: list[str] = []
+def _mark(source: _Source, owner_id: str) -> _Marked:
+    """The owner's codeword, embedded, carried back onto every original vertex."""
+    key = source.key
+    codeword = owner_codeword(key.secret, owner_id, key.n_bits)
+    result = api.embed(source.analysis, key, codeword, target_snr_db=source.target_snr_db)
+    positions = apply_displacement(source.document.positions, source.analysis_mesh,
+                                   result.vertices)
+    return _Marked(owner_id, codeword, positions, result)
 
-        def record(final: Path, temporary: Path, owner_id: str = owner_id,
-                   target: Path = target, codeword: np.ndarray = codeword,
-                   result: api.EmbedResult = result, recorded: list[str] = recorded) -> None:
-            # Issue 12 #7: the copy is recorded while it is still a temporary file, so every
-            # file a customer can find under its final name is attributable, even after kill -9.
-            if os.path.abspath(final) != os.path.abspath(target):
-                return  # a side file (material, buffer): not the marked copy itself
-            digest = sha256_file(temporary)
-            repo.record_issue(
-                asset_id=asset.id,
-                owner_id=owner_id,
-                payload_hex=np.packbits(codeword.astype(np.uint8), bitorder="little")
-                .tobytes().hex(),
-                output_sha256=digest,
-                output_path=str(target),
-                params={
-                    "profile": key.profile,
-                    "n_bits": key.n_bits,
-                    "target_snr_db": target_snr_db,
-                    "snr_db": float(result.snr_db),
-                    "strength": float(result.strength),
-                    "source_sha256": source_sha256,
-                    "meshmark_version": meshmark_version(),
-                },
-            )
-            recorded.append(digest)
 
-        with before_publish(record):
-            if clean_output:
-                CLEAN_WRITERS[path.suffix.lower()](
-                    target, result.vertices, analysis_mesh.mesh.faces
-                )
-            else:
-                document.write(target, positions)
-        if not recorded:  # a third-party writer that bypasses atomic_write: record it now
-            record(target, target)
-        output_sha256 = recorded[-1]
-        log.info("issued %s of asset %s to %s (%.1f dB)", target, asset.id, owner_id, result.snr_db)
-        results.append(
-            IssueResult(
-                asset_id=asset.id,
-                owner_id=owner_id,
-                output=target,
-                bits=key.n_bits,
-                snr_db=float(result.snr_db),
-                strength=float(result.strength),
-                profile=key.profile,
-                output_sha256=output_sha256,
-                source_sha256=source_sha256,
-                new_asset=new_asset,
-            )
+def _deliver(source: _Source, marked: _Marked, target: Path, repo: Repository) -> IssueResult:
+    """Write one owner's copy atomically, recorded before it appears under its name."""
+    owner_id, codeword, result = marked.owner_id, marked.codeword, marked.result
+    asset, key = source.asset, source.key
+    sweep_temp_outputs(target)  # what a killed run left beside it
+    recorded: list[str] = []
+
+    def record(final: Path, temporary: Path) -> None:
+        # Issue 12 #7: the copy is recorded while it is still a temporary file, so every
+        # file a customer can find under its final name is attributable, even after kill -9.
+        if os.path.abspath(final) != os.path.abspath(target):
+            return  # a side file (material, buffer): not the marked copy itself
+        digest = sha256_file(temporary)
+        repo.record_issue(
+            asset_id=asset.id,
+            owner_id=owner_id,
+            payload_hex=np.packbits(codeword.astype(np.uint8), bitorder="little")
+            .tobytes().hex(),
+            output_sha256=digest,
+            output_path=str(target),
+            params={
+                "profile": key.profile,
+                "n_bits": key.n_bits,
+                "target_snr_db": source.target_snr_db,
+                "snr_db": float(result.snr_db),
+                "strength": float(result.strength),
+                "source_sha256": source.source_sha256,
+                "meshmark_version": meshmark_version(),
+            },
         )
-    return results
+        recorded.append(digest)
+
+    with before_publish(record):
+        if source.clean_output:
+            CLEAN_WRITERS[source.path.suffix.lower()](
+                target, result.vertices, source.analysis_mesh.mesh.faces
+            )
+        else:
+            source.document.write(target, marked.positions)
+    if not recorded:  # a third-party writer that bypasses atomic_write: record it now
+        record(target, target)
+    log.info("issued %s of asset %s to %s (%.1f dB)", target, asset.id, owner_id, result.snr_db)
+    return IssueResult(
+        asset_id=asset.id,
+        owner_id=owner_id,
+        output=target,
+        bits=key.n_bits,
+        snr_db=float(result.snr_db),
+        strength=float(result.strength),
+        profile=key.profile,
+        output_sha256=recorded[-1],
+        source_sha256=source.source_sha256,
+        new_asset=source.new_asset,
+    )
 
 
 def _register(

@@ -20,7 +20,8 @@ Task signatures for an asset store's own Celery app (import this module, route `
     meshmark_tasks.ingest_file.s("/data/chair.glb", ["alice", "bob"], "/deliveries/chair").delay()
     meshmark_tasks.scan_file.s("/uploads/leak.ply").delay()   # result: the scan's JSON
 
-``meshmark.ingest_job(job_id) -> JobOutcome dict``, ``meshmark.ingest_file(path, owner_ids, out,
+``meshmark.ingest_job(job_id) -> JobOutcome dict``, ``meshmark.ingest_jobs(job_ids) -> [JobOutcome
+dict]`` (the jobs of one input, read once), ``meshmark.ingest_file(path, owner_ids, out,
 asset_id=None) -> [IssueResult dict]`` (the embed use case), ``meshmark.scan_file(path) ->
 ScanResult dict``. The tasks are ``shared_task``: they bind to whichever app is current, this
 module's or yours.
@@ -36,7 +37,7 @@ from celery import Celery, Task, shared_task
 from meshmark.core.errors import MeshmarkError
 from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings, load_settings
-from meshmark.pipeline.executors.celery import INGEST_JOB_TASK, configure
+from meshmark.pipeline.executors.celery import INGEST_JOB_TASK, INGEST_JOBS_TASK, configure
 
 
 def _settings_broker() -> str | None:
@@ -76,6 +77,24 @@ def ingest_job(self: Task, job_id: int) -> dict[str, Any]:
     if outcome.state == OUTCOME_BUSY:  # a live worker holds it; look again when its lease ends
         raise self.retry(countdown=LEASE_SECONDS)
     return outcome.to_dict()
+
+
+@shared_task(
+    bind=True, name=INGEST_JOBS_TASK, acks_late=True, reject_on_worker_lost=True,
+    max_retries=None, ignore_result=True,
+)
+def ingest_jobs(self: Task, job_ids: list[int]) -> list[dict[str, Any]]:
+    """Run the journaled jobs of one input together (see :func:`meshmark.pipeline.worker.run_jobs`):
+    one read and analysis for all its owners; idempotent like :func:`ingest_job`."""
+    from meshmark.pipeline.worker import LEASE_SECONDS, OUTCOME_BUSY, run_jobs, worker_name
+
+    settings, repo = _worker_context()
+    outcomes = run_jobs([int(i) for i in job_ids], settings=settings, repo=repo,
+                        worker=worker_name())
+    busy = [o.job_id for o in outcomes if o.state == OUTCOME_BUSY]
+    if busy:  # live workers hold these; look again when their lease ends
+        raise self.retry(args=[busy], countdown=LEASE_SECONDS)
+    return [o.to_dict() for o in outcomes]
 
 
 @shared_task(name="meshmark.ingest_file", acks_late=True, reject_on_worker_lost=True)

@@ -20,6 +20,7 @@ import os
 import socket
 import threading
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -112,20 +113,20 @@ def _pid_alive(pid: int) -> bool:
 
 
 class _Heartbeat:
-    """Background refresh of a running job's ``updated_at`` while the work goes on."""
+    """Background refresh of running jobs' ``updated_at`` while the work goes on."""
 
-    def __init__(self, journal: Journal, job_id: int, worker: str) -> None:
+    def __init__(self, journal: Journal, job_ids: list[int], worker: str) -> None:
         self._stop = threading.Event()
         self._thread = threading.Thread(
-            target=self._beat, args=(journal, job_id, worker), daemon=True,
-            name=f"heartbeat-{job_id}",
+            target=self._beat, args=(journal, list(job_ids), worker), daemon=True,
+            name=f"heartbeat-{job_ids[0]}",
         )
 
-    def _beat(self, journal: Journal, job_id: int, worker: str) -> None:
+    def _beat(self, journal: Journal, job_ids: list[int], worker: str) -> None:
         while not self._stop.wait(HEARTBEAT_SECONDS):
             # A busy registry: the next beat tries again, the lease is generous.
             with contextlib.suppress(RegistryError):
-                journal.touch(job_id, worker)
+                journal.touch_many(job_ids, worker)
 
     def __enter__(self) -> _Heartbeat:
         self._thread.start()
@@ -145,45 +146,123 @@ def run_job(
     of the input (corrupt, unsupported, unknown owner, too small) marks the job failed with the
     reason and comes back ``permanent``; a registry failure leaves the input's fate to a retry.
     """
-    from meshmark.pipeline.embed import embed_file
+    [outcome] = run_jobs([job_id], settings=settings, repo=repo, worker=worker)
+    return outcome
 
+
+def run_jobs(
+    job_ids: Sequence[int], *, settings: Settings, repo: Repository, worker: str | None = None
+) -> list[JobOutcome]:
+    """Do several journaled jobs exactly once; the jobs of one input share one read.
+
+    Each job is claimed by its own conditional UPDATE (all in one transaction) and ends done or
+    failed on its own, as :func:`run_job` says. The claimed jobs of one input file (its owners in
+    ``meshmark batch --owner a --owner b``) share one hash check, one read, one cleaning and one
+    analysis (:func:`~meshmark.pipeline.embed.embed_copies`) and one heartbeat. Outcomes come
+    back in the order of ``job_ids``.
+    """
     journal = repo.journal
     worker = worker or worker_name()
-    started = time.monotonic()
-    if not journal.claim(job_id, worker, LEASE_SECONDS):
-        job = journal.get(job_id)
+    ids = list(dict.fromkeys(int(i) for i in job_ids))
+    claimed = set(journal.claim_many(ids, worker, LEASE_SECONDS))
+    jobs = {job.id: job for job in journal.get_many(ids)}
+    missing = [i for i in ids if i not in jobs]
+    if missing:
+        journal.release(claimed)
+        raise RegistryError(f"no job {missing[0]}")
+    outcomes: dict[int, JobOutcome] = {}
+    by_input: dict[str, list[Job]] = {}
+    for job_id in ids:
+        job = jobs[job_id]
+        if job_id in claimed:
+            by_input.setdefault(job.input_path, []).append(job)
+            continue
         state = job.state if job.state in (JOB_DONE, JOB_FAILED) else OUTCOME_BUSY
-        return JobOutcome(
+        outcomes[job_id] = JobOutcome(
             job_id, state, job.owner_id, job.input_path, job.output_path, error=job.error,
             permanent=state == JOB_FAILED, noop=True, worker=worker,
         )
-    job = journal.get(job_id)
-    base: dict[str, Any] = {"owner_id": job.owner_id, "input_path": job.input_path,
-                            "output_path": job.output_path, "worker": worker}
+    for path, group in by_input.items():
+        outcomes.update(_run_input(path, group, settings=settings, repo=repo, worker=worker))
+    return [outcomes[i] for i in ids]
+
+
+def _run_input(
+    path: str, jobs: list[Job], *, settings: Settings, repo: Repository, worker: str
+) -> dict[int, JobOutcome]:
+    """The claimed jobs of one input file: one hash check, then its owners' copies together."""
+    from meshmark.pipeline.embed import IssueResult, embed_copies
+
+    journal = repo.journal
+    started = time.monotonic()
+    failed: dict[int, tuple[str, bool]] = {}  # job id -> (reason, permanent)
+    issued: dict[int, IssueResult] = {}
+    n_vertices: dict[str, int] = {}
     try:
-        with _Heartbeat(journal, job_id, worker):
-            if sha256_file(job.input_path) != job.input_sha256:
-                raise MeshmarkError("input changed after it was queued", job.input_path)
-            sweep_temp_outputs(Path(job.output_path))
-            [issue] = embed_file(
-                job.input_path, [job.owner_id], job.output_path, settings=settings, repo=repo
-            )
-            asset = repo.get_asset(issue.asset_id)
-        journal.mark_done(job_id)
-    except (RegistryError, OutputError) as exc:  # the system's fault: the input stays, retryable
-        _try_mark_failed(journal, job_id, str(exc))
-        return JobOutcome(job_id, JOB_FAILED, **base, error=str(exc), permanent=False,
-                          seconds=time.monotonic() - started)
-    except Exception as exc:  # the input's fault: quarantine it, keep going with the next
-        reason = str(exc) if isinstance(exc, MeshmarkError) else (
-            f"internal error: {type(exc).__name__}: {' '.join(str(exc).split())}")
-        _try_mark_failed(journal, job_id, reason)
-        return JobOutcome(job_id, JOB_FAILED, **base, error=reason, permanent=True,
-                          seconds=time.monotonic() - started)
-    return JobOutcome(
-        job_id, JOB_DONE, **base, asset_id=issue.asset_id, n_vertices=asset.n_vertices,
-        seconds=time.monotonic() - started,
-    )
+        with _Heartbeat(journal, [job.id for job in jobs], worker):
+            digest = sha256_file(path)
+            current = [job for job in jobs if job.input_sha256 == digest]
+            for job in jobs:
+                if job.input_sha256 != digest:
+                    failed[job.id] = ("input changed after it was queued", True)
+            for job in current:
+                sweep_temp_outputs(Path(job.output_path))  # what a killed run left beside it
+            for round_ in _rounds(current):  # an owner once per call
+                results = embed_copies(
+                    path, {job.owner_id: job.output_path for job in round_},
+                    source_sha256=digest, settings=settings, repo=repo,
+                )
+                for job in round_:
+                    result = results[job.owner_id]
+                    if isinstance(result, IssueResult):
+                        issued[job.id] = result
+                    else:
+                        failed[job.id] = _reason(result)
+            for asset_id in {issue.asset_id for issue in issued.values()}:
+                n_vertices[asset_id] = repo.get_asset(asset_id).n_vertices
+        journal.mark_done_many(list(issued))
+    except Exception as exc:  # the input's fault, or the registry's: every job of the input
+        reason, permanent = _reason(exc)
+        issued.clear()
+        failed.update((job.id, (reason, permanent)) for job in jobs if job.id not in failed)
+    seconds = time.monotonic() - started
+    outcomes: dict[int, JobOutcome] = {}
+    for job in jobs:
+        base: dict[str, Any] = {"owner_id": job.owner_id, "input_path": job.input_path,
+                                "output_path": job.output_path, "worker": worker,
+                                "seconds": seconds}
+        if job.id in issued:
+            asset_id = issued[job.id].asset_id
+            outcomes[job.id] = JobOutcome(job.id, JOB_DONE, **base, asset_id=asset_id,
+                                          n_vertices=n_vertices[asset_id])
+        else:
+            reason, permanent = failed[job.id]
+            _try_mark_failed(journal, job.id, reason)
+            outcomes[job.id] = JobOutcome(job.id, JOB_FAILED, **base, error=reason,
+                                          permanent=permanent)
+    return outcomes
+
+
+def _rounds(jobs: list[Job]) -> list[list[Job]]:
+    """Split jobs so that no owner appears twice in one round (the same owner, two outputs)."""
+    rounds: list[list[Job]] = []
+    for job in jobs:
+        for round_ in rounds:
+            if all(other.owner_id != job.owner_id for other in round_):
+                round_.append(job)
+                break
+        else:
+            rounds.append([job])
+    return rounds
+
+
+def _reason(exc: BaseException) -> tuple[str, bool]:
+    """A failure's one-line reason, and whether it is the input's fault (permanent)."""
+    if isinstance(exc, (RegistryError, OutputError)):  # the system's fault: retryable
+        return str(exc), False
+    if isinstance(exc, MeshmarkError):
+        return str(exc), True
+    return f"internal error: {type(exc).__name__}: {' '.join(str(exc).split())}", True
 
 
 def _try_mark_failed(journal: Journal, job_id: int, reason: str) -> None:
@@ -195,14 +274,14 @@ def _try_mark_failed(journal: Journal, job_id: int, reason: str) -> None:
 _process_repos: dict[str, Repository] = {}
 
 
-def run_job_in_process(job_id: int, settings: Settings) -> JobOutcome:
-    """:func:`run_job` in a pool process, with that process's registry opened once."""
+def run_jobs_in_process(job_ids: Sequence[int], settings: Settings) -> list[JobOutcome]:
+    """:func:`run_jobs` in a pool process, with that process's registry opened once."""
     from meshmark.pipeline.connect import open_repository
 
     repo = _process_repos.get(settings.db_url)
     if repo is None:
         repo = _process_repos[settings.db_url] = open_repository(settings)
-    return run_job(job_id, settings=settings, repo=repo)
+    return run_jobs(job_ids, settings=settings, repo=repo)
 
 
 class JournalOutcomes:

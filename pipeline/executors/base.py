@@ -6,6 +6,7 @@ the truth about a job is the registry's journal. So swapping executors is config
 duplicate or a gap.
 
     executor.submit(job_id)              # queue it
+    executor.submit_many(job_ids)        # jobs of one input, run together (one read)
     for outcome in executor.poll(0.5):   # outcomes finished since the last poll
         ...
     executor.close(cancel=True)          # shutdown: ids of jobs abandoned mid-way
@@ -14,6 +15,7 @@ duplicate or a gap.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from typing import Protocol
 
 from meshmark.pipeline.worker import JobOutcome
@@ -40,6 +42,14 @@ class Executor(ABC):
     @abstractmethod
     def submit(self, job_id: int) -> None:
         """Queue a job; submitting one already queued or done is harmless (the journal decides)."""
+
+    def submit_many(self, job_ids: Sequence[int]) -> None:
+        """Queue jobs to run together: the owners of one input, read and analysed once.
+
+        An executor that cannot group them runs them one by one (this default).
+        """
+        for job_id in job_ids:
+            self.submit(job_id)
 
     @abstractmethod
     def poll(self, timeout: float) -> list[JobOutcome]:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Sequence
 
 from celery import Celery
 
@@ -24,6 +25,7 @@ QUEUE = "meshmark"
 DEFAULT_BROKER = "redis://127.0.0.1:6379/0"
 ENV_MAX_TASKS_PER_CHILD = "MESHMARK_CELERY_MAX_TASKS_PER_CHILD"
 INGEST_JOB_TASK = "meshmark.ingest_job"
+INGEST_JOBS_TASK = "meshmark.ingest_jobs"
 
 
 def configure(app: Celery, broker_url: str | None) -> Celery:
@@ -73,11 +75,25 @@ class CeleryExecutor(Executor):
         self._poll_interval = poll_interval
         self._resend_after = resend_after
         self._outstanding: dict[int, float] = {}  # job id -> when last sent
+        self._group: dict[int, tuple[int, ...]] = {}  # job id -> the jobs sent with it
         self._last_progress = time.monotonic()
 
     def submit(self, job_id: int) -> None:
-        self._app.send_task(INGEST_JOB_TASK, args=[int(job_id)], queue=QUEUE)
-        self._outstanding[int(job_id)] = time.monotonic()
+        self.submit_many([job_id])
+
+    def submit_many(self, job_ids: Sequence[int]) -> None:
+        """One ``meshmark.ingest_jobs`` message: one worker reads the input once for them all."""
+        group = tuple(dict.fromkeys(int(i) for i in job_ids))
+        if not group:
+            return
+        if len(group) == 1:
+            self._app.send_task(INGEST_JOB_TASK, args=[group[0]], queue=QUEUE)
+        else:
+            self._app.send_task(INGEST_JOBS_TASK, args=[list(group)], queue=QUEUE)
+        now = time.monotonic()
+        for job_id in group:
+            self._outstanding[job_id] = now
+            self._group[job_id] = group
 
     def poll(self, timeout: float) -> list[JobOutcome]:
         deadline = time.monotonic() + max(timeout, 0.0)
@@ -89,13 +105,17 @@ class CeleryExecutor(Executor):
                 outcome = self._journal.outcome(job_id)
                 if outcome is not None:
                     self._outstanding.pop(job_id)
+                    self._group.pop(job_id, None)
                     outcomes.append(outcome)
-                elif now - self._outstanding[job_id] > self._resend_after and (
-                    stalled or self._journal.abandoned(job_id)
-                ):
+                elif job_id in self._outstanding and (
+                    now - self._outstanding[job_id] > self._resend_after
+                ) and (stalled or self._journal.abandoned(job_id)):
                     # A silent holder, or no progress at all: messages may sit unacknowledged
-                    # with a dead worker until the broker's visibility timeout. Send again.
-                    self.submit(job_id)
+                    # with a dead worker until the broker's visibility timeout. Send again,
+                    # with the unfinished jobs of its input.
+                    group = self._group.get(job_id, (job_id,))
+                    self.submit_many([i for i in group if i in self._outstanding
+                                      and self._journal.outcome(i) is None])
             if outcomes:
                 self._last_progress = time.monotonic()
             if outcomes or not self._outstanding or time.monotonic() >= deadline:
@@ -108,4 +128,5 @@ class CeleryExecutor(Executor):
     def close(self, *, cancel: bool = False, grace: float = 5.0) -> list[int]:
         # Queued messages stay with the workers: the journal lets the next run find them.
         self._outstanding.clear()
+        self._group.clear()
         return []

@@ -14,14 +14,14 @@ from __future__ import annotations
 import multiprocessing
 import os
 import signal
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 
 from meshmark.pipeline.config import Settings
 from meshmark.pipeline.executors.base import Executor
 from meshmark.pipeline.worker import JobOutcome
 
-Runner = Callable[[int, Settings], JobOutcome]  # a module-level function: pickled to the pool
+Runner = Callable[[Sequence[int], Settings], list[JobOutcome]]  # module-level: pickled to the pool
 OnError = Callable[[int, BaseException], JobOutcome]
 _THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
@@ -40,7 +40,7 @@ def _start_worker(thread_limits: dict[str, str]) -> None:
 
 
 class InProcessExecutor(Executor):
-    """``workers`` local processes running ``runner(job_id, settings)`` (both picklable)."""
+    """``workers`` local processes running ``runner(job_ids, settings)`` (both picklable)."""
 
     name = "inprocess"
 
@@ -53,7 +53,7 @@ class InProcessExecutor(Executor):
         self._on_error = on_error
         self.workers = max(1, int(workers))
         self._pool = self._new_pool()
-        self._futures: dict[Future[JobOutcome], int] = {}
+        self._futures: dict[Future[list[JobOutcome]], tuple[int, ...]] = {}
 
     def _new_pool(self) -> ProcessPoolExecutor:
         # The CPUs shared among the processes; a limit the user set explicitly is kept.
@@ -67,12 +67,17 @@ class InProcessExecutor(Executor):
         )
 
     def submit(self, job_id: int) -> None:
-        if job_id in self._futures.values():
+        self.submit_many([job_id])
+
+    def submit_many(self, job_ids: Sequence[int]) -> None:
+        queued = self.outstanding()
+        group = tuple(dict.fromkeys(int(i) for i in job_ids if int(i) not in queued))
+        if not group:
             return
         if getattr(self._pool, "_broken", False):  # a worker died (OOM killer): start afresh
             self._pool.shutdown(wait=False, cancel_futures=True)
             self._pool = self._new_pool()
-        self._futures[self._pool.submit(self._runner, job_id, self._settings)] = job_id
+        self._futures[self._pool.submit(self._runner, group, self._settings)] = group
 
     def poll(self, timeout: float) -> list[JobOutcome]:
         if not self._futures:
@@ -80,17 +85,17 @@ class InProcessExecutor(Executor):
         done, _ = wait(list(self._futures), timeout=timeout, return_when=FIRST_COMPLETED)
         outcomes: list[JobOutcome] = []
         for future in done:
-            job_id = self._futures.pop(future)
+            group = self._futures.pop(future)
             try:
-                outcomes.append(future.result())  # the runner reports job failures itself
-            except Exception as exc:  # the process died under the job (BrokenProcessPool)
+                outcomes.extend(future.result())  # the runner reports job failures itself
+            except Exception as exc:  # the process died under the jobs (BrokenProcessPool)
                 if self._on_error is None:
                     raise
-                outcomes.append(self._on_error(job_id, exc))
+                outcomes.extend(self._on_error(job_id, exc) for job_id in group)
         return outcomes
 
     def outstanding(self) -> set[int]:
-        return set(self._futures.values())
+        return {job_id for group in self._futures.values() for job_id in group}
 
     def close(self, *, cancel: bool = False, grace: float = 5.0) -> list[int]:
         if not cancel:
@@ -101,7 +106,8 @@ class InProcessExecutor(Executor):
             if future.cancel():  # never started: still pending in the journal
                 self._futures.pop(future)
         wait(list(self._futures), timeout=grace)
-        interrupted = [job_id for f, job_id in self._futures.items() if not f.done()]
+        interrupted = [job_id for f, group in self._futures.items() if not f.done()
+                       for job_id in group]
         if interrupted:
             # concurrent.futures has no terminate(); its process table is the only handle.
             for process in list(getattr(self._pool, "_processes", {}).values()):
