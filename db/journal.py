@@ -79,6 +79,31 @@ class Journal:
             return existing
         return job
 
+    def enqueue_many(self, items: Iterable[tuple[str, str, str, str]]) -> list[Job]:
+        """:meth:`enqueue` of several ``(input_path, input_sha256, owner_id, output_path)`` in one
+        transaction (the owners of one input: one commit, not one each); in the order given."""
+        items = list(items)
+        try:
+            with self.database.write() as session:
+                jobs = []
+                for input_path, input_sha256, owner_id, output_path in items:
+                    job = self.find(session, input_sha256, owner_id, output_path)
+                    if job is None:
+                        now = utcnow()
+                        job = Job(input_path=input_path, input_sha256=input_sha256,
+                                  owner_id=owner_id, output_path=output_path, state=JOB_PENDING,
+                                  attempts=0, created_at=now, updated_at=now)
+                        session.add(job)
+                        session.flush()
+                    jobs.append(job)
+        except RegistryError as exc:
+            if not isinstance(exc.__cause__, IntegrityError):
+                raise
+            # Lost a PostgreSQL race on one of them: one at a time, theirs is ours.
+            return [self.enqueue(input_path=i, input_sha256=h, owner_id=o, output_path=p)
+                    for i, h, o, p in items]
+        return jobs
+
     @staticmethod
     def find(session: Session, input_sha256: str, owner_id: str, output_path: str) -> Job | None:
         """The job of this (input hash, owner, output), inside an open session."""

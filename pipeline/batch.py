@@ -26,12 +26,12 @@ from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings
 from meshmark.pipeline.executors import open_executor
 from meshmark.pipeline.files import sha256_file
-from meshmark.pipeline.inbox import plan_folder
+from meshmark.pipeline.inbox import JobPlan, plan_folder
 from meshmark.pipeline.worker import (
     OUTCOME_ABANDONED,
     OUTCOME_BUSY,
     JobOutcome,
-    enqueue,
+    enqueue_many,
     reset_dead_local_workers,
 )
 
@@ -112,25 +112,25 @@ def run_batch(
         on_planned(len(plans))
     reset_dead_local_workers(repo.journal)
 
-    hashes: dict[Path, str] = {}
+    plans_of_file: dict[Path, list[JobPlan]] = {}
+    for plan in plans:
+        plans_of_file.setdefault(plan.input_path, []).append(plan)
     to_run: dict[str, list[int]] = {}  # input hash -> its jobs to run, together
     jobs_of_file: dict[str, set[int]] = {}
-    for plan in plans:
-        digest = hashes.get(plan.input_path) or hashes.setdefault(
-            plan.input_path, sha256_file(plan.input_path)
-        )
-        job = enqueue(repo, plan, digest)
-        jobs_of_file.setdefault(str(plan.input_path), set()).add(job.id)
-        if job.state == JOB_DONE:
-            summary.skipped += 1
-            if progress:
-                progress(None)
-            continue
-        if job.state == JOB_FAILED:
-            repo.journal.retry(job.id)
-        # One group per input's bytes: one worker reads and analyses it once for every owner
-        # (and registers its asset once: two workers would race to create it).
-        to_run.setdefault(digest, []).append(job.id)
+    for input_path, owners_plans in plans_of_file.items():
+        digest = sha256_file(input_path)  # once per file; the worker checks it before reading
+        for job in enqueue_many(repo, owners_plans, digest):
+            jobs_of_file.setdefault(str(input_path), set()).add(job.id)
+            if job.state == JOB_DONE:
+                summary.skipped += 1
+                if progress:
+                    progress(None)
+                continue
+            if job.state == JOB_FAILED:
+                repo.journal.retry(job.id)
+            # One group per input's bytes: one worker reads and analyses it once for every
+            # owner (and registers its asset once: two workers would race to create it).
+            to_run.setdefault(digest, []).append(job.id)
 
     executor = open_executor(settings, repo, workers)
     summary.workers = executor.workers

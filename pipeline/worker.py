@@ -85,6 +85,14 @@ def enqueue(repo: Repository, plan: JobPlan, input_sha256: str | None = None) ->
     )
 
 
+def enqueue_many(repo: Repository, plans: list[JobPlan], input_sha256: str) -> list[Job]:
+    """Journal the plans of one input (its owners) in one transaction; see :func:`enqueue`."""
+    return repo.journal.enqueue_many(
+        (str(plan.input_path), input_sha256, plan.owner_id, str(plan.output_path))
+        for plan in plans
+    )
+
+
 def reset_dead_local_workers(journal: Journal) -> int:
     """On start-up: jobs held by processes of this host that no longer exist go back to pending.
 

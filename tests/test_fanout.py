@@ -24,7 +24,7 @@ from meshmark.pipeline.connect import open_repository
 from meshmark.pipeline.executors.base import Executor
 from meshmark.pipeline.files import sha256_file
 from meshmark.pipeline.inbox import JobPlan
-from meshmark.pipeline.worker import JobOutcome, enqueue, run_jobs
+from meshmark.pipeline.worker import JobOutcome, enqueue, enqueue_many, run_jobs
 from meshmark.plugins.formats import write_ply_mesh
 from meshmark.testing.shapes import icosphere
 
@@ -210,3 +210,14 @@ def test_jobs_done_or_held_elsewhere_are_not_redone_in_a_group(env: Any) -> None
     assert [(o.state, o.noop) for o in outcomes] == [
         (JOB_DONE, True), ("busy", True), (JOB_DONE, False)]
     assert [len(repo.issues_for_owner(o)) for o in OWNERS] == [1, 0, 1]
+
+
+def test_enqueueing_an_inputs_owners_together_returns_the_jobs_already_journaled(env: Any) -> None:
+    settings, repo, models, outbox = env
+    [first] = [enqueue(repo, plan) for plan in plans(models, outbox, "m0.ply", OWNERS[:1])]
+    digest = sha256_file(models / "m0.ply")
+    jobs = enqueue_many(repo, plans(models, outbox, "m0.ply", OWNERS), digest)
+    assert [job.owner_id for job in jobs] == OWNERS and jobs[0].id == first.id
+    again = enqueue_many(repo, plans(models, outbox, "m0.ply", OWNERS), digest)
+    assert [job.id for job in again] == [job.id for job in jobs]
+    assert repo.journal.counts()["pending"] == 3
