@@ -18,7 +18,7 @@ import logging
 import os
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -224,6 +224,7 @@ def embed_copies(
     targets: Mapping[str, str | Path],
     *,
     source_sha256: str | None = None,
+    shared: SharedSource | None = None,
     settings: Settings,
     repo: Repository,
 ) -> dict[str, IssueResult | MeshmarkError]:
@@ -235,7 +236,8 @@ def embed_copies(
     :func:`embed_file` does. An owner's own failure (unknown or disabled owner, an output that
     cannot be written, a registry failure while recording it) comes back as that owner's entry,
     the others are still delivered; a failure of the input itself (unreadable, unsupported, too
-    small) raises, and then nothing is written.
+    small) raises, and then nothing is written. ``shared`` carries the analysis over to the next
+    call for another file with the same bytes (see :class:`SharedSource`).
     """
     path = Path(path)
     results: dict[str, IssueResult | MeshmarkError] = {}
@@ -251,7 +253,7 @@ def embed_copies(
             source = _prepare(
                 path, source_sha256 or sha256_file(path), asset_id=None, n_bits=None,
                 target_snr_db=settings.target_snr_db, clean_output=False, settings=settings,
-                repo=repo,
+                repo=repo, shared=shared,
             )
             marked = {owner_id: _mark(source, owner_id) for owner_id in wanted}
             for owner_id, target in wanted.items():
@@ -316,6 +318,33 @@ class _Source:
     clean_output: bool
 
 
+class SharedSource:
+    """One analysis for files with the same bytes across :func:`embed_copies` calls.
+
+    The daemon's fan-out: one model dropped into several owners' folders is several files. Each
+    is still read (its own side files go with its own copies), but when the bytes and the
+    geometry read are identical, the cleaning, analysis, asset and key of the first are reused.
+    Lives for one group of jobs, never longer (the registry may change in between).
+    """
+
+    def __init__(self) -> None:
+        self._source: _Source | None = None
+
+    def like(self, path: Path, document: MeshDocument, source_sha256: str) -> _Source | None:
+        """The kept source, for this file, if it has the same bytes and geometry."""
+        kept = self._source
+        if kept is None or kept.source_sha256 != source_sha256:
+            return None
+        if not (np.array_equal(kept.document.positions, document.positions)
+                and np.array_equal(kept.document.faces, document.faces)):
+            return None
+        return replace(kept, path=path, document=document, new_asset=False)
+
+    def keep(self, source: _Source) -> None:
+        """Remember ``source`` for the next file."""
+        self._source = source
+
+
 @dataclass(frozen=True, eq=False)
 class _Marked:
     """One owner's marked copy, computed and not yet written."""
@@ -336,9 +365,14 @@ def _prepare(
     clean_output: bool,
     settings: Settings,
     repo: Repository,
+    shared: SharedSource | None = None,
 ) -> _Source:
     """Read, weld and clean, analyse; the asset to reuse, or a new one registered."""
     document = read_mesh(path)
+    if shared is not None:
+        known = shared.like(path, document, source_sha256)
+        if known is not None:
+            return known
     analysis_mesh = weld_and_clean(document.positions, document.faces)
     asset, key = _resolve_asset(
         repo,
@@ -362,8 +396,11 @@ def _prepare(
             target_snr_db,
         )
     assert key is not None
-    return _Source(path, source_sha256, document, analysis_mesh, analysis, asset, key,
-                   new_asset, target_snr_db, clean_output)
+    source = _Source(path, source_sha256, document, analysis_mesh, analysis, asset, key,
+                     new_asset, target_snr_db, clean_output)
+    if shared is not None:
+        shared.keep(source)
+    return source
 
 
 def _mark(source: _Source, owner_id: str) -> _Marked:

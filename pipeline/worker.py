@@ -23,7 +23,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from meshmark.core.errors import MeshmarkError
 from meshmark.db.errors import RegistryError
@@ -34,6 +34,9 @@ from meshmark.pipeline.config import Settings
 from meshmark.pipeline.errors import OutputError
 from meshmark.pipeline.files import sha256_file
 from meshmark.pipeline.inbox import JobPlan, sweep_temp_outputs
+
+if TYPE_CHECKING:
+    from meshmark.pipeline.embed import SharedSource
 
 # A running job's heartbeat interval, and the silence after which its worker counts as dead.
 HEARTBEAT_SECONDS = 3.0
@@ -166,8 +169,10 @@ def run_jobs(
     Each job is claimed by its own conditional UPDATE (all in one transaction) and ends done or
     failed on its own, as :func:`run_job` says. The claimed jobs of one input file (its owners in
     ``meshmark batch --owner a --owner b``) share one hash check, one read, one cleaning and one
-    analysis (:func:`~meshmark.pipeline.embed.embed_copies`) and one heartbeat. Outcomes come
-    back in the order of ``job_ids``.
+    analysis (:func:`~meshmark.pipeline.embed.embed_copies`) and one heartbeat; files of the same
+    bytes (one model dropped into several owners' INBOX folders) are each read but analysed once
+    (:class:`~meshmark.pipeline.embed.SharedSource`). Outcomes come back in the order of
+    ``job_ids``.
     """
     journal = repo.journal
     worker = worker or worker_name()
@@ -190,13 +195,18 @@ def run_jobs(
             job_id, state, job.owner_id, job.input_path, job.output_path, error=job.error,
             permanent=state == JOB_FAILED, noop=True, worker=worker,
         )
+    from meshmark.pipeline.embed import SharedSource
+
+    shared = SharedSource()  # files of the same bytes (one drop for several owners): one analysis
     for path, group in by_input.items():
-        outcomes.update(_run_input(path, group, settings=settings, repo=repo, worker=worker))
+        outcomes.update(_run_input(path, group, shared, settings=settings, repo=repo,
+                                   worker=worker))
     return [outcomes[i] for i in ids]
 
 
 def _run_input(
-    path: str, jobs: list[Job], *, settings: Settings, repo: Repository, worker: str
+    path: str, jobs: list[Job], shared: SharedSource, *, settings: Settings, repo: Repository,
+    worker: str,
 ) -> dict[int, JobOutcome]:
     """The claimed jobs of one input file: one hash check, then its owners' copies together."""
     from meshmark.pipeline.embed import IssueResult, embed_copies
@@ -218,7 +228,7 @@ def _run_input(
             for round_ in _rounds(current):  # an owner once per call
                 results = embed_copies(
                     path, {job.owner_id: job.output_path for job in round_},
-                    source_sha256=digest, settings=settings, repo=repo,
+                    source_sha256=digest, shared=shared, settings=settings, repo=repo,
                 )
                 for job in round_:
                     result = results[job.owner_id]

@@ -18,7 +18,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +32,7 @@ from meshmark.pipeline.errors import UnsafePathError
 from meshmark.pipeline.executors.base import Executor
 from meshmark.pipeline.files import sha256_file
 from meshmark.pipeline.inbox import is_ignored, plan_inbox_file, relative_inside
-from meshmark.pipeline.worker import JobOutcome, run_job
+from meshmark.pipeline.worker import JobOutcome, run_job, run_jobs
 from meshmark.plugins.formats import write_ply_mesh
 from meshmark.testing.shapes import icosphere
 
@@ -468,6 +468,65 @@ def test_a_failure_of_the_system_leaves_the_input_in_place_and_does_not_retake_i
     assert failed["outcome"] == "failed" and "database is locked" in failed["error"]
     assert target.is_file() and not daemon.of("quarantined") and not daemon.of("archived")
     assert len(daemon.of("queued")) == 1  # unchanged since: not taken again
+
+
+class GroupingExecutor(InlineExecutor):
+    """Keeps the groups the daemon submits together and runs each as one ``run_jobs`` call."""
+
+    def __init__(self, settings: Settings, repo: Repository) -> None:
+        super().__init__(settings, repo)
+        self.groups: list[list[int]] = []
+        self._groups: queue.SimpleQueue[list[int]] = queue.SimpleQueue()
+
+    def submit_many(self, job_ids: Sequence[int]) -> None:
+        self.groups.append(list(job_ids))
+        self._outstanding.update(job_ids)
+        self._groups.put(list(job_ids))
+
+    def serve(self) -> None:
+        super().serve()
+        while True:
+            try:
+                group = self._groups.get_nowait()
+            except queue.Empty:
+                return
+            for outcome in run_jobs(group, settings=self.settings, repo=self.repo,
+                                    worker="inline:1"):
+                self._finished.put(outcome)
+
+
+def test_one_model_dropped_for_two_owners_is_analysed_once(
+    setup: dict[str, Any], daemons: Callable[..., ThreadDaemon], tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    from meshmark.pipeline import embed as embed_module
+
+    calls: dict[str, int] = {"read": 0, "clean": 0}
+    read, clean = embed_module.read_mesh, embed_module.weld_and_clean
+
+    def counted_read(*args: Any, **kwargs: Any) -> Any:
+        calls["read"] += 1
+        return read(*args, **kwargs)
+
+    def counted_clean(*args: Any, **kwargs: Any) -> Any:
+        calls["clean"] += 1
+        return clean(*args, **kwargs)
+
+    monkeypatch.setattr(embed_module, "read_mesh", counted_read)
+    monkeypatch.setattr(embed_module, "weld_and_clean", counted_clean)
+    data = model_bytes(tmp_path)
+    for owner in OWNERS:  # there at start-up: the first scan sees both, stable together
+        drop(setup["inbox"], f"{owner}/chair.ply", data)
+    executor = GroupingExecutor(setup["settings"], setup["repo"])
+    daemon = daemons(executor)
+    daemon.wait_for(lambda e: e["event"] == "delivered", count=len(OWNERS))
+    daemon.stop()
+    assert [len(group) for group in executor.groups] == [len(OWNERS)]
+    assert calls == {"read": len(OWNERS), "clean": 1}  # each file read, one analysis
+    assert len(setup["repo"].list_assets()) == 1
+    for owner in OWNERS:
+        [issue] = setup["repo"].issues_for_owner(owner)
+        assert sha256_file(setup["outbox"] / owner / "chair.ply") == issue.output_sha256
 
 
 @pytest.mark.slow
