@@ -112,33 +112,31 @@ def run_batch(
         on_planned(len(plans))
     reset_dead_local_workers(repo.journal)
 
-    plans_of_file: dict[Path, list[JobPlan]] = {}
-    for plan in plans:
-        plans_of_file.setdefault(plan.input_path, []).append(plan)
-    to_run: dict[str, list[int]] = {}  # input hash -> its jobs to run, together
-    jobs_of_file: dict[str, set[int]] = {}
-    for input_path, owners_plans in plans_of_file.items():
-        digest = sha256_file(input_path)  # once per file; the worker checks it before reading
-        for job in enqueue_many(repo, owners_plans, digest):
-            jobs_of_file.setdefault(str(input_path), set()).add(job.id)
-            if job.state == JOB_DONE:
-                summary.skipped += 1
-                if progress:
-                    progress(None)
-                continue
-            if job.state == JOB_FAILED:
-                repo.journal.retry(job.id)
-            # One group per input's bytes: one worker reads and analyses it once for every
-            # owner (and registers its asset once: two workers would race to create it).
-            to_run.setdefault(digest, []).append(job.id)
-
+    # The pool starts (its processes import and load kernels) while this process hashes and
+    # journals: each input's jobs go out as soon as they are journaled.
     executor = open_executor(settings, repo, workers)
     summary.workers = executor.workers
     finished: dict[int, JobOutcome] = {}
     retry_at: dict[int, float] = {}
+    jobs_of_file: dict[str, set[int]] = {}
     try:
-        for group in to_run.values():
-            executor.submit_many(group)
+        for digest, files in _by_content(plans).items():
+            # One group per input's bytes: one worker reads and analyses it once for every
+            # owner (and registers its asset once: two workers would race to create it).
+            group: list[int] = []
+            for input_path, owners_plans in files.items():
+                for job in enqueue_many(repo, owners_plans, digest):
+                    jobs_of_file.setdefault(str(input_path), set()).add(job.id)
+                    if job.state == JOB_DONE:
+                        summary.skipped += 1
+                        if progress:
+                            progress(None)
+                        continue
+                    if job.state == JOB_FAILED:
+                        repo.journal.retry(job.id)
+                    group.append(job.id)
+            if group:
+                executor.submit_many(group)
         while executor.outstanding() or retry_at:
             for outcome in executor.poll(0.5):
                 if outcome.state in (OUTCOME_BUSY, OUTCOME_ABANDONED):
@@ -168,6 +166,19 @@ def run_batch(
         and all(finished[i].state == JOB_DONE for i in ids if i in finished)
     )
     return summary
+
+
+def _by_content(plans: list[JobPlan]) -> dict[str, dict[Path, list[JobPlan]]]:
+    """The plans grouped by their input's hash, then by input file (each file hashed once; the
+    worker checks the hash again before it reads)."""
+    groups: dict[str, dict[Path, list[JobPlan]]] = {}
+    digests: dict[Path, str] = {}
+    for plan in plans:
+        if plan.input_path not in digests:
+            digests[plan.input_path] = sha256_file(plan.input_path)
+        files = groups.setdefault(digests[plan.input_path], {})
+        files.setdefault(plan.input_path, []).append(plan)
+    return groups
 
 
 def _count(summary: BatchSummary, outcome: JobOutcome) -> None:
