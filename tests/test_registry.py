@@ -772,6 +772,45 @@ def test_each_job_is_claimed_by_exactly_one_of_two_processes(backend_url: str, h
     database.close()
 
 
+def _group_claimer_process(
+    url: str, home: str, worker: str, job_ids: list[int], start: Callable[[], None]
+) -> list[int]:
+    """Claim the jobs three at a time (an input's owners, ``claim_many``); the ids it got."""
+    database = open_database(url, Path(home))
+    repo = Repository(database)
+    repo.journal.counts()  # connection made before the start signal
+    start()
+    claimed = []
+    for first in range(0, len(job_ids), 3):
+        got = repo.journal.claim_many(job_ids[first:first + 3], worker, lease=60)
+        claimed += got
+        time.sleep(0.001)  # the work itself, outside any transaction
+        repo.journal.mark_done_many(got)
+    database.close()
+    return claimed
+
+
+@pytest.mark.slow
+def test_each_job_of_a_group_claim_is_taken_by_exactly_one_of_two_processes(
+    backend_url: str, home: Path
+) -> None:
+    database = open_database(backend_url, home, create=True)
+    repo = Repository(database)
+    all_ids = sorted(_job(repo, i).id for i in range(99))
+    got_a, got_b = _run_two(
+        _group_claimer_process,
+        [(backend_url, str(home), "wA", all_ids), (backend_url, str(home), "wB", all_ids[::-1])],
+    )
+    assert not set(got_a) & set(got_b)
+    assert sorted(got_a + got_b) == sorted(all_ids)
+    assert repo.journal.counts() == {"pending": 0, "running": 0, "done": 99, "failed": 0}
+    with database.read() as session:
+        assert set(session.scalars(select(Job.attempts))) == {1}
+        workers = dict(session.execute(select(Job.id, Job.worker)).all())
+    assert {workers[i] for i in got_a} == {"wA"} and {workers[i] for i in got_b} == {"wB"}
+    database.close()
+
+
 def test_asset_ids_are_a_dash_and_12_random_hex_digits() -> None:
     ids = {new_asset_id() for _ in range(1000)}
     assert len(ids) == 1000
