@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Iterable
-from datetime import timedelta
+from datetime import datetime, timedelta
 
 from sqlalchemy import Update, and_, func, or_, select, update
 from sqlalchemy.exc import IntegrityError
@@ -79,6 +79,31 @@ class Journal:
             return existing
         return job
 
+    def enqueue_many(self, items: Iterable[tuple[str, str, str, str]]) -> list[Job]:
+        """:meth:`enqueue` of several ``(input_path, input_sha256, owner_id, output_path)`` in one
+        transaction (the owners of one input: one commit, not one each); in the order given."""
+        items = list(items)
+        try:
+            with self.database.write() as session:
+                jobs = []
+                for input_path, input_sha256, owner_id, output_path in items:
+                    job = self.find(session, input_sha256, owner_id, output_path)
+                    if job is None:
+                        now = utcnow()
+                        job = Job(input_path=input_path, input_sha256=input_sha256,
+                                  owner_id=owner_id, output_path=output_path, state=JOB_PENDING,
+                                  attempts=0, created_at=now, updated_at=now)
+                        session.add(job)
+                        session.flush()
+                    jobs.append(job)
+        except RegistryError as exc:
+            if not isinstance(exc.__cause__, IntegrityError):
+                raise
+            # Lost a PostgreSQL race on one of them: one at a time, theirs is ours.
+            return [self.enqueue(input_path=i, input_sha256=h, owner_id=o, output_path=p)
+                    for i, h, o, p in items]
+        return jobs
+
     @staticmethod
     def find(session: Session, input_sha256: str, owner_id: str, output_path: str) -> Job | None:
         """The job of this (input hash, owner, output), inside an open session."""
@@ -96,20 +121,35 @@ class Journal:
         One conditional UPDATE: of two workers handed the same job, the second finds the row
         already changed and gets False.
         """
+        return self._changed(_claim_statement(job_id, worker, lease, utcnow())) == 1
+
+    def claim_many(self, job_ids: Iterable[int], worker: str, lease: float) -> list[int]:
+        """The jobs of ``job_ids`` this call took (see :meth:`claim`), in one transaction.
+
+        Each job is still its own conditional UPDATE, so what a concurrent claim took is not
+        taken twice; one commit for all of them is what a fan-out of several owners saves.
+        """
         now = utcnow()
+        claimed: list[int] = []
+        with self.database.write() as session:
+            for job_id in dict.fromkeys(job_ids):
+                statement = _claim_statement(job_id, worker, lease, now)
+                if int(getattr(session.execute(statement), "rowcount", 0) or 0) == 1:
+                    claimed.append(job_id)
+        return claimed
+
+    def touch_many(self, job_ids: Iterable[int], worker: str) -> int:
+        """Heartbeat of several running jobs ``worker`` holds; returns how many it still holds."""
+        ids = list(job_ids)
+        if not ids:
+            return 0
         statement = (
             update(Job)
-            .where(
-                Job.id == job_id,
-                or_(
-                    Job.state == JOB_PENDING,
-                    and_(Job.state == JOB_RUNNING, Job.updated_at < now - timedelta(seconds=lease)),
-                ),
-            )
-            .values(state=JOB_RUNNING, worker=worker, attempts=Job.attempts + 1, updated_at=now)
+            .where(Job.id.in_(ids), Job.state == JOB_RUNNING, Job.worker == worker)
+            .values(updated_at=utcnow())
             .execution_options(synchronize_session=False)
         )
-        return self._changed(statement) == 1
+        return self._changed(statement)
 
     def touch(self, job_id: int, worker: str) -> bool:
         """Heartbeat: refresh a running job ``worker`` holds; False if someone else took it."""
@@ -149,6 +189,19 @@ class Journal:
         """The job's outputs are written and recorded."""
         return self._finish(job_id, JOB_DONE, None)
 
+    def mark_done_many(self, job_ids: Iterable[int]) -> int:
+        """Several jobs' outputs are written and recorded (one transaction); returns how many."""
+        ids = list(job_ids)
+        if not ids:
+            return 0
+        statement = (
+            update(Job)
+            .where(Job.id.in_(ids))
+            .values(state=JOB_DONE, error=None, updated_at=utcnow())
+            .execution_options(synchronize_session=False)
+        )
+        return self._changed(statement)
+
     def mark_failed(self, job_id: int, error: str) -> Job:
         """The job failed with a readable reason (kept for :meth:`recent_failures`)."""
         return self._finish(job_id, JOB_FAILED, error)
@@ -181,6 +234,15 @@ class Journal:
             raise RegistryError(f"no job {job_id}")
         return job
 
+    def get_many(self, job_ids: Iterable[int]) -> list[Job]:
+        """The jobs of ``job_ids`` that exist, in the order given (one read)."""
+        ids = list(dict.fromkeys(job_ids))
+        if not ids:
+            return []
+        with self.database.read() as session:
+            found = {job.id: job for job in session.scalars(select(Job).where(Job.id.in_(ids)))}
+        return [found[i] for i in ids if i in found]
+
     def running(self) -> list[Job]:
         """Every job the journal says is running (restart: whose holder is gone?)."""
         with self.database.read() as session:
@@ -212,3 +274,19 @@ class Journal:
         )
         with self.database.read() as session:
             return list(session.scalars(query))
+
+
+def _claim_statement(job_id: int, worker: str, lease: float, now: datetime) -> Update:
+    """Pending, or running under a heartbeat older than ``lease``, becomes running by ``worker``."""
+    return (
+        update(Job)
+        .where(
+            Job.id == job_id,
+            or_(
+                Job.state == JOB_PENDING,
+                and_(Job.state == JOB_RUNNING, Job.updated_at < now - timedelta(seconds=lease)),
+            ),
+        )
+        .values(state=JOB_RUNNING, worker=worker, attempts=Job.attempts + 1, updated_at=now)
+        .execution_options(synchronize_session=False)
+    )

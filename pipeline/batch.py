@@ -7,8 +7,10 @@
 With owners, every model under the folder goes to ``OUTBOX/<owner>/<relative path>``; without,
 the folder has the INBOX layout (``<owner>/<relative path>``). Every (input, owner, output) is a
 job in the registry's journal, so a second run over the same folder redoes nothing done and
-retries what failed. Unlike the daemon, a batch run never moves its inputs: failures are
-reported in the summary (and ``meshmark status``), the folder stays as the user left it.
+retries what failed; the jobs of one input run together in one worker, which reads, cleans,
+analyses and hashes the file once for all its owners. Unlike the daemon, a batch run never
+moves its inputs: failures are reported in the summary (and ``meshmark status``), the folder
+stays as the user left it.
 """
 
 from __future__ import annotations
@@ -24,12 +26,12 @@ from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings
 from meshmark.pipeline.executors import open_executor
 from meshmark.pipeline.files import sha256_file
-from meshmark.pipeline.inbox import plan_folder
+from meshmark.pipeline.inbox import JobPlan, plan_folder
 from meshmark.pipeline.worker import (
     OUTCOME_ABANDONED,
     OUTCOME_BUSY,
     JobOutcome,
-    enqueue,
+    enqueue_many,
     reset_dead_local_workers,
 )
 
@@ -110,38 +112,31 @@ def run_batch(
         on_planned(len(plans))
     reset_dead_local_workers(repo.journal)
 
-    hashes: dict[Path, str] = {}
-    to_run: list[int] = []
-    jobs_of_file: dict[str, set[int]] = {}
-    for plan in plans:
-        digest = hashes.get(plan.input_path) or hashes.setdefault(
-            plan.input_path, sha256_file(plan.input_path)
-        )
-        job = enqueue(repo, plan, digest)
-        jobs_of_file.setdefault(str(plan.input_path), set()).add(job.id)
-        if job.state == JOB_DONE:
-            summary.skipped += 1
-            if progress:
-                progress(None)
-            continue
-        if job.state == JOB_FAILED:
-            repo.journal.retry(job.id)
-        to_run.append(job.id)
-
-    # Each file's first owner before any file's second: the first pass registers every asset
-    # once, later passes reuse its key (in file order, two workers would race to create it).
-    rank = {job_id: i for i, job_id in enumerate(to_run)}
-    owner_pass = {job_id: n for ids in jobs_of_file.values()
-                  for n, job_id in enumerate(sorted(ids))}
-    to_run.sort(key=lambda job_id: (owner_pass.get(job_id, 0), rank[job_id]))
-
+    # The pool starts (its processes import and load kernels) while this process hashes and
+    # journals: each input's jobs go out as soon as they are journaled.
     executor = open_executor(settings, repo, workers)
     summary.workers = executor.workers
     finished: dict[int, JobOutcome] = {}
     retry_at: dict[int, float] = {}
+    jobs_of_file: dict[str, set[int]] = {}
     try:
-        for job_id in to_run:
-            executor.submit(job_id)
+        for digest, files in _by_content(plans).items():
+            # One group per input's bytes: one worker reads and analyses it once for every
+            # owner (and registers its asset once: two workers would race to create it).
+            group: list[int] = []
+            for input_path, owners_plans in files.items():
+                for job in enqueue_many(repo, owners_plans, digest):
+                    jobs_of_file.setdefault(str(input_path), set()).add(job.id)
+                    if job.state == JOB_DONE:
+                        summary.skipped += 1
+                        if progress:
+                            progress(None)
+                        continue
+                    if job.state == JOB_FAILED:
+                        repo.journal.retry(job.id)
+                    group.append(job.id)
+            if group:
+                executor.submit_many(group)
         while executor.outstanding() or retry_at:
             for outcome in executor.poll(0.5):
                 if outcome.state in (OUTCOME_BUSY, OUTCOME_ABANDONED):
@@ -171,6 +166,19 @@ def run_batch(
         and all(finished[i].state == JOB_DONE for i in ids if i in finished)
     )
     return summary
+
+
+def _by_content(plans: list[JobPlan]) -> dict[str, dict[Path, list[JobPlan]]]:
+    """The plans grouped by their input's hash, then by input file (each file hashed once; the
+    worker checks the hash again before it reads)."""
+    groups: dict[str, dict[Path, list[JobPlan]]] = {}
+    digests: dict[Path, str] = {}
+    for plan in plans:
+        if plan.input_path not in digests:
+            digests[plan.input_path] = sha256_file(plan.input_path)
+        files = groups.setdefault(digests[plan.input_path], {})
+        files.setdefault(plan.input_path, []).append(plan)
+    return groups
 
 
 def _count(summary: BatchSummary, outcome: JobOutcome) -> None:
