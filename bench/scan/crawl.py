@@ -359,13 +359,16 @@ def phases_per_kind(manifest: dict) -> tuple[dict[str, dict[str, float]], dict[s
     scan_file(manifest["suspects"][0]["file"], settings=settings, repo=repo)  # warm-up
     sums: dict[str, dict[str, float]] = defaultdict(lambda: defaultdict(float))
     n: Counter[str] = Counter()
+    tested: Counter[str] = Counter()
     timers = CpuTimers(repo)
     with timers.installed():
         for suspect in manifest["suspects"]:
             t0 = time.process_time()
-            scan_file(suspect["file"], settings=settings, repo=repo)
+            result = scan_file(suspect["file"], settings=settings, repo=repo)
             total = time.process_time() - t0
             phases = timers.take()
+            tested[suspect["kind"]] += result.assets_tested
+            tested["all"] += result.assets_tested
             phases["other"] = total - sum(v for k, v in phases.items() if not k.startswith(" "))
             phases["total"] = total
             for phase, seconds in phases.items():
@@ -375,6 +378,11 @@ def phases_per_kind(manifest: dict) -> tuple[dict[str, dict[str, float]], dict[s
             n["all"] += 1
     repo.close()
     means = {kind: {p: s / n[kind] for p, s in phases.items()} for kind, phases in sums.items()}
+    for kind, mean in means.items():
+        mean["assets tested (count)"] = tested[kind] / n[kind]
+        mean["detect per asset tested"] = (
+            sums[kind]["key tests (detect)"] / tested[kind] if tested[kind] else 0.0
+        )
     return means, dict(n)
 
 
@@ -480,12 +488,20 @@ def render(args, manifest, sizes, runs, tally, probe, phases, n_kind, started_lo
         "",
     ]
     kinds = [*KINDS, "all"]
-    names = [p for p in phases["all"] if p not in ("other", "total")] + ["other", "total"]
+    extra = ("assets tested (count)", "detect per asset tested")
+    names = [p for p in phases["all"] if p not in ("other", "total", *extra)]
     out.append("| phase | " + " | ".join(f"{k} ({n_kind[k]})" for k in kinds) + " |")
     out.append("|---|" + "---:|" * len(kinds))
-    for name in names:
+    for name in [*names, "other", "total", extra[1]]:
         out.append(f"| {name} | " + " | ".join(
             f"{phases[k].get(name, 0.0) * 1000:.1f}" for k in kinds) + " |")
+    out.append(f"| {extra[0]} | " + " | ".join(
+        f"{phases[k][extra[0]]:.1f}" for k in kinds) + " |")
+    out += [
+        "",
+        "`key tests (detect)` is the cost that grows with the assets tested: a suspect that "
+        "matches stops at its asset, one that matches nothing tests the whole shortlist.",
+    ]
     return "\n".join(out) + "\n"
 
 
