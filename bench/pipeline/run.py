@@ -1,14 +1,15 @@
 """Pipeline benchmark: whole-process ``meshmark batch`` (1 and 2 workers, 3 owners vs 1), latency.
 
     python bench/pipeline/run.py [--models 100] [--owners 3] [--bits 64] [--subdivisions 4]
-                                 [--rounds 2] [--drops 10]
+                                 [--rounds 2] [--drops 10] [--workers 1,2]
 
 Throughput: ``meshmark batch MODELS --out OUT --owner ... --workers W --json`` run as a user runs
 it, in a subprocess (interpreter start, imports, the process pool, the registry), timed from
 launch to exit, over N generated models (organic blobs, 2,562 vertices at the default
 ``--subdivisions 4``, one seed each so every file is a new asset with its own key) on a fresh
-SQLite registry per run. Four sides: {3 owners, 1 owner} x {1, 2 workers}, run ``--rounds``
-times in alternating order (the machine's load drifts; ratios are taken within a round), the
+SQLite registry per run. Four sides: {3 owners, 1 owner} x {1, 2 workers} (``--workers``), run
+``--rounds`` times in alternating order (the machine's load drifts; ratios are taken within a
+round), the
 load average printed beside each run, with the CPU seconds of the process and its pool (less
 sensitive than wall time to a machine shared with other work). Ratios: 2 workers' speed over
 1 (target >= 1.8x) and the wall time of 3 owners over 1 owner (target <= 1.3x).
@@ -147,9 +148,11 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--drops", type=int, default=10, help="daemon latency drops (0: skip)")
     parser.add_argument("--stability", type=float, default=0.5)
+    parser.add_argument("--workers", default="1,2", help="worker counts to run, e.g. 1")
     args = parser.parse_args()
     owners = list(OWNERS[: args.owners])
-    sides = [(len(owners), 1), (len(owners), 2), (1, 1), (1, 2)]
+    counts = [int(w) for w in args.workers.split(",")]
+    sides = [(n, w) for n in (len(owners), 1) for w in counts]
     runs: list[dict] = []
     with tempfile.TemporaryDirectory(prefix="meshmark-bench-") as tmp:
         root = Path(tmp)
@@ -185,11 +188,14 @@ def main() -> None:
         wall = {(r["owners"], r["workers"]): r["wall"] for r in runs if r["round"] == round_}
         cpu = {(r["owners"], r["workers"]): r["cpu"] for r in runs if r["round"] == round_}
         many = len(owners)
+        def ratio(table: dict, a: tuple[int, int], b: tuple[int, int]) -> str:
+            return f"{table[a] / table[b]:.2f}x" if a in table and b in table else "-"
+
         print(
-            f"| {round_ + 1} | {wall[many, 1] / wall[many, 2]:.2f}x "
-            f"| {wall[1, 1] / wall[1, 2]:.2f}x "
-            f"| {wall[many, 1] / wall[1, 1]:.2f}x; {cpu[many, 1] / cpu[1, 1]:.2f}x "
-            f"| {wall[many, 2] / wall[1, 2]:.2f}x; {cpu[many, 2] / cpu[1, 2]:.2f}x |"
+            f"| {round_ + 1} | {ratio(wall, (many, 1), (many, 2))} "
+            f"| {ratio(wall, (1, 1), (1, 2))} "
+            f"| {ratio(wall, (many, 1), (1, 1))}; {ratio(cpu, (many, 1), (1, 1))} "
+            f"| {ratio(wall, (many, 2), (1, 2))}; {ratio(cpu, (many, 2), (1, 2))} |"
         )
     if samples:
         samples.sort()
