@@ -10,6 +10,10 @@ asset if it is new (the same source file and profile reuse the asset and its key
 the owner's codeword, embed, carry the displacement back onto every original vertex, write the
 copy atomically, hash it, record the issue. Every owner's copy is computed before the first one
 is written, so an embedding failure leaves nothing behind.
+
+:func:`embed_copies` is the same work for the journal's jobs of one input (their owners and
+output paths, as a worker runs them): one read and one analysis, each owner's own failure
+returned instead of raised.
 """
 
 from __future__ import annotations
