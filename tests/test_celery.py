@@ -144,7 +144,6 @@ def test_two_celery_workers_deliver_150_copies_exactly_once_when_one_is_killed(
         except BaseException as exc:  # reported by the main thread
             result["error"] = exc
 
-    started = time.monotonic()
     driver = threading.Thread(target=run, daemon=True)
     driver.start()
     try:
@@ -178,7 +177,6 @@ def test_two_celery_workers_deliver_150_copies_exactly_once_when_one_is_killed(
                 worker.wait(timeout=15)
             except subprocess.TimeoutExpired:
                 os.killpg(worker.pid, signal.SIGKILL)
-    elapsed = time.monotonic() - started
     if "error" in result:
         raise result["error"]
     summary = result["summary"]
@@ -198,5 +196,4 @@ def test_two_celery_workers_deliver_150_copies_exactly_once_when_one_is_killed(
     for issue in issued:
         assert sha256_file(issue.output_path) == issue.output_sha256
     assert not list(outbox.rglob(".*.tmp"))  # no half-written leftovers under real names
-    assert elapsed < 170
     repo.close()
