@@ -785,3 +785,34 @@ def weighted_pmf(q: np.ndarray) -> np.ndarray:
     out = np.zeros(int(q[q > 0].sum()) + 1)
     _weighted_pmf(_ro(q), out)
     return out
+
+
+def umbrella_smooth(u: np.ndarray, faces: np.ndarray, steps: int, lam: float) -> np.ndarray:
+    """``steps`` umbrella steps ``v += lam (mean of neighbours - v)`` of ``u`` (n, 3), a
+    neighbour counted once per face the two share (an interior edge twice, as its two faces):
+    one pass over the faces per step, no adjacency built. Vertices in no face stay."""
+    out = np.array(u, np.float64)
+    _umbrella_smooth(out, _ro(np.ascontiguousarray(faces, np.int64)), int(steps), float(lam))
+    return out
+
+
+@_jit
+def _umbrella_smooth(v, faces, steps, lam):  # pragma: no cover - compiled
+    n = v.shape[0]
+    acc = np.empty((n, 3))
+    count = np.zeros(n)
+    for f in range(faces.shape[0]):
+        for k in range(3):
+            count[faces[f, k]] += 2.0
+    for _ in range(steps):
+        acc[:] = 0.0
+        for f in range(faces.shape[0]):
+            a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+            for d in range(3):
+                acc[a, d] += v[b, d] + v[c, d]
+                acc[b, d] += v[a, d] + v[c, d]
+                acc[c, d] += v[a, d] + v[b, d]
+        for i in range(n):
+            if count[i] > 0:
+                for d in range(3):
+                    v[i, d] += lam * (acc[i, d] / count[i] - v[i, d])

@@ -123,3 +123,59 @@ def test_innocent_codewords_on_attacked_informed_readings_are_calibrated(marked)
     assert p.min() > 1e-6
     for level in (0.1, 0.01):
         assert np.count_nonzero(p <= level) <= binom.ppf(1 - 1e-4, len(p), level)
+
+
+@pytest.fixture()
+def no_trend(monkeypatch):
+    """Read as before the smoothing trend: ``TREND_GAIN`` 0 never fits one."""
+
+    def use(off: bool) -> None:
+        monkeypatch.setattr(informed, "TREND_GAIN", 0.0 if off else 0.5)
+
+    return use
+
+
+@pytest.mark.parametrize("shape", ["blob", "rounded_box"])
+def test_heavy_smoothing_is_read_through_the_smoothing_trend(no_trend, shape) -> None:
+    from meshmark.testing import shapes
+
+    mesh = getattr(shapes, shape)(4)
+    analysis = api.analyze(mesh)
+    key = api.create_key(analysis, 64, secret=bytes(range(32)))
+    bits = owner_codeword(key.secret, "alice", 64)
+    copy = mesh.with_vertices(api.embed(analysis, key, bits).vertices)
+    smoothed = api.analyze(attacks.laplacian_smooth(copy, 50))
+    p = {}
+    for off in (True, False):
+        no_trend(off)
+        p[off] = api.detect(smoothed, key, {"alice": bits}, 1)["alice"].false_alarm_probability
+    assert p[True] > 1e-6  # what the reading without the trend gets: the case is a real one
+    assert p[False] <= 1e-9
+
+
+def test_the_trend_leaves_unsmoothed_copies_as_they_read(marked, no_trend) -> None:
+    _, _, key, _, copy = marked
+    for suspect in (copy, attacks.add_noise(copy, 0.005, seed=3), attacks.add_noise(copy, 0.01)):
+        analysis = api.analyze(suspect)
+        z = {}
+        for off in (True, False):
+            no_trend(off)
+            z[off] = api.extract(analysis, key).z
+        np.testing.assert_array_equal(z[True], z[False])
+
+
+def test_the_trend_is_how_smoothing_moves_the_cells(marked) -> None:
+    """Half the umbrella steps move the cells by about half as much: the trend is the
+    direction a smoothing attack moves each cell in."""
+    from meshmark.core.robust.reading import smoothing_trend
+
+    _, analysis, key, _, copy = marked
+    reader = robust.reader_of(key)
+    faces = np.ascontiguousarray(copy.faces)
+    u = robust.stored_pose(key).coordinates(copy.vertices)
+    trend = smoothing_trend(u, faces, reader.cells)
+    smoothed = robust.stored_pose(key).coordinates(attacks.laplacian_smooth(copy, 30).vertices)
+    moved = (statistics(smoothed, faces, sample_area(smoothed, faces), reader.cells)[1]
+             - statistics(u, faces, sample_area(u, faces), reader.cells)[1])  # fmt: skip
+    use = statistics(u, faces, sample_area(u, faces), reader.cells)[0] > 0
+    assert np.corrcoef(trend[use], moved[use])[0, 1] > 0.95

@@ -160,3 +160,14 @@ def test_cell_moments_weights_are_the_windowed_areas():
     hit = table[pos] == ids
     W = np.bincount(pos[hit], window[hit], len(table))
     np.testing.assert_allclose(acc[:, 0], W, rtol=1e-9, atol=1e-15)
+
+
+def test_umbrella_smoothing_is_the_uniform_laplacian_on_a_closed_mesh() -> None:
+    from meshmark.testing import attacks
+    from meshmark.testing.shapes import blob
+
+    mesh = blob(3)
+    out = kernels.umbrella_smooth(mesh.vertices, mesh.faces, 7, 0.03)
+    expected = attacks.laplacian_smooth(mesh, 7, lam=0.03).vertices
+    np.testing.assert_allclose(out, expected, rtol=0, atol=1e-12)
+    assert not np.allclose(out, mesh.vertices)

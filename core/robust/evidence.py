@@ -14,7 +14,7 @@ from meshmark.core.robust.analysis import c_order, own, sample_area
 from meshmark.core.robust.cells import reader_of, statistics
 from meshmark.core.robust.key import read_key, stored_pose
 from meshmark.core.robust.poses import pose_count, pose_hypotheses, samples
-from meshmark.core.robust.reading import SOFT_SCALE, read_pose
+from meshmark.core.robust.reading import SOFT_SCALE, read_pose, smoothing_trend
 from meshmark.core.statistics import SoftBits, score_many
 
 
@@ -96,8 +96,11 @@ def read_cells(
     reliability[reference * key.params["min_cell_weight"] > W] = 0.0
     if reader.offsets is not None:  # informed reading: a cell's z share is its LLR / 2
         usable = reference * float(key.params["min_cell_weight"]) <= W  # as read_pose
+        def trend() -> np.ndarray:  # as read_pose
+            return smoothing_trend(su, split_faces, cells, S)
+
         contribution = informed.Z_SCALE * informed.cell_llr(
-            S, W, reader.offsets, reader.dither, key.params, usable
+            S, W, reader.offsets, reader.dither, key.params, usable, trend
         )
         vote = SOFT_SCALE * np.tanh(contribution)  # tanh(LLR / 2): the cell's expected +-1
     else:

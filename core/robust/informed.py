@@ -44,6 +44,7 @@ tail still applies unchanged.
 from __future__ import annotations
 
 import base64
+from collections.abc import Callable
 
 import numpy as np
 
@@ -53,6 +54,10 @@ CELL_CLIP = 4.0  # largest |log-likelihood ratio| one cell contributes
 OUTLIER = 0.1  # prior share of cells the attack moved far from both hypotheses
 OUTLIER_WIDTH = 8.0  # their spread, in units of the inliers'
 SIGMA_ROUNDS = 3  # re-estimates of sigma with the outliers' responsibilities
+TREND_START_ROUNDS = 4  # bisquare reweightings of the smoothing trend's starting fit
+TREND_ROUNDS = 4  # EM rounds of the trend's coefficient
+TREND_PENALTY = 0.5  # BIC: the trend fit must gain 0.5 log(cells) of log-likelihood
+TREND_GAIN = 0.5  # and explain at least half the spread (see cell_llr)
 Z_SCALE = 0.5  # z = LLR / 2: the clip of statistics.SOFT_WEIGHT_CLIP then sits at P(error) ~ 0.2 %
 
 
@@ -79,8 +84,27 @@ def hypotheses(S0, dither, step: float, compensation: float) -> tuple[np.ndarray
     return out[0], out[1]
 
 
-def cell_llr(S, W, S0, dither, params: dict, usable: np.ndarray) -> np.ndarray:
-    """(c,) each cell's log-likelihood ratio of bit 1 against bit 0 (0 where not ``usable``)."""
+def cell_llr(
+    S,
+    W,
+    S0,
+    dither,
+    params: dict,
+    usable: np.ndarray,
+    trend: Callable[[], np.ndarray] | None = None,
+) -> np.ndarray:
+    """(c,) each cell's log-likelihood ratio of bit 1 against bit 0 (0 where not ``usable``).
+
+    ``trend()``: (c,) how far each cell's offset moves when the suspect is smoothed a little
+    more (:func:`meshmark.core.robust.reading.smoothing_trend`; called only if it could pay).
+    Smoothing shifts every cell by its host's curvature, which the key's offsets cannot know; a
+    smoothed suspect moves again nearly in proportion, so the reader also fits
+    ``x = alpha * trend + mark + noise`` (``alpha`` one number of the suspect's, fitted without
+    any codeword) and keeps it if ``alpha`` > 0 (the suspect was smoothed: a negative multiple
+    would model a roughening), it explains at least ``TREND_GAIN`` of the spread and gains more
+    likelihood than BIC's penalty. Smoothing the suspect smooths the mark a little too (a fifth
+    of it in 1024-bit cells), so a trend fitted to an unsmoothed copy's noise would take some of
+    the mark with it: hence both conditions."""
     step = float(params["qim_step"])
     t0, t1 = hypotheses(S0, dither, step, float(params.get("compensation", 1.0)))
     x = (S - 0.5 * (t0 + t1))[usable]
@@ -90,23 +114,75 @@ def cell_llr(S, W, S0, dither, params: dict, usable: np.ndarray) -> np.ndarray:
     out = np.zeros(len(S))
     if len(x) == 0:
         return out
-    beyond = (x**2 - half**2) * area  # spread beyond the two hypotheses
-    nearer = (np.abs(x) - np.abs(half)) ** 2 * area  # distance to the nearer one
     floor = (SIGMA_FLOOR * step) ** 2
-    # robust start (medians of chi-square(1): 0.455), then responsibility-weighted means
-    sigma2 = max(float(np.median(beyond)) / 0.455, float(np.median(nearer)) / 0.455, floor)
-    for _ in range(SIGMA_ROUNDS):
-        l0, l1, lo = _log_densities(x, half, sigma2 / area)
-        inlier = np.log(0.5) + np.logaddexp(l0, l1)
-        resp = np.exp(inlier - np.logaddexp(inlier, lo))
-        total = max(float(np.sum(resp)), 1e-12)
-        sigma2 = max(
-            float(np.sum(resp * beyond)) / total, float(np.sum(resp * nearer)) / total, floor
-        )
+    sigma2, loglik = _fit(x, half, area, floor)
+    if trend is not None and TREND_GAIN * sigma2 >= floor:  # else no fit could explain enough
+        b = np.asarray(trend(), np.float64)[usable]
+        if np.any(b != 0):
+            alpha, sigma2_t, loglik_t = _fit_trend(x, half, area, floor, b)
+            penalty = TREND_PENALTY * np.log(len(x))
+            if alpha > 0 and sigma2_t <= TREND_GAIN * sigma2 and loglik_t - penalty > loglik:
+                x, sigma2 = x - alpha * b, sigma2_t
     l0, l1, lo = _log_densities(x, half, sigma2 / area)
     llr = np.logaddexp(l1, lo) - np.logaddexp(l0, lo)
     out[usable] = np.clip(llr, -CELL_CLIP, CELL_CLIP)
     return out
+
+
+def _fit(x, half, area, floor: float, rounds: int = SIGMA_ROUNDS) -> tuple[float, float]:
+    """(sigma^2, log-likelihood) of the mixture for the cells' ``x`` (see the module
+    docstring)."""
+    beyond = (x**2 - half**2) * area  # spread beyond the two hypotheses
+    nearer = (np.abs(x) - np.abs(half)) ** 2 * area  # distance to the nearer one
+    # robust start (medians of chi-square(1): 0.455), then responsibility-weighted means
+    sigma2 = max(float(np.median(beyond)) / 0.455, float(np.median(nearer)) / 0.455, floor)
+    for _ in range(rounds):
+        resp = _responsibilities(x, half, sigma2 / area)[2]
+        total = max(float(np.sum(resp)), 1e-12)
+        sigma2 = max(
+            float(np.sum(resp * beyond)) / total, float(np.sum(resp * nearer)) / total, floor
+        )
+    return sigma2, _log_likelihood(x, half, sigma2 / area)
+
+
+def _fit_trend(x, half, area, floor: float, b) -> tuple[float, float, float]:
+    """(alpha, sigma^2, log-likelihood) of the mixture for ``x - alpha * b``: ``alpha`` starts
+    from a bisquare-weighted least-squares fit of ``x`` on ``b`` (the mark's +-half and the
+    outlier cells are its noise) and is refined by EM with the mixture's responsibilities."""
+    weight = area.copy()
+    alpha = 0.0
+    for _ in range(TREND_START_ROUNDS):
+        alpha = float(np.sum(weight * b * x) / max(float(np.sum(weight * b * b)), 1e-300))
+        r = x - alpha * b
+        scale = 1.4826 * float(np.median(np.abs(r - np.median(r)))) + 1e-300
+        weight = area * np.clip(1.0 - (r / (4.685 * scale)) ** 2, 0.0, None) ** 2
+        if not np.any(weight > 0):
+            weight = area.copy()
+    sigma2 = _fit(x - alpha * b, half, area, floor)[0]
+    for _ in range(TREND_ROUNDS):
+        p0, p1, inlier = _responsibilities(x - alpha * b, half, sigma2 / area)
+        w = area * (inlier + (1.0 - inlier) / OUTLIER_WIDTH**2)
+        m = (p1 - p0) * half  # the mark's expected value in each cell
+        alpha = float(np.sum(w * b * (x - m)) / max(float(np.sum(w * b * b)), 1e-300))
+        sigma2 = _fit(x - alpha * b, half, area, floor)[0]
+    return alpha, sigma2, _log_likelihood(x - alpha * b, half, sigma2 / area)
+
+
+def _responsibilities(x, half, var) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each cell's probability of reading bit 0, bit 1 (both inliers) and of being an inlier."""
+    l0, l1, lo = _log_densities(x, half, var)
+    total = np.logaddexp(np.logaddexp(l0, l1) + np.log(0.5), lo)
+    p0 = np.exp(l0 + np.log(0.5) - total)
+    p1 = np.exp(l1 + np.log(0.5) - total)
+    return p0, p1, p0 + p1
+
+
+def _log_likelihood(x, half, var) -> float:
+    """The mixture's log-likelihood of ``x`` with the normalisation (fits of different sigma
+    compare)."""
+    l0, l1, lo = _log_densities(x, half, var)
+    return float(np.sum(np.logaddexp(np.logaddexp(l0, l1) + np.log(0.5), lo)
+                        - 0.5 * np.log(2.0 * np.pi * var)))  # fmt: skip
 
 
 def _log_densities(x, half, var):
@@ -118,13 +194,16 @@ def _log_densities(x, half, var):
     return l0, l1, lo
 
 
-def soft_bits(S, W, S0, dither, table_bits, params: dict, n_bits: int):
+def soft_bits(
+    S, W, S0, dither, table_bits, params: dict, n_bits: int,
+    trend: Callable[[], np.ndarray] | None = None,
+):
     """Per-bit soft values for the statistics (``z`` = half the bit's log-likelihood ratio)."""
     from meshmark.core.statistics import SoftBits
 
     reference = float(params["reference_cell_area"])
     usable = reference * float(params["min_cell_weight"]) <= W
-    llr = cell_llr(S, W, S0, dither, params, usable)
+    llr = cell_llr(S, W, S0, dither, params, usable, trend)
     z = Z_SCALE * np.bincount(table_bits, llr, n_bits)
     count = np.bincount(table_bits, usable.astype(np.float64), n_bits).astype(np.int64)
     present = count > 0

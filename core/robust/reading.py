@@ -5,16 +5,19 @@ from __future__ import annotations
 
 import numpy as np
 
+from meshmark.core import kernels
 from meshmark.core.keys import AssetKey
 from meshmark.core.profile import Analysis
 from meshmark.core.robust import informed
 from meshmark.core.robust.analysis import RobustAnalysis, c_order, own, sample_area
-from meshmark.core.robust.cells import Reader, reader_of, statistics
+from meshmark.core.robust.cells import Cells, Reader, reader_of, statistics
 from meshmark.core.robust.key import read_key
 from meshmark.core.robust.poses import pose_count, pose_hypotheses, samples
 from meshmark.core.statistics import MatchScore, SoftBits, score_many
 
 SOFT_SCALE = 3.0  # a cell exactly on a coset reads as a vote of +-3
+TREND_STEPS = 10  # umbrella steps of the smoothing trend (smoothing_trend)
+TREND_LAMBDA = 0.03  # their factor
 
 
 def read_pose(
@@ -38,7 +41,12 @@ def read_pose(
     cells = reader.cells if signs is None else reader.cells.flipped(signs)
     W, S = statistics(u, faces, area, cells)
     if reader.offsets is not None:  # the key knows the original: informed reading
-        return informed.soft_bits(S, W, reader.offsets, dither, table_bits, key.params, key.n_bits)
+        def trend() -> np.ndarray:
+            return smoothing_trend(u, faces, cells, S)
+
+        return informed.soft_bits(
+            S, W, reader.offsets, dither, table_bits, key.params, key.n_bits, trend
+        )
     phase = S / float(key.params["qim_step"]) - dither
     vote = -SOFT_SCALE * np.cos(2.0 * np.pi * phase)  # bit 0 at phase 0, bit 1 at phase 1/2
     reference = float(key.params["reference_cell_area"])
@@ -51,6 +59,19 @@ def read_pose(
     present = den > 0
     z = np.where(present, num / np.where(present, den, 1.0), 0.0)
     return SoftBits(z=z, erased=~present, carriers=count)
+
+
+def smoothing_trend(
+    u: np.ndarray, faces: np.ndarray, cells: Cells, S: np.ndarray | None = None
+) -> np.ndarray:
+    """(c,) how far each cell's offset moves when the suspect (canonical ``u``) is smoothed a
+    little more: ``TREND_STEPS`` umbrella steps of ``TREND_LAMBDA``. A smoothing attack moved
+    every cell by about a multiple of this (:func:`informed.cell_llr` fits the multiple).
+    ``S``: the cells' offsets of ``u`` if the caller has them."""
+    if S is None:
+        S = statistics(u, faces, sample_area(u, faces), cells)[1]
+    smoothed = kernels.umbrella_smooth(u, faces, TREND_STEPS, TREND_LAMBDA)
+    return statistics(smoothed, faces, sample_area(smoothed, faces), cells)[1] - S
 
 
 def extract_all(analysis: RobustAnalysis, key: AssetKey) -> list[tuple[str, SoftBits]]:
