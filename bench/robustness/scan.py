@@ -13,7 +13,9 @@ against the same registry: a ``match`` there is a false match.
 Seeds: each seed is its own registration (its own key secret, ``sha256(model, bits, seed)``, in
 place of ``AssetKey.new_secret``'s random one so a re-run reproduces the keys) and its own noise.
 The registries, copies and attacked copies are cached under ``--cache`` (keyed by a hash of the
-embedding side's sources), so a change on the reading side re-scans the same files.
+embedding side's sources), so a change on the reading side re-scans the same files. Every suspect
+is scanned twice: as the product reads now, and without the smoothing trend of informed reading
+(``informed.TREND_GAIN`` = 0, the reading before it), so the two columns compare the same files.
 
     python bench/robustness/scan.py --models bunny --seeds 1 --bits 64          # quick look
     python bench/robustness/scan.py --seeds 3 --workers 2 --out /tmp/scan.md    # the full table
@@ -146,7 +148,8 @@ def register(root: Path, model: str, n_bits: int, seed: int):
     )
     done = root / "copies.json"
     if done.is_file():
-        return settings, open_repository(settings), json.loads(done.read_text())
+        names = json.loads(done.read_text())
+        return settings, open_repository(settings), {k: root / v for k, v in names.items()}
     for stale in ("home", "out", "suspects"):  # an interrupted registration: start again
         shutil.rmtree(root / stale, ignore_errors=True)
     repo = open_repository(settings, create=True)
@@ -162,17 +165,25 @@ def register(root: Path, model: str, n_bits: int, seed: int):
         issued = embed_file(source, OWNERS, root / "out", settings=settings, repo=repo)
     finally:
         AssetKey.new_secret = original
-    copies = {"source": str(source), **{r.owner_id: str(r.output) for r in issued}}
-    done.write_text(json.dumps(copies))
+    copies = {"source": source, **{r.owner_id: Path(r.output) for r in issued}}
+    done.write_text(json.dumps({k: str(v.relative_to(root)) for k, v in copies.items()}))
     return settings, repo, copies
 
 
-def scan(path: Path, settings, repo, guilty: list[str]) -> dict:
+def scan(path: Path, settings, repo, guilty: list[str], reading: str = "trend") -> dict:
+    """``scan_file`` of ``path``; ``reading`` "base": without the smoothing trend (how the
+    informed reader read before it: ``informed.TREND_GAIN`` = 0 never fits one)."""
+    from meshmark.core.robust import informed
     from meshmark.pipeline.scan import scan_file
 
-    t = time.perf_counter()
-    result = scan_file(path, settings=settings, repo=repo)
-    seconds = time.perf_counter() - t
+    saved = informed.TREND_GAIN
+    informed.TREND_GAIN = 0.0 if reading == "base" else saved
+    try:
+        t = time.perf_counter()
+        result = scan_file(path, settings=settings, repo=repo)
+        seconds = time.perf_counter() - t
+    finally:
+        informed.TREND_GAIN = saved
     p = {c.owner_id: c.score.log10_false_alarm + 0.0 for c in result.candidates}
     owner = min((p.get(o, 0.0) for o in guilty), default=0.0)
     wrong = min((v for o, v in p.items() if o not in guilty), default=0.0)
@@ -231,6 +242,7 @@ def job(model: str, n_bits: int, seed: int, cache: str) -> dict:
                         path.parent.mkdir(exist_ok=True)
                         write_ply_mesh(path, suspect.vertices, suspect.faces)
                 row[side] = scan(path, settings, repo, guilty)
+                row[f"{side}_base"] = scan(path, settings, repo, guilty, "base")
                 if side == "marked":
                     suspect = read_copy(path)
                     row["vertices"] = suspect.n_vertices
@@ -306,7 +318,36 @@ def render(results: list[dict], wall: float) -> str:
             (-x["unmarked"]["wrong"] for r in sel for x in r["rows"] if "unmarked" in x),
             default=0.0,
         )
+        base_named = sum(
+            all(x["marked_base"]["named"] for r in sel for x in r["rows"]
+                if x["attack"] == name and r["model"] == m)
+            for name in names if name != "none" for m in present
+        )
+        base_false = sum(
+            1 for r in sel for x in r["rows"]
+            if "unmarked_base" in x and x["unmarked_base"]["verdict"] == "match"
+        )
         lines += [
+            "",
+            "Without the smoothing trend (`informed.TREND_GAIN` = 0: the reading before it; "
+            "same files, same scans), owner / innocent -log10 p, worst seed:",
+            "",
+            "| attack | " + " | ".join(present) + " |",
+            "|---|" + "---|" * len(present),
+        ]
+        for name in names:
+            out = []
+            for m in present:
+                rows = [x for r in sel if r["model"] == m for x in r["rows"] if x["attack"] == name]
+                own = -max(x["marked_base"]["owner"] for x in rows) + 0.0
+                wrong = -min(x["marked_base"]["wrong"] for x in rows) + 0.0
+                txt = f"{own:.1f} / {wrong:.1f}"
+                out.append(f"**{txt}**" if all(x["marked_base"]["named"] for x in rows) else txt)
+            lines.append(f"| {name} | " + " | ".join(out) + " |")
+        lines += [
+            "",
+            f"Without the trend: {base_named} of {cells} attacked cells named, {base_false} "
+            "false matches on the negatives.",
             "",
             f"Attacked cells named in every seed: {named_total} of {cells}. Negatives (the "
             f"unmarked source and each attack of it, every seed): {len(false)} false matches in "
