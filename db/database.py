@@ -149,6 +149,9 @@ class Database:
         # Shortlist cache: (dim -> (asset ids, float32 matrix)), and the state it was built from.
         self.signature_cache: dict[int, tuple[list[str], Any]] | None = None
         self.signature_cache_stamp: tuple[Any, ...] | None = None
+        # The partial-match shortlist's descriptor index, built from the sealed references at
+        # first use and kept in memory only (owned by meshmark.pipeline.shortlist).
+        self.descriptor_index: Any = None
 
     def __repr__(self) -> str:
         return f"Database(url={safe_url(self.url)!r}, home={str(self.home)!r})"

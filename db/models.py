@@ -167,6 +167,9 @@ class Asset(Base):
     profile: Mapped[str] = mapped_column(String(64))
     n_bits: Mapped[int] = mapped_column(Integer)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+    # Where the source file was read from at registration (``meshmark assets reindex`` re-reads
+    # it if it still has ``source_sha256``); None for assets registered before it was recorded.
+    source_path: Mapped[str | None] = mapped_column(LosslessPath())
 
     @property
     def signature_array(self) -> np.ndarray:
@@ -185,6 +188,7 @@ class Asset(Base):
             "profile": self.profile,
             "n_bits": self.n_bits,
             "created_at": _iso(self.created_at),
+            "source_path": self.source_path,
         }
 
     def __repr__(self) -> str:
@@ -210,6 +214,29 @@ class AssetKeyRow(Base):
 
     def __repr__(self) -> str:
         return f"AssetKeyRow(asset_id={self.asset_id!r}, master_key_id={self.master_key_id!r})"
+
+
+class AssetReferenceRow(Base):
+    """An asset's registration reference (surface samples, keypoints and their descriptors,
+    computed from the original), AES-GCM sealed under the master key like the key: geometry
+    of the original is never stored in clear. ``index_*`` seals the compact descriptor set
+    the partial-match shortlist is built from (so a scan need not open every reference)."""
+
+    __tablename__ = "asset_references"
+
+    asset_id: Mapped[str] = mapped_column(
+        String(64), ForeignKey("assets.id", ondelete="CASCADE"), primary_key=True
+    )
+    nonce: Mapped[bytes] = mapped_column(LargeBinary)
+    ciphertext: Mapped[bytes] = mapped_column(LargeBinary)
+    index_nonce: Mapped[bytes] = mapped_column(LargeBinary)
+    index_ciphertext: Mapped[bytes] = mapped_column(LargeBinary)
+    master_key_id: Mapped[str] = mapped_column(String(32))
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+
+    def __repr__(self) -> str:
+        return (f"AssetReferenceRow(asset_id={self.asset_id!r}, "
+                f"master_key_id={self.master_key_id!r})")
 
 
 class IssuedCopy(Base):

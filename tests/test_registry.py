@@ -38,7 +38,8 @@ from meshmark.db.models import Asset, AssetKeyRow, Base, Job
 from meshmark.db.repository import Repository, new_asset_id
 
 PG_URL = os.environ.get("MESHMARK_TEST_PG_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test")
-TABLES = {"owners", "assets", "asset_keys", "issued_copies", "scans", "jobs", "alembic_version"}
+TABLES = {"owners", "assets", "asset_keys", "asset_references", "issued_copies", "scans", "jobs",
+          "alembic_version"}
 KEY_BLOB = b"per-asset secret and ES mask \x00\xff" + bytes(range(64))
 
 
@@ -509,6 +510,7 @@ def test_export_then_import_restores_the_registry(
         "owners": 1,
         "assets": 1,
         "asset_keys": 1,
+        "asset_references": 0,
         "issued_copies": 1,
         "scans": 1,
         "jobs": 1,

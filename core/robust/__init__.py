@@ -42,7 +42,12 @@ from meshmark.core.robust.key import (
     read_key,
     stored_pose,
 )
-from meshmark.core.robust.poses import pose_count, pose_hypotheses, refinement_levels
+from meshmark.core.robust.poses import (
+    original_frame_hypothesis,
+    pose_count,
+    pose_hypotheses,
+    refinement_levels,
+)
 from meshmark.core.robust.reading import detect, extract, extract_all, read_pose
 
 __all__ = [
@@ -65,6 +70,7 @@ __all__ = [
     "key_params",
     "lattice_of",
     "mark",
+    "original_frame_hypothesis",
     "pose_count",
     "pose_hypotheses",
     "read_key",

@@ -13,7 +13,12 @@ from meshmark.core.robust import informed
 from meshmark.core.robust.analysis import c_order, own, sample_area
 from meshmark.core.robust.cells import reader_of, statistics
 from meshmark.core.robust.key import read_key, stored_pose
-from meshmark.core.robust.poses import pose_count, pose_hypotheses, samples
+from meshmark.core.robust.poses import (
+    original_frame_hypothesis,
+    pose_count,
+    pose_hypotheses,
+    samples,
+)
 from meshmark.core.robust.reading import SOFT_SCALE, read_pose
 from meshmark.core.statistics import SoftBits, score_many
 
@@ -61,6 +66,7 @@ def read_cells(
     owner: str,
     n_candidates: int = 1,
     stop_below: float | None = None,
+    in_original_frame: bool = False,
 ) -> CellReading | None:
     """The reading :func:`detect` (same arguments) scores best for ``owner``, cell by cell: the
     same poses in the same order, the same early stop, so its score is the one ``detect``
@@ -68,14 +74,16 @@ def read_cells(
     sum to the pose's :func:`read_pose` z (tested)."""
     mine, key = own(analysis), read_key(key)
     faces = c_order(mine.mesh.faces)
-    tries = n_candidates * pose_count(mine)
+    tries = n_candidates * (1 if in_original_frame else pose_count(mine))
     reader = reader_of(key)
     owners = list(codewords)
     expected = np.array([codewords[o] for o in owners], bool).reshape(len(owners), key.n_bits)
     index = owners.index(owner)
     best = None
     least = np.inf
-    for name, u, area, signs in pose_hypotheses(mine, key, reader):
+    hypotheses = (original_frame_hypothesis(mine, key) if in_original_frame
+                  else pose_hypotheses(mine, key, reader))  # fmt: skip
+    for name, u, area, signs in hypotheses:
         su, split_faces, sarea = samples(mine, key, u, faces, area)
         soft = read_pose(su, split_faces, key, reader, sarea, signs)
         scores = score_many(soft, expected, tries)

@@ -120,6 +120,17 @@ def pose_hypotheses(
                     yield name, u, face_area / 3.0, None
 
 
+def original_frame_hypothesis(analysis: RobustAnalysis, key: AssetKey) -> Iterator[Hypothesis]:
+    """The one hypothesis of a suspect already put in its original's frame (registered to the
+    original by the caller): the key's stored pose, read without the fill gate (a registered
+    part of the original fills only its share of the table). One hypothesis: the caller counts
+    it as one test in the correction."""
+    key = read_key(key)
+    u = stored_pose(key).coordinates(analysis.mesh.vertices)
+    face_area = kernels.face_areas(u, c_order(analysis.mesh.faces))
+    yield "registered", u, face_area / 3.0, None
+
+
 def refinement_levels(
     analysis: RobustAnalysis, key: AssetKey, area: np.ndarray | None = None
 ) -> int:

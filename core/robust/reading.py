@@ -11,7 +11,12 @@ from meshmark.core.robust import informed
 from meshmark.core.robust.analysis import RobustAnalysis, c_order, own, sample_area
 from meshmark.core.robust.cells import Reader, reader_of, statistics
 from meshmark.core.robust.key import read_key
-from meshmark.core.robust.poses import pose_count, pose_hypotheses, samples
+from meshmark.core.robust.poses import (
+    original_frame_hypothesis,
+    pose_count,
+    pose_hypotheses,
+    samples,
+)
 from meshmark.core.statistics import MatchScore, SoftBits, score_many
 
 SOFT_SCALE = 3.0  # a cell exactly on a coset reads as a vote of +-3
@@ -87,19 +92,23 @@ def detect(
     codewords: dict[str, np.ndarray],
     n_candidates: int,
     stop_below: float | None = None,
+    in_original_frame: bool = False,
 ) -> dict[str, MatchScore]:
     """Best score of each owner over the pose hypotheses, Bonferroni-corrected for all
     ``pose_count`` of them whether tried or not; with ``stop_below``, the poses after the first
     whose best owner reaches that probability are not tried (the bound stays valid: it already
-    counts them)."""
+    counts them). ``in_original_frame``: the suspect's vertices are already in its original's
+    frame (registered to it): read that one pose only, corrected for ``n_candidates`` alone."""
     mine, key = own(analysis), read_key(key)
     faces = c_order(mine.mesh.faces)
-    tries = n_candidates * pose_count(mine)
+    tries = n_candidates * (1 if in_original_frame else pose_count(mine))
     reader = reader_of(key)
     owners = list(codewords)
     expected = np.array([codewords[o] for o in owners], bool).reshape(len(owners), key.n_bits)
     best: dict[str, MatchScore] = {}
-    for _, u, area, signs in pose_hypotheses(mine, key, reader):
+    hypotheses = (original_frame_hypothesis(mine, key) if in_original_frame
+                  else pose_hypotheses(mine, key, reader))  # fmt: skip
+    for _, u, area, signs in hypotheses:
         u, split_faces, split_area = samples(mine, key, u, faces, area)
         soft = read_pose(u, split_faces, key, reader, split_area, signs)
         for owner, s in zip(owners, score_many(soft, expected, tries), strict=True):

@@ -66,14 +66,22 @@ class AssetRecords:
         n_bits: int,
         key_blob: bytes | None = None,
         asset_id: str | None = None,
+        source_path: str | None = None,
+        reference: tuple[bytes, bytes] | None = None,
     ) -> Asset:
         """Register a source model, with its key in the same transaction when given.
 
         An asset without its key is useless, so pass ``key_blob`` here rather than calling
-        :meth:`store_key` afterwards whenever possible.
+        :meth:`store_key` afterwards whenever possible. ``reference``: (registration reference,
+        shortlist descriptors) blobs, sealed and stored with it
+        (:mod:`~meshmark.db.repository.references`); ``source_path``: where the file was read.
         """
         asset_id = asset_id or new_asset_id()
         sealed = self._seal(asset_id, key_blob) if key_blob is not None else None
+        sealed_reference = (
+            self._seal_reference(asset_id, *reference)  # type: ignore[attr-defined]
+            if reference is not None else None
+        )
         try:
             with self.database.write() as session:
                 existing = session.scalars(
@@ -97,11 +105,15 @@ class AssetRecords:
                     profile=profile,
                     n_bits=int(n_bits),
                     created_at=utcnow(),
+                    source_path=source_path,
                 )
                 session.add(asset)
-                if sealed is not None:
+                if sealed is not None or sealed_reference is not None:
                     session.flush()
+                if sealed is not None:
                     session.add(sealed)
+                if sealed_reference is not None:
+                    session.add(sealed_reference)
         except RegistryError as exc:
             if isinstance(exc.__cause__, IntegrityError):
                 raise RegistryError(f"asset {asset_id} or its source file already exists") from None

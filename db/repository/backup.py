@@ -22,6 +22,7 @@ from meshmark.db.journal import Journal
 from meshmark.db.models import (
     Asset,
     AssetKeyRow,
+    AssetReferenceRow,
     IssuedCopy,
     Job,
     Owner,
@@ -31,6 +32,7 @@ from meshmark.db.models import (
     utcnow,
 )
 from meshmark.db.repository.copies import CopyRecords
+from meshmark.db.repository.references import reseal_row
 
 log = logging.getLogger(__name__)
 
@@ -64,6 +66,11 @@ class BackupRecords:
                 "asset_keys": [
                     _row(k)
                     for k in session.scalars(select(AssetKeyRow).order_by(AssetKeyRow.asset_id))
+                ],
+                "asset_references": [
+                    _row(r) for r in session.scalars(
+                        select(AssetReferenceRow).order_by(AssetReferenceRow.asset_id)
+                    )
                 ],
                 "issued_copies": [
                     _row(i, skip=("id",))
@@ -159,7 +166,8 @@ class BackupRecords:
             reseal_from = None  # verified with the source key; its keys are stored as they are
         tables = document.get("tables", {})
         added = dict.fromkeys(
-            ("owners", "assets", "asset_keys", "issued_copies", "scans", "jobs"), 0
+            ("owners", "assets", "asset_keys", "asset_references", "issued_copies", "scans",
+             "jobs"), 0
         )
         try:
             with self.database.write() as session:
@@ -186,6 +194,14 @@ class BackupRecords:
                         key.master_key_id = ours
                     session.add(key)
                     added["asset_keys"] += 1
+                for row in tables.get("asset_references", []):  # sealed like the keys
+                    if session.get(AssetReferenceRow, row["asset_id"]) is not None:
+                        continue
+                    reference = AssetReferenceRow(**_unrow(AssetReferenceRow, row))
+                    if reseal_from is not None and reference.master_key_id == theirs:
+                        reseal_row(reference, reseal_from, self.database.master_key)
+                    session.add(reference)
+                    added["asset_references"] += 1
                 session.flush()
                 for row in tables.get("issued_copies", []):
                     values = _unrow(IssuedCopy, row)
@@ -230,7 +246,8 @@ class BackupRecords:
     def rotate_master_key(
         self, old: bytes, new: bytes | None = None, *, write_key_file: bool = True
     ) -> str:
-        """Re-seal every asset key from ``old`` to ``new`` (fresh if None) in one transaction.
+        """Re-seal every asset key and reference from ``old`` to ``new`` (fresh if None) in one
+        transaction.
 
         The new key file is written next to the old one first and moved over it only after the
         database commits, so a failure at any step leaves a key that opens every row. Returns the
@@ -273,13 +290,15 @@ class BackupRecords:
                     blob = crypto.decrypt_key_blob(old, row.nonce, row.ciphertext, row.asset_id)
                     row.nonce, row.ciphertext = crypto.encrypt_key_blob(new, blob, row.asset_id)
                     row.master_key_id = new_id
+                references = self.reseal_references(session, old, new)  # type: ignore[attr-defined]
         except BaseException:
             pending.unlink(missing_ok=True)
             raise
         if write_key_file:
             pending.replace(key_path)
         self.database.set_master_key(new)
-        log.info("rotated master key %s -> %s (%d asset keys)", old_id, new_id, len(rows))
+        log.info("rotated master key %s -> %s (%d asset keys, %d references)", old_id, new_id,
+                 len(rows), references)
         return new_id
 
 
