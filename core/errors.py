@@ -37,3 +37,8 @@ class DegenerateMeshError(MeshmarkError):
 
 class MeshTooSmallError(MeshmarkError):
     """The mesh has fewer carriers than the payload needs."""
+
+
+class CorruptReferenceError(MeshmarkError):
+    """A stored registration reference that this meshmark cannot read (damaged, or of an unknown
+    format version)."""

@@ -1,0 +1,55 @@
+"""One view of a sample at one size: the voxel-thinned points, their keypoints and descriptors.
+
+Every length is a fixed fraction of ``size`` (the length the reference's RMS radius has in this
+view's units, under the hypothesis the view stands for), so a copy at another scale, cropped or
+in a scene, is described alike once the right size is tried.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from meshmark.core.registration import descriptors, keypoints
+from meshmark.core.registration.sampling import voxel_thin
+
+VOXEL = 0.05  # voxel side of the thinned sample, in sizes
+DESCRIPTOR_RADIUS = 0.25  # FPFH neighbourhood radius, in sizes
+DESCRIPTOR_NEIGHBOURS = 64  # most neighbours an FPFH histogram reads
+MAX_POINTS = 12_000  # most thinned points a view describes (a random subset beyond)
+
+
+@dataclass(frozen=True, eq=False)
+class View:
+    """``size`` the length unit of the view; ``points``/``normals`` (n, 3) the thinned sample;
+    ``keypoints`` (k, 3), ``descriptors`` (k, DIM) float32, ``kinds`` (k,) detector of each."""
+
+    size: float
+    points: np.ndarray
+    normals: np.ndarray
+    keypoints: np.ndarray
+    descriptors: np.ndarray
+    kinds: np.ndarray
+
+
+def describe(
+    points: np.ndarray, normals: np.ndarray, size: float, limit: int, seed: int = 0
+) -> View:
+    """The view of a sample (``points``, ``normals``) at ``size``, with at most ``limit``
+    keypoints."""
+    h = VOXEL * size
+    keep = voxel_thin(points, h)
+    if len(keep) > MAX_POINTS:
+        keep = np.sort(np.random.default_rng(seed).choice(keep, MAX_POINTS, replace=False))
+    P, N = points[keep], normals[keep]
+    k = min(DESCRIPTOR_NEIGHBOURS, len(P))
+    if len(P) < 2 * keypoints.DETECT_NEIGHBOURS:
+        empty = np.zeros((0, 3))
+        return View(size, P, N, empty, np.zeros((0, descriptors.DIM), np.float32),
+                    np.zeros(0, np.int64))  # fmt: skip
+    dist, nbr = cKDTree(P).query(P, k=k)
+    found = keypoints.detect(P, N, nbr[:, : keypoints.DETECT_NEIGHBOURS], h, limit)
+    desc = descriptors.fpfh(P, N, nbr, dist, DESCRIPTOR_RADIUS * size, found.index)
+    return View(size, P, N, P[found.index], desc, found.kind)

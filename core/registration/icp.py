@@ -1,0 +1,141 @@
+"""Trimmed point-to-plane ICP from the reference's samples onto the suspect's dense sample.
+
+The reference's points are mapped into the suspect, so the target is the denser of the two
+samples (its tangent planes stand closer to the surface) and the reference's size fixes every
+threshold. Only pairs within a shrinking distance and with agreeing normals count: the part of
+the reference the suspect lacks (a crop) and the suspect's other geometry (a scene) drop out.
+Two models: a similarity, and a rotation times per-axis scales of the reference's axes (a copy
+stretched along the original's axes, then re-posed).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+ITERATIONS = 24
+START = 3.0  # first trimming distance, in reference voxels
+END = 0.6  # last one
+NORMAL_AGREEMENT = 0.5  # cosine between matched normals
+MATCH = 0.75  # distance (reference voxels) at which a reference point counts as present
+
+
+@dataclass(frozen=True)
+class AxisMap:
+    """``y = rotation @ (scales * (x - centre)) + offset``: reference point x to suspect y."""
+
+    rotation: np.ndarray
+    scales: np.ndarray
+    centre: np.ndarray
+    offset: np.ndarray
+
+    @property
+    def linear(self) -> np.ndarray:
+        return self.rotation * self.scales[None, :]
+
+    def apply(self, X: np.ndarray) -> np.ndarray:
+        return (X - self.centre) @ self.linear.T + self.offset
+
+    def matrix(self) -> np.ndarray:
+        """(4, 4) reference -> suspect."""
+        M = np.eye(4)
+        M[:3, :3] = self.linear
+        M[:3, 3] = self.offset - self.linear @ self.centre
+        return M
+
+    @classmethod
+    def from_matrix(cls, M: np.ndarray, centre: np.ndarray) -> AxisMap:
+        """The nearest map of this form to the affine ``M`` (reference -> suspect): per-axis
+        scales the column norms, the rotation the polar factor of what is left."""
+        L = M[:3, :3]
+        scales = np.linalg.norm(L, axis=0)
+        U, _, Vt = np.linalg.svd(L / scales[None, :])
+        if np.linalg.det(U @ Vt) < 0:
+            U[:, -1] = -U[:, -1]
+        return cls(U @ Vt, scales, centre, M[:3, :3] @ centre + M[:3, 3])
+
+
+def rodrigues(w: np.ndarray) -> np.ndarray:
+    angle = float(np.linalg.norm(w))
+    if angle < 1e-15:
+        return np.eye(3)
+    k = w / angle
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * (K @ K)
+
+
+@dataclass(frozen=True)
+class Fit:
+    """The refined map, and what it explains: ``coverage`` the fraction of the reference's
+    points present in the suspect, ``rmse`` the point-to-plane residual of those (reference
+    radii), ``present`` (n,) bool which."""
+
+    map: AxisMap
+    coverage: float
+    rmse: float
+    present: np.ndarray
+
+
+def refine(
+    ref_points: np.ndarray,
+    ref_normals: np.ndarray,
+    tree: cKDTree,
+    target_points: np.ndarray,
+    target_normals: np.ndarray,
+    start: AxisMap,
+    voxel: float,
+    radius: float,
+    axes: bool,
+) -> Fit:
+    """Refine ``start`` (reference -> suspect) by trimmed point-to-plane ICP; ``voxel`` and
+    ``radius`` in reference units; ``axes``: per-axis scales (else one scale)."""
+    X = np.asarray(ref_points, np.float64)
+    NX = np.asarray(ref_normals, np.float64)
+    m = start
+    steps = np.geomspace(START, END, ITERATIONS)
+    for tau in steps:
+        y, n, x_c, z, keep, idx = _pairs(m, X, NX, tree, target_normals, tau * voxel)
+        if np.count_nonzero(keep) < 12:
+            break
+        y, n, x_c, z = y[keep], n[keep], x_c[keep], z[keep]
+        r = np.sum(n * (y - target_points[idx[keep]]), axis=1)
+        cols = [np.cross(z, n)]
+        if axes:
+            cols.append((n @ m.rotation) * m.scales[None, :] * x_c)
+        else:
+            cols.append(np.sum(n * z, axis=1, keepdims=True))
+        cols.append(n)
+        J = np.hstack(cols)
+        scale = np.sqrt(np.mean(J**2, axis=0)) + 1e-300
+        Js = J / scale
+        delta = -np.linalg.solve(Js.T @ Js + 1e-9 * len(r) * np.eye(J.shape[1]), Js.T @ r) / scale
+        w = delta[:3]
+        if axes:
+            d, dt = delta[3:6], delta[6:9]
+        else:
+            d, dt = np.full(3, delta[3]), delta[4:7]
+        m = AxisMap(rodrigues(w) @ m.rotation, m.scales * (1.0 + d), m.centre, m.offset + dt)
+    y, n, _, _, keep, idx = _pairs(m, X, NX, tree, target_normals, MATCH * voxel)
+    r = np.sum(n * (y - target_points[idx]), axis=1)
+    unit = float(np.cbrt(abs(np.linalg.det(m.linear))))
+    rmse = float(np.sqrt(np.mean(r[keep] ** 2))) / unit / radius if np.any(keep) else np.inf
+    return Fit(m, float(np.mean(keep)), rmse, keep)
+
+
+def _pairs(m: AxisMap, X, NX, tree, TN, tau_ref):
+    """Mapped points y, their matched target normals, centred inputs, z = y - offset, which pairs
+    count (within ``tau_ref`` reference units, normals agreeing), and the matched indices."""
+    x_c = X - m.centre
+    z = x_c @ m.linear.T
+    y = z + m.offset
+    unit = float(np.cbrt(abs(np.linalg.det(m.linear))))
+    dist, idx = tree.query(y, distance_upper_bound=tau_ref * unit)
+    found = np.isfinite(dist)
+    idx = np.where(found, idx, 0)
+    mapped_normals = NX @ np.linalg.inv(m.linear)
+    mapped_normals /= np.maximum(np.linalg.norm(mapped_normals, axis=1, keepdims=True), 1e-300)
+    n = TN[idx]
+    keep = found & (np.sum(n * mapped_normals, axis=1) >= NORMAL_AGREEMENT)
+    return y, n, x_c, z, keep, idx

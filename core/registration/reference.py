@@ -1,0 +1,172 @@
+"""The compact reference of an asset's original (what the registry keeps to register copies to),
+and its versioned byte format.
+
+Made from a sample, never from every vertex, so its cost and size are bounded whatever the mesh:
+surface points with normals on a voxel grid (for the refinement), and keypoints with descriptors
+in two views: the original as it is (for similarity transforms) and whitened (its covariance
+made the identity, for copies stretched along axes: whitening turns any affine copy of the whole
+into a rotated one).
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from meshmark.core.errors import CorruptReferenceError, DegenerateMeshError
+from meshmark.core.mesh import Mesh
+from meshmark.core.registration import features
+from meshmark.core.registration.descriptors import DIM
+from meshmark.core.registration.sampling import area_sample, face_areas, rms_radius
+
+FORMAT = 1
+MAGIC = b"MMREF"
+MAX_BYTES = 256 * 1024
+REFERENCE_KEYPOINTS = 400  # most keypoints per view
+STORED_POINTS = 5000  # most surface points kept
+PILOT = 2000  # samples that measure the size before the dense sample is drawn
+DENSITY = 3.0  # dense samples per voxel of the thinned sample
+_HEADER = struct.Struct("<5sBIIII d 3d 9d")
+
+
+@dataclass(frozen=True, eq=False)
+class Reference:
+    """A compact reference of an asset's original, in the original's own frame.
+
+    ``points``/``normals`` (n, 3) float32 surface samples; ``keypoints`` (k, 3) float32 and
+    ``descriptors`` (k, DIM) float32 (FPFH, rotation- and scale-invariant); ``radius`` the
+    samples' RMS distance to ``centre``: the size every scale of the view is a fraction of;
+    ``whitening`` (3, 3): ``whitening @ (x - centre)`` has identity covariance;
+    ``affine_keypoints`` (k2, 3) (in whitened coordinates) and ``affine_descriptors`` (k2, DIM):
+    the whitened view (empty for a reference whose covariance is singular).
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+    keypoints: np.ndarray
+    descriptors: np.ndarray
+    radius: float = 1.0
+    centre: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    whitening: np.ndarray = field(default_factory=lambda: np.eye(3))
+    affine_keypoints: np.ndarray = field(default_factory=lambda: np.zeros((0, 3), np.float32))
+    affine_descriptors: np.ndarray = field(
+        default_factory=lambda: np.zeros((0, DIM), np.float32)
+    )
+
+    @cached_property
+    def tree(self) -> cKDTree:
+        """KD-tree of ``points`` (made once per reference object)."""
+        return cKDTree(np.asarray(self.points, np.float64))
+
+    def to_bytes(self) -> bytes:
+        """Versioned bytes (points and keypoints float32, normals and descriptors float16, a
+        CRC-32 at the end); at most ``MAX_BYTES`` by construction."""
+        n, k, k2 = len(self.points), len(self.keypoints), len(self.affine_keypoints)
+        header = _HEADER.pack(MAGIC, FORMAT, n, k, k2, DIM, float(self.radius),
+                              *np.asarray(self.centre, float).ravel(),
+                              *np.asarray(self.whitening, float).ravel())  # fmt: skip
+        body = b"".join(
+            np.ascontiguousarray(a, dtype).tobytes()
+            for a, dtype in (
+                (self.points, "<f4"),
+                (self.normals, "<f2"),
+                (self.keypoints, "<f4"),
+                (self.descriptors, "<f2"),
+                (self.affine_keypoints, "<f4"),
+                (self.affine_descriptors, "<f2"),
+            )
+        )
+        data = header + body
+        return data + struct.pack("<I", zlib.crc32(data))
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> Reference:
+        """The reference :meth:`to_bytes` wrote; :class:`CorruptReferenceError` for anything
+        else (wrong magic, unknown version, wrong length, failed checksum, non-finite values)."""
+        data = bytes(data)
+        if len(data) < _HEADER.size + 4 or data[:5] != MAGIC:
+            raise CorruptReferenceError("not a registration reference")
+        if zlib.crc32(data[:-4]) != struct.unpack("<I", data[-4:])[0]:
+            raise CorruptReferenceError("registration reference damaged (checksum)")
+        magic, version, n, k, k2, dim, radius, *rest = _HEADER.unpack_from(data)
+        if version != FORMAT:
+            raise CorruptReferenceError(
+                f"registration reference format {version}, this meshmark reads {FORMAT}"
+            )
+        if dim != DIM:
+            raise CorruptReferenceError(f"descriptor length {dim}, expected {DIM}")
+        sizes = [(n, 3, "<f4"), (n, 3, "<f2"), (k, 3, "<f4"), (k, dim, "<f2"),
+                 (k2, 3, "<f4"), (k2, dim, "<f2")]  # fmt: skip
+        expected = _HEADER.size + sum(r * c * np.dtype(t).itemsize for r, c, t in sizes) + 4
+        if len(data) != expected:
+            raise CorruptReferenceError(
+                f"registration reference of {len(data)} bytes, its header says {expected}"
+            )
+        arrays, offset = [], _HEADER.size
+        for rows, cols, dtype in sizes:
+            count = rows * cols
+            a = np.frombuffer(data, dtype, count, offset).reshape(rows, cols).astype(np.float32)
+            offset += count * np.dtype(dtype).itemsize
+            arrays.append(a)
+        centre, whitening = np.array(rest[:3]), np.array(rest[3:]).reshape(3, 3)
+        if not (np.isfinite(radius) and radius > 0 and all(np.isfinite(a).all() for a in arrays)
+                and np.isfinite(centre).all() and np.isfinite(whitening).all()):  # fmt: skip
+            raise CorruptReferenceError("registration reference holds non-finite values")
+        P, N, K, D, K2, D2 = arrays
+        return cls(P, N, K, D, float(radius), centre, whitening, K2, D2)
+
+
+def whitening_of(points: np.ndarray, centre: np.ndarray) -> np.ndarray | None:
+    """``C^(-1/2)`` of the points' covariance about ``centre``; None if it is near singular."""
+    X = points - centre
+    vals, vecs = np.linalg.eigh(X.T @ X / len(X))
+    if not vals[0] > 1e-8 * vals[2]:
+        return None
+    return (vecs / np.sqrt(vals)) @ vecs.T
+
+
+def build_reference(mesh: Mesh, *, seed: int = 0) -> Reference:
+    """The reference of ``mesh`` (the original): a seeded area sample, thinned and described in
+    both views. Cost bounded by ``features.MAX_POINTS`` and ``sampling.MAX_DENSE``, not by the
+    mesh's size (beyond one pass over its faces)."""
+    from meshmark.core.registration.sampling import MAX_DENSE
+
+    area = float(face_areas(mesh)[0].sum())
+    if not area > 0:
+        raise DegenerateMeshError("every face has zero area")
+    _, R = rms_radius(area_sample(mesh, PILOT, seed + 1).points)
+    if not R > 0:
+        raise DegenerateMeshError("the surface has no extent")
+    count = int(np.clip(DENSITY * area / (features.VOXEL * R) ** 2, PILOT, MAX_DENSE))
+    dense = area_sample(mesh, count, seed)
+    centre, R = rms_radius(dense.points)
+    view = features.describe(dense.points, dense.normals, R, REFERENCE_KEYPOINTS, seed)
+    keep = np.arange(len(view.points))
+    if len(keep) > STORED_POINTS:
+        keep = np.sort(np.random.default_rng(seed).choice(keep, STORED_POINTS, replace=False))
+    W = whitening_of(dense.points, centre)
+    if W is None:
+        K2, D2 = np.zeros((0, 3)), np.zeros((0, DIM))
+    else:
+        white = dense.transformed(W, -W @ centre)
+        aff = features.describe(white.points, white.normals, float(np.sqrt(3.0)),
+                                REFERENCE_KEYPOINTS, seed)  # fmt: skip
+        K2, D2 = aff.keypoints, aff.descriptors
+        W = np.asarray(W)
+    f32 = np.float32
+    return Reference(
+        view.points[keep].astype(f32),
+        view.normals[keep].astype(f32),
+        view.keypoints.astype(f32),
+        view.descriptors.astype(f32),
+        R,
+        centre,
+        np.eye(3) if W is None else W,
+        K2.astype(f32),
+        D2.astype(f32),
+    )

@@ -1,0 +1,122 @@
+"""Registration of a suspect to one reference: hypotheses from descriptor correspondences in
+every view of the suspect, refined by trimmed ICP, kept if they explain enough of the reference.
+
+A suspect that is not the asset gives correspondences that agree on nothing: RANSAC finds no
+hypothesis and nothing is refined. Each alignment returned is one more candidate in the scan's
+false-alarm correction, so only distinct, well-supported ones are returned.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from meshmark.core.registration import icp, ransac
+from meshmark.core.registration.features import VOXEL
+from meshmark.core.registration.reference import Reference
+from meshmark.core.registration.suspect import SuspectFeatures
+
+SCALE_TOLERANCE = 1.4  # a view's hypotheses have scales within this factor of its own
+AFFINE_TOLERANCE = 1.15  # whitened views have the same size
+INLIER_RADIUS = 2.0  # keypoint inlier distance, in reference voxels
+MIN_SIDE = 3.0  # shortest side of a RANSAC triangle, in reference voxels
+REFINED = 6  # hypotheses refined per reference, the best supported first
+MIN_COVERAGE = 0.25  # fraction of the reference's points an alignment must explain
+MAX_RMSE = 0.01  # its point-to-plane residual, in reference radii
+SAME = 2.0  # alignments whose images of the reference differ less (voxels) are one
+MAX_STRETCH = 4.5  # largest ratio of per-axis scales an axis-scaled alignment may have
+OVERLAP_SAMPLES = 4000
+
+
+@dataclass(frozen=True, eq=False)
+class Alignment:
+    """``matrix`` (4, 4) affine map from suspect coordinates to the original's frame;
+    ``overlap`` the fraction of the suspect's sample the reference explains; ``rmse`` the
+    residual after refinement (reference radii); ``coverage`` the fraction of the reference's
+    points present in the suspect; ``model`` 'similarity' or 'axes' (per-axis scales)."""
+
+    matrix: np.ndarray
+    overlap: float
+    rmse: float
+    coverage: float = 0.0
+    model: str = "similarity"
+
+
+def _candidates(
+    reference: Reference, suspect: SuspectFeatures
+) -> list[tuple[int, np.ndarray, bool]]:
+    """(support, suspect -> reference matrix, per-axis model) of every RANSAC hypothesis."""
+    h = VOXEL * reference.radius
+    out: list[tuple[int, np.ndarray, bool]] = []
+    for index, view in enumerate(suspect.views):
+        i_s, i_r = ransac.correspondences(view.descriptors, reference.descriptors)
+        hyps = ransac.ransac(view.keypoints[i_s], reference.keypoints[i_r].astype(np.float64),
+                             reference.radius / view.size, SCALE_TOLERANCE, INLIER_RADIUS * h,
+                             MIN_SIDE * h, seed=index)  # fmt: skip
+        out += [(int(hp.inliers.sum()), hp.matrix, False) for hp in hyps]
+    aff = suspect.affine
+    if aff is not None and len(reference.affine_keypoints):
+        hw = VOXEL * np.sqrt(3.0)
+        i_s, i_r = ransac.correspondences(aff.descriptors, reference.affine_descriptors)
+        target = reference.affine_keypoints[i_r].astype(np.float64)
+        hyps = ransac.ransac(aff.keypoints[i_s], target, 1.0, AFFINE_TOLERANCE,
+                             INLIER_RADIUS * hw, MIN_SIDE * hw, seed=99)  # fmt: skip
+        to_white = np.eye(4)
+        to_white[:3, :3] = suspect.whitening
+        to_white[:3, 3] = -suspect.whitening @ suspect.centre
+        from_white = np.eye(4)
+        from_white[:3, :3] = np.linalg.inv(reference.whitening)
+        from_white[:3, 3] = reference.centre
+        out += [(int(hp.inliers.sum()), from_white @ hp.matrix @ to_white, True) for hp in hyps]
+    out.sort(key=lambda c: -c[0])
+    return out
+
+
+def register(
+    reference: Reference, suspect: SuspectFeatures, *, max_alignments: int = 3
+) -> list[Alignment]:
+    """At most ``max_alignments`` distinct alignments of ``suspect`` to ``reference``, the one
+    explaining most of the reference first; [] when none explains ``MIN_COVERAGE`` of it within
+    ``MAX_RMSE``."""
+    h = VOXEL * reference.radius
+    fits: list[tuple[icp.Fit, bool]] = []
+    for _, matrix, axes in _candidates(reference, suspect)[:REFINED]:
+        start = icp.AxisMap.from_matrix(np.linalg.inv(matrix), reference.centre)
+        fit = icp.refine(reference.points, reference.normals, suspect.tree,
+                         suspect.sample.points, suspect.sample.normals, start, h,
+                         reference.radius, axes)  # fmt: skip
+        scales = fit.map.scales
+        if not (fit.coverage >= MIN_COVERAGE and fit.rmse <= MAX_RMSE):
+            continue
+        if scales.max() > MAX_STRETCH * scales.min():
+            continue
+        fits.append((fit, axes))
+    fits.sort(key=lambda f: -f[0].coverage)
+    kept: list[tuple[icp.Fit, bool]] = []
+    X = np.asarray(reference.points, np.float64)
+    for fit, axes in fits:
+        image = fit.map.apply(X)
+        unit = float(np.cbrt(abs(np.linalg.det(fit.map.linear))))
+        if any(np.max(np.linalg.norm(image - k.map.apply(X), axis=1)) < SAME * h * unit
+               for k, _ in kept):  # fmt: skip
+            continue
+        kept.append((fit, axes))
+        if len(kept) >= max_alignments:
+            break
+    return [_alignment(reference, suspect, fit, axes) for fit, axes in kept]
+
+
+def _alignment(
+    reference: Reference, suspect: SuspectFeatures, fit: icp.Fit, axes: bool
+) -> Alignment:
+    to_reference = np.linalg.inv(fit.map.matrix())
+    P = suspect.sample.points
+    if len(P) > OVERLAP_SAMPLES:
+        P = P[np.random.default_rng(0).choice(len(P), OVERLAP_SAMPLES, replace=False)]
+    mapped = P @ to_reference[:3, :3].T + to_reference[:3, 3]
+    h = VOXEL * reference.radius
+    dist, _ = reference.tree.query(mapped, distance_upper_bound=2.0 * h)
+    overlap = float(np.mean(np.isfinite(dist)))
+    model = "axes" if axes else "similarity"
+    return Alignment(to_reference, overlap, fit.rmse, fit.coverage, model)
