@@ -36,6 +36,7 @@ from meshmark.pipeline.connect import open_repository
 from meshmark.pipeline.errors import EmbedError, OutputError
 from meshmark.pipeline.files import sha256_file
 from meshmark.pipeline.inbox import sweep_temp_outputs
+from meshmark.pipeline.registered import reference_blobs
 from meshmark.pipeline.version import meshmark_version
 from meshmark.plugins.cleaning import apply_displacement, weld_and_clean
 from meshmark.plugins.formats import format_for, read_mesh, write_obj_mesh, write_ply_mesh
@@ -354,6 +355,7 @@ def _register(
     later copy of the asset is marked at that strength or weaker); a concurrent registration of
     the same file wins."""
     key = api.create_key(analysis, n_bits=n_bits, target_snr_db=target_snr_db)
+    reference = reference_for(mesh, path)
     try:
         asset = repo.add_asset(
             source_sha256=source_sha256,
@@ -364,6 +366,8 @@ def _register(
             profile=key.profile,
             n_bits=key.n_bits,
             key_blob=key.to_bytes(),
+            source_path=str(path.absolute()),
+            reference=reference,
         )
     except RegistryError:
         existing = repo.find_asset_by_hash(source_sha256, key.profile)
@@ -371,3 +375,14 @@ def _register(
             raise
         return existing, load_asset_key(repo, existing.id)
     return asset, key
+
+
+def reference_for(mesh: Any, path: Path) -> tuple[bytes, bytes] | None:
+    """The new asset's registration reference (sealed with its key), or None, logged, for an
+    original it cannot be made of: the asset is still registered and marked; scans then read
+    its copies blind only, as before references existed."""
+    try:
+        return reference_blobs(mesh)
+    except MeshmarkError as exc:
+        log.warning("no registration reference for %s: %s", path, exc)
+        return None

@@ -21,3 +21,8 @@ class OutputError(MeshmarkError):
 
 class UnsafePathError(UnsafeFileError):
     """A path escapes the folder it must stay in (symlink or ``..``), or is not a regular file."""
+
+
+class ReindexError(MeshmarkError):
+    """An asset's reference cannot be rebuilt: its original is not where it was registered
+    from, or the file given is not that original."""

@@ -7,8 +7,16 @@ decrypted, every owner that was issued a copy of the asset becomes a candidate, 
 ``api.detect`` scores them all with the Bonferroni correction for the total number of
 (asset, owner) pairs planned (the scan may stop at the first match: every probability already
 counts the pairs it did not reach). So the cost is flat in the registry size (the shortlist) and the
-reported probability is honest about how many candidates were looked at. Every scan is appended
-to the audit log.
+reported probability is honest about how many candidates were looked at.
+
+When that blind search names nobody, a second stage reads copies that were cut, moved, rescaled or
+put in a scene (:mod:`meshmark.pipeline.registered`): the partial-match shortlist
+(:mod:`meshmark.pipeline.shortlist`) names at most ``REGISTRATION_K`` assets by descriptor votes,
+the suspect is registered to each one's sealed reference, and each alignment found is read in the
+original's frame for every owner of the asset. Its probabilities are corrected for every test of
+the scan: the blind stage's (pairs x poses) plus ``MAX_ALIGNMENTS`` per shortlisted (asset, owner)
+pair, planned before the first is read (``ScanContext.n_tests``). Every scan is appended to the
+audit log.
 """
 
 from __future__ import annotations
@@ -21,7 +29,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from meshmark.core import api
+from meshmark.core import api, robust
 from meshmark.core.errors import MeshmarkError
 from meshmark.core.hashing import owner_codeword
 from meshmark.core.keys import AssetKey
@@ -30,6 +38,7 @@ from meshmark.core.signature import shape_signature
 from meshmark.core.statistics import MatchScore
 from meshmark.db.errors import RegistryError
 from meshmark.db.repository import Repository
+from meshmark.pipeline import registered, shortlist
 from meshmark.pipeline.config import Settings
 from meshmark.pipeline.embed import load_asset_key
 from meshmark.pipeline.files import sha256_file
@@ -51,9 +60,10 @@ class Candidate:
     owner_id: str
     score: MatchScore
     verdict: str
+    alignment: int | None = None  # read registered, in the asset's alignment number ...
 
     def to_dict(self) -> dict[str, Any]:
-        """CANDIDATE of the public contract, plus ``log10_false_alarm``."""
+        """CANDIDATE of the public contract, plus ``log10_false_alarm`` and ``registered``."""
         return {
             "asset_id": self.asset_id,
             "owner_id": self.owner_id,
@@ -64,6 +74,7 @@ class Candidate:
             "false_alarm_probability": self.score.false_alarm_probability,
             "log10_false_alarm": self.score.log10_false_alarm,
             "verdict": self.verdict,
+            "registered": self.alignment is not None,
         }
 
 
@@ -79,6 +90,8 @@ class ScanResult:
     pairs_tested: int = 0
     skipped_assets: list[str] = field(default_factory=list)
     audit_id: int | None = None  # the audit log's entry (None if it could not be written)
+    registration_tests: int = 0  # registration hypotheses planned (0: the stage did not run)
+    tests: int = 0  # what a registered candidate's probability is corrected for
 
     @property
     def best(self) -> Candidate | None:
@@ -96,6 +109,8 @@ class ScanResult:
             "assets_tested": self.assets_tested,
             "pairs_tested": self.pairs_tested,
             "skipped_assets": list(self.skipped_assets),
+            "registration_tests": self.registration_tests,
+            "tests": self.tests,
         }
 
 
@@ -129,6 +144,10 @@ class ScanContext:
     analyses: dict[str, Any]
     n_candidates: int
     stop_below: float | None
+    # Every test the registration stage's probabilities are corrected for (blind + registered),
+    # and each registered hypothesis read, by (asset id, alignment number).
+    n_tests: int = 0
+    hypotheses: dict[tuple[str, int], registered.Hypothesis] = field(default_factory=dict)
 
 
 def scan_file(path: str | Path, *, settings: Settings, repo: Repository) -> ScanResult:
@@ -209,6 +228,12 @@ def _scan_file(
         # every probability above is already corrected for all n_candidates pairs planned.
         if any(c.verdict == MATCH for c in candidates):
             break
+    stage = _Stage()
+    if not any(c.verdict == MATCH for c in candidates):
+        blind_tests = n_candidates * _poses_per_candidate(analyses)
+        stage = _registration_stage(path, mesh, blind_tests, settings=settings, repo=repo)
+        candidates += stage.candidates
+        skipped += [a for a in stage.skipped if a not in skipped]
     candidates.sort(key=lambda c: (c.score.log10_false_alarm, c.asset_id, c.owner_id))
     verdict = candidates[0].verdict if candidates else NO_MATCH
     result = ScanResult(
@@ -216,9 +241,11 @@ def _scan_file(
         file_sha256=file_sha256,
         verdict=verdict,
         candidates=candidates[: settings.report_candidates],
-        assets_tested=tested,
+        assets_tested=tested + stage.tested,
         pairs_tested=n_candidates,
         skipped_assets=skipped,
+        registration_tests=stage.planned,
+        tests=stage.n_tests,
     )
     result = replace(result, audit_id=_audit(repo, result, mode="scan"))
     best = result.best
@@ -227,7 +254,93 @@ def _scan_file(
         f", best {best.asset_id}/{best.owner_id} log10 p {best.score.log10_false_alarm:.1f}"
         if best else "",
     )
-    return result, ScanContext(mesh, analyses, n_candidates, settings.match_threshold)
+    return result, ScanContext(
+        mesh, analyses, n_candidates, settings.match_threshold, stage.n_tests, stage.hypotheses
+    )
+
+
+def _poses_per_candidate(analyses: dict[str, Any]) -> int:
+    """The most poses a blind candidate was corrected for (1 if no robust key was read)."""
+    analysis = analyses.get(robust.PROFILE)
+    return robust.pose_count(analysis) if analysis is not None else 1
+
+
+@dataclass
+class _Stage:
+    """What the registration stage read."""
+
+    candidates: list[Candidate] = field(default_factory=list)
+    hypotheses: dict[tuple[str, int], registered.Hypothesis] = field(default_factory=dict)
+    skipped: list[str] = field(default_factory=list)
+    planned: int = 0
+    n_tests: int = 0
+    tested: int = 0
+
+
+def _registration_stage(
+    path: Path,
+    mesh: Mesh,
+    blind_tests: int,
+    *,
+    settings: Settings,
+    repo: Repository,
+    only: tuple[str, str] | None = None,
+) -> _Stage:
+    """Shortlist by descriptors, register, read every owner in each alignment (see the module
+    docstring); ``only`` (asset, owner): verify's one pair, the asset taken without shortlist."""
+    stage = _Stage()
+    features = registered.describe(mesh)
+    if features is None:
+        return stage
+    if only is not None:
+        asset_ids = [only[0]]
+        issued = {only[0]: [only[1]]}
+    else:
+        asset_ids = [a for a, _ in shortlist.shortlist(
+            repo, features.descriptors, registered.REGISTRATION_K
+        )]
+        issued = repo.owners_of_assets(asset_ids)
+    plan = [(a, issued[a]) for a in asset_ids if issued.get(a)]
+    if not plan:
+        return stage
+    stage.planned = registered.MAX_ALIGNMENTS * sum(len(owners) for _, owners in plan)
+    stage.n_tests = blind_tests + stage.planned
+    sealed_keys = repo.sealed_keys(a for a, _ in plan)
+    sealed_references = repo.sealed_references(a for a, _ in plan)
+    for asset_id, owners in plan:
+        try:
+            if asset_id not in sealed_references:
+                raise RegistryError("no reference stored (run `meshmark assets reindex`)")
+            if asset_id not in sealed_keys:
+                raise RegistryError("no key stored")
+            key = AssetKey.from_bytes(repo.open_key(sealed_keys[asset_id]))  # never log it
+            if key.profile != robust.PROFILE:
+                continue  # the paper profile does not read registered copies (issue 9 #5)
+            found = registered.hypotheses(
+                asset_id, repo.open_reference(sealed_references[asset_id]), mesh, features
+            )
+            codewords = {o: owner_codeword(key.secret, o, key.n_bits) for o in owners}
+            reads = [
+                (h, robust.detect(h.analysis, key, codewords, stage.n_tests,
+                                  in_original_frame=True))
+                for h in found
+            ]
+        except (MeshmarkError, KeyError, ValueError) as exc:
+            log.warning("skipped registering %s to asset %s: %s", path, asset_id,
+                        exc if isinstance(exc, MeshmarkError) else type(exc).__name__)
+            stage.skipped.append(asset_id)
+            continue
+        stage.tested += 1
+        for hypothesis, scores in reads:
+            stage.hypotheses[(asset_id, hypothesis.index)] = hypothesis
+            stage.candidates += [
+                Candidate(asset_id, owner, score, verdict_for(score, settings.match_threshold),
+                          hypothesis.index)
+                for owner, score in scores.items()
+            ]
+        if any(c.verdict == MATCH for c in stage.candidates):
+            break  # every probability already counts the hypotheses not read
+    return stage
 
 
 def verify_file(
@@ -267,9 +380,23 @@ def _verify_file(
     codeword = owner_codeword(key.secret, owner_id, key.n_bits)
     score = api.detect(analysis, key, {owner_id: codeword}, n_candidates=1)[owner_id]
     candidate = Candidate(asset.id, owner_id, score, verdict_for(score, settings.match_threshold))
-    result = ScanResult(path, file_sha256, candidate.verdict, [candidate], 1, 1)
+    stage = _Stage()
+    if candidate.verdict != MATCH and key.profile == robust.PROFILE:
+        # Not read blind: register the suspect to the asset's original (one pair, so the
+        # correction counts the blind poses and MAX_ALIGNMENTS registered readings).
+        stage = _registration_stage(
+            path, mesh, _poses_per_candidate({key.profile: analysis}), settings=settings,
+            repo=repo, only=(asset.id, owner_id),
+        )
+        best = min(stage.candidates, key=lambda c: c.score.log10_false_alarm, default=None)
+        if best is not None and best.score.log10_false_alarm < score.log10_false_alarm:
+            candidate = best
+    result = ScanResult(path, file_sha256, candidate.verdict, [candidate], 1, 1,
+                        registration_tests=stage.planned, tests=stage.n_tests)
     result = replace(result, audit_id=_audit(repo, result, mode="verify"))
-    return candidate, result, ScanContext(mesh, {key.profile: analysis}, 1, None)
+    return candidate, result, ScanContext(
+        mesh, {key.profile: analysis}, 1, None, stage.n_tests, stage.hypotheses
+    )
 
 
 def _audit(repo: Repository, result: ScanResult, *, mode: str) -> int | None:

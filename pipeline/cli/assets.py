@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -58,3 +59,36 @@ def show(
             for c in copies
         ],
     )
+
+
+@app.command("reindex")
+def reindex(
+    ctx: typer.Context,
+    asset_ids: Annotated[list[str] | None, typer.Argument(metavar="[ASSET]...")] = None,
+    path: Annotated[
+        Path | None,
+        typer.Option("--path", help="The original file (checked against the asset's hash)."),
+    ] = None,
+    as_json: Annotated[bool, JSON_OPTION] = False,
+) -> None:
+    """Build the registration reference of assets from their original file (default: every
+    asset without one, read from the path it was registered from)."""
+    from meshmark.pipeline.errors import ReindexError
+    from meshmark.pipeline.reindex import reindex as run
+
+    settings = state(ctx).settings()
+    with state(ctx).repository(settings) as repo:
+        results = run(repo, list(asset_ids or []), settings=settings, path=path)
+    if as_json:
+        print_json([r.to_dict() for r in results])
+    else:
+        table(
+            f"{len(results)} asset(s)",
+            ("id", "source", "reference bytes", "error"),
+            [(r.asset_id, r.source, r.reference_bytes or None, r.error) for r in results],
+        )
+    failed = [r for r in results if r.error is not None]
+    if failed:
+        raise ReindexError(
+            f"{len(failed)} of {len(results)} asset(s) not reindexed; first: {failed[0].error}"
+        )

@@ -134,6 +134,8 @@ def _read_candidate(
 ) -> tuple[_Reading, Any]:
     """The candidate's reading again, as the scan scored it, and its key (kept in memory only)."""
     key = load_asset_key(repo, candidate.asset_id)
+    if candidate.alignment is not None:  # read registered: that alignment, the scan's count
+        return _read_registered(candidate, context, repo, key), key
     analysis = context.analyses.get(key.profile)
     if analysis is None:
         analysis = api.analyze(context.mesh, profile=key.profile)
@@ -155,6 +157,27 @@ def _read_candidate(
     return _Reading(
         null_distribution(soft, expected, context.n_candidates), None, context.n_candidates
     ), key
+
+
+def _read_registered(
+    candidate: Candidate, context: ScanContext, repo: Repository, key: Any
+) -> _Reading:
+    """A registered candidate read again in the alignment the scan read it in, corrected for
+    the same ``context.n_tests`` (so the page's figures are the scan's)."""
+    assert candidate.alignment is not None
+    hypothesis = context.hypotheses[(candidate.asset_id, candidate.alignment)]
+    owners = repo.owners_of_assets([candidate.asset_id]).get(candidate.asset_id, [])
+    if context.n_candidates == 1 or candidate.owner_id not in owners:
+        owners = [candidate.owner_id]  # verify scored this one owner alone
+    codewords = {o: owner_codeword(key.secret, o, key.n_bits) for o in owners}
+    cells = robust.read_cells(
+        hypothesis.analysis, key, codewords, candidate.owner_id, context.n_tests,
+        in_original_frame=True,
+    )
+    if cells is None:
+        return _Reading(None, None, context.n_tests)
+    null = null_distribution(cells.soft, codewords[candidate.owner_id], cells.tries)
+    return _Reading(null, cells, cells.tries)
 
 
 def _rigid_own_pose(mesh: Mesh) -> np.ndarray:
@@ -502,7 +525,9 @@ def _figures(result, best, reading, threshold, mode) -> list[Row]:
             Row("Match threshold", f"{threshold:g}"),
         ]
     s = best.score
-    tries = reading.tries if reading is not None else result.pairs_tested
+    tries = reading.tries if reading is not None else (
+        result.tests if best.alignment is not None else result.pairs_tested
+    )
     return [
         Row(
             "Bits compared",
@@ -522,6 +547,15 @@ def _figures(result, best, reading, threshold, mode) -> list[Row]:
             "multiplied by the number of tries below",
         ),
         Row(
+            "Corrected for",
+            f"{tries} tries: the blind search's {tries - result.registration_tests} "
+            f"and {result.registration_tests} registration hypotheses (up to "
+            "the alignments read per asset \u00d7 its customers)",
+            "every (asset, customer) pair, reading pose and registration of the suspect to a "
+            "registered original the " + mode + " could have tried",
+        )
+        if best.alignment is not None
+        else Row(
             "Corrected for",
             f"{result.pairs_tested} candidate(s)"
             + (

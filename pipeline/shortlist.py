@@ -1,0 +1,180 @@
+"""The partial-match shortlist: which registered assets a part of, or a scene holding, a suspect
+may come from, by votes of nearest keypoint descriptors.
+
+Each asset contributes a compact set of its reference's keypoint descriptors (at most
+``INDEX_DESCRIPTORS``, float16), sealed under the master key with its reference
+(:mod:`meshmark.db.repository.references`): they are computed from the original, so nothing of
+them is stored in clear. The index is built in memory from the opened sets the first time a
+process needs it, kept on the database object like the signature shortlist's matrix, and brought
+up to date incrementally (only rows stored since the last build are opened) when assets are
+added; a replaced or deleted row rebuilds it. A suspect's descriptor votes for the asset of its
+nearest indexed descriptor when that one is clearly nearer than the second nearest (Lowe's ratio
+test); the assets with the most votes, and at least ``MIN_VOTES``, are shortlisted.
+"""
+
+from __future__ import annotations
+
+import logging
+import struct
+from dataclasses import dataclass, field
+from datetime import datetime
+from typing import Any
+
+import numpy as np
+
+from meshmark.db.repository import Repository
+
+log = logging.getLogger(__name__)
+
+INDEX_DESCRIPTORS = 64  # per asset: what a registry of 10,000 assets keeps in memory
+MIN_VOTES = 4  # fewer votes than this shortlists nobody
+RATIO = 0.8  # Lowe's ratio test on descriptor distances
+CHUNK = 65536  # indexed descriptors compared with the suspect's at once
+_MAGIC = b"MMDX"
+_HEADER = struct.Struct("<4sII")
+
+
+def index_blob(descriptors: np.ndarray, *, seed: int = 0) -> bytes:
+    """The shortlist's share of a reference: at most ``INDEX_DESCRIPTORS`` of its descriptors
+    (a seeded choice, so reindexing the same original gives the same bytes), float16."""
+    d = np.asarray(descriptors, np.float32)
+    if d.ndim != 2:
+        raise ValueError("descriptors must be a (k, d) array")
+    d = d[np.all(np.isfinite(d), axis=1)]
+    if len(d) > INDEX_DESCRIPTORS:
+        pick = np.random.default_rng(seed).choice(len(d), INDEX_DESCRIPTORS, replace=False)
+        d = d[np.sort(pick)]
+    return _HEADER.pack(_MAGIC, d.shape[0], d.shape[1]) + d.astype("<f2").tobytes()
+
+
+def parse_index_blob(blob: bytes) -> np.ndarray:
+    """(k, d) float32 descriptors of :func:`index_blob`; ValueError for anything else."""
+    if len(blob) < _HEADER.size:
+        raise ValueError("descriptor set too short")
+    magic, k, d = _HEADER.unpack_from(blob)
+    if magic != _MAGIC or len(blob) != _HEADER.size + 2 * k * d:
+        raise ValueError("not a descriptor set")
+    return np.frombuffer(blob, "<f2", offset=_HEADER.size).astype(np.float32).reshape(k, d)
+
+
+@dataclass
+class DescriptorIndex:
+    """Every asset's indexed descriptors in one matrix, and which asset each row is."""
+
+    dim: int | None = None
+    ids: list[str] = field(default_factory=list)
+    seen: dict[str, datetime] = field(default_factory=dict)  # every row read, indexed or not
+    blocks: list[np.ndarray] = field(default_factory=list)
+    owners: list[np.ndarray] = field(default_factory=list)
+    stamp: tuple[int, Any] | None = None
+
+    def add(self, asset_id: str, descriptors: np.ndarray) -> None:
+        """Index one asset's descriptors (a set of another length than the index's is skipped:
+        it was made by another descriptor)."""
+        if len(descriptors) == 0:
+            return
+        if self.dim is None:
+            self.dim = descriptors.shape[1]
+        if descriptors.shape[1] != self.dim:
+            log.warning("skipped the descriptors of asset %s: length %d, the index's is %d",
+                        asset_id, descriptors.shape[1], self.dim)
+            return
+        self.blocks.append(descriptors)
+        self.owners.append(np.full(len(descriptors), len(self.ids), np.int32))
+        self.ids.append(asset_id)
+
+    @property
+    def size(self) -> int:
+        """How many descriptors are indexed."""
+        return sum(len(b) for b in self.blocks)
+
+    def _arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        if len(self.blocks) != 1:  # join what was added since the last query
+            matrix = np.vstack(self.blocks) if self.blocks else np.zeros((0, 1), np.float32)
+            owner = np.concatenate(self.owners) if self.owners else np.zeros(0, np.int32)
+            self.blocks, self.owners = [matrix], [owner]
+        return self.blocks[0], self.owners[0]
+
+    def votes(self, descriptors: np.ndarray) -> dict[str, int]:
+        """Per asset, how many of ``descriptors`` have their nearest indexed descriptor there,
+        clearly nearer than the second nearest (ratio test)."""
+        matrix, owner = self._arrays()
+        q = np.asarray(descriptors, np.float32)
+        if len(matrix) < 2 or q.ndim != 2 or len(q) == 0 or q.shape[1] != matrix.shape[1]:
+            return {}
+        q = q[np.all(np.isfinite(q), axis=1)]
+        best = np.full((len(q), 2), np.inf, np.float32)  # two least squared distances
+        nearest = np.zeros(len(q), np.int64)
+        rows = np.arange(len(q))
+        q_sq = np.einsum("ij,ij->i", q, q)[:, None]
+        for start in range(0, len(matrix), CHUNK):
+            block = matrix[start : start + CHUNK]
+            dist = q_sq - 2.0 * (q @ block.T) + np.einsum("ij,ij->i", block, block)[None, :]
+            j = np.argmin(dist, axis=1)
+            d1 = dist[rows, j]
+            dist[rows, j] = np.inf
+            d2 = dist.min(axis=1) if dist.shape[1] > 1 else np.full(len(q), np.inf, np.float32)
+            # merge (d1, d2) of this block with the running two least
+            new_first = d1 < best[:, 0]
+            second = np.where(new_first, np.minimum(best[:, 0], d2),
+                              np.minimum(best[:, 1], d1))  # fmt: skip
+            best[:, 0] = np.where(new_first, d1, best[:, 0])
+            best[:, 1] = second
+            nearest = np.where(new_first, j + start, nearest)
+        d1, d2 = np.sqrt(np.maximum(best[:, 0], 0.0)), np.sqrt(np.maximum(best[:, 1], 0.0))
+        good = d1 < RATIO * d2
+        counts = np.bincount(owner[nearest[good]], minlength=len(self.ids))
+        return {self.ids[i]: int(c) for i, c in enumerate(counts) if c > 0}
+
+
+def _read_rows(repo: Repository, since: datetime | None, index: DescriptorIndex) -> bool:
+    """Index the rows stored at or after ``since``; False if one of them replaced a row the
+    index already holds (the caller then rebuilds)."""
+    for asset_id, stored_at, blob in repo.reference_indexes(since):
+        if asset_id in index.seen:
+            if index.seen[asset_id] == stored_at:
+                continue
+            return False
+        index.seen[asset_id] = stored_at
+        if blob is None:
+            continue  # the repository logged why
+        try:
+            descriptors = parse_index_blob(blob)
+        except ValueError as exc:
+            log.warning("skipped the descriptors of asset %s: %s", asset_id, exc)
+            continue
+        index.add(asset_id, descriptors)
+    return True
+
+
+def descriptor_index(repo: Repository) -> DescriptorIndex:
+    """The process's index over the registry, brought up to date (see the module docstring)."""
+    database = repo.database
+    stamp = repo.reference_stamp()
+    index: DescriptorIndex | None = database.descriptor_index
+    if index is not None and index.stamp == stamp:
+        return index
+    if (
+        index is not None and index.stamp is not None and index.stamp[1] is not None
+        and _read_rows(repo, index.stamp[1], index) and len(index.seen) == stamp[0]
+    ):
+        index.stamp = stamp  # only additions since the last build
+        return index
+    index = DescriptorIndex()
+    _read_rows(repo, None, index)
+    index.stamp = stamp
+    database.descriptor_index = index
+    log.debug("built the descriptor index: %d assets, %d descriptors", len(index.ids), index.size)
+    return index
+
+
+def shortlist(
+    repo: Repository, descriptors: np.ndarray, k: int, *, min_votes: int = MIN_VOTES
+) -> list[tuple[str, int]]:
+    """At most ``k`` (asset id, votes) with at least ``min_votes``, most votes first."""
+    if k <= 0:
+        return []
+    votes = descriptor_index(repo).votes(descriptors)
+    ranked = sorted(((a, v) for a, v in votes.items() if v >= min_votes),
+                    key=lambda item: (-item[1], item[0]))  # fmt: skip
+    return ranked[:k]
