@@ -89,3 +89,44 @@ def test_a_flipped_byte_is_refused(blob_reference):
     data[len(data) // 2] ^= 0x40
     with pytest.raises(CorruptReferenceError):
         Reference.from_bytes(bytes(data))
+
+
+def test_edge_strength_kernel_is_the_paper_profiles_formulas():
+    """The compiled ES on sample neighbourhoods equals the paper profile's numpy code run on the
+    same neighbourhoods (core/paper/moments.py, edges.py)."""
+    from dataclasses import dataclass
+    from typing import cast
+
+    from scipy.spatial import cKDTree
+
+    from meshmark.core.paper.edges import edge_strength, two_planes
+    from meshmark.core.paper.moments import NeighbourhoodPairs, moment_fit
+    from meshmark.core.registration.kernels import edge_strength as compiled
+    from meshmark.core.registration.sampling import area_sample, voxel_thin
+
+    @dataclass(frozen=True)
+    class Cloud:  # what the paper's fits read of a mesh
+        vertices: np.ndarray
+        vertex_normals: np.ndarray
+
+        @property
+        def n_vertices(self) -> int:
+            return len(self.vertices)
+
+    for mesh in (shapes.box(12), shapes.blob(4)):
+        s = area_sample(mesh, 6000, 0)
+        keep = voxel_thin(s.points, 0.08)
+        P, N = s.points[keep], s.normals[keep]
+        _, nbr = cKDTree(P).query(P, k=16)
+        n, k = nbr.shape
+        pairs = NeighbourhoodPairs(np.repeat(np.arange(n), k), nbr.ravel(), np.full(n, float(k)))
+        cloud = cast(Mesh, Cloud(P, N))
+        nbar = N[nbr].mean(axis=1)
+        nbar /= np.linalg.norm(nbar, axis=1, keepdims=True)
+        planes = two_planes(cloud, pairs, moment_fit(cloud, pairs, nbar), np.full(n, 0.08))
+        es, valid = compiled(P, N, nbr, 0.08)
+        agree = valid == planes.valid
+        assert agree.mean() > 0.995  # a fit on the edge of degeneracy may flip
+        both = valid & planes.valid
+        assert both.sum() > 100
+        np.testing.assert_allclose(es[both], edge_strength(cloud, planes)[both], atol=1e-6)

@@ -19,9 +19,11 @@ _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
 
 @_jit
-def _spfh(P, N, nbr, dist, radius, out):  # pragma: no cover - compiled
+def _spfh(P, N, nbr, dist, radius, needed, out):  # pragma: no cover - compiled
     n, k = nbr.shape
     for i in range(n):
+        if not needed[i]:
+            continue
         count = 0
         for jj in range(k):
             j = nbr[i, jj]
@@ -114,7 +116,11 @@ def fpfh(
     nbr = np.ascontiguousarray(nbr, np.int64)
     dist = np.ascontiguousarray(dist, np.float64)
     S = np.zeros((len(P), DIM))
-    _spfh(P, N, nbr, dist, float(radius), S)
+    centres = np.ascontiguousarray(centres, np.int64)
+    needed = np.zeros(len(P) + 1, np.bool_)  # the centres and their neighbours (n: none)
+    needed[nbr[centres].ravel()] = True
+    needed[centres] = True
+    _spfh(P, N, nbr, dist, float(radius), needed, S)
     out = np.zeros((len(centres), DIM))
-    _fpfh(S, nbr, dist, float(radius), np.ascontiguousarray(centres, np.int64), out)
+    _fpfh(S, nbr, dist, float(radius), centres, out)
     return out.astype(np.float32)

@@ -16,8 +16,8 @@ from meshmark.core.registration import descriptors, keypoints
 from meshmark.core.registration.sampling import voxel_thin
 
 VOXEL = 0.05  # voxel side of the thinned sample, in sizes
-DESCRIPTOR_RADIUS = 0.25  # FPFH neighbourhood radius, in sizes
-DESCRIPTOR_NEIGHBOURS = 64  # most neighbours an FPFH histogram reads
+DESCRIPTOR_RADIUS = 0.22  # FPFH neighbourhood radius, in sizes
+DESCRIPTOR_NEIGHBOURS = 48  # most neighbours an FPFH histogram reads
 MAX_POINTS = 12_000  # most thinned points a view describes (a random subset beyond)
 
 

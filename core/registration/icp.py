@@ -15,9 +15,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-ITERATIONS = 24
+COARSE = 10  # iterations on a subset of the reference's points, trimming START -> 1 voxel
+FINE = 4  # iterations on every point, trimming 1 -> END voxels
+COARSE_POINTS = 1000
 START = 3.0  # first trimming distance, in reference voxels
 END = 0.6  # last one
+ABORT = 0.15  # a start whose subset is less present than this after the coarse stage is dropped
 NORMAL_AGREEMENT = 0.5  # cosine between matched normals
 MATCH = 0.75  # distance (reference voxels) at which a reference point counts as present
 
@@ -91,14 +94,38 @@ def refine(
 ) -> Fit:
     """Refine ``start`` (reference -> suspect) by trimmed point-to-plane ICP; ``voxel`` and
     ``radius`` in reference units; ``axes``: per-axis scales (else one scale)."""
-    X = np.asarray(ref_points, np.float64)
-    NX = np.asarray(ref_normals, np.float64)
+    X_all = np.asarray(ref_points, np.float64)
+    NX_all = np.asarray(ref_normals, np.float64)
     m = start
-    steps = np.geomspace(START, END, ITERATIONS)
+    subset = np.arange(len(X_all))
+    if len(subset) > COARSE_POINTS:
+        subset = np.random.default_rng(0).choice(len(X_all), COARSE_POINTS, replace=False)
+    stages = [(subset, np.geomspace(START, 1.0, COARSE)), (None, np.geomspace(1.0, END, FINE))]
+    for rows, steps in stages:
+        X = X_all if rows is None else X_all[rows]
+        NX = NX_all if rows is None else NX_all[rows]
+        m = _iterate(m, X, NX, tree, target_points, target_normals, voxel, steps, axes)
+        if m is None:
+            return Fit(start, 0.0, np.inf, np.zeros(len(X_all), bool))
+        if rows is not None:
+            keep = _pairs(m, X, NX, tree, target_normals, voxel)[4]
+            if np.mean(keep) < ABORT:
+                return Fit(m, float(np.mean(keep)), np.inf, np.zeros(len(X_all), bool))
+    X, NX = X_all, NX_all
+    y, n, _, _, keep, idx = _pairs(m, X, NX, tree, target_normals, MATCH * voxel)
+    r = np.sum(n * (y - target_points[idx]), axis=1)
+    unit = float(np.cbrt(abs(np.linalg.det(m.linear))))
+    rmse = float(np.sqrt(np.mean(r[keep] ** 2))) / unit / radius if np.any(keep) else np.inf
+    return Fit(m, float(np.mean(keep)), rmse, keep)
+
+
+def _iterate(m, X, NX, tree, target_points, target_normals, voxel, steps, axes):
+    """Gauss-Newton steps of the trimmed point-to-plane problem, one per trimming distance;
+    None if too few pairs remain."""
     for tau in steps:
         y, n, x_c, z, keep, idx = _pairs(m, X, NX, tree, target_normals, tau * voxel)
         if np.count_nonzero(keep) < 12:
-            break
+            return None
         y, n, x_c, z = y[keep], n[keep], x_c[keep], z[keep]
         r = np.sum(n * (y - target_points[idx[keep]]), axis=1)
         cols = [np.cross(z, n)]
@@ -117,11 +144,7 @@ def refine(
         else:
             d, dt = np.full(3, delta[3]), delta[4:7]
         m = AxisMap(rodrigues(w) @ m.rotation, m.scales * (1.0 + d), m.centre, m.offset + dt)
-    y, n, _, _, keep, idx = _pairs(m, X, NX, tree, target_normals, MATCH * voxel)
-    r = np.sum(n * (y - target_points[idx]), axis=1)
-    unit = float(np.cbrt(abs(np.linalg.det(m.linear))))
-    rmse = float(np.sqrt(np.mean(r[keep] ** 2))) / unit / radius if np.any(keep) else np.inf
-    return Fit(m, float(np.mean(keep)), rmse, keep)
+    return m
 
 
 def _pairs(m: AxisMap, X, NX, tree, TN, tau_ref):

@@ -2,10 +2,11 @@
 smooth shape has too few of them.
 
 **Edge points** are Kuo et al.'s edge vertices (docs/PAPER.md eqs. 1-21) computed on a sample's
-k-nearest-neighbour neighbourhoods instead of mesh rings, by the paper profile's own code
+k-nearest-neighbour neighbourhoods instead of mesh rings, with the paper profile's formulas
 (:mod:`meshmark.core.paper.moments`, :mod:`meshmark.core.paper.edges`): the moment-preserving
 two-point fit in a local frame, the two planes, and the edge strength ES in units of the sample's
-spacing (scale-free). Rings count edges, so they change with the resolution; a neighbourhood of
+spacing (scale-free), compiled in :mod:`.kernels` (the same formulas; tested against the
+paper profile's code). Rings count edges, so they change with the resolution; a neighbourhood of
 a fixed number of voxel-thinned samples is a fixed fraction of the model's size instead. A
 keypoint is a point whose ES exceeds the paper's threshold and is largest among its neighbours.
 
@@ -18,13 +19,11 @@ an organic shape. They are added when the edge points are fewer than ``MIN_EDGE_
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import cast
 
 import numpy as np
 
-from meshmark.core.mesh import Mesh
-from meshmark.core.paper.edges import ES_FLOOR, edge_strength, two_planes
-from meshmark.core.paper.moments import NeighbourhoodPairs, moment_fit
+from meshmark.core.paper.edges import ES_FLOOR
+from meshmark.core.registration.kernels import edge_strength, surface_variation
 
 DETECT_NEIGHBOURS = 16  # the moment fit's and the curvature's neighbourhood, in samples
 MIN_EDGE_POINTS = 48  # fewer edge points than this: curvature points are added
@@ -32,50 +31,13 @@ EDGE = 0
 CURVATURE = 1
 
 
-@dataclass(frozen=True)
-class _Cloud:
-    """What the paper's moment and plane fits read of a mesh: positions and normals."""
-
-    vertices: np.ndarray
-    vertex_normals: np.ndarray
-
-    @property
-    def n_vertices(self) -> int:
-        return len(self.vertices)
-
-
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Detected:
     """``index`` (k,) into the sample, ``score`` (k,), ``kind`` (k,) EDGE or CURVATURE."""
 
     index: np.ndarray
     score: np.ndarray
     kind: np.ndarray
-
-
-def edge_strengths(
-    points: np.ndarray, normals: np.ndarray, nbr: np.ndarray, spacing: float
-) -> tuple[np.ndarray, np.ndarray]:
-    """(n,) ES of every sample point over its ``nbr`` (n, k) neighbourhood (itself first), and
-    (n,) whether the fit is valid (the paper's degenerate cases excluded)."""
-    n, k = nbr.shape
-    centre = np.repeat(np.arange(n), k)
-    pairs = NeighbourhoodPairs(centre, nbr.ravel(), np.full(n, float(k)))
-    cloud = cast(Mesh, _Cloud(points, normals))  # the fits read .vertices and .vertex_normals
-    nbar = normals[nbr].mean(axis=1)
-    nbar /= np.maximum(np.linalg.norm(nbar, axis=1, keepdims=True), 1e-300)
-    fit = moment_fit(cloud, pairs, nbar)
-    planes = two_planes(cloud, pairs, fit, np.full(n, float(spacing)))
-    return edge_strength(cloud, planes), planes.valid
-
-
-def surface_variation(points: np.ndarray, nbr: np.ndarray) -> np.ndarray:
-    """(n,) smallest covariance eigenvalue over their sum, per neighbourhood (0 on a plane)."""
-    X = points[nbr]
-    X = X - X.mean(axis=1, keepdims=True)
-    C = np.einsum("nki,nkj->nij", X, X)
-    vals = np.linalg.eigvalsh(C)
-    return vals[:, 0] / np.maximum(vals.sum(axis=1), 1e-300)
 
 
 def local_maxima(score: np.ndarray, nbr: np.ndarray, candidate: np.ndarray) -> np.ndarray:
@@ -93,7 +55,7 @@ def detect(
 ) -> Detected:
     """At most ``limit`` keypoints: edge points, then curvature points if the edge points are
     fewer than ``MIN_EDGE_POINTS`` (``nbr``: each point's neighbours, itself first)."""
-    es, valid = edge_strengths(points, normals, nbr, spacing)
+    es, valid = edge_strength(points, normals, nbr, spacing)
     tau = max(float(es[valid].mean()), ES_FLOOR) if np.any(valid) else np.inf
     edge = local_maxima(es, nbr, valid & (es > tau))[:limit]
     index, score = [edge], [es[edge]]
