@@ -7,9 +7,10 @@ Each asset contributes a compact set of its reference's keypoint descriptors (at
 them is stored in clear. The index is built in memory from the opened sets the first time a
 process needs it, kept on the database object like the signature shortlist's matrix, and brought
 up to date incrementally (only rows stored since the last build are opened) when assets are
-added; a replaced or deleted row rebuilds it. A suspect's descriptor votes for the asset of its
-nearest indexed descriptor when that one is clearly nearer than the second nearest (Lowe's ratio
-test); the assets with the most votes, and at least ``MIN_VOTES``, are shortlisted.
+added; a replaced or deleted row rebuilds it. A suspect's descriptor votes for the assets of its
+nearest indexed descriptors, shared among every asset about as near (:meth:`DescriptorIndex.votes`,
+a ratio test that tolerates look-alike assets); the assets with the most votes, and at least
+``MIN_VOTES``, are shortlisted.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ log = logging.getLogger(__name__)
 INDEX_DESCRIPTORS = 64  # per asset: what a registry of 10,000 assets keeps in memory
 MIN_VOTES = 4  # fewer votes than this shortlists nobody
 RATIO = 0.8  # Lowe's ratio test on descriptor distances
+NEIGHBOURS = 16  # nearest indexed descriptors a suspect's descriptor looks at
 CHUNK = 65536  # indexed descriptors compared with the suspect's at once
 _MAGIC = b"MMDX"
 _HEADER = struct.Struct("<4sII")
@@ -95,36 +97,40 @@ class DescriptorIndex:
             self.blocks, self.owners = [matrix], [owner]
         return self.blocks[0], self.owners[0]
 
-    def votes(self, descriptors: np.ndarray) -> dict[str, int]:
-        """Per asset, how many of ``descriptors`` have their nearest indexed descriptor there,
-        clearly nearer than the second nearest (ratio test)."""
+    def votes(self, descriptors: np.ndarray) -> dict[str, float]:
+        """Per asset, the votes of ``descriptors``: each one's ``NEIGHBOURS`` nearest indexed
+        descriptors that are about as near as its nearest (within ``1 / RATIO`` of it, the ratio
+        test) name the assets it may come from; it gives each of them ``1 / their number``. A
+        distinctive descriptor gives its asset a whole vote; one that many assets share (or
+        identical models registered many times) gives each a sliver."""
         matrix, owner = self._arrays()
         q = np.asarray(descriptors, np.float32)
-        if len(matrix) < 2 or q.ndim != 2 or len(q) == 0 or q.shape[1] != matrix.shape[1]:
+        if len(matrix) == 0 or q.ndim != 2 or len(q) == 0 or q.shape[1] != matrix.shape[1]:
             return {}
         q = q[np.all(np.isfinite(q), axis=1)]
-        best = np.full((len(q), 2), np.inf, np.float32)  # two least squared distances
-        nearest = np.zeros(len(q), np.int64)
-        rows = np.arange(len(q))
+        k = min(NEIGHBOURS, len(matrix))
+        best = np.full((len(q), 0), np.inf, np.float32)  # k least squared distances so far
+        where = np.zeros((len(q), 0), np.int64)
         q_sq = np.einsum("ij,ij->i", q, q)[:, None]
         for start in range(0, len(matrix), CHUNK):
             block = matrix[start : start + CHUNK]
             dist = q_sq - 2.0 * (q @ block.T) + np.einsum("ij,ij->i", block, block)[None, :]
-            j = np.argmin(dist, axis=1)
-            d1 = dist[rows, j]
-            dist[rows, j] = np.inf
-            d2 = dist.min(axis=1) if dist.shape[1] > 1 else np.full(len(q), np.inf, np.float32)
-            # merge (d1, d2) of this block with the running two least
-            new_first = d1 < best[:, 0]
-            second = np.where(new_first, np.minimum(best[:, 0], d2),
-                              np.minimum(best[:, 1], d1))  # fmt: skip
-            best[:, 0] = np.where(new_first, d1, best[:, 0])
-            best[:, 1] = second
-            nearest = np.where(new_first, j + start, nearest)
-        d1, d2 = np.sqrt(np.maximum(best[:, 0], 0.0)), np.sqrt(np.maximum(best[:, 1], 0.0))
-        good = d1 < RATIO * d2
-        counts = np.bincount(owner[nearest[good]], minlength=len(self.ids))
-        return {self.ids[i]: int(c) for i, c in enumerate(counts) if c > 0}
+            kk = min(k, dist.shape[1])
+            part = np.argpartition(dist, kk - 1, axis=1)[:, :kk] if kk < dist.shape[1] else (
+                np.broadcast_to(np.arange(dist.shape[1]), dist.shape).copy()
+            )
+            merged = np.hstack([best, np.take_along_axis(dist, part, axis=1)])
+            index = np.hstack([where, part + start])
+            keep = np.argsort(merged, axis=1)[:, :k]
+            best = np.take_along_axis(merged, keep, axis=1)
+            where = np.take_along_axis(index, keep, axis=1)
+        d = np.sqrt(np.maximum(best, 0.0))
+        near = d <= d[:, :1] / RATIO
+        votes = np.zeros(len(self.ids))
+        for row in range(len(q)):
+            assets = np.unique(owner[where[row][near[row]]])
+            votes[assets] += 1.0 / len(assets)
+        return {self.ids[i]: float(v) for i, v in enumerate(votes) if v > 0}
 
 
 def _read_rows(repo: Repository, since: datetime | None, index: DescriptorIndex) -> bool:
@@ -169,8 +175,8 @@ def descriptor_index(repo: Repository) -> DescriptorIndex:
 
 
 def shortlist(
-    repo: Repository, descriptors: np.ndarray, k: int, *, min_votes: int = MIN_VOTES
-) -> list[tuple[str, int]]:
+    repo: Repository, descriptors: np.ndarray, k: int, *, min_votes: float = MIN_VOTES
+) -> list[tuple[str, float]]:
     """At most ``k`` (asset id, votes) with at least ``min_votes``, most votes first."""
     if k <= 0:
         return []

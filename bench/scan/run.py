@@ -71,7 +71,9 @@ from meshmark.core.keys import AssetKey as CoreAssetKey
 from meshmark.core.signature import shape_signature
 from meshmark.db.models import Asset, IssuedCopy, utcnow
 from meshmark.db.repository import Repository, new_asset_id
+from meshmark.pipeline import registered as registered_mod
 from meshmark.pipeline import scan as scan_mod
+from meshmark.pipeline import shortlist as descriptor_shortlist
 from meshmark.pipeline.config import Settings, load_settings
 from meshmark.pipeline.connect import open_repository
 from meshmark.pipeline.embed import embed_file, load_asset_key
@@ -91,6 +93,7 @@ BATCH = 1000
 NOISE_LEVEL = 1e-3  # of the mean vertex-centroid distance
 MARKED_OWNER = "owner-03"
 NOISY_OWNER = "owner-07"
+CROPPED_OWNER = "owner-05"
 FOREIGN_SEED = 11  # of the never-registered model (the real asset is blob(5) of seed 7)
 KEY_POOL = 16  # real keys the fillers are dealt
 POOL_SEED = 2000  # of the pool's models
@@ -108,8 +111,11 @@ def payload_hex(codeword: np.ndarray) -> str:
 class Filler:
     """Makes filler assets one by one: signature, key blob, 10 issued copies."""
 
-    def __init__(self, pool: list[CoreAssetKey], seed: int = 12345) -> None:
+    def __init__(
+        self, pool: list[CoreAssetKey], references: list[tuple[bytes, bytes]], seed: int = 12345
+    ) -> None:
         self.pool = pool
+        self.references = references
         self.rng = np.random.default_rng(seed)
         self.count = 0
         self.signature_s = 0.0
@@ -132,6 +138,7 @@ class Filler:
             "n_faces": mesh.n_faces,
             "signature": signature,
             "key": key,
+            "reference": self.references[i % len(self.references)],
             "issues": [
                 (
                     owner,
@@ -143,14 +150,19 @@ class Filler:
         }
 
 
-def key_pool(n_bits: int, snr_db: float) -> tuple[list[CoreAssetKey], float]:
-    """``KEY_POOL`` real keys of generated models (see the module docstring), and the seconds."""
+def key_pool(
+    n_bits: int, snr_db: float
+) -> tuple[list[CoreAssetKey], list[tuple[bytes, bytes]], float]:
+    """``KEY_POOL`` real keys of generated models (see the module docstring), the registration
+    references of the same models, and the seconds."""
     t0 = time.perf_counter()
-    pool = []
+    pool, references = [], []
     for j in range(KEY_POOL):
-        analysis = api.analyze(blob(5, seed=POOL_SEED + j))
+        model = blob(5, seed=POOL_SEED + j)
+        analysis = api.analyze(model)
         pool.append(api.create_key(analysis, n_bits, target_snr_db=snr_db))
-    return pool, time.perf_counter() - t0
+        references.append(registered_mod.reference_blobs(model))
+    return pool, references, time.perf_counter() - t0
 
 
 def add_through_api(repo: Repository, f: dict) -> None:
@@ -164,6 +176,7 @@ def add_through_api(repo: Repository, f: dict) -> None:
         n_bits=f["key"].n_bits,
         key_blob=f["key"].to_bytes(),
         asset_id=f["asset_id"],
+        reference=f["reference"],
     )
     for owner, payload, out_hash in f["issues"]:
         repo.record_issue(
@@ -197,6 +210,7 @@ def add_batch(repo: Repository, fillers: list[dict]) -> None:
         session.flush()
         # the repository's own sealing (AES-GCM under the master key, asset id as AAD)
         session.add_all(repo._seal(f["asset_id"], f["key"].to_bytes()) for f in fillers)
+        session.add_all(repo._seal_reference(f["asset_id"], *f["reference"]) for f in fillers)
         session.add_all(
             IssuedCopy(
                 asset_id=f["asset_id"],
@@ -251,16 +265,38 @@ def make_files(root: Path, settings: Settings, repo: Repository) -> tuple[dict, 
     amplitude = NOISE_LEVEL * np.mean(np.linalg.norm(V - V.mean(axis=0), axis=1))
     V = V + np.random.default_rng(3).uniform(-amplitude, amplitude, V.shape)
     write_ply_mesh(noisy, V, doc.faces)
+    cropped = root / "suspects" / "crop30-reposed.ply"
+    doc = read_mesh(by_owner[CROPPED_OWNER])
+    write_ply_mesh(cropped, *crop_and_repose(np.asarray(doc.positions, np.float64), doc.faces))
     foreign = root / "suspects" / "foreign.ply"
     other = blob(5, seed=FOREIGN_SEED)
     write_ply_mesh(foreign, other.vertices, other.faces)
     files = {
         "marked": (by_owner[MARKED_OWNER], MARKED_OWNER),
         "marked+noise": (noisy, NOISY_OWNER),
+        "crop30+repose": (cropped, CROPPED_OWNER),
         "unmarked": (source, None),
         "foreign": (foreign, None),
     }
     return files, asset_id, load_asset_key(repo, asset_id)
+
+
+def crop_and_repose(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """30 % of the vertices cut away by a fixed oblique plane, then a rotation, scale 2.5 and a
+    move of ten radii (seeded): what only the registration stage can read."""
+    d = np.array([1.0, 2.0, 0.5]) / np.linalg.norm([1.0, 2.0, 0.5])
+    h = V @ d
+    keep = h >= np.quantile(h, 0.3)
+    faces = np.asarray(F)[keep[np.asarray(F)].all(axis=1)]
+    used = np.unique(faces)
+    remap = -np.ones(len(V), np.int64)
+    remap[used] = np.arange(len(used))
+    q, r = np.linalg.qr(np.random.default_rng(5).normal(size=(3, 3)))
+    q = q * np.sign(np.diag(r))
+    c = V.mean(axis=0)
+    radius = float(np.max(np.linalg.norm(V - c, axis=1)))
+    moved = 2.5 * (V[used] - c) @ q.T + c + 10.0 * radius * np.array([0.6, -0.8, 0.0])
+    return moved, remap[faces]
 
 
 # --------------------------------------------------------------------------- timing
@@ -278,12 +314,17 @@ class PhaseTimers:
         (scan_mod, "owner_codeword", "codewords"),
         (api, "detect", "key tests (detect)"),
         (scan_mod, "_audit", "audit write"),
+        (registered_mod, "describe", "describe suspect"),
+        (descriptor_shortlist, "shortlist", "descriptor shortlist"),
+        (registered_mod, "hypotheses", "register (+ analyse each alignment)"),
     ]
     NESTED = [(scan_mod, "shape_signature", "  of which signature")]
     REPO_METHODS = [
         ("owners_of_assets", "plan (owners)"),
         ("sealed_keys", "key load (decrypt)"),
         ("open_key", "key load (decrypt)"),
+        ("sealed_references", "reference load (decrypt)"),
+        ("open_reference", "reference load (decrypt)"),
     ]
 
     def __init__(self, repo: Repository) -> None:
@@ -405,9 +446,24 @@ def verify_once(path: Path, settings: Settings, repo: Repository, expect) -> dic
 
 def shortlist_rank(repo: Repository, path: Path, asset_id: str, k: int) -> int | None:
     """Where the real asset lands in the signature shortlist (1 = nearest), None if absent."""
-    mesh = scan_mod._read_analysis_mesh(path)
+    mesh = scan_mod._read_analysis_mesh(path, _SETTINGS[0])
     ids = repo.shortlist(shape_signature(mesh), k)
     return ids.index(asset_id) + 1 if asset_id in ids else None
+
+
+def descriptor_rank(repo: Repository, path: Path, asset_id: str) -> int | None:
+    """Where the real asset lands in the partial-match (descriptor) shortlist, None if absent
+    from its ``REGISTRATION_K``."""
+    features = registered_mod.describe(scan_mod._read_analysis_mesh(path, _SETTINGS[0]))
+    if features is None:
+        return None
+    ids = [a for a, _ in descriptor_shortlist.shortlist(
+        repo, features.descriptors, registered_mod.REGISTRATION_K
+    )]
+    return ids.index(asset_id) + 1 if asset_id in ids else None
+
+
+_SETTINGS: list[Settings] = []
 
 
 def profile_scan(path, settings, repo) -> tuple[str, str]:
@@ -436,6 +492,10 @@ PHASE_ORDER = [
     "analysis",
     "codewords",
     "key tests (detect)",
+    "describe suspect",
+    "descriptor shortlist",
+    "register (+ analyse each alignment)",
+    "reference load (decrypt)",
     "audit write",
 ]
 
@@ -569,8 +629,9 @@ def render(meta: dict, rows: dict, noisy: dict, k1: dict, build: dict, prof: str
         "## Results",
         "",
         "| assets | file | median ms (wall) | min-max ms | median CPU ms | assets tested | "
-        "pairs tested | verdict (best owner, log10 p) | real asset's shortlist rank | correct |",
-        "|---:|---|---:|---:|---:|---:|---:|---|---:|---|",
+        "pairs tested | verdict (best owner, log10 p) | real asset's shortlist rank | "
+        "descriptor shortlist rank | correct |",
+        "|---:|---|---:|---:|---:|---:|---:|---|---:|---:|---|",
     ]
     for size in sizes:
         for name in files:
@@ -579,9 +640,18 @@ def render(meta: dict, rows: dict, noisy: dict, k1: dict, build: dict, prof: str
                 f"| {size:,} | {name} | {fmt_ms(r['median_s'])} | "
                 f"{fmt_ms(r['min_s'])}-{fmt_ms(r['max_s'])} | {fmt_ms(r['cpu_median_s'])} | "
                 f"{r['assets_tested']} | {r['pairs_tested']} | {_verdict(r)} | "
-                f"{r['real_asset_rank']} | {_ok(r['errors'])} |"
+                f"{r['real_asset_rank']} | {r.get('descriptor_rank')} | {_ok(r['errors'])} |"
             )
     lines += [
+        "",
+        f"crop30+repose: {CROPPED_OWNER}'s copy, 30 % cut away by an oblique plane, rotated, "
+        "scaled 2.5x and moved ten radii: the blind search reads nothing, the registration "
+        "stage (descriptor shortlist of at most "
+        f"{registered_mod.REGISTRATION_K}, register, read) must name the owner. Filler assets "
+        f"carry the registration references of the {KEY_POOL} key-pool models (dealt with "
+        "their keys, sealed like them), so the descriptor index holds as many descriptors as "
+        "distinct references would; identical sets share their votes, so the real asset's "
+        "rank is against look-alike blobs that each count once per pool model.",
         "",
         f"marked+noise, one scan per size (must name {NOISY_OWNER}):",
         "",
@@ -647,7 +717,8 @@ def _line(name: str, r: dict) -> str:
     return (
         f"  {name:13s} {fmt_ms(r['median_s']):>7s} ms (cpu {fmt_ms(r['cpu_median_s'])})  "
         f"assets {r['assets_tested']:3d} pairs {r['pairs_tested']:4d}  {_verdict(r)} "
-        f"rank {r['real_asset_rank']}" + (f"  ERRORS {r['errors']}" if r["errors"] else "")
+        f"rank {r['real_asset_rank']} descriptor rank {r.get('descriptor_rank')}"
+        + (f"  ERRORS {r['errors']}" if r["errors"] else "")
     )
 
 
@@ -677,6 +748,7 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="meshmark-bench-scan-") as tmp:
         root = Path(tmp)
         settings = load_settings(home=root / "home", environ={})
+        _SETTINGS.append(settings)
         repo = open_repository(settings, create=True)
         try:
             for owner in OWNER_POOL:
@@ -693,10 +765,11 @@ def main(argv: list[str] | None = None) -> int:
                 snr=settings.target_snr_db,
                 shortlist_k=settings.shortlist_k,
             )
-            timed = {k: files[k] for k in ("marked", "unmarked", "foreign")}
-            pool, meta["pool_s"] = key_pool(real_key.n_bits, settings.target_snr_db)
-            print(f"  key pool: {KEY_POOL} keys in {meta['pool_s']:.1f} s", flush=True)
-            filler = Filler(pool)
+            timed = {k: files[k] for k in ("marked", "unmarked", "foreign", "crop30+repose")}
+            pool, references, meta["pool_s"] = key_pool(real_key.n_bits, settings.target_snr_db)
+            print(f"  key pool: {KEY_POOL} keys and references in {meta['pool_s']:.1f} s",
+                  flush=True)
+            filler = Filler(pool, references)
             for size in sizes:
                 build[size] = grow(repo, filler, size)
                 print(f"{size} assets (grown in {build[size]:.1f} s):", flush=True)
@@ -706,6 +779,7 @@ def main(argv: list[str] | None = None) -> int:
                     r["real_asset_rank"] = shortlist_rank(
                         repo, path, asset_id, settings.shortlist_k
                     )
+                    r["descriptor_rank"] = descriptor_rank(repo, path, asset_id)
                     rows[size][name] = r
                     print(_line(name, r), flush=True)
                 path, owner = files["marked+noise"]
