@@ -293,6 +293,8 @@ def crop_and_repose(V: np.ndarray, F: np.ndarray) -> tuple[np.ndarray, np.ndarra
     remap[used] = np.arange(len(used))
     q, r = np.linalg.qr(np.random.default_rng(5).normal(size=(3, 3)))
     q = q * np.sign(np.diag(r))
+    if np.linalg.det(q) < 0:  # a rotation, not a mirror image
+        q[:, 0] = -q[:, 0]
     c = V.mean(axis=0)
     radius = float(np.max(np.linalg.norm(V - c, axis=1)))
     moved = 2.5 * (V[used] - c) @ q.T + c + 10.0 * radius * np.array([0.6, -0.8, 0.0])
