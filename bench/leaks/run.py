@@ -111,7 +111,8 @@ def placed(mesh: Mesh, centre: np.ndarray, size: float) -> Mesh:
     return mesh.with_vertices((V - V.mean(axis=0)) / radius(V) * size + centre)
 
 
-SLAB = 4.0  # side of the ground slab, in radii of the asset (--slab)
+DEFAULT_SLAB = 4.0  # side of the ground slab, in radii of the asset (--slab)
+SLAB = DEFAULT_SLAB
 
 
 def scene(asset: Mesh, neighbour: Mesh, rng: np.random.Generator) -> Mesh:
@@ -301,7 +302,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--owners", type=int, default=3)
     ap.add_argument("--crops", default="20,30,40,50")
     ap.add_argument("--models", action="store_true", help="also the shared models")
-    ap.add_argument("--slab", type=float, default=SLAB, help="ground slab side, in radii")
+    ap.add_argument("--slab", type=float, default=DEFAULT_SLAB,
+                    help="ground slab side, in radii")
     ap.add_argument("--out", type=Path, default=HERE / "RESULTS.md")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
