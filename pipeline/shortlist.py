@@ -31,7 +31,7 @@ INDEX_DESCRIPTORS = 64  # per asset: what a registry of 10,000 assets keeps in m
 MIN_VOTES = 4  # fewer votes than this shortlists nobody
 RATIO = 0.8  # Lowe's ratio test on descriptor distances
 NEIGHBOURS = 16  # nearest indexed descriptors a suspect's descriptor looks at
-CHUNK = 65536  # indexed descriptors compared with the suspect's at once
+CHUNK = 32768  # indexed descriptors compared with the suspect's at once
 _MAGIC = b"MMDX"
 _HEADER = struct.Struct("<4sII")
 
@@ -69,6 +69,7 @@ class DescriptorIndex:
     blocks: list[np.ndarray] = field(default_factory=list)
     owners: list[np.ndarray] = field(default_factory=list)
     stamp: tuple[int, Any] | None = None
+    _norms: np.ndarray | None = None
 
     def add(self, asset_id: str, descriptors: np.ndarray) -> None:
         """Index one asset's descriptors (a set of another length than the index's is skipped:
@@ -84,52 +85,59 @@ class DescriptorIndex:
         self.blocks.append(descriptors)
         self.owners.append(np.full(len(descriptors), len(self.ids), np.int32))
         self.ids.append(asset_id)
+        self._norms = None
 
     @property
     def size(self) -> int:
         """How many descriptors are indexed."""
         return sum(len(b) for b in self.blocks)
 
-    def _arrays(self) -> tuple[np.ndarray, np.ndarray]:
-        if len(self.blocks) != 1:  # join what was added since the last query
+    def _arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if len(self.blocks) != 1 or self._norms is None:  # join what was added since
             matrix = np.vstack(self.blocks) if self.blocks else np.zeros((0, 1), np.float32)
             owner = np.concatenate(self.owners) if self.owners else np.zeros(0, np.int32)
             self.blocks, self.owners = [matrix], [owner]
-        return self.blocks[0], self.owners[0]
+            self._norms = np.einsum("ij,ij->i", matrix, matrix)
+        return self.blocks[0], self.owners[0], self._norms
 
     def votes(self, descriptors: np.ndarray) -> dict[str, float]:
-        """Per asset, the votes of ``descriptors``: each one's ``NEIGHBOURS`` nearest indexed
-        descriptors that are about as near as its nearest (within ``1 / RATIO`` of it, the ratio
-        test) name the assets it may come from; it gives each of them ``1 / their number``. A
-        distinctive descriptor gives its asset a whole vote; one that many assets share (or
-        identical models registered many times) gives each a sliver."""
-        matrix, owner = self._arrays()
+        """Per asset, the votes of ``descriptors``: each one's nearest indexed descriptors
+        (at most ``NEIGHBOURS``) that are about as near as its nearest (within ``1 / RATIO`` of
+        it, the ratio test) name the assets it may come from; it gives each of them ``1 / their
+        number``. A distinctive descriptor gives its asset a whole vote; one that many assets
+        share (or identical models registered many times) gives each a sliver."""
+        matrix, owner, norms = self._arrays()
         q = np.asarray(descriptors, np.float32)
         if len(matrix) == 0 or q.ndim != 2 or len(q) == 0 or q.shape[1] != matrix.shape[1]:
             return {}
         q = q[np.all(np.isfinite(q), axis=1)]
-        k = min(NEIGHBOURS, len(matrix))
-        best = np.full((len(q), 0), np.inf, np.float32)  # k least squared distances so far
-        where = np.zeros((len(q), 0), np.int64)
         q_sq = np.einsum("ij,ij->i", q, q)[:, None]
+        nearest = np.full(len(q), np.inf, np.float32)  # least squared distance so far
+        rows, cols, dists = [], [], []
+        slack = np.float32(1.0 / RATIO**2)
         for start in range(0, len(matrix), CHUNK):
             block = matrix[start : start + CHUNK]
-            dist = q_sq - 2.0 * (q @ block.T) + np.einsum("ij,ij->i", block, block)[None, :]
-            kk = min(k, dist.shape[1])
-            part = np.argpartition(dist, kk - 1, axis=1)[:, :kk] if kk < dist.shape[1] else (
-                np.broadcast_to(np.arange(dist.shape[1]), dist.shape).copy()
-            )
-            merged = np.hstack([best, np.take_along_axis(dist, part, axis=1)])
-            index = np.hstack([where, part + start])
-            keep = np.argsort(merged, axis=1)[:, :k]
-            best = np.take_along_axis(merged, keep, axis=1)
-            where = np.take_along_axis(index, keep, axis=1)
-        d = np.sqrt(np.maximum(best, 0.0))
-        near = d <= d[:, :1] / RATIO
-        votes = np.zeros(len(self.ids))
-        for row in range(len(q)):
-            assets = np.unique(owner[where[row][near[row]]])
-            votes[assets] += 1.0 / len(assets)
+            dist = q @ block.T  # squared distances, in place: |q|^2 - 2 q.b + |b|^2
+            dist *= -2.0
+            dist += q_sq
+            dist += norms[start : start + CHUNK][None, :]
+            nearest = np.minimum(nearest, dist.min(axis=1))
+            # one pass: keep what is near the nearest found so far (filtered again below)
+            r, c = np.nonzero(dist <= (np.maximum(nearest, 0.0) * slack)[:, None])
+            rows.append(r)
+            cols.append(c + start)
+            dists.append(dist[r, c])
+        r, c, d = np.concatenate(rows), np.concatenate(cols), np.concatenate(dists)
+        near = d <= np.maximum(nearest[r], 0.0) * slack
+        r, c, d = r[near], c[near], d[near]
+        order = np.lexsort((d, r))  # by query, nearest first
+        r, c = r[order], c[order]
+        first = np.searchsorted(r, r)  # rank of each candidate within its query
+        keep = np.arange(len(r)) - first < NEIGHBOURS
+        r, a = r[keep], owner[c[keep]]
+        pairs = np.unique(np.stack([r, a], axis=1), axis=0)  # each (query, asset) once
+        per_query = np.bincount(pairs[:, 0], minlength=len(q))
+        votes = np.bincount(pairs[:, 1], 1.0 / per_query[pairs[:, 0]], len(self.ids))
         return {self.ids[i]: float(v) for i, v in enumerate(votes) if v > 0}
 
 
