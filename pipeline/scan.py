@@ -289,6 +289,8 @@ def _registration_stage(
     """Shortlist by descriptors, register, read every owner in each alignment (see the module
     docstring); ``only`` (asset, owner): verify's one pair, the asset taken without shortlist."""
     stage = _Stage()
+    if only is None and repo.reference_stamp()[0] == 0:
+        return stage  # no asset has a reference: nothing to register to, nothing to describe
     features = registered.describe(mesh)
     if features is None:
         return stage
