@@ -39,11 +39,11 @@ the model's size (:mod:`.sampling`); keypoints by the paper's edge-vertex detect
 neighbourhoods, curvature extrema where a smooth shape has too few (:mod:`.keypoints`); FPFH
 descriptors (:mod:`.descriptors`); the suspect described at several size hypotheses and whitened
 (:mod:`.suspect`); RANSAC over similarities (:mod:`.ransac`); trimmed point-to-plane ICP with one
-or per-axis scales (:mod:`.icp`); :mod:`.register` ties them.
+or per-axis scales (:mod:`.icp`); :mod:`.align` ties them.
 """
 
+from meshmark.core.registration.align import Alignment, register
 from meshmark.core.registration.reference import Reference, build_reference
-from meshmark.core.registration.register import Alignment, register
 from meshmark.core.registration.suspect import SuspectFeatures, describe_suspect
 
 __all__ = [

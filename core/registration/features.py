@@ -18,7 +18,7 @@ from meshmark.core.registration.sampling import voxel_thin
 VOXEL = 0.05  # voxel side of the thinned sample, in sizes
 DESCRIPTOR_RADIUS = 0.22  # FPFH neighbourhood radius, in sizes
 DESCRIPTOR_NEIGHBOURS = 48  # most neighbours an FPFH histogram reads
-MAX_POINTS = 12_000  # most thinned points a view describes (a random subset beyond)
+MAX_POINTS = 16_000  # most thinned points a view describes (a random subset beyond)
 
 
 @dataclass(frozen=True, eq=False)

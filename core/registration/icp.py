@@ -15,12 +15,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-COARSE = 10  # iterations on a subset of the reference's points, trimming START -> 1 voxel
-FINE = 4  # iterations on every point, trimming 1 -> END voxels
-COARSE_POINTS = 1000
-START = 3.0  # first trimming distance, in reference voxels
-END = 0.6  # last one
-ABORT = 0.15  # a start whose subset is less present than this after the coarse stage is dropped
+# (points of the reference used, iterations, trimming distances in reference voxels from, to):
+# a few cheap steps on a small subset first, so that a wrong start is dropped early (ABORT)
+STAGES = ((300, 3, 3.0, 1.5), (1000, 6, 1.5, 1.0), (None, 4, 1.0, 0.6))
+ABORT = 0.15  # a start whose first subset is less present than this (at 1.5 voxels) is dropped
 NORMAL_AGREEMENT = 0.5  # cosine between matched normals
 MATCH = 0.75  # distance (reference voxels) at which a reference point counts as present
 
@@ -96,19 +94,17 @@ def refine(
     ``radius`` in reference units; ``axes``: per-axis scales (else one scale)."""
     X_all = np.asarray(ref_points, np.float64)
     NX_all = np.asarray(ref_normals, np.float64)
-    m = start
-    subset = np.arange(len(X_all))
-    if len(subset) > COARSE_POINTS:
-        subset = np.random.default_rng(0).choice(len(X_all), COARSE_POINTS, replace=False)
-    stages = [(subset, np.geomspace(START, 1.0, COARSE)), (None, np.geomspace(1.0, END, FINE))]
-    for rows, steps in stages:
-        X = X_all if rows is None else X_all[rows]
-        NX = NX_all if rows is None else NX_all[rows]
-        m = _iterate(m, X, NX, tree, target_points, target_normals, voxel, steps, axes)
+    m: AxisMap | None = start
+    order = np.random.default_rng(0).permutation(len(X_all))
+    for stage, (count, iterations, first, last) in enumerate(STAGES):
+        rows = order if count is None else order[:count]
+        X, NX = X_all[rows], NX_all[rows]
+        m = _iterate(m, X, NX, tree, target_points, target_normals, voxel,
+                     np.geomspace(first, last, iterations), axes)  # fmt: skip
         if m is None:
             return Fit(start, 0.0, np.inf, np.zeros(len(X_all), bool))
-        if rows is not None:
-            keep = _pairs(m, X, NX, tree, target_normals, voxel)[4]
+        if stage == 0:
+            keep = _pairs(m, X, NX, tree, target_normals, last * voxel)[4]
             if np.mean(keep) < ABORT:
                 return Fit(m, float(np.mean(keep)), np.inf, np.zeros(len(X_all), bool))
     X, NX = X_all, NX_all

@@ -1,8 +1,10 @@
-"""Descriptor correspondences and RANSAC over similarity transforms, vectorised over trials.
+"""Descriptor correspondences and a geometrically guided RANSAC over similarity transforms.
 
-Three correspondences fix a similarity; trials whose triangles are not similar (side ratios that
-disagree), too small, or of a scale the view does not stand for are dropped before any fit, so
-an unrelated suspect, whose correspondences agree on nothing, costs a few array passes.
+Correspondences between keypoints that are both right preserve their distances up to the
+transform's scale: the scale is found first as the peak of the distance ratios over all pairs of
+correspondences (within the range the view stands for), then triples are drawn only among
+correspondences consistent with each other at that scale. An unrelated suspect, whose
+correspondences agree on nothing, shows no peak and costs a few array passes.
 """
 
 from __future__ import annotations
@@ -11,22 +13,27 @@ from dataclasses import dataclass
 
 import numpy as np
 
-MAX_PAIRS = 300  # correspondences kept, the most similar descriptors first
-TRIALS = 4000  # random triples drawn per view
-SIDE_AGREEMENT = 1.15  # largest ratio between a triangle's three side scales
-MIN_INLIERS = 6  # correspondences a hypothesis must explain to be refined
-MAX_HYPOTHESES = 4  # distinct hypotheses kept per view
+NEAREST = 3  # reference descriptors matched to each suspect keypoint
+MAX_PAIRS = 400  # correspondences kept, the most similar descriptors first
+TRIALS = 300  # triples drawn per scale peak
+SEEDS = 40  # a triple's first correspondence is one of this many most consistent ones
+RATIO_BIN = 0.02  # width of the log-scale histogram's bins
+PEAKS = 2  # scale peaks tried (a symmetric model can have two)
+MIN_PEAK = 6  # pairs of correspondences a scale peak must hold beyond the uniform level
+MIN_INLIERS = 6  # distinct suspect keypoints a hypothesis must explain to be refined
+MAX_HYPOTHESES = 4  # distinct hypotheses kept per view and scale
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Hypothesis:
     """``scale``, ``rotation`` (3, 3), ``translation`` (3,): ``q = scale * rotation @ p + t`` maps
-    the suspect view's points to the reference's; ``inliers`` the correspondences it explains."""
+    the suspect view's points to the reference's; ``support`` the distinct suspect keypoints it
+    explains."""
 
     scale: float
     rotation: np.ndarray
     translation: np.ndarray
-    inliers: np.ndarray
+    support: int
 
     @property
     def matrix(self) -> np.ndarray:
@@ -37,19 +44,20 @@ class Hypothesis:
 
 
 def correspondences(suspect: np.ndarray, reference: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(i_suspect, i_reference) of each side's nearest descriptor in the other (cosine of unit
-    vectors), the most similar ``MAX_PAIRS`` of their union."""
+    """(i_suspect, i_reference): each suspect keypoint's ``NEAREST`` reference descriptors and each
+    reference keypoint's nearest suspect one (cosine of unit vectors), the most similar
+    ``MAX_PAIRS`` of their union."""
     if len(suspect) == 0 or len(reference) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     S = suspect.astype(np.float32) @ reference.astype(np.float32).T
-    a = np.arange(len(suspect))
-    b = np.arange(len(reference))
-    i = np.concatenate([a, S.argmax(axis=0)])
-    j = np.concatenate([S.argmax(axis=1), b])
-    pairs = np.unique(np.column_stack([i, j]), axis=0)
-    sim = S[pairs[:, 0], pairs[:, 1]]
-    order = np.argsort(-sim, kind="stable")[:MAX_PAIRS]
-    return pairs[order, 0], pairs[order, 1]
+    k = min(NEAREST, len(reference))
+    near = np.argpartition(-S, k - 1, axis=1)[:, :k]
+    i = np.concatenate([np.repeat(np.arange(len(suspect)), k), S.argmax(axis=0)])
+    j = np.concatenate([near.ravel(), np.arange(len(reference))])
+    code = np.unique(i * len(reference) + j)
+    i, j = code // len(reference), code % len(reference)
+    order = np.argsort(-S[i, j], kind="stable")[:MAX_PAIRS]
+    return i[order], j[order]
 
 
 def umeyama(X: np.ndarray, Y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -57,27 +65,62 @@ def umeyama(X: np.ndarray, Y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     R (T, 3, 3), t (T, 3))."""
     mx, my = X.mean(axis=1, keepdims=True), Y.mean(axis=1, keepdims=True)
     Xc, Yc = X - mx, Y - my
-    cov = np.einsum("tni,tnj->tij", Yc, Xc) / X.shape[1]
+    cov = np.matmul(np.transpose(Yc, (0, 2, 1)), Xc) / X.shape[1]
     U, S, Vt = np.linalg.svd(cov)
     sign = np.sign(np.linalg.det(U) * np.linalg.det(Vt))
     sign = np.where(sign == 0, 1.0, sign)
     D = np.ones((len(X), 3))
     D[:, 2] = sign
-    R = np.einsum("tij,tj,tjk->tik", U, D, Vt)
+    R = np.matmul(U * D[:, None, :], Vt)
     var = np.mean(np.sum(Xc**2, axis=2), axis=1)
     s = np.sum(S * D, axis=1) / np.maximum(var, 1e-300)
-    t = my[:, 0] - s[:, None] * np.einsum("tij,tj->ti", R, mx[:, 0])
+    t = my[:, 0] - s[:, None] * np.matmul(R, mx[:, 0, :, None])[:, :, 0]
     return s, R, t
 
 
-def _count(s, R, t, P, Q, eps):
-    mapped = s[:, None, None] * np.einsum("tij,nj->tni", R, P) + t[:, None, :]
+def _inliers(s, R, t, P, Q, eps):
+    mapped = s[:, None, None] * np.matmul(P[None], np.transpose(R, (0, 2, 1))) + t[:, None, :]
     return np.sum((mapped - Q[None]) ** 2, axis=2) < eps * eps
+
+
+def _support(members: np.ndarray, suspect_index: np.ndarray) -> np.ndarray:
+    """Distinct suspect keypoints among each row's inliers (T,)."""
+    T = members.shape[0]
+    out = np.zeros(T, np.int64)
+    for row in range(T):
+        out[row] = len(np.unique(suspect_index[members[row]]))
+    return out
+
+
+def scale_peaks(
+    Ds: np.ndarray, Dr: np.ndarray, valid: np.ndarray, expected: float, tolerance: float
+) -> list[float]:
+    """Up to ``PEAKS`` scales (reference length per suspect length) at which pairs of
+    correspondences agree far more than chance would have them."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.log(Dr[valid] / Ds[valid]) - np.log(expected)
+    ratio = ratio[np.abs(ratio) <= np.log(tolerance)]
+    if len(ratio) == 0:
+        return []
+    bins = max(3, int(np.ceil(2 * np.log(tolerance) / RATIO_BIN)))
+    hist, edges = np.histogram(ratio, bins=bins, range=(-np.log(tolerance), np.log(tolerance)))
+    smooth = np.convolve(hist, np.ones(3), mode="same")
+    level = float(np.median(smooth))
+    out: list[float] = []
+    for b in np.argsort(-smooth, kind="stable"):
+        if smooth[b] < level + MIN_PEAK or len(out) >= PEAKS:
+            break
+        if any(abs(np.log(o / expected) - 0.5 * (edges[b] + edges[b + 1])) < 3 * RATIO_BIN
+               for o in out):  # fmt: skip
+            continue
+        out.append(float(expected * np.exp(0.5 * (edges[b] + edges[b + 1]))))
+    return out
 
 
 def ransac(
     P: np.ndarray,
     Q: np.ndarray,
+    suspect_index: np.ndarray,
     expected_scale: float,
     scale_tolerance: float,
     eps: float,
@@ -85,51 +128,65 @@ def ransac(
     seed: int = 0,
 ) -> list[Hypothesis]:
     """Distinct similarity hypotheses mapping ``P`` (m, 3) onto their correspondents ``Q``,
-    best first, each explaining at least ``MIN_INLIERS`` pairs within ``eps`` (reference
-    units); scales within ``scale_tolerance`` (a factor) of ``expected_scale``; triangles with a
-    reference side shorter than ``min_side`` are not tried."""
+    best first, each explaining at least ``MIN_INLIERS`` suspect keypoints
+    (``suspect_index`` (m,): which keypoint each correspondence starts from) within ``eps``
+    (reference units), with a scale within ``scale_tolerance`` (a factor) of
+    ``expected_scale``; pairs closer than ``min_side`` (reference units) do not vote."""
     m = len(P)
-    if m < max(3, MIN_INLIERS):
+    if m < MIN_INLIERS:
         return []
+    Ds = np.linalg.norm(P[:, None] - P[None], axis=2)
+    Dr = np.linalg.norm(Q[:, None] - Q[None], axis=2)
+    distinct = suspect_index[:, None] != suspect_index[None]
+    valid = distinct & (Dr >= min_side) & (Ds > 0)
     rng = np.random.default_rng(seed)
-    idx = rng.integers(0, m, (TRIALS, 3))
-    A, B = P[idx], Q[idx]
-    sides_p = np.linalg.norm(A - np.roll(A, 1, axis=1), axis=2)
-    sides_q = np.linalg.norm(B - np.roll(B, 1, axis=1), axis=2)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = sides_q / sides_p  # reference length per suspect length: the scale
-        ok = (sides_q.min(axis=1) >= min_side) & (sides_p.min(axis=1) > 0)
-        ok &= ratio.max(axis=1) <= SIDE_AGREEMENT * ratio.min(axis=1)
-        mean = ratio.mean(axis=1)
-        ok &= np.abs(np.log(mean / expected_scale)) <= np.log(scale_tolerance)
-    if not np.any(ok):
-        return []
-    s, R, t = umeyama(A[ok], B[ok])
-    inlier = _count(s, R, t, P, Q, eps)
-    count = inlier.sum(axis=1)
     out: list[Hypothesis] = []
-    taken = np.zeros(m, bool)
-    for trial in np.argsort(-count, kind="stable"):
-        if count[trial] < MIN_INLIERS or len(out) >= MAX_HYPOTHESES:
-            break
-        members = inlier[trial]
-        if np.count_nonzero(members & taken) > 0.5 * np.count_nonzero(members):
-            continue  # mostly the same correspondences as a better hypothesis
-        hyp = _refit(P, Q, members, eps)
-        if hyp is None or abs(np.log(hyp.scale / expected_scale)) > np.log(scale_tolerance):
+    for scale in scale_peaks(Ds, Dr, valid, expected_scale, scale_tolerance):
+        compatible = valid & (np.abs(Dr - scale * Ds) < eps)
+        degree = compatible.sum(axis=1)
+        seeds = np.argsort(-degree, kind="stable")[:SEEDS]
+        seeds = seeds[degree[seeds] >= 2]
+        if len(seeds) == 0:
             continue
-        taken |= hyp.inliers
-        out.append(hyp)
+        a = rng.choice(seeds, TRIALS)
+        b = np.argmax(rng.random((TRIALS, m)) * compatible[a], axis=1)
+        both = compatible[a] & compatible[b]
+        c = np.argmax(rng.random((TRIALS, m)) * both, axis=1)
+        ok = compatible[a, b] & both[np.arange(TRIALS), c]
+        if not np.any(ok):
+            continue
+        idx = np.unique(np.column_stack([a, b, c])[ok], axis=0)
+        s, R, t = umeyama(P[idx], Q[idx])
+        members = _inliers(s, R, t, P, Q, eps)
+        count = members.sum(axis=1)
+        top = np.argsort(-count, kind="stable")[: 8 * MAX_HYPOTHESES]
+        support = _support(members[top], suspect_index)
+        taken = np.zeros(m, bool)
+        found = 0
+        for row in np.argsort(-support, kind="stable"):
+            if support[row] < MIN_INLIERS or found >= MAX_HYPOTHESES:
+                break
+            inl = members[top[row]]
+            if np.count_nonzero(inl & taken) > 0.5 * np.count_nonzero(inl):
+                continue  # mostly the same correspondences as a better hypothesis
+            hyp = _refit(P, Q, inl, suspect_index, eps)
+            if hyp is None or abs(np.log(hyp.scale / expected_scale)) > np.log(scale_tolerance):
+                continue
+            taken |= inl
+            found += 1
+            out.append(hyp)
+    out.sort(key=lambda h: -h.support)
     return out
 
 
-def _refit(P, Q, members, eps) -> Hypothesis | None:
+def _refit(P, Q, members, suspect_index, eps) -> Hypothesis | None:
     """Least squares on the inliers, recounted twice."""
     for _ in range(2):
         if np.count_nonzero(members) < MIN_INLIERS:
             return None
         s, R, t = umeyama(P[members][None], Q[members][None])
-        members = _count(s, R, t, P, Q, eps)[0]
-    if np.count_nonzero(members) < MIN_INLIERS:
+        members = _inliers(s, R, t, P, Q, eps)[0]
+    support = len(np.unique(suspect_index[members]))
+    if support < MIN_INLIERS:
         return None
-    return Hypothesis(float(s[0]), R[0], t[0], members)
+    return Hypothesis(float(s[0]), R[0], t[0], support)

@@ -22,12 +22,18 @@ from meshmark.core.errors import CorruptReferenceError, DegenerateMeshError
 from meshmark.core.mesh import Mesh
 from meshmark.core.registration import features
 from meshmark.core.registration.descriptors import DIM
-from meshmark.core.registration.sampling import area_sample, face_areas, rms_radius
+from meshmark.core.registration.sampling import (
+    area_sample,
+    face_areas,
+    rms_radius,
+    volume_moments,
+)
 
 FORMAT = 1
 MAGIC = b"MMREF"
 MAX_BYTES = 256 * 1024
-REFERENCE_KEYPOINTS = 400  # most keypoints per view
+REFERENCE_KEYPOINTS = 300  # most keypoints per view
+LADDER = (1.0, 1.26, 1.59)  # the original is also described as the part of a model this much larger
 STORED_POINTS = 5000  # most surface points kept
 PILOT = 2000  # samples that measure the size before the dense sample is drawn
 DENSITY = 3.0  # dense samples per voxel of the thinned sample
@@ -43,7 +49,10 @@ class Reference:
     samples' RMS distance to ``centre``: the size every scale of the view is a fraction of;
     ``whitening`` (3, 3): ``whitening @ (x - centre)`` has identity covariance;
     ``affine_keypoints`` (k2, 3) (in whitened coordinates) and ``affine_descriptors`` (k2, DIM):
-    the whitened view (empty for a reference whose covariance is singular).
+    the whitened view (empty for a reference whose covariance is singular); ``keypoint_level``
+    (k,) the :data:`LADDER` step each keypoint was described at (sizes ``radius / LADDER[l]``:
+    a crop of the original, smaller than it, is described at its own size and meets the level
+    that fits).
     """
 
     points: np.ndarray
@@ -57,6 +66,11 @@ class Reference:
     affine_descriptors: np.ndarray = field(
         default_factory=lambda: np.zeros((0, DIM), np.float32)
     )
+    keypoint_level: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+
+    def level_size(self, level: int) -> float:
+        """The size (reference units) the keypoints of ``level`` were described at."""
+        return self.radius / LADDER[level]
 
     @cached_property
     def tree(self) -> cKDTree:
@@ -79,6 +93,7 @@ class Reference:
                 (self.descriptors, "<f2"),
                 (self.affine_keypoints, "<f4"),
                 (self.affine_descriptors, "<f2"),
+                (np.asarray(self.keypoint_level).reshape(-1, 1), "<u1"),
             )
         )
         data = header + body
@@ -101,7 +116,7 @@ class Reference:
         if dim != DIM:
             raise CorruptReferenceError(f"descriptor length {dim}, expected {DIM}")
         sizes = [(n, 3, "<f4"), (n, 3, "<f2"), (k, 3, "<f4"), (k, dim, "<f2"),
-                 (k2, 3, "<f4"), (k2, dim, "<f2")]  # fmt: skip
+                 (k2, 3, "<f4"), (k2, dim, "<f2"), (k, 1, "<u1")]  # fmt: skip
         expected = _HEADER.size + sum(r * c * np.dtype(t).itemsize for r, c, t in sizes) + 4
         if len(data) != expected:
             raise CorruptReferenceError(
@@ -110,24 +125,35 @@ class Reference:
         arrays, offset = [], _HEADER.size
         for rows, cols, dtype in sizes:
             count = rows * cols
-            a = np.frombuffer(data, dtype, count, offset).reshape(rows, cols).astype(np.float32)
+            a = np.frombuffer(data, dtype, count, offset).reshape(rows, cols)
             offset += count * np.dtype(dtype).itemsize
-            arrays.append(a)
+            arrays.append(a.astype(np.float32) if dtype != "<u1" else a.ravel().astype(np.int64))
         centre, whitening = np.array(rest[:3]), np.array(rest[3:]).reshape(3, 3)
         if not (np.isfinite(radius) and radius > 0 and all(np.isfinite(a).all() for a in arrays)
                 and np.isfinite(centre).all() and np.isfinite(whitening).all()):  # fmt: skip
             raise CorruptReferenceError("registration reference holds non-finite values")
-        P, N, K, D, K2, D2 = arrays
-        return cls(P, N, K, D, float(radius), centre, whitening, K2, D2)
+        P, N, K, D, K2, D2, level = arrays
+        if np.any(level >= len(LADDER)):
+            raise CorruptReferenceError("registration reference names an unknown size level")
+        return cls(P, N, K, D, float(radius), centre, whitening, K2, D2, level)
 
 
-def whitening_of(points: np.ndarray, centre: np.ndarray) -> np.ndarray | None:
-    """``C^(-1/2)`` of the points' covariance about ``centre``; None if it is near singular."""
-    X = points - centre
-    vals, vecs = np.linalg.eigh(X.T @ X / len(X))
+CLOSED = 0.05  # |volume| / radius^3 above which the solid's moments are used for whitening
+
+
+def whitening_of(mesh: Mesh, points: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """(centre, ``C^(-1/2)``) that whiten the model: of the solid's moments for a closed mesh
+    (affine-covariant: a stretched copy whitens to a rotation of the original), else of the
+    area sample's; None if the covariance is near singular."""
+    c, R = rms_radius(points)
+    volume, centre, C = volume_moments(mesh)
+    if not abs(volume) > CLOSED * R**3:
+        X = points - c
+        centre, C = c, X.T @ X / len(X)
+    vals, vecs = np.linalg.eigh(C)
     if not vals[0] > 1e-8 * vals[2]:
         return None
-    return (vecs / np.sqrt(vals)) @ vecs.T
+    return centre, (vecs / np.sqrt(vals)) @ vecs.T
 
 
 def build_reference(mesh: Mesh, *, seed: int = 0) -> Reference:
@@ -142,18 +168,24 @@ def build_reference(mesh: Mesh, *, seed: int = 0) -> Reference:
     _, R = rms_radius(area_sample(mesh, PILOT, seed + 1).points)
     if not R > 0:
         raise DegenerateMeshError("the surface has no extent")
-    count = int(np.clip(DENSITY * area / (features.VOXEL * R) ** 2, PILOT, MAX_DENSE))
+    finest = features.VOXEL * R / max(LADDER)
+    count = int(np.clip(DENSITY * area / finest**2, PILOT, MAX_DENSE))
     dense = area_sample(mesh, count, seed)
     centre, R = rms_radius(dense.points)
-    view = features.describe(dense.points, dense.normals, R, REFERENCE_KEYPOINTS, seed)
+    views = [features.describe(dense.points, dense.normals, R / f, REFERENCE_KEYPOINTS, seed)
+             for f in LADDER]  # fmt: skip
+    view = views[0]
     keep = np.arange(len(view.points))
     if len(keep) > STORED_POINTS:
         keep = np.sort(np.random.default_rng(seed).choice(keep, STORED_POINTS, replace=False))
-    W = whitening_of(dense.points, centre)
-    if W is None:
+    whitened = whitening_of(mesh, dense.points)
+    W = None
+    if whitened is None:
         K2, D2 = np.zeros((0, 3)), np.zeros((0, DIM))
+        white_centre = centre
     else:
-        white = dense.transformed(W, -W @ centre)
+        white_centre, W = whitened
+        white = dense.transformed(W, -W @ white_centre)
         aff = features.describe(white.points, white.normals, float(np.sqrt(3.0)),
                                 REFERENCE_KEYPOINTS, seed)  # fmt: skip
         K2, D2 = aff.keypoints, aff.descriptors
@@ -162,11 +194,12 @@ def build_reference(mesh: Mesh, *, seed: int = 0) -> Reference:
     return Reference(
         view.points[keep].astype(f32),
         view.normals[keep].astype(f32),
-        view.keypoints.astype(f32),
-        view.descriptors.astype(f32),
+        np.concatenate([v.keypoints for v in views]).astype(f32),
+        np.concatenate([v.descriptors for v in views]).astype(f32),
         R,
-        centre,
+        white_centre,
         np.eye(3) if W is None else W,
         K2.astype(f32),
         D2.astype(f32),
+        np.concatenate([np.full(len(v.keypoints), i) for i, v in enumerate(views)]),
     )

@@ -84,3 +84,23 @@ def rms_radius(points: np.ndarray) -> tuple[np.ndarray, float]:
     """Centroid and root-mean-square distance to it: the size a sample's scales are taken in."""
     c = points.mean(axis=0)
     return c, float(np.sqrt(np.mean(np.sum((points - c) ** 2, axis=1))))
+
+
+def volume_moments(mesh: Mesh) -> tuple[float, np.ndarray, np.ndarray]:
+    """(volume, centroid (3,), covariance (3, 3)) of the solid a closed mesh bounds, from signed
+    tetrahedra on the vertices' mean. Exactly affine-covariant (unlike area moments, which a
+    stretch reweighs), and the same for any tessellation of the same surface; the volume is
+    near 0 for an open or inconsistently wound mesh."""
+    V, F = mesh.vertices, mesh.faces
+    o = V.mean(axis=0)
+    a, b, c = V[F[:, 0]] - o, V[F[:, 1]] - o, V[F[:, 2]] - o
+    vol = np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0
+    total = float(vol.sum())
+    if not abs(total) > 0:
+        return 0.0, o, np.zeros((3, 3))
+    s = a + b + c  # the tetrahedron's fourth vertex is the origin
+    first = (vol[:, None] * s).sum(axis=0) / 4.0
+    second = sum((vol[:, None] * x).T @ x for x in (a, b, c, s)) / 20.0
+    mean = first / total
+    cov = second / total - np.outer(mean, mean)
+    return total, o + mean, cov

@@ -2,10 +2,11 @@
 
 The suspect's scale relative to an asset is unknown, and the asset may be only part of it (a
 scene) or only part of the asset may be there (a crop). So it is described in several views,
-each the hypothesis that the asset's RMS radius has a given length in the suspect: for the whole
-suspect and for each of its largest connected components (a model merged into a scene is
-usually a component of its own), at ``LADDER`` multiples of their RMS radius (a crop is smaller
-than the whole it came from). One more view, whitened, serves copies stretched along axes.
+each at the size of one part: the whole suspect and each of its largest connected components (a
+model merged into a scene is usually a component of its own). A part that is a crop of the
+asset is smaller than the asset: the reference is described at several sizes for that
+(:data:`meshmark.core.registration.reference.LADDER`). One more view, whitened, serves copies
+stretched along axes.
 """
 
 from __future__ import annotations
@@ -29,9 +30,8 @@ from meshmark.core.registration.sampling import (
     rms_radius,
 )
 
-LADDER = (1.0, 1.26, 1.59)  # asset radius / part radius hypotheses (a crop's part is smaller)
-MAX_PARTS = 2  # connected components described besides the whole suspect
-MIN_PART = 0.08  # of the suspect's sampled area, for a component to be described
+MAX_PARTS = 3  # connected components described besides the whole suspect
+MIN_PART = 0.02  # of the suspect's sampled area, for a component to be described
 SUSPECT_KEYPOINTS = 600  # most keypoints per view
 PILOT = 2000
 
@@ -39,10 +39,9 @@ PILOT = 2000
 @dataclass(frozen=True, eq=False)
 class SuspectFeatures:
     """The suspect's dense sample (``sample``: points, normals, component) and its ``views``:
-    each a :class:`features.View` whose ``size`` is the length the reference's radius would have
-    in the suspect if the view's hypothesis holds. ``affine``: the whitened view (None for a
-    flat suspect) and its map ``whitening`` (3, 3) and ``centre`` (3,):
-    ``whitening @ (x - centre)``."""
+    each a :class:`features.View` at the size (RMS radius) of one part. ``affine``: the
+    whitened view (None for a flat suspect) and its map ``whitening`` (3, 3) and ``centre``
+    (3,): ``whitening @ (x - centre)``."""
 
     sample: Sample
     views: tuple[features.View, ...]
@@ -86,7 +85,7 @@ def describe_suspect(mesh: Mesh) -> SuspectFeatures:
             if counts[labels == label][0] >= MIN_PART * PILOT:
                 parts.append(pilot.component == label)
     radii = [rms_radius(pilot.points[p])[1] for p in parts]
-    smallest = min(r * f for r in radii for f in LADDER if r > 0) if any(radii) else 0.0
+    smallest = min((r for r in radii if r > 0), default=0.0)
     if not smallest > 0:
         raise DegenerateMeshError("the surface has no extent")
     count = int(np.clip(DENSITY * area / (features.VOXEL * smallest) ** 2, PILOT, MAX_DENSE))
@@ -101,13 +100,12 @@ def describe_suspect(mesh: Mesh) -> SuspectFeatures:
         if len(sub.points) < PILOT // 4:
             continue
         _, R = rms_radius(sub.points)
-        for factor in LADDER:
-            views.append(features.describe(sub.points, sub.normals, R * factor,
-                                           SUSPECT_KEYPOINTS))  # fmt: skip
+        views.append(features.describe(sub.points, sub.normals, R, SUSPECT_KEYPOINTS))
     centre, _ = rms_radius(dense.points)
-    W = whitening_of(dense.points, centre)
-    affine = None
-    if W is not None:
+    whitened = whitening_of(mesh, dense.points)
+    affine, W = None, None
+    if whitened is not None:
+        centre, W = whitened
         white = dense.transformed(W, -W @ centre)
         affine = features.describe(white.points, white.normals, float(np.sqrt(3.0)),
                                    SUSPECT_KEYPOINTS)  # fmt: skip

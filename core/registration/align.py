@@ -14,14 +14,16 @@ import numpy as np
 
 from meshmark.core.registration import icp, ransac
 from meshmark.core.registration.features import VOXEL
-from meshmark.core.registration.reference import Reference
+from meshmark.core.registration.reference import LADDER, Reference
 from meshmark.core.registration.suspect import SuspectFeatures
 
-SCALE_TOLERANCE = 1.4  # a view's hypotheses have scales within this factor of its own
+SCALE_TOLERANCE = 1.2  # a view's hypotheses have scales within this factor of its own
 AFFINE_TOLERANCE = 1.15  # whitened views have the same size
 INLIER_RADIUS = 2.0  # keypoint inlier distance, in reference voxels
 MIN_SIDE = 3.0  # shortest side of a RANSAC triangle, in reference voxels
-REFINED = 6  # hypotheses refined per reference, the best supported first
+REFINED = 12  # similarity hypotheses refined per reference (the best of each view and size level),
+# the best supported first: a wrong one is dropped after the refinement's first cheap stage
+REFINED_AFFINE = 2  # whitened-view hypotheses refined besides
 MIN_COVERAGE = 0.25  # fraction of the reference's points an alignment must explain
 MAX_RMSE = 0.01  # its point-to-plane residual, in reference radii
 SAME = 2.0  # alignments whose images of the reference differ less (voxels) are one
@@ -49,18 +51,22 @@ def _candidates(
     """(support, suspect -> reference matrix, per-axis model) of every RANSAC hypothesis."""
     h = VOXEL * reference.radius
     out: list[tuple[int, np.ndarray, bool]] = []
+    levels = np.asarray(reference.keypoint_level)
     for index, view in enumerate(suspect.views):
-        i_s, i_r = ransac.correspondences(view.descriptors, reference.descriptors)
-        hyps = ransac.ransac(view.keypoints[i_s], reference.keypoints[i_r].astype(np.float64),
-                             reference.radius / view.size, SCALE_TOLERANCE, INLIER_RADIUS * h,
-                             MIN_SIDE * h, seed=index)  # fmt: skip
-        out += [(int(hp.inliers.sum()), hp.matrix, False) for hp in hyps]
+        for level in range(len(LADDER)):
+            rows = np.flatnonzero(levels == level)
+            i_s, i_r = ransac.correspondences(view.descriptors, reference.descriptors[rows])
+            target = reference.keypoints[rows[i_r]].astype(np.float64)
+            hyps = ransac.ransac(view.keypoints[i_s], target, i_s,
+                                 reference.level_size(level) / view.size, SCALE_TOLERANCE,
+                                 INLIER_RADIUS * h, MIN_SIDE * h, seed=index)  # fmt: skip
+            out += [(hp.support, hp.matrix, False) for hp in hyps[:1]]  # the best of each pair
     aff = suspect.affine
     if aff is not None and len(reference.affine_keypoints):
         hw = VOXEL * np.sqrt(3.0)
         i_s, i_r = ransac.correspondences(aff.descriptors, reference.affine_descriptors)
         target = reference.affine_keypoints[i_r].astype(np.float64)
-        hyps = ransac.ransac(aff.keypoints[i_s], target, 1.0, AFFINE_TOLERANCE,
+        hyps = ransac.ransac(aff.keypoints[i_s], target, i_s, 1.0, AFFINE_TOLERANCE,
                              INLIER_RADIUS * hw, MIN_SIDE * hw, seed=99)  # fmt: skip
         to_white = np.eye(4)
         to_white[:3, :3] = suspect.whitening
@@ -68,9 +74,10 @@ def _candidates(
         from_white = np.eye(4)
         from_white[:3, :3] = np.linalg.inv(reference.whitening)
         from_white[:3, 3] = reference.centre
-        out += [(int(hp.inliers.sum()), from_white @ hp.matrix @ to_white, True) for hp in hyps]
-    out.sort(key=lambda c: -c[0])
-    return out
+        out += [(hp.support, from_white @ hp.matrix @ to_white, True) for hp in hyps]
+    similar = sorted((c for c in out if not c[2]), key=lambda c: -c[0])[:REFINED]
+    stretched = sorted((c for c in out if c[2]), key=lambda c: -c[0])[:REFINED_AFFINE]
+    return sorted(similar + stretched, key=lambda c: -c[0])
 
 
 def register(
@@ -81,7 +88,7 @@ def register(
     ``MAX_RMSE``."""
     h = VOXEL * reference.radius
     fits: list[tuple[icp.Fit, bool]] = []
-    for _, matrix, axes in _candidates(reference, suspect)[:REFINED]:
+    for _, matrix, axes in _candidates(reference, suspect):
         start = icp.AxisMap.from_matrix(np.linalg.inv(matrix), reference.centre)
         fit = icp.refine(reference.points, reference.normals, suspect.tree,
                          suspect.sample.points, suspect.sample.normals, start, h,
