@@ -31,8 +31,11 @@ The interface (stable; ``meshmark.core.registration``)::
         model: str              # 'similarity' or 'axes' (rotation x per-axis scales)
     def register(reference, suspect, *, max_alignments=3) -> list[Alignment]   # [] = no match
 
-To read the key in the registered frame, map the suspect's vertices with ``matrix`` and read the
-result as a copy in place (the robust profile's stored pose).
+    def registered_part(mesh, reference, alignment) -> Mesh | None
+        # the suspect's faces the reference explains, mapped into the original's frame
+
+To read the key in the registered frame, read ``registered_part(...)`` as a copy in place (the
+robust profile's stored pose, its first hypothesis): the scene's other geometry is left out.
 
 How (docs/DESIGN.md, "Registration"): area samples thinned on a voxel grid a fixed fraction of
 the model's size (:mod:`.sampling`); keypoints by the paper's edge-vertex detector on sample
@@ -43,6 +46,7 @@ or per-axis scales (:mod:`.icp`); :mod:`.align` ties them.
 """
 
 from meshmark.core.registration.align import Alignment, register
+from meshmark.core.registration.part import registered_part
 from meshmark.core.registration.reference import Reference, build_reference
 from meshmark.core.registration.suspect import SuspectFeatures, describe_suspect
 
@@ -53,4 +57,5 @@ __all__ = [
     "build_reference",
     "describe_suspect",
     "register",
+    "registered_part",
 ]
