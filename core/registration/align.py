@@ -25,7 +25,7 @@ REFINED = 12  # similarity hypotheses refined per reference (the best of each vi
 # the best supported first: a wrong one is dropped after the refinement's first cheap stage
 REFINED_AFFINE = 2  # whitened-view hypotheses refined besides
 MIN_COVERAGE = 0.25  # fraction of the reference's points an alignment must explain
-MAX_RMSE = 0.01  # its point-to-plane residual, in reference radii
+MAX_RMSE = 0.004  # its point-to-plane residual, in reference radii
 SAME = 2.0  # alignments whose images of the reference differ less (voxels) are one
 MAX_STRETCH = 4.5  # largest ratio of per-axis scales an axis-scaled alignment may have
 OVERLAP_SAMPLES = 4000

@@ -13,6 +13,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from meshmark.core.registration import descriptors, keypoints
+from meshmark.core.registration.kernels import local_shape
 from meshmark.core.registration.sampling import voxel_thin
 
 VOXEL = 0.05  # voxel side of the thinned sample, in sizes
@@ -50,6 +51,8 @@ def describe(
         return View(size, P, N, empty, np.zeros((0, descriptors.DIM), np.float32),
                     np.zeros(0, np.int64))  # fmt: skip
     dist, nbr = cKDTree(P).query(P, k=k)
-    found = keypoints.detect(P, N, nbr[:, : keypoints.DETECT_NEIGHBOURS], h, limit)
+    near = nbr[:, : keypoints.DETECT_NEIGHBOURS]
+    N, curv = local_shape(P, N, near)  # plane-fit normals: face normals tilt under noise
+    found = keypoints.detect(P, N, near, h, limit, curv)
     desc = descriptors.fpfh(P, N, nbr, dist, DESCRIPTOR_RADIUS * size, found.index)
     return View(size, P, N, P[found.index], desc, found.kind)

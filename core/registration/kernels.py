@@ -146,12 +146,14 @@ def edge_strength(
 
 
 @_jit
-def _surface_variation(P, nbr, out):  # pragma: no cover - compiled
+def _local_shape(P, N, nbr, normals, variation):  # pragma: no cover - compiled
     n, k = nbr.shape
     for i in range(n):
         c = np.zeros(3)
+        o = np.zeros(3)
         for a in range(k):
             c += P[nbr[i, a]]
+            o += N[nbr[i, a]]
         c /= k
         C = np.zeros((3, 3))
         for a in range(k):
@@ -160,16 +162,17 @@ def _surface_variation(P, nbr, out):  # pragma: no cover - compiled
                 for s in range(3):
                     C[r, s] += d[r] * d[s]
         trace = C[0, 0] + C[1, 1] + C[2, 2]
+        normals[i] = N[i]
+        variation[i] = 0.0
         if not trace > 0:
-            out[i] = 0.0
             continue
         # smallest eigenvalue of a symmetric 3 x 3 matrix, trigonometric closed form
         q = trace / 3.0
         p1 = C[0, 1] ** 2 + C[0, 2] ** 2 + C[1, 2] ** 2
         p2 = (C[0, 0] - q) ** 2 + (C[1, 1] - q) ** 2 + (C[2, 2] - q) ** 2 + 2.0 * p1
         p = np.sqrt(p2 / 6.0)
-        if p <= 1e-300:
-            out[i] = 1.0 / 3.0
+        if p <= 1e-12 * q:
+            variation[i] = 1.0 / 3.0
             continue
         B = (C - q * np.eye(3)) / p
         det = (B[0, 0] * (B[1, 1] * B[2, 2] - B[1, 2] * B[2, 1])
@@ -178,13 +181,37 @@ def _surface_variation(P, nbr, out):  # pragma: no cover - compiled
         r = min(1.0, max(-1.0, det / 2.0))
         phi = np.arccos(r) / 3.0
         smallest = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
-        out[i] = max(smallest, 0.0) / trace
+        variation[i] = max(smallest, 0.0) / trace
+        # its eigenvector: the largest cross product of two rows of C - smallest I
+        A = C - smallest * np.eye(3)
+        best = 0.0
+        v = np.zeros(3)
+        for r1, r2 in ((0, 1), (0, 2), (1, 2)):
+            x = np.array([A[r1, 1] * A[r2, 2] - A[r1, 2] * A[r2, 1],
+                          A[r1, 2] * A[r2, 0] - A[r1, 0] * A[r2, 2],
+                          A[r1, 0] * A[r2, 1] - A[r1, 1] * A[r2, 0]])  # fmt: skip
+            size = x[0] * x[0] + x[1] * x[1] + x[2] * x[2]
+            if size > best:
+                best = size
+                v = x
+        if best > 0:
+            v /= np.sqrt(best)
+            if v[0] * o[0] + v[1] * o[1] + v[2] * o[2] < 0:  # outward, as the faces are wound
+                v = -v
+            normals[i] = v
 
 
-def surface_variation(points: np.ndarray, nbr: np.ndarray) -> np.ndarray:
-    """(n,) smallest covariance eigenvalue over their sum, per neighbourhood ``nbr`` (n, k)
-    (0 on a plane, 1/3 at most)."""
-    out = np.zeros(len(points))
-    _surface_variation(np.ascontiguousarray(points, np.float64),
-                       np.ascontiguousarray(nbr, np.int64), out)  # fmt: skip
-    return out
+def local_shape(
+    points: np.ndarray, normals: np.ndarray, nbr: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per neighbourhood ``nbr`` (n, k): the plane-fit normal (the covariance's smallest
+    eigenvector, oriented as the face normals ``normals`` around it: noise that tilts single
+    faces barely moves it) and the surface variation (smallest eigenvalue over their sum: 0 on
+    a plane, 1/3 at most)."""
+    n = len(points)
+    out_n = np.zeros((n, 3))
+    out_v = np.zeros(n)
+    _local_shape(np.ascontiguousarray(points, np.float64),
+                 np.ascontiguousarray(normals, np.float64),
+                 np.ascontiguousarray(nbr, np.int64), out_n, out_v)  # fmt: skip
+    return out_n, out_v

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from meshmark.core.paper.edges import ES_FLOOR
-from meshmark.core.registration.kernels import edge_strength, surface_variation
+from meshmark.core.registration.kernels import edge_strength
 
 DETECT_NEIGHBOURS = 16  # the moment fit's and the curvature's neighbourhood, in samples
 MIN_EDGE_POINTS = 48  # fewer edge points than this: curvature points are added
@@ -51,17 +51,22 @@ def local_maxima(score: np.ndarray, nbr: np.ndarray, candidate: np.ndarray) -> n
 
 
 def detect(
-    points: np.ndarray, normals: np.ndarray, nbr: np.ndarray, spacing: float, limit: int
+    points: np.ndarray,
+    normals: np.ndarray,
+    nbr: np.ndarray,
+    spacing: float,
+    limit: int,
+    curv: np.ndarray,
 ) -> Detected:
     """At most ``limit`` keypoints: edge points, then curvature points if the edge points are
-    fewer than ``MIN_EDGE_POINTS`` (``nbr``: each point's neighbours, itself first)."""
+    fewer than ``MIN_EDGE_POINTS`` (``nbr``: each point's neighbours, itself first; ``curv``
+    each point's surface variation)."""
     es, valid = edge_strength(points, normals, nbr, spacing)
     tau = max(float(es[valid].mean()), ES_FLOOR) if np.any(valid) else np.inf
     edge = local_maxima(es, nbr, valid & (es > tau))[:limit]
     index, score = [edge], [es[edge]]
     kind = [np.full(len(edge), EDGE)]
     if len(edge) < MIN_EDGE_POINTS:
-        curv = surface_variation(points, nbr)
         taken = np.zeros(len(points), bool)
         taken[nbr[edge].ravel()] = True  # not beside an edge point
         extra = local_maxima(curv, nbr, ~taken & (curv > np.median(curv)))
