@@ -12,9 +12,11 @@ from meshmark.core.registration import (
     build_reference,
     describe_suspect,
     register,
+    registered_part,
 )
 from meshmark.core.registration.reference import MAX_BYTES
 from meshmark.testing import attacks, shapes
+from meshmark.testing.leak_attacks import make_leak, registration_error, with_noise
 
 
 def _rotation(seed: int) -> np.ndarray:
@@ -55,7 +57,23 @@ def blob_reference(blob) -> Reference:
     return build_reference(blob)
 
 
-def test_cropped_and_reposed_copy_is_registered(blob, blob_reference):
+def _best_error(found, leak, original) -> float:
+    return min(registration_error(a.matrix, leak, original) for a in found)
+
+
+@pytest.mark.parametrize(
+    ("kind", "seed", "fraction"),
+    [("a", 1, 0.3), ("a", 2, 0.5), ("b", 3, 0.4), ("c", 4, 0.0), ("d", 5, 0.3)],
+)
+def test_cropped_moved_or_merged_copies_are_registered(blob, blob_reference, kind, seed, fraction):
+    leak = make_leak(blob, kind, seed, fraction, other=shapes.rounded_box(4))
+    found = register(blob_reference, describe_suspect(leak.mesh))
+    assert found, f"{leak.name}: no alignment"
+    assert _best_error(found, leak, blob) < TOLERANCE, leak.name
+    assert found[0].model == "similarity"
+
+
+def test_crop_alignment_explains_the_crop_and_part_of_the_reference(blob, blob_reference):
     cropped = attacks.crop(blob, 0.3, np.array([0.3, -0.5, 0.8]))
     suspect, truth = _moved(cropped, seed=1, scale=3.0)
     found = register(blob_reference, describe_suspect(suspect))
@@ -64,6 +82,72 @@ def test_cropped_and_reposed_copy_is_registered(blob, blob_reference):
     assert _error(best.matrix, truth, suspect.vertices, blob_reference.radius) < TOLERANCE
     assert best.overlap > 0.9  # all of the crop is the asset
     assert 0.5 < best.coverage < 0.85  # about 70 % of the original is there
+    assert best.rmse < 1e-3
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_axis_scaled_and_reposed_copy_is_registered_with_per_axis_scales(
+    blob, blob_reference, seed
+):
+    leak = make_leak(blob, "e", seed)
+    found = register(blob_reference, describe_suspect(leak.mesh))
+    assert found, "no alignment"
+    assert _best_error(found, leak, blob) < TOLERANCE
+    assert found[0].model == "axes"
+
+
+def test_noisy_copy_is_registered(blob, blob_reference):
+    leak = with_noise(make_leak(blob, "a", 6, 0.3), 0.003, 0, blob)
+    found = register(blob_reference, describe_suspect(leak.mesh))
+    assert found and _best_error(found, leak, blob) < TOLERANCE
+
+
+@pytest.mark.parametrize(
+    "suspect",
+    [
+        lambda: shapes.blob(5, seed=5),  # another organic shape
+        lambda: make_leak(shapes.blob(5, seed=5), "c", 1, other=shapes.box(8)).mesh,
+        lambda: shapes.icosphere(5),  # no keypoints at all
+        lambda: make_leak(shapes.extruded_polygon(6, 20, 12), "a", 2, 0.3).mesh,
+    ],
+    ids=["blob", "blob-scene", "sphere", "prism-crop"],
+)
+def test_an_unrelated_suspect_gives_no_alignment(blob_reference, suspect):
+    assert register(blob_reference, describe_suspect(suspect())) == []
+
+
+def test_registered_part_leaves_the_scene_out(blob, blob_reference):
+    leak = make_leak(blob, "c", 7, other=shapes.rounded_box(4))
+    found = register(blob_reference, describe_suspect(leak.mesh))
+    assert found
+    part = registered_part(leak.mesh, blob_reference, found[0])
+    assert part is not None
+    assert abs(part.n_vertices - blob.n_vertices) <= 0.01 * blob.n_vertices
+    assert float(np.max(np.abs(part.vertices))) < 1.1 * float(np.max(np.abs(blob.vertices)))
+
+
+def test_a_registered_marked_copy_names_its_owner():
+    """The acceptance measure: the key read on the registered part of a cropped, re-posed marked
+    copy names the owner; the unregistered copy names nobody."""
+    from meshmark.core import api
+    from meshmark.core.hashing import owner_codeword
+
+    original = shapes.blob(4, seed=11)
+    analysis = api.analyze(original)
+    key = api.create_key(analysis, n_bits=64, secret=bytes(range(32)))
+    owners = {o: owner_codeword(key.secret, o, 64) for o in ("alice", "bob")}
+    marked = original.with_vertices(api.embed(analysis, key, owners["alice"]).vertices)
+    leak = make_leak(marked, "a", 3, 0.3)
+    reference = build_reference(original)
+    found = register(reference, describe_suspect(leak.mesh))
+    assert found
+    unregistered = api.detect(api.analyze(leak.mesh), key, owners, n_candidates=2)
+    assert unregistered["alice"].false_alarm_probability > 1e-2
+    part = registered_part(leak.mesh, reference, found[0])
+    assert part is not None
+    scores = api.detect(api.analyze(part), key, owners, n_candidates=2 * len(found))
+    assert scores["alice"].false_alarm_probability < 1e-6
+    assert scores["bob"].false_alarm_probability > 1e-2
 
 
 def test_reference_round_trips_through_bytes(blob_reference):
@@ -130,3 +214,37 @@ def test_edge_strength_kernel_is_the_paper_profiles_formulas():
         both = valid & planes.valid
         assert both.sum() > 100
         np.testing.assert_allclose(es[both], edge_strength(cloud, planes)[both], atol=1e-6)
+
+
+def test_reference_is_bounded_and_deterministic_on_a_million_vertices():
+    """A 1M-vertex asset (a bumpy torus, 1000 x 1000) gets a reference under MAX_BYTES, the same
+    bytes twice."""
+    n = 1000
+    u, v = np.meshgrid(np.linspace(0, 2 * np.pi, n, endpoint=False),
+                       np.linspace(0, 2 * np.pi, n, endpoint=False), indexing="ij")  # fmt: skip
+    r = 0.35 + 0.03 * np.sin(5 * u) * np.cos(3 * v)
+    V = np.stack([(1 + r * np.cos(v)) * np.cos(u), (1 + r * np.cos(v)) * np.sin(u),
+                  r * np.sin(v)], axis=-1).reshape(-1, 3)  # fmt: skip
+    i = np.arange(n)[:, None] * n + np.arange(n)[None, :]
+    right = ((np.arange(n)[:, None] + 1) % n) * n + np.arange(n)[None, :]
+    up = np.arange(n)[:, None] * n + (np.arange(n)[None, :] + 1) % n
+    diag = ((np.arange(n)[:, None] + 1) % n) * n + (np.arange(n)[None, :] + 1) % n
+    F = np.concatenate([np.stack([i, right, diag], -1).reshape(-1, 3),
+                        np.stack([i, diag, up], -1).reshape(-1, 3)])  # fmt: skip
+    mesh = Mesh.from_arrays(V, F)
+    assert mesh.n_vertices == 1_000_000
+    data = build_reference(mesh).to_bytes()
+    assert len(data) <= MAX_BYTES
+    assert build_reference(mesh).to_bytes() == data
+
+
+def test_an_unknown_format_version_is_refused(blob_reference):
+    import struct
+    import zlib
+
+    data = bytearray(blob_reference.to_bytes())
+    data[5] = 99  # the version byte, after the magic
+    body = bytes(data[:-4])
+    data[-4:] = struct.pack("<I", zlib.crc32(body))
+    with pytest.raises(CorruptReferenceError, match="format 99"):
+        Reference.from_bytes(bytes(data))
