@@ -19,6 +19,8 @@ from meshmark.core.registration.suspect import SuspectFeatures
 
 SCALE_TOLERANCE = 1.2  # a view's hypotheses have scales within this factor of its own
 AFFINE_TOLERANCE = 1.15  # whitened views have the same size
+AFFINE_PAIRS = 400  # the whitened view's correspondences (one view: it can afford more)
+AFFINE_TRIALS = 400
 INLIER_RADIUS = 2.0  # keypoint inlier distance, in reference voxels
 MIN_SIDE = 3.0  # shortest side of a RANSAC triangle, in reference voxels
 REFINED = 12  # similarity hypotheses refined per reference (the best of each view and size level),
@@ -27,6 +29,7 @@ REFINED_AFFINE = 2  # whitened-view hypotheses refined besides
 MIN_COVERAGE = 0.25  # fraction of the reference's points an alignment must explain
 MAX_RMSE = 0.004  # its point-to-plane residual, in reference radii
 SAME = 2.0  # alignments whose images of the reference differ less (voxels) are one
+SAME_START = 8.0  # a hypothesis this near (voxels) an alignment already refined is not refined
 MAX_STRETCH = 4.5  # largest ratio of per-axis scales an axis-scaled alignment may have
 OVERLAP_SAMPLES = 4000
 
@@ -64,10 +67,12 @@ def _candidates(
     aff = suspect.affine
     if aff is not None and len(reference.affine_keypoints):
         hw = VOXEL * np.sqrt(3.0)
-        i_s, i_r = ransac.correspondences(aff.descriptors, reference.affine_descriptors)
+        i_s, i_r = ransac.correspondences(aff.descriptors, reference.affine_descriptors,
+                                          AFFINE_PAIRS)  # fmt: skip
         target = reference.affine_keypoints[i_r].astype(np.float64)
         hyps = ransac.ransac(aff.keypoints[i_s], target, i_s, 1.0, AFFINE_TOLERANCE,
-                             INLIER_RADIUS * hw, MIN_SIDE * hw, seed=99)  # fmt: skip
+                             INLIER_RADIUS * hw, MIN_SIDE * hw, seed=99,
+                             trials=AFFINE_TRIALS)  # fmt: skip
         to_white = np.eye(4)
         to_white[:3, :3] = suspect.whitening
         to_white[:3, 3] = -suspect.whitening @ suspect.centre
@@ -87,9 +92,16 @@ def register(
     explaining most of the reference first; [] when none explains ``MIN_COVERAGE`` of it within
     ``MAX_RMSE``."""
     h = VOXEL * reference.radius
+    X = np.asarray(reference.points, np.float64)
+    probe = X[:: max(1, len(X) // 100)]
     fits: list[tuple[icp.Fit, bool]] = []
     for _, matrix, axes in _candidates(reference, suspect):
         start = icp.AxisMap.from_matrix(np.linalg.inv(matrix), reference.centre)
+        unit = float(np.cbrt(abs(np.linalg.det(start.linear))))
+        image = start.apply(probe)
+        if any(np.max(np.linalg.norm(image - f.map.apply(probe), axis=1)) < SAME_START * h * unit
+               for f, _ in fits):  # fmt: skip
+            continue  # the same alignment, found again from another view or size level
         fit = icp.refine(reference.points, reference.normals, suspect.tree,
                          suspect.sample.points, suspect.sample.normals, start, h,
                          reference.radius, axes)  # fmt: skip
@@ -101,7 +113,6 @@ def register(
         fits.append((fit, axes))
     fits.sort(key=lambda f: -f[0].coverage)
     kept: list[tuple[icp.Fit, bool]] = []
-    X = np.asarray(reference.points, np.float64)
     for fit, axes in fits:
         image = fit.map.apply(X)
         unit = float(np.cbrt(abs(np.linalg.det(fit.map.linear))))

@@ -17,8 +17,9 @@ from scipy.spatial import cKDTree
 
 # (points of the reference used, iterations, trimming distances in reference voxels from, to):
 # a few cheap steps on a small subset first, so that a wrong start is dropped early (ABORT)
-STAGES = ((300, 3, 3.0, 1.5), (1000, 6, 1.5, 1.0), (None, 4, 1.0, 0.6))
-ABORT = 0.15  # a start whose first subset is less present than this (at 1.5 voxels) is dropped
+STAGES = ((300, 3, 3.0, 1.5), (1000, 5, 1.5, 1.0), (2500, 3, 1.0, 0.6))
+# a start whose subset is less present than this after the first and second stages is dropped
+ABORT = (0.15, 0.2)
 NORMAL_AGREEMENT = 0.5  # cosine between matched normals
 MATCH = 0.75  # distance (reference voxels) at which a reference point counts as present
 
@@ -103,9 +104,9 @@ def refine(
                      np.geomspace(first, last, iterations), axes)  # fmt: skip
         if m is None:
             return Fit(start, 0.0, np.inf, np.zeros(len(X_all), bool))
-        if stage == 0:
+        if stage < len(STAGES) - 1:
             keep = _pairs(m, X, NX, tree, target_normals, last * voxel)[4]
-            if np.mean(keep) < ABORT:
+            if np.mean(keep) < ABORT[stage]:
                 return Fit(m, float(np.mean(keep)), np.inf, np.zeros(len(X_all), bool))
     X, NX = X_all, NX_all
     y, n, _, _, keep, idx = _pairs(m, X, NX, tree, target_normals, MATCH * voxel)

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 
 NEAREST = 3  # reference descriptors matched to each suspect keypoint
-MAX_PAIRS = 400  # correspondences kept, the most similar descriptors first
-TRIALS = 300  # triples drawn per scale peak
+MAX_PAIRS = 250  # correspondences kept, the most similar descriptors first
+TRIALS = 200  # triples drawn per scale peak
 SEEDS = 40  # a triple's first correspondence is one of this many most consistent ones
 RATIO_BIN = 0.02  # width of the log-scale histogram's bins
 PEAKS = 2  # scale peaks tried (a symmetric model can have two)
@@ -43,10 +43,12 @@ class Hypothesis:
         return M
 
 
-def correspondences(suspect: np.ndarray, reference: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def correspondences(
+    suspect: np.ndarray, reference: np.ndarray, max_pairs: int = MAX_PAIRS
+) -> tuple[np.ndarray, np.ndarray]:
     """(i_suspect, i_reference): each suspect keypoint's ``NEAREST`` reference descriptors and each
     reference keypoint's nearest suspect one (cosine of unit vectors), the most similar
-    ``MAX_PAIRS`` of their union."""
+    ``max_pairs`` of their union."""
     if len(suspect) == 0 or len(reference) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     S = suspect.astype(np.float32) @ reference.astype(np.float32).T
@@ -56,7 +58,7 @@ def correspondences(suspect: np.ndarray, reference: np.ndarray) -> tuple[np.ndar
     j = np.concatenate([near.ravel(), np.arange(len(reference))])
     code = np.unique(i * len(reference) + j)
     i, j = code // len(reference), code % len(reference)
-    order = np.argsort(-S[i, j], kind="stable")[:MAX_PAIRS]
+    order = np.argsort(-S[i, j], kind="stable")[:max_pairs]
     return i[order], j[order]
 
 
@@ -126,6 +128,7 @@ def ransac(
     eps: float,
     min_side: float,
     seed: int = 0,
+    trials: int = TRIALS,
 ) -> list[Hypothesis]:
     """Distinct similarity hypotheses mapping ``P`` (m, 3) onto their correspondents ``Q``,
     best first, each explaining at least ``MIN_INLIERS`` suspect keypoints
@@ -148,11 +151,11 @@ def ransac(
         seeds = seeds[degree[seeds] >= 2]
         if len(seeds) == 0:
             continue
-        a = rng.choice(seeds, TRIALS)
-        b = np.argmax(rng.random((TRIALS, m)) * compatible[a], axis=1)
+        a = rng.choice(seeds, trials)
+        b = np.argmax(rng.random((trials, m)) * compatible[a], axis=1)
         both = compatible[a] & compatible[b]
-        c = np.argmax(rng.random((TRIALS, m)) * both, axis=1)
-        ok = compatible[a, b] & both[np.arange(TRIALS), c]
+        c = np.argmax(rng.random((trials, m)) * both, axis=1)
+        ok = compatible[a, b] & both[np.arange(trials), c]
         if not np.any(ok):
             continue
         idx = np.unique(np.column_stack([a, b, c])[ok], axis=0)
