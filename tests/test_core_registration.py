@@ -216,6 +216,7 @@ def test_edge_strength_kernel_is_the_paper_profiles_formulas():
         np.testing.assert_allclose(es[both], edge_strength(cloud, planes)[both], atol=1e-6)
 
 
+@pytest.mark.slow  # a 1M-vertex mesh and two references of it: ~20 s on a quiet machine
 def test_reference_is_bounded_and_deterministic_on_a_million_vertices():
     """A 1M-vertex asset (a bumpy torus, 1000 x 1000) gets a reference under MAX_BYTES, the same
     bytes twice."""

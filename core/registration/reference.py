@@ -162,15 +162,16 @@ def build_reference(mesh: Mesh, *, seed: int = 0) -> Reference:
     mesh's size (beyond one pass over its faces)."""
     from meshmark.core.registration.sampling import MAX_DENSE
 
-    area = float(face_areas(mesh)[0].sum())
+    areas = face_areas(mesh)
+    area = float(areas.sum())
     if not area > 0:
         raise DegenerateMeshError("every face has zero area")
-    _, R = rms_radius(area_sample(mesh, PILOT, seed + 1).points)
+    _, R = rms_radius(area_sample(mesh, PILOT, seed + 1, areas=areas).points)
     if not R > 0:
         raise DegenerateMeshError("the surface has no extent")
     finest = features.VOXEL * R / max(LADDER)
     count = int(np.clip(DENSITY * area / finest**2, PILOT, MAX_DENSE))
-    dense = area_sample(mesh, count, seed)
+    dense = area_sample(mesh, count, seed, areas=areas)
     centre, R = rms_radius(dense.points)
     views = [features.describe(dense.points, dense.normals, R / f, REFERENCE_KEYPOINTS, seed)
              for f in LADDER]  # fmt: skip

@@ -9,8 +9,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
+from meshmark.core import kernels as core_kernels
 from meshmark.core.errors import DegenerateMeshError
 from meshmark.core.mesh import Mesh
 
@@ -36,20 +38,23 @@ class Sample:
         return Sample(self.points @ A.T + t, N, self.component)
 
 
-def face_areas(mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
-    """(m,) areas and (m, 3) cross products of every face (computed once, not via the cached
-    properties: a 1M-vertex mesh would keep them)."""
-    V, F = mesh.vertices, mesh.faces
-    cross = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
-    return 0.5 * np.linalg.norm(cross, axis=1), cross
+def face_areas(mesh: Mesh) -> np.ndarray:
+    """(m,) areas of every face, in one compiled pass (not via the mesh's cached properties: a
+    1M-vertex mesh would keep them)."""
+    return core_kernels.face_areas(np.ascontiguousarray(mesh.vertices, np.float64),
+                                   np.ascontiguousarray(mesh.faces))  # fmt: skip
 
 
 def area_sample(
-    mesh: Mesh, count: int, seed: int, component_of_face: np.ndarray | None = None
+    mesh: Mesh,
+    count: int,
+    seed: int,
+    component_of_face: np.ndarray | None = None,
+    areas: np.ndarray | None = None,
 ) -> Sample:
     """``count`` points drawn uniformly by area (a seeded generator: the same mesh gives the same
-    sample), each with its face's unit normal."""
-    area, cross = face_areas(mesh)
+    sample), each with its face's unit normal; ``areas``: :func:`face_areas` if known."""
+    area = face_areas(mesh) if areas is None else areas
     total = float(area.sum())
     if not total > 0:
         raise DegenerateMeshError("every face has zero area")
@@ -61,8 +66,10 @@ def area_sample(
     w = np.column_stack([1.0 - r1, r1 * (1.0 - r2), r1 * r2])
     F = mesh.faces[faces]
     V = mesh.vertices
-    points = w[:, 0:1] * V[F[:, 0]] + w[:, 1:2] * V[F[:, 1]] + w[:, 2:3] * V[F[:, 2]]
-    normals = cross[faces] / (2.0 * area[faces])[:, None]
+    A, B, C = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    points = w[:, 0:1] * A + w[:, 1:2] * B + w[:, 2:3] * C
+    cross = np.cross(B - A, C - A)
+    normals = cross / np.maximum(np.linalg.norm(cross, axis=1), 1e-300)[:, None]
     comp = (
         np.zeros(count, np.int64) if component_of_face is None else component_of_face[faces]
     )
@@ -86,21 +93,35 @@ def rms_radius(points: np.ndarray) -> tuple[np.ndarray, float]:
     return c, float(np.sqrt(np.mean(np.sum((points - c) ** 2, axis=1))))
 
 
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _volume_moments(V, F, o):  # pragma: no cover - compiled
+    total = 0.0
+    first = np.zeros(3)
+    second = np.zeros((3, 3))
+    for f in range(F.shape[0]):
+        a = V[F[f, 0]] - o
+        b = V[F[f, 1]] - o
+        c = V[F[f, 2]] - o
+        vol = (a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0])
+               + a[2] * (b[0] * c[1] - b[1] * c[0])) / 6.0  # fmt: skip
+        s = a + b + c  # the tetrahedron's fourth vertex is the origin
+        total += vol
+        first += vol * s
+        for i in range(3):
+            for j in range(3):
+                second[i, j] += vol * (a[i] * a[j] + b[i] * b[j] + c[i] * c[j] + s[i] * s[j])
+    return total, first / 4.0, second / 20.0
+
+
 def volume_moments(mesh: Mesh) -> tuple[float, np.ndarray, np.ndarray]:
     """(volume, centroid (3,), covariance (3, 3)) of the solid a closed mesh bounds, from signed
-    tetrahedra on the vertices' mean. Exactly affine-covariant (unlike area moments, which a
-    stretch reweighs), and the same for any tessellation of the same surface; the volume is
-    near 0 for an open or inconsistently wound mesh."""
-    V, F = mesh.vertices, mesh.faces
+    tetrahedra on the vertices' mean, in one compiled pass. Exactly affine-covariant (unlike area
+    moments, which a stretch reweighs), and the same for any tessellation of the same surface;
+    the volume is near 0 for an open or inconsistently wound mesh."""
+    V = np.ascontiguousarray(mesh.vertices, np.float64)
     o = V.mean(axis=0)
-    a, b, c = V[F[:, 0]] - o, V[F[:, 1]] - o, V[F[:, 2]] - o
-    vol = np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0
-    total = float(vol.sum())
+    total, first, second = _volume_moments(V, np.ascontiguousarray(mesh.faces, np.int64), o)
     if not abs(total) > 0:
         return 0.0, o, np.zeros((3, 3))
-    s = a + b + c  # the tetrahedron's fourth vertex is the origin
-    first = (vol[:, None] * s).sum(axis=0) / 4.0
-    second = sum((vol[:, None] * x).T @ x for x in (a, b, c, s)) / 20.0
     mean = first / total
-    cov = second / total - np.outer(mean, mean)
-    return total, o + mean, cov
+    return float(total), o + mean, second / total - np.outer(mean, mean)

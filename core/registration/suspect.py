@@ -73,11 +73,12 @@ def face_components(mesh: Mesh) -> np.ndarray:
 
 def describe_suspect(mesh: Mesh) -> SuspectFeatures:
     """Sample the suspect once (dense enough for its smallest view) and describe every view."""
-    area = float(face_areas(mesh)[0].sum())
+    areas = face_areas(mesh)
+    area = float(areas.sum())
     if not area > 0:
         raise DegenerateMeshError("every face has zero area")
     comp = face_components(mesh)
-    pilot = area_sample(mesh, PILOT, 1, comp)
+    pilot = area_sample(mesh, PILOT, 1, comp, areas)
     parts = [np.ones(PILOT, bool)]
     labels, counts = np.unique(pilot.component, return_counts=True)
     if len(labels) > 1:
@@ -89,7 +90,7 @@ def describe_suspect(mesh: Mesh) -> SuspectFeatures:
     if not smallest > 0:
         raise DegenerateMeshError("the surface has no extent")
     count = int(np.clip(DENSITY * area / (features.VOXEL * smallest) ** 2, PILOT, MAX_DENSE))
-    dense = area_sample(mesh, count, 0, comp)
+    dense = area_sample(mesh, count, 0, comp, areas)
     views = []
     for index, part in enumerate(parts):
         if index == 0:
