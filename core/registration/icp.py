@@ -95,15 +95,16 @@ def refine(
     ``radius`` in reference units; ``axes``: per-axis scales (else one scale)."""
     X_all = np.asarray(ref_points, np.float64)
     NX_all = np.asarray(ref_normals, np.float64)
-    m: AxisMap | None = start
+    m = start
     order = np.random.default_rng(0).permutation(len(X_all))
     for stage, (count, iterations, first, last) in enumerate(STAGES):
         rows = order if count is None else order[:count]
         X, NX = X_all[rows], NX_all[rows]
-        m = _iterate(m, X, NX, tree, target_points, target_normals, voxel,
-                     np.geomspace(first, last, iterations), axes)  # fmt: skip
-        if m is None:
+        stepped = _iterate(m, X, NX, tree, target_points, target_normals, voxel,
+                           np.geomspace(first, last, iterations), axes)  # fmt: skip
+        if stepped is None:
             return Fit(start, 0.0, np.inf, np.zeros(len(X_all), bool))
+        m = stepped
         if stage < len(STAGES) - 1:
             keep = _pairs(m, X, NX, tree, target_normals, last * voxel)[4]
             if np.mean(keep) < ABORT[stage]:
@@ -116,7 +117,9 @@ def refine(
     return Fit(m, float(np.mean(keep)), rmse, keep)
 
 
-def _iterate(m, X, NX, tree, target_points, target_normals, voxel, steps, axes):
+def _iterate(
+    m: AxisMap, X, NX, tree, target_points, target_normals, voxel, steps, axes
+) -> AxisMap | None:
     """Gauss-Newton steps of the trimmed point-to-plane problem, one per trimming distance;
     None if too few pairs remain."""
     for tau in steps:
