@@ -13,12 +13,13 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from meshmark.core.registration import descriptors, keypoints
+from meshmark.core.registration.kernels import local_shape
 from meshmark.core.registration.sampling import voxel_thin
 
 VOXEL = 0.05  # voxel side of the thinned sample, in sizes
 DESCRIPTOR_RADIUS = 0.22  # FPFH neighbourhood radius, in sizes
 DESCRIPTOR_NEIGHBOURS = 48  # most neighbours an FPFH histogram reads
-MAX_POINTS = 12_000  # most thinned points a view describes (a random subset beyond)
+MAX_POINTS = 16_000  # most thinned points a view describes (a random subset beyond)
 
 
 @dataclass(frozen=True, eq=False)
@@ -50,6 +51,8 @@ def describe(
         return View(size, P, N, empty, np.zeros((0, descriptors.DIM), np.float32),
                     np.zeros(0, np.int64))  # fmt: skip
     dist, nbr = cKDTree(P).query(P, k=k)
-    found = keypoints.detect(P, N, nbr[:, : keypoints.DETECT_NEIGHBOURS], h, limit)
+    near = nbr[:, : keypoints.DETECT_NEIGHBOURS]
+    N, curv = local_shape(P, N, near)  # plane-fit normals: face normals tilt under noise
+    found = keypoints.detect(P, N, near, h, limit, curv)
     desc = descriptors.fpfh(P, N, nbr, dist, DESCRIPTOR_RADIUS * size, found.index)
     return View(size, P, N, P[found.index], desc, found.kind)
