@@ -195,6 +195,8 @@ def _crawl(
     from meshmark.pipeline.cli import progress
 
     n_workers = min(workers or crawl.default_workers(), len(files))
+    if n_workers > 1:
+        crawl.open_crawl_repository(settings).close()  # no registry: one error, no workers
     results: list[ScanResult] = []
     errors = 0
     with contextlib.ExitStack() as stack:
@@ -207,7 +209,6 @@ def _crawl(
                                              on_done=lambda _o: advance())  # fmt: skip
         else:
             pool = stack.enter_context(crawl.ScanPool(settings, n_workers, debug=cli.debug))
-            crawl.open_crawl_repository(settings).close()  # no registry: one error, as ever
             outcomes = pool.scan(files, on_done=lambda _o: advance())
         for outcome in outcomes:
             if outcome.result is not None:
