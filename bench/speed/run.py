@@ -57,6 +57,10 @@ SNR_DB = 60.0
 TARGET_SIZE = "500k"
 TARGET_RATIO = 1.0
 TARGET_BYTES_PER_VERTEX = 2048
+IN_PROCESS_TITLE = (
+    "## In process: meshmark embed / extract against MeshLab's curvature pass "
+    "(`bench/speed/run.py`)"
+)
 
 
 def make_mesh(n_target: int) -> tuple[np.ndarray, np.ndarray, str]:
@@ -182,7 +186,7 @@ def run_worker(mode: str, path: str, repeats: int, timeout: float, env=None) -> 
 
 
 def render(rows: list[dict], args, header: dict, wall: float, jit: dict | None = None) -> str:
-    L = ["# bench/speed: meshmark embed / extract against MeshLab's curvature pass\n"]
+    L = [f"{IN_PROCESS_TITLE}\n"]
     L.append(f"- command: `{header['command']}` (from the repository root)")
     L.append(f"- date: {header['date']}; revision {header['revision']}")
     L.append(f"- machine: {header['machine']}")
@@ -393,7 +397,9 @@ def main(argv=None) -> int:
     text = render(rows, args, header, wall, jit)
     print(text)
     if out:
-        out.write_text(text)
+        # the whole-process section above this one (bench/speed/wholeproc.py's summary) stays
+        kept = out.read_text().split(IN_PROCESS_TITLE)[0] if out.exists() else ""
+        out.write_text(kept + text)
         print(f"[bench/speed] wrote {out}", flush=True)
     return 0
 
