@@ -14,14 +14,17 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.spatial import cKDTree
 
-from meshmark.core import registration, robust
+from meshmark.core import robust
 from meshmark.core.errors import MeshmarkError
 from meshmark.core.mesh import Mesh
 from meshmark.pipeline.shortlist import index_blob
+
+if TYPE_CHECKING:  # the registration stack (scipy.spatial) loads when a scan first needs it
+    from meshmark.core import registration
 
 log = logging.getLogger(__name__)
 
@@ -43,6 +46,8 @@ class Hypothesis:
 
 def reference_blobs(mesh: Mesh, *, seed: int = 0) -> tuple[bytes, bytes]:
     """(reference, shortlist descriptors) of an original, as the registry seals them."""
+    from meshmark.core import registration
+
     reference = registration.build_reference(mesh, seed=seed)
     return reference.to_bytes(), index_blob(reference.descriptors, seed=seed)
 
@@ -51,6 +56,8 @@ def describe(mesh: Mesh) -> registration.SuspectFeatures | None:
     """The suspect's keypoints and descriptors, once per scan; None (logged) when it has none
     that could be registered (a sphere): no registration candidate, not an error."""
     try:
+        from meshmark.core import registration
+
         return registration.describe_suspect(mesh)
     except MeshmarkError as exc:
         log.info("no registration features on the suspect: %s", exc)
@@ -70,6 +77,8 @@ def near_the_original(mesh: Mesh, points: np.ndarray) -> Mesh:
     points = np.asarray(points, np.float64)
     if len(points) < 2 or mesh.n_faces == 0:
         return mesh
+    from scipy.spatial import cKDTree
+
     tree = cKDTree(points)
     spacing = float(np.median(tree.query(points, k=2)[0][:, 1]))
     centroids = mesh.vertices[mesh.faces].mean(axis=1)
@@ -89,6 +98,8 @@ def hypotheses(
     """The asset's alignments of the suspect, each as a mesh in the original's frame analysed
     for reading. A reference this version cannot read raises MeshmarkError (the caller skips
     the asset); an alignment whose moved suspect cannot be analysed is dropped (logged)."""
+    from meshmark.core import registration
+
     reference = registration.Reference.from_bytes(reference_bytes)
     out: list[Hypothesis] = []
     alignments = registration.register(reference, features, max_alignments=MAX_ALIGNMENTS)
