@@ -46,6 +46,7 @@ from meshmark.pipeline.embed import embed_file
 from meshmark.pipeline.scan import MATCH, scan_file
 from meshmark.plugins.formats import read_mesh, write_ply_mesh
 from meshmark.testing import attacks, shapes
+from meshmark.testing.leak_attacks import rotation
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))  # bench/common.py
@@ -71,14 +72,6 @@ FOREIGN = lambda: shapes.blob(5, seed=41)  # noqa: E731  never registered
 
 def radius(V: np.ndarray) -> float:
     return float(np.max(np.linalg.norm(V - V.mean(axis=0), axis=1)))
-
-
-def rotation(rng: np.random.Generator) -> np.ndarray:
-    q, r = np.linalg.qr(rng.normal(size=(3, 3)))
-    q = q * np.sign(np.diag(r))
-    if np.linalg.det(q) < 0:
-        q[:, 0] = -q[:, 0]
-    return q
 
 
 def similarity(mesh: Mesh, rng: np.random.Generator) -> Mesh:
