@@ -394,11 +394,11 @@ def render(args, manifest, sizes, runs, tally, probe, phases, n_kind, started_lo
     out = [
         "## A forensic crawl: 200 suspects, whole process, 1 and 2 workers (`crawl.py`)",
         "",
-        f"Command: `{command_line()}` (from the repository root, with the worktree's venv)  ",
+        f"Command: `{command_line()}` (from the repository root, with the project's venv)  ",
         f"Date: {now()}, revision {git_revision()}  ",
         f"Machine: {machine().replace('load average at start', 'load average')}; "
-        f"**shared with other jobs** (7 other agents on the same 2 cores): load average "
-        f"before the first timed run {started_load}; each run's own before/after below.",
+        f"load average before the first timed run {started_load}; each run's own "
+        "before/after below (other jobs on the machine show there).",
         "",
         "### Setup",
         "",
@@ -440,8 +440,8 @@ def render(args, manifest, sizes, runs, tally, probe, phases, n_kind, started_lo
         f"CPU per file, whole process included: {cpu_per_file[1] * 1000:.0f} ms with 1 worker, "
         f"{cpu_per_file[2] * 1000:.0f} ms with 2. The kernel shares the CPUs out per session "
         f"(`sched_autogroup_enabled` = {autogroup()}): while other sessions keep the cores "
-        "busy, a session gets its share whatever its number of processes, so on this machine "
-        "a second worker cannot make the crawl faster in wall time. With the cores free, the "
+        "busy, a session gets its share whatever its number of processes, so a second worker "
+        "makes the crawl faster in wall time only when a core is free. With the cores free, the "
         f"CPU time bounds the rate at {bound[1]:.1f} files/s for 1 worker and {bound[2]:.1f} "
         "for 2 (cores used / CPU seconds per file, an upper bound: not measured).",
         "",
@@ -469,7 +469,7 @@ def render(args, manifest, sizes, runs, tally, probe, phases, n_kind, started_lo
         "### Where one file's time goes",
         "",
         "A fresh process (as each worker would be without the fork server): wall seconds, "
-        "inflated by the load.",
+        "at the load average above.",
         "",
         "| import the CLI | import the scan stack | open the registry | first scan | warm scan "
         "| whole probe process |",
