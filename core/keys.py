@@ -1,4 +1,4 @@
-"""The per-asset key: the secret and the synchronisation data measured on the original.
+"""The per-asset key: the secret and the synchronisation data computed from the original.
 
 Like the paper's K, part of the key depends on the original mesh (for the default profile: the
 original's canonical pose, the lattice spacing and the table of usable cells; for the paper

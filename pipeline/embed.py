@@ -161,7 +161,7 @@ def _resolve_asset(
     if asset_id is not None:
         asset = repo.get_asset(asset_id)
         if asset.source_sha256 != source_sha256:
-            # A re-export of the same model is fine; the key's sync data were measured on the
+            # A re-export of the same model is fine; the key's sync data were computed from the
             # original, so say so rather than refuse.
             log.warning("input differs from the file asset %s was registered from", asset_id)
     else:

@@ -6,7 +6,7 @@ Ctrl-C or systemd stop reaches only the driver, which decides to finish or aband
 
 Processes, not threads, give the parallelism: each pool process gets its share of the CPUs for
 OpenMP/BLAS (``OMP_NUM_THREADS`` etc., unless already set), because N processes each spinning up
-one thread per CPU oversubscribe the machine (measured in ``bench/pipeline/RESULTS.md``).
+one thread per CPU oversubscribe the machine (figures: ``bench/pipeline/RESULTS.md``).
 """
 
 from __future__ import annotations

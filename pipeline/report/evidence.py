@@ -45,7 +45,7 @@ METHOD_REFERENCES = (
     "Kuo, Cheng, Wu, Chang, \u201cA Blind Robust Watermarking Scheme for 3D Triangular Mesh "
     "Models Using 3D Edge Vertex Detection\u201d, Asian Journal of Health and Information "
     "Sciences 4(1), 36\u201363, 2009: the scheme meshmark's marks descend from (keyed carriers "
-    "voting per bit, blind extraction with a key measured on the original).",
+    "voting per bit, blind extraction with a key computed from the original).",
     "meshmark's \u2018robust\u2019 profile: keyed lattice cells in the model's canonical pose "
     "(principal axes), each cell's surface offset quantised (QIM); the false-alarm probability "
     "is the exact tail of the confidence-weighted agreement under a uniform random code, "
