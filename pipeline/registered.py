@@ -3,17 +3,21 @@
 
 At ingest an asset gets a reference (:func:`reference_blobs`: the sealed reference and its
 shortlist descriptors). At a scan the suspect is described once (:func:`describe`), registered
-to each shortlisted asset's reference, and each alignment found gives one hypothesis: the
-suspect's vertices moved into the original's frame, its faces far from the original's surface
-dropped (the rest of a scene, which would only add noise to the key's cells), read in the key's
-stored pose (``robust.detect(..., in_original_frame=True)``). Every hypothesis is one test in the
-false-alarm correction; an asset where no alignment is found gives none.
+to each shortlisted asset's reference, and each alignment found gives one hypothesis per pose
+of a symmetric original (the alignment composed with each of the reference's self-symmetries:
+a box registers as well upside down, and the key's cells sit in one pose only): the suspect's
+vertices moved into the original's frame, the faces the original does not explain dropped (the
+rest of a scene, which would only add noise to the key's cells;
+:func:`meshmark.core.registration.registered_part`), read in the key's stored pose
+(``robust.detect(..., in_original_frame=True)``). Every hypothesis is one test in the
+false-alarm correction, ``MAX_ALIGNMENTS`` planned per asset whatever is found; an asset where
+no alignment is found gives none.
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -28,9 +32,11 @@ if TYPE_CHECKING:  # the registration stack (scipy.spatial) loads when a scan fi
 
 log = logging.getLogger(__name__)
 
-MAX_ALIGNMENTS = 3  # alignments read per shortlisted asset (each one test in the correction)
+MAX_ALIGNMENTS = 8  # readings per shortlisted asset: alignments, each also composed with the
+# original's symmetries (each reading one test in the correction; the scan plans this many)
+REGISTERED = 3  # distinct alignments asked of the registration per asset
 REGISTRATION_K = 3  # assets the partial-match shortlist may name per scan
-NEAR_SPACINGS = 4.0  # a face is the original's if its centroid is this many sample spacings near
+SAME_POSE = 2.0  # readings whose images of the reference differ less (reference spacings) are one
 
 
 @dataclass(frozen=True)
@@ -64,54 +70,70 @@ def describe(mesh: Mesh) -> registration.SuspectFeatures | None:
         return None
 
 
-def transformed(matrix: np.ndarray, vertices: np.ndarray) -> np.ndarray:
-    """``vertices`` (n, 3) moved by the 4x4 ``matrix`` (homogeneous, last row 0 0 0 1)."""
-    M = np.asarray(matrix, np.float64)
-    return np.asarray(vertices, np.float64) @ M[:3, :3].T + M[:3, 3]
-
-
-def near_the_original(mesh: Mesh, points: np.ndarray) -> Mesh:
-    """``mesh`` (already in the original's frame) keeping only the faces whose centroid lies
-    within ``NEAR_SPACINGS`` sample spacings of the original's surface samples ``points``; every
-    vertex is kept, so vertex indices still match the suspect's."""
-    points = np.asarray(points, np.float64)
-    if len(points) < 2 or mesh.n_faces == 0:
-        return mesh
-    from scipy.spatial import cKDTree
-
-    tree = cKDTree(points)
-    spacing = float(np.median(tree.query(points, k=2)[0][:, 1]))
-    centroids = mesh.vertices[mesh.faces].mean(axis=1)
-    distance, _ = tree.query(centroids, k=1, distance_upper_bound=NEAR_SPACINGS * spacing)
-    keep = np.isfinite(distance)
-    if keep.all():
-        return mesh
-    return Mesh.from_arrays(mesh.vertices, mesh.faces[keep])
-
-
 def hypotheses(
     asset_id: str,
     reference_bytes: bytes,
     suspect_mesh: Mesh,
     features: registration.SuspectFeatures,
 ) -> list[Hypothesis]:
-    """The asset's alignments of the suspect, each as a mesh in the original's frame analysed
-    for reading. A reference this version cannot read raises MeshmarkError (the caller skips
-    the asset); an alignment whose moved suspect cannot be analysed is dropped (logged)."""
+    """The asset's readings of the suspect (:func:`poses`), each the suspect's part on the
+    original, in the original's frame, analysed for reading (every vertex kept: vertex indices
+    are the suspect's). A reference this version cannot read raises MeshmarkError (the caller
+    skips the asset); a reading that leaves nothing to analyse is dropped (logged)."""
     from meshmark.core import registration
 
     reference = registration.Reference.from_bytes(reference_bytes)
+    alignments = registration.register(reference, features, max_alignments=REGISTERED)
     out: list[Hypothesis] = []
-    alignments = registration.register(reference, features, max_alignments=MAX_ALIGNMENTS)
-    for i, alignment in enumerate(alignments[:MAX_ALIGNMENTS]):
-        moved = Mesh.from_arrays(transformed(alignment.matrix, suspect_mesh.vertices),
-                                 suspect_mesh.faces)  # fmt: skip
-        moved = near_the_original(moved, reference.points)
+    for i, (alignment, matrix) in enumerate(poses(reference, alignments)):
+        part = registration.registered_part(suspect_mesh, reference,
+                                            replace(alignment, matrix=matrix),
+                                            keep_vertices=True)  # fmt: skip
         try:
-            analysis = robust.analyze(moved)
+            if part is None:
+                raise MeshmarkError("no face of the suspect lies on the original")
+            analysis = robust.analyze(part)
         except MeshmarkError as exc:
-            log.info("alignment %d of asset %s left nothing to read: %s", i, asset_id, exc)
+            log.info("reading %d of asset %s left nothing to read: %s", i, asset_id, exc)
             continue
         out.append(Hypothesis(asset_id, i, analysis, float(alignment.overlap),
                               float(alignment.rmse)))  # fmt: skip
     return out
+
+
+def symmetries(reference: registration.Reference) -> np.ndarray:
+    """(s, 4, 4) the original's self-symmetries: as stored, or found now for a reference stored
+    before they were (format 1)."""
+    if reference.symmetries is not None:
+        return np.asarray(reference.symmetries, np.float64).reshape(-1, 4, 4)
+    from meshmark.core.registration.symmetry import self_symmetries
+
+    return self_symmetries(reference)
+
+
+def poses(
+    reference: registration.Reference, alignments: list[registration.Alignment]
+) -> list[tuple[registration.Alignment, np.ndarray]]:
+    """(alignment, suspect -> original matrix) of every reading: each alignment as found, then
+    composed with each symmetry, the same pose found twice read once, at most
+    ``MAX_ALIGNMENTS``."""
+    S = symmetries(reference)
+    X = np.asarray(reference.points, np.float64)
+    probe = X[:: max(1, len(X) // 200)]
+    out: list[tuple[registration.Alignment, np.ndarray]] = []
+    for alignment in alignments:
+        A = np.asarray(alignment.matrix, np.float64)
+        for M in [A, *(s @ A for s in S)]:
+            if any(_shift(M @ np.linalg.inv(K), probe) < SAME_POSE * reference.spacing
+                   for _, K in out):  # fmt: skip
+                continue
+            out.append((alignment, M))
+            if len(out) >= MAX_ALIGNMENTS:
+                return out
+    return out
+
+
+def _shift(M: np.ndarray, points: np.ndarray) -> float:
+    """Largest distance the 4x4 ``M`` moves ``points`` (the original's frame onto itself)."""
+    moved = points @ M[:3, :3].T + M[:3, 3]
+    return float(np.max(np.linalg.norm(moved - points, axis=1)))

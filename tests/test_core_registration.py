@@ -249,3 +249,72 @@ def test_an_unknown_format_version_is_refused(blob_reference):
     data[-4:] = struct.pack("<I", zlib.crc32(body))
     with pytest.raises(CorruptReferenceError, match="format 99"):
         Reference.from_bytes(bytes(data))
+
+
+def _as_format_1(reference: Reference) -> bytes:
+    """``reference``'s bytes as format 1 wrote them (no symmetry section)."""
+    import struct
+    import zlib
+
+    data = reference.to_bytes()[:-4]
+    n = struct.unpack_from("<I", data, len(data) - 4 - 96 * len(reference.symmetries))[0]
+    assert n == len(reference.symmetries)
+    body = bytearray(data[: len(data) - 4 - 96 * n])
+    body[5] = 1  # the version byte, after the magic
+    return bytes(body) + struct.pack("<I", zlib.crc32(bytes(body)))
+
+
+@pytest.fixture(scope="module")
+def box_reference() -> Reference:
+    return build_reference(shapes.rounded_box(4))
+
+
+def test_a_boxs_half_turns_are_its_symmetries_and_a_blob_has_none(blob_reference, box_reference):
+    assert blob_reference.symmetries is not None and len(blob_reference.symmetries) == 0
+    S = box_reference.symmetries
+    assert S is not None and len(S) == 3  # 2 x 1.4 x 1: a half-turn about each axis
+    P = np.asarray(box_reference.points, np.float64)
+    for M in S:
+        np.testing.assert_allclose(M[:3, :3] @ M[:3, :3].T, np.eye(3), atol=1e-2)
+        assert np.trace(M[:3, :3]) == pytest.approx(-1.0, abs=0.05)  # a half-turn
+        moved = P @ M[:3, :3].T + M[:3, 3]
+        assert np.median(box_reference.tree.query(moved)[0]) < box_reference.spacing
+
+
+def test_symmetries_round_trip_and_a_format_1_reference_still_reads(box_reference):
+    back = Reference.from_bytes(box_reference.to_bytes())
+    np.testing.assert_allclose(back.symmetries, box_reference.symmetries)
+    old = Reference.from_bytes(_as_format_1(box_reference))
+    assert old.symmetries is None  # not recorded: the scan finds them (registered.symmetries)
+    np.testing.assert_array_equal(old.points, box_reference.points)
+    from meshmark.pipeline.registered import symmetries
+
+    # found again from the stored (float16) normals: the same rotations to rounding
+    np.testing.assert_allclose(symmetries(old), box_reference.symmetries, atol=1e-4)
+
+
+def test_a_symmetric_copy_is_read_in_every_pose_and_one_is_the_true_one(box_reference):
+    """A cropped, re-posed rounded box: among the readings (alignments composed with the
+    symmetries) one maps it where it was cut from."""
+    from meshmark.pipeline.registered import MAX_ALIGNMENTS, poses
+
+    original = shapes.rounded_box(4)
+    errors = []
+    for seed in (1, 2, 3):
+        leak = make_leak(original, "a", seed, 0.3)
+        found = register(box_reference, describe_suspect(leak.mesh))
+        assert found
+        readings = poses(box_reference, found)
+        assert len(found) < len(readings) <= MAX_ALIGNMENTS
+        errors.append(min(registration_error(M, leak, original) for _, M in readings))
+    assert max(errors) < TOLERANCE
+
+
+def test_registered_part_can_keep_the_suspects_vertex_indices(blob, blob_reference):
+    leak = make_leak(blob, "c", 7, other=shapes.rounded_box(4))
+    (alignment, *_) = register(blob_reference, describe_suspect(leak.mesh))
+    whole = registered_part(leak.mesh, blob_reference, alignment, keep_vertices=True)
+    part = registered_part(leak.mesh, blob_reference, alignment)
+    assert whole is not None and part is not None
+    assert whole.n_vertices == leak.mesh.n_vertices and whole.n_faces == part.n_faces
+    assert np.unique(whole.faces).size == part.n_vertices

@@ -176,6 +176,8 @@ def test_the_report_corrects_for_the_same_count_as_the_scan(world, cropped_bob: 
     settings, repo = world["settings"], world["repo"]
     result, context = scan_file_in_context(cropped_bob, settings=settings, repo=repo)
     assert result.best.alignment is not None and context.n_tests == result.tests
+    hypothesis = context.hypotheses[(result.best.asset_id, result.best.alignment)]
+    assert hypothesis.analysis.mesh.n_vertices == context.mesh.n_vertices  # the report's cells
     reading, _ = evidence._read_candidate(result.best, context, repo)
     assert reading.tries == result.tests
     assert reading.null is not None and reading.null.score == result.best.score

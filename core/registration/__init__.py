@@ -10,6 +10,8 @@ The interface (stable; ``meshmark.core.registration``)::
         keypoints: np.ndarray   # (k, 3) float32
         descriptors: np.ndarray # (k, d) float32 FPFH, rotation- and scale-invariant
         ...                     # radius, centre, whitening, affine_keypoints/descriptors
+        symmetries: np.ndarray | None  # (s, 4, 4) self-symmetries; None: format 1, not recorded
+        tree: cKDTree; spacing: float  # of points (made once per object)
         def to_bytes(self) -> bytes: ...        # <= 256 KB whatever the mesh size
         @classmethod
         def from_bytes(cls, data) -> Reference  # versioned; CorruptReferenceError on garbage
@@ -31,8 +33,9 @@ The interface (stable; ``meshmark.core.registration``)::
         model: str              # 'similarity' or 'axes' (rotation x per-axis scales)
     def register(reference, suspect, *, max_alignments=3) -> list[Alignment]   # [] = no match
 
-    def registered_part(mesh, reference, alignment) -> Mesh | None
+    def registered_part(mesh, reference, alignment, *, keep_vertices=False) -> Mesh | None
         # the suspect's faces the reference explains, mapped into the original's frame
+        # (keep_vertices: every vertex kept, so indices stay the suspect's)
 
 To read the key in the registered frame, read ``registered_part(...)`` as a copy in place (the
 robust profile's stored pose, its first hypothesis): the scene's other geometry is left out.
@@ -42,7 +45,8 @@ the model's size (:mod:`.sampling`); keypoints by the paper's edge-vertex detect
 neighbourhoods, curvature extrema where a smooth shape has too few (:mod:`.keypoints`); FPFH
 descriptors (:mod:`.descriptors`); the suspect described at several size hypotheses and whitened
 (:mod:`.suspect`); RANSAC over similarities (:mod:`.ransac`); trimmed point-to-plane ICP with one
-or per-axis scales (:mod:`.icp`); :mod:`.align` ties them.
+or per-axis scales (:mod:`.icp`); :mod:`.align` ties them. A symmetric original's rotations onto
+itself (:mod:`.symmetry`) are found at ingest: an alignment of its copy is read in each.
 """
 
 from meshmark.core.registration.align import Alignment, register

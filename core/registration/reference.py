@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import struct
 import zlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import numpy as np
@@ -29,7 +29,8 @@ from meshmark.core.registration.sampling import (
     volume_moments,
 )
 
-FORMAT = 1
+FORMAT = 2  # 2: the self-symmetries appended; format 1 still reads (symmetries unknown)
+READS = (1, 2)
 MAGIC = b"MMREF"
 MAX_BYTES = 256 * 1024
 REFERENCE_KEYPOINTS = 300  # most keypoints per view
@@ -52,7 +53,9 @@ class Reference:
     the whitened view (empty for a reference whose covariance is singular); ``keypoint_level``
     (k,) the :data:`LADDER` step each keypoint was described at (sizes ``radius / LADDER[l]``:
     a crop of the original, smaller than it, is described at its own size and meets the level
-    that fits).
+    that fits); ``symmetries`` (s, 4, 4) the rotations that map the original's surface onto
+    itself other than the identity (:mod:`.symmetry`), or None for a reference stored before
+    they were recorded (format 1).
     """
 
     points: np.ndarray
@@ -67,6 +70,7 @@ class Reference:
         default_factory=lambda: np.zeros((0, DIM), np.float32)
     )
     keypoint_level: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    symmetries: np.ndarray | None = None
 
     def level_size(self, level: int) -> float:
         """The size (reference units) the keypoints of ``level`` were described at."""
@@ -77,9 +81,20 @@ class Reference:
         """KD-tree of ``points`` (made once per reference object)."""
         return cKDTree(np.asarray(self.points, np.float64))
 
+    @cached_property
+    def spacing(self) -> float:
+        """The samples' spacing: their median nearest-neighbour distance, at least the thinning
+        voxel (a reference of a large surface keeps a random subset of the thinned sample)."""
+        h = features.VOXEL * float(self.radius)
+        if len(self.points) < 2:
+            return h
+        d = self.tree.query(np.asarray(self.points, np.float64), k=2)[0][:, 1]
+        return max(h, float(np.median(d)))
+
     def to_bytes(self) -> bytes:
-        """Versioned bytes (points and keypoints float32, normals and descriptors float16, a
-        CRC-32 at the end); at most ``MAX_BYTES`` by construction."""
+        """Versioned bytes (points and keypoints float32, normals and descriptors float16, the
+        symmetries' 3 x 4 float64 rows after a uint32 count, a CRC-32 at the end); at most
+        ``MAX_BYTES`` by construction (the symmetries are at most ``symmetry.MAX_SYMMETRIES``)."""
         n, k, k2 = len(self.points), len(self.keypoints), len(self.affine_keypoints)
         header = _HEADER.pack(MAGIC, FORMAT, n, k, k2, DIM, float(self.radius),
                               *np.asarray(self.centre, float).ravel(),
@@ -96,6 +111,8 @@ class Reference:
                 (np.asarray(self.keypoint_level).reshape(-1, 1), "<u1"),
             )
         )
+        sym = np.zeros((0, 4, 4)) if self.symmetries is None else np.asarray(self.symmetries)
+        body += struct.pack("<I", len(sym)) + np.ascontiguousarray(sym[:, :3, :], "<f8").tobytes()
         data = header + body
         return data + struct.pack("<I", zlib.crc32(data))
 
@@ -109,15 +126,22 @@ class Reference:
         if zlib.crc32(data[:-4]) != struct.unpack("<I", data[-4:])[0]:
             raise CorruptReferenceError("registration reference damaged (checksum)")
         magic, version, n, k, k2, dim, radius, *rest = _HEADER.unpack_from(data)
-        if version != FORMAT:
+        if version not in READS:
             raise CorruptReferenceError(
-                f"registration reference format {version}, this meshmark reads {FORMAT}"
+                f"registration reference format {version}, this meshmark reads "
+                + " and ".join(map(str, READS))
             )
         if dim != DIM:
             raise CorruptReferenceError(f"descriptor length {dim}, expected {DIM}")
         sizes = [(n, 3, "<f4"), (n, 3, "<f2"), (k, 3, "<f4"), (k, dim, "<f2"),
                  (k2, 3, "<f4"), (k2, dim, "<f2"), (k, 1, "<u1")]  # fmt: skip
-        expected = _HEADER.size + sum(r * c * np.dtype(t).itemsize for r, c, t in sizes) + 4
+        arrays_end = _HEADER.size + sum(r * c * np.dtype(t).itemsize for r, c, t in sizes)
+        n_sym = 0
+        if version >= 2:
+            if len(data) < arrays_end + 8:
+                raise CorruptReferenceError("registration reference truncated")
+            (n_sym,) = struct.unpack_from("<I", data, arrays_end)
+        expected = arrays_end + 4 + (4 + 96 * n_sym if version >= 2 else 0)
         if len(data) != expected:
             raise CorruptReferenceError(
                 f"registration reference of {len(data)} bytes, its header says {expected}"
@@ -129,13 +153,20 @@ class Reference:
             offset += count * np.dtype(dtype).itemsize
             arrays.append(a.astype(np.float32) if dtype != "<u1" else a.ravel().astype(np.int64))
         centre, whitening = np.array(rest[:3]), np.array(rest[3:]).reshape(3, 3)
+        symmetries = None
+        if version >= 2:
+            rows = np.frombuffer(data, "<f8", 12 * n_sym, arrays_end + 4).reshape(n_sym, 3, 4)
+            symmetries = np.zeros((n_sym, 4, 4))
+            symmetries[:, :3, :] = rows
+            symmetries[:, 3, 3] = 1.0
         if not (np.isfinite(radius) and radius > 0 and all(np.isfinite(a).all() for a in arrays)
-                and np.isfinite(centre).all() and np.isfinite(whitening).all()):  # fmt: skip
+                and np.isfinite(centre).all() and np.isfinite(whitening).all()
+                and (symmetries is None or np.isfinite(symmetries).all())):  # fmt: skip
             raise CorruptReferenceError("registration reference holds non-finite values")
         P, N, K, D, K2, D2, level = arrays
         if np.any(level >= len(LADDER)):
             raise CorruptReferenceError("registration reference names an unknown size level")
-        return cls(P, N, K, D, float(radius), centre, whitening, K2, D2, level)
+        return cls(P, N, K, D, float(radius), centre, whitening, K2, D2, level, symmetries)
 
 
 CLOSED = 0.05  # |volume| / radius^3 above which the solid's moments are used for whitening
@@ -192,7 +223,7 @@ def build_reference(mesh: Mesh, *, seed: int = 0) -> Reference:
         K2, D2 = aff.keypoints, aff.descriptors
         W = np.asarray(W)
     f32 = np.float32
-    return Reference(
+    reference = Reference(
         view.points[keep].astype(f32),
         view.normals[keep].astype(f32),
         np.concatenate([v.keypoints for v in views]).astype(f32),
@@ -204,3 +235,6 @@ def build_reference(mesh: Mesh, *, seed: int = 0) -> Reference:
         D2.astype(f32),
         np.concatenate([np.full(len(v.keypoints), i) for i, v in enumerate(views)]),
     )
+    from meshmark.core.registration.symmetry import self_symmetries  # it refines with icp
+
+    return replace(reference, symmetries=self_symmetries(reference))
