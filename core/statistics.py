@@ -53,17 +53,27 @@ class MatchScore:
     log10_false_alarm: float
 
 
-SOFT_GRID = 2048  # weight levels in all: the exact tail costs O(bits x SOFT_GRID)
+SOFT_GRID = 16384  # weight levels in all: the exact tail costs O(bits x SOFT_GRID)
+SOFT_STEPS = 64  # most weight levels one bit can take
+WEIGHT_QUANTILE = 0.99  # the grid spans the bits' |z| up to this quantile (or the clip)
 TINY_TAIL = 1e-280  # below this the float64 convolution has lost its digits: Hoeffding instead
 
 
 def quantised_weights(z: np.ndarray) -> np.ndarray:
-    """(n,) int64 grid weights of the bits' |z| (clipped at SOFT_WEIGHT_CLIP): the statistic's
-    weights, coarse enough that the exact null distribution stays cheap (a bit at the clip has
-    weight ``steps`` = SOFT_GRID / n, at most 64)."""
-    steps = max(1, min(64, SOFT_GRID // max(len(z), 1)))
-    w = np.minimum(np.abs(z), SOFT_WEIGHT_CLIP)
-    return np.rint(w * (steps / SOFT_WEIGHT_CLIP)).astype(np.int64)
+    """(n,) int64 grid weights of the bits' |z|: the statistic's weights, coarse enough that the
+    exact null distribution stays cheap. The grid has ``steps`` = min(SOFT_STEPS, SOFT_GRID / n)
+    levels up to ``top`` = min(SOFT_WEIGHT_CLIP, the WEIGHT_QUANTILE quantile of |z|) and bits
+    above ``top`` weigh ``steps``. A fixed top at the clip rounded every bit of a noisy long
+    codeword (1024 bits: two levels for |z| of a few tenths) to 0 or 1, which threw away most of
+    its evidence; the top is a function of |z| alone, so the null stays exact."""
+    steps = max(1, min(SOFT_STEPS, SOFT_GRID // max(len(z), 1)))
+    a = np.abs(np.asarray(z, np.float64))
+    if len(a) == 0:
+        return np.zeros(0, np.int64)
+    top = min(SOFT_WEIGHT_CLIP, float(np.quantile(a, WEIGHT_QUANTILE)))
+    if not top > 1e-12:  # most bits read (next to) nothing: the grid of the clip
+        top = SOFT_WEIGHT_CLIP
+    return np.rint(np.minimum(a, top) * (steps / top)).astype(np.int64)
 
 
 def log10_weighted_tails(q: np.ndarray) -> np.ndarray:

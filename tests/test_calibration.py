@@ -138,3 +138,47 @@ def test_each_kind_of_innocent_draw_is_calibrated(innocent_probabilities, level:
     for kind, p in innocent_probabilities.items():
         count = int(np.count_nonzero(p <= level))
         assert count <= int(binom.ppf(MARGIN_QUANTILE, len(p), level)), (kind, count, len(p))
+
+
+
+N_NOISY_WRONG = 1200
+NOISY_BITS = 1024
+
+
+@pytest.fixture(scope="module")
+def noisy_long_codeword() -> tuple[np.ndarray, float, float]:
+    """On a 1024-bit copy under 1 % noise (each bit's |z| a fraction of the clip): the wrong
+    owners' probabilities, the true owner's, and what counting the owner's agreeing bits gives
+    (the binomial tail of the hard decisions under the most confident pose, times the pose
+    count the score pays)."""
+    from meshmark.core.robust import pose_count
+    from meshmark.core.robust.analysis import own
+    from meshmark.testing.attacks import add_noise
+
+    rng = np.random.default_rng(20261218)
+    original_analysis = analysis_of(blob(subdivisions=5, seed=11))
+    key = api.create_key(original_analysis, NOISY_BITS, target_snr_db=60.0)
+    alice = owner_codeword(key.secret, "alice", key.n_bits)
+    marked = api.embed(original_analysis, key, alice, target_snr_db=60.0).vertices
+    noisy = add_noise(Mesh.from_arrays(marked, original_analysis.mesh.faces), 0.01, seed=3)
+    analysis = api.analyze(noisy)
+    codewords = {"alice": alice, **random_codewords(rng, N_NOISY_WRONG, NOISY_BITS, "w")}
+    scores = api.detect(analysis, key, codewords, n_candidates=1)
+    wrong = np.array([s.false_alarm_probability for o, s in scores.items() if o != "alice"])
+    soft = api.extract(analysis, key)
+    agree = int(np.count_nonzero(soft.bits[~soft.erased] == alice[~soft.erased]))
+    counted = binom.sf(agree - 1, int(np.count_nonzero(~soft.erased)), 0.5)
+    return wrong, scores["alice"].false_alarm_probability, counted * pose_count(own(analysis))
+
+
+def test_a_noisy_long_codeword_reads_soft_and_stays_calibrated(noisy_long_codeword) -> None:
+    """The soft score names the owner at least as surely as counting agreeing bits would (the
+    grid of statistics.quantised_weights kept two levels for 1024 bits and scored below the
+    count), no wrong owner matches, and at each level the wrong owners' rate stays within the
+    binomial margin."""
+    wrong, owner, counted = noisy_long_codeword
+    assert owner <= min(counted, MATCH_THRESHOLD)
+    assert len(wrong) >= 1000 and wrong.min() > MATCH_THRESHOLD
+    for level in LEVELS:
+        count = int(np.count_nonzero(wrong <= level))
+        assert count <= int(binom.ppf(MARGIN_QUANTILE, len(wrong), level)), (level, count)
