@@ -32,8 +32,9 @@ if TYPE_CHECKING:  # the registration stack (scipy.spatial) loads when a scan fi
 
 log = logging.getLogger(__name__)
 
-MAX_ALIGNMENTS = 8  # readings per shortlisted asset: alignments, each also composed with the
-# original's symmetries (each reading one test in the correction; the scan plans this many)
+MAX_ALIGNMENTS = 24  # readings per shortlisted asset: alignments, each also composed with the
+# original's symmetries (a box: 4 rotations, 24 axis maps for an axis-scaled copy); each
+# reading is one test in the correction, and the scan plans this many
 REGISTERED = 3  # distinct alignments asked of the registration per asset
 REGISTRATION_K = 3  # assets the partial-match shortlist may name per scan
 SAME_POSE = 2.0  # readings whose images of the reference differ less (reference spacings) are one
@@ -115,21 +116,28 @@ def poses(
     reference: registration.Reference, alignments: list[registration.Alignment]
 ) -> list[tuple[registration.Alignment, np.ndarray]]:
     """(alignment, suspect -> original matrix) of every reading: each alignment as found, then
-    composed with each symmetry, the same pose found twice read once, at most
-    ``MAX_ALIGNMENTS``."""
+    composed with each rotation onto itself, and an axis-scaled alignment with each axis map
+    too (a stretched box fits as well with its axes swapped); the same pose found twice read
+    once, at most ``MAX_ALIGNMENTS``."""
+    from meshmark.core.registration.symmetry import is_rigid
+
     S = symmetries(reference)
+    rigid = [s for s in S if is_rigid(s)]
+    stretch = [s for s in S if not is_rigid(s)]
     X = np.asarray(reference.points, np.float64)
     probe = X[:: max(1, len(X) // 200)]
     out: list[tuple[registration.Alignment, np.ndarray]] = []
     for alignment in alignments:
         A = np.asarray(alignment.matrix, np.float64)
-        for M in [A, *(s @ A for s in S)]:
+        maps = rigid + (stretch if alignment.model == "axes" else [])
+        for M in [A, *(s @ A for s in maps)]:
             if any(_shift(M @ np.linalg.inv(K), probe) < SAME_POSE * reference.spacing
                    for _, K in out):  # fmt: skip
                 continue
             out.append((alignment, M))
             if len(out) >= MAX_ALIGNMENTS:
                 return out
+    return out
     return out
 
 

@@ -271,14 +271,20 @@ def box_reference() -> Reference:
 
 def test_a_boxs_half_turns_are_its_symmetries_and_a_blob_has_none(blob_reference, box_reference):
     assert blob_reference.symmetries is not None and len(blob_reference.symmetries) == 0
+    from meshmark.core.registration.symmetry import is_rigid
+
     S = box_reference.symmetries
-    assert S is not None and len(S) == 3  # 2 x 1.4 x 1: a half-turn about each axis
+    assert S is not None
+    rigid = [M for M in S if is_rigid(M)]
+    assert len(rigid) == 3  # 2 x 1.4 x 1: a half-turn about each axis
+    assert len(S) == 23  # and the axis maps: 6 axis permutations x 4 signs, less the identity
     P = np.asarray(box_reference.points, np.float64)
     for M in S:
-        np.testing.assert_allclose(M[:3, :3] @ M[:3, :3].T, np.eye(3), atol=1e-2)
-        assert np.trace(M[:3, :3]) == pytest.approx(-1.0, abs=0.05)  # a half-turn
         moved = P @ M[:3, :3].T + M[:3, 3]
         assert np.median(box_reference.tree.query(moved)[0]) < box_reference.spacing
+    for M in rigid:
+        np.testing.assert_allclose(M[:3, :3] @ M[:3, :3].T, np.eye(3), atol=1e-2)
+        assert np.trace(M[:3, :3]) == pytest.approx(-1.0, abs=0.05)  # a half-turn
 
 
 def test_symmetries_round_trip_and_a_format_1_reference_still_reads(box_reference):
@@ -308,6 +314,19 @@ def test_a_symmetric_copy_is_read_in_every_pose_and_one_is_the_true_one(box_refe
         assert len(found) < len(readings) <= MAX_ALIGNMENTS
         errors.append(min(registration_error(M, leak, original) for _, M in readings))
     assert max(errors) < TOLERANCE
+
+
+def test_an_axis_scaled_box_is_read_with_its_axes_swapped_too():
+    """A stretched box fits as well with its axes permuted: one of the readings is the true
+    map."""
+    from meshmark.pipeline.registered import poses
+
+    original = shapes.box(20)
+    reference = build_reference(original)
+    for seed in (0, 2):
+        leak = make_leak(original, "e", seed)
+        readings = poses(reference, register(reference, describe_suspect(leak.mesh)))
+        assert min(registration_error(M, leak, original) for _, M in readings) < TOLERANCE
 
 
 def test_registered_part_can_keep_the_suspects_vertex_indices(blob, blob_reference):

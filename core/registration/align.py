@@ -8,7 +8,7 @@ false-alarm correction, so only distinct, well-supported ones are returned.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -27,10 +27,15 @@ REFINED = 12  # similarity hypotheses refined per reference (the best of each vi
 # the best supported first: a wrong one is dropped after the refinement's first cheap stage
 REFINED_AFFINE = 2  # whitened-view hypotheses refined besides
 MIN_COVERAGE = 0.25  # fraction of the reference's points an alignment must explain
-MAX_RMSE = 0.004  # its point-to-plane residual, in reference radii
+MAX_RMSE = 0.004  # its point-to-plane residual, in reference radii, over the best TRIMMED of
+TRIMMED = 0.95  # the pairs: where a crop sits on a scene's ground the few pairs at the contact
+# (within the refinement's match distance, normals agreeing) would otherwise dominate it
 SAME = 2.0  # alignments whose images of the reference differ less (voxels) are one
 SAME_START = 8.0  # a hypothesis this near (voxels) an alignment already refined is not refined
 MAX_STRETCH = 4.5  # largest ratio of per-axis scales an axis-scaled alignment may have
+ROTATION_STARTS = 96  # rotations of the whitened suspect tried when no hypothesis explains the
+# reference (a stretched whole whose whitened keypoints did not repeat): the refinement's cheap
+# first stage drops a wrong one
 OVERLAP_SAMPLES = 4000
 
 
@@ -38,8 +43,9 @@ OVERLAP_SAMPLES = 4000
 class Alignment:
     """``matrix`` (4, 4) affine map from suspect coordinates to the original's frame;
     ``overlap`` the fraction of the suspect's sample the reference explains; ``rmse`` the
-    residual after refinement (reference radii); ``coverage`` the fraction of the reference's
-    points present in the suspect; ``model`` 'similarity' or 'axes' (per-axis scales)."""
+    residual after refinement (reference radii, the best ``TRIMMED`` of the pairs);
+    ``coverage`` the fraction of the reference's points present in the suspect; ``model``
+    'similarity' or 'axes' (per-axis scales)."""
 
     matrix: np.ndarray
     overlap: float
@@ -90,27 +96,16 @@ def register(
 ) -> list[Alignment]:
     """At most ``max_alignments`` distinct alignments of ``suspect`` to ``reference``, the one
     explaining most of the reference first; [] when none explains ``MIN_COVERAGE`` of it within
-    ``MAX_RMSE``."""
+    ``MAX_RMSE``. When no descriptor hypothesis does, rotations of the whitened suspect are
+    tried (:func:`_whitened_starts`)."""
     h = VOXEL * reference.radius
     X = np.asarray(reference.points, np.float64)
     probe = X[:: max(1, len(X) // 100)]
     fits: list[tuple[icp.Fit, bool]] = []
-    for _, matrix, axes in _candidates(reference, suspect):
-        start = icp.AxisMap.from_matrix(np.linalg.inv(matrix), reference.centre)
-        unit = float(np.cbrt(abs(np.linalg.det(start.linear))))
-        image = start.apply(probe)
-        if any(np.max(np.linalg.norm(image - f.map.apply(probe), axis=1)) < SAME_START * h * unit
-               for f, _ in fits):  # fmt: skip
-            continue  # the same alignment, found again from another view or size level
-        fit = icp.refine(reference.points, reference.normals, suspect.tree,
-                         suspect.sample.points, suspect.sample.normals, start, h,
-                         reference.radius, axes)  # fmt: skip
-        scales = fit.map.scales
-        if not (fit.coverage >= MIN_COVERAGE and fit.rmse <= MAX_RMSE):
-            continue
-        if scales.max() > MAX_STRETCH * scales.min():
-            continue
-        fits.append((fit, axes))
+    starts = [(m, axes) for _, m, axes in _candidates(reference, suspect)]
+    _refine_all(reference, suspect, starts, fits, probe, h)
+    if not fits:
+        _refine_all(reference, suspect, _whitened_starts(reference, suspect), fits, probe, h)
     fits.sort(key=lambda f: -f[0].coverage)
     kept: list[tuple[icp.Fit, bool]] = []
     for fit, axes in fits:
@@ -123,6 +118,76 @@ def register(
         if len(kept) >= max_alignments:
             break
     return [_alignment(reference, suspect, fit, axes) for fit, axes in kept]
+
+
+def _refine_all(
+    reference: Reference,
+    suspect: SuspectFeatures,
+    starts: list[tuple[np.ndarray, bool]],
+    fits: list[tuple[icp.Fit, bool]],
+    probe: np.ndarray,
+    h: float,
+) -> None:
+    """Refine each start (suspect -> reference matrix, per-axis model) not near a fit already
+    in ``fits``; append those that pass the coverage, residual and stretch gates."""
+    for matrix, axes in starts:
+        start = icp.AxisMap.from_matrix(np.linalg.inv(matrix), reference.centre)
+        unit = float(np.cbrt(abs(np.linalg.det(start.linear))))
+        image = start.apply(probe)
+        if any(np.max(np.linalg.norm(image - f.map.apply(probe), axis=1)) < SAME_START * h * unit
+               for f, _ in fits):  # fmt: skip
+            continue  # the same alignment, found again from another view or size level
+        fit = icp.refine(reference.points, reference.normals, suspect.tree,
+                         suspect.sample.points, suspect.sample.normals, start, h,
+                         reference.radius, axes)  # fmt: skip
+        scales = fit.map.scales
+        if not (fit.coverage >= MIN_COVERAGE and np.isfinite(fit.rmse)):
+            continue
+        fit = replace(fit, rmse=_trimmed_rmse(reference, suspect, fit))
+        if not fit.rmse <= MAX_RMSE or scales.max() > MAX_STRETCH * scales.min():
+            continue
+        fits.append((fit, axes))
+
+
+def _trimmed_rmse(reference: Reference, suspect: SuspectFeatures, fit: icp.Fit) -> float:
+    """The point-to-plane residual (reference radii) of the best ``TRIMMED`` of the reference
+    points ``fit`` found present."""
+    X = np.asarray(reference.points, np.float64)[fit.present]
+    if len(X) == 0:
+        return float("inf")
+    y = fit.map.apply(X)
+    _, idx = suspect.tree.query(y)
+    r = np.abs(np.sum(suspect.sample.normals[idx] * (y - suspect.sample.points[idx]), axis=1))
+    r = np.sort(r)[: max(1, int(TRIMMED * len(r)))]
+    unit = float(np.cbrt(abs(np.linalg.det(fit.map.linear))))
+    return float(np.sqrt(np.mean(r**2))) / unit / reference.radius
+
+
+def _whitened_starts(
+    reference: Reference, suspect: SuspectFeatures
+) -> list[tuple[np.ndarray, bool]]:
+    """(suspect -> reference matrix, per-axis model) of ``ROTATION_STARTS`` seeded rotations
+    between the whitened suspect and the whitened reference (whitening turns an affine copy of
+    the whole into a rotated one); [] when either has no whitened view."""
+    if suspect.affine is None or not len(reference.affine_keypoints):
+        return []
+    to_white = np.eye(4)
+    to_white[:3, :3] = suspect.whitening
+    to_white[:3, 3] = -suspect.whitening @ suspect.centre
+    from_white = np.eye(4)
+    from_white[:3, :3] = np.linalg.inv(reference.whitening)
+    from_white[:3, 3] = reference.centre
+    rng = np.random.default_rng(0)
+    out = []
+    for _ in range(ROTATION_STARTS):
+        q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+        q = q * np.sign(np.diag(r))
+        if np.linalg.det(q) < 0:
+            q[:, 0] = -q[:, 0]
+        R = np.eye(4)
+        R[:3, :3] = q
+        out.append((from_white @ R @ to_white, True))
+    return out
 
 
 def _alignment(

@@ -53,9 +53,9 @@ class Reference:
     the whitened view (empty for a reference whose covariance is singular); ``keypoint_level``
     (k,) the :data:`LADDER` step each keypoint was described at (sizes ``radius / LADDER[l]``:
     a crop of the original, smaller than it, is described at its own size and meets the level
-    that fits); ``symmetries`` (s, 4, 4) the rotations that map the original's surface onto
-    itself other than the identity (:mod:`.symmetry`), or None for a reference stored before
-    they were recorded (format 1).
+    that fits); ``symmetries`` (s, 4, 4) the maps of the original's surface onto itself other
+    than the identity: rotations, and axis maps for axis-scaled copies (:mod:`.symmetry`), or
+    None for a reference stored before they were recorded (format 1).
     """
 
     points: np.ndarray
@@ -94,7 +94,7 @@ class Reference:
     def to_bytes(self) -> bytes:
         """Versioned bytes (points and keypoints float32, normals and descriptors float16, the
         symmetries' 3 x 4 float64 rows after a uint32 count, a CRC-32 at the end); at most
-        ``MAX_BYTES`` by construction (the symmetries are at most ``symmetry.MAX_SYMMETRIES``)."""
+        ``MAX_BYTES`` by construction (at most 2 x ``symmetry.MAX_SYMMETRIES`` symmetries)."""
         n, k, k2 = len(self.points), len(self.keypoints), len(self.affine_keypoints)
         header = _HEADER.pack(MAGIC, FORMAT, n, k, k2, DIM, float(self.radius),
                               *np.asarray(self.centre, float).ravel(),
