@@ -223,6 +223,9 @@ class AssetReferenceRow(Base):
     the partial-match shortlist is built from (so a scan need not open every reference)."""
 
     __tablename__ = "asset_references"
+    # (stored at, asset): covers the shortlist's stamp and listing, which would otherwise read
+    # every row's blobs (SQLite keeps created_at after them, in their overflow pages)
+    __table_args__ = (Index("ix_asset_references_created_at", "created_at", "asset_id"),)
 
     asset_id: Mapped[str] = mapped_column(
         String(64), ForeignKey("assets.id", ondelete="CASCADE"), primary_key=True
@@ -237,6 +240,24 @@ class AssetReferenceRow(Base):
     def __repr__(self) -> str:
         return (f"AssetReferenceRow(asset_id={self.asset_id!r}, "
                 f"master_key_id={self.master_key_id!r})")
+
+
+class DescriptorIndexRow(Base):
+    """The partial-match shortlist's index over every asset's descriptor sets, as one blob
+    AES-GCM sealed under the master key (it is derived from the sealed sets, so it is never
+    stored in clear); a cache that the references can always rebuild
+    (:mod:`meshmark.pipeline.shortlist`)."""
+
+    __tablename__ = "descriptor_index"
+
+    name: Mapped[str] = mapped_column(String(32), primary_key=True)
+    nonce: Mapped[bytes] = mapped_column(LargeBinary)
+    ciphertext: Mapped[bytes] = mapped_column(LargeBinary)
+    master_key_id: Mapped[str] = mapped_column(String(32))
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime(), default=utcnow)
+
+    def __repr__(self) -> str:
+        return f"DescriptorIndexRow(name={self.name!r}, master_key_id={self.master_key_id!r})"
 
 
 class IssuedCopy(Base):

@@ -16,7 +16,7 @@ from sqlalchemy import select, update
 from meshmark.db import crypto
 from meshmark.db.database import open_database
 from meshmark.db.errors import RegistryError
-from meshmark.db.models import AssetReferenceRow
+from meshmark.db.models import AssetReferenceRow, DescriptorIndexRow
 from meshmark.db.repository import Repository
 from meshmark.db.repository.references import MAX_REFERENCE_BYTES
 
@@ -78,6 +78,32 @@ def test_rotation_reseals_the_references(repo: Repository, home: Path) -> None:
         assert set(session.scalars(select(AssetReferenceRow.master_key_id))) == {new_id}
     assert [repo.load_reference(i) for i in ids] == [REFERENCE + bytes([s]) for s in range(3)]
     assert all(blob == INDEX for _, _, blob in repo.reference_indexes())
+
+
+def test_the_stored_descriptor_index_is_sealed_and_dropped_by_a_rotation(
+    repo: Repository,
+) -> None:
+    _add(repo, 1)
+    assert repo.load_descriptor_index() is None
+    repo.store_descriptor_index(b"MMDI an index" + bytes(range(64)))
+    with repo.database.read() as session:
+        row = session.get(DescriptorIndexRow, "partial-match")
+    assert row is not None and b"an index" not in row.ciphertext
+    assert repo.load_descriptor_index() == b"MMDI an index" + bytes(range(64))
+    with pytest.raises(RegistryError):  # not openable as an asset's descriptor set
+        crypto.decrypt_key_blob(repo.database.master_key, row.nonce, row.ciphertext,
+                                "partial-match#descriptors")
+    repo.rotate_master_key(repo.database.master_key)
+    assert repo.load_descriptor_index() is None  # derived: rebuilt under the new key
+
+
+def test_the_reference_listing_and_a_chosen_few_rows(repo: Repository) -> None:
+    ids = [_add(repo, seed) for seed in range(3)]
+    listing = repo.reference_listing()
+    assert sorted(listing) == sorted(ids)
+    rows = repo.reference_indexes(ids=[ids[2], ids[0], ids[2]])
+    assert sorted(a for a, _, _ in rows) == sorted([ids[0], ids[2]])
+    assert all(when == listing[a] for a, when, _ in rows)
 
 
 def test_export_and_import_carry_the_references_resealed(

@@ -57,6 +57,7 @@ import json
 import os
 import pstats
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -119,23 +120,35 @@ class Filler:
         self.rng = np.random.default_rng(seed)
         self.count = 0
         self.signature_s = 0.0
+        self.cached: dict[int, tuple[np.ndarray, int, int]] = _load_signatures()
+        self.computed = 0
+
+    def shape(self, shape_seed: int) -> tuple[np.ndarray, int, int]:
+        """(signature, vertices, faces) of the filler shape ``blob(3, shape_seed)``: from the
+        cache of an earlier run (the same deterministic function of the seed) or computed."""
+        if shape_seed in self.cached:
+            return self.cached[shape_seed]
+        t0 = time.perf_counter()
+        mesh = blob(3, seed=shape_seed)
+        out = (shape_signature(mesh), mesh.n_vertices, mesh.n_faces)
+        self.signature_s += time.perf_counter() - t0
+        self.cached[shape_seed] = out
+        self.computed += 1
+        return out
 
     def next(self) -> dict:
         i = self.count
         self.count += 1
         shape_seed = 1000 + i  # never 7, the real asset's seed
-        t0 = time.perf_counter()
-        mesh = blob(3, seed=shape_seed)
-        signature = shape_signature(mesh)
-        self.signature_s += time.perf_counter() - t0
+        signature, n_vertices, n_faces = self.shape(shape_seed)
         key = self.pool[i % len(self.pool)]
         owners = [str(o) for o in self.rng.choice(OWNER_POOL, OWNERS_PER_ASSET, replace=False)]
         return {
             "asset_id": new_asset_id(),
             "source_sha256": hashlib.sha256(f"filler-{i}".encode()).hexdigest(),
             "name": f"filler-{i:05d}.ply",
-            "n_vertices": mesh.n_vertices,
-            "n_faces": mesh.n_faces,
+            "n_vertices": n_vertices,
+            "n_faces": n_faces,
             "signature": signature,
             "key": key,
             "reference": self.references[i % len(self.references)],
@@ -148,6 +161,30 @@ class Filler:
                 for owner in owners
             ],
         }
+
+
+SIGNATURE_CACHE = HERE.parents[1] / ".cache" / "bench-scan-filler-signatures.npz"
+
+
+def _load_signatures() -> dict[int, tuple[np.ndarray, int, int]]:
+    """Filler signatures an earlier run computed (``SIGNATURE_CACHE``, untracked), by seed."""
+    if not SIGNATURE_CACHE.is_file():
+        return {}
+    with np.load(SIGNATURE_CACHE) as z:
+        columns = (z["seeds"], z["signatures"], z["vertices"], z["faces"])
+        return {int(s): (sig, int(v), int(f)) for s, sig, v, f in zip(*columns, strict=True)}
+
+
+def save_signatures(filler: Filler) -> None:
+    """Keep the filler signatures for the next run (they depend on the seed only)."""
+    if not filler.computed:
+        return
+    seeds = sorted(filler.cached)
+    SIGNATURE_CACHE.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(SIGNATURE_CACHE, seeds=np.array(seeds),
+             signatures=np.stack([filler.cached[s][0] for s in seeds]),
+             vertices=np.array([filler.cached[s][1] for s in seeds]),
+             faces=np.array([filler.cached[s][2] for s in seeds]))
 
 
 def key_pool(
@@ -468,6 +505,38 @@ def descriptor_rank(repo: Repository, path: Path, asset_id: str) -> int | None:
 _SETTINGS: list[Settings] = []
 
 
+def index_costs(repo: Repository) -> dict:
+    """Seconds to bring the descriptor index up to date after a growth (open the new rows,
+    train the lists if due, store it sealed), and to load it as a fresh process does (one row,
+    one decryption, nothing else opened); its size."""
+    t0 = time.perf_counter()
+    index = descriptor_shortlist.descriptor_index(repo)
+    update_s = time.perf_counter() - t0
+    repo.database.descriptor_index = None
+    t0 = time.perf_counter()
+    index = descriptor_shortlist.descriptor_index(repo)
+    load_s = time.perf_counter() - t0
+    stored = repo.load_descriptor_index()
+    return {
+        "update_s": update_s, "load_s": load_s, "descriptors": index.size,
+        "lists": 0 if index.centroids is None else len(index.centroids),
+        "stored_bytes": 0 if stored is None else len(stored),
+    }
+
+
+def whole_process(path: Path, home: Path) -> dict:
+    """One ``meshmark scan FILE`` in its own process against the bench's registry."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MESHMARK_")}
+    env["MESHMARK_HOME"] = str(home)
+    t0 = time.perf_counter()
+    run = subprocess.run([sys.executable, "-m", "meshmark.pipeline.cli", "scan", str(path)],
+                         env=env, capture_output=True, text=True, timeout=900)
+    wall = time.perf_counter() - t0
+    out = (run.stdout.strip().splitlines() or [""])[0]
+    return {"wall_s": wall, "returncode": run.returncode, "first_line": out[:120],
+            "stderr": run.stderr.strip()[-300:]}
+
+
 def profile_scan(path, settings, repo) -> tuple[str, str]:
     """(cumulative top 25, own-time top 12) of one scan."""
     profiler = cProfile.Profile()
@@ -703,12 +772,38 @@ def render(meta: dict, rows: dict, noisy: dict, k1: dict, build: dict, prof: str
             )
     lines += ["", f"## cProfile of one marked scan at {hi:,} assets (top by own time)", ""]
     lines += _profile_table(prof)
+    if meta.get("crop_profile"):
+        lines += ["", f"## cProfile of one crop30+repose scan at {hi:,} assets (top 25 by "
+                  "cumulative time)", ""]
+        lines += _profile_table(meta["crop_profile"])
     lines += ["", "## Building the registries", "", "| grown to | seconds |", "|---:|---:|"]
     lines += [f"| {size:,} | {build[size]:.1f} |" for size in sizes]
+    if meta.get("index_cost"):
+        lines += [
+            "", "Descriptor index after each growth (`pipeline.shortlist.descriptor_index`): "
+            "brought up to date (the new rows opened, the lists trained when due, stored "
+            "sealed), then loaded as a fresh process loads it (one row, one decryption):", "",
+            "| assets | descriptors | lists | stored bytes | update s | fresh-process load s |",
+            "|---:|---:|---:|---:|---:|---:|",
+        ]
+        for size, c in meta["index_cost"].items():
+            lines.append(f"| {int(size):,} | {c['descriptors']:,} | {c['lists']:,} | "
+                         f"{c['stored_bytes']:,} | {c['update_s']:.2f} | {c['load_s']:.2f} |")
+    if meta.get("whole"):
+        lines += ["", "## Whole process: `meshmark scan FILE` in its own process (one run each)",
+                  "", "| assets | file | wall s | exit code | first line of the output |",
+                  "|---:|---|---:|---:|---|"]
+        for size, per in meta["whole"].items():
+            for name, w in per.items():
+                lines.append(f"| {int(size):,} | {name} | {w['wall_s']:.2f} | {w['returncode']} "
+                             f"| `{w['first_line']}` |")
     lines += [
         "",
         f"Real asset (`embed_file`, 10 owners): {meta['ingest_s']:.1f} s. Filler signatures "
-        f"(`blob(3)` + `shape_signature`): {meta['signature_s']:.1f} s of the growth in all.",
+        f"(`blob(3)` + `shape_signature`): {meta['signature_s']:.1f} s of the growth in all"
+        + (f" ({meta['signatures_cached']:,} of them read from an earlier run's cache, "
+           "`.cache/bench-scan-filler-signatures.npz`: the same function of the seed)"
+           if meta.get("signatures_cached") else "") + ".",
         "",
     ]
     ratios = {f: rows[hi][f]["median_s"] / rows[lo][f]["median_s"] for f in files}
@@ -722,6 +817,18 @@ def _line(name: str, r: dict) -> str:
         f"rank {r['real_asset_rank']} descriptor rank {r.get('descriptor_rank')}"
         + (f"  ERRORS {r['errors']}" if r["errors"] else "")
     )
+
+
+KEPT_SECTIONS = ("<!-- bench/scan/crawl.py: begin -->",)  # other scripts' sections of --out
+
+
+def write_keeping_sections(path: Path, text: str) -> None:
+    """Write ``text`` to ``path``, keeping from an existing file the sections other scripts
+    own (``crawl.py``'s), so that a re-run does not drop them."""
+    old = path.read_text() if path.is_file() else ""
+    kept = [old[old.index(m):] for m in KEPT_SECTIONS if m in old]
+    body = text.rstrip("\n") + "".join("\n\n" + k for k in kept)
+    path.write_text(body if body.endswith("\n") else body + "\n")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -747,6 +854,8 @@ def main(argv: list[str] | None = None) -> int:
     noisy: dict[int, dict] = {}
     k1: dict[str, dict] = {}
     build: dict[int, float] = {}
+    index_cost: dict[int, dict] = {}
+    whole: dict[int, dict] = {}
     with tempfile.TemporaryDirectory(prefix="meshmark-bench-scan-") as tmp:
         root = Path(tmp)
         settings = load_settings(home=root / "home", environ={})
@@ -774,7 +883,10 @@ def main(argv: list[str] | None = None) -> int:
             filler = Filler(pool, references)
             for size in sizes:
                 build[size] = grow(repo, filler, size)
+                save_signatures(filler)
                 print(f"{size} assets (grown in {build[size]:.1f} s):", flush=True)
+                index_cost[size] = index_costs(repo)
+                print(f"  descriptor index: {index_cost[size]}", flush=True)
                 rows[size] = {}
                 for name, (path, owner) in timed.items():
                     r = time_scans(path, settings, repo, args.runs, (asset_id, owner))
@@ -788,6 +900,11 @@ def main(argv: list[str] | None = None) -> int:
                 r = verify_once(path, settings, repo, (asset_id, owner))
                 r["real_asset_rank"] = shortlist_rank(repo, path, asset_id, settings.shortlist_k)
                 noisy[size] = r
+                whole[size] = {}
+                for name in ("marked", "crop30+repose", "unmarked"):
+                    whole[size][name] = w = whole_process(files[name][0], root / "home")
+                    print(f"  whole process {name}: {w['wall_s']:.2f} s, exit {w['returncode']}"
+                          f" {w['first_line']}", flush=True)
                 status = "ok" if r["error"] is None else "ERROR " + r["error"]
                 print(
                     f"  {'marked+noise':13s} {fmt_ms(r['wall_s']):>7s} ms (1 run)  "
@@ -802,18 +919,24 @@ def main(argv: list[str] | None = None) -> int:
                     r["real_asset_rank"] = shortlist_rank(repo, path, asset_id, 1)
                     print(_line(name, r), flush=True)
             meta["signature_s"] = filler.signature_s
+            meta["signatures_cached"] = filler.count - filler.computed
             cumulative, tottime = profile_scan(files["marked"][0], settings, repo)
             print(f"\ncProfile of one marked scan at {sizes[-1]} assets (cumulative):")
             print(cumulative)
+            crop_cumulative, crop_tottime = profile_scan(files["crop30+repose"][0], settings, repo)
+            print(f"\ncProfile of one crop30+repose scan at {sizes[-1]} assets (cumulative):")
+            print(crop_cumulative)
+            meta["crop_profile"] = crop_cumulative
         finally:
             repo.close()
     meta["runtime_s"] = time.perf_counter() - start
     load = os.getloadavg()
     meta["load_end"] = f"load average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f}"
+    meta["index_cost"], meta["whole"] = index_cost, whole
     text, ratios = render(meta, rows, noisy, k1, build, tottime)
     print(text)
     if args.out:
-        args.out.write_text(text)
+        write_keeping_sections(args.out, text)
         print(f"wrote {args.out}")
     if args.json:
         raw = {

@@ -16,16 +16,18 @@ from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
 
-from sqlalchemy import func, select
+from sqlalchemy import delete, func, select
 
 from meshmark.db import crypto
 from meshmark.db.database import Database
 from meshmark.db.errors import RegistryError
-from meshmark.db.models import Asset, AssetReferenceRow, utcnow
+from meshmark.db.models import Asset, AssetReferenceRow, DescriptorIndexRow, utcnow
 
 log = logging.getLogger(__name__)
 
 MAX_REFERENCE_BYTES = 256 * 1024  # what one asset's reference may weigh, whatever its size
+INDEX_NAME = "partial-match"  # the descriptor_index row the shortlist keeps
+_IN_CHUNK = 500  # asset ids per IN (...) query (SQLite caps bound parameters)
 
 
 def reference_label(asset_id: str) -> str:
@@ -36,6 +38,11 @@ def reference_label(asset_id: str) -> str:
 def index_label(asset_id: str) -> str:
     """Associated data sealing an asset's shortlist descriptors."""
     return f"{asset_id}#descriptors"
+
+
+def descriptor_index_label(name: str = INDEX_NAME) -> str:
+    """Associated data sealing the persisted descriptor index (no asset id has a ``/``)."""
+    return f"descriptor-index/{name}"
 
 
 @dataclass(frozen=True)
@@ -124,12 +131,23 @@ class ReferenceRecords:
             ).one()
         return int(count), newest
 
+    def reference_listing(self) -> dict[str, datetime]:
+        """Every reference row as asset id -> stored at, nothing opened (what the persisted
+        descriptor index is checked against)."""
+        with self.database.read() as session:
+            rows = session.execute(
+                select(AssetReferenceRow.asset_id, AssetReferenceRow.created_at)
+                .order_by(AssetReferenceRow.asset_id)
+            ).all()
+        return {a: when for a, when in rows}
+
     def reference_indexes(
-        self, since: datetime | None = None
+        self, since: datetime | None = None, *, ids: Iterable[str] | None = None
     ) -> list[tuple[str, datetime, bytes | None]]:
         """Every asset's opened shortlist descriptors (``since``: only rows stored at or after
-        it), as (asset id, stored at, blob); a row that does not open gives None as its blob
-        and a logged reason, so one corrupt row cannot stop a scan."""
+        it; ``ids``: only those assets' rows), as (asset id, stored at, blob); a row that does
+        not open gives None as its blob and a logged reason, so one corrupt row cannot stop a
+        scan."""
         query = select(
             AssetReferenceRow.asset_id, AssetReferenceRow.created_at,
             AssetReferenceRow.master_key_id, AssetReferenceRow.index_nonce,
@@ -137,8 +155,17 @@ class ReferenceRecords:
         ).order_by(AssetReferenceRow.asset_id)
         if since is not None:
             query = query.where(AssetReferenceRow.created_at >= since)
+        rows: list[Any] = []
         with self.database.read() as session:
-            rows = session.execute(query).all()
+            if ids is None:
+                rows = list(session.execute(query).all())
+            else:
+                wanted = list(dict.fromkeys(ids))
+                for start in range(0, len(wanted), _IN_CHUNK):
+                    chunk = wanted[start : start + _IN_CHUNK]
+                    rows += session.execute(
+                        query.where(AssetReferenceRow.asset_id.in_(chunk))
+                    ).all()
         master, ours = self.database.master_key, self.database.master_key_id
         out: list[tuple[str, datetime, bytes | None]] = []
         for asset_id, created_at, key_id, nonce, ciphertext in rows:
@@ -151,6 +178,38 @@ class ReferenceRecords:
                 log.warning("skipped the reference of asset %s: %s", asset_id, exc)
             out.append((asset_id, created_at, blob))
         return out
+
+    def store_descriptor_index(self, blob: bytes, name: str = INDEX_NAME) -> None:
+        """Seal and store (or replace) the partial-match shortlist's persisted index."""
+        master = self.database.master_key
+        nonce, ciphertext = crypto.encrypt_key_blob(master, blob, descriptor_index_label(name))
+        with self.database.write() as session:
+            session.merge(DescriptorIndexRow(
+                name=name, nonce=nonce, ciphertext=ciphertext,
+                master_key_id=crypto.master_key_id(master), created_at=utcnow(),
+            ))
+        log.debug("stored the descriptor index (%d bytes)", len(blob))
+
+    def load_descriptor_index(self, name: str = INDEX_NAME) -> bytes | None:
+        """The persisted index, opened (None: none stored); RegistryError if it is sealed under
+        another master key or does not open (tampered)."""
+        with self.database.read() as session:
+            row = session.get(DescriptorIndexRow, name)
+        if row is None:
+            return None
+        ours = self.database.master_key_id
+        if row.master_key_id != ours:
+            raise RegistryError(
+                f"the descriptor index is sealed under master key {row.master_key_id}, "
+                f"this registry's is {ours}"
+            )
+        try:
+            return crypto.decrypt_key_blob(self.database.master_key, row.nonce, row.ciphertext,
+                                           descriptor_index_label(name))  # fmt: skip
+        except RegistryError:
+            raise RegistryError(
+                "cannot decrypt the descriptor index: wrong master key or tampered registry"
+            ) from None
 
     def _same_master(self, asset_id: str, key_id: str) -> None:
         ours = self.database.master_key_id
@@ -179,6 +238,9 @@ class ReferenceRecords:
                 continue
             reseal_row(row, old, new)
             done += 1
+        # The persisted descriptor index is derived from these rows: dropped, not re-sealed
+        # (the next scan rebuilds it under the new key).
+        session.execute(delete(DescriptorIndexRow))
         return done
 
 

@@ -1,0 +1,127 @@
+"""Recall and cost of the partial-match shortlist's inverted-file index against exact search.
+
+    python bench/scan/index_recall.py [--assets 10000] [--targets 8] [--seed 0] [--json FILE]
+
+Targets: generated shapes (``blob(5, seed)`` and ``rounded_box(5, exponent)``, seeded), each
+with its real registration reference (``registered.reference_blobs``). Distractors: ``--assets``
+minus the targets, each the index share (``index_blob``, a seeded choice of 64 descriptors) of
+the reference of one of ``POOL`` other generated shapes (``blob(4, seed)``), a distinct choice
+per distractor, so the index holds as many descriptors as a registry of that size and they are
+real FPFH descriptors of real surfaces. Suspects per target: cropped 30 % and 50 % by a random
+plane then re-posed by a random similarity, and put in a scene (ground slab, two boxes) then
+re-posed (``meshmark.testing.leak_attacks``). Each suspect is described once
+(``describe_suspect``) and its target's rank among the shortlisted (``REGISTRATION_K``) is taken
+from exact votes and from the inverted file at several ``PROBES``; the time of each vote.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from meshmark.pipeline import registered
+from meshmark.pipeline import shortlist as S
+from meshmark.testing import leak_attacks as L
+from meshmark.testing.shapes import blob, rounded_box
+
+POOL = 32
+PROBE_SETTINGS = (2, 4, 8, 16)
+
+
+def targets(n: int, seed: int) -> list[tuple[str, object]]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        if i % 4 == 3:
+            out.append((f"rounded_box({rng.uniform(3, 10):.1f})",
+                        rounded_box(5, float(rng.uniform(3, 10)))))  # fmt: skip
+        else:
+            s = int(rng.integers(100, 10_000))
+            out.append((f"blob(5, {s})", blob(5, seed=s)))
+    return out
+
+
+def suspects(mesh, rng: np.random.Generator):
+    radius = L.radius_of(mesh)
+    for fraction in (0.3, 0.5):
+        d = rng.normal(size=3)
+        part, _ = L.crop_plane(mesh, fraction, d / np.linalg.norm(d))
+        yield f"crop{int(fraction * 100)}+repose", L.transformed(part, L.similarity(rng, radius))
+    scene = L.scene_around(mesh, rng)
+    yield "scene+repose", L.transformed(scene, L.similarity(rng, radius))
+
+
+def rank(votes: dict[str, float], target: str) -> int | None:
+    ranked = sorted(((a, v) for a, v in votes.items() if v >= S.MIN_VOTES),
+                    key=lambda item: (-item[1], item[0]))[: registered.REGISTRATION_K]  # fmt: skip
+    ids = [a for a, _ in ranked]
+    return ids.index(target) + 1 if target in ids else None
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--assets", type=int, default=10_000)
+    ap.add_argument("--targets", type=int, default=8)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", type=Path, default=None)
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(args.seed)
+    pool = [registered.reference_blobs(blob(4, seed=50_000 + j))[0] for j in range(POOL)]
+    from meshmark.core.registration import Reference
+
+    pool_desc = [Reference.from_bytes(b).descriptors for b in pool]
+    index = S.DescriptorIndex()
+    tlist = targets(args.targets, args.seed)
+    for name, mesh in tlist:
+        index.add(name, S.parse_index_blob(registered.reference_blobs(mesh)[1]))
+    for i in range(args.assets - len(tlist)):
+        index.add(f"filler-{i:05d}",
+                  S.parse_index_blob(S.index_blob(pool_desc[i % POOL], seed=i)))  # fmt: skip
+    setup_s = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    index.train(seed=args.seed)
+    train_s = time.perf_counter() - t1
+    lists = index.centroids
+    rows = []
+    for name, mesh in tlist:
+        for kind, suspect in suspects(mesh, rng):
+            features = registered.describe(suspect)
+            q = np.zeros((0, 33), np.float32) if features is None else features.descriptors
+            row = {"target": name, "suspect": kind, "queries": len(q)}
+            saved = (index.centroids, index._joined)
+            index.centroids, index._joined = None, None  # exact: every row compared
+            t = time.perf_counter()
+            row["exact_rank"] = rank(index.votes(q), name)
+            row["exact_s"] = time.perf_counter() - t
+            index.centroids, index._joined = saved[0], None
+            for probes in PROBE_SETTINGS:
+                S.PROBES = probes
+                index.votes(q[:1])  # the sorted layout, outside the timing
+                t = time.perf_counter()
+                row[f"ivf{probes}_rank"] = rank(index.votes(q), name)
+                row[f"ivf{probes}_s"] = time.perf_counter() - t
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    load = os.getloadavg()
+    meta = {
+        "command": " ".join([Path(sys.executable).name, *sys.argv]),
+        "assets": args.assets, "descriptors": index.size,
+        "lists": 0 if lists is None else len(lists), "setup_s": setup_s, "train_s": train_s,
+        "persisted_bytes": len(index.to_bytes()),
+        "load_end": f"{load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f}",
+    }
+    print(json.dumps(meta))
+    if args.json:
+        args.json.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
