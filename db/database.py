@@ -195,8 +195,8 @@ class Database:
         # Shortlist cache: (dim -> (asset ids, float32 matrix)), and the state it was built from.
         self.signature_cache: dict[int, tuple[list[str], Any]] | None = None
         self.signature_cache_stamp: tuple[Any, ...] | None = None
-        # The partial-match shortlist's descriptor index, built from the sealed references at
-        # first use and kept in memory only (owned by meshmark.pipeline.shortlist).
+        # The partial-match shortlist's descriptor index: loaded from its sealed row (or built
+        # from the sealed references) at first use (owned by meshmark.pipeline.shortlist).
         self.descriptor_index: Any = None
 
     def __repr__(self) -> str:

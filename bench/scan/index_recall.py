@@ -1,6 +1,6 @@
 """Recall and cost of the partial-match shortlist's inverted-file index against exact search.
 
-    python bench/scan/index_recall.py [--assets 10000] [--targets 8] [--seed 0] [--json FILE]
+    python bench/scan/index_recall.py [--assets 1000,10000] [--targets 4] [--seed 0] [--json FILE]
 
 Targets: generated shapes (``blob(5, seed)`` and ``rounded_box(5, exponent)``, seeded), each
 with its real registration reference (``registered.reference_blobs``). Distractors: ``--assets``
@@ -10,8 +10,10 @@ per distractor, so the index holds as many descriptors as a registry of that siz
 real FPFH descriptors of real surfaces. Suspects per target: cropped 30 % and 50 % by a random
 plane then re-posed by a random similarity, and put in a scene (ground slab, two boxes) then
 re-posed (``meshmark.testing.leak_attacks``). Each suspect is described once
-(``describe_suspect``) and its target's rank among the shortlisted (``REGISTRATION_K``) is taken
-from exact votes and from the inverted file at several ``PROBES``; the time of each vote.
+(``describe_suspect``) and its target's rank among the shortlisted (``REGISTRATION_K``) is
+taken from exact votes and from the inverted file at several ``PROBES`` (trained at every size
+here, to compare); whether the inverted file shortlists the same assets as exact search, the
+target's votes in each, and the time of each vote.
 """
 
 from __future__ import annotations
@@ -64,62 +66,81 @@ def rank(votes: dict[str, float], target: str) -> int | None:
     return ids.index(target) + 1 if target in ids else None
 
 
+def top(votes: dict[str, float]) -> list[str]:
+    return [a for a, v in sorted(votes.items(), key=lambda item: (-item[1], item[0]))
+            if v >= S.MIN_VOTES][: registered.REGISTRATION_K]  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--assets", type=int, default=10_000)
-    ap.add_argument("--targets", type=int, default=8)
+    ap.add_argument("--assets", default="1000,10000", help="registry sizes, comma-separated")
+    ap.add_argument("--targets", type=int, default=4)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     rng = np.random.default_rng(args.seed)
-    pool = [registered.reference_blobs(blob(4, seed=50_000 + j))[0] for j in range(POOL)]
     from meshmark.core.registration import Reference
 
-    pool_desc = [Reference.from_bytes(b).descriptors for b in pool]
-    index = S.DescriptorIndex()
+    pool_desc = [Reference.from_bytes(registered.reference_blobs(blob(4, seed=50_000 + j))[0])
+                 .descriptors for j in range(POOL)]  # fmt: skip
     tlist = targets(args.targets, args.seed)
-    for name, mesh in tlist:
-        index.add(name, S.parse_index_blob(registered.reference_blobs(mesh)[1]))
-    for i in range(args.assets - len(tlist)):
-        index.add(f"filler-{i:05d}",
-                  S.parse_index_blob(S.index_blob(pool_desc[i % POOL], seed=i)))  # fmt: skip
-    setup_s = time.perf_counter() - t0
-    t1 = time.perf_counter()
-    index.train(seed=args.seed)
-    train_s = time.perf_counter() - t1
-    lists = index.centroids
-    rows = []
+    target_sets = {name: S.parse_index_blob(registered.reference_blobs(mesh)[1])
+                   for name, mesh in tlist}  # fmt: skip
+    described = []
     for name, mesh in tlist:
         for kind, suspect in suspects(mesh, rng):
             features = registered.describe(suspect)
             q = np.zeros((0, 33), np.float32) if features is None else features.descriptors
+            described.append((name, kind, q))
+    setup_s = time.perf_counter() - t0
+    out: dict = {"setup_s": setup_s, "sizes": {}}
+    for n_assets in sorted(int(a) for a in args.assets.split(",")):
+        index = S.DescriptorIndex()
+        for name, d in target_sets.items():
+            index.add(name, d)
+        for i in range(n_assets - len(tlist)):
+            index.add(f"filler-{i:05d}",
+                      S.parse_index_blob(S.index_blob(pool_desc[i % POOL], seed=i)))  # fmt: skip
+        saved_exact_below = S.EXACT_BELOW
+        S.EXACT_BELOW = 0  # train whatever the size, to compare with exact search
+        t1 = time.perf_counter()
+        index.train(seed=args.seed)
+        train_s = time.perf_counter() - t1
+        S.EXACT_BELOW = saved_exact_below
+        centroids = index.centroids
+        rows = []
+        for name, kind, q in described:
             row = {"target": name, "suspect": kind, "queries": len(q)}
-            saved = (index.centroids, index._joined)
             index.centroids, index._joined = None, None  # exact: every row compared
             t = time.perf_counter()
-            row["exact_rank"] = rank(index.votes(q), name)
+            exact = index.votes(q)
             row["exact_s"] = time.perf_counter() - t
-            index.centroids, index._joined = saved[0], None
+            row["exact_top"], row["exact_target_votes"] = top(exact), exact.get(name, 0.0)
+            row["exact_rank"] = rank(exact, name)
+            index.centroids, index._joined = centroids, None
+            index.votes(q[:1])  # the sorted layout, outside the timing
             for probes in PROBE_SETTINGS:
                 S.PROBES = probes
-                index.votes(q[:1])  # the sorted layout, outside the timing
                 t = time.perf_counter()
-                row[f"ivf{probes}_rank"] = rank(index.votes(q), name)
+                v = index.votes(q)
                 row[f"ivf{probes}_s"] = time.perf_counter() - t
+                row[f"ivf{probes}_rank"] = rank(v, name)
+                row[f"ivf{probes}_same_top"] = top(v) == row["exact_top"]
+                row[f"ivf{probes}_target_votes"] = v.get(name, 0.0)
+            S.PROBES = 8
             rows.append(row)
-            print(json.dumps(row), flush=True)
+            print(n_assets, json.dumps(row), flush=True)
+        out["sizes"][n_assets] = {
+            "descriptors": index.size, "lists": len(centroids), "train_s": train_s,
+            "persisted_bytes": len(index.to_bytes()), "rows": rows,
+        }
     load = os.getloadavg()
-    meta = {
-        "command": " ".join([Path(sys.executable).name, *sys.argv]),
-        "assets": args.assets, "descriptors": index.size,
-        "lists": 0 if lists is None else len(lists), "setup_s": setup_s, "train_s": train_s,
-        "persisted_bytes": len(index.to_bytes()),
-        "load_end": f"{load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f}",
-    }
-    print(json.dumps(meta))
+    out["command"] = " ".join([Path(sys.executable).name, *sys.argv])
+    out["load_end"] = f"{load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f}"
+    print(json.dumps({k: v for k, v in out.items() if k != "sizes"}))
     if args.json:
-        args.json.write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
+        args.json.write_text(json.dumps(out, indent=1))
     return 0
 
 
