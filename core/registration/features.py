@@ -11,7 +11,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
-
 from meshmark.core.registration import descriptors, keypoints
 from meshmark.core.registration.kernels import local_shape
 from meshmark.core.registration.sampling import voxel_thin
@@ -50,9 +49,40 @@ def describe(
         empty = np.zeros((0, 3))
         return View(size, P, N, empty, np.zeros((0, descriptors.DIM), np.float32),
                     np.zeros(0, np.int64))  # fmt: skip
-    dist, nbr = cKDTree(P).query(P, k=k)
-    near = nbr[:, : keypoints.DETECT_NEIGHBOURS]
+    tree = cKDTree(P)
+    # FPFH reads the neighbourhoods of the keypoints and of their neighbours: with few
+    # keypoints for the sample's size, a fraction of it, queried apart; else all of it at once
+    full = limit * k >= 3 * len(P)
+    if full:
+        dist, nbr = tree.query(P, k=k)
+        near = nbr[:, : keypoints.DETECT_NEIGHBOURS]
+    else:
+        near = tree.query(P, k=keypoints.DETECT_NEIGHBOURS)[1]
     N, curv = local_shape(P, N, near)  # plane-fit normals: face normals tilt under noise
     found = keypoints.detect(P, N, near, h, limit, curv)
+    if not full:
+        dist, nbr = _descriptor_neighbours(tree, P, found.index, k)
     desc = descriptors.fpfh(P, N, nbr, dist, DESCRIPTOR_RADIUS * size, found.index)
     return View(size, P, N, P[found.index], desc, found.kind)
+
+
+def _descriptor_neighbours(
+    tree: cKDTree, P: np.ndarray, centres: np.ndarray, k: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """(dist, nbr) (n, k): the ``k`` nearest neighbours of the rows FPFH reads (the centres and
+    their neighbours), the other rows empty (index n): a fraction of the sample (a third to a
+    half), not all of it, is queried at the descriptor's ``k``."""
+    n = len(P)
+    dist = np.full((n, k), np.inf)
+    nbr = np.full((n, k), n, np.int64)
+    if len(centres) == 0:
+        return dist, nbr
+    d, j = tree.query(P[centres], k=k)
+    dist[centres], nbr[centres] = d, j
+    rest = np.zeros(n, bool)
+    rest[j.ravel()] = True
+    rest[centres] = False
+    rows = np.flatnonzero(rest)
+    if len(rows):
+        dist[rows], nbr[rows] = tree.query(P[rows], k=k)
+    return dist, nbr

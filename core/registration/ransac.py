@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 NEAREST = 3  # reference descriptors matched to each suspect keypoint
@@ -80,18 +81,65 @@ def umeyama(X: np.ndarray, Y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     return s, R, t
 
 
+_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+
+
+@_jit
+def _distances(P):  # pragma: no cover - compiled
+    """(m, m) Euclidean distances, with numpy's arithmetic (``norm(P[:, None] - P[None])``)."""
+    m = P.shape[0]
+    D = np.zeros((m, m))
+    for i in range(m):
+        for j in range(i + 1, m):
+            d0 = P[i, 0] - P[j, 0]
+            d1 = P[i, 1] - P[j, 1]
+            d2 = P[i, 2] - P[j, 2]
+            D[i, j] = D[j, i] = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    return D
+
+
+@_jit
+def _inliers_kernel(s, R, t, P, Q, eps2):  # pragma: no cover - compiled
+    T, m = s.shape[0], P.shape[0]
+    out = np.zeros((T, m), np.bool_)
+    for h in range(T):
+        for i in range(m):
+            total = 0.0
+            for c in range(3):
+                y = s[h] * (P[i, 0] * R[h, c, 0] + P[i, 1] * R[h, c, 1] + P[i, 2] * R[h, c, 2])
+                d = y + t[h, c] - Q[i, c]
+                total += d * d
+            out[h, i] = total < eps2
+    return out
+
+
 def _inliers(s, R, t, P, Q, eps):
-    mapped = s[:, None, None] * np.matmul(P[None], np.transpose(R, (0, 2, 1))) + t[:, None, :]
-    return np.sum((mapped - Q[None]) ** 2, axis=2) < eps * eps
+    """(T, m) whether each correspondence maps within ``eps`` under each hypothesis."""
+    return _inliers_kernel(np.ascontiguousarray(s, np.float64),
+                           np.ascontiguousarray(R, np.float64),
+                           np.ascontiguousarray(t, np.float64),
+                           np.ascontiguousarray(P, np.float64),
+                           np.ascontiguousarray(Q, np.float64), float(eps) ** 2)  # fmt: skip
+
+
+@_jit
+def _support_kernel(members, suspect_index, size):  # pragma: no cover - compiled
+    T, m = members.shape
+    out = np.zeros(T, np.int64)
+    seen = np.full(size, -1, np.int64)
+    for row in range(T):
+        for i in range(m):
+            if members[row, i] and seen[suspect_index[i]] != row:
+                seen[suspect_index[i]] = row
+                out[row] += 1
+    return out
 
 
 def _support(members: np.ndarray, suspect_index: np.ndarray) -> np.ndarray:
     """Distinct suspect keypoints among each row's inliers (T,)."""
-    T = members.shape[0]
-    out = np.zeros(T, np.int64)
-    for row in range(T):
-        out[row] = len(np.unique(suspect_index[members[row]]))
-    return out
+    index = np.ascontiguousarray(suspect_index, np.int64)
+    size = int(index.max()) + 1 if len(index) else 1
+    return _support_kernel(np.ascontiguousarray(members), index, size)
 
 
 def scale_peaks(
@@ -138,8 +186,8 @@ def ransac(
     m = len(P)
     if m < MIN_INLIERS:
         return []
-    Ds = np.linalg.norm(P[:, None] - P[None], axis=2)
-    Dr = np.linalg.norm(Q[:, None] - Q[None], axis=2)
+    Ds = _distances(np.ascontiguousarray(P, np.float64))
+    Dr = _distances(np.ascontiguousarray(Q, np.float64))
     distinct = suspect_index[:, None] != suspect_index[None]
     valid = distinct & (Dr >= min_side) & (Ds > 0)
     rng = np.random.default_rng(seed)
@@ -189,7 +237,7 @@ def _refit(P, Q, members, suspect_index, eps) -> Hypothesis | None:
             return None
         s, R, t = umeyama(P[members][None], Q[members][None])
         members = _inliers(s, R, t, P, Q, eps)[0]
-    support = len(np.unique(suspect_index[members]))
+    support = int(_support(members[None], suspect_index)[0])
     if support < MIN_INLIERS:
         return None
     return Hypothesis(float(s[0]), R[0], t[0], support)
