@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from meshmark.core import kernels
-from meshmark.core.canonical import restore_pose
+from meshmark.core.canonical import MAX_RESTORE, canonical_pose, restore_pose
 from meshmark.core.hashing import prf_bits
 from meshmark.core.keys import AssetKey
 from meshmark.core.metrics import snr_db
@@ -39,6 +39,8 @@ EPS_CLIP = 4.0  # largest shift of a cell, in QIM steps (a low-gain cell needs u
 RESTORE_COST = 0.5  # largest RMS move of the pose restoration, relative to the mark's
 CALIBRATION_TRIALS = 10  # trial embeddings at most, to find the QIM step of the target SNR
 CALIBRATION_TOLERANCE_DB = 0.05  # SNR above the target at which the search stops early
+CALIBRATION_PREDICTIONS = 40  # predicted SNRs at most to choose one trial's step
+JUMP_WIDTH = 1e-6  # relative step bracket below which the predicted SNR is taken to jump
 
 
 @dataclass(frozen=True)
@@ -170,25 +172,47 @@ def calibrate_key(analysis: RobustAnalysis, key: AssetKey, target_snr_db: float)
     """Complete the key on the original: its cell table, then the QIM step.
 
     The detector must know the step, so it cannot vary between the owners' copies; it is measured
-    once, with a keyed random codeword standing in for an owner's. Displacement grows in
-    proportion to the step, so a few corrections in dB converge; once bracketed, the step is
-    interpolated in dB. SNR(step) jumps where a cell's nearest coset changes, so the step settles
-    within such a jump above the target (docs/DESIGN.md, "QIM and its calibration"). The trial
-    embeddings share one plan (everything before the step enters).
+    once, with a keyed random codeword standing in for an owner's, by trial embeddings, and the
+    step kept is the largest whose trial met the target. Each trial's step is chosen on a
+    prediction of the codeword's SNR(step) (:class:`_SnrModel`, vertex passes only): the first
+    at the middle of the band ``CALIBRATION_TOLERANCE_DB`` above the target, the next at its top
+    with the prediction offset by how far the earlier trials read from it (a few hundredths of a
+    dB). The search stops at a trial in the band, at one meeting the target just below a
+    predicted jump to failing steps (SNR(step) jumps where a cell's nearest coset changes), or at
+    a corrected one meeting it: usually one or two trials (docs/DESIGN.md, "QIM and its
+    calibration"). The trials share one plan.
     """
     key = with_params(key, cell_table(analysis, key))
     plan = embedding_plan(analysis, key)
     probe = prf_bits(key.secret, "robust:calibration", key.n_bits)
-    step, lo, hi = 1e-3, None, None  # lo: largest step meeting the target; hi: smallest failing
+    predict = _SnrModel(analysis, key, plan, probe)
+    step, edge = predict.first_step(target_snr_db + CALIBRATION_TOLERANCE_DB / 2)
+    lo, hi = None, None  # lo: largest step meeting the target; hi: smallest failing
+    misses: list[float] = []  # what each trial read minus what was predicted for it, in dB
+    tried: set[float] = set()
+    corrected = False  # the step was predicted with the misses measured so far
     for _ in range(CALIBRATION_TRIALS):
+        tried.add(step)
         marked = mark(analysis, with_params(key, {"qim_step": step}), probe, plan=plan)
         gap = snr_db(analysis.mesh.vertices, marked) - target_snr_db
         if gap >= 0 and (lo is None or step > lo[0]):
             lo = (step, gap)
         if gap < 0 and (hi is None or step < hi[0]):
             hi = (step, gap)
-        if 0 <= gap < CALIBRATION_TOLERANCE_DB:
-            break
+        if 0 <= gap < CALIBRATION_TOLERANCE_DB or (gap >= 0 and (edge or corrected)):
+            break  # in the band; or met once a miss corrected the prediction (one-sided)
+        misses.append(gap + target_snr_db - predict(step))
+        # the next trial aims at the band's top, on the prediction offset by the misses: what
+        # the misses vary by, it keeps above the target
+        aim = target_snr_db + CALIBRATION_TOLERANCE_DB - float(np.mean(misses))
+        # searched from where 20 dB per decade puts the aim (the trial's own step, predicted
+        # right, would be tried again)
+        found = _search(predict, aim, step * 10.0 ** ((gap + target_snr_db - aim) / 20.0))
+        if found is not None and found[0] not in tried:
+            step, edge = found
+            corrected = True
+            continue
+        edge = corrected = False
         if lo is not None and hi is not None:  # bracketed: interpolate log step linearly in dB
             t = lo[1] / (lo[1] - hi[1])
             step = float(10.0 ** ((1 - t) * np.log10(lo[0]) + t * np.log10(hi[0])))
@@ -197,6 +221,129 @@ def calibrate_key(analysis: RobustAnalysis, key: AssetKey, target_snr_db: float)
             step *= 10.0 ** ((gap - CALIBRATION_TOLERANCE_DB / 2) / 20.0)
     final = {"qim_step": lo[0] if lo is not None else step * 0.5}
     return with_params(key, {**final, **informed.offsets_param(plan.S0)})  # informed reading
+
+
+def _search(predict: _SnrModel, aim: float, step: float) -> tuple[float, bool] | None:
+    """A step whose predicted SNR is within a quarter of the tolerance of ``aim``, searched from
+    ``step`` (20 dB per decade, then interpolated once bracketed), and False; or, where the
+    prediction jumps across the band, the step just below the jump (predicted above ``aim``) and
+    True; None if the predictions run out first."""
+    band = CALIBRATION_TOLERANCE_DB / 4
+    lo = hi = None  # (step, predicted - aim): above the aim, below it
+    for _ in range(CALIBRATION_PREDICTIONS):
+        gap = predict(step) - aim
+        if abs(gap) < band:
+            return step, False
+        if gap > 0 and (lo is None or step > lo[0]):
+            lo = (step, gap)
+        if gap < 0 and (hi is None or step < hi[0]):
+            hi = (step, gap)
+        if lo is not None and hi is not None:
+            if hi[0] <= lo[0] * (1 + JUMP_WIDTH):  # SNR(step) jumps across the band here
+                return lo[0], True
+            t = lo[1] / (lo[1] - hi[1])
+            step = float(10.0 ** ((1 - t) * np.log10(lo[0]) + t * np.log10(hi[0])))
+            # halve the bracket when interpolation creeps (a jump inside it)
+            width = np.log(hi[0] / lo[0])
+            step = min(max(step, lo[0] * np.exp(0.1 * width)), hi[0] * np.exp(-0.1 * width))
+        else:
+            step *= 10.0 ** (gap / 20.0)
+    return None
+
+
+class _SnrModel:
+    """The calibration codeword's SNR at a QIM step, predicted with vertex passes only.
+
+    Every vertex moves along its cell's normal by its window times the cell's shift, so the mark's
+    energy is exact given the shifts; a shift is its cell's distance to its target coset (exact,
+    jumps and all) over the cell's gain (measured once, read as the detector reads: it barely
+    depends on the step). The pose
+    restoration is applied as :func:`mark` applies it; it moves every cell's patch by an affine
+    map, which moves the patch's offset by the map's normal component at the patch's mean point
+    (to first order), and the next round's shifts undo that. What the fixed-point steps and the
+    read-back add is not predicted: the trials measure it.
+    """
+
+    def __init__(self, analysis: RobustAnalysis, key: AssetKey, plan: EmbeddingPlan,
+                 bits: np.ndarray) -> None:  # fmt: skip
+        self.analysis, self.key, self.plan = analysis, key, plan
+        self.pose = stored_pose(key)
+        self.inverse = np.ascontiguousarray(np.linalg.inv(self.pose.frame))
+        self.bits = np.where(np.asarray(bits, bool)[plan.table_bits], 0.5, 0.0)
+        self.gain = np.ones(len(plan.cells.centres))  # measured by first_step
+        V = analysis.mesh.vertices
+        cell, window = plan.layout
+        inside = cell >= 0
+        weight = (analysis.weights * window)[inside]
+        n = len(plan.cells.centres)
+        total = np.bincount(cell[inside], weight, minlength=n)
+        # the window- and area-weighted mean point of every cell's vertices (world)
+        self.means = np.stack(
+            [np.bincount(cell[inside], weight * V[inside, k], minlength=n) for k in range(3)],
+            axis=1,
+        ) / np.where(total > 0, total, 1.0)[:, None]
+        self.signal = float(np.sum((V - V.mean(axis=0)) ** 2))
+        self.buffers = (np.empty_like(plan.u0), np.empty_like(plan.u0), np.empty_like(plan.u0))
+
+    def first_step(self, aim_db: float) -> tuple[float, bool]:
+        """A first trial step, as :func:`_search` returns it: the gain is measured at a step
+        guessed from the mark's energy with every cell at the mean distance from its coset, then
+        the step predicted to give ``aim_db`` is searched from there."""
+        plan = self.plan
+        cell, window = plan.layout
+        moved = cell >= 0
+        energy = np.zeros(len(plan.cells.centres))
+        np.add.at(energy, cell[moved], window[moved] ** 2)
+        energy *= np.sum((plan.cells.normals @ self.inverse.T) ** 2, axis=1)
+        comp = float(self.key.params["compensation"])
+        per_step = comp**2 / 12.0 * float(energy.sum())  # mean energy at gain 1, per step^2
+        guess = float(np.sqrt(self.signal / 10.0 ** (aim_db / 10.0) / max(per_step, 1e-300)))
+        # the gain the fixed-point steps converge on: read with the windows where the moved
+        # samples are (measured_gain keeps them where they were, and reads up to ~0.3 dB high)
+        shifted = kernels.normal_move(plan.u0, np.full(len(plan.S0), guess), *plan.layout,
+                                      plan.cells.normals, out=self.buffers[0])  # fmt: skip
+        self.gain = (statistics(shifted, plan.faces, plan.area, plan.cells)[1] - plan.S0) / guess
+        movable = self.gain > 0.5 * MIN_GAIN
+        scale = float(np.sqrt(np.sum(np.where(movable, energy / np.where(movable, self.gain, 1.0)
+                                                       ** 2, 0.0)) / energy.sum()))  # fmt: skip
+        step = guess / max(scale, 1e-12)
+        found = _search(self, aim_db, step)
+        return (step, False) if found is None else found
+
+    def __call__(self, step: float) -> float:
+        plan, pose, cells = self.plan, self.pose, self.plan.cells
+        V0, w = self.analysis.mesh.vertices, self.analysis.weights
+        offset = (plan.dither + self.bits) * step
+        nearest = offset + np.round((plan.S0 - offset) / step) * step
+        d = float(self.key.params["compensation"]) * (nearest - plan.S0)
+        movable = self.gain > 0.5 * MIN_GAIN
+        eps = np.where(movable, d / np.where(movable, self.gain, 1.0), 0.0)
+        eps = np.clip(eps, -EPS_CLIP * step, EPS_CLIP * step)
+        moved, marked, restored = self.buffers
+        u = plan.u0
+        V = V0
+        for round_ in range(int(self.key.params["pose_rounds"])):
+            if round_ > 0:
+                u = kernels.affine(V, pose.origin, pose.frame, np.zeros(3), out=moved)
+            kernels.normal_move(u, eps, *plan.layout, cells.normals, out=moved)
+            kernels.affine(moved, np.zeros(3), self.inverse, pose.origin, out=marked)
+            own = canonical_pose(marked, w)  # restore_pose's map, kept to move the cells
+            A = np.linalg.solve(pose.frame, own.frame)
+            if np.linalg.norm(A - np.eye(3)) > MAX_RESTORE:  # restore_pose leaves it
+                V = marked
+                break
+            kernels.affine(marked, own.origin, A, pose.origin, out=restored)
+            mark_rms = kernels.rms_diff(marked, V0)
+            if kernels.rms_diff(restored, marked) > RESTORE_COST * mark_rms:
+                V = marked  # left unrestored: the next rounds barely move it
+                break
+            V = restored
+            shift = (self.means - own.origin) @ (A - np.eye(3)).T + (pose.origin - own.origin)
+            shift = np.sum((shift @ pose.frame.T) * cells.normals, axis=1)
+            eps = np.where(movable, -shift / np.where(movable, self.gain, 1.0), 0.0)
+            marked, restored = restored, marked  # V is read by the next round's first pass
+        noise = len(V0) * kernels.rms_diff(V, V0) ** 2
+        return float("inf") if noise == 0 else float(10.0 * np.log10(self.signal / noise))
 
 
 def create_key(
