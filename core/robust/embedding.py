@@ -186,6 +186,8 @@ def calibrate_key(analysis: RobustAnalysis, key: AssetKey, target_snr_db: float)
     plan = embedding_plan(analysis, key)
     probe = prf_bits(key.secret, "robust:calibration", key.n_bits)
     predict = _SnrModel(analysis, key, plan, probe)
+    # in C order: a sum's rounding then depends on the values only, not on how they are stored
+    original = np.ascontiguousarray(analysis.mesh.vertices)
     step, edge = predict.first_step(target_snr_db + CALIBRATION_TOLERANCE_DB / 2)
     lo, hi = None, None  # lo: largest step meeting the target; hi: smallest failing
     misses: list[float] = []  # what each trial read minus what was predicted for it, in dB
@@ -194,7 +196,7 @@ def calibrate_key(analysis: RobustAnalysis, key: AssetKey, target_snr_db: float)
     for _ in range(CALIBRATION_TRIALS):
         tried.add(step)
         marked = mark(analysis, with_params(key, {"qim_step": step}), probe, plan=plan)
-        gap = snr_db(analysis.mesh.vertices, marked) - target_snr_db
+        gap = snr_db(original, marked) - target_snr_db
         if gap >= 0 and (lo is None or step > lo[0]):
             lo = (step, gap)
         if gap < 0 and (hi is None or step < hi[0]):
@@ -282,6 +284,7 @@ class _SnrModel:
             [np.bincount(cell[inside], weight * V[inside, k], minlength=n) for k in range(3)],
             axis=1,
         ) / np.where(total > 0, total, 1.0)[:, None]
+        V = np.ascontiguousarray(V)  # sums rounded by the values only, not their storage
         self.signal = float(np.sum((V - V.mean(axis=0)) ** 2))
         self.buffers = (np.empty_like(plan.u0), np.empty_like(plan.u0), np.empty_like(plan.u0))
 
