@@ -132,9 +132,22 @@ def _validated(positions: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np
 
 def _weld(V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``np.unique(V, axis=0, return_inverse=True)``: the distinct rows in lexicographic order
-    and each row's index among them, by a lexsort of the columns (several times faster than
-    unique's sort of row records; rows equal as floats are one vertex either way)."""
-    order = np.lexsort((V[:, 2], V[:, 1], V[:, 0]))
+    and each row's index among them. A stable sort of the first column, then a lexsort of the
+    other two within the runs of equal first coordinates only (few, on a scanned or subdivided
+    surface; every row on a grid): the lexsort's order, several times faster than unique's sort
+    of row records. Rows equal as floats are one vertex either way."""
+    order = np.argsort(V[:, 0], kind="stable")
+    x = V[order, 0]
+    same = x[1:] == x[:-1]
+    if same.any():
+        tie = np.zeros(len(x), dtype=bool)  # every member of a run of equal x, its first too
+        tie[1:] |= same
+        tie[:-1] |= same
+        run = np.concatenate([[0], np.cumsum(~same)])  # the run of each row, along ``order``
+        at = np.flatnonzero(tie)
+        rows = order[at]
+        # stable within a run: equal rows keep their input order, as in the lexsort
+        order[at] = rows[np.lexsort((V[rows, 2], V[rows, 1], run[at]))]
     S = V[order]
     new = np.empty(len(S), dtype=bool)
     new[:1] = True
@@ -152,32 +165,7 @@ def _needs_no_repair(V: np.ndarray, F: np.ndarray) -> bool:
     vertex set, every edge on at most two faces and the faces around each vertex one fan."""
     if len(F) == 0 or not _faces_plain(V, F):
         return False
-    # the half-edge of corner h = 3 f + k runs from F[f, k] to F[f, (k + 1) % 3]
-    n = np.int64(len(V))  # a * n + b fits int64 for any mesh read_limits lets in
-    start = F.ravel()
-    h = np.arange(len(start))
-    h_next = h + 1
-    h_next[2::3] -= 3
-    end = start[h_next]
-    forward = start < end
-    keys = np.where(forward, start, end) * n + np.where(forward, end, start)
-    order = np.argsort(keys)
-    keys = keys[order]
-    same = keys[1:] == keys[:-1]
-    if np.any(same[1:] & same[:-1]):  # an edge on three or more faces
-        return False
-    i = np.flatnonzero(same)
-    first, second = order[i], order[i + 1]
-    h_third = h_next[h_next]
-    if np.any(start[h_third[first]] == start[h_third[second]]):  # two faces on one vertex set
-        return False
-    # the corners around a vertex are one fan iff the faces sharing its edges link them all:
-    # the two faces on an edge (a, b) link their corners at a, and their corners at b
-    low = np.where(forward, h, h_next)  # corner of the edge's smaller vertex
-    high = np.where(forward, h_next, h)
-    links_a = np.concatenate([low[first], high[first]])
-    links_b = np.concatenate([low[second], high[second]])
-    return _count_sets(len(start), links_a, links_b) == len(V)
+    return bool(_edges_plain(np.ascontiguousarray(F, dtype=np.int64), len(V)))
 
 
 @numba.njit(cache=True, nogil=True)
@@ -197,22 +185,73 @@ def _faces_plain(V, F):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def _count_sets(n, a, b):  # pragma: no cover - compiled
-    """Number of connected sets of ``n`` elements linked pairwise by ``a[i]``, ``b[i]``."""
-    parent = np.arange(n)
-    sets = n
-    for i in range(a.shape[0]):
-        x, y = a[i], b[i]
-        while parent[x] != x:
-            parent[x] = parent[parent[x]]
-            x = parent[x]
-        while parent[y] != y:
-            parent[y] = parent[parent[y]]
-            y = parent[y]
-        if x != y:
-            parent[max(x, y)] = min(x, y)
-            sets -= 1
-    return sets
+def _edges_plain(F, n):  # pragma: no cover - compiled
+    """Every edge on at most two faces, no two faces on one vertex set, and the corners around
+    each of the ``n`` vertices one fan; the faces' corners are distinct (:func:`_faces_plain`).
+
+    The half-edge of corner h = 3 f + k runs from F[f, k] to F[f, (k + 1) % 3]; half-edges are
+    bucketed by their smaller vertex (a counting sort) and sorted by the larger within a bucket.
+    The two faces on an edge (a, b) link their corners at a, and their corners at b; the corners
+    around a vertex are one fan iff those links join them all (a union-find over corners)."""
+    m = F.shape[0]
+    H = 3 * m
+    start = np.zeros(n + 1, np.int64)
+    for h in range(H):
+        a, b = F[h // 3, h % 3], F[h // 3, (h % 3 + 1) % 3]
+        start[min(a, b) + 1] += 1
+    for v in range(n):
+        start[v + 1] += start[v]
+    fill = start[:-1].copy()
+    bucket = np.empty(H, np.int64)
+    other = np.empty(H, np.int64)  # the larger vertex of each bucketed half-edge
+    for h in range(H):
+        a, b = F[h // 3, h % 3], F[h // 3, (h % 3 + 1) % 3]
+        lo = min(a, b)
+        bucket[fill[lo]] = h
+        other[fill[lo]] = max(a, b)
+        fill[lo] += 1
+    parent = np.arange(H)
+    sets = H
+    for v in range(n):
+        s, e = start[v], start[v + 1]
+        if e - s > 32:
+            order = np.argsort(other[s:e])
+            bucket[s:e], other[s:e] = bucket[s:e][order], other[s:e][order]
+        else:  # a vertex's few edges: insertion sort in place
+            for i in range(s + 1, e):
+                o, h = other[i], bucket[i]
+                j = i - 1
+                while j >= s and other[j] > o:
+                    other[j + 1], bucket[j + 1] = other[j], bucket[j]
+                    j -= 1
+                other[j + 1], bucket[j + 1] = o, h
+        hs, ends = bucket[s:e], other[s:e]
+        i = 0
+        while i < e - s:
+            j = i + 1
+            while j < e - s and ends[j] == ends[i]:
+                j += 1
+            if j - i >= 3:  # an edge on three or more faces
+                return False
+            if j - i == 2:
+                h1, h2 = hs[i], hs[i + 1]
+                f1, k1, f2, k2 = h1 // 3, h1 % 3, h2 // 3, h2 % 3
+                if F[f1, (k1 + 2) % 3] == F[f2, (k2 + 2) % 3]:  # two faces on one vertex set
+                    return False
+                for at in (v, ends[i]):  # link the two faces' corners at each end
+                    x = 3 * f1 + (k1 if F[f1, k1] == at else (k1 + 1) % 3)
+                    y = 3 * f2 + (k2 if F[f2, k2] == at else (k2 + 1) % 3)
+                    while parent[x] != x:
+                        parent[x] = parent[parent[x]]
+                        x = parent[x]
+                    while parent[y] != y:
+                        parent[y] = parent[parent[y]]
+                        y = parent[y]
+                    if x != y:
+                        parent[max(x, y)] = min(x, y)
+                        sets -= 1
+            i = j
+    return sets == n
 
 
 def _meshlab_clean(
