@@ -38,7 +38,7 @@ from meshmark.core.robust.key import cell_table, key_params, read_key, stored_po
 EPS_CLIP = 4.0  # largest shift of a cell, in QIM steps (a low-gain cell needs up to step / 2 gain)
 RESTORE_COST = 0.5  # largest RMS move of the pose restoration, relative to the mark's
 CALIBRATION_TRIALS = 10  # trial embeddings at most, to find the QIM step of the target SNR
-CALIBRATION_TOLERANCE_DB = 0.05  # SNR above the target at which the search stops early
+CALIBRATION_TOLERANCE_DB = 0.1  # SNR above the target at which the search stops early
 CALIBRATION_PREDICTIONS = 40  # predicted SNRs at most to choose one trial's step
 JUMP_WIDTH = 1e-6  # relative step bracket below which the predicted SNR is taken to jump
 
@@ -174,10 +174,10 @@ def calibrate_key(analysis: RobustAnalysis, key: AssetKey, target_snr_db: float)
     The detector must know the step, so it cannot vary between the owners' copies; it is measured
     once, with a keyed random codeword standing in for an owner's, by trial embeddings, and the
     step kept is the largest whose trial met the target. Each trial's step is chosen on a
-    prediction of the codeword's SNR(step) (:class:`_SnrModel`, vertex passes only): the first
-    at the middle of the band ``CALIBRATION_TOLERANCE_DB`` above the target, the next at its top
-    with the prediction offset by how far the earlier trials read from it (a few hundredths of a
-    dB). The search stops at a trial in the band, at one meeting the target just below a
+    prediction of the codeword's SNR(step) (:class:`_SnrModel`, vertex passes only), at the
+    middle of the band ``CALIBRATION_TOLERANCE_DB`` above the target; after the first, with the
+    prediction offset by how far the earlier trials read from it (a few hundredths of a dB).
+    The search stops at a trial in the band, at one meeting the target just below a
     predicted jump to failing steps (SNR(step) jumps where a cell's nearest coset changes), or at
     a corrected one meeting it: usually one or two trials (docs/DESIGN.md, "QIM and its
     calibration"). The trials share one plan.
@@ -204,9 +204,8 @@ def calibrate_key(analysis: RobustAnalysis, key: AssetKey, target_snr_db: float)
         if 0 <= gap < CALIBRATION_TOLERANCE_DB or (gap >= 0 and (edge or corrected)):
             break  # in the band; or met once a miss corrected the prediction (one-sided)
         misses.append(gap + target_snr_db - predict(step))
-        # the next trial aims at the band's top, on the prediction offset by the misses: what
-        # the misses vary by, it keeps above the target
-        aim = target_snr_db + CALIBRATION_TOLERANCE_DB - float(np.mean(misses))
+        # the next trial aims at the band's middle, on the prediction offset by the misses
+        aim = target_snr_db + CALIBRATION_TOLERANCE_DB / 2 - float(np.mean(misses))
         # searched from where 20 dB per decade puts the aim (the trial's own step, predicted
         # right, would be tried again)
         found = _search(predict, aim, step * 10.0 ** ((gap + target_snr_db - aim) / 20.0))
