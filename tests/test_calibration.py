@@ -138,3 +138,62 @@ def test_each_kind_of_innocent_draw_is_calibrated(innocent_probabilities, level:
     for kind, p in innocent_probabilities.items():
         count = int(np.count_nonzero(p <= level))
         assert count <= int(binom.ppf(MARGIN_QUANTILE, len(p), level)), (kind, count, len(p))
+
+
+# --- the QIM step's calibration (robust/embedding.py: calibrate_key) --------------------------
+
+
+def _step_meshes():
+    from meshmark.testing.shapes import rounded_box
+
+    return [blob(5, seed=s) for s in (1, 2, 3)] + [rounded_box(5)]
+
+
+def test_the_step_search_marks_the_calibration_codeword_once_or_twice(monkeypatch) -> None:
+    """Each trial is a full embedding: the search chooses its steps on a prediction, so a key
+    takes one or two (the search by trials alone took up to 10)."""
+    from meshmark.core.robust import embedding
+
+    trials: list[int] = []
+    mark = embedding.mark
+
+    def counted(*args, **kwargs):
+        trials[-1] += 1
+        return mark(*args, **kwargs)
+
+    monkeypatch.setattr(embedding, "mark", counted)
+    for mesh in _step_meshes():
+        analysis = api.analyze(mesh)
+        for secret in (b"\x01" * 32, b"\x02" * 32):
+            for n_bits in (64, 256):
+                trials.append(0)
+                api.create_key(analysis, n_bits, secret=secret, target_snr_db=60.0)
+    assert max(trials) <= 3, trials
+    assert float(np.mean(trials)) <= 2.0, trials
+
+
+@pytest.mark.parametrize("mesh_index", [0, 3])
+def test_the_predicted_snr_is_what_the_trial_embedding_reads(mesh_index: int) -> None:
+    """The prediction the search runs on (vertex passes only) reads within 0.1 dB of the full
+    embedding at steps around the calibrated one, where SNR(step) jumps by tenths of a dB."""
+    from meshmark.core.hashing import prf_bits
+    from meshmark.core.metrics import snr_db
+    from meshmark.core.robust import embedding
+    from meshmark.core.robust.analysis import own
+    from meshmark.core.robust.key import with_params
+
+    mesh = _step_meshes()[mesh_index]
+    analysis = own(api.analyze(mesh))
+    key = api.create_key(analysis, 64, secret=b"\x03" * 32, target_snr_db=60.0)
+    plan = embedding.embedding_plan(analysis, key)
+    probe = prf_bits(key.secret, "robust:calibration", key.n_bits)
+    predict = embedding._SnrModel(analysis, key, plan, probe)
+    predict.first_step(60.0)  # measures the gain
+    step = float(key.params["qim_step"])
+    read, predicted = [], []
+    for factor in np.linspace(0.97, 1.03, 7):
+        trial = with_params(key, {"qim_step": step * factor})
+        read.append(snr_db(mesh.vertices, embedding.mark(analysis, trial, probe, plan=plan)))
+        predicted.append(predict(step * factor))
+    assert np.ptp(read) > 0.1  # the steps span jumps worth predicting
+    assert np.max(np.abs(np.subtract(read, predicted))) < 0.1, (read, predicted)

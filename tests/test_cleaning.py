@@ -246,3 +246,25 @@ def test_key_and_marked_positions_are_bitwise_those_of_the_filters(seed):
         outputs.append((key.to_bytes(), apply_displacement(positions, cleaned, marked)))
     assert outputs[0][0] == outputs[1][0]
     assert np.array_equal(outputs[0][1], outputs[1][1])
+
+
+def test_the_weld_is_numpy_unique_on_ties_duplicates_and_signed_zeros():
+    """The weld sorts the first column and lexsorts only its runs of ties: the same distinct
+    rows, order and map as ``np.unique(axis=0)`` where most rows tie (a grid), where rows repeat
+    exactly, and where -0.0 meets 0.0."""
+    from meshmark.plugins import cleaning
+
+    rng = np.random.default_rng(11)
+    grid = rng.integers(0, 4, size=(2000, 3)).astype(float)  # every row ties, many repeat
+    fine = rng.normal(size=(3000, 3))
+    signed = np.array([[0.0, 1.0, 2.0], [-0.0, 1.0, 2.0], [0.0, -0.0, 0.0], [-0.0, 0.0, -0.0]])
+    for V in (grid, fine, np.vstack([fine, fine[::7]]), signed, np.vstack([grid, signed])):
+        welded, weld_map = cleaning._weld(V)
+        rows, inverse = np.unique(V, axis=0, return_inverse=True)
+        assert np.array_equal(welded, rows)
+        assert np.array_equal(weld_map, inverse.reshape(-1))
+        # a run of equal rows is represented by its first in input order (a stable lexsort's),
+        # to the sign of a zero
+        order = np.lexsort((V[:, 2], V[:, 1], V[:, 0]))
+        first = np.unique(inverse.reshape(-1)[order], return_index=True)[1]
+        assert np.array_equal(np.signbit(welded), np.signbit(V[order[first]]))
