@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import DracoPy
@@ -225,6 +226,45 @@ def test_registry_lists_builtins_and_picks_format_by_suffix(tmp_path):
     with pytest.raises(UnsupportedFormatError) as info:
         read_mesh(tmp_path / "model.stl")
     assert ".stl" in str(info.value) and info.value.path == str(tmp_path / "model.stl")
+
+
+PLUGIN = """
+from meshmark.plugins.formats.ply import PlyFormat
+
+class FakeFormat(PlyFormat):
+    name = "fake"
+    suffixes = (".fake",)
+"""
+
+
+def test_registry_is_looked_up_once_until_a_plugin_is_installed(tmp_path, monkeypatch):
+    import meshmark.plugins.formats as formats
+
+    lookups = []
+    real = formats.entry_points
+    monkeypatch.setattr(formats, "entry_points", lambda **kw: lookups.append(kw) or real(**kw))
+    monkeypatch.setattr(formats, "_REGISTRY", None)
+    for _ in range(20):
+        assert format_for("m.ply").name == "ply"
+    assert len(lookups) == 1
+    site = tmp_path / "site"
+    site.mkdir()
+    monkeypatch.syspath_prepend(str(site))
+    with pytest.raises(UnsupportedFormatError):
+        format_for("m.fake")
+    assert len(lookups) == 2  # sys.path changed
+    time.sleep(0.05)  # folder times are kept to a few milliseconds
+    (site / "meshmark_fake_format.py").write_text(PLUGIN)
+    dist = site / "meshmark_fake_format-1.0.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: meshmark-fake-format\n"
+                                   "Version: 1.0\n")  # fmt: skip
+    (dist / "entry_points.txt").write_text(
+        "[meshmark.formats]\nfake = meshmark_fake_format:FakeFormat\n")
+    assert format_for("m.fake").name == "fake"
+    assert format_for("m.ply").name == "ply" and len(lookups) == 3
+    formats.available_formats()["fake"] = None  # a caller's copy: the registry is unchanged
+    assert format_for("m.fake").name == "fake" and len(lookups) == 3
 
 
 def test_the_deferred_gltf_entry_names_the_real_format():

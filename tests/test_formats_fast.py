@@ -297,3 +297,118 @@ def test_ply_with_an_empty_face_element_reads_as_a_point_set(tmp_path, text):
     path = mixed_ply(tmp_path / "m.ply", text, [])
     doc = read_mesh(path)
     assert doc.positions.shape == (8, 3) and doc.faces.shape == (0, 3)
+
+
+# --- the vectorised number parser and splice ------------------------------------------------
+
+
+def number_texts(seed: int) -> list[str]:
+    """Number texts of every shape a mesh file holds, and some it should not."""
+    rng = np.random.default_rng(seed)
+    bits = rng.integers(0, 2**63, 400, dtype=np.uint64).view(np.float64)
+    finite = bits[np.isfinite(bits)].tolist()
+    scaled = (rng.normal(0, 1, 600) * 10.0 ** rng.integers(-12, 12, 600)).tolist()
+    texts = [repr(x) for x in finite + scaled]
+    for x in scaled[:300]:
+        pattern = ["%.6f", "%.16f", "%.3e", "%.17g", "%.20f", "%.12E", "%d", "%g", "%+.9g"]
+        texts.append(pattern[rng.integers(len(pattern))] % x)
+    for _ in range(300):  # digit strings: leading zeros, 19 and 20 digits, a dot anywhere
+        digits = "".join(rng.choice(list("0123456789"), int(rng.integers(1, 24))))
+        cut = int(rng.integers(0, len(digits) + 1))
+        dot = "." * int(rng.integers(2))
+        text = ["", "-", "+"][rng.integers(3)] + digits[:cut] + dot + digits[cut:]
+        if rng.integers(3) == 0:
+            text += ["e", "E"][rng.integers(2)] + ["", "+", "-"][rng.integers(3)] + str(
+                rng.integers(0, 400))
+        texts.append(text)
+    texts += ["0", "-0", "-0.0", "5.", ".5", "+.5", "1e5", "1.e5", "1e0005", "1e-00005", "1_0",
+              "inf", "-nan", "Infinity", "9007199254740993", "9" * 19, "1" * 20, "0." + "9" * 18,
+              "1e", "e5", ".", "-", "1-2", "1.2.3", "--1", "0x10", "1e+", ".e5", "1e5.0"]
+    return texts
+
+
+def halfway_texts(seed: int) -> list[str]:
+    """17-19 digit texts next to the exact midpoint between two doubles: where rounding twice
+    (to 64 bits, then to 53) can go the wrong way."""
+    from decimal import Decimal, localcontext
+
+    rng = np.random.default_rng(seed)
+    texts = []
+    with localcontext() as context:
+        context.prec = 1000
+        for x in rng.uniform(-1000, 1000, 800).tolist():
+            middle = (Decimal(x) + Decimal(float(np.nextafter(x, np.inf)))) / 2
+            texts += [format(middle, f".{k}g") for k in (17, 18, 19)]
+    return texts
+
+
+def python_floats(texts: list[bytes]) -> list[float | None]:
+    out = []
+    for text in texts:
+        try:
+            out.append(float(text))
+        except ValueError:
+            out.append(None)
+    return out
+
+
+@pytest.mark.parametrize("long_double", [True, False], ids=["long-double", "clinger-only"])
+@pytest.mark.parametrize("seed", range(4))
+def test_vectorised_floats_are_pythons_float_bit_for_bit(monkeypatch, seed, long_double):
+    from meshmark.plugins.formats import text as T
+
+    if not long_double:
+        monkeypatch.setattr(T, "_LONG_DOUBLE", False)
+    elif not T._LONG_DOUBLE:
+        pytest.skip("no 64-bit long double here")
+    monkeypatch.setattr(T, "_CHUNK", 257)  # several chunks
+    tokens = [t.encode() for t in number_texts(seed) + halfway_texts(seed)]
+    expected = python_floats(tokens)
+    good = [t for t, x in zip(tokens, expected, strict=True) if x is not None]
+    data = b" \n".join(good)
+    starts, ends = T.tokenize(T.as_array(data))
+    values, code = T.parse_numbers(data, starts, ends)
+    reference = np.array([x for x in expected if x is not None])
+    assert values.tobytes() == reference.tobytes()  # bit for bit: -0.0, last digits
+    assert code.tolist() == [T._decimal_code(t) for t in good]
+    for bad in [t for t, x in zip(tokens, expected, strict=True) if x is None]:
+        s, e = T.tokenize(T.as_array(bad))
+        with pytest.raises(T.NotPlain):
+            T.parse_numbers(bad, s, e)
+
+
+def test_the_long_double_path_flags_exactly_the_spans_it_could_round_wrongly():
+    from meshmark.plugins.formats import text as T
+
+    if not T._LONG_DOUBLE:
+        pytest.skip("no 64-bit long double here")
+    tokens = [t.encode() for t in halfway_texts(5)]
+    data = b" ".join(tokens)
+    buf = T.as_array(data)
+    starts, ends = T.tokenize(buf)
+    digits, _, after, _, plain, neg = T._decimal_digits(buf, starts, ends)
+    values, exact = T._scaled(digits, -after, neg)
+    reference = np.array([float(t) for t in tokens])
+    assert plain.all()
+    assert np.array_equal(values[exact], reference[exact])
+    assert np.any(values[~exact] != reference[~exact])  # the check is needed, not decoration
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_splice_equals_joining_the_pieces(monkeypatch, seed):
+    from meshmark.plugins.formats import text as T
+
+    monkeypatch.setattr(T, "_SPLICE_BYTES", 64)  # many gathers, and long stretches sliced
+    rng = np.random.default_rng(seed)
+    data = rng.integers(32, 127, 5000, dtype=np.uint8).tobytes()
+    cuts = np.sort(rng.choice(len(data) + 1, 2 * 300, replace=False))
+    cuts[-40:] = np.sort(rng.choice(np.arange(cuts[-41] + 1, len(data) + 1), 40, replace=False))
+    starts, ends = cuts[0::2], cuts[1::2]
+    ends[::7] = starts[::7]  # empty spans: pure insertions
+    values = rng.normal(0, 1e3, len(starts))
+    texts = T.format_numbers(values, rng.integers(-1, 4, len(starts)))
+    pieces, at = [], 0
+    for a, b, new in zip(starts.tolist(), ends.tolist(), texts.tolist(), strict=True):
+        pieces += [data[at:a], new]
+        at = b
+    assert T.splice(data, starts, ends, texts) == b"".join(pieces) + data[at:]

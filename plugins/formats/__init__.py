@@ -11,6 +11,8 @@ object is a :class:`~meshmark.plugins.formats.base.MeshFormat` class (or instanc
 from __future__ import annotations
 
 import importlib
+import os
+import sys
 from importlib.metadata import entry_points
 from pathlib import Path
 
@@ -65,11 +67,23 @@ def _builtin_formats() -> dict[str, MeshFormat]:
     return {fmt.name: fmt for fmt in (ObjFormat(), PlyFormat(), GLTF)}
 
 
-def available_formats() -> dict[str, MeshFormat]:
-    """All formats by name: the built-ins, then entry points (which may override a built-in).
+def _installed_state() -> tuple:
+    """What installing or removing a distribution changes: ``sys.path`` and the stat of each
+    of its folders (a new ``.dist-info`` folder changes its parent's mtime and link count)."""
+    state: list[tuple] = []
+    for entry in sys.path:
+        try:
+            info = os.stat(entry or ".")
+            state.append((entry, info.st_mtime_ns, info.st_nlink, info.st_size, info.st_ino))
+        except OSError:
+            state.append((entry, None))
+    return tuple(state)
 
-    An entry point that fails to load is skipped, so one broken plugin cannot stop meshmark.
-    """
+
+_REGISTRY: tuple[tuple, dict[str, MeshFormat]] | None = None
+
+
+def _scan_formats() -> dict[str, MeshFormat]:
     formats = _builtin_formats()
     builtin_targets = {
         getattr(f, "target", f"{type(f).__module__}:{type(f).__name__}") for f in formats.values()
@@ -86,14 +100,30 @@ def available_formats() -> dict[str, MeshFormat]:
     return formats
 
 
+def available_formats() -> dict[str, MeshFormat]:
+    """All formats by name: the built-ins, then entry points (which may override a built-in).
+
+    An entry point that fails to load is skipped, so one broken plugin cannot stop meshmark.
+    Looking the entry points up reads every installed distribution's metadata, so the result
+    is kept and looked up again only when ``sys.path`` or one of its folders changes (a
+    distribution installed or removed); a crawl of many small files pays for it once.
+    """
+    global _REGISTRY
+    state = _installed_state()
+    if _REGISTRY is None or _REGISTRY[0] != state:
+        _REGISTRY = (state, _scan_formats())
+    return dict(_REGISTRY[1])
+
+
 def format_for(path: str | Path) -> MeshFormat:
     """The format whose suffixes match ``path``; :class:`UnsupportedFormatError` otherwise."""
     path = Path(path)
     suffix = path.suffix.lower()
-    for fmt in available_formats().values():
+    formats = available_formats()
+    for fmt in formats.values():
         if suffix in (s.lower() for s in fmt.suffixes):
             return fmt
-    known = sorted({s for f in available_formats().values() for s in f.suffixes})
+    known = sorted({s for f in formats.values() for s in f.suffixes})
     raise UnsupportedFormatError(
         f"unsupported file type {suffix or '(no suffix)'!r}; supported: {', '.join(known)}",
         str(path),

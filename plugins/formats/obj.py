@@ -32,13 +32,12 @@ from meshmark.plugins.formats.safety import (
 from meshmark.plugins.formats.text import (
     NotPlain,
     as_array,
-    decimal_places,
     fan_triangles,
     first_slash_or_end,
     format_numbers,
-    line_numbers,
-    parse_floats,
     parse_ints,
+    parse_numbers,
+    ramp,
     splice,
     tokenize,
 )
@@ -114,9 +113,10 @@ class ObjFormat:
         """
         path = Path(path)
         data = path.read_bytes()
-        check_counts(_count_statements(data, b"v"), _count_statements(data, b"f"))
+        newlines = np.flatnonzero(as_array(data) == 10)
+        check_counts(*_count_statements(data, newlines, (b"v", b"f")))
         try:
-            parsed = _parse_fast(data)
+            parsed = _parse_fast(data, newlines)
         except NotPlain:
             parsed = _parse_exact(data)
         positions, faces, spans, decimals, libraries = parsed
@@ -135,68 +135,61 @@ class ObjFormat:
 _Parsed = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[str]]
 
 
-def _parse_fast(data: bytes) -> _Parsed:
+def _parse_fast(data: bytes, newlines: np.ndarray) -> _Parsed:
     """Positions, faces, ``v`` spans, decimals and mtllib names, vectorised over the buffer.
 
-    Raises :class:`NotPlain` for anything :func:`_parse_exact` must look at. A token starting
-    with ``#`` comments out the rest of its line.
+    Works line by line on arrays: each line's first token and token count, so only the ``v``
+    coordinates and ``f`` corners are looked at token by token. Raises :class:`NotPlain` for
+    anything :func:`_parse_exact` must look at. A token starting with ``#`` comments out the
+    rest of its line.
     """
     buf = as_array(data)
     starts, ends = tokenize(buf)
-    line = line_numbers(buf, starts)
-    comment = buf[starts] == ord("#")
-    if comment.any():
-        first = np.ones(len(starts), dtype=bool)
-        first[1:] = line[1:] != line[:-1]
-        line_head = np.maximum.accumulate(np.where(first, np.arange(len(starts)), 0))
-        seen = np.cumsum(comment)
-        keep = seen - seen[line_head] + comment[line_head] == 0
-        starts, ends, line = starts[keep], ends[keep], line[keep]
     n = len(starts)
-    first = np.ones(n, dtype=bool)
-    first[1:] = line[1:] != line[:-1]
-    lengths = ends - starts
-    head = buf[starts]
-    is_v = first & (lengths == 1) & (head == ord("v"))
-    is_f = first & (lengths == 1) & (head == ord("f"))
+    empty = np.zeros((0, 3), dtype=np.int64)
+    if n == 0:
+        return np.zeros((0, 3)), empty, np.zeros((0, 3, 2), np.int64), np.zeros(0, np.int64), []
+    first = np.searchsorted(starts, np.concatenate([[0], newlines + 1]))  # per line
+    count = np.diff(first, append=n)  # tokens on each line
+    hashes = np.flatnonzero(buf == ord("#"))
+    if len(hashes):  # a token starting with '#' ends its line's tokens
+        token = np.searchsorted(starts, hashes)
+        token = token[(token < n) & (starts[np.minimum(token, n - 1)] == hashes)]
+        line = np.searchsorted(first, token, side="right") - 1
+        np.minimum.at(count, line, token - first[line])
+    head = np.minimum(first, n - 1)
+    head_start = starts[head]
+    head_length = ends[head] - head_start
+    head_byte = buf[head_start]
+    is_v = (count > 0) & (head_length == 1) & (head_byte == ord("v"))
+    is_f = (count > 0) & (head_length == 1) & (head_byte == ord("f"))
     libraries = [
-        token.decode("utf-8", "replace")
-        for i in np.flatnonzero(first & (lengths == 6) & (head == ord("m")))
-        if data[starts[i] : ends[i]] == b"mtllib"
-        for token in _rest_of_line(data, starts, ends, line, int(i))
+        data[starts[t] : ends[t]].decode("utf-8", "replace")
+        for i in np.flatnonzero((count > 0) & (head_length == 6) & (head_byte == ord("m")))
+        if data[head_start[i] : head_start[i] + 6] == b"mtllib"
+        for t in range(int(first[i]) + 1, int(first[i] + count[i]))
     ]
 
     v = np.flatnonzero(is_v)
-    if len(v) and (v[-1] + 3 >= n or np.any(line[np.minimum(v + 3, n - 1)] != line[v])):
+    if np.any(count[v] < 4):
         raise NotPlain("a 'v' line with fewer than 3 coordinates")
-    coord = (v[:, None] + np.arange(1, 4)).ravel()
-    positions = parse_floats(data, starts[coord], ends[coord]).reshape(-1, 3)
-    code = decimal_places(buf, starts[coord], ends[coord]).reshape(-1, 3)
+    coord = (first[v][:, None] + np.arange(1, 4)).ravel()
+    positions, code = parse_numbers(data, starts[coord], ends[coord])
+    positions, code = positions.reshape(-1, 3), code.reshape(-1, 3)
     decimals = np.where(np.any(code == -2, axis=1), -1, code.max(axis=1, initial=-1))
     spans = np.stack([starts[coord], ends[coord]], axis=1).reshape(-1, 3, 2)
 
-    owner = np.maximum.accumulate(np.where(first, np.arange(n), 0)) if n else np.zeros(0, int)
-    corner = ~first & is_f[owner]
-    corner_tokens = np.flatnonzero(corner)
+    f = np.flatnonzero(is_f)
+    corners = count[f] - 1
+    corner_tokens = np.repeat(first[f] + 1, corners) + ramp(corners)
     corner_starts = starts[corner_tokens]
     k = parse_ints(buf, corner_starts, first_slash_or_end(buf, corner_starts, ends[corner_tokens]))
-    defined = np.cumsum(is_v)[owner[corner_tokens]]  # 'v' lines before each corner's line
+    defined = np.repeat(np.cumsum(is_v)[f], corners)  # 'v' lines before each corner's line
     index = np.where(k < 0, defined + k, k - 1)
     if np.any(index < 0):
         raise NotPlain("an invalid face index")
-    f = np.flatnonzero(is_f)
-    counts = np.bincount(np.searchsorted(f, owner[corner_tokens]), minlength=len(f))
-    faces = fan_triangles(index, counts).reshape(-1, 3).astype(np.int64)
+    faces = fan_triangles(index, corners).reshape(-1, 3).astype(np.int64)
     return positions, faces, spans, decimals.astype(np.int64), libraries
-
-
-def _rest_of_line(data, starts, ends, line, i: int) -> list[bytes]:
-    out = []
-    j = i + 1
-    while j < len(starts) and line[j] == line[i]:
-        out.append(data[starts[j] : ends[j]])
-        j += 1
-    return out
 
 
 def _parse_exact(data: bytes) -> _Parsed:
@@ -286,10 +279,16 @@ def _face_index(token: bytes, n_vertices: int, i: int) -> int:
     return k
 
 
-def _count_statements(data: bytes, keyword: bytes) -> int:
-    """How many lines start with ``keyword`` and a blank: a cheap bound checked before parsing."""
-    count = sum(data.count(b"\n" + keyword + blank) for blank in (b" ", b"\t"))
-    return count + int(data.startswith(keyword + b" ") or data.startswith(keyword + b"\t"))
+def _count_statements(data: bytes, newlines: np.ndarray, keywords: tuple[bytes, ...]) -> list[int]:
+    """Per one-letter keyword: how many lines start with it and a blank (a cheap bound checked
+    before parsing), from two bytes at each line start."""
+    buf = as_array(data)
+    heads = newlines[newlines < len(buf) - 2] + 1  # lines after the first with >= 2 bytes
+    if len(buf) >= 2:
+        heads = np.concatenate([[0], heads])
+    keyword, blank = buf[heads], buf[heads + 1]
+    blank = (blank == 32) | (blank == 9)
+    return [int(np.count_nonzero(blank & (keyword == k[0]))) for k in keywords]
 
 
 def _side_files(src_dir: Path, libraries: list[str]) -> list[tuple[str, Path]]:

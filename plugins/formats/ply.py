@@ -24,9 +24,12 @@ from meshmark.plugins.formats.text import (
     NotPlain,
     as_array,
     fan_triangles,
-    line_numbers,
+    format_texts,
+    join_texts,
+    line_bounds,
     parse_floats,
     parse_ints,
+    ramp,
     splice,
     tokenize,
 )
@@ -200,14 +203,12 @@ def _read_text(ply: PlyData, raw: bytes, offset: int) -> np.ndarray | None:
     buf = as_array(raw)
     starts, ends = tokenize(buf[offset:])
     starts, ends = starts + offset, ends + offset
-    line = line_numbers(buf, starts) - int(np.count_nonzero(buf[:offset] == 10))
     total = sum(e.count for e in ply.elements)
-    inside = line < total  # plyfile ignores what follows the last record
-    starts, ends, line = starts[inside], ends[inside], line[inside]
-    per_line = np.bincount(line, minlength=total)
+    bounds = line_bounds(buf, starts, offset, total)  # plyfile ignores what follows the records
+    per_line = np.diff(bounds)
     if total and per_line.min() == 0:
         raise NotPlain("a blank line")
-    line_start = np.cumsum(per_line) - per_line  # first token of each line
+    line_start = bounds[:-1]  # first token of each line
     spans = None
     first_line = 0
     for element in ply.elements:
@@ -226,7 +227,7 @@ def _read_text(ply: PlyData, raw: bytes, offset: int) -> np.ndarray | None:
                 if len(k) and k.min() < 0:
                     raise NotPlain("negative list length")
                 list_lengths = k
-                corner = np.repeat(at + 1, k) + _ramp(k)
+                corner = np.repeat(at + 1, k) + ramp(k)
                 values = _parse_column(raw, buf, starts[corner], ends[corner], p.val_dtype)
                 columns[p.name] = values
                 at = at + 1 + k
@@ -241,11 +242,6 @@ def _read_text(ply: PlyData, raw: bytes, offset: int) -> np.ndarray | None:
         if element.name == "vertex" and all(f"{c}\nspan" in columns for c in "xyz"):
             spans = np.stack([columns[f"{c}\nspan"] for c in "xyz"], axis=1)
     return spans
-
-
-def _ramp(lengths: np.ndarray) -> np.ndarray:
-    """0, 1, ..., k-1 for each k in ``lengths``, back to back."""
-    return np.arange(int(lengths.sum())) - np.repeat(np.cumsum(lengths) - lengths, lengths)
 
 
 def _parse_column(raw: bytes, buf: np.ndarray, starts, ends, val_dtype: str) -> np.ndarray:
@@ -372,16 +368,15 @@ def _splice_text(doc: PlyDocument, P: np.ndarray) -> bytes:
     assert doc.text_spans is not None
     vertex = doc.ply["vertex"]
     changed = doc.positions != P  # per coordinate: an unchanged one keeps its text
-    texts = np.empty(changed.shape, dtype=object)
+    axis_of = np.flatnonzero(changed.ravel()) % 3  # spans below are in row-major order
+    parts = []
     for axis, name in enumerate("xyz"):
-        rows = np.flatnonzero(changed[:, axis])
         dtype = vertex.data.dtype[name]
-        values = _cast(P[rows, axis], dtype)
-        pattern = "%d\n" if dtype.kind in "iu" else ("%.9g\n" if dtype.itemsize == 4 else "%r\n")
-        text = (pattern * len(values)) % tuple(values.tolist())
-        texts[rows, axis] = text.encode("ascii").split(b"\n")[:-1]
+        values = _cast(P[changed[:, axis], axis], dtype)
+        pattern = "%d" if dtype.kind in "iu" else ("%.9g" if dtype.itemsize == 4 else "%r")
+        parts.append((np.flatnonzero(axis_of == axis), format_texts(values, pattern)))
     spans = doc.text_spans[changed]
-    return splice(doc.raw, spans[:, 0], spans[:, 1], texts[changed].tolist())
+    return splice(doc.raw, spans[:, 0], spans[:, 1], join_texts(parts, len(axis_of)))
 
 
 def _refuse_plyfile_big_endian_bug(ply: PlyData) -> None:

@@ -1,23 +1,21 @@
 """Vectorised parsing of whitespace-separated text (OBJ, ASCII PLY): numpy over the whole buffer.
 
-Tokens, lines and keywords are found with byte-class passes over the whole buffer; integers are
-parsed digit column by digit column; floats by Python's ``float`` on the token slices (exactly
-what a line-by-line parser accepts, correctly rounded). Anything the fast path does not accept
-raises :class:`NotPlain`, and the caller falls back to its exact line-by-line parser, which also
-words the errors.
+Tokens, lines and keywords are found with byte-class passes over the whole buffer; numbers are
+parsed digit column by digit column, floats then scaled by a power of ten in one correctly
+rounded step (so each equals Python's ``float`` of its text; the few spans that step cannot
+settle exactly are given to ``float``). Anything the fast path does not accept raises
+:class:`NotPlain`, and the caller falls back to its exact line-by-line parser, which also words
+the errors.
 """
 
 from __future__ import annotations
 
+import re
+from dataclasses import dataclass
+
 import numpy as np
 
-_WHITESPACE = np.zeros(256, dtype=bool)
-_WHITESPACE[[9, 10, 11, 12, 13, 32]] = True  # bytes.split() and regex \s: \t \n \v \f \r space
-_DIGIT = np.zeros(256, dtype=bool)
-_DIGIT[48:58] = True
-_SIGN = np.zeros(256, dtype=bool)
-_SIGN[[43, 45]] = True
-_DOT, _E, _e, _SLASH, _NEWLINE = 46, 69, 101, 47, 10
+_SLASH, _NEWLINE = 47, 10
 
 
 class NotPlain(Exception):
@@ -29,22 +27,25 @@ def as_array(data: bytes) -> np.ndarray:
     return np.frombuffer(data, dtype=np.uint8)
 
 
+def solid_bytes(buf: np.ndarray) -> np.ndarray:
+    """Per byte: whether it is not whitespace (arithmetic, not a table lookup: 10x faster)."""
+    blank = (buf - np.uint8(9)) < 5  # \t \n \v \f \r
+    blank |= buf == 32
+    return ~blank
+
+
 def tokenize(buf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(starts, ends) int64 byte offsets of every run of non-whitespace bytes."""
-    solid = (~_WHITESPACE[buf]).view(np.int8)
-    edges = np.diff(solid, prepend=np.int8(0), append=np.int8(0))
-    return np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
-
-
-def line_numbers(buf: np.ndarray, starts: np.ndarray) -> np.ndarray:
-    """0-based line of each token start (lines end at ``\\n``); ``starts`` must be sorted.
-
-    A token opens a new line when a newline lies between it and the previous token, so one
-    search per newline (not per token) marks them.
-    """
-    newlines = np.flatnonzero(buf == _NEWLINE)
-    opens = np.bincount(np.searchsorted(starts, newlines), minlength=len(starts) + 1)
-    return np.cumsum(opens[:-1])
+    if len(buf) == 0:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    solid = solid_bytes(buf)
+    edges = np.flatnonzero(solid[1:] != solid[:-1]) + 1  # starts and ends, alternating
+    if solid[0]:
+        edges = np.concatenate([[0], edges])
+    if solid[-1]:
+        edges = np.concatenate([edges, [len(buf)]])
+    edges = edges.astype(np.int64, copy=False)
+    return edges[0::2], edges[1::2]
 
 
 def _any_in_span(positions: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
@@ -55,62 +56,178 @@ def _any_in_span(positions: np.ndarray, starts: np.ndarray, ends: np.ndarray) ->
     return (at < len(positions)) & (positions[np.minimum(at, len(positions) - 1)] < ends)
 
 
+_CHUNK = 1 << 15  # spans per pass: the column arrays stay in cache
+_MAX_DIGITS = 19  # a uint64 holds any 19-digit decimal
+_MAX_WIDTH = 40  # longer number texts go to float()
+_MAX_POWER = 27  # 10**27 = 5**27 * 2**27 and 5**27 < 2**63: exact in an x87 long double
+_LONG_DOUBLE = np.finfo(np.longdouble).nmant >= 63
+_POW10_LONG = np.ones(_MAX_POWER + 1, dtype=np.longdouble)
+for _k in range(1, _MAX_POWER + 1):
+    _POW10_LONG[_k] = _POW10_LONG[_k - 1] * 10  # exact products, never via a float64
+_POW10 = np.array([10.0**k for k in range(23)])  # exact doubles (5**22 < 2**53)
+
+
+def _chunks(n: int):
+    return (slice(k, min(k + _CHUNK, n)) for k in range(0, n, _CHUNK))
+
+
+def _decimal_digits(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray):
+    """Per span: (digits as uint64, digit count, digits after the dot, dots, plain, negative)
+    where plain spans are ``[+-]? digits [. digits]`` with at least one digit and at most 19
+    after the leading zeros (``5.`` and ``.5`` included), no longer than 40 bytes."""
+    n = len(starts)
+    first = np.take(buf, starts, mode="clip")  # an empty span (an exponent's) is never plain
+    neg = first == 45
+    signed = neg | (first == 43)
+    begin = starts + signed
+    rest = ends - begin
+    digits = np.zeros(n, dtype=np.uint64)
+    count = np.zeros(n, dtype=np.int64)
+    significant = np.zeros(n, dtype=np.int64)
+    after = np.zeros(n, dtype=np.int64)
+    dots = np.zeros(n, dtype=np.int64)
+    seen = np.zeros(n, dtype=bool)
+    ten = np.uint64(10)
+    for j in range(min(int(rest.max(initial=0)), _MAX_WIDTH)):
+        inside = j < rest
+        c = np.take(buf, begin + j, mode="clip")
+        d = c - np.uint8(48)
+        is_digit = (d < 10) & inside
+        digits = np.where(is_digit, digits * ten + d, digits)
+        count += is_digit
+        significant += is_digit & (digits > 0)
+        after += is_digit & seen
+        dot = (c == 46) & inside
+        dots += dot
+        seen |= dot
+    plain = (count + dots == rest) & (dots <= 1) & (count >= 1) & (significant <= _MAX_DIGITS)
+    return digits, count, after, dots, plain, neg
+
+
+def _scaled(digits: np.ndarray, power: np.ndarray, neg: np.ndarray):
+    """(values, exact) of ``+-digits * 10**power``, correctly rounded where exact is True.
+
+    With an x87 long double the product is rounded once to 64 bits, then to 53: that can only
+    differ from one rounding when the 64-bit result sits exactly on a midpoint between two
+    doubles, which is flagged (the caller parses those spans with Python's ``float``).
+    Without one, only Clinger's fast path (digits < 2**53, |power| <= 22) is exact.
+    """
+    exact = np.abs(power) <= _MAX_POWER
+    p = np.clip(power, -_MAX_POWER, _MAX_POWER)
+    if _LONG_DOUBLE:
+        wide = digits.astype(np.longdouble)
+        wide = np.where(p < 0, wide / _POW10_LONG[-np.minimum(p, 0)],
+                        wide * _POW10_LONG[np.maximum(p, 0)])  # fmt: skip
+        values = wide.astype(np.float64)
+        rest = np.abs((wide - values).astype(np.float64))
+        size = np.abs(values)
+        ulp = np.minimum(np.spacing(size), size - np.nextafter(size, 0))
+        exact &= ~((2 * rest >= ulp) & (rest > 0))
+    else:
+        exact &= (digits <= np.uint64(2**53)) & (np.abs(power) <= 22)
+        q = np.clip(power, -22, 22)
+        base = digits.astype(np.float64)
+        values = np.where(q < 0, base / _POW10[-np.minimum(q, 0)], base * _POW10[np.maximum(q, 0)])
+    np.negative(values, out=values, where=neg)
+    return values, exact
+
+
+def _exponent_floats(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray):
+    """(values, exact) for ``mantissa (e|E) [+-]digits`` spans (at most 4 exponent digits)."""
+    n = len(starts)
+    at = np.full(n, -1, dtype=np.int64)
+    for j in range(int((ends - starts).max(initial=0))):
+        inside = starts + j < ends
+        c = np.take(buf, starts + j, mode="clip") | np.uint8(32)
+        at = np.where(inside & (c == ord("e")) & (at < 0), starts + j, at)
+    has = at > starts
+    mark = np.where(has, at, starts)
+    digits, _, after, _, plain, neg = _decimal_digits(buf, starts, mark)
+    e_digits, e_count, _, e_dots, e_plain, e_neg = _decimal_digits(buf, mark + 1, ends)
+    ok = has & plain & e_plain & (e_dots == 0) & (e_count <= 4)
+    exponent = np.where(e_neg, -1, 1) * np.where(ok, e_digits, 0).astype(np.int64)
+    values, exact = _scaled(digits, exponent - after, neg)
+    return values, exact & ok
+
+
+def parse_numbers(
+    data: bytes, starts: np.ndarray, ends: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """float64 value of each span, exactly as Python's ``float`` parses the span, and its
+    decimal places: digits after the dot (>= 1), -1 for an integer, -2 for anything with no
+    fixed-decimal text to imitate (an exponent, ``nan``, ``5.``); :class:`NotPlain` if a span
+    is not a number.
+
+    Plain decimals (and those with an exponent) are parsed with numpy, digit column by digit
+    column, then scaled by a power of ten in one correctly rounded step; the rare span that
+    path cannot settle exactly (over 19 digits, ``nan``, ``1_0``...) goes to ``float``.
+    """
+    buf = as_array(data)
+    n = len(starts)
+    values = np.empty(n, dtype=np.float64)
+    code = np.full(n, -2, dtype=np.int64)
+    exact = np.zeros(n, dtype=bool)
+    for part in _chunks(n):
+        s, e = starts[part], ends[part]
+        digits, _, after, dots, plain, neg = _decimal_digits(buf, s, e)
+        v, ok = _scaled(digits, -after, neg)
+        ok &= plain
+        code[part] = np.where(plain, np.where(dots == 0, -1, np.where(after > 0, after, -2)), -2)
+        other = np.flatnonzero(~ok)
+        if len(other):
+            v[other], ok[other] = _exponent_floats(buf, s[other], e[other])
+        values[part], exact[part] = v, ok
+    slow = np.flatnonzero(~exact)
+    if len(slow):
+        try:
+            values[slow] = [float(data[a:b]) for a, b in zip(starts[slow].tolist(),
+                                                             ends[slow].tolist(), strict=True)]
+        except ValueError:
+            raise NotPlain("not a number") from None
+        code[slow] = [_decimal_code(data[a:b]) for a, b in zip(starts[slow].tolist(),
+                                                              ends[slow].tolist(), strict=True)]
+    return values, code
+
+
+_PLAIN_DECIMAL = re.compile(rb"[+-]?\d*\.(\d+)")
+_PLAIN_INTEGER = re.compile(rb"[+-]?\d+")
+
+
+def _decimal_code(token: bytes) -> int:
+    """The decimal places :func:`parse_numbers` gives one span (its slow path's)."""
+    match = _PLAIN_DECIMAL.fullmatch(token)
+    if match:
+        return len(match.group(1))
+    return -1 if _PLAIN_INTEGER.fullmatch(token) else -2
+
+
 def parse_floats(data: bytes, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
-    """float64 value of each span, parsed by Python's ``float`` (so exactly what the
-    line-by-line parser accepts); :class:`NotPlain` if one is not a number."""
-    try:
-        values = [float(data[a:b]) for a, b in zip(starts.tolist(), ends.tolist(), strict=True)]
-    except ValueError:
-        raise NotPlain("not a number") from None
-    return np.array(values, dtype=np.float64)
+    """float64 value of each span, exactly as Python's ``float`` parses it (so exactly what
+    the line-by-line parser accepts); :class:`NotPlain` if one is not a number."""
+    return parse_numbers(data, starts, ends)[0]
 
 
 def parse_ints(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
     """int64 value of each span; :class:`NotPlain` unless each is ``[+-]digits`` (<= 18)."""
     if len(starts) == 0:
         return np.zeros(0, dtype=np.int64)
-    sign = np.where(buf[starts] == ord("-"), -1, 1)
-    begin = starts + (_SIGN[buf[starts]] & (ends > starts))
-    lengths = ends - begin
-    if lengths.min() < 1 or lengths.max() > 18:
-        raise NotPlain("empty or long integer")
-    value = np.zeros(len(starts), dtype=np.int64)
-    last = len(buf) - 1
-    for j in range(int(lengths.max())):
-        inside = j < lengths
-        digit = buf[np.minimum(begin + j, last)].astype(np.int64) - 48
-        if np.any(inside & ((digit < 0) | (digit > 9))):
-            raise NotPlain("not a plain integer")
-        value = np.where(inside, value * 10 + digit, value)
-    return sign * value
-
-
-def decimal_places(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
-    """Per number span: digits after the dot (>= 1), -1 for an integer, -2 otherwise.
-
-    "Otherwise" is an exponent, ``nan``, ``inf`` or a dot with no digit after it: spans with
-    no fixed-decimal text to imitate (``[+-]digits.digits`` and ``[+-]digits`` have one).
-    Works on a (spans, longest) matrix of the spans' bytes, never on the whole buffer.
-    """
-    code = np.full(len(starts), -1, dtype=np.int64)
-    if len(starts) == 0:
-        return code
-    lengths = ends - starts
-    width = int(lengths.max())
-    if width > 64:  # keeps the byte matrix small; such numbers go to the exact parser
-        raise NotPlain("a very long number")
-    column = np.arange(width)
-    inside = column[None, :] < lengths[:, None]
-    chars = buf[np.minimum(starts[:, None] + column[None, :], len(buf) - 1)]
-    plain = _DIGIT | _SIGN
-    plain[_DOT] = True
-    odd = np.any(inside & ~plain[chars], axis=1)
-    dot = inside & (chars == _DOT)
-    has_dot = dot.any(axis=1)
-    after = lengths - np.argmax(dot, axis=1) - 1
-    code[has_dot] = after[has_dot]
-    code[odd | (has_dot & (after == 0))] = -2
-    return code
+    out = np.empty(len(starts), dtype=np.int64)
+    for part in _chunks(len(starts)):
+        s, e = starts[part], ends[part]
+        first = buf[s]
+        begin = s + ((first == 43) | (first == 45))
+        lengths = e - begin
+        if lengths.min() < 1 or lengths.max() > 18:
+            raise NotPlain("empty or long integer")
+        value = np.zeros(len(s), dtype=np.int64)
+        for j in range(int(lengths.max())):
+            inside = j < lengths
+            digit = np.take(buf, begin + j, mode="clip").astype(np.int64) - 48
+            if np.any(inside & ((digit < 0) | (digit > 9))):
+                raise NotPlain("not a plain integer")
+            value = np.where(inside, value * 10 + digit, value)
+        out[part] = np.where(first == 45, -value, value)
+    return out
 
 
 def first_slash_or_end(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
@@ -121,6 +238,30 @@ def first_slash_or_end(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) ->
     at = np.searchsorted(slashes, starts)
     candidate = slashes[np.minimum(at, len(slashes) - 1)]
     return np.where((at < len(slashes)) & (candidate < ends), candidate, ends)
+
+
+def ramp(lengths: np.ndarray) -> np.ndarray:
+    """0, 1, ..., k-1 for each k in ``lengths``, back to back."""
+    lengths = np.asarray(lengths, dtype=np.int64)
+    return np.arange(int(lengths.sum())) - np.repeat(np.cumsum(lengths) - lengths, lengths)
+
+
+def line_bounds(
+    buf: np.ndarray, starts: np.ndarray, offset: int = 0, lines: int | None = None
+) -> np.ndarray:
+    """Token index of each line's first token (lines end at ``\\n``, the first starts at
+    ``offset``), then one past the last line's: line k holds tokens ``bounds[k]`` to
+    ``bounds[k + 1] - 1``. With ``lines``, only that many lines (missing ones are empty)."""
+    newlines = np.flatnonzero(buf[offset:] == _NEWLINE) + (offset + 1)
+    line_starts = np.concatenate([[offset], newlines])
+    if lines is not None:
+        line_starts = line_starts[: lines + 1]
+    bounds = np.searchsorted(starts, line_starts)
+    if lines is not None and len(bounds) < lines + 1:
+        bounds = np.concatenate([bounds, np.full(lines + 1 - len(bounds), len(starts))])
+    elif lines is None:
+        bounds = np.concatenate([bounds, [len(starts)]])
+    return bounds
 
 
 def fan_triangles(corners: np.ndarray, lengths: np.ndarray) -> np.ndarray:
@@ -142,29 +283,94 @@ def fan_triangles(corners: np.ndarray, lengths: np.ndarray) -> np.ndarray:
     ).astype(np.int64)
 
 
-def format_numbers(values: np.ndarray, decimals: np.ndarray) -> list[bytes]:
-    """Text of each value: ``%.{d}f`` for ``decimals`` d >= 0, shortest ``repr`` for d < 0.
+@dataclass(frozen=True)
+class Texts:
+    """Many short texts in one buffer: text ``i`` is ``blob[starts[i]:ends[i]]``."""
 
-    One ``%`` call per distinct ``d`` formats all its values (C speed, Python's own rounding).
-    """
+    blob: bytes
+    starts: np.ndarray
+    ends: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.starts)
+
+    def tolist(self) -> list[bytes]:
+        """Each text as its own bytes (for tests and small uses)."""
+        return [self.blob[a:b] for a, b in zip(self.starts.tolist(), self.ends.tolist(),
+                                                 strict=True)]  # fmt: skip
+
+
+def format_texts(values: np.ndarray, pattern: str) -> Texts:
+    """``pattern % value`` of every value (one ``%`` call: C speed, Python's own rounding)."""
+    values = np.asarray(values).ravel()
+    blob = ((pattern + "\n") * len(values) % tuple(values.tolist())).encode("ascii")
+    ends = np.flatnonzero(as_array(blob) == _NEWLINE)
+    starts = np.concatenate([[0], ends[:-1] + 1]).astype(np.int64) if len(ends) else ends
+    return Texts(blob, starts, ends)
+
+
+def join_texts(parts: list[tuple[np.ndarray, Texts]], n: int) -> Texts:
+    """One :class:`Texts` of ``n`` texts from parts, each filling the given positions."""
+    starts = np.zeros(n, dtype=np.int64)
+    ends = np.zeros(n, dtype=np.int64)
+    offset = 0
+    for where, texts in parts:
+        starts[where] = texts.starts + offset
+        ends[where] = texts.ends + offset
+        offset += len(texts.blob)
+    return Texts(b"".join(texts.blob for _, texts in parts), starts, ends)
+
+
+def format_numbers(values: np.ndarray, decimals: np.ndarray) -> Texts:
+    """Text of each value: ``%.{d}f`` for ``decimals`` d >= 0, shortest ``repr`` for d < 0."""
     values = np.asarray(values, dtype=np.float64).ravel()
     decimals = np.asarray(decimals).ravel()
-    out = np.empty(len(values), dtype=object)
+    parts = []
     for d in np.unique(decimals):
         where = np.flatnonzero(decimals == d)
-        pattern = "%r\n" if d < 0 else f"%.{int(d)}f\n"
-        text = (pattern * len(where)) % tuple(values[where].tolist())
-        out[where] = text.encode("ascii").split(b"\n")[:-1]
-    return out.tolist()
+        parts.append((where, format_texts(values[where], "%r" if d < 0 else f"%.{int(d)}f")))
+    return join_texts(parts, len(values))
 
 
-def splice(data: bytes, starts: np.ndarray, ends: np.ndarray, texts: list[bytes]) -> bytes:
-    """``data`` with the sorted, disjoint spans [starts, ends) replaced by ``texts``."""
+_SPLICE_BYTES = 1 << 22  # output bytes assembled per gather
+
+
+def splice(data: bytes, starts: np.ndarray, ends: np.ndarray, texts: Texts) -> bytes:
+    """``data`` with the sorted, disjoint spans [starts, ends) replaced by ``texts``.
+
+    The output is gathered with numpy from the input and the texts' buffer, segment by
+    segment (kept bytes, new text, kept bytes...), a few megabytes at a time; a kept stretch
+    longer than that is copied as one slice.
+    """
     if len(starts) == 0:
         return data
-    cuts_from = [0, *ends.tolist()]
-    cuts_to = [*starts.tolist(), len(data)]
-    pieces: list[bytes] = [b""] * (2 * len(texts) + 1)
-    pieces[0::2] = [data[a:b] for a, b in zip(cuts_from, cuts_to, strict=True)]
-    pieces[1::2] = texts
-    return b"".join(pieces)
+    source = np.concatenate([as_array(data), as_array(texts.blob)])
+    m = len(starts)
+    seg_from = np.empty(2 * m + 1, dtype=np.int64)  # where each segment's bytes come from
+    seg_len = np.empty(2 * m + 1, dtype=np.int64)
+    seg_from[0::2] = np.concatenate([[0], ends])
+    seg_len[0::2] = np.concatenate([starts, [len(data)]]) - seg_from[0::2]
+    seg_from[1::2] = texts.starts + len(data)
+    seg_len[1::2] = texts.ends - texts.starts
+    if np.any(seg_len < 0):
+        raise ValueError("spans must be sorted and disjoint")
+    seg_to = np.cumsum(seg_len) - seg_len  # where each segment goes
+    out = np.empty(int(seg_to[-1] + seg_len[-1]), dtype=np.uint8)
+    index_type = np.int32 if len(source) < 2**31 else np.int64
+    shift = (seg_from - seg_to).astype(index_type)
+    long = np.flatnonzero(seg_len > _SPLICE_BYTES).tolist()
+    for a, b in zip([-1, *long], [*long, len(seg_len)], strict=True):
+        a += 1  # segments a..b-1 are short: gathered a few megabytes at a time
+        if a < b:
+            lo, hi = int(seg_to[a]), int(seg_to[b - 1] + seg_len[b - 1])
+            cuts = np.searchsorted(seg_to[a:b], np.arange(lo, hi, _SPLICE_BYTES), side="right")
+            bounds = [*np.unique(cuts - 1 + a).tolist(), b]
+            for c, d in zip(bounds[:-1], bounds[1:], strict=True):
+                top = int(seg_to[d - 1] + seg_len[d - 1])
+                index = np.repeat(shift[c:d], seg_len[c:d])
+                index += np.arange(int(seg_to[c]), top, dtype=index_type)
+                out[int(seg_to[c]) : top] = source[index]
+        if b < len(seg_len):  # a long kept stretch: one slice
+            start, size = int(seg_from[b]), int(seg_len[b])
+            out[int(seg_to[b]) : int(seg_to[b]) + size] = source[start : start + size]
+    return out.tobytes()

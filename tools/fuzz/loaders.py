@@ -13,7 +13,6 @@ what it learns between runs. Crashing inputs are written as ``crash-*`` in the w
 
 from __future__ import annotations
 
-import functools
 import os
 import sys
 import tempfile
@@ -22,13 +21,9 @@ from pathlib import Path
 import atheris
 
 with atheris.instrument_imports(include=["meshmark.plugins.formats"]):
-    import meshmark.plugins.formats as formats
     from meshmark.core.errors import MeshmarkError
     from meshmark.plugins.formats import read_mesh
     from meshmark.plugins.formats.safety import read_limits
-
-# The plugin list is looked up per read (entry points); once is enough here (10x the speed).
-formats.available_formats = functools.cache(formats.available_formats)
 
 SUFFIXES = {"obj": ".obj", "ply": ".ply", "gltf": ".gltf", "glb": ".glb"}
 
