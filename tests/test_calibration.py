@@ -182,3 +182,39 @@ def test_a_noisy_long_codeword_reads_soft_and_stays_calibrated(noisy_long_codewo
     for level in LEVELS:
         count = int(np.count_nonzero(wrong <= level))
         assert count <= int(binom.ppf(MARGIN_QUANTILE, len(wrong), level)), (level, count)
+
+
+N_COLLUSION_WRONG = 1200
+
+
+@pytest.fixture(scope="module")
+def collusion_probabilities() -> tuple[np.ndarray, float, float]:
+    """The average of three owners' copies, scored with colluder hypotheses
+    (core.robust.reading.detect, ``colluders`` = 4): the innocent owners' probabilities, and the
+    best colluder's with and without those hypotheses."""
+    from meshmark.core.robust.reading import detect
+
+    rng = np.random.default_rng(20261219)
+    original_analysis = analysis_of(blob(subdivisions=5, seed=13))
+    key = api.create_key(original_analysis)
+    guilty = {o: owner_codeword(key.secret, o, key.n_bits) for o in ("alice", "bob", "carol")}
+    copies = [api.embed(original_analysis, key, c).vertices for c in guilty.values()]
+    average = api.analyze(Mesh.from_arrays(np.mean(copies, axis=0), original_analysis.mesh.faces))
+    codewords = {**guilty, **random_codewords(rng, N_COLLUSION_WRONG, key.n_bits, "w")}
+    scores = detect(average, key, codewords, 1, colluders=4)
+    plain = detect(average, key, guilty, 1)
+    innocent = np.array([s.false_alarm_probability for o, s in scores.items() if o not in guilty])
+    return (innocent, min(scores[o].false_alarm_probability for o in guilty),
+            min(plain[o].false_alarm_probability for o in guilty))  # fmt: skip
+
+
+def test_colluder_hypotheses_name_a_colluder_and_stay_calibrated(collusion_probabilities) -> None:
+    """Three colluders' average: the colluder hypotheses score the best colluder better than the
+    single-owner score does (and name one), no innocent matches, and the innocents' rate stays
+    within the binomial margin at every level."""
+    innocent, colluder, plain = collusion_probabilities
+    assert colluder < plain and colluder <= MATCH_THRESHOLD
+    assert len(innocent) >= 1000 and innocent.min() > MATCH_THRESHOLD
+    for level in LEVELS:
+        count = int(np.count_nonzero(innocent <= level))
+        assert count <= int(binom.ppf(MARGIN_QUANTILE, len(innocent), level)), (level, count)
