@@ -150,8 +150,9 @@ def _owner_scores(
     """Every owner's score under one reading: the single-owner score corrected for ``tries``,
     or with ``colluders`` > 1 the best of it (given SINGLE_SHARE of the budget) and of the
     :func:`colluder_scores` for k = 2..colluders (the rest, shared equally): a weighted
-    Bonferroni bound over the hypotheses."""
-    if colluders <= 1:
+    Bonferroni bound over the hypotheses. A single owner has no one to collude with: its
+    single-owner score alone."""
+    if colluders <= 1 or len(expected) < 2:
         return score_many(soft, expected, tries)
     single = score_many(soft, expected, 1)
     best = [_corrected(s, tries / SINGLE_SHARE) for s in single]

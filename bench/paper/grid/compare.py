@@ -7,10 +7,11 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 
 
 def main(argv: list[str]) -> int:
-    before, after = (json.load(open(p))["results"] for p in argv[:2])
+    before, after = (json.loads(Path(p).read_text())["results"] for p in argv[:2])
     print("| model | bits | attack | bit accuracy | owner -log10 p before | after | best wrong "
           "after | named before / after |")
     print("|---|---:|---|---:|---:|---:|---:|---|")

@@ -3,9 +3,13 @@ before 650e6e4) patched in: the "before" run of bench/paper/grid/RESULTS.md.
 
     python bench/paper/grid/old_grid_run.py --profiles robust --jobs 1 --out /tmp/before/RESULTS.md
 """
-import runpy, sys
+import runpy
+import sys
+
 import numpy as np
+
 import meshmark.core.statistics as st
+
 
 def quantised_weights(z):
     steps = max(1, min(64, 2048 // max(len(z), 1)))
