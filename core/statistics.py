@@ -70,7 +70,8 @@ def quantised_weights(z: np.ndarray) -> np.ndarray:
     a = np.abs(np.asarray(z, np.float64))
     if len(a) == 0:
         return np.zeros(0, np.int64)
-    top = min(SOFT_WEIGHT_CLIP, float(np.quantile(a, WEIGHT_QUANTILE)))
+    rank = int(WEIGHT_QUANTILE * (len(a) - 1))  # the quantile's lower order statistic
+    top = min(SOFT_WEIGHT_CLIP, float(np.partition(a, rank)[rank]))
     if not top > 1e-12:  # most bits read (next to) nothing: the grid of the clip
         top = SOFT_WEIGHT_CLIP
     return np.rint(np.minimum(a, top) * (steps / top)).astype(np.int64)
