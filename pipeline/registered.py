@@ -115,10 +115,10 @@ def symmetries(reference: registration.Reference) -> np.ndarray:
 def poses(
     reference: registration.Reference, alignments: list[registration.Alignment]
 ) -> list[tuple[registration.Alignment, np.ndarray]]:
-    """(alignment, suspect -> original matrix) of every reading: each alignment as found, then
-    composed with each rotation onto itself, and an axis-scaled alignment with each axis map
-    too (a stretched box fits as well with its axes swapped); the same pose found twice read
-    once, at most ``MAX_ALIGNMENTS``."""
+    """(alignment, suspect -> original matrix) of every reading: each alignment as found and
+    composed with each rotation onto itself, then each axis-scaled alignment composed with each
+    axis map (a stretched box fits as well with its axes swapped); the same pose found twice
+    read once, at most ``MAX_ALIGNMENTS``."""
     from meshmark.core.registration.symmetry import is_rigid
 
     S = symmetries(reference)
@@ -127,17 +127,17 @@ def poses(
     X = np.asarray(reference.points, np.float64)
     probe = X[:: max(1, len(X) // 200)]
     out: list[tuple[registration.Alignment, np.ndarray]] = []
-    for alignment in alignments:
+    order = [(a, [np.eye(4), *rigid]) for a in alignments]  # every alignment's rotations first
+    order += [(a, stretch) for a in alignments if a.model == "axes"]
+    for alignment, maps in order:
         A = np.asarray(alignment.matrix, np.float64)
-        maps = rigid + (stretch if alignment.model == "axes" else [])
-        for M in [A, *(s @ A for s in maps)]:
+        for M in (s @ A for s in maps):
             if any(_shift(M @ np.linalg.inv(K), probe) < SAME_POSE * reference.spacing
                    for _, K in out):  # fmt: skip
                 continue
             out.append((alignment, M))
             if len(out) >= MAX_ALIGNMENTS:
                 return out
-    return out
     return out
 
 

@@ -83,11 +83,13 @@ def world(tmp_path_factory: pytest.TempPathFactory):
     write_ply_mesh(b_path, b_mesh.vertices, b_mesh.faces)
     issued = embed_file(a_path, list(OWNERS), root / "out", settings=settings, repo=repo)
     b_issued = embed_file(b_path, [NEIGHBOUR_OWNER], root / "b.ply", settings=settings, repo=repo)
+    b_copy = read_mesh(b_issued[0].output)
     copies = {r.owner_id: read_mesh(r.output) for r in issued}
     yield {
         "root": root, "settings": settings, "repo": repo, "a": issued[0].asset_id,
         "b": b_issued[0].asset_id, "a_path": a_path, "a_mesh": a_mesh, "b_mesh": b_mesh,
         "copies": {o: Mesh.from_arrays(d.positions, d.faces) for o, d in copies.items()},
+        "b_copy": Mesh.from_arrays(b_copy.positions, b_copy.faces),
     }
     repo.close()
 
@@ -131,6 +133,18 @@ def test_a_cropped_and_reposed_copy_names_its_owner_through_scan_and_verify(
     assert verified.verdict == MATCH and verified.alignment is not None
     other = verify_file(cropped_bob, world["a"], "alice", settings=settings, repo=repo)
     assert other.verdict == NO_MATCH
+
+
+@pytest.mark.parametrize("seed", [11, 12, 13])
+def test_a_cropped_reposed_copy_of_a_symmetric_asset_names_its_owner(world, seed: int) -> None:
+    """B (a rounded box) registers as well in each of its half-turns; every pose is read."""
+    rng = np.random.default_rng(seed)
+    suspect = reposed(cut(world["b_copy"], 0.3, tuple(rng.normal(size=3))), seed, 0.6)
+    result = scan_file(_write(world, f"b-{seed}.ply", suspect), settings=world["settings"],
+                       repo=world["repo"])
+    assert result.verdict == MATCH
+    assert (result.best.asset_id, result.best.owner_id) == (world["b"], NEIGHBOUR_OWNER)
+    assert result.best.score.false_alarm_probability <= 1e-6
 
 
 def test_the_cli_scan_names_the_owner_of_a_cropped_reposed_copy(world, cropped_bob: Path) -> None:

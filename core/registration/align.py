@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from meshmark.core.registration import icp, ransac
 from meshmark.core.registration.features import VOXEL
@@ -34,8 +35,10 @@ SAME = 2.0  # alignments whose images of the reference differ less (voxels) are 
 SAME_START = 8.0  # a hypothesis this near (voxels) an alignment already refined is not refined
 MAX_STRETCH = 4.5  # largest ratio of per-axis scales an axis-scaled alignment may have
 ROTATION_STARTS = 96  # rotations of the whitened suspect tried when no hypothesis explains the
-# reference (a stretched whole whose whitened keypoints did not repeat): the refinement's cheap
-# first stage drops a wrong one
+# reference (a stretched whole whose whitened keypoints did not repeat), ranked by how near the
+# whitened reference's probe lands on the whitened suspect; the nearest few are refined
+ROTATIONS_REFINED = 8
+ROTATION_PROBE = 400  # reference points in the ranking
 OVERLAP_SAMPLES = 4000
 
 
@@ -178,12 +181,25 @@ def _whitened_starts(
     from_white[:3, :3] = np.linalg.inv(reference.whitening)
     from_white[:3, 3] = reference.centre
     rng = np.random.default_rng(0)
-    out = []
+    X = np.asarray(reference.points, np.float64)
+    X = X[:: max(1, len(X) // ROTATION_PROBE)]
+    white_ref = (X - reference.centre) @ reference.whitening.T
+    S = suspect.sample.points
+    S = S[:: max(1, len(S) // 8000)]
+    tree = cKDTree((S - suspect.centre) @ suspect.whitening.T)
+    scored = []
     for _ in range(ROTATION_STARTS):
         q, r = np.linalg.qr(rng.normal(size=(3, 3)))
         q = q * np.sign(np.diag(r))
         if np.linalg.det(q) < 0:
             q[:, 0] = -q[:, 0]
+        # q maps the whitened suspect onto the whitened reference: the reference's probe lands
+        # on the suspect by its transpose (row vectors: white_ref @ q)
+        distance = tree.query(white_ref @ q, distance_upper_bound=0.5)[0]
+        scored.append((float(np.mean(np.minimum(distance, 0.5))), q))
+    scored.sort(key=lambda c: c[0])
+    out = []
+    for _, q in scored[:ROTATIONS_REFINED]:
         R = np.eye(4)
         R[:3, :3] = q
         out.append((from_white @ R @ to_white, True))
