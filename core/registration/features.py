@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial import cKDTree
+
 from meshmark.core.registration import descriptors, keypoints
 from meshmark.core.registration.kernels import local_shape
 from meshmark.core.registration.sampling import voxel_thin

@@ -63,21 +63,48 @@ def correspondences(
     return i[order], j[order]
 
 
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _umeyama(X, Y, s, R, t):  # pragma: no cover - compiled
+    T, n = X.shape[0], X.shape[1]
+    for h in range(T):
+        mx = np.zeros(3)
+        my = np.zeros(3)
+        for i in range(n):
+            mx += X[h, i]
+            my += Y[h, i]
+        mx /= n
+        my /= n
+        cov = np.zeros((3, 3))
+        var = 0.0
+        for i in range(n):
+            xc = X[h, i] - mx
+            yc = Y[h, i] - my
+            var += xc[0] * xc[0] + xc[1] * xc[1] + xc[2] * xc[2]
+            for a in range(3):
+                for b in range(3):
+                    cov[a, b] += yc[a] * xc[b]
+        cov /= n
+        var /= n
+        U, S, Vt = np.linalg.svd(cov)
+        sign = np.sign(np.linalg.det(U) * np.linalg.det(Vt))
+        D = np.ones(3)
+        D[2] = 1.0 if sign == 0 else sign
+        for a in range(3):
+            for b in range(3):
+                R[h, a, b] = (U[a, 0] * D[0] * Vt[0, b] + U[a, 1] * D[1] * Vt[1, b]
+                              + U[a, 2] * D[2] * Vt[2, b])  # fmt: skip
+        s[h] = (S[0] * D[0] + S[1] * D[1] + S[2] * D[2]) / max(var, 1e-300)
+        for a in range(3):
+            t[h, a] = my[a] - s[h] * (R[h, a, 0] * mx[0] + R[h, a, 1] * mx[1] + R[h, a, 2] * mx[2])
+
+
 def umeyama(X: np.ndarray, Y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Batched least-squares similarity ``Y ~ s R X + t`` for (T, n, 3) point sets: (s (T,),
-    R (T, 3, 3), t (T, 3))."""
-    mx, my = X.mean(axis=1, keepdims=True), Y.mean(axis=1, keepdims=True)
-    Xc, Yc = X - mx, Y - my
-    cov = np.matmul(np.transpose(Yc, (0, 2, 1)), Xc) / X.shape[1]
-    U, S, Vt = np.linalg.svd(cov)
-    sign = np.sign(np.linalg.det(U) * np.linalg.det(Vt))
-    sign = np.where(sign == 0, 1.0, sign)
-    D = np.ones((len(X), 3))
-    D[:, 2] = sign
-    R = np.matmul(U * D[:, None, :], Vt)
-    var = np.mean(np.sum(Xc**2, axis=2), axis=1)
-    s = np.sum(S * D, axis=1) / np.maximum(var, 1e-300)
-    t = my[:, 0] - s[:, None] * np.matmul(R, mx[:, 0, :, None])[:, :, 0]
+    R (T, 3, 3), t (T, 3)), in one compiled pass (numpy's batched SVD costs more in calls
+    than in arithmetic on 3 x 3 matrices)."""
+    T = len(X)
+    s, R, t = np.zeros(T), np.zeros((T, 3, 3)), np.zeros((T, 3))
+    _umeyama(np.ascontiguousarray(X, np.float64), np.ascontiguousarray(Y, np.float64), s, R, t)
     return s, R, t
 
 
