@@ -1,0 +1,115 @@
+"""The registration's fast paths give what the plain numpy code they replaced gives
+(meshmark.core.registration: compiled RANSAC pieces, FPFH neighbourhoods queried in part)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from meshmark.core.registration import build_reference, descriptors, features, keypoints, ransac
+from meshmark.core.registration.icp import rodrigues
+from meshmark.core.registration.kernels import local_shape
+from meshmark.core.registration.sampling import area_sample, voxel_thin
+from meshmark.testing import shapes
+
+
+def _rotations(rng: np.random.Generator, count: int) -> np.ndarray:
+    out = []
+    for _ in range(count):
+        q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+        q = q * np.sign(np.diag(r))
+        if np.linalg.det(q) < 0:
+            q[:, 0] = -q[:, 0]
+        out.append(q)
+    return np.array(out)
+
+
+def _umeyama_numpy(X, Y):
+    """The batched numpy similarity fit the compiled one replaced."""
+    mx, my = X.mean(axis=1, keepdims=True), Y.mean(axis=1, keepdims=True)
+    Xc, Yc = X - mx, Y - my
+    cov = np.matmul(np.transpose(Yc, (0, 2, 1)), Xc) / X.shape[1]
+    U, S, Vt = np.linalg.svd(cov)
+    sign = np.sign(np.linalg.det(U) * np.linalg.det(Vt))
+    sign = np.where(sign == 0, 1.0, sign)
+    D = np.ones((len(X), 3))
+    D[:, 2] = sign
+    R = np.matmul(U * D[:, None, :], Vt)
+    var = np.mean(np.sum(Xc**2, axis=2), axis=1)
+    s = np.sum(S * D, axis=1) / np.maximum(var, 1e-300)
+    t = my[:, 0] - s[:, None] * np.matmul(R, mx[:, 0, :, None])[:, :, 0]
+    return s, R, t
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_compiled_similarity_fit_is_numpys_and_recovers_a_similarity(seed):
+    rng = np.random.default_rng(seed)
+    T, n = 50, 3 + seed
+    X = rng.normal(size=(T, n, 3))
+    R0 = _rotations(rng, T)
+    s0 = np.exp(rng.uniform(-1.5, 1.5, T))
+    t0 = rng.normal(size=(T, 3)) * 10
+    Y = s0[:, None, None] * np.matmul(X, np.transpose(R0, (0, 2, 1))) + t0[:, None, :]
+    s, R, t = ransac.umeyama(X, Y)
+    np.testing.assert_allclose(s, s0, rtol=1e-9)
+    np.testing.assert_allclose(R, R0, atol=1e-9)
+    np.testing.assert_allclose(t, t0, atol=1e-8)
+    noisy = Y + rng.normal(size=Y.shape) * 0.3  # no exact solution: still numpy's fit
+    for a, b in zip(ransac.umeyama(X, noisy), _umeyama_numpy(X, noisy), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9)
+
+
+def test_compiled_distances_inliers_and_support_are_numpys():
+    rng = np.random.default_rng(5)
+    m, T = 120, 30
+    P = rng.normal(size=(m, 3))
+    Q = P + rng.normal(size=(m, 3)) * 0.2
+    D = ransac._distances(P)
+    assert np.array_equal(D, np.linalg.norm(P[:, None] - P[None], axis=2))
+    s = np.exp(rng.uniform(-0.1, 0.1, T))
+    R = np.array([rodrigues(w) for w in rng.normal(size=(T, 3)) * 0.1])  # some in, some out
+    t = rng.normal(size=(T, 3)) * 0.05
+    mapped = s[:, None, None] * np.matmul(P[None], np.transpose(R, (0, 2, 1))) + t[:, None, :]
+    plain = np.sum((mapped - Q[None]) ** 2, axis=2) < 0.3**2
+    got = ransac._inliers(s, R, t, P, Q, 0.3)
+    assert 0 < got.sum() < got.size
+    assert np.array_equal(got, plain)
+    suspect_index = rng.integers(0, 40, m)
+    expected = [len(np.unique(suspect_index[row])) for row in got]
+    assert ransac._support(got, suspect_index).tolist() == expected
+
+
+def _describe_with_every_neighbourhood(points, normals, size, limit):
+    """features.describe as it was: every point's k nearest queried at once."""
+    h = features.VOXEL * size
+    P, N = points[voxel_thin(points, h)], normals[voxel_thin(points, h)]
+    k = min(features.DESCRIPTOR_NEIGHBOURS, len(P))
+    dist, nbr = cKDTree(P).query(P, k=k)
+    near = nbr[:, : keypoints.DETECT_NEIGHBOURS]
+    N, curv = local_shape(P, N, near)
+    found = keypoints.detect(P, N, near, h, limit, curv)
+    desc = descriptors.fpfh(P, N, nbr, dist, features.DESCRIPTOR_RADIUS * size, found.index)
+    return P[found.index], desc, found.kind
+
+
+@pytest.mark.parametrize(
+    ("mesh", "limit"),
+    [(shapes.blob(4, seed=3), 300), (shapes.blob(4, seed=3), 40), (shapes.rounded_box(4), 600)],
+)
+def test_views_equal_those_from_every_neighbourhood(mesh, limit):
+    """Both of describe's neighbour queries (in part for few keypoints, all at once for many)
+    give the keypoints and descriptors of the full query, bit for bit."""
+    sample = area_sample(mesh, 20_000, 0)
+    size = float(np.sqrt(np.mean(np.sum((sample.points - sample.points.mean(0)) ** 2, 1))))
+    view = features.describe(sample.points, sample.normals, size, limit)
+    K, D, kinds = _describe_with_every_neighbourhood(sample.points, sample.normals, size, limit)
+    assert len(K) > 10
+    assert np.array_equal(view.keypoints, K)
+    assert np.array_equal(view.descriptors, D)
+    assert np.array_equal(view.kinds, kinds)
+
+
+def test_reference_is_deterministic():
+    mesh = shapes.blob(4, seed=7)
+    assert build_reference(mesh, seed=2).to_bytes() == build_reference(mesh, seed=2).to_bytes()
