@@ -38,7 +38,8 @@ import common  # noqa: E402
 import numpy as np  # noqa: E402
 import pymeshlab  # noqa: E402
 
-from meshmark.plugins.formats import read_mesh, write_ply_mesh  # noqa: E402
+import meshmark.plugins.formats as formats  # noqa: E402
+from meshmark.plugins.formats import format_for, read_mesh, write_ply_mesh  # noqa: E402
 from meshmark.testing.gltf import FLOAT, UINT, GltfBuilder  # noqa: E402
 
 ENCODINGS = ("ply-binary", "ply-ascii", "obj", "glb")
@@ -99,6 +100,20 @@ def one_round(encoding: str, path: Path, out: Path) -> dict[str, float]:
     return row
 
 
+def lookup_cost(calls: int = 2000) -> dict[str, float]:
+    """Seconds per ``format_for`` call (what each file of a crawl pays to find its reader),
+    and for one look-up of the installed entry points (what each call paid before the
+    registry was kept)."""
+    format_for("warm.ply")
+    start = time.perf_counter()
+    for _ in range(calls):
+        format_for("model.ply")
+    per_call = (time.perf_counter() - start) / calls
+    start = time.perf_counter()
+    formats._scan_formats()
+    return {"format_for_s": per_call, "entry_point_scan_s": time.perf_counter() - start}
+
+
 def render(result: dict) -> str:
     lines = [
         "# bench/speed: format readers and writers against pymeshlab",
@@ -129,6 +144,11 @@ def render(result: dict) -> str:
         "meshmark's write is a marked copy's: every vertex moved, the rest of the file copied "
         "(OBJ and ASCII PLY: only the x, y, z texts are replaced; binary PLY and GLB: only the "
         "position bytes).",
+        "",
+        f"Finding a file's reader (`format_for`, what each file of a crawl pays): "
+        f"{result['lookup']['format_for_s'] * 1e6:.0f} us per call; one look-up of the "
+        f"installed entry points, which every call made before the registry was kept: "
+        f"{result['lookup']['entry_point_scan_s'] * 1e3:.1f} ms.",
         "",
         f"Machine: {result['machine']}. Load average at the start: {result['load_start']}, "
         f"at the end: {result['load_end']}.",
@@ -173,6 +193,7 @@ def main() -> None:
             med["rounds"] = rounds[encoding]
             rows[encoding] = med
     result = {
+        "lookup": lookup_cost(),
         "n_vertices": len(V),
         "n_faces": len(F),
         "recipe": recipe,

@@ -182,8 +182,10 @@ def _parse_fast(data: bytes, newlines: np.ndarray) -> _Parsed:
     f = np.flatnonzero(is_f)
     corners = count[f] - 1
     corner_tokens = np.repeat(first[f] + 1, corners) + ramp(corners)
-    corner_starts = starts[corner_tokens]
-    k = parse_ints(buf, corner_starts, first_slash_or_end(buf, corner_starts, ends[corner_tokens]))
+    corner_starts, corner_ends = starts[corner_tokens], ends[corner_tokens]
+    if b"/" in data:  # v/vt/vn corners: the vertex index ends at the first slash
+        corner_ends = first_slash_or_end(buf, corner_starts, corner_ends)
+    k = parse_ints(buf, corner_starts, corner_ends)
     defined = np.repeat(np.cumsum(is_v)[f], corners)  # 'v' lines before each corner's line
     index = np.where(k < 0, defined + k, k - 1)
     if np.any(index < 0):
