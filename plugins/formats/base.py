@@ -62,6 +62,15 @@ def triangulate_fan(polygon: list[int] | np.ndarray) -> list[tuple[int, int, int
     return [(polygon[0], polygon[i], polygon[i + 1]) for i in range(1, len(polygon) - 1)]
 
 
+def changed_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per row of two (n, k) arrays: whether any column differs (column by column: numpy's
+    ``any(axis=1)`` over 3 columns is several times slower)."""
+    out = np.zeros(len(a), dtype=bool)
+    for j in range(a.shape[1]):
+        out |= a[:, j] != b[:, j]
+    return out
+
+
 def check_new_positions(new_positions: np.ndarray, n: int) -> np.ndarray:
     """Return ``new_positions`` as (n, 3) float64 or raise :class:`InvalidMeshError`."""
     P = np.asarray(new_positions, dtype=np.float64)

@@ -18,6 +18,7 @@ import numpy as np
 from meshmark.plugins.formats.base import (
     atomic_write,
     atomic_write_bytes,
+    changed_rows,
     check_new_positions,
     copy_sidecar,
     triangulate_fan,
@@ -83,7 +84,7 @@ class ObjDocument:
         """
         out_path = Path(out_path)
         P = check_new_positions(new_positions, len(self.positions))
-        moved = np.flatnonzero(np.any(self.positions != P, axis=1))
+        moved = np.flatnonzero(changed_rows(self.positions, P))
         spans = self.spans[moved].reshape(-1, 2)
         texts = format_numbers(P[moved], np.repeat(self.decimals[moved], 3))
         copies = self._material_copies(out_path.parent)  # refused before anything is written

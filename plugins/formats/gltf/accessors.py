@@ -12,6 +12,7 @@ from collections.abc import Sequence
 import numpy as np
 import pygltflib
 
+from meshmark.plugins.formats.base import changed_rows
 from meshmark.plugins.formats.errors import CorruptFileError, UnsupportedFormatError
 
 COMPONENT_DTYPES: dict[int, np.dtype] = {
@@ -136,7 +137,7 @@ def write_positions(
     """
     accessor = gltf["accessors"][index]
     dtype = COMPONENT_DTYPES[accessor["componentType"]]
-    moved = np.flatnonzero(np.any(new != old, axis=1))
+    moved = np.flatnonzero(changed_rows(new, old))
     values = quantize(new[moved], dtype, bool(accessor.get("normalized")))
     write_accessor_rows(gltf, buffers, index, moved, values)
     set_min_max(accessor, _view(gltf, buffers, index))
@@ -144,10 +145,8 @@ def write_positions(
 
 def set_min_max(accessor: dict, stored: np.ndarray) -> None:
     """Bounds in the accessor's own component values, as the glTF spec asks."""
-    if stored.dtype.kind == "f":
-        lo = [float(v) for v in stored.min(axis=0)]
-        hi = [float(v) for v in stored.max(axis=0)]
-    else:
-        lo = [int(v) for v in stored.min(axis=0)]
-        hi = [int(v) for v in stored.max(axis=0)]
+    kind = float if stored.dtype.kind == "f" else int
+    columns = stored.reshape(len(stored), -1).T  # one reduction per column: fast on strides
+    lo = [kind(column.min()) for column in columns]
+    hi = [kind(column.max()) for column in columns]
     accessor["min"], accessor["max"] = lo, hi

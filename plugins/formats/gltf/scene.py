@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from meshmark.plugins.formats.base import changed_rows
 from meshmark.plugins.formats.errors import CorruptFileError
 
 
@@ -64,8 +65,7 @@ def to_local(
     new world positions) leaves unmoved vertices bit-identical.
     """
     delta = world_new - world_old
-    moved = np.any(delta != 0, axis=1)
-    out = local.copy()
+    moved = changed_rows(world_new, world_old)
     inverse = np.linalg.inv(world_matrix[:3, :3])
-    out[moved] += delta[moved] @ inverse.T
-    return out
+    step = np.einsum("nj,ij->ni", delta, inverse)  # its own loop: no BLAS threads to wake
+    return np.where(moved[:, None], local + step, local).astype(local.dtype, copy=False)
