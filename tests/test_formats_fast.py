@@ -412,3 +412,27 @@ def test_splice_equals_joining_the_pieces(monkeypatch, seed):
         pieces += [data[at:a], new]
         at = b
     assert T.splice(data, starts, ends, texts) == b"".join(pieces) + data[at:]
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_vectorised_ints_are_pythons_int_and_refuse_the_rest(monkeypatch, seed):
+    from meshmark.plugins.formats import text as T
+
+    monkeypatch.setattr(T, "_CHUNK", 101)
+    rng = np.random.default_rng(seed)
+    good = [str(x) for x in rng.integers(-(10**9), 10**9, 300)]
+    good += ["+" * int(rng.integers(2)) + "".join(rng.choice(list("0123456789"), int(k)))
+             for k in rng.integers(1, 19, 300)]  # fmt: skip
+    good += ["0", "-0", "+7", "00000000", "99999999", "-99999999", "123456789", "9" * 18]
+    order = rng.permutation(len(good))
+    data = " ".join(good[i] for i in order).encode()  # the first span starts the buffer
+    starts, ends = T.tokenize(T.as_array(data))
+    assert T.parse_ints(T.as_array(data), starts, ends).tolist() == [int(good[i]) for i in order]
+    for text in [b"7", b"-3", b"12 4"]:  # buffers shorter than one eight-byte word
+        s, e = T.tokenize(T.as_array(text))
+        assert T.parse_ints(T.as_array(text), s, e).tolist() == [int(t) for t in text.split()]
+    for bad in ["1.5", "1e3", "12a", "--1", "+", "1_0", "1" * 19, "12345678:", "/12", "\xff1"]:
+        data = ("1 22 333 " + bad + " 4").encode("latin-1")
+        starts, ends = T.tokenize(T.as_array(data))
+        with pytest.raises(T.NotPlain):
+            T.parse_ints(T.as_array(data), starts, ends)

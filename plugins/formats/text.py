@@ -207,26 +207,66 @@ def parse_floats(data: bytes, starts: np.ndarray, ends: np.ndarray) -> np.ndarra
     return parse_numbers(data, starts, ends)[0]
 
 
+_U = np.uint64
+
+
+def _eight_digit_ints(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray):
+    """(values, ok) for spans ``[+-]`` and 1 to 8 digits, eight bytes at a time: each span's
+    last eight bytes as one little-endian word, the bytes before it set to ``'0'``, checked to
+    be digits and combined in three multiplications (the SWAR method of simdjson/fast_float).
+    """
+    words = np.ndarray((len(buf) - 7,), dtype="<u8", buffer=buf, strides=(1,))
+    first = buf[starts]
+    neg = first == 45
+    length = ends - starts - (neg | (first == 43))
+    ok = (length >= 1) & (length <= 8) & (ends >= 8)
+    w = words[np.where(ok, ends - 8, 0)]
+    low = (_U(1) << ((8 - np.clip(length, 1, 8)) * 8).astype(np.uint64)) - _U(1)
+    w = (w & ~low) | (_U(0x3030303030303030) & low)
+    ok &= ((w + _U(0x4646464646464646)) | (w - _U(0x3030303030303030))) & _U(
+        0x8080808080808080) == 0  # fmt: skip
+    w = ((w & _U(0x0F0F0F0F0F0F0F0F)) * _U(2561)) >> _U(8)
+    w = ((w & _U(0x00FF00FF00FF00FF)) * _U(6553601)) >> _U(16)
+    w = ((w & _U(0x0000FFFF0000FFFF)) * _U(42949672960001)) >> _U(32)
+    values = w.astype(np.int64)
+    return np.where(neg, -values, values), ok
+
+
+def _column_ints(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    first = buf[starts]
+    begin = starts + ((first == 43) | (first == 45))
+    lengths = ends - begin
+    if lengths.min() < 1 or lengths.max() > 18:
+        raise NotPlain("empty or long integer")
+    value = np.zeros(len(starts), dtype=np.int64)
+    for j in range(int(lengths.max())):
+        inside = j < lengths
+        digit = np.take(buf, begin + j, mode="clip").astype(np.int64) - 48
+        if np.any(inside & ((digit < 0) | (digit > 9))):
+            raise NotPlain("not a plain integer")
+        value = np.where(inside, value * 10 + digit, value)
+    return np.where(first == 45, -value, value)
+
+
 def parse_ints(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
-    """int64 value of each span; :class:`NotPlain` unless each is ``[+-]digits`` (<= 18)."""
+    """int64 value of each span; :class:`NotPlain` unless each is ``[+-]digits`` (<= 18).
+
+    Spans of up to 8 digits are read eight bytes at a time; longer ones (and any the word
+    check refuses) digit column by digit column, which also refuses what is not an integer.
+    """
     if len(starts) == 0:
         return np.zeros(0, dtype=np.int64)
     out = np.empty(len(starts), dtype=np.int64)
     for part in _chunks(len(starts)):
         s, e = starts[part], ends[part]
-        first = buf[s]
-        begin = s + ((first == 43) | (first == 45))
-        lengths = e - begin
-        if lengths.min() < 1 or lengths.max() > 18:
-            raise NotPlain("empty or long integer")
-        value = np.zeros(len(s), dtype=np.int64)
-        for j in range(int(lengths.max())):
-            inside = j < lengths
-            digit = np.take(buf, begin + j, mode="clip").astype(np.int64) - 48
-            if np.any(inside & ((digit < 0) | (digit > 9))):
-                raise NotPlain("not a plain integer")
-            value = np.where(inside, value * 10 + digit, value)
-        out[part] = np.where(first == 45, -value, value)
+        if len(buf) >= 8:
+            values, ok = _eight_digit_ints(buf, s, e)
+            rest = np.flatnonzero(~ok)
+            if len(rest):
+                values[rest] = _column_ints(buf, s[rest], e[rest])
+        else:
+            values = _column_ints(buf, s, e)
+        out[part] = values
     return out
 
 
