@@ -18,6 +18,7 @@ import numpy as np
 from meshmark.plugins.formats.base import (
     atomic_write,
     atomic_write_bytes,
+    changed_rows,
     check_new_positions,
     copy_sidecar,
     triangulate_fan,
@@ -83,7 +84,7 @@ class ObjDocument:
         """
         out_path = Path(out_path)
         P = check_new_positions(new_positions, len(self.positions))
-        moved = np.flatnonzero(np.any(self.positions != P, axis=1))
+        moved = np.flatnonzero(changed_rows(self.positions, P))
         spans = self.spans[moved].reshape(-1, 2)
         texts = format_numbers(P[moved], np.repeat(self.decimals[moved], 3))
         copies = self._material_copies(out_path.parent)  # refused before anything is written
@@ -182,8 +183,10 @@ def _parse_fast(data: bytes, newlines: np.ndarray) -> _Parsed:
     f = np.flatnonzero(is_f)
     corners = count[f] - 1
     corner_tokens = np.repeat(first[f] + 1, corners) + ramp(corners)
-    corner_starts = starts[corner_tokens]
-    k = parse_ints(buf, corner_starts, first_slash_or_end(buf, corner_starts, ends[corner_tokens]))
+    corner_starts, corner_ends = starts[corner_tokens], ends[corner_tokens]
+    if b"/" in data:  # v/vt/vn corners: the vertex index ends at the first slash
+        corner_ends = first_slash_or_end(buf, corner_starts, corner_ends)
+    k = parse_ints(buf, corner_starts, corner_ends)
     defined = np.repeat(np.cumsum(is_v)[f], corners)  # 'v' lines before each corner's line
     index = np.where(k < 0, defined + k, k - 1)
     if np.any(index < 0):
