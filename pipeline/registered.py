@@ -3,7 +3,9 @@
 
 At ingest an asset gets a reference (:func:`reference_blobs`: the sealed reference and its
 shortlist descriptors). At a scan the suspect is described once (:func:`describe`), registered
-to each shortlisted asset's reference, and each alignment found gives one hypothesis per pose
+to each shortlisted asset's reference (when nothing registers and the suspect is a scene sampled
+at the cap, its largest components are described alone and tried: :func:`part_features`), and
+each alignment found gives one hypothesis per pose
 of a symmetric original (the alignment composed with each of the reference's self-symmetries:
 a box registers as well upside down, and the key's cells sit in one pose only): the suspect's
 vertices moved into the original's frame, the faces the original does not explain dropped (the
@@ -17,6 +19,7 @@ no alignment is found gives none.
 from __future__ import annotations
 
 import logging
+import weakref
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
@@ -37,6 +40,8 @@ MAX_ALIGNMENTS = 24  # readings per shortlisted asset: alignments, each also com
 # reading is one test in the correction, and the scan plans this many
 REGISTERED = 3  # distinct alignments asked of the registration per asset
 REGISTRATION_K = 3  # assets the partial-match shortlist may name per scan
+MAX_PARTS = 3  # components of a capped scene described alone (:func:`part_features`)
+MIN_PART = 0.05  # of the suspect's area, for a component to be
 SAME_POSE = 2.0  # readings whose images of the reference differ less (reference spacings) are one
 
 
@@ -85,6 +90,11 @@ def hypotheses(
 
     reference = registration.Reference.from_bytes(reference_bytes)
     alignments = registration.register(reference, features, max_alignments=REGISTERED)
+    if not alignments:
+        for part in part_features(suspect_mesh, features):
+            alignments = registration.register(reference, part, max_alignments=REGISTERED)
+            if alignments:
+                break
     out: list[Hypothesis] = []
     for i, (alignment, matrix) in enumerate(poses(reference, alignments)):
         part = registration.registered_part(suspect_mesh, reference,
@@ -99,6 +109,42 @@ def hypotheses(
             continue
         out.append(Hypothesis(asset_id, i, analysis, float(alignment.overlap),
                               float(alignment.rmse)))  # fmt: skip
+    return out
+
+
+_PARTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def part_features(
+    mesh: Mesh, features: registration.SuspectFeatures
+) -> list[registration.SuspectFeatures]:
+    """The suspect's largest connected components (at most ``MAX_PARTS``, each at least
+    ``MIN_PART`` of the area), each described alone, when the whole suspect's sample hit the
+    sampling cap: a model in a large scene then got fewer samples than it would alone, and its
+    keypoints repeat less. Described once per scan (kept with ``features``); [] otherwise."""
+    if features in _PARTS:
+        return _PARTS[features]
+    from meshmark.core import registration
+    from meshmark.core.registration.sampling import MAX_DENSE, face_areas
+    from meshmark.core.registration.suspect import face_components
+
+    out: list[registration.SuspectFeatures] = []
+    if len(features.sample.points) >= MAX_DENSE:
+        label = face_components(mesh)
+        area = np.bincount(label, weights=face_areas(mesh))
+        for c in np.argsort(-area)[:MAX_PARTS]:
+            if area[c] < MIN_PART * area.sum():
+                break
+            faces = mesh.faces[label == c]
+            used = np.unique(faces)
+            remap = -np.ones(mesh.n_vertices, np.int64)
+            remap[used] = np.arange(len(used))
+            try:
+                out.append(registration.describe_suspect(
+                    Mesh.from_arrays(mesh.vertices[used], remap[faces])))  # fmt: skip
+            except MeshmarkError as exc:
+                log.info("component %d of the suspect has no registration features: %s", c, exc)
+    _PARTS[features] = out
     return out
 
 

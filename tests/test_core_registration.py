@@ -337,3 +337,32 @@ def test_registered_part_can_keep_the_suspects_vertex_indices(blob, blob_referen
     assert whole is not None and part is not None
     assert whole.n_vertices == leak.mesh.n_vertices and whole.n_faces == part.n_faces
     assert np.unique(whole.faces).size == part.n_vertices
+
+
+def test_a_scene_sampled_at_the_cap_is_also_described_part_by_part(blob, blob_reference):
+    """A crop of the blob on a ground slab 12 radii square: the whole scene's sample hits the
+    cap, so its largest components are described alone, and the blob's part registers."""
+    from meshmark.core.registration.sampling import MAX_DENSE
+    from meshmark.pipeline.registered import part_features
+
+    direction = np.array([0.3, 1.0, 0.2])
+    part = attacks.crop(blob, 0.3, direction / np.linalg.norm(direction))
+    V = blob.vertices
+    r = float(np.max(np.linalg.norm(V - V.mean(axis=0), axis=1)))
+    slab = shapes.box(12, (6.0 * r, 6.0 * r, 0.1 * r))
+    slab = slab.with_vertices(slab.vertices + [0.0, 0.0, V[:, 2].min() - 0.2 * r])
+    suspect = Mesh.from_arrays(np.vstack([part.vertices, slab.vertices]),
+                               np.vstack([part.faces, slab.faces + part.n_vertices]))
+    features = describe_suspect(suspect)
+    assert len(features.sample.points) >= MAX_DENSE
+    parts = part_features(suspect, features)
+    assert 1 <= len(parts) <= 2
+    assert part_features(suspect, features) is parts  # once per scan
+    found = [a for p in parts for a in register(blob_reference, p)]
+    assert found
+    P = part.vertices
+    errors = [np.max(np.linalg.norm(P @ a.matrix[:3, :3].T + a.matrix[:3, 3] - P, axis=1)) / r
+              for a in found]
+    assert min(errors) < TOLERANCE
+    small = describe_suspect(blob)
+    assert part_features(blob, small) == []  # not capped: nothing more to describe
