@@ -91,8 +91,8 @@ def hypotheses(
     reference = registration.Reference.from_bytes(reference_bytes)
     alignments = registration.register(reference, features, max_alignments=REGISTERED)
     if not alignments:
-        for part in part_features(suspect_mesh, features):
-            alignments = registration.register(reference, part, max_alignments=REGISTERED)
+        for piece in part_features(suspect_mesh, features):
+            alignments = registration.register(reference, piece, max_alignments=REGISTERED)
             if alignments:
                 break
     out: list[Hypothesis] = []
