@@ -77,6 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--targets", type=int, default=4)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--out", type=Path, default=None, help="write the markdown summary here")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
     rng = np.random.default_rng(args.seed)
@@ -141,7 +142,56 @@ def main(argv: list[str] | None = None) -> int:
     print(json.dumps({k: v for k, v in out.items() if k != "sizes"}))
     if args.json:
         args.json.write_text(json.dumps(out, indent=1))
+    if args.out:
+        args.out.write_text(render(out))
     return 0
+
+
+def render(out: dict) -> str:
+    """The summary: per size and kind of suspect, how often each search shortlists the target,
+    whether the inverted file shortlists what exact search does, votes and times."""
+    lines = [
+        "# bench/scan/index_recall.py: the inverted file against exact search", "",
+        f"Command: `{out['command']}`; load average at the end {out['load_end']}. "
+        "Setup (references of the pool and the targets, describing the suspects): "
+        f"{out['setup_s']:.0f} s.", "",
+        "| assets | descriptors | lists | suspects | kind | target shortlisted: exact | "
+        + " | ".join(f"IVF {p}" for p in PROBE_SETTINGS)
+        + " | same shortlist as exact (IVF 8) | target's votes exact / IVF 8 (mean) "
+        "| median s exact / IVF 8 |",
+        "|---:|---:|---:|---:|---|---:|" + "---:|" * len(PROBE_SETTINGS) + "---:|---:|---:|",
+    ]
+    for size, per in out["sizes"].items():
+        kinds = sorted({r["suspect"] for r in per["rows"]})
+        for kind in kinds:
+            rows = [r for r in per["rows"] if r["suspect"] == kind]
+            n = len(rows)
+            found = [sum(r[f"ivf{p}_rank"] is not None for r in rows) for p in PROBE_SETTINGS]
+            lines.append(
+                f"| {int(size):,} | {per['descriptors']:,} | {per['lists']:,} | {n} | {kind} | "
+                f"{sum(r['exact_rank'] is not None for r in rows)}/{n} | "
+                + " | ".join(f"{f}/{n}" for f in found)
+                + f" | {sum(r['ivf8_same_top'] for r in rows)}/{n} | "
+                f"{np.mean([r['exact_target_votes'] for r in rows]):.2f} / "
+                f"{np.mean([r['ivf8_target_votes'] for r in rows]):.2f} | "
+                f"{np.median([r['exact_s'] for r in rows]):.2f} / "
+                f"{np.median([r['ivf8_s'] for r in rows]):.3f} |"
+            )
+    lines += [
+        "",
+        "Shortlisted: among the top ``REGISTRATION_K`` with at least ``MIN_VOTES`` votes. The "
+        "distractors here are distinct 64-descriptor choices of 32 generated blobs, the same "
+        "family as the targets: a crowded space where a target's few indexed descriptors are "
+        "rarely its suspect's nearest, whatever the search (exact included).",
+        "",
+        f"Train (k-means, {S.KMEANS_ROUNDS} rounds on at most {S.TRAIN_SAMPLE:,} descriptors, "
+        "then every descriptor assigned), s: "
+        + ", ".join(f"{int(k):,} assets {v['train_s']:.1f}" for k, v in out["sizes"].items())
+        + "; stored (unsealed) bytes: "
+        + ", ".join(f"{int(k):,} assets {v['persisted_bytes']:,}" for k, v in out["sizes"].items())
+        + ".", "",
+    ]
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

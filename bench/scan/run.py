@@ -524,17 +524,29 @@ def index_costs(repo: Repository) -> dict:
     }
 
 
+WHOLE_RUNS = 3  # whole-process scans per file (median and min reported)
+
+
 def whole_process(path: Path, home: Path) -> dict:
-    """One ``meshmark scan FILE`` in its own process against the bench's registry."""
+    """``WHOLE_RUNS`` ``meshmark scan FILE`` runs, each in its own process, against the bench's
+    registry; and as many ``meshmark --help`` (the interpreter and CLI start-up alone)."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("MESHMARK_")}
     env["MESHMARK_HOME"] = str(home)
-    t0 = time.perf_counter()
-    run = subprocess.run([sys.executable, "-m", "meshmark.pipeline.cli", "scan", str(path)],
-                         env=env, capture_output=True, text=True, timeout=900)
-    wall = time.perf_counter() - t0
+    walls, floors, run = [], [], None
+    for _ in range(WHOLE_RUNS):
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "meshmark.pipeline.cli", "--help"], env=env,
+                       capture_output=True, text=True, timeout=900)
+        floors.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        run = subprocess.run([sys.executable, "-m", "meshmark.pipeline.cli", "scan", str(path)],
+                             env=env, capture_output=True, text=True, timeout=900)
+        walls.append(time.perf_counter() - t0)
+    assert run is not None
     out = (run.stdout.strip().splitlines() or [""])[0]
-    return {"wall_s": wall, "returncode": run.returncode, "first_line": out[:120],
-            "stderr": run.stderr.strip()[-300:]}
+    return {"wall_s": statistics.median(walls), "min_s": min(walls), "times_s": walls,
+            "startup_s": statistics.median(floors), "returncode": run.returncode,
+            "first_line": out[:120], "stderr": run.stderr.strip()[-300:]}
 
 
 def profile_scan(path, settings, repo) -> tuple[str, str]:
@@ -790,13 +802,15 @@ def render(meta: dict, rows: dict, noisy: dict, k1: dict, build: dict, prof: str
             lines.append(f"| {int(size):,} | {c['descriptors']:,} | {c['lists']:,} | "
                          f"{c['stored_bytes']:,} | {c['update_s']:.2f} | {c['load_s']:.2f} |")
     if meta.get("whole"):
-        lines += ["", "## Whole process: `meshmark scan FILE` in its own process (one run each)",
-                  "", "| assets | file | wall s | exit code | first line of the output |",
-                  "|---:|---|---:|---:|---|"]
+        lines += ["", f"## Whole process: `meshmark scan FILE` in its own process "
+                  f"({WHOLE_RUNS} runs each, alternated with `meshmark --help`, the start-up)", "",
+                  "| assets | file | median wall s | min s | `--help` median s | exit code | "
+                  "first line of the output |", "|---:|---|---:|---:|---:|---:|---|"]
         for size, per in meta["whole"].items():
             for name, w in per.items():
-                lines.append(f"| {int(size):,} | {name} | {w['wall_s']:.2f} | {w['returncode']} "
-                             f"| `{w['first_line']}` |")
+                line = w["first_line"].split(":", 1)[-1].strip()
+                lines.append(f"| {int(size):,} | {name} | {w['wall_s']:.2f} | {w['min_s']:.2f} | "
+                             f"{w['startup_s']:.2f} | {w['returncode']} | `{line}` |")
     lines += [
         "",
         f"Real asset (`embed_file`, 10 owners): {meta['ingest_s']:.1f} s. Filler signatures "
@@ -819,14 +833,16 @@ def _line(name: str, r: dict) -> str:
     )
 
 
-KEPT_SECTIONS = ("<!-- bench/scan/crawl.py: begin -->",)  # other scripts' sections of --out
+# sections of --out this script does not write: crawl.py's, and hand-written notes
+KEPT_SECTIONS = ("<!-- notes: begin -->", "<!-- bench/scan/crawl.py: begin -->")
 
 
 def write_keeping_sections(path: Path, text: str) -> None:
     """Write ``text`` to ``path``, keeping from an existing file the sections other scripts
     own (``crawl.py``'s), so that a re-run does not drop them."""
     old = path.read_text() if path.is_file() else ""
-    kept = [old[old.index(m):] for m in KEPT_SECTIONS if m in old]
+    at = sorted(old.index(m) for m in KEPT_SECTIONS if m in old)
+    kept = [old[at[0]:]] if at else []  # from the first kept section to the end
     body = text.rstrip("\n") + "".join("\n\n" + k for k in kept)
     path.write_text(body if body.endswith("\n") else body + "\n")
 
@@ -903,8 +919,8 @@ def main(argv: list[str] | None = None) -> int:
                 whole[size] = {}
                 for name in ("marked", "crop30+repose", "unmarked"):
                     whole[size][name] = w = whole_process(files[name][0], root / "home")
-                    print(f"  whole process {name}: {w['wall_s']:.2f} s, exit {w['returncode']}"
-                          f" {w['first_line']}", flush=True)
+                    print(f"  whole process {name}: {w['wall_s']:.2f} s (min {w['min_s']:.2f}, "
+                          f"--help {w['startup_s']:.2f}), exit {w['returncode']}", flush=True)
                 status = "ok" if r["error"] is None else "ERROR " + r["error"]
                 print(
                     f"  {'marked+noise':13s} {fmt_ms(r['wall_s']):>7s} ms (1 run)  "
