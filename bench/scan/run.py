@@ -702,7 +702,8 @@ def render(meta: dict, rows: dict, noisy: dict, k1: dict, build: dict, prof: str
     lines = [
         "# bench/scan: scan time against the registry size",
         "",
-        f"Command: `{meta['command']}` (from the repository root, with `/work/venv/bin/python`)  ",
+        f"Command: `{meta['command']}` (from the repository root, with "
+        f"`{meta.get('python', '/work/venv/bin/python')}`)  ",
         f"Date: {meta['date']}, revision {meta['revision']} (plus this script)  ",
         f"Machine: {meta['machine']}; at the end {meta['load_end']}  ",
         f"Total runtime: {meta['runtime_s']:.0f} s",
@@ -865,6 +866,7 @@ def main(argv: list[str] | None = None) -> int:
         "machine": machine(),
         "revision": git_revision(),
         "runs": args.runs,
+        "python": sys.executable,
     }
     rows: dict[int, dict] = {}
     noisy: dict[int, dict] = {}
