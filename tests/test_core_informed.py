@@ -144,7 +144,9 @@ def test_heavy_smoothing_is_read_through_the_smoothing_trend(no_trend, shape) ->
     key = api.create_key(analysis, 64, secret=bytes(range(32)))
     bits = owner_codeword(key.secret, "alice", 64)
     copy = mesh.with_vertices(api.embed(analysis, key, bits).vertices)
-    smoothed = api.analyze(attacks.laplacian_smooth(copy, 50))
+    # heavy enough that the reading without the trend fails (blob's key since the calibration's
+    # prediction-led search, a 5 % larger step, read 50 iterations without it)
+    smoothed = api.analyze(attacks.laplacian_smooth(copy, 80))
     p = {}
     for off in (True, False):
         no_trend(off)
