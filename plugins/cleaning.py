@@ -193,8 +193,7 @@ def _edges_plain(F, n):  # pragma: no cover - compiled
     bucketed by their smaller vertex (a counting sort) and sorted by the larger within a bucket.
     The two faces on an edge (a, b) link their corners at a, and their corners at b; the corners
     around a vertex are one fan iff those links join them all (a union-find over corners)."""
-    m = F.shape[0]
-    H = 3 * m
+    H = 3 * F.shape[0]
     start = np.zeros(n + 1, np.int64)
     for h in range(H):
         a, b = F[h // 3, h % 3], F[h // 3, (h % 3 + 1) % 3]
@@ -214,44 +213,59 @@ def _edges_plain(F, n):  # pragma: no cover - compiled
     sets = H
     for v in range(n):
         s, e = start[v], start[v + 1]
-        if e - s > 32:
-            order = np.argsort(other[s:e])
-            bucket[s:e], other[s:e] = bucket[s:e][order], other[s:e][order]
-        else:  # a vertex's few edges: insertion sort in place
-            for i in range(s + 1, e):
-                o, h = other[i], bucket[i]
-                j = i - 1
-                while j >= s and other[j] > o:
-                    other[j + 1], bucket[j + 1] = other[j], bucket[j]
-                    j -= 1
-                other[j + 1], bucket[j + 1] = o, h
-        hs, ends = bucket[s:e], other[s:e]
-        i = 0
-        while i < e - s:
+        _shell_sort(other, bucket, s, e)
+        i = s
+        while i < e:
             j = i + 1
-            while j < e - s and ends[j] == ends[i]:
+            while j < e and other[j] == other[i]:
                 j += 1
             if j - i >= 3:  # an edge on three or more faces
                 return False
             if j - i == 2:
-                h1, h2 = hs[i], hs[i + 1]
+                h1, h2 = bucket[i], bucket[i + 1]
                 f1, k1, f2, k2 = h1 // 3, h1 % 3, h2 // 3, h2 % 3
                 if F[f1, (k1 + 2) % 3] == F[f2, (k2 + 2) % 3]:  # two faces on one vertex set
                     return False
-                for at in (v, ends[i]):  # link the two faces' corners at each end
-                    x = 3 * f1 + (k1 if F[f1, k1] == at else (k1 + 1) % 3)
-                    y = 3 * f2 + (k2 if F[f2, k2] == at else (k2 + 1) % 3)
-                    while parent[x] != x:
-                        parent[x] = parent[parent[x]]
-                        x = parent[x]
-                    while parent[y] != y:
-                        parent[y] = parent[parent[y]]
-                        y = parent[y]
-                    if x != y:
-                        parent[max(x, y)] = min(x, y)
-                        sets -= 1
+                # link the two faces' corners at v, then at the edge's other end
+                sets -= _union(parent, 3 * f1 + (k1 if F[f1, k1] == v else (k1 + 1) % 3),
+                               3 * f2 + (k2 if F[f2, k2] == v else (k2 + 1) % 3))  # fmt: skip
+                sets -= _union(parent, 3 * f1 + (k1 if F[f1, k1] != v else (k1 + 1) % 3),
+                               3 * f2 + (k2 if F[f2, k2] != v else (k2 + 1) % 3))  # fmt: skip
             i = j
     return sets == n
+
+
+@numba.njit(cache=True, nogil=True)
+def _shell_sort(keys, values, s, e):  # pragma: no cover - compiled
+    """Sort ``keys[s:e]`` in place, ``values[s:e]`` with them (a vertex's few edges; no library
+    sort, which costs its compilation)."""
+    gap = 1
+    while gap < (e - s) // 3:
+        gap = 3 * gap + 1
+    while gap > 0:
+        for i in range(s + gap, e):
+            k, x = keys[i], values[i]
+            j = i
+            while j - gap >= s and keys[j - gap] > k:
+                keys[j], values[j] = keys[j - gap], values[j - gap]
+                j -= gap
+            keys[j], values[j] = k, x
+        gap //= 3
+
+
+@numba.njit(cache=True, nogil=True)
+def _union(parent, x, y):  # pragma: no cover - compiled
+    """Join the sets of ``x`` and ``y`` (path halving); 1 if they were apart, else 0."""
+    while parent[x] != x:
+        parent[x] = parent[parent[x]]
+        x = parent[x]
+    while parent[y] != y:
+        parent[y] = parent[parent[y]]
+        y = parent[y]
+    if x == y:
+        return 0
+    parent[max(x, y)] = min(x, y)
+    return 1
 
 
 def _meshlab_clean(
