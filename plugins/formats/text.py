@@ -28,7 +28,8 @@ def as_array(data: bytes) -> np.ndarray:
 
 
 def solid_bytes(buf: np.ndarray) -> np.ndarray:
-    """Per byte: whether it is not whitespace (arithmetic, not a table lookup: 10x faster)."""
+    """Per byte: whether it is not whitespace (compares: numpy's lookup in a 256-entry table
+    is far slower over a large buffer)."""
     blank = (buf - np.uint8(9)) < 5  # \t \n \v \f \r
     blank |= buf == 32
     return ~blank
