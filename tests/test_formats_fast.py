@@ -436,3 +436,16 @@ def test_vectorised_ints_are_pythons_int_and_refuse_the_rest(monkeypatch, seed):
         starts, ends = T.tokenize(T.as_array(data))
         with pytest.raises(T.NotPlain):
             T.parse_ints(T.as_array(data), starts, ends)
+
+
+def test_tokens_are_the_runs_bytes_split_finds():
+    from meshmark.plugins.formats import text as T
+
+    rng = np.random.default_rng(4)
+    for _ in range(500):  # edges blank or not, every whitespace byte, bytes that are not
+        data = rng.choice([32, 9, 10, 11, 12, 13, 97, 35, 0, 255], int(rng.integers(0, 30)))
+        data = data.astype(np.uint8).tobytes()
+        starts, ends = T.tokenize(T.as_array(data))
+        spans = list(zip(starts.tolist(), ends.tolist(), strict=True))
+        assert [data[a:b] for a, b in spans] == data.split()
+        assert spans == [m.span() for m in re.finditer(rb"\S+", data)]

@@ -27,25 +27,23 @@ def as_array(data: bytes) -> np.ndarray:
     return np.frombuffer(data, dtype=np.uint8)
 
 
-def solid_bytes(buf: np.ndarray) -> np.ndarray:
-    """Per byte: whether it is not whitespace (compares: numpy's lookup in a 256-entry table
-    is far slower over a large buffer)."""
+def blank_bytes(buf: np.ndarray) -> np.ndarray:
+    """Per byte: whether it is whitespace (compares: numpy's lookup in a 256-entry table is far
+    slower over a large buffer)."""
     blank = (buf - np.uint8(9)) < 5  # \t \n \v \f \r
     blank |= buf == 32
-    return ~blank
+    return blank
 
 
 def tokenize(buf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(starts, ends) int64 byte offsets of every run of non-whitespace bytes."""
     if len(buf) == 0:
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    solid = solid_bytes(buf)
-    edges = np.flatnonzero(solid[1:] != solid[:-1]) + 1  # starts and ends, alternating
-    if solid[0]:
-        edges = np.concatenate([[0], edges])
-    if solid[-1]:
-        edges = np.concatenate([edges, [len(buf)]])
-    edges = edges.astype(np.int64, copy=False)
+    blank = blank_bytes(buf)
+    change = np.empty(len(buf) + 1, dtype=bool)  # change[i]: byte i - 1 and byte i differ
+    change[0], change[-1] = not blank[0], not blank[-1]  # the buffer's edges count as blank
+    np.not_equal(blank[1:], blank[:-1], out=change[1:-1])
+    edges = np.flatnonzero(change).astype(np.int64, copy=False)  # starts and ends, alternating
     return edges[0::2], edges[1::2]
 
 
