@@ -109,7 +109,7 @@ def _scaled(digits: np.ndarray, power: np.ndarray, neg: np.ndarray):
     With an x87 long double the product is rounded once to 64 bits, then to 53: that can only
     differ from one rounding when the 64-bit result sits exactly on a midpoint between two
     doubles, which is flagged (the caller parses those spans with Python's ``float``).
-    Without one, only Clinger's fast path (digits < 2**53, |power| <= 22) is exact.
+    Without one, only Clinger's fast path (digits <= 2**53, |power| <= 22) is exact.
     """
     exact = np.abs(power) <= _MAX_POWER
     p = np.clip(power, -_MAX_POWER, _MAX_POWER)
