@@ -152,7 +152,8 @@ def run_job(name: str, seed: int, n_bits: int) -> dict:
             moved = np.asarray(h.analysis.mesh.vertices)
             if moved.shape == truth.vertices.shape:
                 row["top_error"] = float(
-                    np.sqrt(np.mean(np.sum((moved - truth.vertices) ** 2, axis=1))) / diag)
+                    np.sqrt(np.mean(np.sum((moved - truth.vertices) ** 2, axis=1))) / diag
+                )
         # the scan's verdict: every candidate of both stages (the registration stage runs only
         # when the blind one named nobody; it would not change a blind match)
         owner = max(row["blind_owner"], owner_best)
@@ -163,6 +164,98 @@ def run_job(name: str, seed: int, n_bits: int) -> dict:
         out["cells"][aid] = row
     out["t_total"] = time.perf_counter() - t0
     return out
+
+
+def diagnose_job(name: str, seed: int) -> dict:
+    """Why a cell registers or not, per model (registration only, on the unmarked original: the
+    mark moves the surface by about 1e-3 of its radius): each Table 9 attack as run, without its
+    noise, and without its scaling; and the attack as run with the registration's coverage and
+    residual gates opened (``align.MAX_RMSE``, ``align.MIN_COVERAGE`` patched in this process
+    only, a diagnostic: the product never reads these alignments), to tell an alignment that
+    was found and refused from one that was never found. Error as in :func:`run_job`."""
+    from meshmark.core import registration
+    from meshmark.core.metrics import bounding_box_diagonal
+    from meshmark.core.registration import align
+    from meshmark.pipeline import registered
+    from meshmark.testing import attacks
+
+    mesh, _, _ = _model(name, seed)
+    diag = bounding_box_diagonal(mesh.vertices)
+    reference = registration.Reference.from_bytes(registered.reference_blobs(mesh)[0])
+    out: dict = {"model": name, "seed": None if name in common.MODEL_NAMES else seed,
+                 "max_rmse": align.MAX_RMSE, "min_coverage": align.MIN_COVERAGE,
+                 "cells": {}}  # fmt: skip
+
+    def fits(suspect, truth) -> list[dict]:
+        features = registered.describe(suspect)
+        if features is None:
+            return []
+        rows = []
+        for a in registration.register(reference, features, max_alignments=registered.REGISTERED):
+            M = np.asarray(a.matrix)
+            moved = suspect.vertices @ M[:3, :3].T + M[:3, 3]
+            err = np.sqrt(np.mean(np.sum((moved - truth.vertices) ** 2, axis=1))) / diag
+            rows.append({"model": a.model, "coverage": a.coverage, "rmse": a.rmse,
+                         "error": float(err)})  # fmt: skip
+        return rows
+
+    for _table, family, label, steps, _paper in TABLE9:
+        truth = mesh
+        for kind, arg in steps:
+            if kind == "crop":
+                truth = attacks.crop(truth, arg, axis=run.CROP_AXIS)
+        cell = {}
+        for variant, kept in (("as run", steps),
+                              ("no noise", [x for x in steps if x[0] != "noise"]),
+                              ("no scaling", [x for x in steps if x[0] != "scale"])):  # fmt: skip
+            cell[variant] = fits(run.apply_attack(mesh, kept), truth)
+        gates = align.MAX_RMSE, align.MIN_COVERAGE
+        align.MAX_RMSE, align.MIN_COVERAGE = float("inf"), 0.0
+        try:
+            cell["gates open"] = fits(run.apply_attack(mesh, steps), truth)
+        finally:
+            align.MAX_RMSE, align.MIN_COVERAGE = gates
+        out["cells"][run.attack_id(family, label)] = cell
+    return out
+
+
+def render_diagnosis(results: list[dict], header: dict) -> str:
+    aids = [run.attack_id(a[1], a[2]) for a in TABLE9]
+    gate = results[0] if results else {"max_rmse": float("nan"), "min_coverage": float("nan")}
+    lines = [
+        "# Table 9, why a cell registers or not (bench/paper/table9_registered.py --diagnose)",
+        "",
+        f"- command: `{header['command']}`; date {header['date']}; revision {header['revision']}",
+        f"- machine: {header['machine']}; load average at end {header['load_end']}",
+        "- registration only (`registered.describe` + `registration.register`, as "
+        "`registered.hypotheses` calls it), on the unmarked original. Each entry: the "
+        "alignment nearest the truth, as model / coverage / trimmed rmse (reference radii) / "
+        "error (RMS over the diagonal of the copy's vertices mapped back, against where the crop "
+        "left them); `none` = no alignment returned. **gates open**: the same attack with the "
+        f"registration's gates `MAX_RMSE` ({gate['max_rmse']:g} radii) and `MIN_COVERAGE` "
+        f"({gate['min_coverage']:g}) opened in the benchmark's process only. An error near the "
+        "noise level (below about 1e-2) is the right alignment; above it, a wrong one.",
+        "",
+        "| model | seed | cell | as run | no noise | no scaling | gates open |",
+        "|---|---|---|---|---|---|---|",
+    ]
+
+    def best(rows: list[dict]) -> str:
+        if not rows:
+            return "none"
+        r = min(rows, key=lambda x: x["error"])
+        return f"{r['model']} / {r['coverage']:.2f} / {r['rmse']:.4f} / {r['error']:.1e}"
+
+    for r in sorted(results, key=lambda r: (r["model"] not in common.MODEL_NAMES, r["model"],
+                                            r["seed"] or 0)):  # fmt: skip
+        for aid in aids:
+            c = r["cells"][aid]
+            lines.append(
+                f"| {r['model']} | {'-' if r['seed'] is None else r['seed']} | "
+                f"{aid.removeprefix('crop + scale + noise ')} | {best(c['as run'])} | "
+                f"{best(c['no noise'])} | {best(c['no scaling'])} | {best(c['gates open'])} |"
+            )
+    return "\n".join([*lines, ""])
 
 
 def _f(x, fmt=".1f") -> str:
@@ -236,6 +329,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--bits", default="64,256", help="payloads (64, 256)")
     ap.add_argument("--jobs", type=int, default=1, help="worker processes")
     ap.add_argument("--out", default=None, help="markdown (default: print only)")
+    ap.add_argument(
+        "--diagnose",
+        action="store_true",
+        help="registration only, per model: why a cell registers or not",
+    )
     args = ap.parse_args(argv)
     models = [m for m in args.models.split(",") if m]
     for m in models:
@@ -254,6 +352,16 @@ def main(argv: list[str] | None = None) -> int:
               "machine": common.machine(), "revision": common.git_revision()}  # fmt: skip
     t0 = time.perf_counter()
     results = []
+    if args.diagnose:
+        todo = sorted({(m, s) for m, s, _ in jobs})
+        with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+            results = list(pool.map(diagnose_job, *zip(*todo, strict=True)))
+        header["load_end"] = " / ".join(f"{x:.1f}" for x in os.getloadavg())
+        text = render_diagnosis(results, header)
+        print(text)
+        if args.out:
+            Path(args.out).write_text(text)
+        return 0
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         futs = {pool.submit(run_job, *j): j for j in jobs}
         for fut in as_completed(futs):
