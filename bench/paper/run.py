@@ -201,6 +201,13 @@ TABLE_TITLE = {
     "Table 9": "cropping + scaling + noise",
 }
 
+TABLE9_NOTE = (
+    "These cells are read blind (`api.extract` / `api.detect`). The same cells read as "
+    "`meshmark scan` reads them, registered to the asset's stored reference (issue 9), are in "
+    "[TABLE9.md](TABLE9.md) (`python bench/paper/table9_registered.py`), and why each cell "
+    "registers or not in [TABLE9_DIAGNOSIS.md](TABLE9_DIAGNOSIS.md)."
+)
+
 CROP_AXIS = 0  # x
 NOISE_SEED = 2009
 CODEWORD_OWNER = "owner-0"
@@ -424,6 +431,8 @@ def render(results: dict, args, attack_ids: list[str], wall: float, header: dict
         if not entries:
             continue
         L.append(f"## {table}: {TABLE_TITLE[table]}\n")
+        if table == "Table 9":
+            L.append(TABLE9_NOTE + "\n")
         L.append(
             "Detection ratio, %: cells are **meshmark robust / paper profile / paper's figure**.\n"
         )

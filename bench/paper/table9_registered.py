@@ -68,8 +68,15 @@ def _model(name: str, seed: int):
     return mesh, GENERATED_SNR, secret
 
 
-def run_job(name: str, seed: int, n_bits: int) -> dict:
-    """Every Table 9 cell of one model x payload (x shape seed)."""
+def run_job(name: str, seed: int, n_bits: int, open_gates: bool = False) -> dict:
+    """Every Table 9 cell of one model x payload (x shape seed). ``open_gates``: a diagnostic,
+    not the product: the registration's residual and coverage gates opened in this process
+    (as :func:`diagnose_job`), to measure what a registered reading would give if they let the
+    alignment through."""
+    if open_gates:
+        from meshmark.core.registration import align
+
+        align.MAX_RMSE, align.MIN_COVERAGE = float("inf"), 0.0
     from meshmark.core import api, robust
     from meshmark.core.errors import MeshmarkError
     from meshmark.core.hashing import owner_codeword
@@ -264,8 +271,15 @@ def _f(x, fmt=".1f") -> str:
 
 def render(results: list[dict], header: dict) -> str:
     aids = [run.attack_id(a[1], a[2]) for a in TABLE9]
+    title = "# bench/paper Table 9, read as the scan reads it (blind + registered to the original)"
+    if header.get("open_gates"):
+        title = (
+            "# bench/paper Table 9, DIAGNOSTIC: registration gates opened (`align.MAX_RMSE`, "
+            "`align.MIN_COVERAGE` patched in the benchmark's processes; not what the product "
+            "reads)"
+        )
     lines = [
-        "# bench/paper Table 9, read as the scan reads it (blind + registered to the original)",
+        title,
         "",
         f"- command: `{header['command']}` (from the repository root)",
         f"- date: {header['date']}; revision {header['revision']}",
@@ -334,6 +348,11 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="registration only, per model: why a cell registers or not",
     )
+    ap.add_argument(
+        "--open-gates",
+        action="store_true",
+        help="diagnostic: open the registration's residual and coverage gates (not the product)",
+    )
     args = ap.parse_args(argv)
     models = [m for m in args.models.split(",") if m]
     for m in models:
@@ -363,7 +382,7 @@ def main(argv: list[str] | None = None) -> int:
             Path(args.out).write_text(text)
         return 0
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-        futs = {pool.submit(run_job, *j): j for j in jobs}
+        futs = {pool.submit(run_job, *j, args.open_gates): j for j in jobs}
         for fut in as_completed(futs):
             r = fut.result()
             results.append(r)
@@ -372,6 +391,7 @@ def main(argv: list[str] | None = None) -> int:
                       f"{aid}: owner {c['owner']:.1f} wrong {c['wrong']:.1f} hyp "
                       f"{c['hypotheses']} named {c['named']}", flush=True)  # fmt: skip
     header["wall"] = time.perf_counter() - t0
+    header["open_gates"] = args.open_gates
     header["load_end"] = " / ".join(f"{x:.1f}" for x in os.getloadavg())
     text = render(results, header)
     print(text)
