@@ -8,6 +8,7 @@ false-alarm correction, so only distinct, well-supported ones are returned.
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -180,23 +181,16 @@ def _whitened_starts(
     from_white = np.eye(4)
     from_white[:3, :3] = np.linalg.inv(reference.whitening)
     from_white[:3, 3] = reference.centre
-    rng = np.random.default_rng(0)
     X = np.asarray(reference.points, np.float64)
     X = X[:: max(1, len(X) // ROTATION_PROBE)]
     white_ref = (X - reference.centre) @ reference.whitening.T
-    S = suspect.sample.points
-    S = S[:: max(1, len(S) // 8000)]
-    tree = cKDTree((S - suspect.centre) @ suspect.whitening.T)
-    scored = []
-    for _ in range(ROTATION_STARTS):
-        q, r = np.linalg.qr(rng.normal(size=(3, 3)))
-        q = q * np.sign(np.diag(r))
-        if np.linalg.det(q) < 0:
-            q[:, 0] = -q[:, 0]
-        # q maps the whitened suspect onto the whitened reference: the reference's probe lands
-        # on the suspect by its transpose (row vectors: white_ref @ q)
-        distance = tree.query(white_ref @ q, distance_upper_bound=0.5)[0]
-        scored.append((float(np.mean(np.minimum(distance, 0.5))), q))
+    Q = _rotations()
+    # q maps the whitened suspect onto the whitened reference: the reference's probe lands on
+    # the suspect by its transpose (row vectors: white_ref @ q); all rotations in one query
+    landed = np.einsum("pi,rij->rpj", white_ref, Q).reshape(-1, 3)
+    distance = _whitened_tree(suspect).query(landed, distance_upper_bound=0.5)[0]
+    means = np.minimum(distance, 0.5).reshape(len(Q), -1).mean(axis=1)
+    scored = [(float(d), q) for d, q in zip(means, Q, strict=True)]
     scored.sort(key=lambda c: c[0])
     out = []
     for _, q in scored[:ROTATIONS_REFINED]:
@@ -204,6 +198,38 @@ def _whitened_starts(
         R[:3, :3] = q
         out.append((from_white @ R @ to_white, True))
     return out
+
+
+_ROTATIONS: list[np.ndarray] = []
+
+
+def _rotations() -> np.ndarray:
+    """(ROTATION_STARTS, 3, 3) the seeded rotations of the whitened search, made once."""
+    if not _ROTATIONS:
+        rng = np.random.default_rng(0)
+        out = []
+        for _ in range(ROTATION_STARTS):
+            q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+            q = q * np.sign(np.diag(r))
+            if np.linalg.det(q) < 0:
+                q[:, 0] = -q[:, 0]
+            out.append(q)
+        _ROTATIONS.append(np.stack(out))
+    return _ROTATIONS[0]
+
+
+_WHITE_TREES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _whitened_tree(suspect: SuspectFeatures) -> cKDTree:
+    """KD-tree of (at most ~8000 of) the suspect's whitened sample points, built once per
+    suspect whatever the number of references it is registered to."""
+    tree = _WHITE_TREES.get(suspect)
+    if tree is None:
+        S = suspect.sample.points
+        S = S[:: max(1, len(S) // 8000)]
+        tree = _WHITE_TREES[suspect] = cKDTree((S - suspect.centre) @ suspect.whitening.T)
+    return tree
 
 
 def _alignment(
