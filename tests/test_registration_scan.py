@@ -274,3 +274,49 @@ def test_the_descriptor_index_grows_without_a_rebuild(world, tmp_path: Path) -> 
     with repo.database.read() as session:
         count = len(list(session.scalars(select(AssetReferenceRow.asset_id))))
     assert len(grown.seen) == count
+
+
+def test_an_unrelated_scene_at_the_sampling_cap_counts_every_planned_reading(world) -> None:
+    """A foreign model on a ground slab with boxes (sampled at the cap: the component fallback
+    and the whitened search run) gives no match, and the correction counts ``MAX_ALIGNMENTS``
+    readings per shortlisted (asset, owner) whatever was found or skipped."""
+    from meshmark.core.registration import describe_suspect
+    from meshmark.core.registration.sampling import MAX_DENSE
+    from meshmark.pipeline import registered
+    from meshmark.testing.leak_attacks import scene_around
+
+    scene = scene_around(shapes.blob(5, seed=43), np.random.default_rng(2),
+                         shapes.extruded_polygon())  # fmt: skip
+    assert len(describe_suspect(scene).sample.points) >= MAX_DENSE  # the fallback's condition
+    result = scan_file(_write(world, "foreign-scene.ply", reposed(scene, 9, 0.6)),
+                       settings=world["settings"], repo=world["repo"])  # fmt: skip
+    assert result.verdict == NO_MATCH
+    assert all(c.score.false_alarm_probability > 1e-2 for c in result.candidates)
+    assert result.registration_tests > 0
+    assert result.registration_tests % registered.MAX_ALIGNMENTS == 0
+    assert result.tests >= result.registration_tests
+
+
+@pytest.mark.parametrize("shape", ["blob", "rounded_box"])
+def test_a_stretched_copy_dominating_a_capped_scene_registers(shape: str) -> None:
+    """A copy scaled along its axes beside three small boxes (the boxes push the sample to the
+    cap; the copy keeps most of it): the component fallback's whitened view of the copy alone
+    registers it, on every seed where the whole scene does not (why the fallback is not limited
+    to components the cap starved)."""
+    from meshmark.core.registration import build_reference, describe_suspect, register
+    from meshmark.pipeline.registered import part_features
+    from meshmark.testing.leak_attacks import make_leak
+
+    original = {"blob": shapes.blob(5, seed=7), "rounded_box": shapes.rounded_box(4)}[shape]
+    reference = build_reference(original)
+    for seed in (0, 1, 2):
+        copy = make_leak(original, "e", seed).mesh
+        V = copy.vertices
+        size = float(np.ptp(V, axis=0).max())
+        boxes = [shapes.box(6, (0.12 * size, 0.1 * size, 0.08 * size)) for _ in range(3)]
+        scene = merged(copy, *(b.with_vertices(b.vertices + V.max(axis=0) + 0.3 * size * (k + 1))
+                               for k, b in enumerate(boxes)))  # fmt: skip
+        features = describe_suspect(scene)
+        if register(reference, features):
+            continue
+        assert any(register(reference, piece) for piece in part_features(scene, features)), seed

@@ -39,6 +39,7 @@ ROTATION_STARTS = 96  # rotations of the whitened suspect tried when no hypothes
 # reference (a stretched whole whose whitened keypoints did not repeat), ranked by how near the
 # whitened reference's probe lands on the whitened suspect; the nearest few are refined
 ROTATIONS_REFINED = 8
+ROTATIONS_RANKED = 24  # re-ranked on the whole probe after a first ranking on a quarter of it
 ROTATION_PROBE = 400  # reference points in the ranking
 OVERLAP_SAMPLES = 4000
 
@@ -185,12 +186,13 @@ def _whitened_starts(
     X = X[:: max(1, len(X) // ROTATION_PROBE)]
     white_ref = (X - reference.centre) @ reference.whitening.T
     Q = _rotations()
-    # q maps the whitened suspect onto the whitened reference: the reference's probe lands on
-    # the suspect by its transpose (row vectors: white_ref @ q); all rotations in one query
-    landed = np.einsum("pi,rij->rpj", white_ref, Q).reshape(-1, 3)
-    distance = _whitened_tree(suspect).query(landed, distance_upper_bound=0.5)[0]
-    means = np.minimum(distance, 0.5).reshape(len(Q), -1).mean(axis=1)
-    scored = [(float(d), q) for d, q in zip(means, Q, strict=True)]
+    tree = _whitened_tree(suspect)
+    # the rotations ranked on a quarter of the probe, the best ROTATIONS_RANKED again on all of
+    # it: mostly the same nearest few (bench/leaks/SCAN_COST.md) for half the queries
+    coarse = _landing(tree, white_ref[::4], Q)
+    best = np.argsort(coarse, kind="stable")[:ROTATIONS_RANKED]
+    fine = _landing(tree, white_ref, Q[best])
+    scored = [(float(d), Q[i]) for d, i in zip(fine, best, strict=True)]
     scored.sort(key=lambda c: c[0])
     out = []
     for _, q in scored[:ROTATIONS_REFINED]:
@@ -198,6 +200,16 @@ def _whitened_starts(
         R[:3, :3] = q
         out.append((from_white @ R @ to_white, True))
     return out
+
+
+def _landing(tree: cKDTree, white_ref: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """(len(Q),) mean distance (clipped at 0.5) from the whitened reference points, turned by
+    each rotation, to the whitened suspect: q maps the whitened suspect onto the whitened
+    reference, so the reference's points land on the suspect by its transpose (row vectors:
+    white_ref @ q); every rotation in one query."""
+    landed = np.einsum("pi,rij->rpj", white_ref, Q).reshape(-1, 3)
+    distance = tree.query(landed, distance_upper_bound=0.5)[0]
+    return np.minimum(distance, 0.5).reshape(len(Q), -1).mean(axis=1)
 
 
 _ROTATIONS: list[np.ndarray] = []
