@@ -8,6 +8,7 @@ false-alarm correction, so only distinct, well-supported ones are returned.
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -38,6 +39,7 @@ ROTATION_STARTS = 96  # rotations of the whitened suspect tried when no hypothes
 # reference (a stretched whole whose whitened keypoints did not repeat), ranked by how near the
 # whitened reference's probe lands on the whitened suspect; the nearest few are refined
 ROTATIONS_REFINED = 8
+ROTATIONS_RANKED = 24  # re-ranked on the whole probe after a first ranking on a quarter of it
 ROTATION_PROBE = 400  # reference points in the ranking
 OVERLAP_SAMPLES = 4000
 
@@ -180,23 +182,17 @@ def _whitened_starts(
     from_white = np.eye(4)
     from_white[:3, :3] = np.linalg.inv(reference.whitening)
     from_white[:3, 3] = reference.centre
-    rng = np.random.default_rng(0)
     X = np.asarray(reference.points, np.float64)
     X = X[:: max(1, len(X) // ROTATION_PROBE)]
     white_ref = (X - reference.centre) @ reference.whitening.T
-    S = suspect.sample.points
-    S = S[:: max(1, len(S) // 8000)]
-    tree = cKDTree((S - suspect.centre) @ suspect.whitening.T)
-    scored = []
-    for _ in range(ROTATION_STARTS):
-        q, r = np.linalg.qr(rng.normal(size=(3, 3)))
-        q = q * np.sign(np.diag(r))
-        if np.linalg.det(q) < 0:
-            q[:, 0] = -q[:, 0]
-        # q maps the whitened suspect onto the whitened reference: the reference's probe lands
-        # on the suspect by its transpose (row vectors: white_ref @ q)
-        distance = tree.query(white_ref @ q, distance_upper_bound=0.5)[0]
-        scored.append((float(np.mean(np.minimum(distance, 0.5))), q))
+    Q = _rotations()
+    tree = _whitened_tree(suspect)
+    # the rotations ranked on a quarter of the probe, the best ROTATIONS_RANKED again on all of
+    # it: mostly the same nearest few (bench/leaks/SCAN_COST.md) for half the queries
+    coarse = _landing(tree, white_ref[::4], Q)
+    best = np.argsort(coarse, kind="stable")[:ROTATIONS_RANKED]
+    fine = _landing(tree, white_ref, Q[best])
+    scored = [(float(d), Q[i]) for d, i in zip(fine, best, strict=True)]
     scored.sort(key=lambda c: c[0])
     out = []
     for _, q in scored[:ROTATIONS_REFINED]:
@@ -204,6 +200,48 @@ def _whitened_starts(
         R[:3, :3] = q
         out.append((from_white @ R @ to_white, True))
     return out
+
+
+def _landing(tree: cKDTree, white_ref: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """(len(Q),) mean distance (clipped at 0.5) from the whitened reference points, turned by
+    each rotation, to the whitened suspect: q maps the whitened suspect onto the whitened
+    reference, so the reference's points land on the suspect by its transpose (row vectors:
+    white_ref @ q); every rotation in one query."""
+    landed = np.einsum("pi,rij->rpj", white_ref, Q).reshape(-1, 3)
+    distance = tree.query(landed, distance_upper_bound=0.5)[0]
+    return np.minimum(distance, 0.5).reshape(len(Q), -1).mean(axis=1)
+
+
+_ROTATIONS: list[np.ndarray] = []
+
+
+def _rotations() -> np.ndarray:
+    """(ROTATION_STARTS, 3, 3) the seeded rotations of the whitened search, made once."""
+    if not _ROTATIONS:
+        rng = np.random.default_rng(0)
+        out = []
+        for _ in range(ROTATION_STARTS):
+            q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+            q = q * np.sign(np.diag(r))
+            if np.linalg.det(q) < 0:
+                q[:, 0] = -q[:, 0]
+            out.append(q)
+        _ROTATIONS.append(np.stack(out))
+    return _ROTATIONS[0]
+
+
+_WHITE_TREES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _whitened_tree(suspect: SuspectFeatures) -> cKDTree:
+    """KD-tree of (at most ~8000 of) the suspect's whitened sample points, built once per
+    suspect whatever the number of references it is registered to."""
+    tree = _WHITE_TREES.get(suspect)
+    if tree is None:
+        S = suspect.sample.points
+        S = S[:: max(1, len(S) // 8000)]
+        tree = _WHITE_TREES[suspect] = cKDTree((S - suspect.centre) @ suspect.whitening.T)
+    return tree
 
 
 def _alignment(
