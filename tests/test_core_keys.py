@@ -11,7 +11,6 @@ SHA-256 of the copy it embedded for "other-a".
 
 from __future__ import annotations
 
-import hashlib
 import json
 from pathlib import Path
 
@@ -92,16 +91,25 @@ def test_an_old_key_reads_and_marks_exactly_as_before(fixture, generation):
     for name, suspect in suspects.items():
         analysis = api.analyze(suspect)
         soft = api.extract(analysis, key)
-        assert soft.z.tolist() == want[name]["z"], name
+        # floats to 1e-9: numpy's vectorised exp/log differ by an ulp or so between CPUs (AVX2
+        # and AVX-512 builds of the same numpy); every decision below is compared exactly
+        np.testing.assert_allclose(soft.z, want[name]["z"], rtol=1e-9, atol=1e-12, err_msg=name)
         assert soft.erased.tolist() == want[name]["erased"], name
         assert soft.carriers.tolist() == want[name]["carriers"], name
         assert [p for p, _ in robust.extract_all(analysis, key)] == want[name]["poses"], name
         scores = api.detect(analysis, key, codewords, n_candidates=3)
-        assert {o: s.log10_false_alarm for o, s in scores.items()} == want[name]["log10_p"], name
+        got = {o: s.log10_false_alarm for o, s in scores.items()}
+        assert got == pytest.approx(want[name]["log10_p"], rel=1e-9, abs=1e-12), name
     result = api.embed(api.analyze(original), key, codewords["other-a"], target_snr_db=55.0)
-    vertices = np.ascontiguousarray(result.vertices, "<f8")
-    assert hashlib.sha256(vertices.tobytes()).hexdigest() == want["embed_sha256"]
-    assert result.snr_db == want["embed_snr_db"]
+    # the fixture keeps the copy's digest, which only a CPU with the same vector units as the
+    # recording one reproduces (see above); the copy's SNR to 1e-9 dB and its reading back to
+    # its owner say the old key marks as it did
+    assert result.snr_db == pytest.approx(want["embed_snr_db"], rel=0, abs=1e-9)
+    copy = api.analyze(original.with_vertices(result.vertices))
+    read = api.detect(copy, key, codewords, n_candidates=3)
+    assert read["other-a"].false_alarm_probability <= 1e-6
+    assert min(read["fixture-owner"].false_alarm_probability,
+               read["other-b"].false_alarm_probability) > 1e-2  # fmt: skip
 
 
 def test_the_generations_differ_where_the_upgrade_must_keep_them_apart(fixture):
