@@ -127,16 +127,20 @@ class Journal:
         """The jobs of ``job_ids`` this call took (see :meth:`claim`), in one transaction.
 
         Each job is still its own conditional UPDATE, so what a concurrent claim took is not
-        taken twice; one commit for all of them is what a fan-out of several owners saves.
+        taken twice; one commit for all of them is what a fan-out of several owners saves. The
+        rows are locked in ascending id order whatever the caller's order, so two claims of
+        overlapping groups wait for each other instead of deadlocking (PostgreSQL aborts one of
+        two transactions that lock the same rows in opposite orders).
         """
         now = utcnow()
-        claimed: list[int] = []
+        wanted = list(dict.fromkeys(job_ids))
+        taken: set[int] = set()
         with self.database.write() as session:
-            for job_id in dict.fromkeys(job_ids):
+            for job_id in sorted(wanted):
                 statement = _claim_statement(job_id, worker, lease, now)
                 if int(getattr(session.execute(statement), "rowcount", 0) or 0) == 1:
-                    claimed.append(job_id)
-        return claimed
+                    taken.add(job_id)
+        return [job_id for job_id in wanted if job_id in taken]
 
     def touch_many(self, job_ids: Iterable[int], worker: str) -> int:
         """Heartbeat of several running jobs ``worker`` holds; returns how many it still holds."""
