@@ -89,3 +89,21 @@ def limit_threads() -> None:
     """One BLAS/OpenMP thread per process (call before numpy is imported in workers)."""
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
+
+
+PACKAGES = ("core", "db", "pipeline", "plugins", "testing")  # the meshmark package's folders
+
+
+def revision_tree(rev: str, into: Path) -> Path:
+    """A directory whose ``meshmark`` package is revision ``rev``'s code (for PYTHONPATH): the
+    before side of a bench that times two revisions in one run."""
+    import subprocess
+
+    archive = subprocess.run(["git", "-C", str(REPO), "archive", rev], check=True,
+                             capture_output=True).stdout  # fmt: skip
+    subprocess.run(["tar", "-x", "-C", str(into)], input=archive, check=True)
+    pkg = into / "pkg" / "meshmark"
+    pkg.mkdir(parents=True)
+    for name in PACKAGES:
+        (pkg / name).symlink_to(into / name)
+    return into / "pkg"

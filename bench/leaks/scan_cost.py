@@ -29,7 +29,9 @@ import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
-PACKAGES = ("core", "db", "pipeline", "plugins", "testing")
+sys.path.insert(0, str(REPO / "bench"))  # bench/common.py
+from common import revision_tree  # noqa: E402
+
 SUSPECTS = ("unrelated scene", "unmarked asset", "crop30 re-posed")
 
 
@@ -112,18 +114,6 @@ def measure(profile: bool = False) -> dict:
     return out
 
 
-def _tree_of(rev: str, into: Path) -> Path:
-    """A directory whose ``meshmark`` package is revision ``rev``'s code (for PYTHONPATH)."""
-    archive = subprocess.run(["git", "-C", str(REPO), "archive", rev], check=True,
-                             capture_output=True).stdout  # fmt: skip
-    subprocess.run(["tar", "-x", "-C", str(into)], input=archive, check=True)
-    pkg = into / "pkg" / "meshmark"
-    pkg.mkdir(parents=True)
-    for name in PACKAGES:
-        (pkg / name).symlink_to(into / name)
-    return into / "pkg"
-
-
 def _worker(pythonpath: str | None) -> dict:
     env = dict(os.environ)
     env.pop("PYTHONPATH", None)
@@ -143,7 +133,7 @@ def compare(rev: str, rounds: int) -> str:
     runs: dict[str, list[dict]] = {rev: [], "this tree": []}
     loads = []
     with tempfile.TemporaryDirectory() as tmp:
-        base = _tree_of(rev, Path(tmp))
+        base = revision_tree(rev, Path(tmp))
         for _ in range(rounds):
             for name, path in ((rev, str(base)), ("this tree", None)):
                 loads.append(os.getloadavg()[0])
