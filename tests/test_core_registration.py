@@ -366,3 +366,20 @@ def test_a_scene_sampled_at_the_cap_is_also_described_part_by_part(blob, blob_re
     assert min(errors) < TOLERANCE
     small = describe_suspect(blob)
     assert part_features(blob, small) == []  # not capped: nothing more to describe
+
+
+def test_a_noisy_cropped_moved_copy_registers_past_the_fixed_residual_gate(blob, blob_reference):
+    """Noise of 2 % of the radius alone keeps the right alignment's residual above MAX_RMSE: the
+    gate relative to the suspect's own roughness accepts it; an unrelated noisy mesh gives none."""
+    from meshmark.core.registration import align
+
+    leak = with_noise(make_leak(blob, "a", 13, 0.3), 0.02, 0, blob)
+    suspect = describe_suspect(leak.mesh)
+    found = register(blob_reference, suspect)
+    assert found, "no alignment"
+    best = min(found, key=lambda a: registration_error(a.matrix, leak, blob))
+    assert registration_error(best.matrix, leak, blob) < 0.1  # a wrong alignment is off ~2 radii
+    assert best.rmse > align.MAX_RMSE  # the fixed gate alone refused it
+    other = shapes.blob(5, seed=5)
+    unrelated = with_noise(make_leak(other, "a", 2, 0.3), 0.02, 0, other)
+    assert register(blob_reference, describe_suspect(unrelated.mesh)) == []

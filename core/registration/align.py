@@ -14,7 +14,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
-from meshmark.core.registration import icp, ransac
+from meshmark.core.registration import icp, ransac, roughness
 from meshmark.core.registration.features import VOXEL
 from meshmark.core.registration.reference import LADDER, Reference
 from meshmark.core.registration.suspect import SuspectFeatures
@@ -32,6 +32,11 @@ MIN_COVERAGE = 0.25  # fraction of the reference's points an alignment must expl
 MAX_RMSE = 0.004  # its point-to-plane residual, in reference radii, over the best TRIMMED of
 TRIMMED = 0.95  # the pairs: where a crop sits on a scene's ground the few pairs at the contact
 # (within the refinement's match distance, normals agreeing) would otherwise dominate it
+ROUGH_FACTOR = 2.0  # a noisy suspect's residual may be this multiple of its own roughness at the
+# points the alignment reached (a clean point against a noisy face's plane, vs a noisy point
+# against a smooth local plane: the right alignment's is 1.3-1.6 times it, bench/leaks/GATE.md)
+ROUGH_CEILING = 0.5 * icp.MATCH * VOXEL / np.sqrt(3.0)  # but at most half the residual of pairs
+# unrelated but within the refinement's match distance (uniform in it): a wrong alignment's
 SAME = 2.0  # alignments whose images of the reference differ less (voxels) are one
 SAME_START = 8.0  # a hypothesis this near (voxels) an alignment already refined is not refined
 MAX_STRETCH = 4.5  # largest ratio of per-axis scales an axis-scaled alignment may have
@@ -148,24 +153,44 @@ def _refine_all(
         scales = fit.map.scales
         if not (fit.coverage >= MIN_COVERAGE and np.isfinite(fit.rmse)):
             continue
-        fit = replace(fit, rmse=_trimmed_rmse(reference, suspect, fit))
-        if not fit.rmse <= MAX_RMSE or scales.max() > MAX_STRETCH * scales.min():
+        rmse, rows = _trimmed_rmse(reference, suspect, fit)
+        fit = replace(fit, rmse=rmse)
+        if not fit.rmse <= _gate(reference, suspect, fit, rows):
+            continue
+        if scales.max() > MAX_STRETCH * scales.min():
             continue
         fits.append((fit, axes))
 
 
-def _trimmed_rmse(reference: Reference, suspect: SuspectFeatures, fit: icp.Fit) -> float:
+def _gate(
+    reference: Reference, suspect: SuspectFeatures, fit: icp.Fit, rows: np.ndarray
+) -> float:
+    """The largest residual (reference radii) accepted for ``fit``: ``MAX_RMSE``, or for a
+    rough suspect ``ROUGH_FACTOR`` times its roughness at the sample points ``rows`` the
+    alignment reached (noise alone keeps the right alignment's residual above a fixed
+    threshold), never above ``ROUGH_CEILING``."""
+    if fit.rmse <= MAX_RMSE:
+        return MAX_RMSE
+    unit = float(np.cbrt(abs(np.linalg.det(fit.map.linear))))
+    floor = roughness.floor(suspect.sample.points, suspect.tree, rows, TRIMMED)
+    floor = floor / unit / reference.radius
+    return max(MAX_RMSE, min(ROUGH_FACTOR * floor, ROUGH_CEILING))
+
+
+def _trimmed_rmse(
+    reference: Reference, suspect: SuspectFeatures, fit: icp.Fit
+) -> tuple[float, np.ndarray]:
     """The point-to-plane residual (reference radii) of the best ``TRIMMED`` of the reference
-    points ``fit`` found present."""
+    points ``fit`` found present, and the suspect sample points they were paired with."""
     X = np.asarray(reference.points, np.float64)[fit.present]
     if len(X) == 0:
-        return float("inf")
+        return float("inf"), np.zeros(0, np.int64)
     y = fit.map.apply(X)
     _, idx = suspect.tree.query(y)
     r = np.abs(np.sum(suspect.sample.normals[idx] * (y - suspect.sample.points[idx]), axis=1))
     r = np.sort(r)[: max(1, int(TRIMMED * len(r)))]
     unit = float(np.cbrt(abs(np.linalg.det(fit.map.linear))))
-    return float(np.sqrt(np.mean(r**2))) / unit / reference.radius
+    return float(np.sqrt(np.mean(r**2))) / unit / reference.radius, idx
 
 
 def _whitened_starts(
