@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-NEIGHBOURS = 12  # suspect sample points in each local plane fit (the dense sample's spacing:
-# about one reference voxel at the refinement's scale)
+NEIGHBOURS = 12  # suspect sample points in each local plane fit: the nearest few, so that the
+# surface's own curvature adds little (a clean blob's roughness is ~1e-3 radii, bench/leaks/GATE.md)
 
 
 def floor(points: np.ndarray, tree: cKDTree, rows: np.ndarray, trimmed: float) -> float:
