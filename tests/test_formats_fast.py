@@ -126,6 +126,31 @@ def test_truncated_triangle_ply_is_a_corrupt_file(tmp_path):
         read_mesh(tmp_path / "cut.ply")
 
 
+def test_an_ascii_list_length_beyond_its_line_is_refused_before_allocating(tmp_path):
+    """A face line claiming 149,517,030 indices (the fuzzer's out-of-memory find: 3.5 GB for a
+    3 KB file) is refused with a one-line error, allocating about what the file holds."""
+    import tracemalloc
+
+    mesh = icosphere(1)
+    lines = ["ply", "format ascii 1.0", f"element vertex {len(mesh.vertices)}",
+             "property float x", "property float y", "property float z",
+             f"element face {len(mesh.faces)}", "property list uchar int vertex_indices",
+             "end_header"]  # fmt: skip
+    lines += [" ".join(repr(float(c)) for c in v) for v in mesh.vertices]
+    lines += [f"3 {a} {b} {c}" for a, b, c in mesh.faces]
+    lines[len(lines) - len(mesh.faces) + 5] = "149517030 0 1 2"
+    (tmp_path / "long.ply").write_text("\n".join(lines) + "\n")
+    tracemalloc.start()
+    try:
+        with pytest.raises(CorruptFileError) as err:
+            read_mesh(tmp_path / "long.ply")
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert "\n" not in str(err.value)
+    assert peak < 64 << 20, peak
+
+
 def test_write_ply_mesh_writes_plyfiles_bytes_and_reads_back(tmp_path):
     mesh = icosphere(2)
     write_ply_mesh(tmp_path / "m.ply", mesh.vertices, mesh.faces)

@@ -226,6 +226,8 @@ def _read_text(ply: PlyData, raw: bytes, offset: int) -> np.ndarray | None:
                 k = parse_ints(buf, starts[at], ends[at])
                 if len(k) and k.min() < 0:
                     raise NotPlain("negative list length")
+                if np.any(at + 1 + k > head + count):  # before allocating what k claims
+                    raise NotPlain("a list longer than its line")
                 list_lengths = k
                 corner = np.repeat(at + 1, k) + ramp(k)
                 values = _parse_column(raw, buf, starts[corner], ends[corner], p.val_dtype)
