@@ -257,9 +257,9 @@ class _SnrModel:
 
     Every vertex moves along its cell's normal by its window times the cell's shift, so the mark's
     energy is exact given the shifts; a shift is its cell's distance to its target coset (exact,
-    jumps and all) over the cell's gain (measured once, read as the detector reads: it barely
-    depends on the step). The pose
-    restoration is applied as :func:`mark` applies it; it moves every cell's patch by an affine
+    jumps and all) over the cell's gain, computed once with the windows the detector reads
+    (docs/DESIGN.md, "QIM and its calibration"). The pose restoration is applied as
+    :func:`mark` applies it; it moves every cell's patch by an affine
     map, which moves the patch's offset by the map's normal component at the patch's mean point
     (to first order), and the next round's shifts undo that. What the fixed-point steps and the
     read-back add is not predicted: the trials measure it.
@@ -301,7 +301,8 @@ class _SnrModel:
         per_step = comp**2 / 12.0 * float(energy.sum())  # mean energy at gain 1, per step^2
         guess = float(np.sqrt(self.signal / 10.0 ** (aim_db / 10.0) / max(per_step, 1e-300)))
         # the gain the fixed-point steps converge on: read with the windows where the moved
-        # samples are (measured_gain keeps them where they were, and reads up to ~0.3 dB high)
+        # samples are (measured_gain keeps them where they were, which reads high:
+        # bench/speed/RESULTS.md, "The QIM step's calibration")
         shifted = kernels.normal_move(plan.u0, np.full(len(plan.S0), guess), *plan.layout,
                                       plan.cells.normals, out=self.buffers[0])  # fmt: skip
         self.gain = (statistics(shifted, plan.faces, plan.area, plan.cells)[1] - plan.S0) / guess
