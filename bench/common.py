@@ -107,3 +107,18 @@ def revision_tree(rev: str, into: Path) -> Path:
     for name in PACKAGES:
         (pkg / name).symlink_to(into / name)
     return into / "pkg"
+
+
+def worker_run(script: str, pythonpath: str | None) -> dict:
+    """The JSON ``script --worker`` prints last, run in a fresh process whose ``meshmark`` is
+    the tree at ``pythonpath`` (a :func:`revision_tree`), or the installed one if None."""
+    import json
+    import subprocess
+
+    env = dict(os.environ)
+    env.pop("PYTHONPATH", None)
+    if pythonpath:
+        env["PYTHONPATH"] = pythonpath
+    done = subprocess.run([sys.executable, script, "--worker"], env=env, check=True,
+                          capture_output=True, text=True)  # fmt: skip
+    return json.loads(done.stdout.strip().splitlines()[-1])

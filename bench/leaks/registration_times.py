@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -25,7 +24,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO / "bench"))  # bench/common.py
-from common import revision_tree  # noqa: E402
+from common import revision_tree, worker_run  # noqa: E402
 
 
 def _best(f, n: int = 3):
@@ -69,17 +68,6 @@ def measure() -> dict[str, float | int]:
     return out
 
 
-def _worker(pythonpath: str | None) -> dict:
-    env = dict(os.environ)
-    if pythonpath:
-        env["PYTHONPATH"] = pythonpath
-    else:
-        env.pop("PYTHONPATH", None)
-    done = subprocess.run([sys.executable, __file__, "--worker"], env=env, check=True,
-                          capture_output=True, text=True)  # fmt: skip
-    return json.loads(done.stdout.strip().splitlines()[-1])
-
-
 def compare(rev: str, rounds: int) -> str:
     import numpy as np
 
@@ -93,7 +81,7 @@ def compare(rev: str, rounds: int) -> str:
         for _ in range(rounds):
             for name, path in ((rev, str(base)), ("this tree", None)):
                 loads.append(os.getloadavg()[0])
-                runs[name].append(_worker(path))
+                runs[name].append(worker_run(__file__, path))
     keys = [k for k in runs[rev][0] if not k.startswith("alignments")]
     end = os.getloadavg()
     lines = [

@@ -22,7 +22,6 @@ import io
 import json
 import os
 import pstats
-import subprocess
 import sys
 import tempfile
 import time
@@ -30,7 +29,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO / "bench"))  # bench/common.py
-from common import revision_tree  # noqa: E402
+from common import revision_tree, worker_run  # noqa: E402
 
 SUSPECTS = ("unrelated scene", "unmarked asset", "crop30 re-posed")
 
@@ -114,16 +113,6 @@ def measure(profile: bool = False) -> dict:
     return out
 
 
-def _worker(pythonpath: str | None) -> dict:
-    env = dict(os.environ)
-    env.pop("PYTHONPATH", None)
-    if pythonpath:
-        env["PYTHONPATH"] = pythonpath
-    done = subprocess.run([sys.executable, __file__, "--worker"], env=env, check=True,
-                          capture_output=True, text=True)  # fmt: skip
-    return json.loads(done.stdout.strip().splitlines()[-1])
-
-
 def compare(rev: str, rounds: int) -> str:
     import numpy as np
 
@@ -137,7 +126,7 @@ def compare(rev: str, rounds: int) -> str:
         for _ in range(rounds):
             for name, path in ((rev, str(base)), ("this tree", None)):
                 loads.append(os.getloadavg()[0])
-                runs[name].append(_worker(path))
+                runs[name].append(worker_run(__file__, path))
     end = os.getloadavg()
     lines = [
         "# Scan cost of suspects that pay the registration stage (bench/leaks/scan_cost.py)",
