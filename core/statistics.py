@@ -43,7 +43,12 @@ class SoftBits:
 
 @dataclass(frozen=True)
 class MatchScore:
-    """One candidate's evidence, as the public contract names it."""
+    """One candidate's evidence, as the public contract names it.
+
+    ``colluders``: the other owners whose codewords' share was taken out of the reading before
+    this one was compared (:mod:`meshmark.core.robust.collusion`); empty when the candidate was
+    scored as the suspect's only source. The bits and the probability are those of the reading
+    compared."""
 
     bits_total: int
     bits_agree: int
@@ -51,6 +56,7 @@ class MatchScore:
     bit_accuracy: float
     false_alarm_probability: float
     log10_false_alarm: float
+    colluders: tuple[str, ...] = ()
 
 
 SOFT_GRID = 16384  # weight levels in all: the exact tail costs O(bits x SOFT_GRID)

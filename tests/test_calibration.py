@@ -244,35 +244,54 @@ def test_the_predicted_snr_is_what_the_trial_embedding_reads(mesh_index: int) ->
 
 
 N_COLLUSION_WRONG = 1200
+CUSTOMERS = ("alice", "bob", "carol", "dave", "erin")
 
 
 @pytest.fixture(scope="module")
-def collusion_probabilities() -> tuple[np.ndarray, float, float]:
-    """The average of three owners' copies, scored with colluder hypotheses
-    (core.robust.reading.detect, ``colluders`` = 4): the innocent owners' probabilities, and the
-    best colluder's with and without those hypotheses."""
+def collusion_probabilities() -> dict[int, tuple[np.ndarray, np.ndarray, float, float]]:
+    """Averages of the first 2, 3 and 4 of five customers' copies, scored as the product scores
+    them (api.detect: colluder hypotheses by default) against the five customers and 1,200
+    random codewords: per average, the innocents' probabilities (random codewords and the
+    customers not averaged, whose copies exist but were not used), the issued innocents' alone,
+    and the best colluder's with the default and with the single-owner score alone."""
     from meshmark.core.robust.reading import detect
 
     rng = np.random.default_rng(20261219)
     original_analysis = analysis_of(blob(subdivisions=5, seed=13))
     key = api.create_key(original_analysis)
-    guilty = {o: owner_codeword(key.secret, o, key.n_bits) for o in ("alice", "bob", "carol")}
-    copies = [api.embed(original_analysis, key, c).vertices for c in guilty.values()]
-    average = api.analyze(Mesh.from_arrays(np.mean(copies, axis=0), original_analysis.mesh.faces))
-    codewords = {**guilty, **random_codewords(rng, N_COLLUSION_WRONG, key.n_bits, "w")}
-    scores = detect(average, key, codewords, 1, colluders=4)
-    plain = detect(average, key, guilty, 1)
-    innocent = np.array([s.false_alarm_probability for o, s in scores.items() if o not in guilty])
-    return (innocent, min(scores[o].false_alarm_probability for o in guilty),
-            min(plain[o].false_alarm_probability for o in guilty))  # fmt: skip
+    issued = {o: owner_codeword(key.secret, o, key.n_bits) for o in CUSTOMERS}
+    copies = [api.embed(original_analysis, key, c).vertices for c in issued.values()]
+    out = {}
+    for k in (2, 3, 4):
+        average = api.analyze(
+            Mesh.from_arrays(np.mean(copies[:k], axis=0), original_analysis.mesh.faces)
+        )
+        guilty = CUSTOMERS[:k]
+        codewords = {**issued, **random_codewords(rng, N_COLLUSION_WRONG, key.n_bits, f"w{k}-")}
+        scores = api.detect(average, key, codewords, n_candidates=1)
+        plain = detect(average, key, codewords, 1, colluders=1)
+        innocent = np.array(
+            [s.false_alarm_probability for o, s in scores.items() if o not in guilty]
+        )
+        customers = np.array([scores[o].false_alarm_probability for o in CUSTOMERS[k:]])
+        out[k] = (innocent, customers, min(scores[o].false_alarm_probability for o in guilty),
+                  min(plain[o].false_alarm_probability for o in guilty))  # fmt: skip
+    return out
 
 
-def test_colluder_hypotheses_name_a_colluder_and_stay_calibrated(collusion_probabilities) -> None:
-    """Three colluders' average: the colluder hypotheses score the best colluder better than the
-    single-owner score does (and name one), no innocent matches, and the innocents' rate stays
-    within the binomial margin at every level."""
-    innocent, colluder, plain = collusion_probabilities
-    assert colluder < plain and colluder <= MATCH_THRESHOLD
+@pytest.mark.parametrize("k", [2, 3, 4])
+def test_an_average_names_a_colluder_and_never_another_customer(
+    collusion_probabilities, k: int
+) -> None:
+    """The average of k customers' copies: the default score names a colluder (better than the
+    single-owner score from three copies on), never a customer whose copy was not averaged
+    (they hold copies of the same asset), and the innocents' rate stays within the binomial
+    margin at every level."""
+    innocent, customers, colluder, plain = collusion_probabilities[k]
+    assert colluder <= MATCH_THRESHOLD
+    if k >= 3:
+        assert colluder < plain
+    assert customers.min() > MATCH_THRESHOLD
     assert len(innocent) >= 1000 and innocent.min() > MATCH_THRESHOLD
     for level in LEVELS:
         count = int(np.count_nonzero(innocent <= level))

@@ -4,6 +4,7 @@ same figures the scan reports (robust.read_cells, statistics.null_distribution).
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -42,8 +43,9 @@ def test_read_cells_reads_the_pose_and_score_detect_reports(marked, attack):
     for owner in OWNERS:
         reading = robust.read_cells(analysis, key, codewords, owner, 3, stop_below=1e-6)
         assert reading is not None
-        again = score(reading.soft, codewords[owner], reading.tries)
-        assert again == scores[owner]
+        assert reading.score == scores[owner]
+        again = score(reading.scored, codewords[owner], reading.tries)
+        assert replace(again, colluders=scores[owner].colluders) == scores[owner]
     if attack == "reposed":
         assert reading.pose.startswith("own")
 
@@ -83,15 +85,17 @@ def test_an_unrelated_model_reads_nothing_or_disagrees(marked):
     if reading is None:
         assert scores["bob"].bits_total == 0
     else:
-        assert score(reading.soft, codewords["bob"], reading.tries) == scores["bob"]
+        assert reading.score == scores["bob"]
+        again = score(reading.scored, codewords["bob"], reading.tries)
+        assert replace(again, colluders=scores["bob"].colluders) == scores["bob"]
 
 
 def test_null_distribution_is_the_one_the_score_comes_from(marked):
     mesh, key, codewords = marked
     analysis = api.analyze(attacks.add_noise(mesh, 0.003, seed=4))
     reading = robust.read_cells(analysis, key, codewords, "bob", 3)
-    null = null_distribution(reading.soft, codewords["bob"], reading.tries)
-    assert null.score == score(reading.soft, codewords["bob"], reading.tries)
+    null = null_distribution(reading.scored, codewords["bob"], reading.tries)
+    assert null.score == score(reading.scored, codewords["bob"], reading.tries)
     assert null.pmf.sum() == pytest.approx(1.0, abs=1e-12)
     assert len(null.pmf) == int(null.weights.sum()) + 1
     tail = null.log10_tail()[null.observed] + math.log10(reading.tries)

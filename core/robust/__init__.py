@@ -17,6 +17,9 @@ recorded in docs/DESIGN.md (the paper's own two-plane relation is the ``paper`` 
   per asset from the target SNR (:mod:`.embedding`).
 * **Several poses are tried at extraction**, each a hypothesis counted in the Bonferroni
   correction (:mod:`.poses`, :mod:`.reading`).
+* **Every owner is also scored as one of 2-4 colluders** who averaged their copies, the others'
+  share taken out of the reading first, and the hypotheses counted in the correction
+  (:mod:`.collusion`).
 
 Known limits (bench/paper/RESULTS.md): uniform noise of 1 % of the mean radius and more at the
 paper's SNR; 90 % simplification; a copy both cropped and re-posed or rescaled leaves no pose
@@ -25,6 +28,7 @@ that the suspect and the key alone recover.
 
 from meshmark.core.robust.analysis import PROFILE, RobustAnalysis, analyze
 from meshmark.core.robust.cells import Reader, lattice_of, reader_of
+from meshmark.core.robust.collusion import DEFAULT_COLLUDERS
 from meshmark.core.robust.embedding import (
     EmbeddingPlan,
     calibrate_key,
@@ -52,6 +56,7 @@ from meshmark.core.robust.reading import detect, extract, extract_all, read_pose
 
 __all__ = [
     "DEFAULTS",
+    "DEFAULT_COLLUDERS",
     "LAYOUT",
     "PROFILE",
     "SCHEMA",

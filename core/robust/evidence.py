@@ -12,6 +12,12 @@ from meshmark.core.profile import Analysis
 from meshmark.core.robust import informed
 from meshmark.core.robust.analysis import c_order, own, sample_area
 from meshmark.core.robust.cells import reader_of, statistics
+from meshmark.core.robust.collusion import (
+    DEFAULT_COLLUDERS,
+    hypothesis_factor,
+    owner_scores,
+    residual,
+)
 from meshmark.core.robust.key import read_key, stored_pose
 from meshmark.core.robust.poses import (
     original_frame_hypothesis,
@@ -20,7 +26,7 @@ from meshmark.core.robust.poses import (
     samples,
 )
 from meshmark.core.robust.reading import SOFT_SCALE, read_pose, smoothing_trend
-from meshmark.core.statistics import SoftBits, score_many
+from meshmark.core.statistics import MatchScore, SoftBits
 
 
 @dataclass(frozen=True)
@@ -31,18 +37,24 @@ class CellReading:
     ``coordinates`` (n, 3) the suspect's vertices in the key's canonical frame under that pose;
     ``axis_scale`` (3,) the original's standard deviation along each canonical axis
     (``coordinates * axis_scale`` is the suspect undistorted, in the original's units);
-    ``soft`` the pose's :func:`read_pose`; ``tries`` the Bonferroni factor its scores carry
-    (candidates x :func:`pose_count`); per table cell (c,): ``centres`` (c, 3) canonical,
-    ``cell_bits`` the bit it carries, ``reliability`` in [0, 1] (0: not read), ``vote`` in
-    [-3, 3] (positive reads bit 1), ``contribution`` each cell's share of its bit's z (they sum
-    to ``soft.z`` per bit, blind or informed); ``expected`` (n_bits,) bool the owner's codeword;
-    ``vertex_cell`` (n,) the table cell of each vertex (-1: in none).
+    ``soft`` the pose's :func:`read_pose`; ``score`` the owner's score (``detect``'s);
+    ``scored`` the reading that score compares with the owner's codeword (``soft``, or under a
+    colluder hypothesis ``soft`` less the other colluders' share: :func:`.collusion.residual`);
+    ``tries`` the factor its exact tail is multiplied by (candidates x :func:`pose_count`, over
+    the hypothesis's share of the budget: :func:`.collusion.hypothesis_factor`); per table cell
+    (c,): ``centres`` (c, 3) canonical, ``cell_bits`` the bit it carries, ``reliability`` in
+    [0, 1] (0: not read), ``vote`` in [-3, 3] (positive reads bit 1), ``contribution`` each
+    cell's share of its bit's z (they sum to ``soft.z`` per bit, blind or informed);
+    ``expected`` (n_bits,) bool the owner's codeword; ``vertex_cell`` (n,) the table cell of
+    each vertex (-1: in none).
     """
 
     pose: str
     coordinates: np.ndarray
     axis_scale: np.ndarray
     soft: SoftBits
+    score: MatchScore
+    scored: SoftBits
     tries: int
     centres: np.ndarray
     cell_bits: np.ndarray
@@ -67,11 +79,12 @@ def read_cells(
     n_candidates: int = 1,
     stop_below: float | None = None,
     in_original_frame: bool = False,
+    colluders: int = DEFAULT_COLLUDERS,
 ) -> CellReading | None:
     """The reading :func:`detect` (same arguments) scores best for ``owner``, cell by cell: the
-    same poses in the same order, the same early stop, so its score is the one ``detect``
-    returned (tested). None for a suspect no pose of the key's table fills. The cells' votes
-    sum to the pose's :func:`read_pose` z (tested)."""
+    same poses in the same order, the same hypotheses, the same early stop, so its score is the
+    one ``detect`` returned (tested). None for a suspect no pose of the key's table fills. The
+    cells' votes sum to the pose's :func:`read_pose` z (tested)."""
     mine, key = own(analysis), read_key(key)
     faces = c_order(mine.mesh.faces)
     tries = n_candidates * (1 if in_original_frame else pose_count(mine))
@@ -86,15 +99,17 @@ def read_cells(
     for name, u, area, signs in hypotheses:
         su, split_faces, sarea = samples(mine, key, u, faces, area)
         soft = read_pose(su, split_faces, key, reader, sarea, signs)
-        scores = score_many(soft, expected, tries)
-        if best is None or scores[index].log10_false_alarm < best[0]:
-            best = (scores[index].log10_false_alarm, name, u, su, split_faces, sarea, signs, soft)
+        scores = owner_scores(soft, expected, owners, tries, colluders)
+        if best is None or scores[index].log10_false_alarm < best[0].log10_false_alarm:
+            best = (scores[index], name, u, su, split_faces, sarea, signs, soft)
         least = min(least, *(s.false_alarm_probability for s in scores))
         if stop_below is not None and least <= stop_below:
             break
     if best is None:
         return None
-    _, name, u, su, split_faces, sarea, signs, soft = best
+    score, name, u, su, split_faces, sarea, signs, soft = best
+    others = [owners.index(o) for o in score.colluders]
+    factor = hypothesis_factor(tries, len(owners), colluders, len(others) + 1)
     cells = reader.cells if signs is None else reader.cells.flipped(signs)
     su = np.ascontiguousarray(su, np.float64)
     sarea = sample_area(su, split_faces) if sarea is None else sarea
@@ -127,7 +142,9 @@ def read_cells(
         coordinates=np.asarray(coordinates, np.float64),
         axis_scale=1.0 / np.linalg.norm(stored_pose(key).frame, axis=1),
         soft=soft,
-        tries=tries,
+        score=score,
+        scored=residual(soft, expected, others),
+        tries=int(round(factor)),
         centres=reader.cells.centres.copy(),
         cell_bits=reader.table_bits.copy(),
         reliability=reliability,

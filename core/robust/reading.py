@@ -11,6 +11,7 @@ from meshmark.core.profile import Analysis
 from meshmark.core.robust import informed
 from meshmark.core.robust.analysis import RobustAnalysis, c_order, own, sample_area
 from meshmark.core.robust.cells import Cells, Reader, reader_of, statistics
+from meshmark.core.robust.collusion import DEFAULT_COLLUDERS, owner_scores
 from meshmark.core.robust.key import read_key
 from meshmark.core.robust.poses import (
     original_frame_hypothesis,
@@ -18,12 +19,11 @@ from meshmark.core.robust.poses import (
     pose_hypotheses,
     samples,
 )
-from meshmark.core.statistics import MatchScore, SoftBits, score_many
+from meshmark.core.statistics import MatchScore, SoftBits
 
 SOFT_SCALE = 3.0  # a cell exactly on a coset reads as a vote of +-3
 TREND_STEPS = 10  # umbrella steps of the smoothing trend (smoothing_trend)
 TREND_LAMBDA = 0.03  # their factor
-SINGLE_SHARE = 0.5  # with colluder hypotheses: the single-owner score's share of the budget
 
 
 def read_pose(
@@ -108,62 +108,6 @@ def extract(analysis: Analysis, key: AssetKey) -> SoftBits:
     return max(readings, key=lambda item: np.mean(np.abs(item[1].z)))[1]
 
 
-def colluder_scores(
-    soft: SoftBits, expected: np.ndarray, single: list[MatchScore], k: int, tries: float
-) -> list[MatchScore]:
-    """Each owner's score as one of ``k`` colluders who averaged their copies: the reading less
-    what the other ``k - 1`` most likely colluders explain, compared with the owner's codeword.
-
-    For owner j: C = the ``k - 1`` other owners with the best ``single`` scores, s_C the sum of
-    their codewords' signs, ``gamma`` >= 0 the least-squares weight of s_C in ``z``, and j is
-    scored on the residual ``z - gamma s_C`` (each bit weighted by its |residual|). An average of
-    k copies reads about the mean of the k codewords in every bit; once the others are taken out,
-    what is left is j's own share, so j's agreement is no longer diluted by the bits where the
-    others outvote it (three colluders: sqrt(3) times the single score's deflection). The
-    residual is a function of the suspect and of the other owners' codewords only: for an
-    innocent j its codeword is uniform and independent of both, so the exact tail of
-    :mod:`meshmark.core.statistics` holds unchanged, whoever the colluders are."""
-    expected = np.atleast_2d(np.asarray(expected, bool))
-    signs = np.where(expected, 1.0, -1.0)
-    signs[:, soft.erased] = 0.0
-    order = sorted(range(len(single)), key=lambda i: (single[i].log10_false_alarm, i))
-    out = []
-    for j in range(len(expected)):
-        others = [i for i in order if i != j][: k - 1]
-        s_c = signs[others].sum(axis=0) if others else np.zeros(expected.shape[1])
-        norm = float(s_c @ s_c)
-        gamma = max(float(soft.z @ s_c) / norm, 0.0) if norm > 0 else 0.0
-        residual = SoftBits(soft.z - gamma * s_c, soft.erased, soft.carriers)
-        out.append(score_many(residual, expected[j : j + 1], 1)[0])
-    return [_corrected(s, tries) for s in out]
-
-
-def _corrected(s: MatchScore, factor: float) -> MatchScore:
-    """``s`` with its probability multiplied by ``factor`` (capped at 1)."""
-    log_p = min(s.log10_false_alarm + float(np.log10(max(factor, 1.0))), 0.0)
-    return MatchScore(s.bits_total, s.bits_agree, s.erasures, s.bit_accuracy, 10.0**log_p, log_p)
-
-
-def _owner_scores(
-    soft: SoftBits, expected: np.ndarray, tries: int, colluders: int
-) -> list[MatchScore]:
-    """Every owner's score under one reading: the single-owner score corrected for ``tries``,
-    or with ``colluders`` > 1 the best of it (given SINGLE_SHARE of the budget) and of the
-    :func:`colluder_scores` for k = 2..colluders (the rest, shared equally): a weighted
-    Bonferroni bound over the hypotheses. A single owner has no one to collude with: its
-    single-owner score alone."""
-    if colluders <= 1 or len(expected) < 2:
-        return score_many(soft, expected, tries)
-    single = score_many(soft, expected, 1)
-    best = [_corrected(s, tries / SINGLE_SHARE) for s in single]
-    factor = tries * (colluders - 1) / (1.0 - SINGLE_SHARE)
-    for k in range(2, colluders + 1):
-        for i, s in enumerate(colluder_scores(soft, expected, single, k, factor)):
-            if s.log10_false_alarm < best[i].log10_false_alarm:
-                best[i] = s
-    return best
-
-
 def detect(
     analysis: Analysis,
     key: AssetKey,
@@ -171,17 +115,16 @@ def detect(
     n_candidates: int,
     stop_below: float | None = None,
     in_original_frame: bool = False,
-    colluders: int = 1,
+    colluders: int = DEFAULT_COLLUDERS,
 ) -> dict[str, MatchScore]:
     """Best score of each owner over the pose hypotheses, Bonferroni-corrected for all
     ``pose_count`` of them whether tried or not; with ``stop_below``, the poses after the first
     whose best owner reaches that probability are not tried (the bound stays valid: it already
     counts them). ``in_original_frame``: the suspect's vertices are already in its original's
     frame (registered to it): read that one pose only, corrected for ``n_candidates`` alone.
-    ``colluders`` > 1: each owner is also scored as one of 2..``colluders`` colluders who
-    averaged their copies (:func:`colluder_scores`; the correction then also counts those
-    hypotheses). :func:`meshmark.core.robust.evidence.read_cells` reproduces the scores of
-    ``colluders`` = 1."""
+    Each owner is also scored as one of 2..``colluders`` customers who averaged their copies
+    (:mod:`.collusion`; the correction counts those hypotheses; 1: the single-owner score
+    alone). :func:`meshmark.core.robust.evidence.read_cells` reproduces every score."""
     mine, key = own(analysis), read_key(key)
     faces = c_order(mine.mesh.faces)
     tries = n_candidates * (1 if in_original_frame else pose_count(mine))
@@ -194,7 +137,8 @@ def detect(
     for _, u, area, signs in hypotheses:
         u, split_faces, split_area = samples(mine, key, u, faces, area)
         soft = read_pose(u, split_faces, key, reader, split_area, signs)
-        for owner, s in zip(owners, _owner_scores(soft, expected, tries, colluders), strict=True):
+        scores = owner_scores(soft, expected, owners, tries, colluders)
+        for owner, s in zip(owners, scores, strict=True):
             if owner not in best or s.log10_false_alarm < best[owner].log10_false_alarm:
                 best[owner] = s
         if (
@@ -204,6 +148,6 @@ def detect(
         ):
             break
     if not best and owners:  # no pose fills the key's table: nothing of the mark to compare
-        best = dict(zip(owners, _owner_scores(_nothing_read(key.n_bits), expected, tries,
-                                              colluders), strict=True))  # fmt: skip
+        nothing = owner_scores(_nothing_read(key.n_bits), expected, owners, tries, colluders)
+        best = dict(zip(owners, nothing, strict=True))
     return best
