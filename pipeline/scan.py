@@ -63,7 +63,9 @@ class Candidate:
     alignment: int | None = None  # read registered, in the asset's alignment number ...
 
     def to_dict(self) -> dict[str, Any]:
-        """CANDIDATE of the public contract, plus ``log10_false_alarm`` and ``registered``."""
+        """CANDIDATE of the public contract, plus ``log10_false_alarm``, ``registered`` and
+        ``colluding_with``: the other owners whose share of an averaged copy was taken out
+        before this one was compared (empty: scored as the file's only source)."""
         return {
             "asset_id": self.asset_id,
             "owner_id": self.owner_id,
@@ -75,6 +77,7 @@ class Candidate:
             "log10_false_alarm": self.score.log10_false_alarm,
             "verdict": self.verdict,
             "registered": self.alignment is not None,
+            "colluding_with": list(self.score.colluders),
         }
 
 
@@ -92,6 +95,15 @@ class ScanResult:
     audit_id: int | None = None  # the audit log's entry (None if it could not be written)
     registration_tests: int = 0  # registration hypotheses planned (0: the stage did not run)
     tests: int = 0  # what a registered candidate's probability is corrected for
+    named: list[Candidate] = field(default_factory=list)  # every match, best first
+
+    @property
+    def collusion(self) -> bool:
+        """More than one owner of one asset named: the file is an average of their copies."""
+        return any(
+            len({c.owner_id for c in self.named if c.asset_id == a}) > 1
+            for a in {c.asset_id for c in self.named}
+        )
 
     @property
     def best(self) -> Candidate | None:
@@ -99,7 +111,9 @@ class ScanResult:
         return self.candidates[0] if self.candidates else None
 
     def to_dict(self) -> dict[str, Any]:
-        """``{"file", "verdict", "best", "candidates"}`` plus how much was tested."""
+        """``{"file", "verdict", "best", "candidates"}`` plus how much was tested, ``named``
+        (every candidate at a match, best first: each its own false-alarm probability) and
+        ``collusion`` (more than one owner of an asset named)."""
         best = self.best
         return {
             "file": str(self.file),
@@ -111,6 +125,8 @@ class ScanResult:
             "skipped_assets": list(self.skipped_assets),
             "registration_tests": self.registration_tests,
             "tests": self.tests,
+            "named": [c.to_dict() for c in self.named],
+            "collusion": self.collusion,
         }
 
 
@@ -246,6 +262,7 @@ def _scan_file(
         skipped_assets=skipped,
         registration_tests=stage.planned,
         tests=stage.n_tests,
+        named=[c for c in candidates if c.verdict == MATCH],
     )
     result = replace(result, audit_id=_audit(repo, result, mode="scan"))
     best = result.best
@@ -394,7 +411,8 @@ def _verify_file(
         if best is not None and best.score.log10_false_alarm < score.log10_false_alarm:
             candidate = best
     result = ScanResult(path, file_sha256, candidate.verdict, [candidate], 1, 1,
-                        registration_tests=stage.planned, tests=stage.n_tests)
+                        registration_tests=stage.planned, tests=stage.n_tests,
+                        named=[candidate] if candidate.verdict == MATCH else [])
     result = replace(result, audit_id=_audit(repo, result, mode="verify"))
     return candidate, result, ScanContext(
         mesh, {key.profile: analysis}, 1, None, stage.n_tests, stage.hypotheses

@@ -1,14 +1,16 @@
-"""Colluder hypotheses (``core.robust.reading.detect(..., colluders=4)``) against the
-single-owner score the product uses, on the same keys and copies.
+"""The product's score (colluder hypotheses, ``core.robust.collusion.DEFAULT_COLLUDERS``) against
+the single-owner score alone (``colluders=1``), on the same keys and copies.
 
 For each model x seed x payload: a key at the default SNR (60 dB) as the product makes it
-(secret ``sha256(model, bits, seed)``), 10 owners' copies; suspects: owner 0's copy, owner 0's
-copy under 1 % and 2 % noise (seed 2009 + seed: what the hypotheses cost a single leak), the
-vertex average of owners 0..k-1's copies for k = 2, 3, 4, and the unmarked original. Each is
-scored against the 10 owners (n_candidates = 10, as the scan's registry of 10 owners; Bonferroni
-over the pose count too) with ``colluders`` = 1 (the product) and 4. Cell: best guilty owner's
--log10 p / best innocent's, worst seed; **bold** = in every seed the guilty owner is at p <= 1e-6
-and every innocent above 1e-2.
+(secret ``sha256(model, bits, seed)``), ``--owners`` owners (10) of whom 4 get copies;
+suspects: owner 0's copy, owner 0's copy under 1 % and 2 % noise (seed 2009 + seed: what the
+hypotheses cost a single leak), the vertex average of owners 0..k-1's copies for k = 2, 3, 4,
+and the unmarked original. Each is scored against every owner (n_candidates = owners, as a
+scan of one asset with that many owners; Bonferroni over the pose count too) with
+``colluders`` = 1 and with detect's default. Cell: best guilty owner's -log10 p / best
+innocent's, worst seed; **bold** = in every seed the guilty owner is at p <= 1e-6 and every
+innocent above 1e-2. Detect time: CPU seconds (process_time) a suspect, median over suspects,
+models and seeds.
 
     python bench/robustness/collusion.py --seeds 2 --bits 64 --out /tmp/collusion.md
 """
@@ -34,10 +36,9 @@ import numpy as np  # noqa: E402
 
 SHAPES = {"blob": ("blob", {"subdivisions": 5}), "rounded_box": ("rounded_box", {})}
 MODELS = ["bunny", "horse", "dragon", "blob", "rounded_box"]
-OWNERS = [f"owner-{i}" for i in range(10)]
 SUSPECTS = ["single", "noise 1 %", "noise 2 %", "collusion 2", "collusion 3", "collusion 4",
             "unmarked"]  # fmt: skip
-READINGS = {"product": 1, "colluders 4": 4}
+READINGS = {"single-owner": 1, "default": None}  # None: detect's default
 
 
 def load(model: str):
@@ -49,12 +50,13 @@ def load(model: str):
     return common.load_mesh(model)
 
 
-def job(model: str, n_bits: int, seed: int) -> dict:
+def job(model: str, n_bits: int, seed: int, n_owners: int = 10) -> dict:
     from meshmark.core import api
     from meshmark.core.hashing import owner_codeword
     from meshmark.core.robust.reading import detect
     from meshmark.testing import attacks
 
+    OWNERS = [f"owner-{i}" for i in range(n_owners)]
     mesh = load(model)
     analysis = api.analyze(mesh)
     secret = hashlib.sha256(f"{model} {n_bits} {seed}".encode()).digest()
@@ -77,13 +79,14 @@ def job(model: str, n_bits: int, seed: int) -> dict:
         a2 = api.analyze(suspect)
         row = {}
         for reading, colluders in READINGS.items():
-            t = time.perf_counter()
-            scores = detect(a2, key, code, len(OWNERS), colluders=colluders)
+            t = time.process_time()
+            kw = {} if colluders is None else {"colluders": colluders}
+            scores = detect(a2, key, code, len(OWNERS), **kw)
             row[reading] = {
                 "guilty": max((-scores[o].log10_false_alarm for o in guilty), default=0.0) + 0.0,
                 "innocent": max(-scores[o].log10_false_alarm for o in OWNERS if o not in guilty)
                 + 0.0,
-                "seconds": time.perf_counter() - t,
+                "seconds": time.process_time() - t,
             }
         out["rows"][name] = row
     return out
@@ -91,7 +94,7 @@ def job(model: str, n_bits: int, seed: int) -> dict:
 
 def render(results: list[dict], args, wall: float, load: str) -> str:
     lines = [
-        "# Colluder hypotheses against the single-owner score (`collusion.py`)",
+        "# The default score (colluder hypotheses) against the single-owner score (`collusion.py`)",
         "",
         f"- command: `{common.command_line()}` (with `MESHMARK_MODELS=/work/shared/models`)",
         f"- date: {common.now()}; revision {common.git_revision()}",
@@ -101,7 +104,7 @@ def render(results: list[dict], args, wall: float, load: str) -> str:
         "",
     ]
     for bits in args.bits:
-        lines += [f"## {bits} bits, 60 dB, {args.seeds} seed(s), 10 owners", ""]
+        lines += [f"## {bits} bits, 60 dB, {args.seeds} seed(s), {args.owners} owners", ""]
         models = [m for m in args.models if any(r["model"] == m for r in results)]
         lines.append("| suspect | reading | " + " | ".join(models) + " |")
         lines.append("|---|---|" + "---|" * len(models))
@@ -120,7 +123,7 @@ def render(results: list[dict], args, wall: float, load: str) -> str:
         for reading in READINGS:
             t = [r["rows"][n][reading]["seconds"] for r in results if r["bits"] == bits
                  for n in SUSPECTS]  # fmt: skip
-            lines.append(f"\n- detect time, {reading}: median {np.median(t):.2f} s a suspect")
+            lines.append(f"- detect CPU time, {reading}: median {np.median(t):.2f} s a suspect")
         lines.append("")
     return "\n".join(lines) + "\n"
 
@@ -131,6 +134,7 @@ def main(argv=None) -> int:
     ap.add_argument("--bits", default="64")
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--owners", type=int, default=10)
     ap.add_argument("--out", type=Path)
     args = ap.parse_args(argv)
     args.models = args.models.split(",")
@@ -139,7 +143,7 @@ def main(argv=None) -> int:
     t = time.perf_counter()
     jobs = [(m, b, s) for b in args.bits for m in args.models for s in range(args.seeds)]
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        results = list(pool.map(job, *zip(*jobs, strict=True)))
+        results = list(pool.map(job, *zip(*jobs, strict=True), [args.owners] * len(jobs)))
     text = render(results, args, time.perf_counter() - t, load)
     print(text)
     if args.out:

@@ -99,8 +99,12 @@ def embed(
 
 def _scan_table(result: ScanResult) -> None:
     best = result.best
+    named = ", ".join(c.owner_id for c in result.named if best and c.asset_id == best.asset_id)
     headline = (
-        f"{result.file}: [bold green]match[/] — asset {best.asset_id}, owner {best.owner_id}"
+        f"{result.file}: [bold green]match[/] — asset {best.asset_id}, owners {named} "
+        "(an average of their copies)"
+        if result.collusion and best is not None
+        else f"{result.file}: [bold green]match[/] — asset {best.asset_id}, owner {best.owner_id}"
         if result.verdict == "match" and best is not None
         else f"{result.file}: [bold]no match[/] ({result.pairs_tested} candidate(s) tested)"
     )

@@ -15,7 +15,7 @@ import math
 import platform
 import socket
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -50,6 +50,11 @@ METHOD_REFERENCES = (
     "(principal axes), each cell's surface offset quantised (QIM); the false-alarm probability "
     "is the exact tail of the confidence-weighted agreement under a uniform random code, "
     "multiplied by the number of candidates and poses tried (Bonferroni).",
+    "Averaged copies: each customer is also scored as one of 2 to 4 customers who averaged "
+    "their copies, the codes of the other most likely contributors taken out of the reading "
+    "first; the single-customer and colluder hypotheses share each candidate's false-alarm "
+    "budget (a weighted Bonferroni bound), so every probability printed bounds the chance of "
+    "naming a customer whose copy was not used.",
 )
 UNREAD_GREY = np.array([0.90, 0.90, 0.90])
 _SUPERSCRIPT = str.maketrans(
@@ -96,6 +101,8 @@ class Evidence:
     references: tuple[str, ...] = METHOD_REFERENCES
     generated_at: str = ""
     notes: list[str] = field(default_factory=list)
+    colluders: list[Row] = field(default_factory=list)  # one per customer named, if several
+    colluders_note: str = ""
 
 
 def plain_probability(p: float, log10_p: float | None = None) -> str:
@@ -127,6 +134,7 @@ class _Reading:
     null: NullDistribution | None
     cells: robust.CellReading | None
     tries: int
+    hypotheses: float = 1.0  # what ``tries`` counts beyond candidates x poses (the hypothesis)
 
 
 def _read_candidate(
@@ -151,8 +159,10 @@ def _read_candidate(
         if cells is None:
             assert isinstance(analysis, robust.RobustAnalysis)
             return _Reading(None, None, context.n_candidates * robust.pose_count(analysis)), key
-        null = null_distribution(cells.soft, expected, cells.tries)
-        return _Reading(null, cells, cells.tries), key
+        null = null_distribution(cells.scored, expected, cells.tries)
+        assert isinstance(analysis, robust.RobustAnalysis)
+        base = context.n_candidates * robust.pose_count(analysis)
+        return _Reading(null, cells, cells.tries, cells.tries / base), key
     soft = api.extract(analysis, key)
     return _Reading(
         null_distribution(soft, expected, context.n_candidates), None, context.n_candidates
@@ -176,8 +186,8 @@ def _read_registered(
     )
     if cells is None:
         return _Reading(None, None, context.n_tests)
-    null = null_distribution(cells.soft, codewords[candidate.owner_id], cells.tries)
-    return _Reading(null, cells, cells.tries)
+    null = null_distribution(cells.scored, codewords[candidate.owner_id], cells.tries)
+    return _Reading(null, cells, cells.tries, cells.tries / max(context.n_tests, 1))
 
 
 def _rigid_own_pose(mesh: Mesh) -> np.ndarray:
@@ -398,7 +408,9 @@ def gather(
             reading, key = _read_candidate(best, context, repo)
         except MeshmarkError as exc:  # the figures stand on the scan's result alone
             notes.append(f"The candidate could not be read again for the pictures ({exc.reason}).")
-        if reading is not None and reading.null is not None and reading.null.score != best.score:
+        if reading is not None and reading.null is not None and reading.null.score != replace(
+            best.score, colluders=()
+        ):
             log.warning("the report's reading of %s differs from the scan's score", result.file)
             notes.append("The re-read for the null plot differs from the scan; plot left out.")
             reading = _Reading(None, reading.cells, reading.tries)
@@ -410,9 +422,11 @@ def gather(
         issue = mine[-1] if mine else None
 
     ranked = list(result.candidates)
+    named = [c for c in result.named if c.asset_id == best.asset_id] if matched and best else []
+    named_ids = {c.owner_id for c in named}
     labels = []
     for i, c in enumerate(ranked):
-        if matched and i == 0:
+        if matched and (i == 0 or (c.owner_id in named_ids and c in named)):
             labels.append(f"{c.owner_id} (asset {c.asset_id})")
         elif matched and best is not None and c.asset_id == best.asset_id:
             labels.append(f"another customer #{i} of this asset")
@@ -420,17 +434,36 @@ def gather(
             labels.append(f"candidate #{i + 1} (asset {c.asset_id})")
 
     threshold = settings.match_threshold
+    colluders: list[Row] = []
     if matched:
         assert owner is not None and asset is not None and best is not None
         who = f"customer {owner.name} ({owner.id})" if owner.name else f"customer {owner.id}"
         issued_on = _date(issue.issued_at if issue else None)
         p = plain_probability(best.score.false_alarm_probability, best.score.log10_false_alarm)
-        sentence = (
-            f"This file carries the mark issued to {who} with asset "
-            f"{asset.name or asset.id} ({asset.id}) on {issued_on}; "
-            f"an unrelated model would agree this well with probability {p}."
-        )
-        reasons = []
+        people = {c.owner_id: repo.get_owner(c.owner_id) for c in named}
+        if len(named_ids) > 1:
+            sentence = (
+                f"This file is an average (a blend) of copies of asset {asset.name or asset.id} "
+                f"({asset.id}): it carries the marks issued to {len(named_ids)} customers, "
+                "each named on its own evidence: "
+                + "; ".join(
+                    f"{_who(people[c.owner_id])} (probability that this is a false accusation: "
+                    + plain_probability(c.score.false_alarm_probability,
+                                        c.score.log10_false_alarm)  # fmt: skip
+                    + ")"
+                    for c in named
+                )
+                + "."
+            )
+        else:
+            sentence = (
+                f"This file carries the mark issued to {who} with asset "
+                f"{asset.name or asset.id} ({asset.id}) on {issued_on}; "
+                f"an unrelated model would agree this well with probability {p}."
+            )
+        if len(named_ids) > 1 or any(c.score.colluders for c in named):
+            colluders = [_implicated(c, people[c.owner_id], named_ids) for c in named]
+        reasons: list[str] = []
     else:
         sentence = (
             "No match: no customer's mark was found in this file, and no customer is accused."
@@ -441,6 +474,12 @@ def gather(
     custody = _custody(
         result, context, best, asset, owner, issue, key, settings, mode, now, signing_key_id
     )
+    for c in named[1:]:  # the other customers named: who, and what they were issued
+        copies = [i for i in repo.issues_for_asset(c.asset_id) if i.owner_id == c.owner_id]
+        custody.append(Row("Also named", _who(repo.get_owner(c.owner_id))))
+        if copies:
+            custody.append(Row("Their issued copy SHA-256", copies[-1].output_sha256,
+                               f"issued {_stamp(copies[-1].issued_at)}"))  # fmt: skip
     pictures = _pictures(
         best, reading, key, context, repo, settings, matched, labels, ranked, notes
     )
@@ -463,7 +502,7 @@ def gather(
         figures=figures,
         candidates=candidates,
         candidates_note=(
-            "Customers other than the one named are shown by their scores only."
+            "Customers other than those named are shown by their scores only."
             if matched
             else "No customer is named in a report without a match; audit entry "
             f"{result.audit_id if result.audit_id is not None else '(not recorded)'} of the "
@@ -476,6 +515,57 @@ def gather(
         meanings=_meanings(),
         generated_at=_stamp(now),
         notes=notes,
+        colluders=colluders,
+        colluders_note=COLLUDERS_NOTE if colluders else "",
+    )
+
+
+COLLUDERS_NOTE = (
+    "Customers who average their copies weaken each copy's mark, so the scan also tests, for "
+    "every customer of the asset, whether the file is an average of their copy and up to three "
+    "others: it takes out of what was read the codes of the other customers that fit best, and "
+    "compares what is left with this customer's code. A customer whose copy was not used gains "
+    "nothing from this: their code is unrelated both to the file and to the others' codes, so "
+    "the probability given for each customer is computed exactly as for a single leaked copy, "
+    "then multiplied by every candidate, pose and hypothesis tried."
+)
+
+
+def _who(owner) -> str:
+    return f"customer {owner.name} ({owner.id})" if owner.name else f"customer {owner.id}"
+
+
+def _implicated(c: Candidate, owner, named_ids: set[str]) -> Row:
+    """Why one named customer is implicated, for people."""
+    s = c.score
+    p = plain_probability(s.false_alarm_probability, s.log10_false_alarm)
+    known = [o for o in s.colluders if o in named_ids]
+    unknown = len(s.colluders) - len(known)
+    if not s.colluders:
+        why = (
+            f"What was read agrees with this customer's code on {s.bits_agree} of "
+            f"{s.bits_total} bits as it is (chance agrees on about half)."
+        )
+    else:
+        parts = []
+        if known:
+            plural = "s" if len(known) > 1 else ""
+            parts.append(f"the code{plural} of customer{plural} {' and '.join(known)}")
+        if unknown:
+            parts.append(f"the code(s) of {unknown} other customer(s) of this asset, not "
+                         "accused here")  # fmt: skip
+        whose = " and ".join(parts)
+        why = (
+            f"Scored as one of {len(s.colluders) + 1} customers who averaged their copies: "
+            f"once the share of {whose} is taken out of what was read, what is left agrees "
+            f"with this customer's code on {s.bits_agree} of {s.bits_total} bits (chance "
+            "agrees on about half)."
+        )
+    return Row(
+        _who(owner)[0].upper() + _who(owner)[1:],
+        p,
+        why + f" A customer whose copy was not in the file would score this well with "
+        f"probability {p}: the chance that naming this customer is a false accusation.",
     )
 
 
@@ -528,6 +618,8 @@ def _figures(result, best, reading, threshold, mode) -> list[Row]:
     tries = reading.tries if reading is not None else (
         result.tests if best.alignment is not None else result.pairs_tested
     )
+    share = reading.hypotheses if reading is not None else 1.0
+    base = tries / share
     return [
         Row(
             "Bits compared",
@@ -548,9 +640,10 @@ def _figures(result, best, reading, threshold, mode) -> list[Row]:
         ),
         Row(
             "Corrected for",
-            f"{tries} tries: the blind search's {tries - result.registration_tests} "
+            f"{round(base)} tries: the blind search's {round(base) - result.registration_tests} "
             f"and {result.registration_tests} registration hypotheses (up to "
-            "the alignments read per asset \u00d7 its customers)",
+            "the alignments read per asset \u00d7 its customers)"
+            + (f", \u00d7 {share:g} for the hypotheses = {tries}" if share != 1 else ""),
             "every (asset, customer) pair, reading pose and registration of the suspect to a "
             "registered original the " + mode + " could have tried",
         )
@@ -559,11 +652,20 @@ def _figures(result, best, reading, threshold, mode) -> list[Row]:
             "Corrected for",
             f"{result.pairs_tested} candidate(s)"
             + (
-                f" \u00d7 {tries // max(result.pairs_tested, 1)} pose(s) = {tries} tries"
-                if tries != result.pairs_tested
+                f" \u00d7 {round(base / max(result.pairs_tested, 1))} pose(s)"
+                if round(base) != result.pairs_tested
+                else ""
+            )
+            + (f" \u00d7 {share:g} for the hypotheses" if share != 1 else "")
+            + (f" = {tries} tries" if tries != result.pairs_tested else ""),
+            "every (asset, customer) pair and reading pose the " + mode + " could have tried"
+            + (
+                ", over the share of the budget of the hypothesis that won: half for \u2018a "
+                "copy leaked by this customer alone\u2019, the other half split between "
+                "\u2018one of 2, 3 or 4 customers who averaged their copies\u2019"
+                if share != 1
                 else ""
             ),
-            "every (asset, customer) pair and reading pose the " + mode + " could have tried",
         ),
         Row(
             "Match threshold",

@@ -113,6 +113,12 @@ def page(evidence: Evidence) -> bytes:
             + "".join(f"<li>{escape(r)}</li>" for r in e.reasons)
             + "</ul>"
         )
+    if e.colluders:
+        parts += [
+            '<h2 id="collusion">Why each customer is named</h2>',
+            f'<p class="meta">{escape(e.colluders_note)}</p>',
+            _rows(e.colluders),
+        ]
     parts += ["<h2>The figures</h2>", _rows(e.figures)]
     pictures = list(e.pictures)
     if pictures:
