@@ -262,7 +262,7 @@ def _scan_file(
         skipped_assets=skipped,
         registration_tests=stage.planned,
         tests=stage.n_tests,
-        named=[c for c in candidates if c.verdict == MATCH],
+        named=_named(candidates),
     )
     result = replace(result, audit_id=_audit(repo, result, mode="scan"))
     best = result.best
@@ -274,6 +274,15 @@ def _scan_file(
     return result, ScanContext(
         mesh, analyses, n_candidates, settings.match_threshold, stage.n_tests, stage.hypotheses
     )
+
+
+def _named(candidates: list[Candidate]) -> list[Candidate]:
+    """Every (asset, owner) pair at a match, once (its best reading: ``candidates`` is sorted)."""
+    named: dict[tuple[str, str], Candidate] = {}
+    for c in candidates:
+        if c.verdict == MATCH:
+            named.setdefault((c.asset_id, c.owner_id), c)
+    return list(named.values())
 
 
 def _poses_per_candidate(analyses: dict[str, Any]) -> int:

@@ -95,3 +95,27 @@ def test_the_report_says_why_each_named_customer_is_implicated(averaged_scan) ->
     for owner_id, name in OWNERS:
         if owner_id not in named:
             assert name not in html, owner_id
+
+
+def test_named_owners_are_each_pair_once_and_collusion_needs_two() -> None:
+    from pathlib import Path
+
+    from meshmark.core.statistics import MatchScore
+    from meshmark.pipeline.scan import MATCH, NO_MATCH, Candidate, ScanResult, _named
+
+    def cand(owner: str, log_p: float, alignment: int | None = None, others=()) -> Candidate:
+        s = MatchScore(64, 60, 0, 60 / 64, 10.0**log_p, log_p, tuple(others))
+        return Candidate("a", owner, s, MATCH if log_p <= -6 else NO_MATCH, alignment)
+
+    ranked = [cand("bob", -12, 0, ["carol"]), cand("bob", -9, 1), cand("carol", -8, 0, ["bob"]),
+              cand("dave", -0.5)]  # fmt: skip
+    named = _named(ranked)
+    assert [(c.owner_id, c.alignment) for c in named] == [("bob", 0), ("carol", 0)]
+    result = ScanResult(Path("f.ply"), "0" * 64, MATCH, ranked, 1, 3, named=named)
+    document = result.to_dict()
+    assert document["collusion"] is True
+    assert [c["owner_id"] for c in document["named"]] == ["bob", "carol"]
+    assert document["best"]["colluding_with"] == ["carol"]
+    assert {"file", "verdict", "best", "candidates"} <= set(document)
+    alone = ScanResult(Path("f.ply"), "0" * 64, MATCH, ranked[:2], 1, 3, named=named[:1])
+    assert alone.to_dict()["collusion"] is False
