@@ -15,10 +15,10 @@ a weighted Bonferroni bound: the single-owner score gets ``SINGLE_SHARE`` of eac
 budget and the k = 2..K hypotheses share the rest equally, so every reported probability is an
 upper bound on the chance that an innocent owner is named by any of them.
 
-Why K = 4 by default: the issue's target is averages of 2, 3 and 4 copies; each further k
-costs the colluder scores log10(K - 1) of -log10 p and one more residual per pose (K = 4:
-0.78 on a colluder score, 0.30 on a single leak's). With fewer owners than K, K is the number of
-owners (k > owners repeats k = owners: the same test, not a new one).
+Why K = 4 by default: the target is averages of 2, 3 and 4 copies (docs/DESIGN.md). A colluder
+score pays log10(2 (K - 1)) of -log10 p (K = 4: 0.78), a single leak's log10 2 = 0.30; K + 1
+would cost every colluder score log10(K / (K - 1)) more and K + 1 residuals more a pose. With
+fewer owners than K, K is the number of owners (k > owners repeats k = owners: the same test).
 """
 
 from __future__ import annotations
