@@ -11,6 +11,7 @@ import os
 import shutil
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +19,7 @@ import pytest
 from sqlalchemy import delete, select, update
 
 from meshmark.core.mesh import Mesh
+from meshmark.core.robust.collusion import DEFAULT_COLLUDERS, hypothesis_factor
 from meshmark.core.registration import Reference
 from meshmark.db.models import AssetReferenceRow
 from meshmark.pipeline.config import load_settings
@@ -193,8 +195,13 @@ def test_the_report_corrects_for_the_same_count_as_the_scan(world, cropped_bob: 
     hypothesis = context.hypotheses[(result.best.asset_id, result.best.alignment)]
     assert hypothesis.analysis.mesh.n_vertices == context.mesh.n_vertices  # the report's cells
     reading, _ = evidence._read_candidate(result.best, context, repo)
-    assert reading.tries == result.tests
-    assert reading.null is not None and reading.null.score == result.best.score
+    # the scan's count, over the winning hypothesis's share of the budget (core.robust.collusion)
+    owners = repo.owners_of_assets([result.best.asset_id])[result.best.asset_id]
+    k = len(result.best.score.colluders) + 1
+    assert reading.hypotheses == hypothesis_factor(1, len(owners), DEFAULT_COLLUDERS, k)
+    assert reading.tries == round(result.tests * reading.hypotheses)
+    assert reading.null is not None
+    assert reading.null.score == replace(result.best.score, colluders=())
     page = evidence.gather(result, context, mode="scan", settings=settings, repo=repo,
                            report_path=world["root"] / "r.html", signing_key_id="test")
     corrected = next(r for r in page.figures if r.label == "Corrected for")
