@@ -19,8 +19,8 @@ import pytest
 from sqlalchemy import delete, select, update
 
 from meshmark.core.mesh import Mesh
-from meshmark.core.robust.collusion import DEFAULT_COLLUDERS, hypothesis_factor
 from meshmark.core.registration import Reference
+from meshmark.core.robust.collusion import DEFAULT_COLLUDERS, hypothesis_factor
 from meshmark.db.models import AssetReferenceRow
 from meshmark.pipeline.config import load_settings
 from meshmark.pipeline.connect import open_repository
