@@ -122,3 +122,82 @@ def rounded_box(subdivisions: int = 5, exponent: float = 8.0) -> Mesh:
     V = sphere.vertices
     norm = np.sum(np.abs(V) ** exponent, axis=1) ** (1.0 / exponent)
     return Mesh.from_arrays(V / norm[:, None] * np.array([1.0, 0.7, 0.5]), sphere.faces)
+
+
+def _welded_quads(quads: np.ndarray) -> Mesh:
+    """A mesh from (q, 4, 3) quads (corners counter-clockwise seen from outside), two triangles
+    each, coincident corners welded."""
+    V = quads.reshape(-1, 3)
+    key = np.round(V * 1e6).astype(np.int64)
+    _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+    idx = inverse.ravel().reshape(-1, 4)
+    F = np.vstack([idx[:, [0, 1, 2]], idx[:, [0, 2, 3]]])
+    return Mesh.from_arrays(V[first], F)
+
+
+def voxel_solid(occupied: np.ndarray, cell: float = 0.05) -> Mesh:
+    """The closed surface of a union of cubes (``occupied`` (nx, ny, nz) bool, cube side
+    ``cell``): a CAD-like part with flat faces and sharp creases, every face a grid of
+    ``cell`` squares. Cubes must not touch along an edge only (that edge would be non-manifold)."""
+    occ = np.pad(np.asarray(occupied, bool), 1)
+    quads = []
+    unit = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
+    for a in range(3):
+        u, v = (a + 1) % 3, (a + 2) % 3
+        for sign in (1, -1):
+            nbr = np.roll(occ, -sign, axis=a)
+            cells = np.argwhere(occ & ~nbr)
+            if len(cells) == 0:
+                continue
+            corners = np.zeros((len(cells), 4, 3))
+            corners[:, :, a] = (cells[:, a] + (sign > 0))[:, None]
+            corners[:, :, u] = cells[:, u][:, None] + unit[:, 0]
+            corners[:, :, v] = cells[:, v][:, None] + unit[:, 1]
+            quads.append(corners if sign > 0 else corners[:, ::-1])
+    Q = (np.concatenate(quads) - 1.0) * cell
+    return _welded_quads(Q)
+
+
+def l_bracket(cell: float = 0.05) -> Mesh:
+    """An L-bracket: a 2 x 1.2 base plate 0.25 thick with a 0.25 x 1.2 upright 1.1 tall at one
+    end, as a :func:`voxel_solid`."""
+    nx, ny, nz = round(2.0 / cell), round(1.2 / cell), round(1.1 / cell)
+    occ = np.zeros((nx, ny, nz), bool)
+    t = round(0.25 / cell)
+    occ[:, :, :t] = True
+    occ[:t, :, :] = True
+    return voxel_solid(occ, cell)
+
+
+def stepped_block(cell: float = 0.05) -> Mesh:
+    """A block of three steps (2 x 1.2 footprint, heights 0.4, 0.8, 1.2 along its length) with a
+    slot cut into the top step, as a :func:`voxel_solid`: no symmetry."""
+    nx, ny = round(2.0 / cell), round(1.2 / cell)
+    occ = np.zeros((nx, ny, round(1.2 / cell)), bool)
+    for i, height in enumerate((0.4, 0.8, 1.2)):
+        occ[i * nx // 3:(i + 1) * nx // 3, :, :round(height / cell)] = True
+    slot = slice(round(0.3 / cell), round(0.6 / cell))
+    occ[2 * nx // 3 + round(0.15 / cell):nx - round(0.15 / cell), slot,
+        round(0.9 / cell):] = False  # fmt: skip
+    return voxel_solid(occ, cell)
+
+
+def tube(segments: int = 96, rings: int = 24, radial: int = 8, inner: float = 0.5,
+         height: float = 1.2) -> Mesh:  # fmt: skip
+    """A cylinder of radius 1 with a coaxial hole of radius ``inner``, ``height`` tall: outer and
+    inner walls ``segments`` x ``rings``, annular caps ``segments`` x ``radial`` (welded)."""
+    angle = 2 * np.pi * np.arange(segments + 1) / segments
+    z = np.linspace(0.0, height, rings + 1)
+    r = np.linspace(inner, 1.0, radial + 1)
+
+    def grid(X: np.ndarray) -> np.ndarray:  # (a, b, 3) -> quads (a-1)(b-1) x 4 x 3
+        return np.stack([X[:-1, :-1], X[1:, :-1], X[1:, 1:], X[:-1, 1:]], 2).reshape(-1, 4, 3)
+
+    A, Z = np.meshgrid(angle, z, indexing="ij")
+    outer = np.stack([np.cos(A), np.sin(A), Z], -1)
+    hole = np.stack([inner * np.cos(A), inner * np.sin(A), Z], -1)
+    Ac, Rc = np.meshgrid(angle, r, indexing="ij")
+    top = np.stack([Rc * np.cos(Ac), Rc * np.sin(Ac), np.full_like(Ac, height)], -1)
+    bottom = np.stack([Rc * np.cos(Ac), Rc * np.sin(Ac), np.zeros_like(Ac)], -1)
+    quads = [grid(outer), grid(hole)[:, ::-1], grid(top)[:, ::-1], grid(bottom)]
+    return _welded_quads(np.concatenate(quads))

@@ -14,7 +14,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
-from meshmark.core.registration import icp, ransac, roughness
+from meshmark.core.registration import icp, ransac, roughness, symmetric
 from meshmark.core.registration.features import VOXEL
 from meshmark.core.registration.reference import LADDER, Reference
 from meshmark.core.registration.suspect import SuspectFeatures
@@ -71,11 +71,13 @@ def _candidates(
     h = VOXEL * reference.radius
     out: list[tuple[int, np.ndarray, bool]] = []
     levels = np.asarray(reference.keypoint_level)
+    rotations = symmetric.rigid_rotations(reference.symmetries)
     for index, view in enumerate(suspect.views):
         for level in range(len(LADDER)):
             rows = np.flatnonzero(levels == level)
             i_s, i_r = ransac.correspondences(view.descriptors, reference.descriptors[rows])
             target = reference.keypoints[rows[i_r]].astype(np.float64)
+            i_s, target = symmetric.widen(i_s, target, rotations)
             hyps = ransac.ransac(view.keypoints[i_s], target, i_s,
                                  reference.level_size(level) / view.size, SCALE_TOLERANCE,
                                  INLIER_RADIUS * h, MIN_SIDE * h, seed=index)  # fmt: skip
