@@ -182,22 +182,26 @@ def stepped_block(cell: float = 0.05) -> Mesh:
     return voxel_solid(occ, cell)
 
 
-def tube(segments: int = 96, rings: int = 24, radial: int = 8, inner: float = 0.5,
-         height: float = 1.2) -> Mesh:  # fmt: skip
-    """A cylinder of radius 1 with a coaxial hole of radius ``inner``, ``height`` tall: outer and
-    inner walls ``segments`` x ``rings``, annular caps ``segments`` x ``radial`` (welded)."""
-    angle = 2 * np.pi * np.arange(segments + 1) / segments
+def tube(segments: int = 96, rings: int = 24, radial: int = 8, inner: float = 0.4,
+         offset: float = 0.3, height: float = 1.2) -> Mesh:  # fmt: skip
+    """A cylinder of radius 1, ``height`` tall, with an axial hole of radius ``inner`` whose axis
+    is ``offset`` off the cylinder's (0: a surface of revolution, whose turn about its axis no
+    geometry fixes; else one half-turn symmetry): walls ``segments`` x ``rings``, caps
+    ``segments`` x ``radial`` between the two circles (nested, so the cap's grid never folds)."""
+    u = 2 * np.pi * np.arange(segments + 1) / segments
     z = np.linspace(0.0, height, rings + 1)
-    r = np.linspace(inner, 1.0, radial + 1)
+    t = np.linspace(0.0, 1.0, radial + 1)
 
     def grid(X: np.ndarray) -> np.ndarray:  # (a, b, 3) -> quads (a-1)(b-1) x 4 x 3
         return np.stack([X[:-1, :-1], X[1:, :-1], X[1:, 1:], X[:-1, 1:]], 2).reshape(-1, 4, 3)
 
-    A, Z = np.meshgrid(angle, z, indexing="ij")
+    A, Z = np.meshgrid(u, z, indexing="ij")
     outer = np.stack([np.cos(A), np.sin(A), Z], -1)
-    hole = np.stack([inner * np.cos(A), inner * np.sin(A), Z], -1)
-    Ac, Rc = np.meshgrid(angle, r, indexing="ij")
-    top = np.stack([Rc * np.cos(Ac), Rc * np.sin(Ac), np.full_like(Ac, height)], -1)
-    bottom = np.stack([Rc * np.cos(Ac), Rc * np.sin(Ac), np.zeros_like(Ac)], -1)
+    hole = np.stack([offset + inner * np.cos(A), inner * np.sin(A), Z], -1)
+    Ac, T = np.meshgrid(u, t, indexing="ij")
+    r = (1 - T) * inner + T  # circle t: radius r about (1 - t) * offset, inside circle t' > t
+    cx = (1 - T) * offset
+    top = np.stack([cx + r * np.cos(Ac), r * np.sin(Ac), np.full_like(Ac, height)], -1)
+    bottom = np.stack([cx + r * np.cos(Ac), r * np.sin(Ac), np.zeros_like(Ac)], -1)
     quads = [grid(outer), grid(hole)[:, ::-1], grid(top)[:, ::-1], grid(bottom)]
     return _welded_quads(np.concatenate(quads))

@@ -62,6 +62,10 @@ SHAPES = {
     "blob": lambda: shapes.blob(5, seed=7),
     "rounded_box": lambda: shapes.rounded_box(5),
     "box": lambda: shapes.box(30),
+    # CAD-like parts with flat faces and sharp creases (not in the committed table's default)
+    "l_bracket": lambda: shapes.l_bracket(),
+    "stepped_block": lambda: shapes.stepped_block(),
+    "tube": lambda: shapes.tube(),
 }
 NEIGHBOUR = lambda: shapes.blob(4, seed=23)  # noqa: E731  the other registered asset
 FOREIGN = lambda: shapes.blob(5, seed=41)  # noqa: E731  never registered
