@@ -471,6 +471,9 @@ def gather(
         reasons = _no_match_reasons(result, best, threshold)
 
     figures = _figures(result, best, reading, threshold, mode)
+    if colluders and owner is not None:
+        figures.insert(0, Row("Figures for", _who(owner), "the strongest evidence of the "
+                              "customers named; each one's is in the table above"))  # fmt: skip
     custody = _custody(
         result, context, best, asset, owner, issue, key, settings, mode, now, signing_key_id
     )
