@@ -31,7 +31,7 @@ from __future__ import annotations
 import logging
 import struct
 from dataclasses import dataclass, field
-from datetime import UTC, datetime
+from datetime import UTC, datetime, timedelta
 from typing import Any
 
 import numba
@@ -53,8 +53,10 @@ KMEANS_ROUNDS = 10
 RETRAIN_GROWTH = 4.0  # re-train the lists once the index holds this many times their sample
 _MAGIC = b"MMDX"
 _HEADER = struct.Struct("<4sII")
+QUANT = 255.0  # descriptors are held as uint8 ``round(QUANT * x)``: FPFH rows are unit-length
+# and non-negative, so every element is in [0, 1] (see ``quantised``)
 _INDEX_MAGIC = b"MMDI"
-_INDEX_FORMAT = 1
+_INDEX_FORMAT = 2  # 1: float16 rows and a text listing (still read)
 _EPOCH = datetime(1970, 1, 1, tzinfo=UTC)
 _INDEX_HEADER = struct.Struct("<4sIIIQIIQ")  # magic, format, dim, lists, trained on,
 # indexed assets, rows read without descriptors, descriptors
@@ -81,6 +83,14 @@ def parse_index_blob(blob: bytes) -> np.ndarray:
     if magic != _MAGIC or len(blob) != _HEADER.size + 2 * k * d:
         raise ValueError("not a descriptor set")
     return np.frombuffer(blob, "<f2", offset=_HEADER.size).astype(np.float32).reshape(k, d)
+
+
+def quantised(descriptors: np.ndarray) -> np.ndarray:
+    """(k, d) uint8 ``round(QUANT * x)`` of descriptors in [0, 1] (clipped): what the index holds
+    and persists, half of float16's bytes, so a fresh process decrypts and reads half as much
+    (bench/scan/INDEX-RECALL.md measures the load and the recall against float32)."""
+    x = np.clip(np.asarray(descriptors, np.float32), 0.0, 1.0) * np.float32(QUANT)
+    return np.ascontiguousarray(np.rint(x), np.uint8)
 
 
 def _sq_norms(x: np.ndarray) -> np.ndarray:
@@ -120,10 +130,11 @@ def _nearest_rows(
     q: np.ndarray, matrix: np.ndarray, ranges: np.ndarray, probe: np.ndarray, k: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """(squared distances, rows), (n, k) each, nearest first: the ``k`` nearest rows of
-    ``matrix`` to each query among the row ranges ``ranges[l]:ranges[l + 1]`` of the lists ``l``
-    in its ``probe`` row (-1 / inf pad). Distances are summed differences, so identical rows tie
-    exactly; ties keep the lower row. One fused pass, single-threaded (BLAS threads on small
-    blocks cost more than they give on a shared machine)."""
+    ``matrix`` (uint8, quantised) to each query (float32, quantised units) among the row ranges
+    ``ranges[l]:ranges[l + 1]`` of the lists ``l`` in its ``probe`` row (-1 / inf pad). Distances
+    are summed differences, so identical rows tie exactly; ties keep the lower row. One fused
+    pass, single-threaded (BLAS threads on small blocks cost more than they give on a shared
+    machine)."""
     n, dim = q.shape
     best_d = np.full((n, k), np.inf, np.float32)
     best_r = np.full((n, k), -1, np.int64)
@@ -134,7 +145,7 @@ def _nearest_rows(
                 worst = best_d[i, k - 1]
                 s = np.float32(0.0)
                 for j in range(dim):
-                    t = q[i, j] - matrix[row, j]
+                    t = q[i, j] - np.float32(matrix[row, j])
                     s += t * t
                     if s >= worst:
                         break
@@ -163,6 +174,7 @@ class DescriptorIndex:
     seen: dict[str, datetime] = field(default_factory=dict)  # every row read, indexed or not
     centroids: np.ndarray | None = None
     trained_on: int = 0  # descriptors in the index when the lists were trained
+    stored_format: int = _INDEX_FORMAT  # of the persisted blob it was read from (older: re-stored)
     stamp: tuple[int, Any] | None = None
     _sets: dict[str, np.ndarray] | None = field(default_factory=dict)  # asset -> (k, dim)
     _lists: dict[str, np.ndarray] = field(default_factory=dict)  # asset -> (k,) int32
@@ -171,7 +183,7 @@ class DescriptorIndex:
 
     @property
     def sets(self) -> dict[str, np.ndarray]:
-        """asset id -> its (k, dim) float32 descriptors."""
+        """asset id -> its (k, dim) uint8 quantised descriptors (:func:`quantised`)."""
         if self._sets is None:  # loaded: split the joined matrix by asset
             matrix, owner, offsets = self._joined  # type: ignore[misc]
             order = np.argsort(owner, kind="stable")
@@ -212,10 +224,10 @@ class DescriptorIndex:
             log.warning("skipped the descriptors of asset %s: length %d, the index's is %d",
                         asset_id, descriptors.shape[1], self.dim)
             return
-        d = np.ascontiguousarray(descriptors, np.float32)
+        d = quantised(descriptors)
         self.sets[asset_id] = d
         if self.centroids is not None:
-            self._lists[asset_id] = nearest_centroid(d, self.centroids)
+            self._lists[asset_id] = nearest_centroid(d.astype(np.float32), self.centroids)
         self._joined = None
 
     def remove(self, asset_id: str) -> None:
@@ -238,9 +250,9 @@ class DescriptorIndex:
         if n > TRAIN_SAMPLE:
             sample = matrix[np.random.default_rng(seed).choice(n, TRAIN_SAMPLE, replace=False)]
         n_lists = int(np.clip(np.sqrt(n), 16, 4096))
-        self.centroids = train_quantiser(sample, n_lists, seed=seed)
+        self.centroids = train_quantiser(sample.astype(np.float32), n_lists, seed=seed)
         self.trained_on = n
-        label = nearest_centroid(matrix, self.centroids)
+        label = nearest_centroid(matrix.astype(np.float32), self.centroids)
         bounds = np.cumsum([0] + [len(d) for d in sets.values()])
         self._lists = {a: label[bounds[i] : bounds[i + 1]] for i, a in enumerate(sets)}
         self._joined = None
@@ -253,7 +265,7 @@ class DescriptorIndex:
             ids = list(sets)
             dim = self.dim or 1
             matrix = (np.concatenate([sets[a] for a in ids]) if ids
-                      else np.zeros((0, dim), np.float32))  # fmt: skip
+                      else np.zeros((0, dim), np.uint8))  # fmt: skip
             owner = np.repeat(np.arange(len(ids), dtype=np.int32),
                               [len(sets[a]) for a in ids])  # fmt: skip
             offsets = None
@@ -262,6 +274,7 @@ class DescriptorIndex:
                 order = np.argsort(label, kind="stable")
                 matrix, owner = matrix[order], owner[order]
                 offsets = np.searchsorted(label[order], np.arange(len(self.centroids) + 1))
+            matrix.flags.writeable = False  # as a loaded one is: one compiled search, not two
             self._joined, self._joined_ids = (matrix, owner, offsets), ids
         return self._joined
 
@@ -289,7 +302,8 @@ class DescriptorIndex:
         q = np.asarray(descriptors, np.float32)
         if len(matrix) == 0 or q.ndim != 2 or len(q) == 0 or q.shape[1] != matrix.shape[1]:
             return {}
-        q = np.ascontiguousarray(q[np.all(np.isfinite(q), axis=1)])
+        q = q[np.all(np.isfinite(q), axis=1)]
+        q = np.ascontiguousarray(np.clip(q, 0.0, 1.0) * np.float32(QUANT), np.float32)
         if len(q) == 0:
             return {}
         ranges, probe = self._probes(q, offsets)
@@ -307,10 +321,12 @@ class DescriptorIndex:
     # ------------------------------------------------------------------ persisted form
 
     def to_bytes(self) -> bytes:
-        """The index as the registry keeps it (sealed by the repository): header, centroids,
-        the listing (the indexed assets, then the rows read without descriptors: asset id and
-        stored at, one a line), and the joined form: descriptors float16 in search order, each
-        row's asset number, the lists' offsets."""
+        """The index as the registry keeps it (sealed by the repository), format 2: header,
+        centroids (float32, quantised units), the listing (the indexed assets, then the rows read
+        without descriptors: their ids as one UTF-8 block, one a line, and their stored-at times
+        as int64 microseconds since the epoch), and the joined form: descriptors uint8 in search
+        order, each row's asset number (int32), the lists' offsets (int64). Every array is laid
+        out to be read back with ``np.frombuffer``, nothing parsed per row."""
         matrix, owner, offsets = self._arrays()
         present = self.ids
         indexed = set(present)
@@ -322,19 +338,21 @@ class DescriptorIndex:
         if n_lists:
             parts.append(np.asarray(self.centroids, "<f4").tobytes())
         names = [*present, *absent]  # a set never read (built by hand): epoch, so stale
-        text = "\n".join(f"{a}\t{self.seen.get(a, _EPOCH).isoformat()}" for a in names)
-        listing = text.encode("utf-8")
-        parts += [struct.pack("<Q", len(listing)), listing]
+        listing = "\n".join(names).encode("utf-8")
+        stamps = np.array([_micros(self.seen.get(a, _EPOCH)) for a in names], "<i8")
+        parts += [struct.pack("<Q", len(listing)), listing, stamps.tobytes()]
         if len(matrix):
-            parts += [matrix.astype("<f2").tobytes(), owner.astype("<i4").tobytes()]
+            parts += [np.ascontiguousarray(matrix, np.uint8).tobytes(),
+                      owner.astype("<i4").tobytes()]  # fmt: skip
             if n_lists:
                 parts.append(np.asarray(offsets, "<i8").tobytes())
         return b"".join(parts)
 
     @classmethod
     def from_bytes(cls, blob: bytes) -> DescriptorIndex:
-        """Inverse of :meth:`to_bytes` (in the joined form only); ValueError for anything else
-        (truncated, foreign, another format, numbers out of range)."""
+        """Inverse of :meth:`to_bytes` (in the joined form only; format 1 still reads, its
+        float16 rows quantised); ValueError for anything else (truncated, foreign, another
+        format, numbers out of range)."""
         view = memoryview(blob)
         try:
             magic, fmt, dim, n_lists, trained_on, n_present, n_absent, total = (
@@ -343,39 +361,53 @@ class DescriptorIndex:
             raise ValueError("descriptor index too short") from None
         if magic != _INDEX_MAGIC:
             raise ValueError("not a descriptor index")
-        if fmt != _INDEX_FORMAT:
-            raise ValueError(f"descriptor index format {fmt}, this version reads {_INDEX_FORMAT}")
+        if fmt not in (1, _INDEX_FORMAT):
+            raise ValueError(f"descriptor index format {fmt}, this version reads 1 and "
+                             f"{_INDEX_FORMAT}")  # fmt: skip
         at = _INDEX_HEADER.size
+        n_names = n_present + n_absent
         try:
             centroids = None
             if n_lists:
                 centroids = np.frombuffer(view, "<f4", n_lists * dim, at).reshape(n_lists, dim)
                 centroids = centroids.astype(np.float32)
+                if fmt == 1:  # descriptor units then
+                    centroids *= np.float32(QUANT)
                 at += 4 * n_lists * dim
             (n_text,) = struct.unpack_from("<Q", view, at)
             at += 8
             text = bytes(view[at : at + n_text]).decode("utf-8")
             at += n_text
             lines = text.split("\n") if text else []
-            if len(lines) != n_present + n_absent:
+            if len(lines) != n_names:
                 raise ValueError("listing has the wrong length")
-            entries = []
-            for line in lines:
-                name, when = line.split("\t")
-                entries.append((name, datetime.fromisoformat(when)))
-            matrix = np.zeros((0, dim or 1), np.float32)
+            if fmt == 1:
+                entries = []
+                for line in lines:
+                    name, when = line.split("\t")
+                    entries.append((name, datetime.fromisoformat(when)))
+            else:
+                stamps = np.frombuffer(view, "<i8", n_names, at)
+                at += 8 * n_names
+                entries = [(name, _EPOCH + timedelta(microseconds=int(us)))
+                           for name, us in zip(lines, stamps.tolist(), strict=True)]  # fmt: skip
+            matrix = np.zeros((0, dim or 1), np.uint8)
             owner = np.zeros(0, np.int32)
             offsets = None
             if total:
-                matrix = np.frombuffer(view, "<f2", total * dim, at).astype(np.float32)
-                matrix = matrix.reshape(total, dim)
-                at += 2 * total * dim
-                owner = np.frombuffer(view, "<i4", total, at).astype(np.int32)
+                if fmt == 1:
+                    matrix = quantised(np.frombuffer(view, "<f2", total * dim, at)
+                                       .reshape(total, dim))  # fmt: skip
+                    at += 2 * total * dim
+                else:
+                    matrix = np.frombuffer(view, np.uint8, total * dim, at).reshape(total, dim)
+                    at += total * dim
+                owner = np.frombuffer(view, "<i4", total, at)
                 at += 4 * total
                 if n_lists:
                     offsets = np.frombuffer(view, "<i8", n_lists + 1, at).astype(np.int64)
                     at += 8 * (n_lists + 1)
-        except (struct.error, ValueError, UnicodeDecodeError) as exc:
+        except (struct.error, ValueError, UnicodeDecodeError, OverflowError) as exc:
             raise ValueError(f"descriptor index truncated or malformed ({exc})") from None
         if at != len(blob):
             raise ValueError("descriptor index has trailing bytes")
@@ -388,7 +420,8 @@ class DescriptorIndex:
             or (n_lists and total and offsets is None)
         ):
             raise ValueError("descriptor index is inconsistent")
-        index = cls(dim=dim or None, centroids=centroids, trained_on=int(trained_on))
+        index = cls(dim=dim or None, centroids=centroids, trained_on=int(trained_on),
+                    stored_format=fmt)  # fmt: skip
         index.seen = dict(entries)
         if len(index.seen) != len(entries):
             raise ValueError("descriptor index lists an asset twice")
@@ -396,6 +429,13 @@ class DescriptorIndex:
         index._joined = (matrix, owner, offsets) if n_present else None
         index._joined_ids = [name for name, _ in entries[:n_present]]
         return index
+
+
+def _micros(when: datetime) -> int:
+    """Microseconds since the epoch of a stored-at time (naive: UTC, as SQLite gives it back)."""
+    if when.tzinfo is None:
+        when = when.replace(tzinfo=UTC)
+    return (when - _EPOCH) // timedelta(microseconds=1)
 
 
 def _open_rows(repo: Repository, ids: list[str], index: DescriptorIndex) -> None:
@@ -465,6 +505,8 @@ def descriptor_index(repo: Repository) -> DescriptorIndex:
         index = load_persisted(repo)
         if index is None:
             index, changed = DescriptorIndex(), True
+        changed |= index.stored_format != _INDEX_FORMAT  # an older layout: stored again
+        index.stored_format = _INDEX_FORMAT
     changed |= update(repo, index)
     index.stamp = stamp
     database.descriptor_index = index

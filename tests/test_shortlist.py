@@ -250,3 +250,35 @@ def test_a_corrupt_stored_index_is_refused_in_one_line_and_rebuilt(
     with caplog.at_level(logging.WARNING, logger="meshmark.pipeline.shortlist"):
         descriptor_index(_new_process(repo))
     assert "refused" not in caplog.text
+
+
+def _format_1(index: DescriptorIndex, sets: dict[str, np.ndarray]) -> bytes:
+    """The layout the previous version stored (float16 rows, text listing), for the upgrade."""
+    import struct
+
+    ids = list(sets)
+    matrix = np.concatenate([sets[a] for a in ids]).astype("<f2")
+    owner = np.repeat(np.arange(len(ids), dtype="<i4"), [len(sets[a]) for a in ids])
+    listing = "\n".join(f"{a}\t{index.seen[a].isoformat()}" for a in ids).encode()
+    header = struct.pack("<4sIIIQIIQ", b"MMDI", 1, 33, 0, 0, len(ids), 0, len(matrix))
+    return b"".join([header, struct.pack("<Q", len(listing)), listing, matrix.tobytes(),
+                     owner.tobytes()])
+
+
+def test_an_index_stored_by_the_previous_version_reads_and_is_stored_again(
+    repo: Repository, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    sets = list(_clustered_sets(6, 8).values())
+    ids = [_register(repo, i, sets[i]) for i in range(6)]
+    current = descriptor_index(repo)
+    stored = {a: parse_index_blob(blob) for a, _, blob in repo.reference_indexes()}
+    old = _format_1(current, stored)
+    back = DescriptorIndex.from_bytes(old)
+    assert back.seen == current.seen and back.stored_format == 1
+    q = sets[3][:25]
+    assert back.votes(q) == pytest.approx(current.votes(q))
+    repo.store_descriptor_index(old)
+    opened = _Opened(repo, monkeypatch)
+    assert shortlist(_new_process(repo), q, 3)[0][0] == ids[3]
+    assert opened.ids == []  # read, not rebuilt from the references
+    assert DescriptorIndex.from_bytes(repo.load_descriptor_index()).stored_format == 2
