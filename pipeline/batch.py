@@ -159,6 +159,9 @@ def run_batch(
         repo.journal.release(executor.close(cancel=True))
         raise
     executor.close()
+    from meshmark.pipeline.shortlist import refresh  # numba: only once a batch has run
+
+    refresh(repo)  # the new assets' descriptors join the stored shortlist index, once per batch
     summary.seconds = time.monotonic() - started
     summary.files_delivered = sum(
         1 for ids in jobs_of_file.values()

@@ -20,10 +20,13 @@ matrix), and persisted in the registry (``descriptor_index`` table) as one blob 
 master key, because it is derived from the sealed descriptor sets and would give away what
 they hide if it were kept in clear (and a file beside the registry would be missed by a
 shared, multi-host registry). A process loads it with one query and one decryption instead of
-opening every asset's set, then brings it up to date from the references' (asset, stored at)
-listing: only rows stored since are opened, rows deleted or replaced since are dropped, and the
-result is persisted again. The persisted blob is a cache: one that does not open or parse is
-refused (one logged line) and the index is rebuilt from the references, which stay the truth.
+opening every asset's set (format 2: every array read in place with ``np.frombuffer``, the
+descriptors uint8), and, unless the references' stamp (rows, newest stored at) is the one it was
+stored with, brings it up to date from their (asset, stored at) listing: only rows stored since
+are opened, rows deleted or replaced since are dropped, and the result is persisted again.
+``refresh`` does that at ingest, so a scan after an ingest only reads. The persisted blob is a
+cache: one that does not open or parse is refused (one logged line) and the index is rebuilt
+from the references, which stay the truth.
 """
 
 from __future__ import annotations
@@ -60,6 +63,9 @@ _INDEX_FORMAT = 2  # 1: float16 rows and a text listing (still read)
 _EPOCH = datetime(1970, 1, 1, tzinfo=UTC)
 _INDEX_HEADER = struct.Struct("<4sIIIQIIQ")  # magic, format, dim, lists, trained on,
 # indexed assets, rows read without descriptors, descriptors
+_STAMP = struct.Struct("<Qq")  # format 2: the references' stamp it was brought up to date with
+# (rows, newest stored at in microseconds, -1: none); rows _NO_STAMP: never stamped
+_NO_STAMP = 2**64 - 1
 
 
 def index_blob(descriptors: np.ndarray, *, seed: int = 0) -> bytes:
@@ -335,6 +341,8 @@ class DescriptorIndex:
         dim = self.dim or 0
         parts = [_INDEX_HEADER.pack(_INDEX_MAGIC, _INDEX_FORMAT, dim, n_lists, self.trained_on,
                                     len(present), len(absent), len(matrix))]  # fmt: skip
+        rows, newest = (_NO_STAMP, None) if self.stamp is None else self.stamp
+        parts.append(_STAMP.pack(rows, -1 if newest is None else _micros(newest)))
         if n_lists:
             parts.append(np.asarray(self.centroids, "<f4").tobytes())
         names = [*present, *absent]  # a set never read (built by hand): epoch, so stale
@@ -366,7 +374,14 @@ class DescriptorIndex:
                              f"{_INDEX_FORMAT}")  # fmt: skip
         at = _INDEX_HEADER.size
         n_names = n_present + n_absent
+        stamp = None
         try:
+            if fmt != 1:
+                rows, newest = _STAMP.unpack_from(view, at)
+                at += _STAMP.size
+                if rows != _NO_STAMP:
+                    stamp = (rows, None if newest < 0
+                             else _EPOCH + timedelta(microseconds=newest))  # fmt: skip
             centroids = None
             if n_lists:
                 centroids = np.frombuffer(view, "<f4", n_lists * dim, at).reshape(n_lists, dim)
@@ -421,7 +436,7 @@ class DescriptorIndex:
         ):
             raise ValueError("descriptor index is inconsistent")
         index = cls(dim=dim or None, centroids=centroids, trained_on=int(trained_on),
-                    stored_format=fmt)  # fmt: skip
+                    stamp=stamp, stored_format=fmt)  # fmt: skip
         index.seen = dict(entries)
         if len(index.seen) != len(entries):
             raise ValueError("descriptor index lists an asset twice")
@@ -507,7 +522,8 @@ def descriptor_index(repo: Repository) -> DescriptorIndex:
             index, changed = DescriptorIndex(), True
         changed |= index.stored_format != _INDEX_FORMAT  # an older layout: stored again
         index.stored_format = _INDEX_FORMAT
-    changed |= update(repo, index)
+    if index.stamp != stamp:  # stored with the references as they are: no listing to diff
+        changed |= update(repo, index)
     index.stamp = stamp
     database.descriptor_index = index
     if changed:

@@ -178,8 +178,12 @@ def test_the_index_is_persisted_sealed_and_reloaded_without_opening_the_sets(
     plain = built.to_bytes()
     assert plain[:4] not in row.ciphertext and plain[200:240] not in row.ciphertext
     opened = _Opened(repo, monkeypatch)
+    listed = []
+    real_listing = repo.reference_listing
+    monkeypatch.setattr(repo, "reference_listing", lambda: listed.append(1) or real_listing())
     again = descriptor_index(_new_process(repo))
     assert opened.ids == [] and again is not built
+    assert listed == []  # stored with the references' stamp: nothing to diff
     target = next(iter(ids))
     q = ids[target][:25]
     assert again.votes(q) == pytest.approx(built.votes(q))

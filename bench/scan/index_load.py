@@ -142,6 +142,7 @@ def main() -> int:
     work = Path(tempfile.mkdtemp(prefix="index-load-"))
     trees: dict[str, str | None] = {"this tree": None}
     if args.compare:
+        (work / "before").mkdir()
         trees = {args.compare: str(revision_tree(args.compare, work / "before")), **trees}
     copies = {}
     for name, tree in trees.items():  # each tree's own copy, with the index it stores

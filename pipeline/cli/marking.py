@@ -69,6 +69,7 @@ def embed(
     Registers the asset if the file is new (the same file reuses its asset and key).
     """
     from meshmark.pipeline.embed import embed_file
+    from meshmark.pipeline.shortlist import refresh
 
     cli = state(ctx)
     settings = cli.settings()
@@ -84,6 +85,8 @@ def embed(
             settings=settings,
             repo=repo,
         )
+        if any(r.new_asset for r in results):  # its descriptors join the stored shortlist index
+            refresh(repo)  # now, once per command, so the next scan only reads it
     if as_json:
         documents = [r.to_dict() for r in results]
         print_json(documents[0] if len(documents) == 1 else documents)
