@@ -12,10 +12,11 @@ placeholder (the load reads only the index row and the (asset, stored at) listin
 gets its own copy of the registry with the index that tree stores (built, or upgraded from the
 other tree's, by one warm-up process), then fresh processes alternate between the trees. Each
 process times, wall and CPU: the index row read and decrypted (``load_descriptor_index``), the
-blob parsed (``DescriptorIndex.from_bytes``), the update against the listing, the first vote of
-a 150-descriptor suspect (the compiled search's first call included), and in all. A last process
-per tree adds one asset and times ``shortlist.refresh`` (the index loaded, the new row opened,
-stored again sealed): what calling it at ingest would add.
+blob parsed (``DescriptorIndex.from_bytes``), the update (the references' stamp compared with
+the one it was stored with, when it has one, and else the diff against their listing), the
+first vote of a 150-descriptor suspect (the compiled search's first call included), and in all.
+A last process per tree adds one asset and times ``shortlist.refresh`` (the index loaded, the
+new row opened, stored again sealed): what calling it at ingest adds.
 """
 
 from __future__ import annotations
@@ -103,7 +104,8 @@ def worker() -> None:
         blob, out["read_wall"], out["read_cpu"] = _timed(repo.load_descriptor_index)
         index, out["parse_wall"], out["parse_cpu"] = _timed(
             lambda: S.DescriptorIndex.from_bytes(blob))  # fmt: skip
-        changed, out["update_wall"], out["update_cpu"] = _timed(lambda: S.update(repo, index))
+        changed, out["update_wall"], out["update_cpu"] = _timed(  # as descriptor_index does
+            lambda: index.stamp != repo.reference_stamp() and S.update(repo, index))
         _, out["vote_wall"], out["vote_cpu"] = _timed(lambda: index.votes(q))
         out["total_wall"], out["total_cpu"] = time.perf_counter() - t, time.process_time() - c
         out["bytes"], out["changed"], out["assets"] = len(blob), bool(changed), len(index.ids)
