@@ -286,3 +286,28 @@ def test_an_index_stored_by_the_previous_version_reads_and_is_stored_again(
     assert shortlist(_new_process(repo), q, 3)[0][0] == ids[3]
     assert opened.ids == []  # read, not rebuilt from the references
     assert DescriptorIndex.from_bytes(repo.load_descriptor_index()).stored_format == 2
+
+
+def test_embed_of_a_new_asset_stores_the_index_with_it(
+    meshmark_home: Path, small_blob_mesh, tmp_path: Path
+) -> None:
+    from conftest import write_ply
+    from typer.testing import CliRunner
+
+    from meshmark.pipeline.cli import app
+    from meshmark.pipeline.config import load_settings
+    from meshmark.pipeline.connect import open_repository
+
+    runner = CliRunner()
+    for args in (["init"], ["owners", "add", "alice"],
+                 ["embed", str(write_ply(tmp_path / "m.ply", small_blob_mesh)), "--owner",
+                  "alice", "--out", str(tmp_path / "out.ply")]):  # fmt: skip
+        done = runner.invoke(app, args)
+        assert done.exit_code == 0, done.output
+    repo = open_repository(load_settings(home=meshmark_home, environ={}))
+    try:
+        stored = DescriptorIndex.from_bytes(repo.load_descriptor_index())  # no scan has run
+        assert stored.stamp == repo.reference_stamp()
+        assert stored.ids == list(repo.reference_listing())
+    finally:
+        repo.close()
