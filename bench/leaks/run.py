@@ -1,13 +1,15 @@
 """Leaks benchmark: copies cut, moved, rescaled or put in a scene, scanned through ``scan_file``.
 
     python bench/leaks/run.py [--shapes blob,rounded_box,box] [--seeds 0] [--owners 3]
-                              [--crops 20,30,40,50] [--models] [--out bench/leaks/RESULTS.md]
+                              [--crops 20,30,40,50] [--models] [--bits 64]
+                              [--out bench/leaks/RESULTS.md]
 
 Per model (generated shapes of ``meshmark.testing.shapes``; with ``--models`` also the shared
 models of ``MESHMARK_MODELS``) and seed: a fresh SQLite registry under a temporary home, default
-settings (robust profile, 64 bits, 60 dB), the model marked with the real ``embed_file`` for
-``--owners`` owners, and a neighbour asset (another shape) registered too. Each case below is one
-owner's copy (owners dealt round robin), written as PLY and scanned with the real ``scan_file``:
+settings (robust profile, 64 bits or ``--bits``, 60 dB), the model marked with the real
+``embed_file`` for ``--owners`` owners, and a neighbour asset (another shape) registered too.
+Each case below is one owner's copy (owners dealt round robin), written as PLY and scanned with
+the real ``scan_file``:
 
 * (a) cropped by a random plane (20/30/40/50 % of the vertices removed), then a random similarity
   (rotation, scale 0.2-5 log-uniform, translation of 10 radii in a random direction);
@@ -192,11 +194,12 @@ def outcome(result, asset_id: str | None, owner: str | None) -> dict:
     return out
 
 
-def run_model(name: str, mesh: Mesh, seed: int, n_owners: int, crops: list[int]) -> list[dict]:
+def run_model(name: str, mesh: Mesh, seed: int, n_owners: int, crops: list[int],
+              n_bits: int | None = None) -> list[dict]:
     rows = []
     with tempfile.TemporaryDirectory(prefix="meshmark-leaks-") as tmp:
         root = Path(tmp)
-        settings = load_settings(home=root / "home", environ={})
+        settings = load_settings(home=root / "home", environ={}, n_bits=n_bits)
         repo = open_repository(settings, create=True)
         owners = [f"owner-{i}" for i in range(n_owners)]
         for o in [*owners, "neighbour-owner"]:
@@ -299,6 +302,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="ground slab side, in radii")
     ap.add_argument("--out", type=Path, default=HERE / "RESULTS.md")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--bits", type=int, default=None, help="payload (default: the settings')")
     args = ap.parse_args(argv)
     global SLAB
     SLAB = args.slab
@@ -310,7 +314,7 @@ def main(argv: list[str] | None = None) -> int:
     rows: list[dict] = []
     for seed in [int(s) for s in args.seeds.split(",")]:
         for name, mesh in models:
-            rows += run_model(name, mesh, seed, args.owners, crops)
+            rows += run_model(name, mesh, seed, args.owners, crops, args.bits)
     text = render(rows, command_line(), load)
     print(text)
     end = Path("/proc/loadavg").read_text().strip() if Path("/proc/loadavg").exists() else "?"
