@@ -10,8 +10,9 @@ against the same registry.
 
 Costs per (model, bits, seed), in process on the same analysis: ``create_key`` and ``embed``
 CPU time (``process_time``), the key's serialised size (``AssetKey.to_bytes``, what the registry
-encrypts), the marked copy's SNR and its RMS / Hausdorff distance to the original (MeshLab's
-sampled filter, % of the bbox diagonal); from the registry path: CPU time of each ``scan_file``.
+encrypts), the marked copy's SNR, its RMS / Hausdorff distance to the original (MeshLab's
+sampled filter, % of the bbox diagonal) and its MSDM (``msdm.py``); from the registry path: CPU
+time of each ``scan_file``. ``--recost`` recomputes only these costs into an earlier run's JSON.
 
 Jobs are ordered seed-major and each result is written to ``--out``'s JSON as it arrives, so a
 run cut short still leaves whole seeds.
@@ -19,6 +20,7 @@ run cut short still leaves whole seeds.
     python bench/robustness/codeword_length.py --models bunny --bits 64,256 --seeds 1  # quick
     python bench/robustness/codeword_length.py --seeds 2 --workers 2 --out /tmp/length.md
     python bench/robustness/codeword_length.py --render /tmp/length.json   # table from JSON
+    python bench/robustness/codeword_length.py --recost /tmp/length.json   # costs again
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE.parent))
 
 import common  # noqa: E402
+import msdm  # noqa: E402  bench/robustness/msdm.py
 import scan as S  # noqa: E402  bench/robustness/scan.py
 
 common.limit_threads()
@@ -68,6 +71,7 @@ def costs(model: str, n_bits: int, seed: int) -> dict:
         "key_bytes": len(key.to_bytes()),
         "snr_db": float(res.snr_db),
         "mark_distance": S.distance(mesh, marked),
+        "msdm": msdm.msdm(mesh.vertices, res.vertices, mesh.faces),
     }
 
 
@@ -194,8 +198,8 @@ def render(results: list[dict], header: list[str]) -> str:
     lines += ["", "Negatives and costs (median over models x seeds; CPU seconds):", "",
               "| bits | false matches / scans of unmarked | innocent named on a marked copy | "
               "max innocent -log10 p (unmarked) | key bytes | create_key CPU s | embed CPU s | "
-              "SNR dB | mark RMS / Hausdorff % diag | scan CPU s (marked) | scan CPU s "
-              "(unmarked) |", "|---|" + "---|" * 10]
+              "SNR dB | mark RMS / Hausdorff % diag | MSDM | scan CPU s (marked) | scan CPU s "
+              "(unmarked) |", "|---|" + "---|" * 11]
     for b in lengths:
         rs = [r for r in sel if r["bits"] == b]
         neg = [x["unmarked"] for r in rs for x in r["rows"] if "unmarked" in x]
@@ -211,10 +215,16 @@ def render(results: list[dict], header: list[str]) -> str:
             f"{med('embed_cpu_s'):.2f} | {med('snr_db'):.2f} | "
             f"{100 * np.median([x['mark_distance']['rms'] for x in c]):.4f} / "
             f"{100 * np.median([x['mark_distance']['max'] for x in c]):.3f} | "
+            f"{_msdm(c)} | "
             f"{np.median([x['cpu_s'] for x in pos]):.2f} | "
             f"{np.median([x['cpu_s'] for x in neg]):.2f} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def _msdm(costs: list[dict]) -> str:
+    got = [x["msdm"] for x in costs if "msdm" in x]
+    return f"{np.median(got):.3f} ({min(got):.3f}-{max(got):.3f})" if got else "-"
 
 
 def main(argv=None) -> int:
@@ -226,12 +236,19 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", default="/tmp/meshmark-bench-robustness")
     ap.add_argument("--out", type=Path, default=Path("/tmp/codeword_length.md"))
     ap.add_argument("--render", type=Path, help="only render this JSON of an earlier run")
+    ap.add_argument("--recost", type=Path, help="recompute the costs into this JSON, render it")
     args = ap.parse_args(argv)
     header = [
         f"- command: `{common.command_line()}`",
         f"- date: {common.now()}; revision {common.git_revision()}",
         f"- machine: {common.machine()}",
     ]
+    if args.recost:
+        results = json.loads(args.recost.read_text())
+        for r in results:
+            r["costs"] = costs(r["model"], r["bits"], r["seed"])
+        args.recost.write_text(json.dumps(results, indent=1))
+        args.render = args.recost
     if args.render:
         results = json.loads(args.render.read_text())
         print(render(results, header))
