@@ -21,6 +21,8 @@ run cut short still leaves whole seeds.
     python bench/robustness/codeword_length.py --seeds 2 --workers 2 --out /tmp/length.md
     python bench/robustness/codeword_length.py --render /tmp/length.json   # table from JSON
     python bench/robustness/codeword_length.py --recost /tmp/length.json   # costs again
+    python bench/robustness/codeword_length.py --leaks /tmp/64.json,/tmp/128.json  # leaks
+    python bench/robustness/codeword_length.py --msdm-snr 58,60,62,64   # MSDM against SNR
 """
 
 from __future__ import annotations
@@ -195,6 +197,11 @@ def render(results: list[dict], header: list[str]) -> str:
         lost = wins.get(f"lost {b}", [])
         lines.append(f"- {b} bits: not named where another length is: "
                      f"{'; '.join(lost) if lost else 'none'}.")
+    for b in lengths:
+        acc = [x["marked"]["accuracy"] for r in sel if r["bits"] == b
+               for x in r["rows"] if x["attack"] == "none"]  # fmt: skip
+        lines.append(f"- {b} bits, unattacked copies: bit accuracy {100 * min(acc):.1f} % "
+                     f"(lowest of {len(acc)}).")
     lines += ["", "Negatives and costs (median over models x seeds; CPU seconds):", "",
               "| bits | false matches / scans of unmarked | innocent named on a marked copy | "
               "max innocent -log10 p (unmarked) | key bytes | create_key CPU s | embed CPU s | "
@@ -227,6 +234,58 @@ def _msdm(costs: list[dict]) -> str:
     return f"{np.median(got):.3f} ({min(got):.3f}-{max(got):.3f})" if got else "-"
 
 
+def msdm_curve(models: list[str], lengths: list[int], snrs: list[float]) -> str:
+    """MSDM of owner-0's copy at each (length, SNR): what SNR gives one length another's MSDM."""
+    from meshmark.core import api
+    from meshmark.core.hashing import owner_codeword
+
+    lines = ["| model | bits | " + " | ".join(f"{x:g} dB" for x in snrs) + " |",
+             "|---|---|" + "---|" * len(snrs)]
+    for model in models:
+        mesh = S.load(model)
+        analysis = api.analyze(mesh)
+        for b in lengths:
+            secret = hashlib.sha256(f"meshmark bench/robustness/scan {model} {b} 0".encode())
+            key = api.create_key(analysis, n_bits=b, secret=secret.digest())
+            bits = owner_codeword(key.secret, S.OWNERS[0], b)
+            got = []
+            for snr in snrs:
+                res = api.embed(analysis, key, bits, target_snr_db=snr)
+                got.append(f"{msdm.msdm(mesh.vertices, res.vertices, mesh.faces):.3f}")
+            lines.append(f"| {model} | {b} | " + " | ".join(got) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def render_leaks(paths: list[Path]) -> str:
+    """``bench/leaks/run.py --json`` files, one per length (``--bits``), side by side."""
+    runs = {}
+    for path in paths:
+        rows = [r for r in json.loads(path.read_text()) if r["case"] != "_embed"]
+        runs[path.stem] = rows
+    names = list(runs)
+    cases = list(dict.fromkeys(r["case"] for rs in runs.values() for r in rs))
+    lines = ["| case | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    for case in cases:
+        cells = []
+        for n in names:
+            rs = [r for r in runs[n] if r["case"] == case]
+            bad = [f"{r['model']} s{r['seed']}" for r in rs if not r["ok"]]
+            miss = f" ({', '.join(bad)})" if bad else ""
+            cells.append(f"{len(rs) - len(bad)}/{len(rs)}{miss}")
+        lines.append(f"| {case} | " + " | ".join(cells) + " |")
+    for n in names:
+        pos = [r for r in runs[n] if r["owner"] is not None]
+        neg = [r for r in runs[n] if r["owner"] is None]
+        ae = [r for r in pos if not r["case"].startswith("f ")]
+        f = [r for r in pos if r["case"].startswith("f ")]
+        lines.append(f"\n- {n}: (a)-(e) {sum(r['ok'] for r in ae)} of {len(ae)}, (f) "
+                     f"{sum(r['ok'] for r in f)} of {len(f)}, negatives without a match "
+                     f"{sum(r['ok'] for r in neg)} of {len(neg)}; scan wall s median "
+                     f"{np.median([r['seconds'] for r in runs[n]]):.2f}, max "
+                     f"{max(r['seconds'] for r in runs[n]):.2f}.")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--models", default="bunny,horse,dragon,blob,rounded_box")
@@ -237,12 +296,21 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=Path("/tmp/codeword_length.md"))
     ap.add_argument("--render", type=Path, help="only render this JSON of an earlier run")
     ap.add_argument("--recost", type=Path, help="recompute the costs into this JSON, render it")
+    ap.add_argument("--leaks", help="comma-separated bench/leaks/run.py --json files to compare")
+    ap.add_argument("--msdm-snr", help="comma-separated SNRs: MSDM of seed 0's key at each")
     args = ap.parse_args(argv)
     header = [
         f"- command: `{common.command_line()}`",
         f"- date: {common.now()}; revision {common.git_revision()}",
         f"- machine: {common.machine()}",
     ]
+    if args.msdm_snr:
+        print(msdm_curve(args.models.split(","), [int(b) for b in args.bits.split(",")],
+                         [float(x) for x in args.msdm_snr.split(",")]))
+        return 0
+    if args.leaks:
+        print(render_leaks([Path(x) for x in args.leaks.split(",")]))
+        return 0
     if args.recost:
         results = json.loads(args.recost.read_text())
         for r in results:
