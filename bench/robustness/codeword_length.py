@@ -50,7 +50,7 @@ import numpy as np  # noqa: E402
 ATTACKS = S.ATTACKS_64
 
 
-def costs(model: str, n_bits: int, seed: int) -> dict:
+def costs(model: str, n_bits: int, seed: int, snr_db: float = 60.0) -> dict:
     """Key and embed cost of one owner's copy at ``n_bits``, and what the mark costs the mesh."""
     from meshmark.core import api
     from meshmark.core.hashing import owner_codeword
@@ -64,7 +64,7 @@ def costs(model: str, n_bits: int, seed: int) -> dict:
     key_s = time.process_time() - t
     bits = owner_codeword(key.secret, S.OWNERS[0], n_bits)
     t = time.process_time()
-    res = api.embed(analysis, key, bits, target_snr_db=60.0)
+    res = api.embed(analysis, key, bits, target_snr_db=snr_db)
     embed_s = time.process_time() - t
     marked = Mesh.from_arrays(res.vertices, mesh.faces)
     return {
@@ -84,15 +84,16 @@ def scan_cpu(path: Path, settings, repo, guilty: list[str]) -> dict:
     return out
 
 
-def job(model: str, n_bits: int, seed: int, cache: str) -> dict:
+def job(model: str, n_bits: int, seed: int, cache: str, snr_db: float = 60.0) -> dict:
     from meshmark.plugins.formats import write_ply_mesh
     from meshmark.testing.attacks import average
 
-    root = Path(cache) / S.embed_hash() / f"{model}-{n_bits}-s{seed}"
+    at = "" if snr_db == 60.0 else f"-{snr_db:g}dB"
+    root = Path(cache) / S.embed_hash() / f"{model}-{n_bits}-s{seed}{at}"
     root.mkdir(parents=True, exist_ok=True)
     fresh = not (root / "copies.json").is_file()
     t0 = time.perf_counter()
-    settings, repo, copies = S.register(root, model, n_bits, seed)
+    settings, repo, copies = S.register(root, model, n_bits, seed, snr_db)
     register_s = time.perf_counter() - t0 if fresh else None
     rows = []
     try:
@@ -125,9 +126,10 @@ def job(model: str, n_bits: int, seed: int, cache: str) -> dict:
         "model": model,
         "bits": n_bits,
         "seed": seed,
+        "snr_db": snr_db,
         "vertices": marked.n_vertices,
         "register_s": register_s,
-        "costs": costs(model, n_bits, seed),
+        "costs": costs(model, n_bits, seed, snr_db),
         "rows": rows,
     }
 
@@ -291,6 +293,7 @@ def main(argv=None) -> int:
     ap.add_argument("--models", default="bunny,horse,dragon,blob,rounded_box")
     ap.add_argument("--bits", default="64,128,256")
     ap.add_argument("--seeds", type=int, default=2)
+    ap.add_argument("--snr", type=float, default=60.0, help="target SNR of every copy (dB)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--cache", default="/tmp/meshmark-bench-robustness")
     ap.add_argument("--out", type=Path, default=Path("/tmp/codeword_length.md"))
@@ -314,14 +317,14 @@ def main(argv=None) -> int:
     if args.recost:
         results = json.loads(args.recost.read_text())
         for r in results:
-            r["costs"] = costs(r["model"], r["bits"], r["seed"])
+            r["costs"] = costs(r["model"], r["bits"], r["seed"], r.get("snr_db", 60.0))
         args.recost.write_text(json.dumps(results, indent=1))
         args.render = args.recost
     if args.render:
         results = json.loads(args.render.read_text())
         print(render(results, header))
         return 0
-    jobs = [(m, b, s, args.cache) for s in range(args.seeds)
+    jobs = [(m, b, s, args.cache, args.snr) for s in range(args.seeds)
             for m in args.models.split(",") for b in map(int, args.bits.split(","))]  # fmt: skip
     t0 = time.perf_counter()
     results: list[dict] = []

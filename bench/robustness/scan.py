@@ -135,8 +135,9 @@ def read_copy(path: Path):
     return Mesh.from_arrays(np.asarray(doc.positions, np.float64), np.asarray(doc.faces))
 
 
-def register(root: Path, model: str, n_bits: int, seed: int):
-    """The registry of ``root`` (made on first use): settings, repository, {owner: copy path}."""
+def register(root: Path, model: str, n_bits: int, seed: int, snr_db: float | None = None):
+    """The registry of ``root`` (made on first use): settings, repository, {owner: copy path};
+    ``snr_db`` another target than the settings' default (``codeword_length.py --snr``)."""
     from meshmark.core.keys import AssetKey
     from meshmark.pipeline.config import load_settings
     from meshmark.pipeline.connect import open_repository
@@ -144,7 +145,8 @@ def register(root: Path, model: str, n_bits: int, seed: int):
     from meshmark.plugins.formats import write_ply_mesh
 
     settings = load_settings(
-        home=root / "home", environ={}, n_bits=n_bits, report_candidates=len(OWNERS)
+        home=root / "home", environ={}, n_bits=n_bits, report_candidates=len(OWNERS),
+        target_snr_db=snr_db,
     )
     done = root / "copies.json"
     if done.is_file():
