@@ -24,7 +24,7 @@ from meshmark.core.statistics import MatchScore, SoftBits, score
 
 PROFILES: dict[str, Profile] = {robust.PROFILE: robust, paper.PROFILE: paper}
 DEFAULT_PROFILE = robust.PROFILE
-DEFAULT_BITS = 64  # fewer, larger cells per bit: what survives noise (docs/DESIGN.md)
+DEFAULT_BITS = 64  # why not 128 or 256: bench/robustness/CODEWORD_LENGTH.md, docs/DESIGN.md
 DEFAULT_SNR_DB = 60.0
 
 __all__ = [
