@@ -383,3 +383,21 @@ def test_a_noisy_cropped_moved_copy_registers_past_the_fixed_residual_gate(blob,
     other = shapes.blob(5, seed=5)
     unrelated = with_noise(make_leak(other, "a", 2, 0.3), 0.02, 0, other)
     assert register(blob_reference, describe_suspect(unrelated.mesh)) == []
+
+
+def test_cached_roughness_equals_the_direct_floor() -> None:
+    """The per-suspect offsets cache gives the gate exactly the roughness the direct
+    computation does, whichever rows earlier alignments reached."""
+    from scipy.spatial import cKDTree
+
+    from meshmark.core.registration import roughness
+
+    rng = np.random.default_rng(0)
+    P = rng.normal(size=(3000, 3))
+    P = P / np.linalg.norm(P, axis=1, keepdims=True) + rng.normal(scale=0.01, size=P.shape)
+    tree = cKDTree(P)
+    cached = roughness.Offsets(P, tree)
+    for _ in range(4):
+        rows = rng.integers(0, len(P), 600)
+        assert cached.floor(rows, 0.95) == roughness.floor(P, tree, rows, 0.95)
+    assert cached.floor(np.zeros(0, np.int64), 0.95) == 0.0

@@ -153,11 +153,13 @@ def _refine_all(
         scales = fit.map.scales
         if not (fit.coverage >= MIN_COVERAGE and np.isfinite(fit.rmse)):
             continue
+        if scales.max() > MAX_STRETCH * scales.min():
+            continue
         rmse, rows = _trimmed_rmse(reference, suspect, fit)
         fit = replace(fit, rmse=rmse)
+        if not fit.rmse <= max(MAX_RMSE, ROUGH_CEILING):
+            continue  # above any gate the suspect's roughness could set: not worth measuring it
         if not fit.rmse <= _gate(reference, suspect, fit, rows):
-            continue
-        if scales.max() > MAX_STRETCH * scales.min():
             continue
         fits.append((fit, axes))
 
@@ -172,8 +174,7 @@ def _gate(
     if fit.rmse <= MAX_RMSE:
         return MAX_RMSE
     unit = float(np.cbrt(abs(np.linalg.det(fit.map.linear))))
-    floor = roughness.floor(suspect.sample.points, suspect.tree, rows, TRIMMED)
-    floor = floor / unit / reference.radius
+    floor = _offsets(suspect).floor(rows, TRIMMED) / unit / reference.radius
     return max(MAX_RMSE, min(ROUGH_FACTOR * floor, ROUGH_CEILING))
 
 
@@ -267,6 +268,18 @@ def _whitened_tree(suspect: SuspectFeatures) -> cKDTree:
         S = S[:: max(1, len(S) // 8000)]
         tree = _WHITE_TREES[suspect] = cKDTree((S - suspect.centre) @ suspect.whitening.T)
     return tree
+
+
+_OFFSETS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _offsets(suspect: SuspectFeatures) -> roughness.Offsets:
+    """The suspect's sample-point roughness, each point's measured once per scan (the same
+    points are reached by many alignments and shortlisted assets)."""
+    known = _OFFSETS.get(suspect)
+    if known is None:
+        known = _OFFSETS[suspect] = roughness.Offsets(suspect.sample.points, suspect.tree)
+    return known
 
 
 def _alignment(
