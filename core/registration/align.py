@@ -44,6 +44,9 @@ ROTATION_STARTS = 96  # rotations of the whitened suspect tried when no hypothes
 # reference (a stretched whole whose whitened keypoints did not repeat), ranked by how near the
 # whitened reference's probe lands on the whitened suspect; the nearest few are refined
 ROTATIONS_REFINED = 8
+ROTATIONS_CONTINUED = 4  # of those, refined past the first ICP stage: the most present after
+# it (the right rotation ranked 1st-3rd of 8 by it on stretched and noisy crops of 5 shapes,
+# bench/leaks/SCAN_COST.md); the rest cost a first stage each
 ROTATIONS_RANKED = 24  # re-ranked on the whole probe after a first ranking on a quarter of it
 ROTATION_PROBE = 400  # reference points in the ranking
 OVERLAP_SAMPLES = 4000
@@ -115,7 +118,8 @@ def register(
     starts = [(m, axes) for _, m, axes in _candidates(reference, suspect)]
     _refine_all(reference, suspect, starts, fits, probe, h)
     if not fits:
-        _refine_all(reference, suspect, _whitened_starts(reference, suspect), fits, probe, h)
+        _refine_all(reference, suspect, _whitened_starts(reference, suspect), fits, probe, h,
+                    continued=ROTATIONS_CONTINUED)  # fmt: skip
     fits.sort(key=lambda f: -f[0].coverage)
     kept: list[tuple[icp.Fit, bool]] = []
     for fit, axes in fits:
@@ -137,11 +141,23 @@ def _refine_all(
     fits: list[tuple[icp.Fit, bool]],
     probe: np.ndarray,
     h: float,
+    continued: int | None = None,
 ) -> None:
     """Refine each start (suspect -> reference matrix, per-axis model) not near a fit already
-    in ``fits``; append those that pass the coverage, residual and stretch gates."""
-    for matrix, axes in starts:
-        start = icp.AxisMap.from_matrix(np.linalg.inv(matrix), reference.centre)
+    in ``fits``; append those that pass the coverage, residual and stretch gates.
+    ``continued``: every start's first ICP stage is run, and only the ``continued`` most
+    present after it are refined further (the rest are dropped, in their order)."""
+    maps = [(icp.AxisMap.from_matrix(np.linalg.inv(m), reference.centre), axes)
+            for m, axes in starts]  # fmt: skip
+    coarse: list[icp.Coarse | None] = [None] * len(maps)
+    if continued is not None and len(maps) > continued:
+        coarse = [icp.first_stage(reference.points, reference.normals, suspect.tree,
+                                  suspect.sample.points, suspect.sample.normals, start, h, axes)
+                  for start, axes in maps]  # fmt: skip
+        order = sorted(range(len(maps)), key=lambda i: -coarse[i].presence)  # type: ignore[union-attr]
+        kept = sorted(order[:continued])
+        maps, coarse = [maps[i] for i in kept], [coarse[i] for i in kept]
+    for (start, axes), first in zip(maps, coarse, strict=True):
         unit = float(np.cbrt(abs(np.linalg.det(start.linear))))
         image = start.apply(probe)
         if any(np.max(np.linalg.norm(image - f.map.apply(probe), axis=1)) < SAME_START * h * unit
@@ -149,7 +165,7 @@ def _refine_all(
             continue  # the same alignment, found again from another view or size level
         fit = icp.refine(reference.points, reference.normals, suspect.tree,
                          suspect.sample.points, suspect.sample.normals, start, h,
-                         reference.radius, axes)  # fmt: skip
+                         reference.radius, axes, first)  # fmt: skip
         scales = fit.map.scales
         if not (fit.coverage >= MIN_COVERAGE and np.isfinite(fit.rmse)):
             continue
@@ -187,7 +203,10 @@ def _trimmed_rmse(
     if len(X) == 0:
         return float("inf"), np.zeros(0, np.int64)
     y = fit.map.apply(X)
-    _, idx = suspect.tree.query(y)
+    if fit.matched is not None:  # the refinement's own pairing: each present point's nearest
+        idx = fit.matched[fit.present]
+    else:
+        _, idx = suspect.tree.query(y)
     r = np.abs(np.sum(suspect.sample.normals[idx] * (y - suspect.sample.points[idx]), axis=1))
     r = np.sort(r)[: max(1, int(TRIMMED * len(r)))]
     unit = float(np.cbrt(abs(np.linalg.det(fit.map.linear))))

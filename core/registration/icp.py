@@ -72,12 +72,51 @@ def rodrigues(w: np.ndarray) -> np.ndarray:
 class Fit:
     """The refined map, and what it explains: ``coverage`` the fraction of the reference's
     points present in the suspect, ``rmse`` the point-to-plane residual of those (reference
-    radii), ``present`` (n,) bool which."""
+    radii), ``present`` (n,) bool which, ``matched`` (n,) the target point each present one
+    was paired with (0 where absent)."""
 
     map: AxisMap
     coverage: float
     rmse: float
     present: np.ndarray
+    matched: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class Coarse:
+    """A start after the first of the ``STAGES`` (:func:`first_stage`): its ``map`` (None when
+    too few pairs remained) and the fraction of that stage's points present (``presence``),
+    which :func:`refine` continues from."""
+
+    start: AxisMap
+    map: AxisMap | None
+    presence: float
+
+
+def first_stage(
+    ref_points: np.ndarray,
+    ref_normals: np.ndarray,
+    tree: cKDTree,
+    target_points: np.ndarray,
+    target_normals: np.ndarray,
+    start: AxisMap,
+    voxel: float,
+    axes: bool,
+) -> Coarse:
+    """The first, cheapest stage of :func:`refine` alone: the same map and presence that
+    :func:`refine` reaches after it (so several starts can be compared before any is
+    continued)."""
+    X_all = np.asarray(ref_points, np.float64)
+    NX_all = np.asarray(ref_normals, np.float64)
+    count, iterations, first, last = STAGES[0]
+    rows = np.random.default_rng(0).permutation(len(X_all))[:count]
+    X, NX = X_all[rows], NX_all[rows]
+    m = _iterate(start, X, NX, tree, target_points, target_normals, voxel,
+                 np.geomspace(first, last, iterations), axes)  # fmt: skip
+    if m is None:
+        return Coarse(start, None, 0.0)
+    keep = _pairs(m, X, NX, tree, target_normals, last * voxel)[4]
+    return Coarse(start, m, float(np.mean(keep)))
 
 
 def refine(
@@ -90,9 +129,11 @@ def refine(
     voxel: float,
     radius: float,
     axes: bool,
+    coarse: Coarse | None = None,
 ) -> Fit:
     """Refine ``start`` (reference -> suspect) by trimmed point-to-plane ICP; ``voxel`` and
-    ``radius`` in reference units; ``axes``: per-axis scales (else one scale)."""
+    ``radius`` in reference units; ``axes``: per-axis scales (else one scale). ``coarse``:
+    ``start``'s :func:`first_stage`, already run (continued from, not repeated)."""
     X_all = np.asarray(ref_points, np.float64)
     NX_all = np.asarray(ref_normals, np.float64)
     m = start
@@ -100,21 +141,26 @@ def refine(
     for stage, (count, iterations, first, last) in enumerate(STAGES):
         rows = order if count is None else order[:count]
         X, NX = X_all[rows], NX_all[rows]
-        stepped = _iterate(m, X, NX, tree, target_points, target_normals, voxel,
-                           np.geomspace(first, last, iterations), axes)  # fmt: skip
+        if stage == 0 and coarse is not None:
+            stepped, presence = coarse.map, coarse.presence
+        else:
+            stepped = _iterate(m, X, NX, tree, target_points, target_normals, voxel,
+                               np.geomspace(first, last, iterations), axes)  # fmt: skip
+            presence = None
         if stepped is None:
             return Fit(start, 0.0, np.inf, np.zeros(len(X_all), bool))
         m = stepped
         if stage < len(STAGES) - 1:
-            keep = _pairs(m, X, NX, tree, target_normals, last * voxel)[4]
-            if np.mean(keep) < ABORT[stage]:
-                return Fit(m, float(np.mean(keep)), np.inf, np.zeros(len(X_all), bool))
+            if presence is None:
+                presence = float(np.mean(_pairs(m, X, NX, tree, target_normals, last * voxel)[4]))
+            if presence < ABORT[stage]:
+                return Fit(m, presence, np.inf, np.zeros(len(X_all), bool))
     X, NX = X_all, NX_all
     y, n, _, _, keep, idx = _pairs(m, X, NX, tree, target_normals, MATCH * voxel)
     r = np.sum(n * (y - target_points[idx]), axis=1)
     unit = float(np.cbrt(abs(np.linalg.det(m.linear))))
     rmse = float(np.sqrt(np.mean(r[keep] ** 2))) / unit / radius if np.any(keep) else np.inf
-    return Fit(m, float(np.mean(keep)), rmse, keep)
+    return Fit(m, float(np.mean(keep)), rmse, keep, idx)
 
 
 def _iterate(
