@@ -45,8 +45,9 @@ ROTATION_STARTS = 96  # rotations of the whitened suspect tried when no hypothes
 # whitened reference's probe lands on the whitened suspect; the nearest few are refined
 ROTATIONS_REFINED = 8
 ROTATIONS_CONTINUED = 4  # of those, refined past the first ICP stage: the most present after
-# it (the right rotation ranked 1st-3rd of 8 by it on stretched and noisy crops of 5 shapes,
-# bench/leaks/SCAN_COST.md); the rest cost a first stage each
+# it (the first accepted rotation ranked 1st or 3rd of 8 by it in the 9 leaks of blob, box and
+# rounded_box, seeds 0-1, registered this way, bench/leaks/SCAN_COST.md); the rest cost a
+# first stage each
 ROTATIONS_RANKED = 24  # re-ranked on the whole probe after a first ranking on a quarter of it
 ROTATION_PROBE = 400  # reference points in the ranking
 OVERLAP_SAMPLES = 4000
