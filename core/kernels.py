@@ -595,6 +595,57 @@ def cube_areas(u, faces, area, M, off):
     return (s0 << 42) | (s1 << 21) | s2, total[flat]
 
 
+@_jit
+def _cube_sums_at(u, faces, area, inv, lo, dims, start, total, met):
+    """``_cube_sums`` on axis-aligned lattices at the origin of every spacing ``1 / inv[s]`` in
+    one pass: the same samples, coordinates, windows and sums in the same order, each spacing in
+    its grid at ``start[s]`` of ``total``; False if a sample falls outside its grid."""
+    for f in range(faces.shape[0]):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        h0 = (u[a, 0] + u[b, 0] + u[c, 0]) / 6.0  # as _cube_sums
+        h1 = (u[a, 1] + u[b, 1] + u[c, 1]) / 6.0
+        h2 = (u[a, 2] + u[b, 2] + u[c, 2]) / 6.0
+        for k in range(3):
+            v = faces[f, k]
+            q0, q1, q2 = h0 + 0.5 * u[v, 0], h1 + 0.5 * u[v, 1], h2 + 0.5 * u[v, 2]
+            for s in range(inv.shape[0]):
+                b0, b1, b2, win = _cube_axes(q0 * inv[s], q1 * inv[s], q2 * inv[s])
+                i0 = b0 - lo[s, 0]
+                i1 = b1 - lo[s, 1]
+                i2 = b2 - lo[s, 2]
+                if (i0 < 0 or i1 < 0 or i2 < 0 or i0 >= dims[s, 0] or i1 >= dims[s, 1]
+                        or i2 >= dims[s, 2]):  # fmt: skip
+                    return False
+                i = start[s] + (i0 * dims[s, 1] + i1) * dims[s, 2] + i2
+                total[i] += area[f] * win
+                met[i] = True
+    return True
+
+
+def cube_areas_at(u, faces, area, spacings, limit: int = GRID_LIMIT):
+    """For each spacing, the windowed surface areas (unsorted) of the cubes that the samples of
+    ``u`` meet on the axis-aligned lattice at the origin (``Lattice(np.eye(3), np.zeros(3),
+    spacing)``): the values :func:`cube_areas` gives for it, bitwise, for every spacing at once in
+    one pass over the faces (a pass costs its gathers, which the spacings share). None if the
+    grids would hold more than ``limit`` entries together or a sample falls outside its grid
+    (the caller then takes one spacing at a time)."""
+    u, faces, area = _ro(u), _ro(faces), _ro(area)
+    inv = np.array([1.0 / s for s in spacings])  # M[i, i] of np.eye(3) / spacing
+    low, high = u.min(axis=0), u.max(axis=0)
+    lo = np.floor(low[None, :] * inv[:, None]).astype(np.int64) - 1  # samples round an ulp out
+    dims = np.floor(high[None, :] * inv[:, None]).astype(np.int64) + 2 - lo
+    sizes = np.prod(dims.astype(np.float64), axis=1)
+    if float(sizes.sum()) > limit:
+        return None
+    sizes = sizes.astype(np.int64)
+    start = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+    total = np.zeros(int(sizes.sum()))
+    met = np.zeros(len(total), np.bool_)
+    if not _cube_sums_at(u, faces, area, _ro(inv), _ro(lo), _ro(dims), _ro(start), total, met):
+        return None
+    return [total[a:a + n][met[a:a + n]] for a, n in zip(start, sizes, strict=True)]
+
+
 # --- pose ------------------------------------------------------------------------------------
 
 

@@ -20,7 +20,6 @@ Key generations (``params["schema"]``; docs/DESIGN.md, "Key schema"):
 from __future__ import annotations
 
 import base64
-import functools
 from dataclasses import replace
 
 import numpy as np
@@ -63,6 +62,10 @@ _SCHEMA_1_ABSENT: dict = {
     **_SCHEMA_2_ABSENT,
 }
 _ABSENT = {1: _SCHEMA_1_ABSENT, 2: _SCHEMA_2_ABSENT}
+# the spacing's bisection: its steps, and how many of them one pass over the faces decides (it
+# measures the 2^levels - 1 spacings they may try: bench/speed/RESULTS.md, "Key creation")
+BISECTION_STEPS = 9
+BISECTION_LEVELS = 3
 
 
 def read_key(key: AssetKey) -> AssetKey:
@@ -122,27 +125,51 @@ def key_params(analysis: RobustAnalysis, n_bits: int, params: dict | None = None
     u, area = analysis.own_coordinates, analysis.own_sample_area
     wanted = n_bits * p["cells_per_bit"]
 
-    @functools.cache  # the bisection usually ends on a spacing it has tried
-    def well_filled(spacing: float) -> tuple[int, float]:
-        _, W = lattice_cube_areas(u, faces, area, Lattice(np.eye(3), np.zeros(3), spacing))
-        reference = float(np.median(W))
-        return int(np.count_nonzero(p["min_cell_weight"] * reference <= W)), reference
+    counts: dict[float, tuple[int, float]] = {}  # spacing -> (well-filled cells, median area)
+
+    def measure(spacings: list[float]) -> None:
+        spacings = [s for s in dict.fromkeys(spacings) if s not in counts]
+        found = kernels.cube_areas_at(u, faces, area, spacings) if spacings else []
+        for spacing, W in zip(spacings, found or [None] * len(spacings), strict=True):
+            if W is None:  # grids too large together: one spacing at a time
+                lattice = Lattice(np.eye(3), np.zeros(3), spacing)
+                W = lattice_cube_areas(u, faces, area, lattice)[1]
+            reference = float(np.median(W))
+            well = int(np.count_nonzero(p["min_cell_weight"] * reference <= W))
+            counts[spacing] = well, reference
 
     total = float(np.repeat(area, 3).sum())  # summed as the samples' weights, to the last digit
     guess = float(np.sqrt(2.3 * total / wanted))  # a cubic lattice meets ~2.3 A / h^2 cubes
-    lo, hi = guess / 2.0, guess * 2.0  # the count is monotone in the spacing: bisect
-    for _ in range(9):
-        mid = float(np.sqrt(lo * hi))
-        lo, hi = (mid, hi) if well_filled(mid)[0] > wanted else (lo, mid)
+    lo, hi = guess / 2.0, guess * 2.0  # bisect (the count is not monotone everywhere: the
+    # steps taken decide which crossing a key gets)
+    for _ in range(BISECTION_STEPS // BISECTION_LEVELS):
+        # every spacing the next levels of the bisection may try, measured in one pass
+        measure(_bisection_candidates(lo, hi, BISECTION_LEVELS))
+        for _ in range(BISECTION_LEVELS):
+            mid = float(np.sqrt(lo * hi))
+            lo, hi = (mid, hi) if counts[mid][0] > wanted else (lo, mid)
+    measure([lo])  # known unless no step went up
     return {
         **p,
         "version": LAYOUT,
         "schema": SCHEMA,
         **analysis.pose.to_params(),
         "spacing": lo,
-        "reference_cell_area": well_filled(lo)[1],
+        "reference_cell_area": counts[lo][1],
         "sample_scale": analysis.sample_scale,  # a suspect much coarser is read on split faces
     }
+
+
+def _bisection_candidates(lo: float, hi: float, levels: int) -> list[float]:
+    """Every midpoint ``sqrt(lo * hi)`` the next ``levels`` steps of the bisection from (lo, hi)
+    can try, computed as the steps compute them (2^levels - 1 of them)."""
+    found, brackets = [], [(lo, hi)]
+    for _ in range(levels):
+        mids = [float(np.sqrt(a * b)) for a, b in brackets]
+        found += mids
+        pairs = zip(brackets, mids, strict=True)
+        brackets = [half for (a, b), m in pairs for half in ((m, b), (a, m))]
+    return found
 
 
 def cell_table(analysis: RobustAnalysis, key: AssetKey) -> dict:
