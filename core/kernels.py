@@ -16,6 +16,7 @@ compiles for several seconds: bench/speed/RESULTS.md).
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numba
@@ -70,6 +71,65 @@ def _view_ro(a):
 
 
 _SECOND = _ro(np.zeros(0))  # passed for "accumulate the second moments" (None: compiled out)
+
+
+# --- vertex locality -------------------------------------------------------------------------
+# The face loops read three vertices per face. A welded mesh's vertices are sorted by position,
+# so consecutive faces read rows far apart and most reads miss the cache (3x slower on a 556k
+# welded mesh than on the same mesh in file order: bench/speed/RESULTS.md, "Key creation"). On
+# a large mesh the loops read a copy of the vertices relabelled in the order the faces first use
+# them: the same values summed in the same face order, so the same results to the bit.
+LOCAL_MIN_VERTICES = VERTEX_TABLE_LIMIT  # fewer: the vertices stay in cache anyway
+
+
+@_jit
+def _first_use(faces, n):
+    """The vertices in the order ``faces`` first use them (k,), and ``faces`` relabelled so."""
+    rank = np.full(n, -1, np.int64)
+    order = np.empty(n, np.int64)
+    local = np.empty(faces.shape, np.int64)
+    k = 0
+    for f in range(faces.shape[0]):
+        for c in range(3):
+            v = faces[f, c]
+            if rank[v] < 0:
+                rank[v] = k
+                order[k] = v
+                k += 1
+            local[f, c] = rank[v]
+    return order[:k], local
+
+
+# id(faces) -> (weak reference, vertices in first-use order, relabelled faces)
+_ORDERS: dict[int, tuple[weakref.ref, np.ndarray, np.ndarray]] = {}
+
+
+def _face_order(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """``_first_use`` of a read-only faces array that owns its data (a Mesh's: it cannot change
+    under the cache), once per array; None for any other array (not relabelled)."""
+    if faces.flags.writeable or faces.base is not None or faces.ndim != 2 or len(faces) == 0:
+        return None
+    hit = _ORDERS.get(id(faces))
+    if hit is not None and hit[0]() is faces:
+        return hit[1], hit[2]
+    order, local = _first_use(_ro(faces), int(faces.max()) + 1)
+    for a in (order, local):
+        a.setflags(write=False)
+    weakref.finalize(faces, _ORDERS.pop, id(faces), None)
+    _ORDERS[id(faces)] = (weakref.ref(faces), order, local)
+    return order, local
+
+
+def _local(faces, *vertices):
+    """``faces`` and each of ``vertices`` (n, 3) relabelled for the face loops (see above), or as
+    they are for a small mesh or faces that may change."""
+    if len(vertices[0]) <= LOCAL_MIN_VERTICES:
+        return (faces, *vertices)
+    found = _face_order(faces)
+    if found is None:
+        return (faces, *vertices)
+    order, local = found
+    return (local, *(np.take(v, order, axis=0) for v in vertices))
 
 
 def cell_index(table: np.ndarray) -> CellIndex:
@@ -385,6 +445,7 @@ def cell_moments(
     rec_s = np.empty(3 * len(faces), np.int32) if record else None
     rec_j = np.empty(3 * len(faces), np.int32) if record else None
     rec_w = np.empty(3 * len(faces)) if record else None
+    faces, u = _local(faces, u)
     u, M, off = _ro(u), _ro(M), _ro(off)
     acc, count, _ = _moments(u, _ro(faces), _ro(area), M, off, index.grid, index.lo, index.dims,
                              index.search, _ro(centres), rec_s, rec_j, rec_w,
@@ -400,6 +461,7 @@ def cell_moments_pair(u, u2, faces, area, M, off, index: CellIndex, centres):
     of ``u2`` laid out as in ``u``: ``cell_moments(u, ..., record=True)`` then
     ``cell_moments_at(u2, ...)`` in one pass and no record (the same values)."""
     centres = np.ascontiguousarray(centres, np.float64)
+    faces, u, u2 = _local(faces, u, u2)
     u, M, off = _ro(u), _ro(M), _ro(off)
     acc, _, acc2 = _moments(u, _ro(faces), _ro(area), M, off, index.grid, index.lo, index.dims,
                             index.search, _ro(centres), None, None, None, None, _ro(u2),
@@ -410,6 +472,7 @@ def cell_moments_pair(u, u2, faces, area, M, off, index: CellIndex, centres):
 def cell_moments_at(up, faces, layout: SampleLayout, centres, second=True):
     """``cell_moments`` of ``up`` with the samples' cells and windows fixed by ``layout``."""
     centres = np.ascontiguousarray(centres, np.float64)
+    faces, up = _local(faces, up)
     return _moments_at(_ro(up), _ro(faces), _ro(layout.sample), _ro(layout.cell),
                        _ro(layout.weight), _ro(centres), _SECOND if second else None)  # fmt: skip
 
@@ -574,6 +637,7 @@ def cube_areas(u, faces, area, M, off):
     face): sorted packed ids (c,) and areas (c,), the same values as lattice.cube_areas of
     lattice.sample_points; None if the cubes around the vertices (whose hull holds the samples)
     span a box too large for a dense grid (the caller then takes the sorting path)."""
+    faces, u = _local(faces, u)
     u, faces, area, M, off = _ro(u), _ro(faces), _ro(area), _ro(M), _ro(off)
     lo, hi = _box(u, M, off)
     lo -= 1  # a sample rounds at most an ulp outside the vertices' hull
@@ -629,6 +693,7 @@ def cube_areas_at(u, faces, area, spacings, limit: int = GRID_LIMIT):
     one pass over the faces (a pass costs its gathers, which the spacings share). None if the
     grids would hold more than ``limit`` entries together or a sample falls outside its grid
     (the caller then takes one spacing at a time)."""
+    faces, u = _local(faces, u)
     u, faces, area = _ro(u), _ro(faces), _ro(area)
     inv = np.array([1.0 / s for s in spacings])  # M[i, i] of np.eye(3) / spacing
     low, high = u.min(axis=0), u.max(axis=0)
