@@ -95,21 +95,26 @@ def rms_radius(points: np.ndarray) -> tuple[np.ndarray, float]:
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _volume_moments(V, F, o):  # pragma: no cover - compiled
+    # scalars: a new 3-vector per face cost most of the pass (the same sums in the same order)
     total = 0.0
     first = np.zeros(3)
     second = np.zeros((3, 3))
     for f in range(F.shape[0]):
-        a = V[F[f, 0]] - o
-        b = V[F[f, 1]] - o
-        c = V[F[f, 2]] - o
-        vol = (a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0])
-               + a[2] * (b[0] * c[1] - b[1] * c[0])) / 6.0  # fmt: skip
-        s = a + b + c  # the tetrahedron's fourth vertex is the origin
+        i, j, k = F[f, 0], F[f, 1], F[f, 2]
+        a0, a1, a2 = V[i, 0] - o[0], V[i, 1] - o[1], V[i, 2] - o[2]
+        b0, b1, b2 = V[j, 0] - o[0], V[j, 1] - o[1], V[j, 2] - o[2]
+        c0, c1, c2 = V[k, 0] - o[0], V[k, 1] - o[1], V[k, 2] - o[2]
+        vol = (a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0)
+               + a2 * (b0 * c1 - b1 * c0)) / 6.0  # fmt: skip
+        a = (a0, a1, a2)
+        b = (b0, b1, b2)
+        c = (c0, c1, c2)
+        s = (a0 + b0 + c0, a1 + b1 + c1, a2 + b2 + c2)  # the fourth vertex is the origin
         total += vol
-        first += vol * s
-        for i in range(3):
-            for j in range(3):
-                second[i, j] += vol * (a[i] * a[j] + b[i] * b[j] + c[i] * c[j] + s[i] * s[j])
+        for p in range(3):
+            first[p] += vol * s[p]
+            for q in range(3):
+                second[p, q] += vol * (a[p] * a[q] + b[p] * b[q] + c[p] * c[q] + s[p] * s[q])
     return total, first / 4.0, second / 20.0
 
 
