@@ -56,3 +56,23 @@ def test_cube_areas_at_many_spacings_are_each_spacings_cube_areas():
                                  Lattice(np.eye(3), np.zeros(3), spacing))  # fmt: skip
         assert np.array_equal(np.sort(W), np.sort(expected))
     assert kernels.cube_areas_at(u, c_order(faces), area, spacings, limit=10) is None
+
+
+@pytest.mark.parametrize("mesh", [blob(4, seed=5), rounded_box(4)], ids=["blob", "rounded_box"])
+def test_the_plan_taken_from_the_cell_tables_survey_is_the_plan_measured_again(mesh):
+    from meshmark.core.robust import embedding
+    from meshmark.core.robust.key import table_and_survey, with_params
+
+    analysis = own(api.analyze(mesh))
+    key = api.create_key(analysis, 32, secret=b"p" * 32, target_snr_db=55.0)
+    table, survey = table_and_survey(analysis, key)
+    surveyed = embedding._surveyed_plan(analysis, with_params(key, table), survey)
+    measured = embedding._new_plan(analysis, key)
+    assert len(surveyed.samples.sample) < len(survey.samples.sample)  # the survey held more
+    for name in ("area", "u0", "S0", "table_bits", "dither"):
+        assert np.array_equal(getattr(surveyed, name), getattr(measured, name)), name
+    for a, b in zip(surveyed.layout, measured.layout, strict=True):
+        assert np.array_equal(a, b) and a.dtype == b.dtype
+    for name in ("sample", "cell", "weight"):
+        a, b = getattr(surveyed.samples, name), getattr(measured.samples, name)
+        assert np.array_equal(a, b) and a.dtype == b.dtype, name

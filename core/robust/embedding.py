@@ -33,7 +33,14 @@ from meshmark.core.robust.cells import (
     statistics,
     table_of,
 )
-from meshmark.core.robust.key import cell_table, key_params, read_key, stored_pose, with_params
+from meshmark.core.robust.key import (
+    TableSurvey,
+    key_params,
+    read_key,
+    stored_pose,
+    table_and_survey,
+    with_params,
+)
 
 EPS_CLIP = 4.0  # largest shift of a cell, in QIM steps (a low-gain cell needs up to step / 2 gain)
 RESTORE_COST = 0.5  # largest RMS move of the pose restoration, relative to the mark's
@@ -61,16 +68,19 @@ class EmbeddingPlan:
     S0: np.ndarray
 
 
-def embedding_plan(analysis: RobustAnalysis, key: AssetKey) -> EmbeddingPlan:
+def embedding_plan(
+    analysis: RobustAnalysis, key: AssetKey, survey: TableSurvey | None = None
+) -> EmbeddingPlan:
     """The plan of ``analysis`` under ``key``: the last one computed for this analysis object and
     these key fields if it is still alive (one per live analysis; marking another owner's copy,
-    or the copy after the key's calibration, costs no second plan), else a new one."""
+    or the copy after the key's calibration, costs no second plan), else a new one (taken from
+    ``survey``, the measurements the key's cell table was made on, if given)."""
     key = read_key(key)
     fields = (key.secret, *(json.dumps(key.params[k]) for k in _PLAN_FIELDS))
     hit = _PLANS.get(id(analysis))
     if hit is not None and hit[0]() is analysis and hit[1] == fields:
         return hit[2]
-    plan = _new_plan(analysis, key)
+    plan = _new_plan(analysis, key) if survey is None else _surveyed_plan(analysis, key, survey)
     if hit is None or hit[0]() is not analysis:
         weakref.finalize(analysis, _PLANS.pop, id(analysis), None)
     _PLANS[id(analysis)] = (weakref.ref(analysis), fields, plan)
@@ -91,8 +101,37 @@ def _new_plan(analysis: RobustAnalysis, key: AssetKey) -> EmbeddingPlan:
     area = sample_area(u0, faces)
     layout = kernels.vertex_cells(u0, cells.M, cells.offset, cells.index)
     _, S0, samples = recorded_statistics(u0, faces, area, cells)
-    plan = EmbeddingPlan(faces, cells, table.bits, table.dither, area, u0, layout, samples, S0)
-    for a in (faces, area, u0, *layout, samples.sample, samples.cell, samples.weight, S0):
+    return _frozen(EmbeddingPlan(faces, cells, table.bits, table.dither, area, u0, layout,
+                                 samples, S0))  # fmt: skip
+
+
+def _surveyed_plan(analysis: RobustAnalysis, key: AssetKey, survey: TableSurvey) -> EmbeddingPlan:
+    """:func:`_new_plan`'s plan (the same values) from the cell table's survey: its vertices'
+    cubes and its samples restricted to the table's cells, and the offsets summed over those
+    samples as the moments loop sums them (a run per cell, broken where the next sample that
+    counts is in another cell); no pass locates the samples again."""
+    table = table_of(key)
+    cells = cells_of(key, table.ids)
+    faces = c_order(analysis.mesh.faces)
+    kept = np.full(len(survey.ids), -1, np.int64)  # survey index -> table index
+    kept[np.flatnonzero(survey.usable)] = np.arange(int(np.count_nonzero(survey.usable)))
+    assert np.array_equal(survey.ids[survey.usable], table.ids)  # the table this survey made
+    cell, window = survey.layout
+    cell = np.where(cell >= 0, kept[np.maximum(cell, 0)], -1)
+    layout = (cell, np.where(cell >= 0, window, 0.0))
+    where = kept[survey.samples.cell]
+    counts = where >= 0
+    samples = kernels.SampleLayout(survey.samples.sample[counts], where[counts].astype(np.int32),
+                                   survey.samples.weight[counts])  # fmt: skip
+    acc = kernels.cell_moments_at(survey.u, faces, samples, cells.centres, second=False)
+    _, S0 = kernels.patch_offsets(acc, cells.centres, cells.normals)
+    return _frozen(EmbeddingPlan(faces, cells, table.bits, table.dither, survey.area, survey.u,
+                                 layout, samples, S0))  # fmt: skip
+
+
+def _frozen(plan: EmbeddingPlan) -> EmbeddingPlan:
+    for a in (plan.faces, plan.area, plan.u0, *plan.layout, plan.samples.sample,
+              plan.samples.cell, plan.samples.weight, plan.S0):  # fmt: skip
         a.setflags(write=False)  # shared by every embedding of the asset
     return plan
 
@@ -182,8 +221,9 @@ def calibrate_key(analysis: RobustAnalysis, key: AssetKey, target_snr_db: float)
     a corrected one meeting it: usually one or two trials (docs/DESIGN.md, "QIM and its
     calibration"). The trials share one plan.
     """
-    key = with_params(key, cell_table(analysis, key))
-    plan = embedding_plan(analysis, key)
+    table, survey = table_and_survey(analysis, key)
+    key = with_params(key, table)
+    plan = embedding_plan(analysis, key, survey)
     probe = prf_bits(key.secret, "robust:calibration", key.n_bits)
     predict = _SnrModel(analysis, key, plan, probe)
     # in C order: a sum's rounding then depends on the values only, not on how they are stored

@@ -20,7 +20,7 @@ Key generations (``params["schema"]``; docs/DESIGN.md, "Key schema"):
 from __future__ import annotations
 
 import base64
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -172,6 +172,22 @@ def _bisection_candidates(lo: float, hi: float, levels: int) -> list[float]:
     return found
 
 
+@dataclass(frozen=True)
+class TableSurvey:
+    """What :func:`table_and_survey` measured of the original over every cube its samples meet,
+    for the embedding plan to take its table's part of instead of measuring it again: the
+    original in the key's pose, its samples' area weights, the vertices' cubes and windows
+    (``kernels.vertex_cells``) and the samples' layout, both indexed in ``ids``, and which of
+    ``ids`` the table kept."""
+
+    u: np.ndarray
+    area: np.ndarray
+    ids: np.ndarray
+    layout: tuple[np.ndarray, np.ndarray]
+    samples: kernels.SampleLayout
+    usable: np.ndarray
+
+
 def cell_table(analysis: RobustAnalysis, key: AssetKey) -> dict:
     """The cells of the original that can be read and written, and the bit of each.
 
@@ -179,6 +195,11 @@ def cell_table(analysis: RobustAnalysis, key: AssetKey) -> dict:
     dealt to bits round robin in a keyed order, so every bit gets as many (a bit with none would be
     lost before any attack); a cell absent from the table is never read.
     """
+    return table_and_survey(analysis, key)[0]
+
+
+def table_and_survey(analysis: RobustAnalysis, key: AssetKey) -> tuple[dict, TableSurvey]:
+    """:func:`cell_table`'s params, and the :class:`TableSurvey` it measured them on."""
     lattice = lattice_of(key)
     u = stored_pose(key).coordinates(analysis.mesh.vertices)
     faces = c_order(analysis.mesh.faces)
@@ -202,6 +223,7 @@ def cell_table(analysis: RobustAnalysis, key: AssetKey) -> dict:
     bits = np.empty(len(keep), np.int64)
     bits[order] = np.arange(len(keep)) % key.n_bits
     area_filled, fraction = filled(u, faces, cells_of(key, keep, normals=cells.normals[usable]))
+    survey = TableSurvey(u, area, ids, layout, samples, usable)
     return {
         "filled_area": area_filled,  # how the original fills its table: a pose that does not,
         "filled_fraction": fraction,  # is not read
@@ -210,4 +232,4 @@ def cell_table(analysis: RobustAnalysis, key: AssetKey) -> dict:
         "cell_normals": base64.b64encode(cells.normals[usable].astype("<f4").tobytes()).decode(
             "ascii"
         ),
-    }
+    }, survey
