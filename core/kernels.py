@@ -84,9 +84,9 @@ LOCAL_MIN_VERTICES = VERTEX_TABLE_LIMIT  # fewer: the vertices stay in cache any
 
 @_jit
 def _first_use(faces, n):
-    """The vertices in the order ``faces`` first use them (k,), and ``faces`` relabelled so."""
+    """Each vertex's rank in the order ``faces`` first use them (n,; -1 if unused), how many are
+    used, and ``faces`` relabelled by rank."""
     rank = np.full(n, -1, np.int64)
-    order = np.empty(n, np.int64)
     local = np.empty(faces.shape, np.int64)
     k = 0
     for f in range(faces.shape[0]):
@@ -94,17 +94,30 @@ def _first_use(faces, n):
             v = faces[f, c]
             if rank[v] < 0:
                 rank[v] = k
-                order[k] = v
                 k += 1
             local[f, c] = rank[v]
-    return order[:k], local
+    return rank, k, local
 
 
-# id(faces) -> (weak reference, vertices in first-use order, relabelled faces)
-_ORDERS: dict[int, tuple[weakref.ref, np.ndarray, np.ndarray]] = {}
+@_jit
+def _relabelled(u, rank, k):
+    """(k, 3) the rows of ``u`` at their ranks (a scatter: the reads stream, the writes land in
+    cache lines the faces read together; a gather by rank was 2-4x slower)."""
+    out = np.empty((k, 3), u.dtype)
+    for i in range(rank.shape[0]):
+        r = rank[i]
+        if r >= 0:
+            out[r, 0] = u[i, 0]
+            out[r, 1] = u[i, 1]
+            out[r, 2] = u[i, 2]
+    return out
 
 
-def _face_order(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+# id(faces) -> (weak reference, (vertex ranks, how many are used), relabelled faces)
+_ORDERS: dict[int, tuple[weakref.ref, tuple[np.ndarray, int], np.ndarray]] = {}
+
+
+def _face_order(faces: np.ndarray) -> tuple[tuple[np.ndarray, int], np.ndarray] | None:
     """``_first_use`` of a read-only faces array that owns its data (a Mesh's: it cannot change
     under the cache), once per array; None for any other array (not relabelled)."""
     if faces.flags.writeable or faces.base is not None or faces.ndim != 2 or len(faces) == 0:
@@ -112,12 +125,12 @@ def _face_order(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     hit = _ORDERS.get(id(faces))
     if hit is not None and hit[0]() is faces:
         return hit[1], hit[2]
-    order, local = _first_use(_ro(faces), int(faces.max()) + 1)
-    for a in (order, local):
+    rank, k, local = _first_use(_ro(faces), int(faces.max()) + 1)
+    for a in (rank, local):
         a.setflags(write=False)
     weakref.finalize(faces, _ORDERS.pop, id(faces), None)
-    _ORDERS[id(faces)] = (weakref.ref(faces), order, local)
-    return order, local
+    _ORDERS[id(faces)] = (weakref.ref(faces), (rank, int(k)), local)
+    return (rank, int(k)), local
 
 
 def _local(faces, *vertices):
@@ -128,8 +141,8 @@ def _local(faces, *vertices):
     found = _face_order(faces)
     if found is None:
         return (faces, *vertices)
-    order, local = found
-    return (local, *(np.take(v, order, axis=0) for v in vertices))
+    (rank, k), local = found
+    return (local, *(_relabelled(_ro(v), rank, k) for v in vertices))
 
 
 def cell_index(table: np.ndarray) -> CellIndex:
