@@ -694,8 +694,10 @@ def _cube_sums_at(u, faces, area, inv, lo, dims, start, total, met):
                         or i2 >= dims[s, 2]):  # fmt: skip
                     return False
                 i = start[s] + (i0 * dims[s, 1] + i1) * dims[s, 2] + i2
-                total[i] += area[f] * win
-                met[i] = True
+                w = area[f] * win
+                total[i] += w
+                if w == 0.0:  # met, though it adds nothing (every other cube met sums > 0)
+                    met[i] = True
     return True
 
 
@@ -721,6 +723,7 @@ def cube_areas_at(u, faces, area, spacings, limit: int = GRID_LIMIT):
     met = np.zeros(len(total), np.bool_)
     if not _cube_sums_at(u, faces, area, _ro(inv), _ro(lo), _ro(dims), _ro(start), total, met):
         return None
+    met |= total > 0  # terms are >= 0: a cube's sum is > 0 once one of them is
     return [total[a:a + n][met[a:a + n]] for a, n in zip(start, sizes, strict=True)]
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 import weakref
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -66,6 +66,9 @@ class EmbeddingPlan:
     layout: tuple[np.ndarray, np.ndarray]
     samples: kernels.SampleLayout
     S0: np.ndarray
+    # the original's measured gain at each QIM step marked so far (read-only): the first round of
+    # every copy at one step measures the same (the calibration's last trial, then each owner)
+    gains: dict[float, np.ndarray] = field(default_factory=dict, compare=False, repr=False)
 
 
 def embedding_plan(
@@ -183,8 +186,12 @@ def mark(
             nearest = offset + np.round((S - offset) / step) * step
             # distortion compensation (Chen and Wornell): go only part of the way to the coset
             target = S + float(key.params["compensation"]) * (nearest - S)
-        if gain is None:
-            gain = measured_gain(u0, faces, cells, layout, samples, step, S, out=buffer)
+        if gain is None:  # round 0: the original's, the same for every copy at this step
+            gain = plan.gains.get(step)
+            if gain is None:
+                gain = measured_gain(u0, faces, cells, layout, samples, step, S, out=buffer)
+                gain.setflags(write=False)
+                plan.gains[step] = gain
         movable = gain > 0.5 * MIN_GAIN
         eps = np.zeros(len(S))
         u = u0
