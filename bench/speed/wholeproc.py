@@ -39,6 +39,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import shutil
 import statistics
 import subprocess
@@ -132,12 +133,20 @@ def fresh_home(root: Path, tag: str) -> dict[str, str]:
 
 
 def timed_run(cmd: list[str], env: dict | None, ok=(0,)) -> tuple[float, str]:
+    """Wall seconds and stdout of ``cmd``; its CPU seconds (user + system, from the children's
+    rusage) are left in ``LAST_CPU[0]``."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
     p = subprocess.run(cmd, env=env, capture_output=True, text=True)
     elapsed = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    LAST_CPU[0] = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     if p.returncode not in ok:
         raise RuntimeError(f"{cmd[:3]} exited {p.returncode}: {p.stderr.strip()[-800:]}")
     return elapsed, p.stdout
+
+
+LAST_CPU = [0.0]  # CPU seconds of the last timed_run
 
 
 def one_round(path: Path, encoding: str, root: Path, tag: str) -> dict:
@@ -145,6 +154,7 @@ def one_round(path: Path, encoding: str, root: Path, tag: str) -> dict:
     ml_out = root / f"ml-{tag}{'.ply' if encoding == 'glb' else SUFFIX[encoding]}"
     row["meshlab"], _ = timed_run([sys.executable, "-c", MESHLAB_SCRIPT, str(path), str(ml_out)],
                                   None)  # fmt: skip
+    row["meshlab_cpu"] = LAST_CPU[0]
     ml_out.unlink(missing_ok=True)
     env = fresh_home(root, tag)
     out = root / f"out-{tag}"
@@ -153,8 +163,10 @@ def one_round(path: Path, encoding: str, root: Path, tag: str) -> dict:
     row["embed"], _ = timed_run(
         meshmark_command() + ["embed", str(path), "--owner", "x", "--out", str(out)], env
     )
+    row["embed_cpu"] = LAST_CPU[0]
     marked = next(p for p in out.rglob(f"*{path.suffix}"))
     row["scan"], stdout = timed_run(meshmark_command() + ["scan", str(marked), "--json"], env)
+    row["scan_cpu"] = LAST_CPU[0]
     row["scan_verdict"] = json.loads(stdout)["verdict"]
     shutil.rmtree(out)
     inproc_home = root / f"inproc-{tag}"
@@ -226,8 +238,19 @@ def worker(path: str, home: str) -> dict:
     return times
 
 
-def ratio(rounds: list[dict], name: str) -> float:
+def ratio(rounds: list[dict], name: str, cpu: bool = False) -> float:
+    if cpu:
+        return statistics.median(r[f"{name}_cpu"] / r["meshlab_cpu"] for r in rounds)
     return statistics.median(r[name] / r["meshlab"] for r in rounds)
+
+
+def cpu_cells(rounds: list[dict]) -> str:
+    """CPU seconds (median) and the CPU ratios, or blanks for rounds recorded without them."""
+    if not all("embed_cpu" in r for r in rounds):
+        return "- | - | -"
+    med = [statistics.median(r[f"{k}_cpu"] for r in rounds) for k in ("meshlab", "embed", "scan")]
+    return (f"{med[0]:.1f} / {med[1]:.1f} / {med[2]:.1f} | **{ratio(rounds, 'embed', True):.2f}** "
+            f"| **{ratio(rounds, 'scan', True):.2f}**")
 
 
 def render(result: dict) -> str:
@@ -243,9 +266,10 @@ def render(result: dict) -> str:
         "the ratios, not the seconds.",
         "",
         "| file | vertices | MB | MeshLab s | embed s | **embed / MeshLab** | scan s "
-        "| **scan / MeshLab** | in-process embed s | in-process scan s | imports s "
+        "| **scan / MeshLab** | CPU s: MeshLab / embed / scan | **CPU embed / MeshLab** "
+        "| **CPU scan / MeshLab** | in-process embed s | in-process scan s | imports s "
         "| load average |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for f in result["files"]:
         rounds = f["rounds"]
@@ -258,7 +282,8 @@ def render(result: dict) -> str:
         L.append(
             f"| {f['name']} | {f['vertices']:,} | {f['megabytes']:.1f} | {med['meshlab']:.1f} "
             f"| {med['embed']:.1f} | **{ratio(rounds, 'embed'):.2f}** | {med['scan']:.1f} "
-            f"| **{ratio(rounds, 'scan'):.2f}** | {inproc['embed']:.1f} | {inproc['scan']:.1f} "
+            f"| **{ratio(rounds, 'scan'):.2f}** | {cpu_cells(rounds)} "
+            f"| {inproc['embed']:.1f} | {inproc['scan']:.1f} "
             f"| {inproc['imports']:.1f} | {rounds[0]['load_start']} -> {rounds[-1]['load_end']} |"
         )
     L += ["", "In-process stages (seconds, median over rounds; the worker's imports apart):", ""]
@@ -286,7 +311,10 @@ def render(result: dict) -> str:
             f"worst {worst_embed:.2f} -> **{'met' if worst_embed <= TARGET_EMBED else 'missed'}**"
             f"{' (stretch met)' if worst_embed <= STRETCH_EMBED else ''}; scan <= "
             f"{TARGET_SCAN:g}x: worst {worst_scan:.2f} -> "
-            f"**{'met' if worst_scan <= TARGET_SCAN else 'missed'}**.",
+            f"**{'met' if worst_scan <= TARGET_SCAN else 'missed'}**. By CPU time (user + system "
+            "of each subprocess, less sensitive to the machine's load): embed worst "
+            f"{max(ratio(f['rounds'], 'embed', True) for f in ok):.2f}, scan worst "
+            f"{max(ratio(f['rounds'], 'scan', True) for f in ok):.2f}.",
         ]
     L += ["", *result["notes"], ""]
     return "\n".join(L)
