@@ -1,0 +1,93 @@
+"""New keys and marked copies against an earlier revision's: the same bytes, and their CPU time.
+
+For each mesh and codeword length, in a fresh process per revision: the mesh welded and cleaned
+as ``meshmark embed`` does (``weld_and_clean``: the vertices come out sorted by position), analysed,
+a key created under a fixed secret at 60 dB (``create_key``: spacing, cell table, calibration)
+and one owner's copy embedded with it; the SHA-256 of the key's bytes and the copy's vertices, and
+the CPU seconds (process_time) of the key and of the copy. Meshes: bench/speed's 556k bunny
+(run.make_mesh; skipped without ../shared/models), blob(6), rounded_box(5), box(20); 64 and 256
+bits. A speed change that keeps every decision must print ``same`` on every row.
+
+    python bench/speed/keys_identical.py --before 5ed02bf     # prints; nothing written
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+sys.path.insert(0, str(HERE))
+
+import common  # noqa: E402
+
+BITS = (64, 256)
+SECRET = b"keys-identical".ljust(32, b".")
+
+
+def worker() -> dict:
+    import numpy as np
+
+    from meshmark.core import api
+    from meshmark.core.hashing import owner_codeword
+    from meshmark.plugins.cleaning import weld_and_clean
+    from meshmark.testing.shapes import blob, box, rounded_box
+
+    meshes = {"blob(6)": blob(6, seed=2), "rounded_box(5)": rounded_box(5), "box(20)": box(20)}
+    if common.MODELS_DIR.is_dir():
+        import run
+
+        V, F, _ = run.make_mesh(556_000)
+        meshes = {"bunny 556k": (V, F), **meshes}
+    rows = {}
+    for name, mesh in meshes.items():
+        V, F = mesh if isinstance(mesh, tuple) else (mesh.vertices, mesh.faces)
+        welded = weld_and_clean(np.asarray(V), np.asarray(F)).mesh
+        for n_bits in BITS:
+            analysis = api.analyze(welded)
+            start = time.process_time()
+            key = api.create_key(analysis, n_bits, secret=SECRET, target_snr_db=60.0)
+            key_cpu = time.process_time() - start
+            start = time.process_time()
+            copy = api.embed(analysis, key, owner_codeword(SECRET, "owner", n_bits), 60.0)
+            copy_cpu = time.process_time() - start
+            digest = hashlib.sha256(key.to_bytes() + copy.vertices.tobytes()).hexdigest()
+            rows[f"{name}, {n_bits} bits"] = {"digest": digest, "key": key_cpu, "copy": copy_cpu}
+    return rows
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--before", help="the earlier revision (a commit)")
+    ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.worker:
+        print(json.dumps(worker()))
+        return 0
+    if not args.before:
+        ap.error("--before is required")
+    print(f"# {common.command_line()}; {common.now()}; revision {common.git_revision()} against "
+          f"{args.before}; {common.machine()}")  # fmt: skip
+    with tempfile.TemporaryDirectory(prefix="meshmark-keys-") as tmp:
+        tree = common.revision_tree(args.before, Path(tmp))
+        script = str(Path(__file__).resolve())
+        common.worker_run(script, str(tree))  # compiles the earlier kernels: untimed
+        before = common.worker_run(script, str(tree))
+        after = common.worker_run(script, None)
+    print("| mesh, bits | key CPU s before / after | copy CPU s before / after | bytes |")
+    print("|---|---|---|---|")
+    for name, b in before.items():
+        a = after[name]
+        print(f"| {name} | {b['key']:.2f} / {a['key']:.2f} | {b['copy']:.2f} / {a['copy']:.2f} "
+              f"| {'same' if a['digest'] == b['digest'] else '**DIFFERENT**'} |")  # fmt: skip
+    return 0 if all(after[k]["digest"] == v["digest"] for k, v in before.items()) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
