@@ -16,6 +16,7 @@ compiles for several seconds: bench/speed/RESULTS.md).
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numba
@@ -70,6 +71,78 @@ def _view_ro(a):
 
 
 _SECOND = _ro(np.zeros(0))  # passed for "accumulate the second moments" (None: compiled out)
+
+
+# --- vertex locality -------------------------------------------------------------------------
+# The face loops read three vertices per face. A welded mesh's vertices are sorted by position,
+# so consecutive faces read rows far apart and most reads miss the cache (3x slower on a 556k
+# welded mesh than on the same mesh in file order: bench/speed/RESULTS.md, "Key creation"). On
+# a large mesh the loops read a copy of the vertices relabelled in the order the faces first use
+# them: the same values summed in the same face order, so the same results to the bit.
+LOCAL_MIN_VERTICES = VERTEX_TABLE_LIMIT  # fewer: the vertices stay in cache anyway
+
+
+@_jit
+def _first_use(faces, n):
+    """Each vertex's rank in the order ``faces`` first use them (n,; -1 if unused), how many are
+    used, and ``faces`` relabelled by rank."""
+    rank = np.full(n, -1, np.int64)
+    local = np.empty(faces.shape, np.int64)
+    k = 0
+    for f in range(faces.shape[0]):
+        for c in range(3):
+            v = faces[f, c]
+            if rank[v] < 0:
+                rank[v] = k
+                k += 1
+            local[f, c] = rank[v]
+    return rank, k, local
+
+
+@_jit
+def _relabelled(u, rank, k):
+    """(k, 3) the rows of ``u`` at their ranks (a scatter: the reads stream, the writes land in
+    cache lines the faces read together; a gather by rank was 2-4x slower)."""
+    out = np.empty((k, 3), u.dtype)
+    for i in range(rank.shape[0]):
+        r = rank[i]
+        if r >= 0:
+            out[r, 0] = u[i, 0]
+            out[r, 1] = u[i, 1]
+            out[r, 2] = u[i, 2]
+    return out
+
+
+# id(faces) -> (weak reference, (vertex ranks, how many are used), relabelled faces)
+_ORDERS: dict[int, tuple[weakref.ref, tuple[np.ndarray, int], np.ndarray]] = {}
+
+
+def _face_order(faces: np.ndarray) -> tuple[tuple[np.ndarray, int], np.ndarray] | None:
+    """``_first_use`` of a read-only faces array that owns its data (a Mesh's: it cannot change
+    under the cache), once per array; None for any other array (not relabelled)."""
+    if faces.flags.writeable or faces.base is not None or faces.ndim != 2 or len(faces) == 0:
+        return None
+    hit = _ORDERS.get(id(faces))
+    if hit is not None and hit[0]() is faces:
+        return hit[1], hit[2]
+    rank, k, local = _first_use(_ro(faces), int(faces.max()) + 1)
+    for a in (rank, local):
+        a.setflags(write=False)
+    weakref.finalize(faces, _ORDERS.pop, id(faces), None)
+    _ORDERS[id(faces)] = (weakref.ref(faces), (rank, int(k)), local)
+    return (rank, int(k)), local
+
+
+def _local(faces, *vertices):
+    """``faces`` and each of ``vertices`` (n, 3) relabelled for the face loops (see above), or as
+    they are for a small mesh or faces that may change."""
+    if len(vertices[0]) <= LOCAL_MIN_VERTICES:
+        return (faces, *vertices)
+    found = _face_order(faces)
+    if found is None:
+        return (faces, *vertices)
+    (rank, k), local = found
+    return (local, *(_relabelled(_ro(v), rank, k) for v in vertices))
 
 
 def cell_index(table: np.ndarray) -> CellIndex:
@@ -385,6 +458,7 @@ def cell_moments(
     rec_s = np.empty(3 * len(faces), np.int32) if record else None
     rec_j = np.empty(3 * len(faces), np.int32) if record else None
     rec_w = np.empty(3 * len(faces)) if record else None
+    faces, u = _local(faces, u)
     u, M, off = _ro(u), _ro(M), _ro(off)
     acc, count, _ = _moments(u, _ro(faces), _ro(area), M, off, index.grid, index.lo, index.dims,
                              index.search, _ro(centres), rec_s, rec_j, rec_w,
@@ -400,6 +474,7 @@ def cell_moments_pair(u, u2, faces, area, M, off, index: CellIndex, centres):
     of ``u2`` laid out as in ``u``: ``cell_moments(u, ..., record=True)`` then
     ``cell_moments_at(u2, ...)`` in one pass and no record (the same values)."""
     centres = np.ascontiguousarray(centres, np.float64)
+    faces, u, u2 = _local(faces, u, u2)
     u, M, off = _ro(u), _ro(M), _ro(off)
     acc, _, acc2 = _moments(u, _ro(faces), _ro(area), M, off, index.grid, index.lo, index.dims,
                             index.search, _ro(centres), None, None, None, None, _ro(u2),
@@ -410,6 +485,7 @@ def cell_moments_pair(u, u2, faces, area, M, off, index: CellIndex, centres):
 def cell_moments_at(up, faces, layout: SampleLayout, centres, second=True):
     """``cell_moments`` of ``up`` with the samples' cells and windows fixed by ``layout``."""
     centres = np.ascontiguousarray(centres, np.float64)
+    faces, up = _local(faces, up)
     return _moments_at(_ro(up), _ro(faces), _ro(layout.sample), _ro(layout.cell),
                        _ro(layout.weight), _ro(centres), _SECOND if second else None)  # fmt: skip
 
@@ -574,6 +650,7 @@ def cube_areas(u, faces, area, M, off):
     face): sorted packed ids (c,) and areas (c,), the same values as lattice.cube_areas of
     lattice.sample_points; None if the cubes around the vertices (whose hull holds the samples)
     span a box too large for a dense grid (the caller then takes the sorting path)."""
+    faces, u = _local(faces, u)
     u, faces, area, M, off = _ro(u), _ro(faces), _ro(area), _ro(M), _ro(off)
     lo, hi = _box(u, M, off)
     lo -= 1  # a sample rounds at most an ulp outside the vertices' hull
@@ -593,6 +670,61 @@ def cube_areas(u, faces, area, M, off):
     i0 = flat // (dims[1] * dims[2])
     s0, s1, s2 = i0 + lo[0] + _BIAS, i1 + lo[1] + _BIAS, i2 + lo[2] + _BIAS
     return (s0 << 42) | (s1 << 21) | s2, total[flat]
+
+
+@_jit
+def _cube_sums_at(u, faces, area, inv, lo, dims, start, total, met):
+    """``_cube_sums`` on axis-aligned lattices at the origin of every spacing ``1 / inv[s]`` in
+    one pass: the same samples, coordinates, windows and sums in the same order, each spacing in
+    its grid at ``start[s]`` of ``total``; False if a sample falls outside its grid."""
+    for f in range(faces.shape[0]):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        h0 = (u[a, 0] + u[b, 0] + u[c, 0]) / 6.0  # as _cube_sums
+        h1 = (u[a, 1] + u[b, 1] + u[c, 1]) / 6.0
+        h2 = (u[a, 2] + u[b, 2] + u[c, 2]) / 6.0
+        for k in range(3):
+            v = faces[f, k]
+            q0, q1, q2 = h0 + 0.5 * u[v, 0], h1 + 0.5 * u[v, 1], h2 + 0.5 * u[v, 2]
+            for s in range(inv.shape[0]):
+                b0, b1, b2, win = _cube_axes(q0 * inv[s], q1 * inv[s], q2 * inv[s])
+                i0 = b0 - lo[s, 0]
+                i1 = b1 - lo[s, 1]
+                i2 = b2 - lo[s, 2]
+                if (i0 < 0 or i1 < 0 or i2 < 0 or i0 >= dims[s, 0] or i1 >= dims[s, 1]
+                        or i2 >= dims[s, 2]):  # fmt: skip
+                    return False
+                i = start[s] + (i0 * dims[s, 1] + i1) * dims[s, 2] + i2
+                w = area[f] * win
+                total[i] += w
+                if w == 0.0:  # met, though it adds nothing (every other cube met sums > 0)
+                    met[i] = True
+    return True
+
+
+def cube_areas_at(u, faces, area, spacings, limit: int = GRID_LIMIT):
+    """For each spacing, the windowed surface areas (unsorted) of the cubes that the samples of
+    ``u`` meet on the axis-aligned lattice at the origin (``Lattice(np.eye(3), np.zeros(3),
+    spacing)``): the values :func:`cube_areas` gives for it, bitwise, for every spacing at once in
+    one pass over the faces (a pass costs its gathers, which the spacings share). None if the
+    grids would hold more than ``limit`` entries together or a sample falls outside its grid
+    (the caller then takes one spacing at a time)."""
+    faces, u = _local(faces, u)
+    u, faces, area = _ro(u), _ro(faces), _ro(area)
+    inv = np.array([1.0 / s for s in spacings])  # M[i, i] of np.eye(3) / spacing
+    low, high = u.min(axis=0), u.max(axis=0)
+    lo = np.floor(low[None, :] * inv[:, None]).astype(np.int64) - 1  # samples round an ulp out
+    dims = np.floor(high[None, :] * inv[:, None]).astype(np.int64) + 2 - lo
+    sizes = np.prod(dims.astype(np.float64), axis=1)
+    if float(sizes.sum()) > limit:
+        return None
+    sizes = sizes.astype(np.int64)
+    start = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64)
+    total = np.zeros(int(sizes.sum()))
+    met = np.zeros(len(total), np.bool_)
+    if not _cube_sums_at(u, faces, area, _ro(inv), _ro(lo), _ro(dims), _ro(start), total, met):
+        return None
+    met |= total > 0  # terms are >= 0: a cube's sum is > 0 once one of them is
+    return [total[a:a + n][met[a:a + n]] for a, n in zip(start, sizes, strict=True)]
 
 
 # --- pose ------------------------------------------------------------------------------------
