@@ -289,9 +289,8 @@ def test_an_index_stored_by_the_previous_version_reads_and_is_stored_again(
 
 
 def test_embed_of_a_new_asset_stores_the_index_with_it(
-    meshmark_home: Path, small_blob_mesh, tmp_path: Path
+    meshmark_home: Path, small_blob_mesh, tmp_path: Path, write_ply
 ) -> None:
-    from conftest import write_ply
     from typer.testing import CliRunner
 
     from meshmark.pipeline.cli import app
