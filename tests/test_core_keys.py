@@ -97,9 +97,15 @@ def test_an_old_key_reads_and_marks_exactly_as_before(fixture, generation):
         assert soft.erased.tolist() == want[name]["erased"], name
         assert soft.carriers.tolist() == want[name]["carriers"], name
         assert [p for p, _ in robust.extract_all(analysis, key)] == want[name]["poses"], name
-        scores = api.detect(analysis, key, codewords, n_candidates=3)
-        got = {o: s.log10_false_alarm for o, s in scores.items()}
+        # the fixture's scores are the single-owner score's (colluders=1); the default also
+        # scores each owner as a colluder and gives the single leak half the budget, so it may
+        # be at most log10(2) above it
+        single = robust.detect(analysis, key, codewords, n_candidates=3, colluders=1)
+        got = {o: s.log10_false_alarm for o, s in single.items()}
         assert got == pytest.approx(want[name]["log10_p"], rel=1e-9, abs=1e-12), name
+        scores = api.detect(analysis, key, codewords, n_candidates=3)
+        for owner, score in scores.items():
+            assert score.log10_false_alarm <= got[owner] + np.log10(2.0) + 1e-9, (name, owner)
     result = api.embed(api.analyze(original), key, codewords["other-a"], target_snr_db=55.0)
     # the fixture keeps the copy's digest, which only a CPU with the same vector units as the
     # recording one reproduces (see above); the copy's SNR to 1e-9 dB and its reading back to
