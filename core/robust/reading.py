@@ -3,6 +3,8 @@ score over the pose hypotheses."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from meshmark.core import kernels
@@ -25,6 +27,9 @@ SOFT_SCALE = 3.0  # a cell exactly on a coset reads as a vote of +-3
 TREND_STEPS = 10  # umbrella steps of the smoothing trend (smoothing_trend)
 TREND_LAMBDA = 0.03  # their factor
 
+# (coordinates smoothed by the trend's steps, their samples' weights)
+Smoothed = tuple[np.ndarray, np.ndarray]
+
 
 def read_pose(
     u: np.ndarray,
@@ -33,12 +38,14 @@ def read_pose(
     reader: Reader | None = None,
     area: np.ndarray | None = None,
     signs: np.ndarray | None = None,
+    smoothed: Callable[[], Smoothed] | None = None,
 ) -> SoftBits:
     """Per-bit soft values under one pose: each cell's coset vote (+-3 on a coset centre),
     weighted by how much of its surface is there, summed over the bit's cells. ``reader``: the
     key's (:func:`cells.reader_of`), if the caller has it; ``area``: the samples' weights of
     ``u``, if the caller has them; ``signs``: read the pose ``u * signs`` (the same values,
-    without the copy)."""
+    without the copy); ``smoothed``: gives ``u`` smoothed for the trend, if the caller keeps it
+    (:func:`smoothed_own`)."""
     key = read_key(key)
     reader = reader_of(key) if reader is None else reader
     table_bits, dither = reader.table_bits, reader.dither
@@ -48,7 +55,7 @@ def read_pose(
     W, S = statistics(u, faces, area, cells)
     if reader.offsets is not None:  # the key knows the original: informed reading
         def trend() -> np.ndarray:
-            return smoothing_trend(u, faces, cells, S)
+            return smoothing_trend(u, faces, cells, S, None if smoothed is None else smoothed())
 
         return informed.soft_bits(
             S, W, reader.offsets, dither, table_bits, key.params, key.n_bits, trend
@@ -68,16 +75,54 @@ def read_pose(
 
 
 def smoothing_trend(
-    u: np.ndarray, faces: np.ndarray, cells: Cells, S: np.ndarray | None = None
+    u: np.ndarray,
+    faces: np.ndarray,
+    cells: Cells,
+    S: np.ndarray | None = None,
+    smoothed: Smoothed | None = None,
 ) -> np.ndarray:
     """(c,) how far each cell's offset moves when the suspect (canonical ``u``) is smoothed a
     little more: ``TREND_STEPS`` umbrella steps of ``TREND_LAMBDA``. A smoothing attack moved
     every cell by about a multiple of this (:func:`informed.cell_llr` fits the multiple).
-    ``S``: the cells' offsets of ``u`` if the caller has them."""
+    ``S``: the cells' offsets of ``u`` if the caller has them; ``smoothed``: :func:`smooth`
+    of ``u``, if the caller keeps it."""
     if S is None:
         S = statistics(u, faces, sample_area(u, faces), cells)[1]
-    smoothed = kernels.umbrella_smooth(u, faces, TREND_STEPS, TREND_LAMBDA)
-    return statistics(smoothed, faces, sample_area(smoothed, faces), cells)[1] - S
+    v, area = smooth(u, faces) if smoothed is None else smoothed
+    return statistics(v, faces, area, cells)[1] - S
+
+
+def smooth(u: np.ndarray, faces: np.ndarray) -> Smoothed:
+    """``u`` after the trend's umbrella steps, with its samples' weights."""
+    v = kernels.umbrella_smooth(u, faces, TREND_STEPS, TREND_LAMBDA)
+    return v, sample_area(v, faces)
+
+
+def smoothed_own(analysis: RobustAnalysis, u: np.ndarray, faces: np.ndarray) -> Smoothed:
+    """:func:`smooth` of the suspect's own pose (``u``: ``analysis.own_coordinates`` or a
+    refinement's of it, on ``faces``), made once per analysis: every key and axis-sign pattern
+    a scan reads reads that same array, and its smoothing was most of the trend's cost for a
+    suspect that matches nothing (bench/scan/RESULTS.md, "Smoothing the own pose once").
+    Kept with the analysis, so it goes when the suspect's analysis does."""
+    made: list[tuple[np.ndarray, np.ndarray, Smoothed]]
+    made = analysis.__dict__.setdefault("_smoothed_own", [])
+    for u_made, faces_made, out in made:
+        if u_made is u and (faces_made is faces or np.array_equal(faces_made, faces)):
+            return out  # (faces in Fortran order come as a fresh C-order copy per key)
+    out = smooth(u, faces)
+    made.append((u, faces, out))
+    return out
+
+
+def _own_smoothing(
+    analysis: RobustAnalysis, pose_u: np.ndarray, u: np.ndarray, faces: np.ndarray
+) -> Callable[[], Smoothed] | None:
+    """For :func:`read_pose`: :func:`smoothed_own` of the samples ``u`` on ``faces`` when the
+    hypothesis read the own pose (``pose_u``, before :func:`samples`, is the analysis's own
+    coordinates: then ``u`` and ``faces`` are arrays the analysis keeps); None otherwise."""
+    if pose_u is not analysis.own_coordinates:
+        return None
+    return lambda: smoothed_own(analysis, u, faces)
 
 
 def extract_all(analysis: RobustAnalysis, key: AssetKey) -> list[tuple[str, SoftBits]]:
@@ -87,9 +132,10 @@ def extract_all(analysis: RobustAnalysis, key: AssetKey) -> list[tuple[str, Soft
     faces = c_order(analysis.mesh.faces)
     reader = reader_of(key)
     out = []
-    for name, u, area, signs in pose_hypotheses(analysis, key, reader):
-        u, split_faces, split_area = samples(analysis, key, u, faces, area)
-        out.append((name, read_pose(u, split_faces, key, reader, split_area, signs)))
+    for name, pose_u, area, signs in pose_hypotheses(analysis, key, reader):
+        u, split_faces, split_area = samples(analysis, key, pose_u, faces, area)
+        smoothed = _own_smoothing(analysis, pose_u, u, split_faces)
+        out.append((name, read_pose(u, split_faces, key, reader, split_area, signs, smoothed)))
     return out
 
 
@@ -134,9 +180,10 @@ def detect(
     best: dict[str, MatchScore] = {}
     hypotheses = (original_frame_hypothesis(mine, key) if in_original_frame
                   else pose_hypotheses(mine, key, reader))  # fmt: skip
-    for _, u, area, signs in hypotheses:
-        u, split_faces, split_area = samples(mine, key, u, faces, area)
-        soft = read_pose(u, split_faces, key, reader, split_area, signs)
+    for _, pose_u, area, signs in hypotheses:
+        u, split_faces, split_area = samples(mine, key, pose_u, faces, area)
+        smoothed = _own_smoothing(mine, pose_u, u, split_faces)
+        soft = read_pose(u, split_faces, key, reader, split_area, signs, smoothed)
         scores = owner_scores(soft, expected, owners, tries, colluders)
         for owner, s in zip(owners, scores, strict=True):
             if owner not in best or s.log10_false_alarm < best[owner].log10_false_alarm:
