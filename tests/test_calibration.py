@@ -10,6 +10,8 @@ Draws are cheap because the costly part is computed once: one analysis per mesh,
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 import pytest
 from scipy.stats import binom
@@ -258,7 +260,10 @@ def collusion_probabilities() -> dict[int, tuple[np.ndarray, np.ndarray, float, 
 
     rng = np.random.default_rng(20261219)
     original_analysis = analysis_of(blob(subdivisions=5, seed=13))
-    key = api.create_key(original_analysis)
+    # a fixed secret: the test is deterministic; how often a random key names a colluder is
+    # the bench's question (bench/robustness/COLLUSION.md, KEY_VARIANCE.md)
+    secret = hashlib.sha256(b"collusion calibration").digest()
+    key = api.create_key(original_analysis, secret=secret)
     issued = {o: owner_codeword(key.secret, o, key.n_bits) for o in CUSTOMERS}
     copies = [api.embed(original_analysis, key, c).vertices for c in issued.values()]
     out = {}
