@@ -296,8 +296,8 @@ _OFFSETS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def _offsets(suspect: SuspectFeatures) -> roughness.Offsets:
-    """The suspect's sample-point roughness, each point's measured once per scan (the same
-    points are reached by many alignments and shortlisted assets)."""
+    """The suspect's sample-point roughness, each point's computed once per scan and shared by
+    every alignment and shortlisted asset that reaches it."""
     known = _OFFSETS.get(suspect)
     if known is None:
         known = _OFFSETS[suspect] = roughness.Offsets(suspect.sample.points, suspect.tree)

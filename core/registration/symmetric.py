@@ -3,7 +3,7 @@
 On a box or a CAD part every corner and crease looks like its symmetric images, so a suspect
 keypoint's most similar reference keypoints are as often a symmetric image of the right one as
 the right one: the correct correspondences split into one group per symmetry, each too small
-for RANSAC's minimum support (measured on the generated box: bench/leaks/BOX.md). Each
+for RANSAC's minimum support (why and what it bought: bench/leaks/BOX.md). Each
 correspondence (p, q) is therefore also offered as (p, S q) for every rotation S of the
 reference onto itself; the groups then agree on one pose (the true one composed with a
 symmetry, which the scan reads in every symmetric pose anyway).

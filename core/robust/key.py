@@ -143,7 +143,7 @@ def key_params(analysis: RobustAnalysis, n_bits: int, params: dict | None = None
     lo, hi = guess / 2.0, guess * 2.0  # bisect (the count is not monotone everywhere: the
     # steps taken decide which crossing a key gets)
     for _ in range(BISECTION_STEPS // BISECTION_LEVELS):
-        # every spacing the next levels of the bisection may try, measured in one pass
+        # every spacing the next levels of the bisection may try, counted in one pass
         measure(_bisection_candidates(lo, hi, BISECTION_LEVELS))
         for _ in range(BISECTION_LEVELS):
             mid = float(np.sqrt(lo * hi))
