@@ -347,7 +347,8 @@ def _registration_stage(
             found = registered.hypotheses(
                 asset_id, repo.open_reference(sealed_references[asset_id]), mesh, features
             )
-            codewords = {o: owner_codeword(key.secret, o, key.n_bits) for o in owners}
+            scored = owners if only is None else _verify_owners(repo, asset_id, only[1])
+            codewords = {o: owner_codeword(key.secret, o, key.n_bits) for o in scored}
             reads = [
                 (h, robust.detect(h.analysis, key, codewords, stage.n_tests,
                                   in_original_frame=True))
@@ -364,7 +365,7 @@ def _registration_stage(
             stage.candidates += [
                 Candidate(asset_id, owner, score, verdict_for(score, settings.match_threshold),
                           hypothesis.index)
-                for owner, score in scores.items()
+                for owner, score in scores.items() if owner in owners
             ]
         if any(c.verdict == MATCH for c in stage.candidates):
             break  # every probability already counts the hypotheses not read
@@ -379,7 +380,8 @@ def verify_file(
     settings: Settings,
     repo: Repository,
 ) -> Candidate:
-    """Test one (asset, owner) pair whatever the verdict (one candidate: no correction)."""
+    """Test one (asset, owner) pair whatever the verdict (one candidate: no correction), the
+    owner scored alone and as one of several colluders, as the scan scores it."""
     return verify_file_in_context(path, asset_id, owner_id, settings=settings, repo=repo)[0]
 
 
@@ -405,8 +407,9 @@ def _verify_file(
     mesh = _read_analysis_mesh(path, settings)
     key = load_asset_key(repo, asset.id)
     analysis = api.analyze(mesh, profile=key.profile)
-    codeword = owner_codeword(key.secret, owner_id, key.n_bits)
-    score = api.detect(analysis, key, {owner_id: codeword}, n_candidates=1)[owner_id]
+    owners = _verify_owners(repo, asset.id, owner_id)
+    codewords = {o: owner_codeword(key.secret, o, key.n_bits) for o in owners}
+    score = api.detect(analysis, key, codewords, n_candidates=1)[owner_id]
     candidate = Candidate(asset.id, owner_id, score, verdict_for(score, settings.match_threshold))
     stage = _Stage()
     if candidate.verdict != MATCH and key.profile == robust.PROFILE:
@@ -426,6 +429,15 @@ def _verify_file(
     return candidate, result, ScanContext(
         mesh, {key.profile: analysis}, 1, None, stage.n_tests, stage.hypotheses
     )
+
+
+def _verify_owners(repo: Repository, asset_id: str, owner_id: str) -> list[str]:
+    """The owners whose codewords verify passes: the tested owner first, then every other owner
+    issued a copy of the asset, so the tested owner is also scored as one of several colluders
+    the way the scan scores it (the others only explain part of the reading; the one pair tested
+    is still ``owner_id``: :mod:`meshmark.core.robust.collusion`)."""
+    others = repo.owners_of_assets([asset_id]).get(asset_id, [])
+    return [owner_id] + sorted(o for o in set(others) if o != owner_id)
 
 
 def _audit(repo: Repository, result: ScanResult, *, mode: str) -> int | None:
