@@ -153,14 +153,18 @@ def render(results: list[dict], header: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    global GENERATED_SNR
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--shapes", default="blob,rounded_box")
     parser.add_argument("--models", action="store_true", help="also bunny, horse, dragon")
     parser.add_argument("--seeds", default="0,1,2")
+    parser.add_argument("--snr", type=float, default=None,
+                        help=f"target SNR of generated shapes (default {GENERATED_SNR:g} dB)")
     parser.add_argument("--out", type=Path, default=HERE / "PAPER_REGISTERED.md")
     parser.add_argument("--json", type=Path, default=HERE / "paper_registered.json")
     args = parser.parse_args(argv)
     seeds = [int(s) for s in args.seeds.split(",") if s]
+    GENERATED_SNR = args.snr if args.snr is not None else GENERATED_SNR
     jobs = [(s, seed) for s in args.shapes.split(",") if s for seed in seeds]
     if args.models:
         jobs += [(m, seeds[0]) for m in common.MODEL_NAMES]
