@@ -3,8 +3,9 @@
 
 At ingest an asset gets a reference (:func:`reference_blobs`: the sealed reference and its
 shortlist descriptors). At a scan the suspect is described once (:func:`describe`), registered
-to each shortlisted asset's reference (when nothing registers and the suspect is a scene sampled
-at the cap, its largest components are described alone and tried: :func:`part_features`), and
+to each shortlisted asset's reference (when nothing registers, the suspect smoothed for registration
+only is tried: :func:`smoothed_features`; when still nothing does and the suspect is a scene
+sampled at the cap, its largest components are described alone and tried: :func:`part_features`), and
 each alignment found gives one hypothesis per pose
 of a symmetric original (the alignment composed with each of the reference's self-symmetries:
 a box registers as well upside down, and the key's cells sit in one pose only): the suspect's
@@ -91,6 +92,10 @@ def hypotheses(
     reference = registration.Reference.from_bytes(reference_bytes)
     alignments = registration.register(reference, features, max_alignments=REGISTERED)
     if not alignments:
+        calm = smoothed_features(suspect_mesh, features)
+        if calm is not None:
+            alignments = registration.register(reference, calm, max_alignments=REGISTERED)
+    if not alignments:
         for piece in part_features(suspect_mesh, features):
             alignments = registration.register(reference, piece, max_alignments=REGISTERED)
             if alignments:
@@ -113,6 +118,23 @@ def hypotheses(
 
 
 _PARTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_SMOOTHED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def smoothed_features(
+    mesh: Mesh, features: registration.SuspectFeatures
+) -> registration.SuspectFeatures | None:
+    """The suspect's features described on its smoothed copy
+    (:func:`meshmark.core.registration.denoise.smoothed`: noise that broke the descriptors
+    filtered out, the suspect's frame kept, so an alignment found maps the suspect as it came);
+    None when the copy has none. Described once per scan (kept with ``features``)."""
+    if features in _SMOOTHED:
+        return _SMOOTHED[features]
+    from meshmark.core.registration.denoise import smoothed
+
+    out = describe(smoothed(mesh))
+    _SMOOTHED[features] = out
+    return out
 
 
 def part_features(
