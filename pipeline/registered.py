@@ -3,9 +3,10 @@
 
 At ingest an asset gets a reference (:func:`reference_blobs`: the sealed reference and its
 shortlist descriptors). At a scan the suspect is described once (:func:`describe`), registered
-to each shortlisted asset's reference (when nothing registers, the suspect smoothed for registration
-only is tried: :func:`smoothed_features`; when still nothing does and the suspect is a scene
-sampled at the cap, its largest components are described alone and tried: :func:`part_features`), and
+to each shortlisted asset's reference (when nothing registers, or only on the suspect's
+roughness, the suspect smoothed for registration only is tried too: :func:`smoothed_features`;
+when still nothing does and the suspect is a scene sampled at the cap, its largest components
+are described alone and tried: :func:`part_features`), and
 each alignment found gives one hypothesis per pose
 of a symmetric original (the alignment composed with each of the reference's self-symmetries:
 a box registers as well upside down, and the key's cells sit in one pose only): the suspect's
@@ -88,13 +89,17 @@ def hypotheses(
     are the suspect's). A reference this version cannot read raises MeshmarkError (the caller
     skips the asset); a reading that leaves nothing to analyse is dropped (logged)."""
     from meshmark.core import registration
+    from meshmark.core.registration import align
 
     reference = registration.Reference.from_bytes(reference_bytes)
     alignments = registration.register(reference, features, max_alignments=REGISTERED)
-    if not alignments:
+    if all(a.rmse > align.MAX_RMSE for a in alignments):  # none, or each passed only on the
+        # suspect's roughness (a noisy suspect): its smoothed copy too, those alignments read
+        # first (found on the calmer surface, they are the nearer ones: bench/paper/DENOISE.md)
         calm = smoothed_features(suspect_mesh, features)
         if calm is not None:
-            alignments = registration.register(reference, calm, max_alignments=REGISTERED)
+            alignments = registration.register(reference, calm,
+                                               max_alignments=REGISTERED) + alignments  # fmt: skip
     if not alignments:
         for piece in part_features(suspect_mesh, features):
             alignments = registration.register(reference, piece, max_alignments=REGISTERED)
