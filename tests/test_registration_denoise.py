@@ -10,12 +10,11 @@ from meshmark.core.mesh import Mesh
 from meshmark.core.registration import Reference, build_reference, describe_suspect, register
 from meshmark.core.registration.denoise import smoothed
 from meshmark.pipeline import registered
-from meshmark.testing import shapes
+from meshmark.testing import attacks, shapes
 from meshmark.testing.leak_attacks import (
     Leak,
     crop_plane,
     radius_of,
-    registration_error,
     similarity,
     transformed,
     with_noise,
@@ -51,19 +50,58 @@ def test_smoothing_keeps_faces_order_and_frame(blob):
     assert np.allclose(calm.vertices.mean(axis=0), blob.vertices.mean(axis=0), atol=1e-2)
 
 
-def test_a_noisy_axis_scaled_crop_registers_through_its_smoothed_copy(blob, blob_reference):
-    """40 % crop, 1.5 x 1.5 x 1 stretch, 1 % noise: the alignment found on the smoothed copy
-    maps the noisy suspect itself onto the original, near the noise level."""
-    leak = _stretched_crop(blob, 21, 0.4, (1.5, 1.5, 1.0), 0.01)
-    features = registered.describe(leak.mesh)
+def _table9_cell(mesh: Mesh, level: float) -> tuple[Mesh, Mesh]:
+    """(suspect, where the crop left its vertices) for bench/paper Table 9's 40 % / 1.5XY cell:
+    40 % cropped along +x, x and y scaled by 1.5 about the origin, uniform noise of ``level``."""
+    truth = attacks.crop(mesh, 0.4, axis=0)
+    suspect = attacks.scale_axes(truth, (1.5, 1.5, 1.0))
+    return (attacks.add_noise(suspect, level, seed=7) if level else suspect), truth
+
+
+def _error(alignment, suspect: Mesh, truth: Mesh) -> float:
+    """RMS distance of the suspect's vertices mapped back from where the crop left them, over the
+    original's bounding-box diagonal (as bench/paper/table9_registered.py)."""
+    M = np.asarray(alignment.matrix)
+    moved = suspect.vertices @ M[:3, :3].T + M[:3, 3]
+    diagonal = float(np.linalg.norm(np.ptp(truth.vertices, axis=0)))
+    return float(np.sqrt(np.mean(np.sum((moved - truth.vertices) ** 2, axis=1)))) / diagonal
+
+
+@pytest.fixture(scope="module")
+def table9_blob() -> tuple[Mesh, Reference]:
+    mesh = shapes.blob(seed=0)
+    return mesh, build_reference(mesh)
+
+
+def test_a_noisy_axis_scaled_crop_registers_through_its_smoothed_copy(table9_blob):
+    """Where the noiseless crop registers, the same crop with 1 % noise registers on its
+    smoothed copy, and the alignment maps the noisy suspect itself near the noise level."""
+    mesh, reference = table9_blob
+    clean, truth = _table9_cell(mesh, 0.0)
+    assert any(_error(a, clean, truth) < 1e-3 for a in register(reference, describe_suspect(clean)))
+    noisy, _ = _table9_cell(mesh, 0.01)
+    features = registered.describe(noisy)
     assert features is not None
-    calm = registered.smoothed_features(leak.mesh, features)
+    calm = registered.smoothed_features(noisy, features)
     assert calm is not None
-    assert registered.smoothed_features(leak.mesh, features) is calm  # once per scan
-    found = register(blob_reference, calm)
+    assert registered.smoothed_features(noisy, features) is calm  # described once per scan
+    found = register(reference, calm)
     assert found, "no alignment on the smoothed copy"
-    best = min(registration_error(a.matrix, leak, blob) for a in found)
-    assert best < 0.1  # a wrong alignment is off by the order of a radius
+    # the noise alone puts the vertices ~3e-3 of the diagonal off; a wrong alignment 5e-2-4e-1
+    assert min(_error(a, noisy, truth) for a in found) < 5e-3
+
+
+def test_a_foreign_noisy_crop_gives_no_reading_through_the_smoothed_copy(table9_blob):
+    """The scan's whole path (raw, then smoothed, then parts) on another blob's noisy Table 9
+    crops gives no hypothesis for this blob's reference."""
+    mesh, _ = table9_blob
+    reference_bytes, _ = registered.reference_blobs(mesh)
+    other = shapes.blob(seed=1)
+    for level in (0.01, 0.02):
+        suspect, _ = _table9_cell(other, level)
+        features = registered.describe(suspect)
+        assert features is not None
+        assert registered.hypotheses("asset", reference_bytes, suspect, features) == []
 
 
 @pytest.mark.parametrize("seed", [5, 8])
