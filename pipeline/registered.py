@@ -94,12 +94,11 @@ def hypotheses(
     reference = registration.Reference.from_bytes(reference_bytes)
     alignments = registration.register(reference, features, max_alignments=REGISTERED)
     if all(a.rmse > align.MAX_RMSE for a in alignments):  # none, or each passed only on the
-        # suspect's roughness (a noisy suspect): its smoothed copy too, those alignments read
-        # first (found on the calmer surface, they are the nearer ones: bench/paper/DENOISE.md)
+        # suspect's roughness (a noisy suspect): its smoothed copy is registered too
         calm = smoothed_features(suspect_mesh, features)
         if calm is not None:
-            alignments = registration.register(reference, calm,
-                                               max_alignments=REGISTERED) + alignments  # fmt: skip
+            found = registration.register(reference, calm, max_alignments=REGISTERED)
+            alignments = merged(reference, alignments, found)
     if not alignments:
         for piece in part_features(suspect_mesh, features):
             alignments = registration.register(reference, piece, max_alignments=REGISTERED)
@@ -140,6 +139,29 @@ def smoothed_features(
     out = describe(smoothed(mesh))
     _SMOOTHED[features] = out
     return out
+
+
+def merged(
+    reference: registration.Reference,
+    alignments: list[registration.Alignment],
+    calm: list[registration.Alignment],
+) -> list[registration.Alignment]:
+    """``alignments`` in their order, each replaced by the same alignment found on the smoothed
+    copy (``calm``: found on the calmer surface, it is the nearer one, bench/paper/DENOISE.md),
+    then the rest of ``calm``. The same: images of the reference within ``SAME_POSE`` spacings,
+    as :func:`poses` counts one reading."""
+    X = np.asarray(reference.points, np.float64)
+    probe = X[:: max(1, len(X) // 200)]
+
+    def same(a: registration.Alignment, b: registration.Alignment) -> bool:
+        M = np.asarray(a.matrix, np.float64) @ np.linalg.inv(np.asarray(b.matrix, np.float64))
+        return _shift(M, probe) < SAME_POSE * reference.spacing
+
+    out: list[registration.Alignment] = []
+    for a in alignments:
+        twin = next((c for c in calm if same(a, c) and all(c is not o for o in out)), None)
+        out.append(a if twin is None else twin)
+    return out + [c for c in calm if all(c is not o for o in out)]
 
 
 def part_features(
