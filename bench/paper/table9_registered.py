@@ -179,10 +179,12 @@ def diagnose_job(name: str, seed: int) -> dict:
     noise, and without its scaling; and the attack as run with the registration's coverage and
     residual gates opened (``align.MAX_RMSE``, ``align.MIN_COVERAGE`` patched in this process
     only, a diagnostic: the product never reads these alignments), to tell an alignment that
-    was found and refused from one that was never found. Error as in :func:`run_job`."""
+    was found and refused from one that was never found; and the attack as run registered on
+    its smoothed copy (``denoise.smoothed``). Error as in :func:`run_job`."""
     from meshmark.core import registration
     from meshmark.core.metrics import bounding_box_diagonal
     from meshmark.core.registration import align
+    from meshmark.core.registration.denoise import smoothed
     from meshmark.pipeline import registered
     from meshmark.testing import attacks
 
@@ -193,8 +195,9 @@ def diagnose_job(name: str, seed: int) -> dict:
                  "max_rmse": align.MAX_RMSE, "min_coverage": align.MIN_COVERAGE,
                  "cells": {}}  # fmt: skip
 
-    def fits(suspect, truth) -> list[dict]:
-        features = registered.describe(suspect)
+    def fits(suspect, truth, described=None) -> list[dict]:
+        """Alignments of ``described`` (default: ``suspect``), each applied to ``suspect``."""
+        features = registered.describe(suspect if described is None else described)
         if features is None:
             return []
         rows = []
@@ -216,6 +219,8 @@ def diagnose_job(name: str, seed: int) -> dict:
                               ("no noise", [x for x in steps if x[0] != "noise"]),
                               ("no scaling", [x for x in steps if x[0] != "scale"])):  # fmt: skip
             cell[variant] = fits(run.apply_attack(mesh, kept), truth)
+        noisy = run.apply_attack(mesh, steps)
+        cell["smoothed"] = fits(noisy, truth, smoothed(noisy))
         gates = align.MAX_RMSE, align.MIN_COVERAGE
         align.MAX_RMSE, align.MIN_COVERAGE = float("inf"), 0.0
         try:
@@ -241,10 +246,13 @@ def render_diagnosis(results: list[dict], header: dict) -> str:
         "left them); `none` = no alignment returned. **gates open**: the same attack with the "
         f"registration's gates `MAX_RMSE` ({gate['max_rmse']:g} radii) and `MIN_COVERAGE` "
         f"({gate['min_coverage']:g}) opened in the benchmark's process only. An error near the "
-        "noise level (below about 1e-2) is the right alignment; above it, a wrong one.",
+        "noise level (below about 1e-2) is the right alignment; above it, a wrong one. "
+        "**smoothed**: the attack as run, registered on its smoothed copy "
+        "(`core/registration/denoise.smoothed`, as `registered.hypotheses` tries it), each "
+        "alignment applied to the copy as it came.",
         "",
-        "| model | seed | cell | as run | no noise | no scaling | gates open |",
-        "|---|---|---|---|---|---|---|",
+        "| model | seed | cell | as run | no noise | no scaling | gates open | smoothed |",
+        "|---|---|---|---|---|---|---|---|",
     ]
 
     def best(rows: list[dict]) -> str:
@@ -260,7 +268,8 @@ def render_diagnosis(results: list[dict], header: dict) -> str:
             lines.append(
                 f"| {r['model']} | {'-' if r['seed'] is None else r['seed']} | "
                 f"{aid.removeprefix('crop + scale + noise ')} | {best(c['as run'])} | "
-                f"{best(c['no noise'])} | {best(c['no scaling'])} | {best(c['gates open'])} |"
+                f"{best(c['no noise'])} | {best(c['no scaling'])} | {best(c['gates open'])} | "
+                f"{best(c.get('smoothed', []))} |"
             )
     return "\n".join([*lines, ""])
 
