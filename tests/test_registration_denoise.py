@@ -112,3 +112,21 @@ def test_a_smoothed_noisy_foreign_crop_still_gives_no_alignment(blob_reference, 
     for level in (0.01, 0.02):
         leak = _stretched_crop(other, seed, 0.3, (1.5, 1.0, 1.0), level)
         assert register(blob_reference, describe_suspect(smoothed(leak.mesh))) == []
+
+
+def test_merged_keeps_the_suspects_order_with_the_smoothed_twins_in_place(blob_reference):
+    """A smoothed alignment within ``SAME_POSE`` of one found on the suspect takes its place; the
+    other smoothed ones come after; none is read twice."""
+    from meshmark.core.registration import Alignment
+
+    def moved(dx: float) -> Alignment:
+        M = np.eye(4)
+        M[0, 3] = dx * blob_reference.spacing
+        return Alignment(M, 1.0, 0.01)
+
+    raw_a, raw_b = moved(0.0), moved(50.0)
+    twin, other = moved(0.5), moved(-50.0)
+    out = registered.merged(blob_reference, [raw_a, raw_b], [other, twin])
+    assert out == [twin, raw_b, other]
+    assert registered.merged(blob_reference, [], [other, twin]) == [other, twin]
+    assert registered.merged(blob_reference, [raw_a], []) == [raw_a]
