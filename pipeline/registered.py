@@ -3,8 +3,10 @@
 
 At ingest an asset gets a reference (:func:`reference_blobs`: the sealed reference and its
 shortlist descriptors). At a scan the suspect is described once (:func:`describe`), registered
-to each shortlisted asset's reference (when nothing registers and the suspect is a scene sampled
-at the cap, its largest components are described alone and tried: :func:`part_features`), and
+to each shortlisted asset's reference (when nothing registers, or only on the suspect's
+roughness, the suspect smoothed for registration only is tried too: :func:`smoothed_features`;
+when still nothing does and the suspect is a scene sampled at the cap, its largest components
+are described alone and tried: :func:`part_features`), and
 each alignment found gives one hypothesis per pose
 of a symmetric original (the alignment composed with each of the reference's self-symmetries:
 a box registers as well upside down, and the key's cells sit in one pose only): the suspect's
@@ -87,9 +89,16 @@ def hypotheses(
     are the suspect's). A reference this version cannot read raises MeshmarkError (the caller
     skips the asset); a reading that leaves nothing to analyse is dropped (logged)."""
     from meshmark.core import registration
+    from meshmark.core.registration import align
 
     reference = registration.Reference.from_bytes(reference_bytes)
     alignments = registration.register(reference, features, max_alignments=REGISTERED)
+    if all(a.rmse > align.MAX_RMSE for a in alignments):  # none, or each passed only on the
+        # suspect's roughness (a noisy suspect): its smoothed copy is registered too
+        calm = smoothed_features(suspect_mesh, features)
+        if calm is not None:
+            found = registration.register(reference, calm, max_alignments=REGISTERED)
+            alignments = merged(reference, alignments, found)
     if not alignments:
         for piece in part_features(suspect_mesh, features):
             alignments = registration.register(reference, piece, max_alignments=REGISTERED)
@@ -113,6 +122,46 @@ def hypotheses(
 
 
 _PARTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_SMOOTHED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def smoothed_features(
+    mesh: Mesh, features: registration.SuspectFeatures
+) -> registration.SuspectFeatures | None:
+    """The suspect's features described on its smoothed copy
+    (:func:`meshmark.core.registration.denoise.smoothed`: noise that broke the descriptors
+    filtered out, the suspect's frame kept, so an alignment found maps the suspect as it came);
+    None when the copy has none. Described once per scan (kept with ``features``)."""
+    if features in _SMOOTHED:
+        return _SMOOTHED[features]
+    from meshmark.core.registration.denoise import smoothed
+
+    out = describe(smoothed(mesh))
+    _SMOOTHED[features] = out
+    return out
+
+
+def merged(
+    reference: registration.Reference,
+    alignments: list[registration.Alignment],
+    calm: list[registration.Alignment],
+) -> list[registration.Alignment]:
+    """``alignments`` in their order, each replaced by the same alignment found on the smoothed
+    copy (``calm``: found on the calmer surface, it is the nearer one, bench/paper/DENOISE.md),
+    then the rest of ``calm``. The same: images of the reference within ``SAME_POSE`` spacings,
+    as :func:`poses` counts one reading."""
+    X = np.asarray(reference.points, np.float64)
+    probe = X[:: max(1, len(X) // 200)]
+
+    def same(a: registration.Alignment, b: registration.Alignment) -> bool:
+        M = np.asarray(a.matrix, np.float64) @ np.linalg.inv(np.asarray(b.matrix, np.float64))
+        return _shift(M, probe) < SAME_POSE * reference.spacing
+
+    out: list[registration.Alignment] = []
+    for a in alignments:
+        twin = next((c for c in calm if same(a, c) and all(c is not o for o in out)), None)
+        out.append(a if twin is None else twin)
+    return out + [c for c in calm if all(c is not o for o in out)]
 
 
 def part_features(
