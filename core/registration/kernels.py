@@ -178,8 +178,8 @@ def _local_shape(P, N, nbr, normals, variation):  # pragma: no cover - compiled
         det = (B[0, 0] * (B[1, 1] * B[2, 2] - B[1, 2] * B[2, 1])
                - B[0, 1] * (B[1, 0] * B[2, 2] - B[1, 2] * B[2, 0])
                + B[0, 2] * (B[1, 0] * B[2, 1] - B[1, 1] * B[2, 0]))  # fmt: skip
-        r = min(1.0, max(-1.0, det / 2.0))
-        phi = np.arccos(r) / 3.0
+        half_det = min(1.0, max(-1.0, det / 2.0))
+        phi = np.arccos(half_det) / 3.0
         smallest = q + 2.0 * p * np.cos(phi + 2.0 * np.pi / 3.0)
         variation[i] = max(smallest, 0.0) / trace
         # its eigenvector: the largest cross product of two rows of C - smallest I
