@@ -29,7 +29,8 @@ cell read in the true pose (the key's stored pose: noise leaves the copy in plac
   ``fit_over_true``: the fitted spread against the true one; ``noise_over_half``: the cells'
   noise against half the hypotheses' distance.
 
-Medians over the draws.
+Medians over the draws. ``--displacement``: the keys' layout of the mark's displacement
+(:mod:`meshmark.core.robust.layout`; bench/robustness/ENERGY_LAYOUT.md).
 
     python bench/robustness/noise_gap.py --models blob rounded_box horse dragon --draws 8
 """
@@ -95,7 +96,8 @@ def noise_profile(u, faces, cells) -> np.ndarray:
     return np.where(G > 0, num / np.where(G > 0, G, 1.0) ** 2, 0.0)
 
 
-def job(model: str, n_bits: int, levels: list[float], draws: int, snr: float) -> list[dict]:
+def job(model: str, n_bits: int, levels: list[float], draws: int, snr: float,
+        displacement: str = "window") -> list[dict]:  # fmt: skip
     from scipy.stats import norm
 
     from meshmark.core import api as scheme
@@ -111,7 +113,8 @@ def job(model: str, n_bits: int, levels: list[float], draws: int, snr: float) ->
     mesh = load(model)
     analysis = scheme.analyze(mesh)
     secret = hashlib.sha256(f"meshmark noise_gap {model} {n_bits}".encode()).digest()
-    key = read_key(scheme.create_key(analysis, n_bits, secret=secret, target_snr_db=snr))
+    key = read_key(scheme.create_key(analysis, n_bits, secret=secret, target_snr_db=snr,
+                                     params={"displacement": displacement}))  # fmt: skip
     code = owner_codeword(key.secret, "owner-0", n_bits)
     wrong = {f"w{i}": owner_codeword(key.secret, f"w{i}", n_bits) for i in range(20)}
     marked = mesh.with_vertices(scheme.embed(analysis, key, code, target_snr_db=snr).vertices)
@@ -232,6 +235,8 @@ def main(argv=None) -> int:
     parser.add_argument("--levels", nargs="+", type=float, default=[0.01, 0.02])
     parser.add_argument("--draws", type=int, default=8)
     parser.add_argument("--snr", type=float, default=60.0)
+    parser.add_argument("--displacement", default="window",
+                        help="the keys' displacement layout (meshmark.core.robust.layout)")
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args(argv)
@@ -241,7 +246,7 @@ def main(argv=None) -> int:
     rows = []
     for model in args.models:
         for bits in args.bits:
-            rows += job(model, bits, args.levels, args.draws, args.snr)
+            rows += job(model, bits, args.levels, args.draws, args.snr, args.displacement)
     keys = ["bound_sigmas", "cells_sigmas", "acc_ideal", "acc_oracle", "acc_debiased",
             "acc_fit", "acc_vertex", "acc_vertex_self", "acc_product", "oracle", "debiased",
             "fit", "vertex", "vertex_loo", "vertex_self", "product", "found", "scan",

@@ -180,12 +180,15 @@ def measured_gain(
     delta: float,
     S0: np.ndarray,
     out: np.ndarray | None = None,
+    directions: np.ndarray | None = None,
 ) -> np.ndarray:
     """d S_j / d eps_j, measured by shifting every cell out by ``delta`` at once (cells barely
     interact: windows vanish where they meet), read as the detector reads. ``layout``: the
-    vertices' cells and windows in ``u0``; ``samples``: the samples'
-    (:func:`recorded_statistics`); ``out``: a buffer for the shifted vertices."""
-    u = kernels.normal_move(u0, np.full(len(S0), float(delta)), *layout, cells.normals, out=out)
+    vertices' cells and windows in ``u0`` (or another layout's amplitudes); ``samples``: the
+    samples' (:func:`recorded_statistics`); ``out``: a buffer for the shifted vertices;
+    ``directions``: each cell's direction of move (the cells' normals unless given)."""
+    directions = cells.normals if directions is None else directions
+    u = kernels.normal_move(u0, np.full(len(S0), float(delta)), *layout, directions, out=out)
     acc = kernels.cell_moments_at(u, faces, samples, cells.centres, second=False)
     _, S = kernels.patch_offsets(acc, cells.centres, cells.normals)
     return (S - S0) / delta

@@ -23,6 +23,7 @@ from meshmark.core.keys import AssetKey
 from meshmark.core.metrics import snr_db
 from meshmark.core.profile import Analysis, EmbedResult
 from meshmark.core.robust import informed
+from meshmark.core.robust import layout as displacement
 from meshmark.core.robust.analysis import PROFILE, RobustAnalysis, c_order, own, sample_area
 from meshmark.core.robust.cells import (
     MIN_GAIN,
@@ -66,6 +67,10 @@ class EmbeddingPlan:
     layout: tuple[np.ndarray, np.ndarray]
     samples: kernels.SampleLayout
     S0: np.ndarray
+    # how the vertices move (kernels.normal_move's cell, amplitude and direction arrays): the
+    # layout's cells, windows and normals, or the key's other displacement layout
+    # (meshmark.core.robust.layout)
+    move: tuple[np.ndarray, np.ndarray, np.ndarray]
     # the original's measured gain at each QIM step marked so far (read-only): the first round of
     # every copy at one step measures the same (the calibration's last trial, then each owner)
     gains: dict[float, np.ndarray] = field(default_factory=dict, compare=False, repr=False)
@@ -79,7 +84,7 @@ def embedding_plan(
     or the copy after the key's calibration, costs no second plan), else a new one (taken from
     ``survey``, the measurements the key's cell table was made on, if given)."""
     key = read_key(key)
-    fields = (key.secret, *(json.dumps(key.params[k]) for k in _PLAN_FIELDS))
+    fields = (key.secret, *(json.dumps(key.params.get(k)) for k in _PLAN_FIELDS))
     hit = _PLANS.get(id(analysis))
     if hit is not None and hit[0]() is analysis and hit[1] == fields:
         return hit[2]
@@ -91,7 +96,8 @@ def embedding_plan(
 
 
 # what a plan depends on
-_PLAN_FIELDS = ("cells", "cell_bits", "cell_normals", "spacing", "origin", "frame")
+_PLAN_FIELDS = ("cells", "cell_bits", "cell_normals", "spacing", "origin", "frame",
+                displacement.FIELD)
 # id(analysis) -> (weak reference, key fields, plan)
 _PLANS: dict[int, tuple[weakref.ref[RobustAnalysis], tuple[object, ...], EmbeddingPlan]] = {}
 
@@ -104,8 +110,9 @@ def _new_plan(analysis: RobustAnalysis, key: AssetKey) -> EmbeddingPlan:
     area = sample_area(u0, faces)
     layout = kernels.vertex_cells(u0, cells.M, cells.offset, cells.index)
     _, S0, samples = recorded_statistics(u0, faces, area, cells)
+    move = _move(key, faces, cells, layout, samples, len(u0))
     return _frozen(EmbeddingPlan(faces, cells, table.bits, table.dither, area, u0, layout,
-                                 samples, S0))  # fmt: skip
+                                 samples, S0, move))  # fmt: skip
 
 
 def _surveyed_plan(analysis: RobustAnalysis, key: AssetKey, survey: TableSurvey) -> EmbeddingPlan:
@@ -128,13 +135,30 @@ def _surveyed_plan(analysis: RobustAnalysis, key: AssetKey, survey: TableSurvey)
                                    survey.samples.weight[counts])  # fmt: skip
     acc = kernels.cell_moments_at(survey.u, faces, samples, cells.centres, second=False)
     _, S0 = kernels.patch_offsets(acc, cells.centres, cells.normals)
+    move = _move(key, faces, cells, layout, samples, len(survey.u))
     return _frozen(EmbeddingPlan(faces, cells, table.bits, table.dither, survey.area, survey.u,
-                                 layout, samples, S0))  # fmt: skip
+                                 layout, samples, S0, move))  # fmt: skip
+
+
+def _move(
+    key: AssetKey,
+    faces: np.ndarray,
+    cells: Cells,
+    layout: tuple[np.ndarray, np.ndarray],
+    samples: kernels.SampleLayout,
+    n_vertices: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The plan's ``move``: the window layout's (the vertices' cells and windows, the cells'
+    normals), or the matched layout's (:func:`meshmark.core.robust.layout.matched_move`)."""
+    if displacement.displacement_of(key.params) == displacement.WINDOW:
+        return layout[0], layout[1], cells.normals
+    return displacement.matched_move(faces, samples, n_vertices, cells.normals,
+                                     stored_pose(key).frame)  # fmt: skip
 
 
 def _frozen(plan: EmbeddingPlan) -> EmbeddingPlan:
     for a in (plan.faces, plan.area, plan.u0, *plan.layout, plan.samples.sample,
-              plan.samples.cell, plan.samples.weight, plan.S0):  # fmt: skip
+              plan.samples.cell, plan.samples.weight, plan.S0, plan.move[1]):  # fmt: skip
         a.setflags(write=False)  # shared by every embedding of the asset
     return plan
 
@@ -169,15 +193,20 @@ def mark(
     # the marked and the restored copy of every round (a round's input is read before they are
     # rewritten; the last round's are returned): fresh arrays cost their page faults
     world = (np.empty_like(plan.u0), np.empty_like(plan.u0))
+    windowed = displacement.displacement_of(key.params) == displacement.WINDOW
     for round_ in range(int(key.params["pose_rounds"])):
         gain = None
         if round_ == 0:  # the original in the stored pose: the plan has it
-            u0, layout, samples, S = plan.u0, plan.layout, plan.samples, plan.S0
+            u0, move, samples, S = plan.u0, plan.move, plan.samples, plan.S0
         else:  # statistics and gain in one pass (what measured_gain would measure)
             u0 = pose.coordinates(V)
-            layout = kernels.vertex_cells(u0, cells.M, cells.offset, cells.index)
-            shifted = kernels.normal_move(u0, np.full(len(cells.centres), step), *layout,
-                                          cells.normals, out=buffer)  # fmt: skip
+            if windowed:  # the windows where the vertices are now
+                move = (*kernels.vertex_cells(u0, cells.M, cells.offset, cells.index),
+                        cells.normals)  # fmt: skip
+            else:  # the original's amplitudes (the vertices moved by a fraction of a cell)
+                move = plan.move
+            shifted = kernels.normal_move(u0, np.full(len(cells.centres), step), *move,
+                                          out=buffer)  # fmt: skip
             acc, moved = kernels.cell_moments_pair(u0, shifted, faces, area, cells.M, cells.offset,
                                                    cells.index, cells.centres)  # fmt: skip
             _, S = kernels.patch_offsets(acc, cells.centres, cells.normals)
@@ -189,21 +218,33 @@ def mark(
         if gain is None:  # round 0: the original's, the same for every copy at this step
             gain = plan.gains.get(step)
             if gain is None:
-                gain = measured_gain(u0, faces, cells, layout, samples, step, S, out=buffer)
+                gain = measured_gain(u0, faces, cells, move[:2], samples, step, S, out=buffer,
+                                     directions=move[2])  # fmt: skip
                 gain.setflags(write=False)
                 plan.gains[step] = gain
         movable = gain > 0.5 * MIN_GAIN
         eps = np.zeros(len(S))
         u = u0
+        last = None  # (eps, |target - S|) before the last update (other layouts than the window's)
         for i in range(int(key.params["iterations"])):
             # read as the detector will: windows where the samples are now (a window moves by
             # several QIM steps' worth of weight when its samples move by one step); the first
             # reading is of u0, whose statistics S already are
             if i > 0:
                 _, S = statistics(u, faces, area, cells)
+            if not windowed:  # a cell the last update took further from its target goes back
+                # to where it was and stays (its read gain is not the measured one: a fixed
+                # point would diverge); cells barely interact, so the others' reading holds
+                miss = np.abs(target - S)
+                if last is not None:
+                    worse = movable & (miss > last[1])
+                    eps[worse] = last[0][worse]
+                    miss[worse] = last[1][worse]
+                    movable = movable & ~worse
+                last = (eps.copy(), miss)
             change = np.where(movable, (target - S) / np.where(movable, gain, 1.0), 0.0)
             eps = np.clip(eps + change, -EPS_CLIP * step, EPS_CLIP * step)
-            u = kernels.normal_move(u0, eps, *layout, cells.normals, out=buffer)  # S read it
+            u = kernels.normal_move(u0, eps, *move, out=buffer)  # S read it
         marked = kernels.affine(u, np.zeros(3), inverse, pose.origin, out=world[0])
         restored = restore_pose(marked, w, pose, out=world[1])
         # restoring turns and stretches the whole model: worth it only while that costs little
@@ -339,19 +380,19 @@ class _SnrModel:
         guessed from the mark's energy with every cell at the mean distance from its coset, then
         the step predicted to give ``aim_db`` is searched from there."""
         plan = self.plan
-        cell, window = plan.layout
+        cell, window, direction = plan.move
         moved = cell >= 0
         energy = np.zeros(len(plan.cells.centres))
         np.add.at(energy, cell[moved], window[moved] ** 2)
-        energy *= np.sum((plan.cells.normals @ self.inverse.T) ** 2, axis=1)
+        energy *= np.sum((direction @ self.inverse.T) ** 2, axis=1)
         comp = float(self.key.params["compensation"])
         per_step = comp**2 / 12.0 * float(energy.sum())  # mean energy at gain 1, per step^2
         guess = float(np.sqrt(self.signal / 10.0 ** (aim_db / 10.0) / max(per_step, 1e-300)))
         # the gain the fixed-point steps converge on: read with the windows where the moved
         # samples are (measured_gain keeps them where they were, which reads high:
         # bench/speed/RESULTS.md, "The QIM step's calibration")
-        shifted = kernels.normal_move(plan.u0, np.full(len(plan.S0), guess), *plan.layout,
-                                      plan.cells.normals, out=self.buffers[0])  # fmt: skip
+        shifted = kernels.normal_move(plan.u0, np.full(len(plan.S0), guess), *plan.move,
+                                      out=self.buffers[0])  # fmt: skip
         self.gain = (statistics(shifted, plan.faces, plan.area, plan.cells)[1] - plan.S0) / guess
         movable = self.gain > 0.5 * MIN_GAIN
         scale = float(np.sqrt(np.sum(np.where(movable, energy / np.where(movable, self.gain, 1.0)
@@ -375,7 +416,7 @@ class _SnrModel:
         for round_ in range(int(self.key.params["pose_rounds"])):
             if round_ > 0:
                 u = kernels.affine(V, pose.origin, pose.frame, np.zeros(3), out=moved)
-            kernels.normal_move(u, eps, *plan.layout, cells.normals, out=moved)
+            kernels.normal_move(u, eps, *plan.move, out=moved)
             kernels.affine(moved, np.zeros(3), self.inverse, pose.origin, out=marked)
             own = canonical_pose(marked, w)  # restore_pose's map, kept to move the cells
             A = np.linalg.solve(pose.frame, own.frame)
@@ -406,7 +447,12 @@ def create_key(
     """A new key under ``secret``: the original's pose and lattice spacing, its cell table and
     the QIM step that marks it at ``target_snr_db``."""
     mine = own(analysis)
-    key = AssetKey(secret, PROFILE, n_bits, key_params(mine, n_bits, params))
+    p = key_params(mine, n_bits, params)
+    if displacement.check(displacement.displacement_of(p)) == displacement.WINDOW:
+        p.pop(displacement.FIELD, None)  # as every key before the field: schema 3
+    else:  # a meshmark that does not know the field must refuse the key, not misread it
+        p["schema"] = displacement.MATCHED_SCHEMA
+    key = AssetKey(secret, PROFILE, n_bits, p)
     return calibrate_key(mine, key, target_snr_db)
 
 
