@@ -149,9 +149,14 @@ def _move(
     n_vertices: int,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The plan's ``move``: the window layout's (the vertices' cells and windows, the cells'
-    normals), or the matched layout's (:func:`meshmark.core.robust.layout.matched_move`)."""
-    if displacement.displacement_of(key.params) == displacement.WINDOW:
+    normals), the normal layout's (the same along the world normals) or the matched layout's
+    (:func:`meshmark.core.robust.layout.matched_move`)."""
+    name = displacement.displacement_of(key.params)
+    if name == displacement.WINDOW:
         return layout[0], layout[1], cells.normals
+    if name == displacement.NORMAL:
+        return layout[0], layout[1], displacement.world_normals(cells.normals,
+                                                                 stored_pose(key).frame)
     return displacement.matched_move(faces, samples, n_vertices, cells.normals,
                                      stored_pose(key).frame)  # fmt: skip
 

@@ -13,6 +13,7 @@ energy the statistic does not collect.
   the world (it has a tangential part on an elongated model), and the window ignores how much
   surface each vertex carries (on an irregular mesh a small triangle's vertex moves as far as a
   large one's).
+* ``"normal"`` (schema 4): the window layout's amplitudes, along the world normal (below).
 * ``"matched"`` (schema 4): every vertex moves by ``a_v / sum a^2`` of the cell it weighs most in
   (vertices just outside a cube whose samples count in it included), along the canonical image of
   the world normal, ``F F^T n / (n . F F^T n)`` (``F`` the pose's frame), scaled so that a unit
@@ -29,8 +30,9 @@ from meshmark.core import kernels
 
 FIELD = "displacement"  # key param
 WINDOW = "window"
+NORMAL = "normal"
 MATCHED = "matched"
-LAYOUTS = (WINDOW, MATCHED)
+LAYOUTS = (WINDOW, NORMAL, MATCHED)
 # the largest amplitude of a vertex (a unit shift moves a regular mesh's vertices by at most
 # 1.8): a vertex that carries most of its cell alone would move far, where the statistic is no
 # longer linear in its move (its samples' windows change) and the move shows as a spike
@@ -48,6 +50,15 @@ def check(name: str) -> str:
     if name not in LAYOUTS:
         raise ValueError(f"unknown displacement layout {name!r}: one of {', '.join(LAYOUTS)}")
     return name
+
+
+def world_normals(normals: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    """(c, 3) the canonical move ``F F^T n / (n . F F^T n)`` of each cell: the image of the world
+    normal ``F^T n`` (``F`` the pose's frame), scaled to move the statistic by one."""
+    G = frame @ frame.T
+    direction = normals @ G
+    along = np.sum(direction * normals, axis=1)
+    return np.ascontiguousarray(direction / np.where(along > 0, along, 1.0)[:, None])
 
 
 def matched_move(
@@ -90,8 +101,4 @@ def matched_move(
     a2 = np.bincount(pc[best], a[best] ** 2, c)  # the energy of the moved vertices per unit a
     amp[pv[best]] = a[best] / np.where(a2[pc[best]] > 0, a2[pc[best]], 1.0)
     np.minimum(amp, AMP_CLIP, out=amp)
-    G = frame @ frame.T  # a canonical move G n is the world normal F^T n's image
-    direction = normals @ G
-    along = np.sum(direction * normals, axis=1)
-    direction = direction / np.where(along > 0, along, 1.0)[:, None]
-    return cell, amp, np.ascontiguousarray(direction)
+    return cell, amp, world_normals(normals, frame)
