@@ -103,3 +103,30 @@ def test_matched_copies_meet_the_target_snr():
     for owner in ("a", "b", "c"):
         V = api.embed(analysis, key, owner_codeword(key.secret, owner, 32), 55.0).vertices
         assert snr_db(mesh.vertices, V) >= 55.0
+
+
+@pytest.mark.slow
+def test_a_matched_key_stays_calibrated_on_innocent_draws():
+    """The reading is the window layout's (no codeword enters it): wrong owners on a matched copy
+    and any codeword on the unmarked original give valid p-values (at most the 1 - 1e-4 quantile
+    of Binomial(N, level) draws at or below each level; none at the match threshold), as
+    tests/test_calibration.py checks for the default keys."""
+    from scipy.stats import binom
+
+    rng = np.random.default_rng(20261224)
+    mesh = blob(subdivisions=4)
+    analysis = api.analyze(mesh)
+    key = api.create_key(analysis, 64, secret=b"c" * 32, params=MATCHED)
+    marked = api.analyze(mesh.with_vertices(
+        api.embed(analysis, key, owner_codeword(key.secret, "alice", 64)).vertices))
+    alice = api.detect(marked, key, {"alice": owner_codeword(key.secret, "alice", 64)})["alice"]
+    assert alice.false_alarm_probability <= 1e-6
+    p = []
+    for suspect, n in ((marked, 800), (analysis, 400)):
+        codewords = {f"w{i}": rng.random(64) < 0.5 for i in range(n)}
+        scores = api.detect(suspect, key, codewords, n_candidates=1)
+        p += [s.false_alarm_probability for s in scores.values()]
+    p = np.array(p)
+    assert np.min(p) > 1e-6
+    for level in (1e-1, 1e-2, 1e-3):
+        assert np.sum(p <= level) <= binom.ppf(1 - 1e-4, len(p), level)

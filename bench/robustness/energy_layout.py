@@ -118,9 +118,24 @@ def main(argv=None) -> int:
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument("--from-json", type=Path, nargs="+", default=None,
+                        help="report these runs' rows (each layout's from the last file that "
+                        "has it) instead of running")  # fmt: skip
     args = parser.parse_args(argv)
 
     machine, start = common.machine(), time.perf_counter()
+    if args.from_json:
+        by_layout: dict = {}
+        for path in args.from_json:
+            for r in json.loads(path.read_text()):
+                by_layout.setdefault(path, []).append(r)
+        latest = {r["layout"]: path for path, rs in by_layout.items() for r in rs}
+        rows = [r for path, rs in by_layout.items() for r in rs if latest[r["layout"]] == path]
+        rows.sort(key=lambda r: (r["model"], r["bits"], r["seed"]))
+        print("\n".join(report(rows, machine, 0.0)))
+        if args.out:
+            args.out.write_text("\n".join(report(rows, machine, 0.0)) + "\n")
+        return 0
     jobs = [(m, b, s, lay, args.snr, args.owners) for m in args.models for b in args.bits
             for s in range(args.seeds) for lay in args.layouts]  # fmt: skip
     with ProcessPoolExecutor(args.workers) as pool:

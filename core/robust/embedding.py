@@ -198,7 +198,10 @@ def mark(
     # the marked and the restored copy of every round (a round's input is read before they are
     # rewritten; the last round's are returned): fresh arrays cost their page faults
     world = (np.empty_like(plan.u0), np.empty_like(plan.u0))
-    windowed = displacement.displacement_of(key.params) == displacement.WINDOW
+    # the window's amplitudes (window, normal layouts) are read where the vertices are now; the
+    # matched layout's fixed-point rounds go back on a cell they took further from its target
+    windowed = displacement.displacement_of(key.params) != displacement.MATCHED
+    directions = plan.move[2]  # the cells' normals, or their world normals' canonical images
     for round_ in range(int(key.params["pose_rounds"])):
         gain = None
         if round_ == 0:  # the original in the stored pose: the plan has it
@@ -207,7 +210,7 @@ def mark(
             u0 = pose.coordinates(V)
             if windowed:  # the windows where the vertices are now
                 move = (*kernels.vertex_cells(u0, cells.M, cells.offset, cells.index),
-                        cells.normals)  # fmt: skip
+                        directions)  # fmt: skip
             else:  # the original's amplitudes (the vertices moved by a fraction of a cell)
                 move = plan.move
             shifted = kernels.normal_move(u0, np.full(len(cells.centres), step), *move,

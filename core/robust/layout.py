@@ -13,7 +13,8 @@ energy the statistic does not collect.
   the world (it has a tangential part on an elongated model), and the window ignores how much
   surface each vertex carries (on an irregular mesh a small triangle's vertex moves as far as a
   large one's).
-* ``"normal"`` (schema 4): the window layout's amplitudes, along the world normal (below).
+* ``"normal"`` (schema 4): the window layout's amplitudes (and its fixed-point rounds), along
+  the world normal (below): the tangential part of the window layout's move removed.
 * ``"matched"`` (schema 4): every vertex moves by ``a_v / sum a^2`` of the cell it weighs most in
   (vertices just outside a cube whose samples count in it included), along the canonical image of
   the world normal, ``F F^T n / (n . F F^T n)`` (``F`` the pose's frame), scaled so that a unit
