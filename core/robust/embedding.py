@@ -453,9 +453,11 @@ def create_key(
     target_snr_db: float = 60.0,
 ) -> AssetKey:
     """A new key under ``secret``: the original's pose and lattice spacing, its cell table and
-    the QIM step that marks it at ``target_snr_db``."""
+    the QIM step that marks it at ``target_snr_db``. ``params["displacement"]``: the mark's
+    layout (:mod:`meshmark.core.robust.layout`; ``layout.DEFAULT`` unless given): the window
+    layout's keys are schema 3 without the field, as every key before it; another's schema 4."""
     mine = own(analysis)
-    p = key_params(mine, n_bits, params)
+    p = key_params(mine, n_bits, {displacement.FIELD: displacement.DEFAULT, **(params or {})})
     if displacement.check(displacement.displacement_of(p)) == displacement.WINDOW:
         p.pop(displacement.FIELD, None)  # as every key before the field: schema 3
     else:  # a meshmark that does not know the field must refuse the key, not misread it

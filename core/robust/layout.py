@@ -34,6 +34,7 @@ WINDOW = "window"
 NORMAL = "normal"
 MATCHED = "matched"
 LAYOUTS = (WINDOW, NORMAL, MATCHED)
+DEFAULT = WINDOW  # what create_key writes unless asked (ENERGY_LAYOUT.md: why not yet another)
 # the largest amplitude of a vertex (a unit shift moves a regular mesh's vertices by at most
 # 1.8): a vertex that carries most of its cell alone would move far, where the statistic is no
 # longer linear in its move (its samples' windows change) and the move shows as a spike
@@ -42,7 +43,8 @@ MATCHED_SCHEMA = 4  # params["schema"] of a key whose displacement is not the wi
 
 
 def displacement_of(params: dict) -> str:
-    """The key's displacement layout (``"window"`` for a key without the field)."""
+    """The key's displacement layout (``"window"`` for a key without the field: every key
+    issued before it)."""
     return str(params.get(FIELD, WINDOW))
 
 
