@@ -15,6 +15,7 @@ from meshmark.core.robust import informed
 from meshmark.core.robust.analysis import sample_area
 from meshmark.core.robust.cells import statistics
 from meshmark.core.robust.embedding import embedding_plan
+from meshmark.core.robust.layout import DISPLACEMENT_SCHEMA
 from meshmark.testing import attacks
 from meshmark.testing.shapes import blob
 
@@ -37,7 +38,7 @@ def marked():
 
 def test_new_keys_carry_the_original_offsets(marked) -> None:
     _, analysis, key, _, _ = marked
-    assert key.params["schema"] == robust.SCHEMA == 3
+    assert key.params["schema"] == DISPLACEMENT_SCHEMA  # schema 3's fields and a layout
     S0 = informed.original_offsets(key.params)
     plan = embedding_plan(analysis, key)
     assert S0 is not None and S0.shape == plan.S0.shape

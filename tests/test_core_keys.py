@@ -22,7 +22,7 @@ from meshmark.core.errors import MeshmarkError
 from meshmark.core.hashing import owner_codeword
 from meshmark.core.keys import AssetKey
 from meshmark.core.mesh import Mesh
-from meshmark.core.robust.layout import MATCHED_SCHEMA
+from meshmark.core.robust.layout import DISPLACEMENT_SCHEMA
 
 DATA = Path(__file__).parent / "data"
 SUSPECTS = ("marked", "noisy-moved", "simplified", "cropped")
@@ -60,7 +60,9 @@ def test_the_fixture_predates_the_schema_number(fixture):
 def test_a_new_key_carries_the_current_schema_and_every_field(fixture):
     _, original, _, _ = fixture
     key = api.create_key(api.analyze(original), 32, secret=b"s" * 32, target_snr_db=55.0)
-    assert key.params["schema"] == robust.SCHEMA
+    # the default displacement layout is not the window's: schema 4 (core/robust/layout.py)
+    assert key.params["schema"] == DISPLACEMENT_SCHEMA
+    assert key.params["displacement"] == "normal"
     assert robust.read_key(key) is key
     assert {"compensation", "sample_scale", "filled_area", "filled_fraction",
             "cell_offsets"} <= set(key.params)  # fmt: skip
@@ -150,6 +152,6 @@ def test_the_retired_layout_4_key_is_refused_not_misread():
 def test_a_key_of_a_newer_schema_is_refused(fixture):
     key = fixture[0]
     newer = AssetKey(key.secret, key.profile, key.n_bits,
-                     {**key.params, "schema": MATCHED_SCHEMA + 1})  # fmt: skip
+                     {**key.params, "schema": DISPLACEMENT_SCHEMA + 1})  # fmt: skip
     with pytest.raises(MeshmarkError, match="schema"):
         robust.read_key(newer)

@@ -1,5 +1,5 @@
-"""The matched displacement layout (core/robust/layout.py): an opt-in key of schema 4 that marks
-and reads, and keys of the window layout exactly as before."""
+"""The displacement layouts (core/robust/layout.py): keys of schema 4 (the default normal layout,
+the opt-in matched one) that mark and read, and keys of the window layout exactly as before."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ MATCHED = {"displacement": "matched"}
 def test_a_matched_key_marks_at_the_target_and_reads_every_bit(mesh):
     analysis = api.analyze(mesh)
     key = api.create_key(analysis, 32, secret=b"m" * 32, params=MATCHED, target_snr_db=55.0)
-    assert key.params["schema"] == layout.MATCHED_SCHEMA
+    assert key.params["schema"] == layout.DISPLACEMENT_SCHEMA
     assert key.params["displacement"] == "matched"
     code = owner_codeword(key.secret, "owner", 32)
     result = api.embed(analysis, key, code, target_snr_db=55.0)
@@ -36,14 +36,18 @@ def test_a_matched_key_marks_at_the_target_and_reads_every_bit(mesh):
     assert scores["other"].false_alarm_probability > 1e-2
 
 
-def test_the_window_layout_is_the_key_issued_before_the_field():
-    """Asking for the window layout gives the very key asked for without: schema 3, no field,
-    and the same copy to the last bit."""
+def test_the_window_layout_is_the_key_issued_before_the_field(monkeypatch):
+    """Asking for the window layout gives the very key the default gave while it was the window
+    layout (as every key before the field): schema 3, no field, and the same copy to the last
+    bit (bench/speed/keys_identical.py compares such keys with an earlier revision's)."""
     mesh = blob(4, seed=7)
     analysis = api.analyze(mesh)
-    plain = api.create_key(analysis, 32, secret=b"w" * 32, target_snr_db=55.0)
     asked = api.create_key(analysis, 32, secret=b"w" * 32, target_snr_db=55.0,
                            params={"displacement": "window"})  # fmt: skip
+    default = api.create_key(api.analyze(mesh), 32, secret=b"w" * 32, target_snr_db=55.0)
+    assert default.params["schema"] == layout.DISPLACEMENT_SCHEMA  # the default is another
+    monkeypatch.setattr(layout, "DEFAULT", layout.WINDOW)
+    plain = api.create_key(api.analyze(mesh), 32, secret=b"w" * 32, target_snr_db=55.0)
     assert asked.params == plain.params
     assert plain.params["schema"] == robust.SCHEMA and "displacement" not in plain.params
     code = owner_codeword(plain.secret, "owner", 32)
@@ -63,7 +67,7 @@ def test_a_schema_4_key_is_read_and_a_newer_one_refused():
                          target_snr_db=50.0)  # fmt: skip
     assert robust.read_key(key) is key
     newer = AssetKey(key.secret, key.profile, key.n_bits,
-                     {**key.params, "schema": layout.MATCHED_SCHEMA + 1})  # fmt: skip
+                     {**key.params, "schema": layout.DISPLACEMENT_SCHEMA + 1})  # fmt: skip
     with pytest.raises(MeshmarkError, match="schema"):
         robust.read_key(newer)
 
@@ -73,7 +77,7 @@ def test_a_unit_shift_moves_a_matched_cell_by_one_and_costs_less():
     order (the window layout's moves it by its window's mean weight, about a half); at the same
     statistic move its world energy is below the window layout's (Cauchy-Schwarz, up to the
     vertices a cell shares with its neighbours and the amplitude's clip): 4 % less on this
-    regular mesh, 30 % and more on the irregular shared models (ENERGY_LAYOUT.md)."""
+    regular mesh, 35-45 % on horse and dragon (bench/robustness/ENERGY_LAYOUT.md)."""
     mesh = rounded_box(4)
     analysis = robust.analyze(mesh)
     keys = {name: api.create_key(analysis, 32, secret=b"g" * 32, target_snr_db=55.0,

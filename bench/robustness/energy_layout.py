@@ -132,9 +132,13 @@ def main(argv=None) -> int:
         latest = {r["layout"]: path for path, rs in by_layout.items() for r in rs}
         rows = [r for path, rs in by_layout.items() for r in rs if latest[r["layout"]] == path]
         rows.sort(key=lambda r: (r["model"], r["bits"], r["seed"]))
-        print("\n".join(report(rows, machine, 0.0)))
+        lines = report(rows, machine, 0.0)
+        lines.insert(5, "- rows from (not run here): " + ", ".join(
+            f"`{p}` ({', '.join(sorted({r['layout'] for r in by_layout[p]}))})"
+            for p in by_layout))
+        print("\n".join(lines))
         if args.out:
-            args.out.write_text("\n".join(report(rows, machine, 0.0)) + "\n")
+            args.out.write_text("\n".join(lines) + "\n")
         return 0
     jobs = [(m, b, s, lay, args.snr, args.owners) for m in args.models for b in args.bits
             for s in range(args.seeds) for lay in args.layouts]  # fmt: skip
@@ -149,7 +153,8 @@ def main(argv=None) -> int:
 
 
 def report(rows: list[dict], machine: str, wall: float) -> list[str]:
-    layouts = list(dict.fromkeys(r["layout"] for r in rows))
+    present = {r["layout"] for r in rows}
+    layouts = [lay for lay in LAYOUTS if lay in present]
     groups: dict = {}
     for r in rows:
         groups.setdefault((r["model"], r["bits"]), {}).setdefault(r["layout"], []).append(r)

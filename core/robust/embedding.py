@@ -461,7 +461,7 @@ def create_key(
     if displacement.check(displacement.displacement_of(p)) == displacement.WINDOW:
         p.pop(displacement.FIELD, None)  # as every key before the field: schema 3
     else:  # a meshmark that does not know the field must refuse the key, not misread it
-        p["schema"] = displacement.MATCHED_SCHEMA
+        p["schema"] = displacement.DISPLACEMENT_SCHEMA
     key = AssetKey(secret, PROFILE, n_bits, p)
     return calibrate_key(mine, key, target_snr_db)
 

@@ -16,8 +16,8 @@ Key generations (``params["schema"]``; docs/DESIGN.md, "Key schema"):
   reading: :mod:`meshmark.core.robust.informed`). Absent (schemas 1 and 2, None after the
   upgrade), the key reads blind, as such keys always did.
 * schema 4: schema 3's fields and ``displacement`` (:mod:`meshmark.core.robust.layout`), a
-  layout other than the window's, opt-in: a meshmark that does not know the field refuses the
-  key. Keys of the window layout stay schema 3 and carry no such field.
+  layout other than the window's (new keys' default): a meshmark that does not know the field
+  refuses the key. Keys of the window layout stay schema 3 and carry no such field.
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ from meshmark.core.robust.cells import (
     lattice_of,
     measured_gain,
 )
-from meshmark.core.robust.layout import MATCHED_SCHEMA
+from meshmark.core.robust.layout import DISPLACEMENT_SCHEMA
 
 LAYOUT = 5  # params["version"]: the cells' statistic; keys of other layouts are refused
 SCHEMA = 3  # params["schema"]: which fields the params hold (see the module's docstring)
@@ -86,12 +86,12 @@ def read_key(key: AssetKey) -> AssetKey:
             f"{LAYOUT} only" + (": upgrade meshmark" if newer else "")
         )
     schema = p.get("schema", 1)
-    if schema in (SCHEMA, MATCHED_SCHEMA):  # schema 4: schema 3 and a displacement
+    if schema in (SCHEMA, DISPLACEMENT_SCHEMA):  # schema 4: schema 3 and a displacement
         return key
     if schema not in _ABSENT:
         raise MeshmarkError(
             f"this asset's key uses robust-profile schema {schema}, this meshmark reads schemas "
-            f"1 to {MATCHED_SCHEMA}: upgrade meshmark"
+            f"1 to {DISPLACEMENT_SCHEMA}: upgrade meshmark"
         )
     return replace(key, params={**_ABSENT[schema], **p, "schema": SCHEMA})
 

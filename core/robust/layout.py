@@ -7,7 +7,7 @@ statistic's evidence per unit of displacement energy is largest for a move shape
 (a matched filter) along the world normal of the patch (Cauchy-Schwarz); any other move spends
 energy the statistic does not collect.
 
-* ``"window"`` (every key issued before this field, and the default): every vertex moves along
+* ``"window"`` (every key issued before this field; schema 3): every vertex moves along
   its cell's canonical normal by the cell's shift times its window at the vertex. The canonical
   frame scales each principal axis to unit variance, so a canonical normal move is not normal in
   the world (it has a tangential part on an elongated model), and the window ignores how much
@@ -18,7 +18,7 @@ energy the statistic does not collect.
 * ``"matched"`` (schema 4): every vertex moves by ``a_v / sum a^2`` of the cell it weighs most in
   (vertices just outside a cube whose samples count in it included), along the canonical image of
   the world normal, ``F F^T n / (n . F F^T n)`` (``F`` the pose's frame), scaled so that a unit
-  shift moves the statistic by one to first order, as the window layout's does on a flat patch.
+  shift moves the statistic by one to first order (the window layout's moves it by about 0.44).
 
 What it buys, and what it costs on the attacks: bench/robustness/ENERGY_LAYOUT.md.
 """
@@ -34,12 +34,12 @@ WINDOW = "window"
 NORMAL = "normal"
 MATCHED = "matched"
 LAYOUTS = (WINDOW, NORMAL, MATCHED)
-DEFAULT = WINDOW  # what create_key writes unless asked (ENERGY_LAYOUT.md: why not yet another)
+DEFAULT = NORMAL  # what create_key writes unless asked (ENERGY_LAYOUT.md: why this one)
 # the largest amplitude of a vertex (a unit shift moves a regular mesh's vertices by at most
 # 1.8): a vertex that carries most of its cell alone would move far, where the statistic is no
 # longer linear in its move (its samples' windows change) and the move shows as a spike
 AMP_CLIP = 3.0
-MATCHED_SCHEMA = 4  # params["schema"] of a key whose displacement is not the window's
+DISPLACEMENT_SCHEMA = 4  # params["schema"] of a key whose displacement is not the window's
 
 
 def displacement_of(params: dict) -> str:
