@@ -56,10 +56,21 @@ def test_the_window_layout_is_the_key_issued_before_the_field(monkeypatch):
     assert np.array_equal(a, b)
 
 
-def test_an_unknown_layout_is_refused():
-    with pytest.raises(ValueError, match="displacement"):
+def test_an_unknown_layout_is_refused_for_marking_and_read_all_the_same():
+    """A key of a layout this meshmark does not write (a later one) cannot mark, but reads: the
+    reading does not depend on how the mark was written."""
+    with pytest.raises(MeshmarkError, match="displacement"):
         api.create_key(api.analyze(blob(3, seed=1)), 16, secret=b"u" * 32,
                        params={"displacement": "spiky"})  # fmt: skip
+    mesh = blob(3, seed=1)
+    analysis = api.analyze(mesh)
+    key = api.create_key(analysis, 16, secret=b"u" * 32, target_snr_db=50.0)
+    code = owner_codeword(key.secret, "owner", 16)
+    marked = api.analyze(mesh.with_vertices(api.embed(analysis, key, code, 50.0).vertices))
+    later = AssetKey(key.secret, key.profile, key.n_bits, {**key.params, "displacement": "later"})
+    with pytest.raises(MeshmarkError, match="displacement"):
+        api.embed(api.analyze(mesh), later, code, 50.0)
+    assert np.array_equal(api.extract(marked, later).z, api.extract(marked, key).z)
 
 
 def test_a_schema_4_key_is_read_and_a_newer_one_refused():

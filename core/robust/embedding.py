@@ -151,7 +151,7 @@ def _move(
     """The plan's ``move``: the window layout's (the vertices' cells and windows, the cells'
     normals), the normal layout's (the same along the world normals) or the matched layout's
     (:func:`meshmark.core.robust.layout.matched_move`)."""
-    name = displacement.displacement_of(key.params)
+    name = displacement.check(displacement.displacement_of(key.params))
     if name == displacement.WINDOW:
         return layout[0], layout[1], cells.normals
     if name == displacement.NORMAL:
@@ -233,7 +233,7 @@ def mark(
         movable = gain > 0.5 * MIN_GAIN
         eps = np.zeros(len(S))
         u = u0
-        last = None  # (eps, |target - S|) before the last update (other layouts than the window's)
+        last = None  # (eps, |target - S|) before the last update (the matched layout's rounds)
         for i in range(int(key.params["iterations"])):
             # read as the detector will: windows where the samples are now (a window moves by
             # several QIM steps' worth of weight when its samples move by one step); the first

@@ -28,6 +28,7 @@ from __future__ import annotations
 import numpy as np
 
 from meshmark.core import kernels
+from meshmark.core.errors import MeshmarkError
 
 FIELD = "displacement"  # key param
 WINDOW = "window"
@@ -49,9 +50,11 @@ def displacement_of(params: dict) -> str:
 
 
 def check(name: str) -> str:
-    """``name`` if it is a layout this meshmark writes, else ValueError."""
+    """``name`` if it is a layout this meshmark writes, else a MeshmarkError a user can act on
+    (reading does not depend on the layout: only marking refuses one it does not know)."""
     if name not in LAYOUTS:
-        raise ValueError(f"unknown displacement layout {name!r}: one of {', '.join(LAYOUTS)}")
+        raise MeshmarkError(f"unknown displacement layout {name!r} (this meshmark writes "
+                            f"{', '.join(LAYOUTS)}): upgrade meshmark or pick one of them")
     return name
 
 
