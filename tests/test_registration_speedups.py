@@ -113,3 +113,68 @@ def test_views_equal_those_from_every_neighbourhood(mesh, limit):
 def test_reference_is_deterministic():
     mesh = shapes.blob(4, seed=7)
     assert build_reference(mesh, seed=2).to_bytes() == build_reference(mesh, seed=2).to_bytes()
+
+
+def _scale_peaks_numpy(Ds, Dr, valid, expected, tolerance):
+    """ransac.scale_peaks as it was, on the full (m, m) length matrices."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.log(Dr[valid] / Ds[valid]) - np.log(expected)
+    ratio = ratio[np.abs(ratio) <= np.log(tolerance)]
+    if len(ratio) == 0:
+        return []
+    bins = max(3, int(np.ceil(2 * np.log(tolerance) / ransac.RATIO_BIN)))
+    hist, edges = np.histogram(ratio, bins=bins, range=(-np.log(tolerance), np.log(tolerance)))
+    smooth = np.convolve(hist, np.ones(3), mode="same")
+    level = float(np.median(smooth))
+    out: list[float] = []
+    for b in np.argsort(-smooth, kind="stable"):
+        if smooth[b] < level + ransac.MIN_PEAK or len(out) >= ransac.PEAKS:
+            break
+        if any(abs(np.log(o / expected) - 0.5 * (edges[b] + edges[b + 1])) < 3 * ransac.RATIO_BIN
+               for o in out):  # fmt: skip
+            continue
+        out.append(float(expected * np.exp(0.5 * (edges[b] + edges[b + 1]))))
+    return out
+
+
+def _correspondences_with_a_true_similarity(seed, m, widened):
+    """m correspondences, a third of them mapped by one similarity, the rest at random; with
+    ``widened`` each also repeated under two rotations (as symmetric.widen offers them)."""
+    rng = np.random.default_rng(seed)
+    P = rng.normal(size=(m, 3))
+    scale = float(np.exp(rng.uniform(-0.5, 0.5)))
+    R = _rotations(rng, 1)[0]
+    Q = scale * P @ R.T + rng.normal(size=3)
+    wrong = rng.random(m) > 1 / 3
+    Q[wrong] = rng.normal(size=(int(wrong.sum()), 3)) * 2.0
+    index = np.arange(m)
+    if widened:
+        turns = _rotations(rng, 2)
+        P = np.tile(P, (3, 1))
+        Q = np.concatenate([Q] + [Q @ T.T for T in turns])
+        index = np.tile(index, 3)
+    return P, Q, index, scale
+
+
+@pytest.mark.parametrize(
+    ("seed", "m", "widened"), [(0, 60, False), (1, 250, False), (2, 200, True)]
+)
+def test_compiled_scale_peaks_and_compatible_pairs_are_the_matrix_codes(seed, m, widened):
+    """The pair passes computed one triangle at a time, lengths on the fly, give the peaks and
+    the compatible pairs the full (m, m) matrices gave, and RANSAC finds the planted scale."""
+    P, Q, index, scale = _correspondences_with_a_true_similarity(seed, m, widened)
+    Ds, Dr = ransac._distances(P), ransac._distances(Q)
+    min_side = 0.2
+    valid = (index[:, None] != index[None]) & (Dr >= min_side) & (Ds > 0)
+    expected, tolerance = scale * 1.05, 1.2
+    peaks = ransac.scale_peaks(P, Q, index, min_side, expected, tolerance)
+    assert peaks == _scale_peaks_numpy(Ds, Dr, valid, expected, tolerance)
+    assert peaks and abs(np.log(peaks[0] / scale)) < 2 * ransac.RATIO_BIN
+    for peak in peaks:
+        compatible, degree = ransac._compatible(P, Q, index, min_side, peak, 0.05)
+        plain = valid & (np.abs(Dr - peak * Ds) < 0.05)
+        assert plain.any()
+        assert np.array_equal(compatible, plain)
+        assert np.array_equal(degree, plain.sum(axis=1))
+    hyps = ransac.ransac(P, Q, index, expected, tolerance, 0.05, min_side, seed=seed)
+    assert hyps and abs(hyps[0].scale / scale - 1) < 1e-6

@@ -4,7 +4,13 @@ Correspondences between keypoints that are both right preserve their distances u
 transform's scale: the scale is found first as the peak of the distance ratios over all pairs of
 correspondences (within the range the view stands for), then triples are drawn only among
 correspondences consistent with each other at that scale. An unrelated suspect, whose
-correspondences agree on nothing, shows no peak and costs a few array passes.
+correspondences agree on nothing, shows no peak and costs a few passes over the pairs.
+
+Those passes (the scale histogram's ratios, the pairs compatible at a peak) are compiled loops
+over one triangle of the pairs, lengths computed a row at a time: no (m, m) length matrices
+(a symmetric reference's widened correspondences reach m = 1000). They keep exactly the pairs
+and values the matrix code kept (tests/test_registration_speedups.py); what it saved:
+bench/scan/RESULTS.md, "Crawl CPU".
 """
 
 from __future__ import annotations
@@ -113,7 +119,8 @@ _jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 
 @_jit
 def _distances(P):  # pragma: no cover - compiled
-    """(m, m) Euclidean distances, with numpy's arithmetic (``norm(P[:, None] - P[None])``)."""
+    """(m, m) Euclidean distances, with numpy's arithmetic (``norm(P[:, None] - P[None])``): the
+    full matrix the row passes below compute a row at a time (the tests compare them)."""
     m = P.shape[0]
     D = np.zeros((m, m))
     for i in range(m):
@@ -169,13 +176,90 @@ def _support(members: np.ndarray, suspect_index: np.ndarray) -> np.ndarray:
     return _support_kernel(np.ascontiguousarray(members), index, size)
 
 
+@_jit
+def _row_lengths(PT, i, out):  # pragma: no cover - compiled
+    """out[j] = |P[i] - P[j]| for j > i (``PT`` = P.T, contiguous), with :func:`_distances`'
+    arithmetic (a branch-free loop the compiler vectorises)."""
+    m = PT.shape[1]
+    x, y, z = PT[0, i], PT[1, i], PT[2, i]
+    for j in range(i + 1, m):
+        d0 = x - PT[0, j]
+        d1 = y - PT[1, j]
+        d2 = z - PT[2, j]
+        out[j] = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+
+
+@_jit
+def _ratios_within(P, Q, suspect_index, min_side, lo, hi):  # pragma: no cover - compiled
+    """Dr / Ds (Ds, Dr: the pair's lengths in ``P`` and ``Q``) of the valid pairs (distinct
+    suspect keypoints, Dr >= min_side, Ds > 0) whose ratio lies in [lo, hi] (tested as
+    lo * Ds <= Dr <= hi * Ds: the caller's margin covers the rounding), each pair twice as in
+    the full (m, m) matrices; one triangle, a row at a time, no matrix kept."""
+    m = P.shape[0]
+    PT, QT = np.ascontiguousarray(P.T), np.ascontiguousarray(Q.T)
+    out = np.empty(m * (m - 1))
+    ds = np.empty(m)
+    dr = np.empty(m)
+    n = 0
+    for i in range(m):
+        _row_lengths(PT, i, ds)
+        _row_lengths(QT, i, dr)
+        k = suspect_index[i]
+        for j in range(i + 1, m):
+            s = ds[j]
+            r = dr[j]
+            if r >= min_side and s > 0 and lo * s <= r <= hi * s and suspect_index[j] != k:
+                x = r / s
+                out[n] = x
+                out[n + 1] = x
+                n += 2
+    return out[:n]
+
+
+@_jit
+def _compatible(P, Q, suspect_index, min_side, scale, eps):  # pragma: no cover - compiled
+    """(m, m) the valid pairs whose lengths agree at ``scale`` within ``eps``
+    (``|Dr - scale * Ds| < eps``), and each row's count; one triangle, a row at a time."""
+    m = P.shape[0]
+    out = np.zeros((m, m), np.bool_)
+    degree = np.zeros(m, np.int64)
+    PT, QT = np.ascontiguousarray(P.T), np.ascontiguousarray(Q.T)
+    ds = np.empty(m)
+    dr = np.empty(m)
+    for i in range(m):
+        _row_lengths(PT, i, ds)
+        _row_lengths(QT, i, dr)
+        k = suspect_index[i]
+        for j in range(i + 1, m):
+            s = ds[j]
+            r = dr[j]
+            if r >= min_side and s > 0 and np.abs(r - scale * s) < eps and suspect_index[j] != k:
+                out[i, j] = True
+                out[j, i] = True
+                degree[i] += 1
+                degree[j] += 1
+    return out, degree
+
+
 def scale_peaks(
-    Ds: np.ndarray, Dr: np.ndarray, valid: np.ndarray, expected: float, tolerance: float
+    P: np.ndarray,
+    Q: np.ndarray,
+    suspect_index: np.ndarray,
+    min_side: float,
+    expected: float,
+    tolerance: float,
 ) -> list[float]:
     """Up to ``PEAKS`` scales (reference length per suspect length) at which pairs of
-    correspondences agree far more than chance would have them."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = np.log(Dr[valid] / Ds[valid]) - np.log(expected)
+    correspondences ``P`` (m, 3) -> ``Q`` (m, 3) agree far more than chance would have them; the
+    pairs are those of distinct suspect keypoints (``suspect_index``) with reference length at
+    least ``min_side``."""
+    # Only ratios near the tolerance window are taken to the log (a margin wider than rounding:
+    # the window itself is applied to the logs, as before, so the histogram is the same).
+    lo = expected / tolerance * (1.0 - 1e-9)
+    hi = expected * tolerance * (1.0 + 1e-9)
+    index = np.ascontiguousarray(suspect_index, np.int64)
+    near = _ratios_within(P, Q, index, float(min_side), lo, hi)
+    ratio = np.log(near) - np.log(expected)
     ratio = ratio[np.abs(ratio) <= np.log(tolerance)]
     if len(ratio) == 0:
         return []
@@ -213,15 +297,13 @@ def ransac(
     m = len(P)
     if m < MIN_INLIERS:
         return []
-    Ds = _distances(np.ascontiguousarray(P, np.float64))
-    Dr = _distances(np.ascontiguousarray(Q, np.float64))
-    distinct = suspect_index[:, None] != suspect_index[None]
-    valid = distinct & (Dr >= min_side) & (Ds > 0)
+    P = np.ascontiguousarray(P, np.float64)
+    Q = np.ascontiguousarray(Q, np.float64)
+    index = np.ascontiguousarray(suspect_index, np.int64)
     rng = np.random.default_rng(seed)
     out: list[Hypothesis] = []
-    for scale in scale_peaks(Ds, Dr, valid, expected_scale, scale_tolerance):
-        compatible = valid & (np.abs(Dr - scale * Ds) < eps)
-        degree = compatible.sum(axis=1)
+    for scale in scale_peaks(P, Q, index, min_side, expected_scale, scale_tolerance):
+        compatible, degree = _compatible(P, Q, index, float(min_side), float(scale), float(eps))
         seeds = np.argsort(-degree, kind="stable")[:SEEDS]
         seeds = seeds[degree[seeds] >= 2]
         if len(seeds) == 0:
