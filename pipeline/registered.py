@@ -93,8 +93,10 @@ def hypotheses(
 
     reference = registration.Reference.from_bytes(reference_bytes)
     alignments = registration.register(reference, features, max_alignments=REGISTERED)
-    if all(a.rmse > align.MAX_RMSE for a in alignments):  # none, or each passed only on the
-        # suspect's roughness (a noisy suspect): its smoothed copy is registered too
+    if alignments and all(a.rmse > align.MAX_RMSE for a in alignments) or (
+        not alignments and looks_noisy(suspect_mesh, features)
+    ):  # each passed only on the suspect's roughness, or none and the suspect looks noisy:
+        # its smoothed copy is registered too (denoise.py says why not always)
         calm = smoothed_features(suspect_mesh, features)
         if calm is not None:
             found = registration.register(reference, calm, max_alignments=REGISTERED)
@@ -123,6 +125,19 @@ def hypotheses(
 
 _PARTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 _SMOOTHED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+_NOISY: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def looks_noisy(mesh: Mesh, features: registration.SuspectFeatures) -> bool:
+    """:func:`meshmark.core.registration.denoise.noise_dominates` for the suspect, once per scan
+    (kept with ``features``)."""
+    if features not in _NOISY:
+        from meshmark.core.registration.denoise import noise_dominates
+
+        _NOISY[features] = noise_dominates(mesh)
+    return bool(_NOISY[features])
 
 
 def smoothed_features(

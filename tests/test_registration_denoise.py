@@ -130,3 +130,34 @@ def test_merged_keeps_the_suspects_order_with_the_smoothed_twins_in_place(blob_r
     assert out == [twin, raw_b, other]
     assert registered.merged(blob_reference, [], [other, twin]) == [other, twin]
     assert registered.merged(blob_reference, [raw_a], []) == [raw_a]
+
+
+@pytest.mark.parametrize("make", [lambda: shapes.blob(5, seed=3), shapes.rounded_box,
+                                  lambda: shapes.box(40), shapes.l_bracket, shapes.tube])
+def test_clean_surfaces_do_not_look_noisy_and_two_percent_noise_does(make) -> None:
+    from meshmark.core.registration.denoise import noise_dominates
+
+    mesh = make()
+    assert not noise_dominates(mesh)
+    assert not noise_dominates(attacks.simplify(mesh, 0.5))
+    assert noise_dominates(attacks.add_noise(mesh, 0.02, seed=4))
+
+
+def test_a_clean_suspect_that_registers_nowhere_is_not_smoothed(
+    blob_reference, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A model never registered (the common file of a crawl) pays one registration, not two."""
+    stranger = shapes.blob(5, seed=41)
+    features = registered.describe(stranger)
+    assert features is not None
+    asked: list[int] = []
+    real = registered.smoothed_features
+    monkeypatch.setattr(registered, "smoothed_features",
+                        lambda m, f: asked.append(1) or real(m, f))  # fmt: skip
+    assert registered.hypotheses("b", blob_reference.to_bytes(), stranger, features) == []
+    assert asked == []
+    noisy = attacks.add_noise(stranger, 0.02, seed=5)
+    noisy_features = registered.describe(noisy)
+    assert noisy_features is not None
+    registered.hypotheses("b", blob_reference.to_bytes(), noisy, noisy_features)
+    assert asked == [1]

@@ -12,6 +12,11 @@ when the suspect as it came registers nowhere). Every alignment found this way i
 candidate read inside the readings the scan already plans (``registered.MAX_ALIGNMENTS``), so the
 false-alarm correction is unchanged. Measured in ``bench/paper/TABLE9.md`` and
 ``bench/paper/DENOISE.md``.
+
+The smoothed copy is described and registered only for a suspect that looks noisy
+(:func:`noise_dominates`) or that registered only on its own roughness: for a clean suspect that
+registers nowhere (a model never registered, the common file of a crawl) it would double the
+registration's cost for nothing (``bench/paper/NOISE_TEST.md``).
 """
 
 from __future__ import annotations
@@ -24,6 +29,40 @@ from meshmark.core.mesh import Mesh
 TAUBIN_PAIRS = 5  # (lambda, mu) step pairs: the pass-band of the filter, in graph steps
 LAMBDA = 0.5  # Taubin's smoothing step
 MU = -0.53  # and its inflating one (1/LAMBDA + 1/MU = 0.11: the pass-band edge, Taubin 1995)
+
+
+def noise_correlation(mesh: Mesh) -> float:
+    """Correlation, over the vertices, of each vertex's normal offset from the mean of its
+    neighbours (the umbrella Laplacian along the vertex normal) with the mean of its neighbours'
+    offsets. Surface detail spans several vertices, so neighbouring offsets agree (positive);
+    noise drawn per vertex pushes a vertex out and its neighbours' offsets the other way
+    (negative). 0 for a mesh with too few vertices to say."""
+    v = np.asarray(mesh.vertices, np.float64)
+    f = np.asarray(mesh.faces, np.int64)
+    n = len(v)
+    if n < 4 or len(f) == 0:
+        return 0.0
+    i = np.concatenate([f[:, 0], f[:, 1], f[:, 2], f[:, 1], f[:, 2], f[:, 0]])
+    j = np.concatenate([f[:, 1], f[:, 2], f[:, 0], f[:, 0], f[:, 1], f[:, 2]])
+    pairs = np.unique(i * n + j)  # each directed edge once
+    i, j = pairs // n, pairs % n
+    degree = np.bincount(i, minlength=n).astype(np.float64)
+    used = degree > 0
+    mean = np.stack([np.bincount(i, weights=v[j, k], minlength=n) for k in range(3)], axis=1)
+    mean[used] /= degree[used, None]
+    normals = mesh.vertex_normals
+    offset = np.where(used, np.sum((mean - v) * normals, axis=1), 0.0)
+    around = np.bincount(i, weights=offset[j], minlength=n)
+    around[used] /= degree[used]
+    a, b = offset[used] - offset[used].mean(), around[used] - around[used].mean()
+    norm = float(np.sqrt(np.sum(a * a) * np.sum(b * b)))
+    return float(np.sum(a * b) / norm) if norm > 0 else 0.0
+
+
+def noise_dominates(mesh: Mesh) -> bool:
+    """Whether per-vertex noise outweighs the surface's own detail: neighbouring vertices'
+    offsets anti-correlate (:func:`noise_correlation` below 0, the sign alone)."""
+    return noise_correlation(mesh) < 0.0
 
 
 def smoothed(mesh: Mesh, pairs: int = TAUBIN_PAIRS) -> Mesh:
