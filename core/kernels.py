@@ -145,6 +145,14 @@ def _local(faces, *vertices):
     return (local, *(_relabelled(_ro(v), rank, k) for v in vertices))
 
 
+def for_face_loops(faces: np.ndarray, vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(faces, vertices) for a face loop elsewhere (read-only): relabelled in the order the faces
+    first use the vertices for a large mesh whose faces cannot change (a Mesh's), else as they
+    are. A loop summing per face in face order gets the same values from either."""
+    faces, vertices = _local(faces, vertices)
+    return _ro(faces), _ro(vertices)
+
+
 def cell_index(table: np.ndarray) -> CellIndex:
     table = np.ascontiguousarray(table, np.int64)
     if len(table) == 0:
@@ -439,6 +447,35 @@ class SampleLayout:
     weight: np.ndarray  # (k,) float64
 
 
+@_jit
+def _restricted_layout(sample, cell, weight, kept):
+    count = 0
+    for i in range(cell.shape[0]):
+        if kept[cell[i]] >= 0:
+            count += 1
+    out_s = np.empty(count, np.int32)
+    out_j = np.empty(count, np.int32)
+    out_w = np.empty(count)
+    k = 0
+    for i in range(cell.shape[0]):
+        j = kept[cell[i]]
+        if j >= 0:
+            out_s[k] = sample[i]
+            out_j[k] = j
+            out_w[k] = weight[i]
+            k += 1
+    return out_s, out_j, out_w
+
+
+def restricted_layout(layout: SampleLayout, kept: np.ndarray) -> SampleLayout:
+    """The samples of ``layout`` whose cell ``kept`` maps to a cell of another table (``kept``:
+    old cell index -> new, -1 for a cell left out), in sample order, with the new indices (one
+    pass instead of numpy's gather, mask and three selections)."""
+    s, j, w = _restricted_layout(_ro(layout.sample), _ro(layout.cell), _ro(layout.weight),
+                                 _ro(np.asarray(kept, np.int64)))  # fmt: skip
+    return SampleLayout(s, j, w)
+
+
 def cell_moments(
     u: np.ndarray,
     faces: np.ndarray,
@@ -701,6 +738,22 @@ def _cube_sums_at(u, faces, area, inv, lo, dims, start, total, met):
     return True
 
 
+@_jit
+def _bounds(u):
+    """Smallest and largest coordinate (3,) of the rows of ``u`` (n >= 1, finite), one pass (a
+    numpy reduction along the rows of an (n, 3) array is strided: several times slower)."""
+    low = u[0].copy()
+    high = u[0].copy()
+    for i in range(1, u.shape[0]):
+        for a in range(3):
+            x = u[i, a]
+            if x < low[a]:
+                low[a] = x
+            if x > high[a]:
+                high[a] = x
+    return low, high
+
+
 def cube_areas_at(u, faces, area, spacings, limit: int = GRID_LIMIT):
     """For each spacing, the windowed surface areas (unsorted) of the cubes that the samples of
     ``u`` meet on the axis-aligned lattice at the origin (``Lattice(np.eye(3), np.zeros(3),
@@ -711,7 +764,7 @@ def cube_areas_at(u, faces, area, spacings, limit: int = GRID_LIMIT):
     faces, u = _local(faces, u)
     u, faces, area = _ro(u), _ro(faces), _ro(area)
     inv = np.array([1.0 / s for s in spacings])  # M[i, i] of np.eye(3) / spacing
-    low, high = u.min(axis=0), u.max(axis=0)
+    low, high = _bounds(u)  # u.min(axis=0), u.max(axis=0) (finite: exact either way)
     lo = np.floor(low[None, :] * inv[:, None]).astype(np.int64) - 1  # samples round an ulp out
     dims = np.floor(high[None, :] * inv[:, None]).astype(np.int64) + 2 - lo
     sizes = np.prod(dims.astype(np.float64), axis=1)
@@ -866,6 +919,24 @@ def vertex_areas(faces: np.ndarray, face_area: np.ndarray, n: int) -> np.ndarray
     vertex-face incidence product)."""
     out = np.zeros(n)
     _vertex_areas(_ro(faces), _ro(face_area), out)
+    return out
+
+
+@_jit
+def _vertex_sums(faces, per_face, out):
+    for f in range(faces.shape[0]):
+        t = per_face[f]
+        out[faces[f, 0]] += t
+        out[faces[f, 1]] += t
+        out[faces[f, 2]] += t
+
+
+def vertex_sums(faces: np.ndarray, per_face: np.ndarray, n: int) -> np.ndarray:
+    """(n,) the sum of ``per_face`` over the faces around each vertex, in face order: with
+    ``per_face = face_area / 3.0`` the values of :func:`vertex_areas` (the same terms summed
+    alike), for a caller that has the thirds (robust sample weights) and not the areas."""
+    out = np.zeros(n)
+    _vertex_sums(_ro(faces), _ro(per_face), out)
     return out
 
 

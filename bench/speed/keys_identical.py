@@ -4,9 +4,12 @@ For each mesh and codeword length, in a fresh process per revision: the mesh wel
 as ``meshmark embed`` does (``weld_and_clean``: the vertices come out sorted by position), analysed,
 a key created under a fixed secret at 60 dB (``create_key``: spacing, cell table, calibration)
 and one owner's copy embedded with it; the SHA-256 of the key's bytes and the copy's vertices, and
-the CPU seconds (process_time) of the key and of the copy. Meshes: bench/speed's 556k bunny
+the CPU seconds (process_time) of the key and of the copy; then the registration reference
+``meshmark embed`` stores (``reference_blobs``: the reference and its shortlist descriptors),
+its SHA-256 and CPU seconds. Meshes: bench/speed's 556k bunny
 (run.make_mesh; skipped without ../shared/models), blob(6), rounded_box(5), box(20); 64 and 256
-bits. A speed change that keeps every decision must print ``same`` on every row.
+bits (the bunny's faces in C order, as meshmark's readers give them). A speed change that
+keeps every decision must print ``same`` on every row.
 
     python bench/speed/keys_identical.py --before 5ed02bf     # prints; nothing written
 """
@@ -36,6 +39,7 @@ def worker() -> dict:
 
     from meshmark.core import api
     from meshmark.core.hashing import owner_codeword
+    from meshmark.pipeline.registered import reference_blobs
     from meshmark.plugins.cleaning import weld_and_clean
     from meshmark.testing.shapes import blob, box, rounded_box
 
@@ -44,7 +48,8 @@ def worker() -> dict:
         import run
 
         V, F, _ = run.make_mesh(556_000)
-        meshes = {"bunny 556k": (V, F), **meshes}
+        # faces in C order, as meshmark's readers give them (pymeshlab's are in Fortran order)
+        meshes = {"bunny 556k": (V, np.ascontiguousarray(F)), **meshes}
     rows = {}
     for name, mesh in meshes.items():
         V, F = mesh if isinstance(mesh, tuple) else (mesh.vertices, mesh.faces)
@@ -59,6 +64,10 @@ def worker() -> dict:
             copy_cpu = time.process_time() - start
             digest = hashlib.sha256(key.to_bytes() + copy.vertices.tobytes()).hexdigest()
             rows[f"{name}, {n_bits} bits"] = {"digest": digest, "key": key_cpu, "copy": copy_cpu}
+        start = time.process_time()
+        blobs = reference_blobs(welded)
+        rows[f"{name}, reference"] = {"digest": hashlib.sha256(b"".join(blobs)).hexdigest(),
+                                      "reference": time.process_time() - start}  # fmt: skip
     return rows
 
 
@@ -84,8 +93,19 @@ def main(argv=None) -> int:
     print("|---|---|---|---|")
     for name, b in before.items():
         a = after[name]
+        if "reference" in b:
+            continue
         print(f"| {name} | {b['key']:.2f} / {a['key']:.2f} | {b['copy']:.2f} / {a['copy']:.2f} "
               f"| {'same' if a['digest'] == b['digest'] else '**DIFFERENT**'} |")  # fmt: skip
+    print("\n| mesh | registration reference CPU s before / after | bytes (reference and "
+          "shortlist descriptors) |")
+    print("|---|---|---|")
+    for name, b in before.items():
+        if "reference" in b:
+            a = after[name]
+            same = "same" if a["digest"] == b["digest"] else "**DIFFERENT**"
+            print(f"| {name.removesuffix(', reference')} | {b['reference']:.2f} / "
+                  f"{a['reference']:.2f} | {same} |")  # fmt: skip
     return 0 if all(after[k]["digest"] == v["digest"] for k, v in before.items()) else 1
 
 

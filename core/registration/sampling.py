@@ -125,7 +125,10 @@ def volume_moments(mesh: Mesh) -> tuple[float, np.ndarray, np.ndarray]:
     the volume is near 0 for an open or inconsistently wound mesh."""
     V = np.ascontiguousarray(mesh.vertices, np.float64)
     o = V.mean(axis=0)
-    total, first, second = _volume_moments(V, np.ascontiguousarray(mesh.faces, np.int64), o)
+    # the vertices relabelled in the order the faces first use them (the same sums, in the same
+    # face order: a welded mesh's position-sorted rows would miss the cache; core.kernels)
+    faces, local = core_kernels.for_face_loops(np.ascontiguousarray(mesh.faces, np.int64), V)
+    total, first, second = _volume_moments(local, faces, o)
     if not abs(total) > 0:
         return 0.0, o, np.zeros((3, 3))
     mean = first / total

@@ -48,9 +48,9 @@ class RobustAnalysis:
     @cached_property
     def own_vertex_area(self) -> np.ndarray:
         """Vertex areas in the own pose (for how a pose fills a key's table)."""
-        faces = c_order(self.mesh.faces)
-        face_area = kernels.face_areas(self.own_coordinates, faces)
-        return kernels.vertex_areas(faces, face_area, len(self.mesh.vertices))
+        # a third of each face's area is its sample weight: vertex_areas' own terms, summed alike
+        return kernels.vertex_sums(c_order(self.mesh.faces), self.own_sample_area,
+                                   len(self.mesh.vertices))  # fmt: skip
 
     @cached_property
     def sample_scale(self) -> float:

@@ -122,10 +122,7 @@ def _surveyed_plan(analysis: RobustAnalysis, key: AssetKey, survey: TableSurvey)
     cell, window = survey.layout
     cell = np.where(cell >= 0, kept[np.maximum(cell, 0)], -1)
     layout = (cell, np.where(cell >= 0, window, 0.0))
-    where = kept[survey.samples.cell]
-    counts = where >= 0
-    samples = kernels.SampleLayout(survey.samples.sample[counts], where[counts].astype(np.int32),
-                                   survey.samples.weight[counts])  # fmt: skip
+    samples = kernels.restricted_layout(survey.samples, kept)
     acc = kernels.cell_moments_at(survey.u, faces, samples, cells.centres, second=False)
     _, S0 = kernels.patch_offsets(acc, cells.centres, cells.normals)
     return _frozen(EmbeddingPlan(faces, cells, table.bits, table.dither, survey.area, survey.u,

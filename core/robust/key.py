@@ -201,9 +201,12 @@ def cell_table(analysis: RobustAnalysis, key: AssetKey) -> dict:
 def table_and_survey(analysis: RobustAnalysis, key: AssetKey) -> tuple[dict, TableSurvey]:
     """:func:`cell_table`'s params, and the :class:`TableSurvey` it measured them on."""
     lattice = lattice_of(key)
-    u = stored_pose(key).coordinates(analysis.mesh.vertices)
+    pose = stored_pose(key)
     faces = c_order(analysis.mesh.faces)
-    area = sample_area(u, faces)
+    # a new key's pose is the analysis's own (key_params): its coordinates and areas are known
+    mine = _same_pose(pose, analysis.pose)
+    u = analysis.own_coordinates if mine else pose.coordinates(analysis.mesh.vertices)
+    area = analysis.own_sample_area if mine else sample_area(u, faces)
     ids, W = lattice_cube_areas(u, faces, area, lattice)
     cells = cells_of(key, ids, normals=np.zeros((len(ids), 3)))
     acc, samples = kernels.cell_moments(u, faces, area, cells.M, cells.offset, cells.index,
@@ -222,7 +225,8 @@ def table_and_survey(analysis: RobustAnalysis, key: AssetKey) -> tuple[dict, Tab
     order = np.argsort(cell_hash(key, keep)[:, 0], kind="stable")
     bits = np.empty(len(keep), np.int64)
     bits[order] = np.arange(len(keep)) % key.n_bits
-    area_filled, fraction = filled(u, faces, cells_of(key, keep, normals=cells.normals[usable]))
+    area_filled, fraction = filled(u, faces, cells_of(key, keep, normals=cells.normals[usable]),
+                                   analysis.own_vertex_area if mine else None)  # fmt: skip
     survey = TableSurvey(u, area, ids, layout, samples, usable)
     return {
         "filled_area": area_filled,  # how the original fills its table: a pose that does not,
@@ -233,3 +237,9 @@ def table_and_survey(analysis: RobustAnalysis, key: AssetKey) -> tuple[dict, Tab
             "ascii"
         ),
     }, survey
+
+
+def _same_pose(a: CanonicalPose, b: CanonicalPose) -> bool:
+    """Whether two poses map vertices to the same coordinates, bit for bit (the same origin and
+    frame)."""
+    return np.array_equal(a.origin, b.origin) and np.array_equal(a.frame, b.frame)
