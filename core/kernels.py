@@ -142,7 +142,28 @@ def _local(faces, *vertices):
     if found is None:
         return (faces, *vertices)
     (rank, k), local = found
-    return (local, *(_relabelled(_ro(v), rank, k) for v in vertices))
+    return (local, *(_relabelled_once(v, faces, rank, k) for v in vertices))
+
+
+# id(vertices) -> (weak reference, weak reference to the faces, relabelled copy)
+_RELABELLED: dict[int, tuple[weakref.ref, weakref.ref, np.ndarray]] = {}
+
+
+def _relabelled_once(v, faces, rank, k):
+    """``_relabelled(v)``: once per read-only vertex array that owns its data (an analysis's own
+    coordinates, which a key's passes read several times: it cannot change under the cache),
+    anew for any other."""
+    if v.flags.writeable or v.base is not None:
+        return _relabelled(_ro(v), rank, k)
+    hit = _RELABELLED.get(id(v))
+    if hit is not None and hit[0]() is v and hit[1]() is faces:
+        return hit[2]
+    out = _relabelled(_ro(v), rank, k)
+    out.setflags(write=False)
+    if hit is None or hit[0]() is not v:
+        weakref.finalize(v, _RELABELLED.pop, id(v), None)
+    _RELABELLED[id(v)] = (weakref.ref(v), weakref.ref(faces), out)
+    return out
 
 
 def for_face_loops(faces: np.ndarray, vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -30,8 +30,11 @@ class RobustAnalysis:
 
     @cached_property
     def own_coordinates(self) -> np.ndarray:
-        """(n, 3) the suspect in its own canonical pose: the same for every key a scan tries."""
-        return self.pose.coordinates(self.mesh.vertices)
+        """(n, 3) the suspect in its own canonical pose: the same for every key a scan tries
+        (read-only: shared by every reading, and the face loops keep its relabelled copy)."""
+        u = self.pose.coordinates(self.mesh.vertices)
+        u.setflags(write=False)
+        return u
 
     @cached_property
     def radius(self) -> float:
