@@ -30,8 +30,11 @@ class RobustAnalysis:
 
     @cached_property
     def own_coordinates(self) -> np.ndarray:
-        """(n, 3) the suspect in its own canonical pose: the same for every key a scan tries."""
-        return self.pose.coordinates(self.mesh.vertices)
+        """(n, 3) the suspect in its own canonical pose: the same for every key a scan tries
+        (read-only: shared by every reading, and the face loops keep its relabelled copy)."""
+        u = self.pose.coordinates(self.mesh.vertices)
+        u.setflags(write=False)
+        return u
 
     @cached_property
     def radius(self) -> float:
@@ -48,9 +51,9 @@ class RobustAnalysis:
     @cached_property
     def own_vertex_area(self) -> np.ndarray:
         """Vertex areas in the own pose (for how a pose fills a key's table)."""
-        faces = c_order(self.mesh.faces)
-        face_area = kernels.face_areas(self.own_coordinates, faces)
-        return kernels.vertex_areas(faces, face_area, len(self.mesh.vertices))
+        # a third of each face's area is its sample weight: vertex_areas' own terms, summed alike
+        return kernels.vertex_sums(c_order(self.mesh.faces), self.own_sample_area,
+                                   len(self.mesh.vertices))  # fmt: skip
 
     @cached_property
     def sample_scale(self) -> float:
