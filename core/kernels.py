@@ -948,3 +948,15 @@ def _umbrella_smooth(v, faces, steps, lam):  # pragma: no cover - compiled
             if count[i] > 0:
                 for d in range(3):
                     v[i, d] += lam * (acc[i, d] / count[i] - v[i, d])
+
+
+@_jit
+def _target_probe(x):  # pragma: no cover - compiled
+    return x + 1
+
+
+def target_ready() -> None:
+    """Set numba's CPU target up now (its typing and lowering registries, which the first
+    compiled call of a process otherwise loads: meshmark.pipeline.cli.startup), by calling one
+    trivial cached kernel."""
+    _target_probe(1)

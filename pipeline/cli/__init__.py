@@ -21,7 +21,7 @@ from typing import Annotated
 import typer
 
 from meshmark.core.errors import MeshmarkError
-from meshmark.pipeline.cli import assets, keys, owners
+from meshmark.pipeline.cli import assets, keys, owners, startup
 from meshmark.pipeline.cli.common import CliState, one_line
 
 COMMAND_MODULES = (
@@ -114,7 +114,18 @@ def error_line(err: BaseException) -> str:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Console-script entry point: run the app, turn every error into one line and exit 2."""
+    """Console-script entry point: run the app, turn every error into one line and exit 2.
+
+    Without ``argv`` (the console script, ``python -m``) the command is the process's last:
+    its objects are frozen before the interpreter's exit (:func:`.startup.before_exit`)."""
+    try:
+        _run(argv)
+    finally:
+        if argv is None:
+            startup.before_exit()
+
+
+def _run(argv: list[str] | None) -> None:
     try:
         app(args=argv, prog_name="meshmark")
     except SystemExit:

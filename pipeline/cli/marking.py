@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 from meshmark.core.errors import MeshmarkError
+from meshmark.pipeline.cli import startup
 from meshmark.pipeline.cli.common import (
     JSON_OPTION,
     CliState,
@@ -68,8 +69,9 @@ def embed(
 
     Registers the asset if the file is new (the same file reuses its asset and key).
     """
-    from meshmark.pipeline.embed import embed_file
-    from meshmark.pipeline.shortlist import refresh
+    with startup.imports():
+        from meshmark.pipeline.embed import embed_file
+        from meshmark.pipeline.shortlist import refresh
 
     cli = state(ctx)
     settings = cli.settings()
@@ -157,7 +159,8 @@ def scan(
     stderr. --report takes one FILE; a report that cannot be written is an error (exit 2)
     after the scan, which stays in the audit log.
     """
-    from meshmark.pipeline.scan import scan_file_in_context
+    with startup.imports():
+        from meshmark.pipeline.scan import scan_file_in_context
 
     cli = state(ctx)
     settings = cli.settings()
@@ -235,7 +238,8 @@ def verify(
     as_json: Annotated[bool, JSON_OPTION] = False,
 ) -> None:
     """Test one asset/owner pair, whatever the verdict. Exit 0 match, 1 no match, 2 error."""
-    from meshmark.pipeline.scan import verify_file_in_context
+    with startup.imports():
+        from meshmark.pipeline.scan import verify_file_in_context
 
     cli = state(ctx)
     settings = cli.settings()
