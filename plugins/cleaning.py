@@ -192,7 +192,25 @@ def _edges_plain(F, n):  # pragma: no cover - compiled
     The half-edge of corner h = 3 f + k runs from F[f, k] to F[f, (k + 1) % 3]; half-edges are
     bucketed by their smaller vertex (a counting sort) and sorted by the larger within a bucket.
     The two faces on an edge (a, b) link their corners at a, and their corners at b; the corners
-    around a vertex are one fan iff those links join them all (a union-find over corners)."""
+    around a vertex are one fan iff those links join them all (a union-find over corners).
+
+    The vertices are first relabelled in the order the faces first use them (the answer does not
+    depend on the labels): a welded mesh's are sorted by position, and the buckets, the corners
+    and the union-find then read memory in face order, not scattered (2.5x faster on a 551k-vertex
+    mesh: bench/speed/STARTUP.md)."""
+    rank = np.full(n, -1, np.int64)
+    local = np.empty_like(F)
+    k = 0
+    for f in range(F.shape[0]):
+        for c in range(3):
+            v = F[f, c]
+            if rank[v] < 0:
+                rank[v] = k
+                k += 1
+            local[f, c] = rank[v]
+    if k != n:  # an unused vertex has no fan
+        return False
+    F = local
     H = 3 * F.shape[0]
     start = np.zeros(n + 1, np.int64)
     for h in range(H):

@@ -210,6 +210,22 @@ def test_clean_meshes_skip_the_filters():
         assert cleaning._needs_no_repair(welded, weld_map[np.asarray(faces)]), name
 
 
+@pytest.mark.parametrize("name", list(_cases()))
+def test_the_manifold_test_does_not_depend_on_the_vertex_labels(name):
+    """_edges_plain relabels the vertices in face order first: any labelling gives the same
+    verdict (welded meshes come sorted by position, files in their own order)."""
+    from meshmark.plugins import cleaning
+
+    positions, faces = _cases()[name]
+    welded, weld_map = cleaning._weld(np.asarray(positions, float))
+    F = weld_map[np.asarray(faces)]
+    expected = cleaning._needs_no_repair(welded, F)
+    rng = np.random.default_rng(11)
+    for _ in range(3):
+        order = rng.permutation(len(welded))
+        assert cleaning._needs_no_repair(welded[order], np.argsort(order)[F]) == expected
+
+
 def _seamed(mesh: Mesh, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """``mesh`` as a file holds it: every vertex of a random third of the faces duplicated
     (a UV seam), vertices shuffled."""
