@@ -8,8 +8,10 @@ the CPU seconds (process_time) of the key and of the copy; then the registration
 ``meshmark embed`` stores (``reference_blobs``: the reference and its shortlist descriptors),
 its SHA-256 and CPU seconds. Meshes: bench/speed's 556k bunny
 (run.make_mesh; skipped without ../shared/models), blob(6), rounded_box(5), box(20); 64 and 256
-bits (the bunny's faces in C order, as meshmark's readers give them). A speed change that
-keeps every decision must print ``same`` on every row.
+bits (the bunny's faces in C order, as meshmark's readers give them). Keys of the window
+layout (every key before the displacement layouts) are asked for by name where the tree has
+layouts, so they compare with an earlier tree's; other layouts' rows are printed as new. A speed
+change that keeps every decision must print ``same`` on every compared row.
 
     python bench/speed/keys_identical.py --before 5ed02bf     # prints; nothing written
 """
@@ -50,20 +52,30 @@ def worker() -> dict:
         V, F, _ = run.make_mesh(556_000)
         # faces in C order, as meshmark's readers give them (pymeshlab's are in Fortran order)
         meshes = {"bunny 556k": (V, np.ascontiguousarray(F)), **meshes}
+    try:  # a tree with displacement layouts: the window layout (every earlier key) by name
+        from meshmark.core.robust import layout
+
+        layouts = {"": {layout.FIELD: layout.WINDOW}}
+        layouts.update({f", {x} layout": {layout.FIELD: x} for x in (layout.NORMAL,)})
+    except ImportError:  # an earlier tree: its keys are the window layout's
+        layouts = {"": None}
     rows = {}
     for name, mesh in meshes.items():
         V, F = mesh if isinstance(mesh, tuple) else (mesh.vertices, mesh.faces)
         welded = weld_and_clean(np.asarray(V), np.asarray(F)).mesh
         for n_bits in BITS:
-            analysis = api.analyze(welded)
-            start = time.process_time()
-            key = api.create_key(analysis, n_bits, secret=SECRET, target_snr_db=60.0)
-            key_cpu = time.process_time() - start
-            start = time.process_time()
-            copy = api.embed(analysis, key, owner_codeword(SECRET, "owner", n_bits), 60.0)
-            copy_cpu = time.process_time() - start
-            digest = hashlib.sha256(key.to_bytes() + copy.vertices.tobytes()).hexdigest()
-            rows[f"{name}, {n_bits} bits"] = {"digest": digest, "key": key_cpu, "copy": copy_cpu}
+            for suffix, params in layouts.items():
+                analysis = api.analyze(welded)
+                start = time.process_time()
+                key = api.create_key(analysis, n_bits, secret=SECRET, params=params,
+                                     target_snr_db=60.0)  # fmt: skip
+                key_cpu = time.process_time() - start
+                start = time.process_time()
+                copy = api.embed(analysis, key, owner_codeword(SECRET, "owner", n_bits), 60.0)
+                copy_cpu = time.process_time() - start
+                digest = hashlib.sha256(key.to_bytes() + copy.vertices.tobytes()).hexdigest()
+                rows[f"{name}, {n_bits} bits{suffix}"] = {"digest": digest, "key": key_cpu,
+                                                          "copy": copy_cpu}  # fmt: skip
         start = time.process_time()
         blobs = reference_blobs(welded)
         rows[f"{name}, reference"] = {"digest": hashlib.sha256(b"".join(blobs)).hexdigest(),
@@ -91,9 +103,12 @@ def main(argv=None) -> int:
         after = common.worker_run(script, None)
     print("| mesh, bits | key CPU s before / after | copy CPU s before / after | bytes |")
     print("|---|---|---|---|")
-    for name, b in before.items():
-        a = after[name]
-        if "reference" in b:
+    for name, a in after.items():
+        if "reference" in a:
+            continue
+        b = before.get(name)
+        if b is None:  # a layout the earlier tree does not have
+            print(f"| {name} | - / {a['key']:.2f} | - / {a['copy']:.2f} | new |")
             continue
         print(f"| {name} | {b['key']:.2f} / {a['key']:.2f} | {b['copy']:.2f} / {a['copy']:.2f} "
               f"| {'same' if a['digest'] == b['digest'] else '**DIFFERENT**'} |")  # fmt: skip
