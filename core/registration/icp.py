@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from meshmark.core.registration.kernels import PointGrid
+
 # (points of the reference used, iterations, trimming distances in reference voxels from, to):
 # a few cheap steps on a small subset first, so that a wrong start is dropped early (ABORT)
 STAGES = ((300, 3, 3.0, 1.5), (1000, 5, 1.5, 1.0), (2500, 3, 1.0, 0.6))
@@ -200,11 +202,54 @@ def _pairs(m: AxisMap, X, NX, tree, TN, tau_ref):
     z = x_c @ m.linear.T
     y = z + m.offset
     unit = float(np.cbrt(abs(np.linalg.det(m.linear))))
-    dist, idx = tree.query(y, distance_upper_bound=tau_ref * unit)
-    found = np.isfinite(dist)
-    idx = np.where(found, idx, 0)
+    found, idx = nearest(tree, y, tau_ref * unit)
     mapped_normals = NX @ np.linalg.inv(m.linear)
     mapped_normals /= np.maximum(np.linalg.norm(mapped_normals, axis=1, keepdims=True), 1e-300)
     n = TN[idx]
     keep = found & (np.sum(n * mapped_normals, axis=1) >= NORMAL_AGREEMENT)
     return y, n, x_c, z, keep, idx
+
+
+GRID_TREES = 4  # targets whose grids are kept (the suspect's and a reference's: a few at a time)
+_GRIDS: dict[int, tuple[cKDTree, dict[int, PointGrid]]] = {}
+
+
+def nearest(tree: cKDTree, y: np.ndarray, bound: float) -> tuple[np.ndarray, np.ndarray]:
+    """Which rows of ``y`` have a point of ``tree`` within ``bound`` (squared distance below
+    ``bound`` squared), and that nearest point's row (0 where none): what
+    ``tree.query(y, distance_upper_bound=bound)`` answers, found on a uniform grid of the
+    tree's points with cells of one to two ``bound`` (:class:`kernels.PointGrid`, made once
+    per tree and cell size). Rows the grid leaves in doubt (a second point or the bound within
+    a relative 1e-9 of the nearest distance, where only the tree's search order decides a
+    tie) are asked of the tree itself, so the answer is the tree's on every row
+    (tests/test_registration_speedups.py; CPU in bench/scan/ICP_AB.md)."""
+    level = int(np.floor(np.log2(2.0 * bound))) if bound > 0 and np.isfinite(bound) else None
+    if level is None or len(y) == 0:
+        dist, idx = tree.query(y, distance_upper_bound=bound)
+        found = np.isfinite(dist)
+        return found, np.where(found, idx, 0)
+    entry = _GRIDS.get(id(tree))
+    if entry is None or entry[0] is not tree:
+        if len(_GRIDS) >= GRID_TREES:
+            del _GRIDS[next(iter(_GRIDS))]
+        entry = _GRIDS[id(tree)] = (tree, {})
+    grids = entry[1]
+    grid = grids.get(level)
+    if grid is None:
+        grid = grids[level] = _grid(np.asarray(tree.data), level)
+    idx, found, doubt = grid.nearest(y, bound)
+    if doubt.any():
+        rows = np.flatnonzero(doubt)
+        dist, j = tree.query(y[rows], distance_upper_bound=bound)
+        found[rows] = np.isfinite(dist)
+        idx[rows] = np.where(found[rows], j, 0)
+    return found, idx
+
+
+def _grid(points: np.ndarray, level: int) -> PointGrid:
+    """A grid of cell ``2**level`` (one to two query bounds), coarser while it would have more
+    than eight cells a point (a sparse or far-flung target)."""
+    extent = np.ptp(points, axis=0) if len(points) else np.zeros(3)
+    while np.prod(np.floor(extent / 2.0**level) + 1) > 8 * len(points) + 4096:
+        level += 1
+    return PointGrid(points, 2.0**level)

@@ -215,3 +215,82 @@ def local_shape(
                  np.ascontiguousarray(normals, np.float64),
                  np.ascontiguousarray(nbr, np.int64), out_n, out_v)  # fmt: skip
     return out_n, out_v
+
+
+@_jit
+def _grid_nearest(Y, P, order, starts, lo, cell, dims, bound2, reach, margin, idx, found, doubt):  # pragma: no cover - compiled
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    for i in range(Y.shape[0]):
+        idx[i] = 0
+        found[i] = False
+        doubt[i] = False
+        y0, y1, y2 = Y[i, 0], Y[i, 1], Y[i, 2]
+        if not (np.isfinite(y0) and np.isfinite(y1) and np.isfinite(y2)):
+            doubt[i] = True
+            continue
+        span = np.empty(6, np.int64)
+        for d, (v, c) in enumerate(((y0, nx), (y1, ny), (y2, nz))):
+            f = np.floor((v - reach - lo[d]) / cell)
+            g = np.floor((v + reach - lo[d]) / cell)
+            span[2 * d] = 0 if f < 0 else (c if f >= c else int(f))
+            span[2 * d + 1] = -1 if g < 0 else (c - 1 if g >= c - 1 else int(g))
+        best = np.inf
+        second = np.inf
+        at = -1
+        for ix in range(span[0], span[1] + 1):
+            for iy in range(span[2], span[3] + 1):
+                row = (ix * ny + iy) * nz
+                for k in range(starts[row + span[4]], starts[row + span[5] + 1]):
+                    e = y0 - P[k, 0]
+                    s = e * e
+                    e = y1 - P[k, 1]
+                    s += e * e
+                    e = y2 - P[k, 2]
+                    s += e * e
+                    if s < best:
+                        second = best
+                        best = s
+                        at = k
+                    elif s < second:
+                        second = s
+        if best < bound2:
+            found[i] = True
+            idx[i] = order[at]
+        if best <= bound2 + margin and (abs(best - bound2) <= margin or second - best <= margin):
+            doubt[i] = True
+
+
+class PointGrid:
+    """A uniform grid of a point set for the exact nearest point within a bound: cells of side
+    ``cell``, the points sorted by cell (``order`` their original rows, ``starts`` every cell's
+    first row in that order, cells in x, y, z row-major order)."""
+
+    def __init__(self, points: np.ndarray, cell: float) -> None:
+        P = np.ascontiguousarray(points, np.float64)
+        self.lo = P.min(axis=0)
+        self.cell = float(cell)
+        self.dims = (np.floor((P.max(axis=0) - self.lo) / self.cell).astype(np.int64) + 1)
+        ijk = np.minimum(np.floor((P - self.lo) / self.cell).astype(np.int64), self.dims - 1)
+        key = (ijk[:, 0] * self.dims[1] + ijk[:, 1]) * self.dims[2] + ijk[:, 2]
+        self.order = np.argsort(key, kind="stable")
+        self.points = np.ascontiguousarray(P[self.order])
+        self.starts = np.searchsorted(key[self.order], np.arange(int(np.prod(self.dims)) + 1))
+        self.scale = float(np.max(np.abs(P))) if len(P) else 0.0
+
+    def nearest(self, Y: np.ndarray, bound: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For each row of ``Y`` (q, 3): the row of the nearest point whose squared distance
+        (summed over x, y, z in that order, as scipy's cKDTree sums it) is below ``bound``
+        squared (0 where none, the second array False), and ``doubt``: rows where a second
+        point or the bound lies within a relative 1e-9 of that distance (a near tie, which only
+        the tree's own search order settles, see icp.nearest)."""
+        Y = np.ascontiguousarray(Y, np.float64)
+        n = len(Y)
+        idx = np.zeros(n, np.int64)
+        found = np.zeros(n, np.bool_)
+        doubt = np.zeros(n, np.bool_)
+        bound2 = float(bound) * float(bound)
+        reach = float(bound) * (1.0 + 1e-6) + 1e-12 * self.scale
+        margin = 1e-9 * bound2 + 1e-12 * self.scale * float(bound)
+        _grid_nearest(Y, self.points, self.order, self.starts, self.lo, self.cell, self.dims,
+                      bound2, reach, margin, idx, found, doubt)  # fmt: skip
+        return idx, found, doubt
