@@ -218,45 +218,67 @@ def local_shape(
 
 
 @_jit
-def _grid_nearest(Y, P, order, starts, lo, cell, dims, bound2, reach, margin, idx, found, doubt):  # pragma: no cover - compiled
+def _box_gap2(v, lo, cell, ix, iy, iz):  # pragma: no cover - compiled
+    """Squared distance from ``v`` to cell (ix, iy, iz) (0 inside)."""
+    s = 0.0
+    for d, i in ((0, ix), (1, iy), (2, iz)):
+        low = lo[d] + i * cell
+        e = low - v[d] if v[d] < low else v[d] - (low + cell)
+        if e > 0:
+            s += e * e
+    return s
+
+
+@_jit
+def _grid_nearest(Y, P, order, starts, lo, cell, dims, bound2, reach, margin, idx, found,
+                  doubt):  # pragma: no cover - compiled
     nx, ny, nz = dims[0], dims[1], dims[2]
+    span = np.empty(6, np.int64)
     for i in range(Y.shape[0]):
         idx[i] = 0
         found[i] = False
         doubt[i] = False
-        y0, y1, y2 = Y[i, 0], Y[i, 1], Y[i, 2]
-        if not (np.isfinite(y0) and np.isfinite(y1) and np.isfinite(y2)):
+        v = Y[i]
+        if not (np.isfinite(v[0]) and np.isfinite(v[1]) and np.isfinite(v[2])):
             doubt[i] = True
             continue
-        span = np.empty(6, np.int64)
-        for d, (v, c) in enumerate(((y0, nx), (y1, ny), (y2, nz))):
-            f = np.floor((v - reach - lo[d]) / cell)
-            g = np.floor((v + reach - lo[d]) / cell)
+        for d, c in ((0, nx), (1, ny), (2, nz)):
+            f = np.floor((v[d] - reach - lo[d]) / cell)
+            g = np.floor((v[d] + reach - lo[d]) / cell)
             span[2 * d] = 0 if f < 0 else (c if f >= c else int(f))
             span[2 * d + 1] = -1 if g < 0 else (c - 1 if g >= c - 1 else int(g))
-        best = np.inf
+        # the cells nearest first: the query's own (clamped), then the rest of the block,
+        # each skipped when even its nearest corner is farther than the best so far
+        best = bound2 + margin
         second = np.inf
         at = -1
-        for ix in range(span[0], span[1] + 1):
-            for iy in range(span[2], span[3] + 1):
-                row = (ix * ny + iy) * nz
-                for k in range(starts[row + span[4]], starts[row + span[5] + 1]):
-                    e = y0 - P[k, 0]
-                    s = e * e
-                    e = y1 - P[k, 1]
-                    s += e * e
-                    e = y2 - P[k, 2]
-                    s += e * e
-                    if s < best:
-                        second = best
-                        best = s
-                        at = k
-                    elif s < second:
-                        second = s
-        if best < bound2:
+        for sweep in range(2):
+            for ix in range(span[0], span[1] + 1):
+                for iy in range(span[2], span[3] + 1):
+                    for iz in range(span[4], span[5] + 1):
+                        gap = _box_gap2(v, lo, cell, ix, iy, iz)
+                        if (gap == 0.0) != (sweep == 0):
+                            continue
+                        if gap > best + margin:
+                            continue
+                        c = (ix * ny + iy) * nz + iz
+                        for k in range(starts[c], starts[c + 1]):
+                            e = v[0] - P[k, 0]
+                            s = e * e
+                            e = v[1] - P[k, 1]
+                            s += e * e
+                            e = v[2] - P[k, 2]
+                            s += e * e
+                            if s < best:
+                                second = best
+                                best = s
+                                at = k
+                            elif s < second:
+                                second = s
+        if at >= 0 and best < bound2:
             found[i] = True
             idx[i] = order[at]
-        if best <= bound2 + margin and (abs(best - bound2) <= margin or second - best <= margin):
+        if at >= 0 and (abs(best - bound2) <= margin or second - best <= margin):
             doubt[i] = True
 
 
