@@ -178,3 +178,43 @@ def test_compiled_scale_peaks_and_compatible_pairs_are_the_matrix_codes(seed, m,
         assert np.array_equal(degree, plain.sum(axis=1))
     hyps = ransac.ransac(P, Q, index, expected, tolerance, 0.05, min_side, seed=seed)
     assert hyps and abs(hyps[0].scale / scale - 1) < 1e-6
+
+
+def _query_tree(tree, y, bound):
+    dist, idx = tree.query(y, distance_upper_bound=bound)
+    found = np.isfinite(dist)
+    return found, np.where(found, idx, 0)
+
+
+@pytest.mark.parametrize(
+    "mesh", [shapes.blob(4, seed=3), shapes.rounded_box(4, 5.0), shapes.box(30, (1.7, 1.1, 0.6))]
+)
+def test_grid_nearest_point_is_the_trees(mesh):
+    """ICP's nearest-point query (icp.nearest, a grid) answers what the cKDTree answers on every
+    row: queries near the sample, on its points, far from it, between duplicated points (exact
+    ties, which the tree's search order breaks), at several bounds, and after the tree's grids
+    were evicted by other trees'."""
+    from meshmark.core.registration import icp
+    from meshmark.core.registration.kernels import PointGrid
+
+    rng = np.random.default_rng(7)
+    points = area_sample(mesh, 6000, 7).points
+    points = np.concatenate([points, points[rng.integers(0, len(points), 300)]])  # exact ties
+    tree = cKDTree(points)
+    spacing = float(np.median(tree.query(points[:500], k=3)[0][:, 2]))
+    near = points[rng.integers(0, len(points), 1500)] + rng.normal(scale=spacing, size=(1500, 3))
+    far = rng.normal(scale=10 * np.ptp(points), size=(200, 3))
+    y = np.concatenate([near, points[rng.integers(0, len(points), 500)], far])
+    doubted = 0
+    for bound in spacing * np.array([0.3, 0.75, 1.0, 3.0, 20.0]):
+        for _ in range(2):  # the grid made on the first call, reused on the second
+            found, idx = icp.nearest(tree, y, bound)
+            want_found, want_idx = _query_tree(tree, y, bound)
+            assert np.array_equal(found, want_found)
+            assert np.array_equal(idx, want_idx)
+        _, _, doubt = PointGrid(points, bound).nearest(y, bound)
+        doubted += int(doubt.sum())
+    assert doubted > 0  # the duplicated points are ties the grid leaves to the tree
+    for other in range(icp.GRID_TREES + 1):  # evicts the first tree's grids
+        icp.nearest(cKDTree(points + other), y, spacing)
+    assert np.array_equal(icp.nearest(tree, y, spacing)[1], _query_tree(tree, y, spacing)[1])

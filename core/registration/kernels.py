@@ -230,8 +230,9 @@ def _box_gap2(v, lo, cell, ix, iy, iz):  # pragma: no cover - compiled
 
 
 @_jit
-def _grid_nearest(Y, P, order, starts, lo, cell, dims, bound2, reach, margin, idx, found,
-                  doubt):  # pragma: no cover - compiled
+def _grid_nearest(
+    Y, P, order, starts, lo, cell, dims, bound2, reach, margin, idx, found, doubt
+):  # pragma: no cover - compiled
     nx, ny, nz = dims[0], dims[1], dims[2]
     span = np.empty(6, np.int64)
     for i in range(Y.shape[0]):
@@ -291,7 +292,7 @@ class PointGrid:
         P = np.ascontiguousarray(points, np.float64)
         self.lo = P.min(axis=0)
         self.cell = float(cell)
-        self.dims = (np.floor((P.max(axis=0) - self.lo) / self.cell).astype(np.int64) + 1)
+        self.dims = np.floor((P.max(axis=0) - self.lo) / self.cell).astype(np.int64) + 1
         ijk = np.minimum(np.floor((P - self.lo) / self.cell).astype(np.int64), self.dims - 1)
         key = (ijk[:, 0] * self.dims[1] + ijk[:, 1]) * self.dims[2] + ijk[:, 2]
         self.order = np.argsort(key, kind="stable")
