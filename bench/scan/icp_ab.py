@@ -76,6 +76,24 @@ def recorded_calls() -> list[tuple[str, tuple, dict]]:
     return calls
 
 
+def recorded_queries(replay: list) -> list[tuple]:
+    """Every (tree, points, bound) that one pass of ``replay`` asks ``icp.nearest``."""
+    queries: list[tuple] = []
+    plain = new.nearest
+
+    def record(tree, y, bound):
+        queries.append((tree, y, bound))
+        return plain(tree, y, bound)
+
+    new.nearest = record
+    try:
+        for f, a, k in replay:
+            f(*a, **k)
+    finally:
+        new.nearest = plain
+    return queries
+
+
 def _convert(module, args: tuple, kwargs: dict) -> tuple[tuple, dict]:
     """The recorded arguments with this revision's AxisMap / Coarse as the module's own."""
 
@@ -133,6 +151,17 @@ def main() -> int:
             same(fo(*ao, **ko), fn(*an, **kn))
             for (fo, ao, ko), (fn, an, kn) in zip(replays["base"], replays["this"], strict=True)
         )
+        queries = recorded_queries(replays["this"])
+        query_cpu = {"tree": 0.0, "grid": 0.0}
+        for r in range(args.rounds):
+            for name in ["tree", "grid"] if r % 2 == 0 else ["grid", "tree"]:
+                t0 = time.process_time()
+                for tree, y, bound in queries:
+                    if name == "tree":
+                        tree.query(y, distance_upper_bound=bound)
+                    else:
+                        new.nearest(tree, y, bound)
+                query_cpu[name] += time.process_time() - t0
     kinds = {n: sum(1 for c in calls if c[0] == n) for n in ("first_stage", "refine")}
     print(f"{len(calls)} ICP calls ({kinds['first_stage']} first_stage, {kinds['refine']} refine)")
     for name in cpu:
@@ -140,6 +169,10 @@ def main() -> int:
               f"{cpu[name] / args.rounds:.3f} CPU s per pass")  # fmt: skip
     print(f"  ratio this / base: {cpu['this'] / cpu['base']:.2f}; every alignment the same: "
           f"{identical}")  # fmt: skip
+    print(f"  the {len(queries)} nearest-point queries alone: cKDTree.query "
+          f"{query_cpu['tree'] / args.rounds:.3f}, icp.nearest (grid) "
+          f"{query_cpu['grid'] / args.rounds:.3f} CPU s per pass "
+          f"(ratio {query_cpu['grid'] / query_cpu['tree']:.2f})")  # fmt: skip
     return 0 if identical else 1
 
 
