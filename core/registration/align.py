@@ -14,7 +14,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
-from meshmark.core.registration import icp, ransac, roughness, symmetric
+from meshmark.core.registration import features, icp, ransac, roughness, symmetric
 from meshmark.core.registration.features import VOXEL
 from meshmark.core.registration.reference import LADDER, Reference
 from meshmark.core.registration.suspect import SuspectFeatures
@@ -79,7 +79,8 @@ def _candidates(
     for index, view in enumerate(suspect.views):
         for level in range(len(LADDER)):
             rows = np.flatnonzero(levels == level)
-            i_s, i_r = ransac.correspondences(view.descriptors, reference.descriptors[rows])
+            i_s, i_r = features.correspondences(view.descriptors, view.wide,
+                                                *reference.descriptors_of(rows))
             target = reference.keypoints[rows[i_r]].astype(np.float64)
             i_s, target = symmetric.widen(i_s, target, rotations)
             hyps = ransac.ransac(view.keypoints[i_s], target, i_s,

@@ -1,5 +1,13 @@
 """One view of a sample at one size: the voxel-thinned points, their keypoints and descriptors.
 
+Each keypoint is described twice: FPFH at ``DESCRIPTOR_RADIUS`` on the thinned sample, and
+"wide" FPFH at ``WIDE`` times that radius on the sample thinned at ``WIDE`` times the voxel (the
+same neighbour count then covers the wider support, at the same cost). On shapes made of flat
+faces and straight creases the fine descriptor cannot tell points along one crease apart; the
+wide one reaches the crease's ends. Correspondences are drawn from both and united
+(:func:`correspondences`), so what the fine descriptors found is still offered
+(bench/leaks/CAD_DESCRIPTORS.md measures both).
+
 Every length is a fixed fraction of ``size`` (the length the reference's RMS radius has in this
 view's units, under the hypothesis the view stands for), so a copy at another scale, cropped or
 in a scene, is described alike once the right size is tried.
@@ -7,12 +15,12 @@ in a scene, is described alike once the right size is tried.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from meshmark.core.registration import descriptors, keypoints
+from meshmark.core.registration import descriptors, keypoints, ransac
 from meshmark.core.registration.kernels import local_shape
 from meshmark.core.registration.sampling import voxel_thin
 
@@ -20,12 +28,14 @@ VOXEL = 0.05  # voxel side of the thinned sample, in sizes
 DESCRIPTOR_RADIUS = 0.22  # FPFH neighbourhood radius, in sizes
 DESCRIPTOR_NEIGHBOURS = 48  # most neighbours an FPFH histogram reads
 MAX_POINTS = 16_000  # most thinned points a view describes (a random subset beyond)
+WIDE = 2.0  # the wide descriptor's voxel and radius, in multiples of the fine one's
 
 
 @dataclass(frozen=True, eq=False)
 class View:
     """``size`` the length unit of the view; ``points``/``normals`` (n, 3) the thinned sample;
-    ``keypoints`` (k, 3), ``descriptors`` (k, DIM) float32, ``kinds`` (k,) detector of each."""
+    ``keypoints`` (k, 3), ``descriptors`` (k, DIM) float32, ``kinds`` (k,) detector of each;
+    ``wide`` (k, DIM) float32 the wide descriptors (:func:`wide_fpfh`)."""
 
     size: float
     points: np.ndarray
@@ -33,6 +43,7 @@ class View:
     keypoints: np.ndarray
     descriptors: np.ndarray
     kinds: np.ndarray
+    wide: np.ndarray = field(default_factory=lambda: np.zeros((0, descriptors.DIM), np.float32))
 
 
 def describe(
@@ -48,8 +59,8 @@ def describe(
     k = min(DESCRIPTOR_NEIGHBOURS, len(P))
     if len(P) < 2 * keypoints.DETECT_NEIGHBOURS:
         empty = np.zeros((0, 3))
-        return View(size, P, N, empty, np.zeros((0, descriptors.DIM), np.float32),
-                    np.zeros(0, np.int64))  # fmt: skip
+        none = np.zeros((0, descriptors.DIM), np.float32)
+        return View(size, P, N, empty, none, np.zeros(0, np.int64), none)
     tree = cKDTree(P)
     # FPFH reads the neighbourhoods of the keypoints and of their neighbours: with few
     # keypoints for the sample's size, a fraction of it, queried apart; else all of it at once
@@ -64,7 +75,39 @@ def describe(
     if not full:
         dist, nbr = _descriptor_neighbours(tree, P, found.index, k)
     desc = descriptors.fpfh(P, N, nbr, dist, DESCRIPTOR_RADIUS * size, found.index)
-    return View(size, P, N, P[found.index], desc, found.kind)
+    wide = wide_fpfh(P, N, found.index, size)
+    return View(size, P, N, P[found.index], desc, found.kind, wide)
+
+
+def wide_fpfh(P: np.ndarray, N: np.ndarray, centres: np.ndarray, size: float) -> np.ndarray:
+    """(len(centres), DIM) float32 FPFH of ``centres`` (indices into ``P``) at ``WIDE`` times the
+    descriptor radius, on the sample thinned at ``WIDE`` times the voxel with the centres kept
+    in it."""
+    if len(centres) == 0:
+        return np.zeros((0, descriptors.DIM), np.float32)
+    keep = np.union1d(voxel_thin(P, WIDE * VOXEL * size), centres)
+    where = np.searchsorted(keep, centres)
+    Pc, Nc = P[keep], N[keep]
+    k = min(DESCRIPTOR_NEIGHBOURS, len(Pc))
+    dist, nbr = _descriptor_neighbours(cKDTree(Pc), Pc, where, k)
+    return descriptors.fpfh(Pc, Nc, nbr, dist, WIDE * DESCRIPTOR_RADIUS * size, where)
+
+
+def correspondences(
+    fine: np.ndarray, wide: np.ndarray, ref_fine: np.ndarray, ref_wide: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(i_suspect, i_reference): :func:`ransac.correspondences` of the fine descriptors, united
+    with those of the wide ones when both sides have them (a format-2 reference has none: its
+    correspondences are the fine ones alone, as before), the fine ones first."""
+    i, j = ransac.correspondences(fine, ref_fine)
+    if len(wide) != len(fine) or len(ref_wide) != len(ref_fine) or len(ref_wide) == 0:
+        return i, j
+    i2, j2 = ransac.correspondences(wide, ref_wide)
+    n = len(ref_fine)
+    code = np.concatenate([i * n + j, i2 * n + j2])
+    _, first = np.unique(code, return_index=True)
+    code = code[np.sort(first)]
+    return code // n, code % n
 
 
 def _descriptor_neighbours(

@@ -29,8 +29,8 @@ from meshmark.core.registration.sampling import (
     volume_moments,
 )
 
-FORMAT = 2  # 2: the self-symmetries appended; format 1 still reads (symmetries unknown)
-READS = (1, 2)
+FORMAT = 3  # 2: the self-symmetries appended; 3: the wide descriptors appended
+READS = (1, 2, 3)  # format 1 reads without symmetries, 1 and 2 without wide descriptors
 MAGIC = b"MMREF"
 MAX_BYTES = 256 * 1024
 REFERENCE_KEYPOINTS = 300  # most keypoints per view
@@ -55,7 +55,9 @@ class Reference:
     a crop of the original, smaller than it, is described at its own size and meets the level
     that fits); ``symmetries`` (s, 4, 4) the maps of the original's surface onto itself other
     than the identity: rotations, and axis maps for axis-scaled copies (:mod:`.symmetry`), or
-    None for a reference stored before they were recorded (format 1).
+    None for a reference stored before they were recorded (format 1); ``wide_descriptors``
+    (k, DIM) float32 each keypoint's wide FPFH (:func:`features.wide_fpfh`), or (0, DIM) for a
+    reference stored before they were (formats 1 and 2: registered with the fine ones alone).
     """
 
     points: np.ndarray
@@ -71,10 +73,18 @@ class Reference:
     )
     keypoint_level: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     symmetries: np.ndarray | None = None
+    wide_descriptors: np.ndarray = field(
+        default_factory=lambda: np.zeros((0, DIM), np.float32)
+    )
 
     def level_size(self, level: int) -> float:
         """The size (reference units) the keypoints of ``level`` were described at."""
         return self.radius / LADDER[level]
+
+    def descriptors_of(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(fine, wide) descriptors of keypoints ``rows``; wide (0, DIM) when not stored."""
+        wide = self.wide_descriptors
+        return self.descriptors[rows], wide[rows] if len(wide) else wide
 
     @cached_property
     def tree(self) -> cKDTree:
@@ -93,8 +103,10 @@ class Reference:
 
     def to_bytes(self) -> bytes:
         """Versioned bytes (points and keypoints float32, normals and descriptors float16, the
-        symmetries' 3 x 4 float64 rows after a uint32 count, a CRC-32 at the end); at most
-        ``MAX_BYTES`` by construction (at most 2 x ``symmetry.MAX_SYMMETRIES`` symmetries)."""
+        symmetries' 3 x 4 float64 rows after a uint32 count, the wide descriptors float16 after a
+        uint32 count (0 or k), a CRC-32 at the end); at most ``MAX_BYTES`` by construction (at
+        most 2 x ``symmetry.MAX_SYMMETRIES`` symmetries, ``len(LADDER)`` x
+        ``REFERENCE_KEYPOINTS`` keypoints, 248,454 bytes at most)."""
         n, k, k2 = len(self.points), len(self.keypoints), len(self.affine_keypoints)
         header = _HEADER.pack(MAGIC, FORMAT, n, k, k2, DIM, float(self.radius),
                               *np.asarray(self.centre, float).ravel(),
@@ -113,6 +125,8 @@ class Reference:
         )
         sym = np.zeros((0, 4, 4)) if self.symmetries is None else np.asarray(self.symmetries)
         body += struct.pack("<I", len(sym)) + np.ascontiguousarray(sym[:, :3, :], "<f8").tobytes()
+        wide = np.asarray(self.wide_descriptors).reshape(-1, DIM)
+        body += struct.pack("<I", len(wide)) + np.ascontiguousarray(wide, "<f2").tobytes()
         data = header + body
         return data + struct.pack("<I", zlib.crc32(data))
 
@@ -141,7 +155,17 @@ class Reference:
             if len(data) < arrays_end + 8:
                 raise CorruptReferenceError("registration reference truncated")
             (n_sym,) = struct.unpack_from("<I", data, arrays_end)
-        expected = arrays_end + 4 + (4 + 96 * n_sym if version >= 2 else 0)
+        wide_at = arrays_end + (4 + 96 * n_sym if version >= 2 else 0)
+        n_wide = 0
+        if version >= 3:
+            if len(data) < wide_at + 8:
+                raise CorruptReferenceError("registration reference truncated")
+            (n_wide,) = struct.unpack_from("<I", data, wide_at)
+            if n_wide not in (0, k):
+                raise CorruptReferenceError(
+                    f"registration reference has {n_wide} wide descriptors for {k} keypoints"
+                )
+        expected = wide_at + 4 + (4 + 2 * dim * n_wide if version >= 3 else 0)
         if len(data) != expected:
             raise CorruptReferenceError(
                 f"registration reference of {len(data)} bytes, its header says {expected}"
@@ -159,14 +183,19 @@ class Reference:
             symmetries = np.zeros((n_sym, 4, 4))
             symmetries[:, :3, :] = rows
             symmetries[:, 3, 3] = 1.0
+        wide = np.zeros((0, DIM), np.float32)
+        if version >= 3:
+            wide = np.frombuffer(data, "<f2", dim * n_wide, wide_at + 4).reshape(n_wide, dim)
+            wide = wide.astype(np.float32)
         if not (np.isfinite(radius) and radius > 0 and all(np.isfinite(a).all() for a in arrays)
+                and np.isfinite(wide).all()
                 and np.isfinite(centre).all() and np.isfinite(whitening).all()
                 and (symmetries is None or np.isfinite(symmetries).all())):  # fmt: skip
             raise CorruptReferenceError("registration reference holds non-finite values")
         P, N, K, D, K2, D2, level = arrays
         if np.any(level >= len(LADDER)):
             raise CorruptReferenceError("registration reference names an unknown size level")
-        return cls(P, N, K, D, float(radius), centre, whitening, K2, D2, level, symmetries)
+        return cls(P, N, K, D, float(radius), centre, whitening, K2, D2, level, symmetries, wide)
 
 
 CLOSED = 0.05  # |volume| / radius^3 above which the solid's moments are used for whitening
@@ -234,6 +263,7 @@ def build_reference(mesh: Mesh, *, seed: int = 0) -> Reference:
         K2.astype(f32),
         D2.astype(f32),
         np.concatenate([np.full(len(v.keypoints), i) for i, v in enumerate(views)]),
+        wide_descriptors=np.concatenate([v.wide for v in views]).astype(f32),
     )
     from meshmark.core.registration.symmetry import self_symmetries  # it refines with icp
 
