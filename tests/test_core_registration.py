@@ -14,6 +14,7 @@ from meshmark.core.registration import (
     register,
     registered_part,
 )
+from meshmark.core.registration.descriptors import DIM
 from meshmark.core.registration.reference import MAX_BYTES
 from meshmark.testing import attacks, shapes
 from meshmark.testing.leak_attacks import make_leak, registration_error, with_noise
@@ -257,6 +258,7 @@ def _as_format_1(reference: Reference) -> bytes:
     import zlib
 
     data = reference.to_bytes()[:-4]
+    data = data[: len(data) - 4 - 2 * DIM * len(reference.wide_descriptors)]  # format 3's
     n = struct.unpack_from("<I", data, len(data) - 4 - 96 * len(reference.symmetries))[0]
     assert n == len(reference.symmetries)
     body = bytearray(data[: len(data) - 4 - 96 * n])

@@ -5,6 +5,8 @@ alignment's (error, coverage, residual), errors the least over the original's sy
 
     python bench/leaks/cad_registration.py box 3,4,5 a,b,c,d,e,a:50,b:50,d+s,a+n
     NOWIDEN=1 python bench/leaks/cad_registration.py ...    # before: not widened
+    FINEONLY=1 python bench/leaks/cad_registration.py ...   # the fine descriptors alone (a
+                                                            # format-2 reference's registration)
 
 Leak kinds are meshmark.testing.leak_attacks.make_leak's ('a:50' crops 50 %, else 30 %), '+n'
 adds noise 0.3 %, '+s' simplification 50 %. A leak is registered when an alignment's error is
@@ -16,6 +18,7 @@ from __future__ import annotations
 import os
 import sys
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -39,6 +42,8 @@ def main(name: str, seeds: list[int], kinds: list[str]) -> None:
         symmetric.widen = lambda i, t, r: (i, t)
     original = SHAPES[name]()
     ref = build_reference(original)
+    if os.environ.get("FINEONLY"):
+        ref = replace(ref, wide_descriptors=ref.wide_descriptors[:0])
     poses = [np.eye(4), *([] if ref.symmetries is None else ref.symmetries)]
     print(f"{name}: {len(ref.keypoints)} keypoints, {len(poses) - 1} self-maps "
           f"({len(symmetric.rigid_rotations(ref.symmetries))} rotations)")  # fmt: skip

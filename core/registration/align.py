@@ -79,14 +79,14 @@ def _candidates(
     for index, view in enumerate(suspect.views):
         for level in range(len(LADDER)):
             rows = np.flatnonzero(levels == level)
-            i_s, i_r = features.correspondences(view.descriptors, view.wide,
-                                                *reference.descriptors_of(rows))
-            target = reference.keypoints[rows[i_r]].astype(np.float64)
-            i_s, target = symmetric.widen(i_s, target, rotations)
-            hyps = ransac.ransac(view.keypoints[i_s], target, i_s,
-                                 reference.level_size(level) / view.size, SCALE_TOLERANCE,
-                                 INLIER_RADIUS * h, MIN_SIDE * h, seed=index)  # fmt: skip
-            out += [(hp.support, hp.matrix, False) for hp in hyps[:1]]  # the best of each pair
+            for i_s, i_r in features.correspondences(view.descriptors, view.wide,
+                                                     *reference.descriptors_of(rows)):
+                target = reference.keypoints[rows[i_r]].astype(np.float64)
+                i_s, target = symmetric.widen(i_s, target, rotations)
+                hyps = ransac.ransac(view.keypoints[i_s], target, i_s,
+                                     reference.level_size(level) / view.size, SCALE_TOLERANCE,
+                                     INLIER_RADIUS * h, MIN_SIDE * h, seed=index)  # fmt: skip
+                out += [(hp.support, hp.matrix, False) for hp in hyps[:1]]  # the best of each
     aff = suspect.affine
     if aff is not None and len(reference.affine_keypoints):
         hw = VOXEL * np.sqrt(3.0)

@@ -4,8 +4,8 @@ Each keypoint is described twice: FPFH at ``DESCRIPTOR_RADIUS`` on the thinned s
 "wide" FPFH at ``WIDE`` times that radius on the sample thinned at ``WIDE`` times the voxel (the
 same neighbour count then covers the wider support, at the same cost). On shapes made of flat
 faces and straight creases the fine descriptor cannot tell points along one crease apart; the
-wide one reaches the crease's ends. Correspondences are drawn from both and united
-(:func:`correspondences`), so what the fine descriptors found is still offered
+wide one reaches the crease's ends. RANSAC runs on the correspondences of each apart
+(:func:`correspondences`), so the fine descriptors' hypotheses are still offered
 (bench/leaks/CAD_DESCRIPTORS.md measures both).
 
 Every length is a fixed fraction of ``size`` (the length the reference's RMS radius has in this
@@ -95,19 +95,16 @@ def wide_fpfh(P: np.ndarray, N: np.ndarray, centres: np.ndarray, size: float) ->
 
 def correspondences(
     fine: np.ndarray, wide: np.ndarray, ref_fine: np.ndarray, ref_wide: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """(i_suspect, i_reference): :func:`ransac.correspondences` of the fine descriptors, united
-    with those of the wide ones when both sides have them (a format-2 reference has none: its
-    correspondences are the fine ones alone, as before), the fine ones first."""
-    i, j = ransac.correspondences(fine, ref_fine)
-    if len(wide) != len(fine) or len(ref_wide) != len(ref_fine) or len(ref_wide) == 0:
-        return i, j
-    i2, j2 = ransac.correspondences(wide, ref_wide)
-    n = len(ref_fine)
-    code = np.concatenate([i * n + j, i2 * n + j2])
-    _, first = np.unique(code, return_index=True)
-    code = code[np.sort(first)]
-    return code // n, code % n
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The sets of (i_suspect, i_reference) RANSAC is run on apart: :func:`ransac.correspondences`
+    of the fine descriptors, and of the wide ones when both sides have them (a format-2
+    reference has none: the fine set alone, as before). Apart, not united: the wide set's
+    hypotheses are added to the fine set's, which stay what they were (united, the extra
+    correspondences dilute RANSAC's draws: bench/leaks/CAD_DESCRIPTORS.md)."""
+    out = [ransac.correspondences(fine, ref_fine)]
+    if len(wide) == len(fine) and len(ref_wide) == len(ref_fine) and len(ref_wide) > 0:
+        out.append(ransac.correspondences(wide, ref_wide))
+    return out
 
 
 def _descriptor_neighbours(
