@@ -27,7 +27,7 @@ from meshmark.core.registration.reference import (
 )
 from meshmark.core.registration.symmetry import MAX_SYMMETRIES
 from meshmark.testing import shapes
-from meshmark.testing.leak_attacks import make_leak, registration_error
+from meshmark.testing.leak_attacks import make_leak, registration_error, with_noise
 
 TOLERANCE = 2e-3  # RMS radii, as bench/leaks/registration.py
 
@@ -108,10 +108,13 @@ def test_the_largest_reference_fits_the_size_limit():
     assert len(ref.to_bytes()) <= MAX_BYTES
 
 
-@pytest.mark.parametrize(("kind", "seed", "fraction"), [("a", 3, 0.5), ("a", 4, 0.3)])
-def test_an_l_bracket_crop_re_posed_registers(bracket, bracket_reference, kind, seed, fraction):
-    """Leaks the fine descriptors alone did not register (bench/leaks/CAD_DESCRIPTORS.md)."""
-    leak = make_leak(bracket, kind, seed, fraction)
+@pytest.mark.parametrize("noise", [0.0, 0.003])
+def test_an_l_bracket_crop_re_posed_registers(bracket, bracket_reference, noise):
+    """Dev-set leaks (seed 3: crop 50 % + re-pose, crop 30 % + re-pose + noise 0.3 %) the fine
+    descriptors alone did not register (bench/leaks/CAD_DESCRIPTORS.md)."""
+    leak = make_leak(bracket, "a", 3, 0.3 if noise else 0.5)
+    if noise:
+        leak = with_noise(leak, noise, 3, bracket)
     found = register(bracket_reference, describe_suspect(leak.mesh))
     assert found and min(registration_error(a.matrix, leak, bracket) for a in found) < TOLERANCE
 
