@@ -48,11 +48,12 @@ def noise_correlation(mesh: Mesh) -> float:
     i, j = pairs // n, pairs % n
     degree = np.bincount(i, minlength=n).astype(np.float64)
     used = degree > 0
-    mean = np.stack([np.bincount(i, weights=v[j, k], minlength=n) for k in range(3)], axis=1)
+    mean = np.stack([np.bincount(i, weights=v[j, k], minlength=n) for k in range(3)],
+                    axis=1).astype(np.float64)
     mean[used] /= degree[used, None]
     normals = mesh.vertex_normals
     offset = np.where(used, np.sum((mean - v) * normals, axis=1), 0.0)
-    around = np.bincount(i, weights=offset[j], minlength=n)
+    around = np.bincount(i, weights=offset[j], minlength=n).astype(np.float64)
     around[used] /= degree[used]
     a, b = offset[used] - offset[used].mean(), around[used] - around[used].mean()
     norm = float(np.sqrt(np.sum(a * a) * np.sum(b * b)))
