@@ -410,7 +410,9 @@ def main(argv=None) -> int:
     text = render(result)
     print(text)
     if args.out:
-        Path(args.out).write_text(text)
+        out = Path(args.out)  # this run first, the earlier runs' sections kept below it
+        earlier = out.read_text() if out.exists() else ""
+        out.write_text(text + ("\n---\n\n" + earlier if earlier else ""))
         Path(args.out).with_suffix(".json").write_text(json.dumps(result, indent=1))
         print(f"[wholeproc] wrote {args.out}", flush=True)
     return 0
