@@ -102,6 +102,11 @@ def owner_scores(
         return score_many(soft, expected, tries)
     single = score_many(soft, expected, 1)
     best = [_corrected(s, hypothesis_factor(tries, len(expected), colluders, 1)) for s in single]
+    if bool(np.all(soft.erased)):
+        # Nothing read (a suspect that fills no pose of the key's table): every residual is the
+        # reading itself (no sign survives, so s_C = 0 and gamma = 0), scored as the single owner
+        # was, and corrected by a factor at least the single score's: none can be lower.
+        return best
     factor = hypothesis_factor(tries, len(expected), colluders, 2)
     for k in range(2, top + 1):
         for rows, others in colluder_groups(single, k):

@@ -1,0 +1,53 @@
+"""The blind stage's short cuts change no score: compared with a straightforward recomputation
+(bench/scan/BLIND_COST.md)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from meshmark.core.robust import collusion
+from meshmark.core.statistics import MatchScore, SoftBits, score_many
+
+
+def _reference_owner_scores(
+    soft: SoftBits, expected: np.ndarray, owners: list[str], tries: int, colluders: int
+) -> list[MatchScore]:
+    """owner_scores without any short cut: every colluder hypothesis scored."""
+    top = collusion.hypotheses_for(len(expected), colluders)
+    if top <= 1:
+        return score_many(soft, expected, tries)
+    single = score_many(soft, expected, 1)
+    f1 = collusion.hypothesis_factor(tries, len(expected), colluders, 1)
+    best = [collusion._corrected(s, f1) for s in single]
+    factor = collusion.hypothesis_factor(tries, len(expected), colluders, 2)
+    for k in range(2, top + 1):
+        for rows, others in collusion.colluder_groups(single, k):
+            scores = score_many(collusion.residual(soft, expected, others), expected[rows], 1)
+            names = tuple(owners[i] for i in others)
+            for j, s in zip(rows, scores, strict=True):
+                s = replace(collusion._corrected(s, factor), colluders=names)
+                if s.log10_false_alarm < best[j].log10_false_alarm:
+                    best[j] = s
+    return best
+
+
+@pytest.mark.parametrize("n_owners", [1, 2, 3, 5, 9])
+@pytest.mark.parametrize("erased_share", [1.0, 0.0, 0.5, 0.97])
+def test_owner_scores_same_as_full_recomputation(n_owners: int, erased_share: float) -> None:
+    rng = np.random.default_rng(n_owners * 100 + int(erased_share * 100))
+    n_bits = 64
+    for trial in range(4):
+        expected = rng.random((n_owners, n_bits)) < 0.5
+        z = rng.normal(size=n_bits) * (0.0 if erased_share == 1.0 else 1.0)
+        if trial % 2 and erased_share < 1.0:  # a marked reading: owner 0's codeword, scaled
+            z = z + 3.0 * np.where(expected[0], 1.0, -1.0)
+        erased = rng.random(n_bits) < erased_share
+        soft = SoftBits(z=z, erased=erased, carriers=(~erased).astype(np.int64))
+        owners = [f"o{i}" for i in range(n_owners)]
+        for colluders in (1, 2, 4):
+            got = collusion.owner_scores(soft, expected, owners, 48, colluders)
+            want = _reference_owner_scores(soft, expected, owners, 48, colluders)
+            assert got == want
