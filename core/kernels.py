@@ -615,6 +615,35 @@ def filled(u, w, M, off, index: CellIndex) -> tuple[float, float]:
                    index.dims, index.search)  # fmt: skip
 
 @_jit
+def _filled_twice(u, w, v, M, off, grid, lo, dims, table):
+    windowed, in_box, windowed_v, in_box_v = 0.0, 0.0, 0.0, 0.0
+    for i in range(u.shape[0]):
+        b0, b1, b2, win = _cube(u[i, 0], u[i, 1], u[i, 2], M, off)
+        i0, i1, i2 = b0 - lo[0], b1 - lo[1], b2 - lo[2]
+        if i0 < 0 or i1 < 0 or i2 < 0 or i0 >= dims[0] or i1 >= dims[1] or i2 >= dims[2]:
+            continue
+        in_box += w[i]
+        in_box_v += v[i]
+        if _find(b0, b1, b2, grid, lo, dims, table) >= 0:
+            windowed += win * w[i]
+            windowed_v += win * v[i]
+    return windowed, in_box, windowed_v, in_box_v
+
+
+def filled_twice(
+    u, w, v, M, off, index: CellIndex
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    """:func:`filled` under two vertex weightings ``w`` and ``v`` in one vertex pass: each
+    pair bitwise what :func:`filled` gives (the same terms, summed in the same order)."""
+    if len(index.table) == 0:
+        return (0.0, 0.0), (0.0, 0.0)
+    a, b, c, d = _filled_twice(_ro(u), _ro(np.asarray(w, np.float64)),
+                               _ro(np.asarray(v, np.float64)), _ro(M), _ro(off), index.grid,
+                               index.lo, index.dims, index.search)  # fmt: skip
+    return (a, b), (c, d)
+
+
+@_jit
 def _normal_move(u0, eps, cell, window, normals, out):
     for i in range(u0.shape[0]):
         j = cell[i]

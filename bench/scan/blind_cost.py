@@ -77,8 +77,7 @@ def blind_stage(mesh, raw_keys: list[bytes], threshold: float) -> list:
         codewords = {o: owner_codeword(key.secret, o, key.n_bits) for o in OWNERS}
         got = api.detect(analyses[key.profile], key, codewords, n_candidates=n_candidates,
                          stop_below=threshold)  # fmt: skip
-        scores.append([(o, s.log10_false_alarm, s.false_alarm_probability, s.colluders)
-                       for o, s in sorted(got.items())])  # fmt: skip
+        scores.append(sorted(got.items()))  # every field of every MatchScore
     return scores
 
 
@@ -89,6 +88,7 @@ def main() -> int:
     parser.add_argument("--work", type=Path, required=True)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--profile", action="store_true")
+    parser.add_argument("--profile-suspect", default="unrelated")
     args = parser.parse_args()
     raw_keys, mv, mf = keys(args.work)
     threshold = 1e-6
@@ -112,7 +112,7 @@ def main() -> int:
         a0 = time.process_time()
         api.analyze(mesh)
         analyse_s = time.process_time() - a0
-        best = min(s[1] for asset in scores for s in asset)
+        best = min(s.log10_false_alarm for asset in scores for _, s in asset)
         print(f"{name}: {len(mesh.vertices)} vertices, blind stage CPU s min {min(times):.3f} "
               f"median {sorted(times)[len(times) // 2]:.3f} (of which analyse {analyse_s:.3f}); "
               f"best log10 p {best:.2f}; scores digest {digest}")
@@ -120,7 +120,7 @@ def main() -> int:
     if args.profile:
         pr = cProfile.Profile()
         pr.enable()
-        blind_stage(suspects["unrelated"], raw_keys, threshold)
+        blind_stage(suspects[args.profile_suspect], raw_keys, threshold)
         pr.disable()
         s = io.StringIO()
         pstats.Stats(pr, stream=s).sort_stats("cumulative").print_stats(45)

@@ -205,3 +205,14 @@ def filled(
         weights = kernels.vertex_areas(faces, kernels.face_areas(u, faces), len(u))
     windowed, in_box = kernels.filled(u, weights, cells.M, cells.offset, cells.index)
     return windowed, (windowed / in_box if in_box > 0 else 0.0)
+
+
+def filled_twice(
+    u: np.ndarray, faces: np.ndarray, cells: Cells, weights: np.ndarray, other: np.ndarray
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    """:func:`filled` under vertex weights ``weights`` and under ``other``, in one vertex pass
+    (bitwise the two :func:`filled` calls)."""
+    pairs = kernels.filled_twice(u, weights, other, cells.M, cells.offset, cells.index)
+    return tuple(  # type: ignore[return-value]
+        (windowed, (windowed / in_box if in_box > 0 else 0.0)) for windowed, in_box in pairs
+    )

@@ -19,7 +19,7 @@ from meshmark.core.canonical import ambiguous_sign_patterns, undo_axis_scaling
 from meshmark.core.keys import AssetKey
 from meshmark.core.quadrature import levels_for
 from meshmark.core.robust.analysis import RobustAnalysis, c_order
-from meshmark.core.robust.cells import Reader, filled
+from meshmark.core.robust.cells import Reader, filled, filled_twice
 from meshmark.core.robust.key import fill_record, read_key, stored_pose
 
 SAME_POSE = 1e-3  # in QIM steps: pose hypotheses whose coordinates differ less read the same
@@ -97,14 +97,28 @@ def pose_hypotheses(
         if fills(u, face_area=face_area):
             yield "in-place", u, face_area / 3.0, None
     flips = ambiguous_sign_patterns(own)
+    gates: list[bool | None] = [None] * len(flips)  # the fill gate, where already measured
     if reader is not None and len(flips) > 1:
         u = analysis.own_coordinates
-        area = [filled(u, faces, reader.cells.flipped(s), analysis.weights)[0] for s in flips]
+        if record is None:
+            area = [filled(u, faces, reader.cells.flipped(s), analysis.weights)[0] for s in flips]
+        else:  # the ranking's pass also measures the gate (bitwise the fills call it saves)
+            area, gates = [], []
+            for s in flips:
+                (a, _), (g_area, g_fraction) = filled_twice(
+                    u, faces, reader.cells.flipped(s), analysis.weights, analysis.own_vertex_area
+                )
+                area.append(a)
+                gates.append(g_area >= FILL_GATE * record[0]
+                             or g_fraction >= FILL_GATE * record[1])  # fmt: skip
         order = np.argsort(area)[::-1]
-        flips = [flips[i] for i in order if area[i] >= FLIP_KEEP * area[order[0]]]
-    for signs in flips:
-        if fresh(own.frame.T * signs, np.zeros(3)) and fills(
-            analysis.own_coordinates, signs, analysis.own_vertex_area
+        keep = [i for i in order if area[i] >= FLIP_KEEP * area[order[0]]]
+        flips, gates = [flips[i] for i in keep], [gates[i] for i in keep]
+    for signs, gate in zip(flips, gates, strict=True):
+        if fresh(own.frame.T * signs, np.zeros(3)) and (
+            gate
+            if gate is not None
+            else fills(analysis.own_coordinates, signs, analysis.own_vertex_area)
         ):
             name = "own" + "".join("+" if s > 0 else "-" for s in signs)
             yield name, analysis.own_coordinates, analysis.own_sample_area, signs
