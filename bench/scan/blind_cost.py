@@ -33,9 +33,14 @@ N_ASSETS = 16
 OWNERS = [f"owner-{i}" for i in range(4)]
 
 
+ROUNDED_EVERY = 4  # --rounded-every: one asset in this many is a rescaled rounded box
+
+
 def asset_mesh(i: int):
-    """As bench/scan/crawl.py's registry: three blobs in four, a rescaled rounded box."""
-    if i % 4 == 3:
+    """As bench/scan/crawl.py's registry: three blobs in four, a rescaled rounded box (all
+    rounded boxes with ``--rounded-every 1``: the shortlist a rounded box meets in a registry
+    of 60, 15 of them rounded boxes)."""
+    if i % ROUNDED_EVERY == ROUNDED_EVERY - 1:
         rng = np.random.default_rng(i)
         mesh = rounded_box(5, exponent=float(rng.uniform(3.0, 10.0)))
         return mesh.with_vertices(mesh.vertices * rng.uniform(0.6, 1.6, 3))
@@ -89,7 +94,10 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--profile", action="store_true")
     parser.add_argument("--profile-suspect", default="unrelated")
+    parser.add_argument("--rounded-every", type=int, default=4)
     args = parser.parse_args()
+    global ROUNDED_EVERY
+    ROUNDED_EVERY = args.rounded_every
     raw_keys, mv, mf = keys(args.work)
     threshold = 1e-6
     rb = rounded_box(5, exponent=6.0)
