@@ -51,3 +51,26 @@ def test_owner_scores_same_as_full_recomputation(n_owners: int, erased_share: fl
             got = collusion.owner_scores(soft, expected, owners, 48, colluders)
             want = _reference_owner_scores(soft, expected, owners, 48, colluders)
             assert got == want
+
+
+def test_filled_twice_is_bitwise_two_filled_calls() -> None:
+    from meshmark.core import api
+    from meshmark.core.canonical import ambiguous_sign_patterns
+    from meshmark.core.robust.analysis import c_order
+    from meshmark.core.robust.cells import filled, filled_twice, reader_of
+    from meshmark.testing.shapes import blob, rounded_box
+
+    key = api.create_key(api.analyze(rounded_box(4, exponent=6.0)), secret=b"\x07" * 32)
+    reader = reader_of(key)
+    checked = 0
+    for mesh in (rounded_box(4, exponent=5.0), blob(4, seed=3)):
+        analysis = api.analyze(mesh)
+        u, faces = analysis.own_coordinates, c_order(mesh.faces)
+        for signs in ambiguous_sign_patterns(analysis.pose) or [np.ones(3)]:
+            cells = reader.cells.flipped(np.asarray(signs, np.float64))
+            got = filled_twice(u, faces, cells, analysis.weights, analysis.own_vertex_area)
+            want = (filled(u, faces, cells, analysis.weights),
+                    filled(u, faces, cells, analysis.own_vertex_area))  # fmt: skip
+            assert got == want
+            checked += got[0][0] > 0
+    assert checked  # some pattern met the table (the comparison is not of zeros alone)
