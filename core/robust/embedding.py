@@ -238,8 +238,8 @@ def mark(
             if i > 0:
                 _, S = statistics(u, faces, area, cells)
             if not windowed:  # a cell the last update took further from its target goes back
-                # to where it was and stays (its read gain is not the measured one: a fixed
-                # point would diverge); cells barely interact, so the others' reading holds
+                # to where it was and stays, so the rounds cannot diverge (why:
+                # bench/robustness/ENERGY_LAYOUT.md, section 2); cells barely interact
                 miss = np.abs(target - S)
                 if last is not None:
                     worse = movable & (miss > last[1])
