@@ -83,7 +83,7 @@ LOCAL_MIN_VERTICES = VERTEX_TABLE_LIMIT  # fewer: the vertices stay in cache any
 
 
 @_jit
-def _first_use(faces, n):
+def first_use(faces, n):
     """Each vertex's rank in the order ``faces`` first use them (n,; -1 if unused), how many are
     used, and ``faces`` relabelled by rank."""
     rank = np.full(n, -1, np.int64)
@@ -118,14 +118,14 @@ _ORDERS: dict[int, tuple[weakref.ref, tuple[np.ndarray, int], np.ndarray]] = {}
 
 
 def _face_order(faces: np.ndarray) -> tuple[tuple[np.ndarray, int], np.ndarray] | None:
-    """``_first_use`` of a read-only faces array that owns its data (a Mesh's: it cannot change
+    """``first_use`` of a read-only faces array that owns its data (a Mesh's: it cannot change
     under the cache), once per array; None for any other array (not relabelled)."""
     if faces.flags.writeable or faces.base is not None or faces.ndim != 2 or len(faces) == 0:
         return None
     hit = _ORDERS.get(id(faces))
     if hit is not None and hit[0]() is faces:
         return hit[1], hit[2]
-    rank, k, local = _first_use(_ro(faces), int(faces.max()) + 1)
+    rank, k, local = first_use(_ro(faces), int(faces.max()) + 1)
     for a in (rank, local):
         a.setflags(write=False)
     weakref.finalize(faces, _ORDERS.pop, id(faces), None)

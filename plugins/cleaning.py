@@ -22,6 +22,7 @@ import numba
 import numpy as np
 
 from meshmark.core.errors import DegenerateMeshError, InvalidMeshError
+from meshmark.core.kernels import first_use
 from meshmark.core.mesh import Mesh
 
 
@@ -196,21 +197,11 @@ def _edges_plain(F, n):  # pragma: no cover - compiled
 
     The vertices are first relabelled in the order the faces first use them (the answer does not
     depend on the labels): a welded mesh's are sorted by position, and the buckets, the corners
-    and the union-find then read memory in face order, not scattered (2.5x faster on a 551k-vertex
-    mesh: bench/speed/STARTUP.md)."""
-    rank = np.full(n, -1, np.int64)
-    local = np.empty_like(F)
-    k = 0
-    for f in range(F.shape[0]):
-        for c in range(3):
-            v = F[f, c]
-            if rank[v] < 0:
-                rank[v] = k
-                k += 1
-            local[f, c] = rank[v]
+    and the union-find then read memory in face order, not scattered (what it saves:
+    bench/speed/STARTUP.md)."""
+    _, k, F = first_use(F, n)
     if k != n:  # an unused vertex has no fan
         return False
-    F = local
     H = 3 * F.shape[0]
     start = np.zeros(n + 1, np.int64)
     for h in range(H):
