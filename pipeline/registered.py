@@ -3,8 +3,9 @@
 
 At ingest an asset gets a reference (:func:`reference_blobs`: the sealed reference and its
 shortlist descriptors). At a scan the suspect is described once (:func:`describe`), registered
-to each shortlisted asset's reference (when nothing registers, or only on the suspect's
-roughness, the suspect smoothed for registration only is tried too: :func:`smoothed_features`;
+to each shortlisted asset's reference (when it registers only on its own roughness, or nowhere
+and it looks noisy, the suspect smoothed for registration only is tried too:
+:func:`smoothed_features`;
 when still nothing does and the suspect is a scene sampled at the cap, its largest components
 are described alone and tried: :func:`part_features`), and
 each alignment found gives one hypothesis per pose
