@@ -18,6 +18,7 @@ import numpy as np
 
 from meshmark.core import kernels
 from meshmark.core.canonical import MAX_RESTORE, canonical_pose, restore_pose
+from meshmark.core.errors import MeshmarkError
 from meshmark.core.hashing import prf_bits
 from meshmark.core.keys import AssetKey
 from meshmark.core.metrics import snr_db
@@ -189,6 +190,8 @@ def mark(
     w = analysis.weights
     V = analysis.mesh.vertices
     offset = (plan.dither + np.where(np.asarray(bits, bool)[plan.table_bits], 0.5, 0.0)) * step
+    antipodal = informed.modulation_of(key.params) == informed.ANTIPODAL
+    cell_bit = np.asarray(bits, bool)[plan.table_bits]
     target = None
     inverse = np.ascontiguousarray(np.linalg.inv(pose.frame))
     buffer = np.empty_like(plan.u0)  # the moved vertices, rewritten by every move
@@ -216,6 +219,9 @@ def mark(
                                                    cells.index, cells.centres)  # fmt: skip
             _, S = kernels.patch_offsets(acc, cells.centres, cells.normals)
             gain = (kernels.patch_offsets(moved, cells.centres, cells.normals)[1] - S) / step
+        if target is None and antipodal:  # S is the original's (round 0)
+            target = np.where(cell_bit, *informed.hypotheses(S, plan.dither, step, 1.0,
+                                                             informed.ANTIPODAL)[::-1])
         if target is None:  # fixed once, so rounds cannot flip-flop
             nearest = offset + np.round((S - offset) / step) * step
             # distortion compensation (Chen and Wornell): go only part of the way to the coset
@@ -392,6 +398,8 @@ class _SnrModel:
         energy *= np.sum((direction @ self.inverse.T) ** 2, axis=1)
         comp = float(self.key.params["compensation"])
         per_step = comp**2 / 12.0 * float(energy.sum())  # mean energy at gain 1, per step^2
+        if informed.modulation_of(self.key.params) == informed.ANTIPODAL:
+            per_step = float(energy.sum()) / 16.0  # every cell moves by step / 4
         guess = float(np.sqrt(self.signal / 10.0 ** (aim_db / 10.0) / max(per_step, 1e-300)))
         # the gain the fixed-point steps converge on: read with the windows where the moved
         # samples are (measured_gain keeps them where they were, which reads high:
@@ -409,9 +417,12 @@ class _SnrModel:
     def __call__(self, step: float) -> float:
         plan, pose, cells = self.plan, self.pose, self.plan.cells
         V0, w = self.analysis.mesh.vertices, self.analysis.weights
-        offset = (plan.dither + self.bits) * step
-        nearest = offset + np.round((plan.S0 - offset) / step) * step
-        d = float(self.key.params["compensation"]) * (nearest - plan.S0)
+        if informed.modulation_of(self.key.params) == informed.ANTIPODAL:
+            d = 0.25 * step * informed.antipodal_signs(plan.dither) * (4.0 * self.bits - 1.0)
+        else:
+            offset = (plan.dither + self.bits) * step
+            nearest = offset + np.round((plan.S0 - offset) / step) * step
+            d = float(self.key.params["compensation"]) * (nearest - plan.S0)
         movable = self.gain > 0.5 * MIN_GAIN
         eps = np.where(movable, d / np.where(movable, self.gain, 1.0), 0.0)
         eps = np.clip(eps, -EPS_CLIP * step, EPS_CLIP * step)
@@ -455,7 +466,16 @@ def create_key(
     layout's keys are schema 3 without the field, as every key before it; another's schema 4."""
     mine = own(analysis)
     p = key_params(mine, n_bits, {displacement.FIELD: displacement.DEFAULT, **(params or {})})
-    if displacement.check(displacement.displacement_of(p)) == displacement.WINDOW:
+    modulation = informed.modulation_of(p)
+    if modulation not in informed.MODULATIONS:
+        raise MeshmarkError(f"unknown modulation {modulation!r} (this meshmark writes "
+                            f"{', '.join(informed.MODULATIONS)})")  # fmt: skip
+    if modulation == informed.QIM:
+        p.pop(informed.MODULATION_FIELD, None)  # as every key before the field
+    if modulation == informed.ANTIPODAL:  # read only by a meshmark that knows it: schema 5
+        displacement.check(displacement.displacement_of(p))
+        p["schema"] = informed.MODULATION_SCHEMA
+    elif displacement.check(displacement.displacement_of(p)) == displacement.WINDOW:
         p.pop(displacement.FIELD, None)  # as every key before the field: schema 3
     else:  # a meshmark that does not know the field must refuse the key, not misread it
         p["schema"] = displacement.DISPLACEMENT_SCHEMA
@@ -467,13 +487,17 @@ def embed(
     analysis: Analysis, key: AssetKey, bits: np.ndarray, target_snr_db: float
 ) -> EmbedResult:
     """Write ``bits`` at the key's QIM step; a copy whose bits cost a little more than the
-    calibration's codeword is scaled back towards the original until it meets the target."""
+    calibration's codeword is scaled back towards the original until it meets the target (an
+    antipodal key's copy is scaled to the target, up or down)."""
     mine, key = own(analysis), read_key(key)
     original = mine.mesh.vertices
     step = float(key.params["qim_step"])
     V = mark(mine, key, bits)
     s = snr_db(original, V)
-    if s < target_snr_db:
+    # an antipodal key's copy is scaled to the target either way: the copies' SNR spreads by up
+    # to a dB around the calibration codeword's (bench/robustness/NOISE2.md), and the reading
+    # takes a larger move as a stronger vote
+    if s < target_snr_db or informed.modulation_of(key.params) == informed.ANTIPODAL:
         shrink = 10.0 ** ((s - target_snr_db - 1e-3) / 20.0)  # 0.001 dB clear of rounding
         V = original + shrink * (V - original)
         s = snr_db(original, V)

@@ -49,6 +49,11 @@ from collections.abc import Callable
 import numpy as np
 
 OFFSETS_FIELD = "cell_offsets"  # key field: float32 S0 per table cell, base64
+MODULATION_FIELD = "modulation"  # key field: how a cell's bit moves it (absent: QIM)
+QIM = "qim"  # t_b: the nearest point of bit b's coset (every key before the field)
+ANTIPODAL = "antipodal"  # t_b = S0 +- step / 4, the sign keyed per cell (schema 5)
+MODULATIONS = (QIM, ANTIPODAL)
+MODULATION_SCHEMA = 5  # params["schema"] of an antipodal key
 SIGMA_FLOOR = 0.02  # in QIM steps: the spread an unattacked copy still shows
 CELL_CLIP = 4.0  # largest |log-likelihood ratio| one cell contributes
 OUTLIER = 0.1  # prior share of cells the attack moved far from both hypotheses
@@ -74,8 +79,27 @@ def original_offsets(params: dict) -> np.ndarray | None:
     return np.frombuffer(base64.b64decode(raw), "<f4").astype(np.float64)
 
 
-def hypotheses(S0, dither, step: float, compensation: float) -> tuple[np.ndarray, np.ndarray]:
-    """(t0, t1): where the embedder puts each cell for bit 0 and for bit 1."""
+def modulation_of(params: dict) -> str:
+    """The key's modulation (``"qim"`` for a key without the field: every key before it)."""
+    return str(params.get(MODULATION_FIELD, QIM))
+
+
+def antipodal_signs(dither) -> np.ndarray:
+    """(c,) +-1: the keyed direction in which bit 1 moves each cell of an antipodal key."""
+    return np.where(np.asarray(dither) < 0.5, 1.0, -1.0)
+
+
+def hypotheses(
+    S0, dither, step: float, compensation: float, modulation: str = QIM
+) -> tuple[np.ndarray, np.ndarray]:
+    """(t0, t1): where the embedder puts each cell for bit 0 and for bit 1. QIM: the nearest
+    point of the bit's coset, a ``compensation`` of the way; antipodal: ``S0 -+ s step / 4``
+    (``s`` :func:`antipodal_signs`): the same distance between the two as QIM's at
+    compensation 1, for a move of ``step / 4`` in every cell instead of a mean square of
+    ``step^2 / 12`` (QIM spends 4/3 of the energy for it: bench/robustness/NOISE2.md)."""
+    if modulation == ANTIPODAL:
+        shift = 0.25 * step * antipodal_signs(dither)
+        return S0 - shift, S0 + shift
     out = []
     for half in (0.0, 0.5):
         offset = (dither + half) * step
@@ -106,7 +130,8 @@ def cell_llr(
     of it in 1024-bit cells), so a trend fitted to an unsmoothed copy's noise would take some of
     the mark with it: hence both conditions."""
     step = float(params["qim_step"])
-    t0, t1 = hypotheses(S0, dither, step, float(params.get("compensation", 1.0)))
+    t0, t1 = hypotheses(S0, dither, step, float(params.get("compensation", 1.0)),
+                        modulation_of(params))  # fmt: skip
     x = (S - 0.5 * (t0 + t1))[usable]
     half = 0.5 * (t1 - t0)[usable]
     reference = float(params["reference_cell_area"])

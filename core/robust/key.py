@@ -18,6 +18,9 @@ Key generations (``params["schema"]``; docs/DESIGN.md, "Key schema"):
 * schema 4: schema 3's fields and ``displacement`` (:mod:`meshmark.core.robust.layout`), a
   layout other than the window's (new keys' default): a meshmark that does not know the field
   refuses the key. Keys of the window layout stay schema 3 and carry no such field.
+* schema 5: schema 4's fields and ``modulation: antipodal`` (:mod:`meshmark.core.robust.informed`:
+  each cell moved by a quarter step either way of the original's offset instead of to a QIM
+  coset); asked for explicitly (``params={"modulation": "antipodal"}``).
 """
 
 from __future__ import annotations
@@ -42,6 +45,7 @@ from meshmark.core.robust.cells import (
     lattice_of,
     measured_gain,
 )
+from meshmark.core.robust.informed import MODULATION_SCHEMA
 from meshmark.core.robust.layout import DISPLACEMENT_SCHEMA
 
 LAYOUT = 5  # params["version"]: the cells' statistic; keys of other layouts are refused
@@ -86,12 +90,12 @@ def read_key(key: AssetKey) -> AssetKey:
             f"{LAYOUT} only" + (": upgrade meshmark" if newer else "")
         )
     schema = p.get("schema", 1)
-    if schema in (SCHEMA, DISPLACEMENT_SCHEMA):  # schema 4: schema 3 and a displacement
+    if schema in (SCHEMA, DISPLACEMENT_SCHEMA, MODULATION_SCHEMA):  # 4, 5: 3 and a field
         return key
     if schema not in _ABSENT:
         raise MeshmarkError(
             f"this asset's key uses robust-profile schema {schema}, this meshmark reads schemas "
-            f"1 to {DISPLACEMENT_SCHEMA}: upgrade meshmark"
+            f"1 to {MODULATION_SCHEMA}: upgrade meshmark"
         )
     return replace(key, params={**_ABSENT[schema], **p, "schema": SCHEMA})
 
