@@ -12,7 +12,8 @@ the bounding box diagonal (an upper bound of the one-sided Hausdorff distance: t
 original's faces).
 
 Variants (``--variants``): ``normal`` (the default key), ``antipodal`` (key param
-``modulation: antipodal``, core/robust/informed.py), ``window``, ``matched``.
+``modulation: antipodal``, schema 5, core/robust/informed.py; its copy is also read by the key
+less its ``noise_bias`` field: ``antipodal_nobias``), ``window``, ``matched``.
 
 Cell: the owner's -log10 p mean / worst seed / most significant innocent (worst seed);
 **bold**: in every seed the owner at p <= 1e-6 and every innocent above 1e-2.
@@ -46,6 +47,7 @@ ATTACKS = ["none", "noise 1 %", "noise 2 %", "crop 30 % + noise 1 %", "unmarked"
 VARIANTS = {
     "normal": {},
     "antipodal": {"modulation": "antipodal"},
+    "antipodal_nobias": None,  # antipodal's copy, read by its key less the noise bias
     "window": {"displacement": "window"},
     "matched": {"displacement": "matched"},
 }
@@ -82,11 +84,12 @@ def attacked(name: str, marked, original, seed: int):
     raise ValueError(name)
 
 
-def job(model: str, n_bits: int, seed: int, variant: str, snr: float, n_owners: int) -> dict:
+def job(model: str, n_bits: int, seed: int, variant: str, snr: float, n_owners: int) -> list:
     from msdm import msdm
 
     from meshmark.core import api
     from meshmark.core.hashing import owner_codeword
+    from meshmark.core.keys import AssetKey
     from meshmark.core.metrics import bounding_box_diagonal, snr_db
 
     mesh = load(model)
@@ -108,15 +111,21 @@ def job(model: str, n_bits: int, seed: int, variant: str, snr: float, n_owners: 
         "max_move": float(move.max() / bounding_box_diagonal(mesh.vertices)),
         "key_s": key_s, "attacks": {},
     }  # fmt: skip
+    keys = {variant: key}
+    if "noise_bias" in key.params:  # the same copy read without the key's noise bias
+        keys[variant + "_nobias"] = AssetKey(key.secret, key.profile, key.n_bits, {
+            k: v for k, v in key.params.items() if k != "noise_bias"})  # fmt: skip
+    rows = {v: {**out, "variant": v, "attacks": {}} for v in keys}
     for name in ATTACKS:
-        suspect = attacked(name, marked, mesh, seed)
-        det = api.detect(api.analyze(suspect), key, owners, len(owners))
-        guilty = -det["owner-0"].log10_false_alarm if name != "unmarked" else None
-        acc = det["owner-0"].bit_accuracy if name != "unmarked" else None
-        innocent = max(-det[o].log10_false_alarm for o in owners
-                       if o != "owner-0" or name == "unmarked")  # fmt: skip
-        out["attacks"][name] = {"owner": guilty, "innocent": innocent, "accuracy": acc}
-    return out
+        suspect = api.analyze(attacked(name, marked, mesh, seed))
+        for v, k in keys.items():
+            det = api.detect(suspect, k, owners, len(owners))
+            guilty = -det["owner-0"].log10_false_alarm if name != "unmarked" else None
+            acc = det["owner-0"].bit_accuracy if name != "unmarked" else None
+            innocent = max(-det[o].log10_false_alarm for o in owners
+                           if o != "owner-0" or name == "unmarked")  # fmt: skip
+            rows[v]["attacks"][name] = {"owner": guilty, "innocent": innocent, "accuracy": acc}
+    return list(rows.values())
 
 
 def main(argv=None) -> int:
@@ -145,7 +154,7 @@ def main(argv=None) -> int:
                 for m in args.models for b in args.bits for s in range(args.seeds)
                 for v in args.variants]  # fmt: skip
         with ProcessPoolExecutor(args.workers) as pool:
-            rows = list(pool.map(job, *zip(*jobs, strict=True)))
+            rows = [r for rs in pool.map(job, *zip(*jobs, strict=True)) for r in rs]
         if args.json:
             args.json.write_text(json.dumps(rows, indent=1))
         lines = report(rows, machine, time.perf_counter() - start)

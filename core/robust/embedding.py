@@ -320,6 +320,9 @@ def calibrate_key(analysis: RobustAnalysis, key: AssetKey, target_snr_db: float)
         else:  # displacement ~ step: 20 dB per decade
             step *= 10.0 ** ((gap - CALIBRATION_TOLERANCE_DB / 2) / 20.0)
     final = {"qim_step": lo[0] if lo is not None else step * 0.5}
+    if informed.modulation_of(key.params) == informed.ANTIPODAL:  # schema 5: the noise's bias
+        final.update(informed.bias_param(informed.noise_bias(
+            analysis.mesh.vertices, plan.faces, stored_pose(key), plan.cells, plan.S0)))
     return with_params(key, {**final, **informed.offsets_param(plan.S0)})  # informed reading
 
 

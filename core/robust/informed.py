@@ -54,6 +54,10 @@ QIM = "qim"  # t_b: the nearest point of bit b's coset (every key before the fie
 ANTIPODAL = "antipodal"  # t_b = S0 +- step / 4, the sign keyed per cell (schema 5)
 MODULATIONS = (QIM, ANTIPODAL)
 MODULATION_SCHEMA = 5  # params["schema"] of an antipodal key
+BIAS_FIELD = "noise_bias"  # key field (schema 5): float32 per table cell, base64 (noise_bias)
+BIAS_LEVEL = 0.015  # the bias is measured under Gaussian noise of this uniform level's variance
+BIAS_PAIRS = 6  # antithetic noise pairs it is averaged over
+BIAS_SEED = 2010  # their generator's seed (nothing secret: the noise is the original's)
 SIGMA_FLOOR = 0.02  # in QIM steps: the spread an unattacked copy still shows
 CELL_CLIP = 4.0  # largest |log-likelihood ratio| one cell contributes
 OUTLIER = 0.1  # prior share of cells the attack moved far from both hypotheses
@@ -87,6 +91,41 @@ def modulation_of(params: dict) -> str:
 def antipodal_signs(dither) -> np.ndarray:
     """(c,) +-1: the keyed direction in which bit 1 moves each cell of an antipodal key."""
     return np.where(np.asarray(dither) < 0.5, 1.0, -1.0)
+
+
+def noise_bias(V, faces, pose, cells, S0) -> np.ndarray:
+    """(c,) how far i.i.d. vertex noise moves each cell's offset on average, measured on the
+    original (world vertices ``V``) under Gaussian noise of the variance of uniform noise of
+    ``BIAS_LEVEL`` of the mean radius (antithetic pairs: the first-order response cancels). The
+    statistic is a weighted mean whose weights (areas, windows) move with the vertices, so noise
+    shifts it by about its variance times the surface's curvature there; the reader fits the
+    multiple (:func:`cell_llr`), which the key's offsets alone cannot know."""
+    from meshmark.core.robust.analysis import sample_area
+    from meshmark.core.robust.cells import statistics
+
+    V = np.asarray(V, np.float64)
+    sigma = BIAS_LEVEL * float(np.linalg.norm(V - V.mean(axis=0), axis=1).mean()) / np.sqrt(3)
+    rng = np.random.default_rng(BIAS_SEED)
+    total = np.zeros(len(S0))
+    for _ in range(BIAS_PAIRS):
+        xi = rng.standard_normal(V.shape) * sigma
+        for sign in (1.0, -1.0):
+            u = np.ascontiguousarray(pose.coordinates(V + sign * xi))
+            total += statistics(u, faces, sample_area(u, faces), cells)[1] - S0
+    return total / (2 * BIAS_PAIRS)
+
+
+def bias_param(bias: np.ndarray) -> dict:
+    """The key field of :func:`noise_bias` (c,), in table order."""
+    return {BIAS_FIELD: base64.b64encode(np.asarray(bias, "<f4").tobytes()).decode("ascii")}
+
+
+def stored_bias(params: dict) -> np.ndarray | None:
+    """(c,) the key's :func:`noise_bias`, or None for a key without it."""
+    raw = params.get(BIAS_FIELD)
+    if raw is None:
+        return None
+    return np.frombuffer(base64.b64decode(raw), "<f4").astype(np.float64)
 
 
 def hypotheses(
@@ -141,6 +180,11 @@ def cell_llr(
         return out
     floor = (SIGMA_FLOOR * step) ** 2
     sigma2, loglik = _fit(x, half, area, floor)
+    bias = stored_bias(params)
+    if bias is not None and np.any(bias[usable] != 0):  # the noise's mean shift, fitted
+        alpha, sigma2_b, loglik_b = _fit_trend(x, half, area, floor, bias[usable])
+        if alpha > 0 and loglik_b - TREND_PENALTY * np.log(len(x)) > loglik:
+            x, sigma2, loglik = x - alpha * bias[usable], sigma2_b, loglik_b
     if trend is not None and TREND_GAIN * sigma2 >= floor:  # else no fit could explain enough
         b = np.asarray(trend(), np.float64)[usable]
         if np.any(b != 0):
