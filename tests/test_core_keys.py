@@ -22,6 +22,7 @@ from meshmark.core.errors import MeshmarkError
 from meshmark.core.hashing import owner_codeword
 from meshmark.core.keys import AssetKey
 from meshmark.core.mesh import Mesh
+from meshmark.core.robust.informed import MODULATION_SCHEMA
 from meshmark.core.robust.layout import DISPLACEMENT_SCHEMA
 
 DATA = Path(__file__).parent / "data"
@@ -152,6 +153,6 @@ def test_the_retired_layout_4_key_is_refused_not_misread():
 def test_a_key_of_a_newer_schema_is_refused(fixture):
     key = fixture[0]
     newer = AssetKey(key.secret, key.profile, key.n_bits,
-                     {**key.params, "schema": DISPLACEMENT_SCHEMA + 1})  # fmt: skip
+                     {**key.params, "schema": MODULATION_SCHEMA + 1})  # fmt: skip
     with pytest.raises(MeshmarkError, match="schema"):
         robust.read_key(newer)

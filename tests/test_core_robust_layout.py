@@ -14,6 +14,7 @@ from meshmark.core.metrics import snr_db
 from meshmark.core.robust import layout
 from meshmark.core.robust.cells import measured_gain
 from meshmark.core.robust.embedding import embedding_plan
+from meshmark.core.robust.informed import MODULATION_SCHEMA
 from meshmark.testing.shapes import blob, rounded_box
 
 MATCHED = {"displacement": "matched"}
@@ -78,7 +79,7 @@ def test_a_schema_4_key_is_read_and_a_newer_one_refused():
                          target_snr_db=50.0)  # fmt: skip
     assert robust.read_key(key) is key
     newer = AssetKey(key.secret, key.profile, key.n_bits,
-                     {**key.params, "schema": layout.DISPLACEMENT_SCHEMA + 1})  # fmt: skip
+                     {**key.params, "schema": MODULATION_SCHEMA + 1})  # fmt: skip
     with pytest.raises(MeshmarkError, match="schema"):
         robust.read_key(newer)
 
