@@ -6,7 +6,9 @@ For each model x payload x seed x variant: a key at the paper's Table 2 SNR for 
 (``--snr-all`` uses ``--snr`` everywhere); secret ``sha256("noise2", model, bits, seed)``, the
 same for every variant; ``--owners`` owners (10); owner 0's copy. Suspects: the copy, under 1 %
 and 2 % noise (seed 2009 + seed), cropped 30 % along the world x axis then 1 % noise, and the
-unmarked original; each scored by the product's detect (n_candidates = owners, Bonferroni over
+unmarked original (``--more``: also the attacks of MORE, the averages of 2-4 owners' copies
+scored by their best colluder against the best owner not averaged); each scored by the
+product's detect (n_candidates = owners, Bonferroni over
 the pose count). Per copy: SNR, MSDM (bench/robustness/msdm.py), the largest vertex move over
 the bounding box diagonal (an upper bound of the one-sided Hausdorff distance: the copy keeps the
 original's faces).
@@ -44,6 +46,10 @@ import numpy as np  # noqa: E402
 
 SHAPES = {"blob": ("blob", {"subdivisions": 5}), "rounded_box": ("rounded_box", {})}
 ATTACKS = ["none", "noise 1 %", "noise 2 %", "crop 30 % + noise 1 %", "unmarked"]
+# --more: the other attacks of the issue's table (average k: owners 0..k-1's copies averaged,
+# the best colluder's evidence against the best owner not averaged)
+MORE = ["simplify 90 %", "laplacian 10", "laplacian 30", "laplacian 50", "taubin 10",
+        "quantise 8", "quantise 7", "average 2", "average 3", "average 4"]  # fmt: skip
 VARIANTS = {
     "normal": {},
     "antipodal": {"modulation": "antipodal"},
@@ -81,10 +87,19 @@ def attacked(name: str, marked, original, seed: int):
         return attacks.add_noise(marked, float(name.split()[1]) / 100.0, seed=2009 + seed)
     if name.startswith("crop"):
         return attacks.add_noise(attacks.crop(marked, 0.3), 0.01, seed=2009 + seed)
+    if name.startswith("simplify"):
+        return attacks.simplify(marked, 0.9)
+    if name.startswith("laplacian"):
+        return attacks.laplacian_smooth(marked, int(name.split()[1]))
+    if name.startswith("taubin"):
+        return attacks.taubin_smooth(marked, int(name.split()[1]))
+    if name.startswith("quantise"):
+        return attacks.quantise(marked, int(name.split()[1]))
     raise ValueError(name)
 
 
-def job(model: str, n_bits: int, seed: int, variant: str, snr: float, n_owners: int) -> list:
+def job(model: str, n_bits: int, seed: int, variant: str, snr: float, n_owners: int,
+        names: tuple[str, ...] = tuple(ATTACKS)) -> list:  # fmt: skip
     from msdm import msdm
 
     from meshmark.core import api
@@ -116,7 +131,21 @@ def job(model: str, n_bits: int, seed: int, variant: str, snr: float, n_owners: 
         keys[variant + "_nobias"] = AssetKey(key.secret, key.profile, key.n_bits, {
             k: v for k, v in key.params.items() if k != "noise_bias"})  # fmt: skip
     rows = {v: {**out, "variant": v, "attacks": {}} for v in keys}
-    for name in ATTACKS:
+    copies = [marked.vertices]
+    for name in names:
+        if name.startswith("average"):
+            k = int(name.split()[1])
+            while len(copies) < k:
+                copies.append(api.embed(analysis, key, owners[f"owner-{len(copies)}"],
+                                        target_snr_db=snr).vertices)  # fmt: skip
+            suspect = api.analyze(mesh.with_vertices(np.mean(copies[:k], axis=0)))
+            for v, kk in keys.items():
+                det = api.detect(suspect, kk, owners, len(owners))
+                guilty = max(-det[f"owner-{i}"].log10_false_alarm for i in range(k))
+                innocent = max(-det[f"owner-{i}"].log10_false_alarm for i in range(k, n_owners))
+                rows[v]["attacks"][name] = {"owner": guilty, "innocent": innocent,
+                                            "accuracy": float("nan")}  # fmt: skip
+            continue
         suspect = api.analyze(attacked(name, marked, mesh, seed))
         for v, k in keys.items():
             det = api.detect(suspect, k, owners, len(owners))
@@ -136,6 +165,7 @@ def main(argv=None) -> int:
     parser.add_argument("--variants", nargs="+", default=["normal", "antipodal"])
     parser.add_argument("--snr", type=float, default=60.0)
     parser.add_argument("--snr-all", action="store_true")
+    parser.add_argument("--more", action="store_true", help="the other attacks (MORE) too")
     parser.add_argument("--owners", type=int, default=10)
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--json", type=Path, default=None)
@@ -150,7 +180,8 @@ def main(argv=None) -> int:
         shown = ", ".join(f"`{p}`" for p in args.from_json)
         lines.insert(5, "- rows from (not run here): " + shown)
     else:
-        jobs = [(m, b, s, v, target_snr(m, b, args.snr, args.snr_all), args.owners)
+        names = tuple(ATTACKS + MORE) if args.more else tuple(ATTACKS)
+        jobs = [(m, b, s, v, target_snr(m, b, args.snr, args.snr_all), args.owners, names)
                 for m in args.models for b in args.bits for s in range(args.seeds)
                 for v in args.variants]  # fmt: skip
         with ProcessPoolExecutor(args.workers) as pool:
@@ -191,7 +222,7 @@ def report(rows: list[dict], machine: str, wall: float) -> list[str]:
             lines.append(f"| {label} (median) | " + " | ".join(
                 fmt.format(float(np.median([r[k] for r in by[v]]))) if v in by else "-"
                 for v in variants) + " |")
-        for name in ATTACKS:
+        for name in [a for a in ATTACKS + MORE if all(a in r["attacks"] for r in rows)]:
             cells = []
             for v in variants:
                 if v not in by:
@@ -205,7 +236,8 @@ def report(rows: list[dict], machine: str, wall: float) -> list[str]:
                 own_ = [x["owner"] for x in a]
                 named = all(x["owner"] >= 6 for x in a) and all(x["innocent"] < 2 for x in a)
                 acc = np.mean([x["accuracy"] for x in a])
-                text = f"{np.mean(own_):.1f} / {min(own_):.1f} / {inn:.1f} ({100 * acc:.0f} %)"
+                text = f"{np.mean(own_):.1f} / {min(own_):.1f} / {inn:.1f}"
+                text += f" ({100 * acc:.0f} %)" if np.isfinite(acc) else ""
                 cells.append(f"**{text}**" if named else text)
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
         lines.append("")
