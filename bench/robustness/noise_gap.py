@@ -30,7 +30,8 @@ cell read in the true pose (the key's stored pose: noise leaves the copy in plac
   noise against half the hypotheses' distance.
 
 Medians over the draws. ``--displacement``: the keys' layout of the mark's displacement
-(:mod:`meshmark.core.robust.layout`; bench/robustness/ENERGY_LAYOUT.md).
+(:mod:`meshmark.core.robust.layout`; bench/robustness/ENERGY_LAYOUT.md); ``--modulation``: QIM
+or antipodal (:mod:`meshmark.core.robust.informed`; bench/robustness/NOISE2.md).
 
     python bench/robustness/noise_gap.py --models blob rounded_box horse dragon --draws 8
 """
@@ -97,7 +98,7 @@ def noise_profile(u, faces, cells) -> np.ndarray:
 
 
 def job(model: str, n_bits: int, levels: list[float], draws: int, snr: float,
-        displacement: str = "window") -> list[dict]:  # fmt: skip
+        displacement: str = "window", modulation: str = "qim") -> list[dict]:  # fmt: skip
     from scipy.stats import norm
 
     from meshmark.core import api as scheme
@@ -114,7 +115,8 @@ def job(model: str, n_bits: int, levels: list[float], draws: int, snr: float,
     analysis = scheme.analyze(mesh)
     secret = hashlib.sha256(f"meshmark noise_gap {model} {n_bits}".encode()).digest()
     key = read_key(scheme.create_key(analysis, n_bits, secret=secret, target_snr_db=snr,
-                                     params={"displacement": displacement}))  # fmt: skip
+                                     params={"displacement": displacement,
+                                             "modulation": modulation}))  # fmt: skip
     code = owner_codeword(key.secret, "owner-0", n_bits)
     wrong = {f"w{i}": owner_codeword(key.secret, f"w{i}", n_bits) for i in range(20)}
     marked = mesh.with_vertices(scheme.embed(analysis, key, code, target_snr_db=snr).vertices)
@@ -124,7 +126,8 @@ def job(model: str, n_bits: int, levels: list[float], draws: int, snr: float,
     pose = stored_pose(key)
     params = key.params
     step = float(params["qim_step"])
-    t0, t1 = informed.hypotheses(reader.offsets, reader.dither, step, float(params["compensation"]))
+    t0, t1 = informed.hypotheses(reader.offsets, reader.dither, step, float(params["compensation"]),
+                                 informed.modulation_of(params))  # fmt: skip
     mid, half = 0.5 * (t0 + t1), 0.5 * (t1 - t0)
     reference = float(params["reference_cell_area"])
 
@@ -237,6 +240,8 @@ def main(argv=None) -> int:
     parser.add_argument("--snr", type=float, default=60.0)
     parser.add_argument("--displacement", default="window",
                         help="the keys' displacement layout (meshmark.core.robust.layout)")
+    parser.add_argument("--modulation", default="qim",
+                        help="the keys' modulation (qim, antipodal: core/robust/informed.py)")
     parser.add_argument("--json", type=Path, default=None)
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args(argv)
@@ -246,7 +251,8 @@ def main(argv=None) -> int:
     rows = []
     for model in args.models:
         for bits in args.bits:
-            rows += job(model, bits, args.levels, args.draws, args.snr, args.displacement)
+            rows += job(model, bits, args.levels, args.draws, args.snr, args.displacement,
+                        args.modulation)
     keys = ["bound_sigmas", "cells_sigmas", "acc_ideal", "acc_oracle", "acc_debiased",
             "acc_fit", "acc_vertex", "acc_vertex_self", "acc_product", "oracle", "debiased",
             "fit", "vertex", "vertex_loo", "vertex_self", "product", "found", "scan",
