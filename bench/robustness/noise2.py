@@ -54,6 +54,8 @@ VARIANTS = {
     "normal": {},
     "antipodal": {"modulation": "antipodal"},
     "antipodal_nobias": None,  # antipodal's copy, read by its key less the noise bias
+    "antipodal_matched": {"modulation": "antipodal", "displacement": "matched"},
+    "antipodal_matched_nobias": None,
     "window": {"displacement": "window"},
     "matched": {"displacement": "matched"},
 }
