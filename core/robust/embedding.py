@@ -466,9 +466,12 @@ def create_key(
     """A new key under ``secret``: the original's pose and lattice spacing, its cell table and
     the QIM step that marks it at ``target_snr_db``. ``params["displacement"]``: the mark's
     layout (:mod:`meshmark.core.robust.layout`; ``layout.DEFAULT`` unless given): the window
-    layout's keys are schema 3 without the field, as every key before it; another's schema 4."""
+    layout's keys are schema 3 without the field, as every key before it; another's schema 4.
+    ``params["modulation"]``: ``"qim"`` (``informed.DEFAULT``; no field) or ``"antipodal"``
+    (schema 5, with the original's noise bias: :mod:`meshmark.core.robust.informed`)."""
     mine = own(analysis)
-    p = key_params(mine, n_bits, {displacement.FIELD: displacement.DEFAULT, **(params or {})})
+    p = key_params(mine, n_bits, {displacement.FIELD: displacement.DEFAULT,
+                                  informed.MODULATION_FIELD: informed.DEFAULT, **(params or {})})
     modulation = informed.modulation_of(p)
     if modulation not in informed.MODULATIONS:
         raise MeshmarkError(f"unknown modulation {modulation!r} (this meshmark writes "
