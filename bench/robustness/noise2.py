@@ -101,7 +101,7 @@ def attacked(name: str, marked, original, seed: int):
 
 
 def job(model: str, n_bits: int, seed: int, variant: str, snr: float, n_owners: int,
-        names: tuple[str, ...] = tuple(ATTACKS)) -> list:  # fmt: skip
+        names: tuple[str, ...] = tuple(ATTACKS), nobias: bool = True) -> list:  # fmt: skip
     from msdm import msdm
 
     from meshmark.core import api
@@ -129,7 +129,7 @@ def job(model: str, n_bits: int, seed: int, variant: str, snr: float, n_owners: 
         "key_s": key_s, "attacks": {},
     }  # fmt: skip
     keys = {variant: key}
-    if "noise_bias" in key.params:  # the same copy read without the key's noise bias
+    if nobias and "noise_bias" in key.params:  # the same copy read without the key's bias
         keys[variant + "_nobias"] = AssetKey(key.secret, key.profile, key.n_bits, {
             k: v for k, v in key.params.items() if k != "noise_bias"})  # fmt: skip
     rows = {v: {**out, "variant": v, "attacks": {}} for v in keys}
@@ -168,6 +168,8 @@ def main(argv=None) -> int:
     parser.add_argument("--snr", type=float, default=60.0)
     parser.add_argument("--snr-all", action="store_true")
     parser.add_argument("--more", action="store_true", help="the other attacks (MORE) too")
+    parser.add_argument("--no-nobias", action="store_true",
+                        help="do not read antipodal copies without their bias too")
     parser.add_argument("--owners", type=int, default=10)
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--json", type=Path, default=None)
@@ -183,7 +185,8 @@ def main(argv=None) -> int:
         lines.insert(5, "- rows from (not run here): " + shown)
     else:
         names = tuple(ATTACKS + MORE) if args.more else tuple(ATTACKS)
-        jobs = [(m, b, s, v, target_snr(m, b, args.snr, args.snr_all), args.owners, names)
+        jobs = [(m, b, s, v, target_snr(m, b, args.snr, args.snr_all), args.owners, names,
+                 not args.no_nobias)
                 for m in args.models for b in args.bits for s in range(args.seeds)
                 for v in args.variants]  # fmt: skip
         with ProcessPoolExecutor(args.workers) as pool:
