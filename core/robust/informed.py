@@ -59,6 +59,9 @@ BIAS_FIELD = "noise_bias"  # key field (schema 5): float32 per table cell, base6
 BIAS_LEVEL = 0.015  # the bias is measured under Gaussian noise of this uniform level's variance
 BIAS_PAIRS = 16  # antithetic noise pairs it is averaged over (6: 0.3-0.6 decades less at 2 %)
 BIAS_SEED = 2010  # their generator's seed (nothing secret: the noise is the original's)
+# the bias is fitted only beyond this spread, in QIM steps (below it the bias, which grows as
+# the noise's variance, is a few % of the cells' squared noise; an unattacked copy pays nothing)
+BIAS_MIN_SIGMA = 0.1
 SIGMA_FLOOR = 0.02  # in QIM steps: the spread an unattacked copy still shows
 CELL_CLIP = 4.0  # largest |log-likelihood ratio| one cell contributes
 OUTLIER = 0.1  # prior share of cells the attack moved far from both hypotheses
@@ -181,8 +184,8 @@ def cell_llr(
         return out
     floor = (SIGMA_FLOOR * step) ** 2
     sigma2, loglik = _fit(x, half, area, floor)
-    bias = stored_bias(params)
-    if bias is not None and np.any(bias[usable] != 0):  # the noise's mean shift, fitted
+    bias = stored_bias(params)  # the noise's mean shift (schema 5), its multiple fitted
+    if bias is not None and sigma2 >= (BIAS_MIN_SIGMA * step) ** 2 and np.any(bias[usable] != 0):
         alpha, sigma2_b, loglik_b = _fit_trend(x, half, area, floor, bias[usable])
         if alpha > 0 and loglik_b - TREND_PENALTY * np.log(len(x)) > loglik:
             x, sigma2, loglik = x - alpha * bias[usable], sigma2_b, loglik_b
