@@ -49,6 +49,19 @@ from collections.abc import Callable
 import numpy as np
 
 OFFSETS_FIELD = "cell_offsets"  # key field: float32 S0 per table cell, base64
+MODULATION_FIELD = "modulation"  # key field: how a cell's bit moves it (absent: QIM)
+QIM = "qim"  # t_b: the nearest point of bit b's coset (every key before the field)
+ANTIPODAL = "antipodal"  # t_b = S0 +- step / 4, the sign keyed per cell (schema 5)
+MODULATIONS = (QIM, ANTIPODAL)
+DEFAULT = QIM  # what create_key writes unless asked (bench/robustness/NOISE2.md)
+MODULATION_SCHEMA = 5  # params["schema"] of an antipodal key
+BIAS_FIELD = "noise_bias"  # key field (schema 5): float32 per table cell, base64 (noise_bias)
+BIAS_LEVEL = 0.015  # the bias is measured under Gaussian noise of this uniform level's variance
+BIAS_PAIRS = 16  # antithetic noise pairs it is averaged over (6: 0.3-0.6 decades less at 2 %)
+BIAS_SEED = 2010  # their generator's seed (nothing secret: the noise is the original's)
+# the bias is fitted only beyond this spread, in QIM steps (below it the bias, which grows as
+# the noise's variance, is a few % of the cells' squared noise; an unattacked copy pays nothing)
+BIAS_MIN_SIGMA = 0.1
 SIGMA_FLOOR = 0.02  # in QIM steps: the spread an unattacked copy still shows
 CELL_CLIP = 4.0  # largest |log-likelihood ratio| one cell contributes
 OUTLIER = 0.1  # prior share of cells the attack moved far from both hypotheses
@@ -74,8 +87,62 @@ def original_offsets(params: dict) -> np.ndarray | None:
     return np.frombuffer(base64.b64decode(raw), "<f4").astype(np.float64)
 
 
-def hypotheses(S0, dither, step: float, compensation: float) -> tuple[np.ndarray, np.ndarray]:
-    """(t0, t1): where the embedder puts each cell for bit 0 and for bit 1."""
+def modulation_of(params: dict) -> str:
+    """The key's modulation (``"qim"`` for a key without the field: every key before it)."""
+    return str(params.get(MODULATION_FIELD, QIM))
+
+
+def antipodal_signs(dither) -> np.ndarray:
+    """(c,) +-1: the keyed direction in which bit 1 moves each cell of an antipodal key."""
+    return np.where(np.asarray(dither) < 0.5, 1.0, -1.0)
+
+
+def noise_bias(V, faces, pose, cells, S0) -> np.ndarray:
+    """(c,) how far i.i.d. vertex noise moves each cell's offset on average, measured on the
+    original (world vertices ``V``) under Gaussian noise of the variance of uniform noise of
+    ``BIAS_LEVEL`` of the mean radius (antithetic pairs: the first-order response cancels). The
+    statistic is a weighted mean whose weights (areas, windows) move with the vertices, so noise
+    shifts it by about its variance times the surface's curvature there; the reader fits the
+    multiple (:func:`cell_llr`), which the key's offsets alone cannot know."""
+    from meshmark.core.robust.analysis import sample_area
+    from meshmark.core.robust.cells import statistics
+
+    V = np.asarray(V, np.float64)
+    sigma = BIAS_LEVEL * float(np.linalg.norm(V - V.mean(axis=0), axis=1).mean()) / np.sqrt(3)
+    rng = np.random.default_rng(BIAS_SEED)
+    total = np.zeros(len(S0))
+    for _ in range(BIAS_PAIRS):
+        xi = rng.standard_normal(V.shape) * sigma
+        for sign in (1.0, -1.0):
+            u = np.ascontiguousarray(pose.coordinates(V + sign * xi))
+            total += statistics(u, faces, sample_area(u, faces), cells)[1] - S0
+    return total / (2 * BIAS_PAIRS)
+
+
+def bias_param(bias: np.ndarray) -> dict:
+    """The key field of :func:`noise_bias` (c,), in table order."""
+    return {BIAS_FIELD: base64.b64encode(np.asarray(bias, "<f4").tobytes()).decode("ascii")}
+
+
+def stored_bias(params: dict) -> np.ndarray | None:
+    """(c,) the key's :func:`noise_bias`, or None for a key without it."""
+    raw = params.get(BIAS_FIELD)
+    if raw is None:
+        return None
+    return np.frombuffer(base64.b64decode(raw), "<f4").astype(np.float64)
+
+
+def hypotheses(
+    S0, dither, step: float, compensation: float, modulation: str = QIM
+) -> tuple[np.ndarray, np.ndarray]:
+    """(t0, t1): where the embedder puts each cell for bit 0 and for bit 1. QIM: the nearest
+    point of the bit's coset, a ``compensation`` of the way; antipodal: ``S0 -+ s step / 4``
+    (``s`` :func:`antipodal_signs`): the same distance between the two as QIM's at
+    compensation 1, for a move of ``step / 4`` in every cell instead of a mean square of
+    ``step^2 / 12`` (QIM spends 4/3 of the energy for it: bench/robustness/NOISE2.md)."""
+    if modulation == ANTIPODAL:
+        shift = 0.25 * step * antipodal_signs(dither)
+        return S0 - shift, S0 + shift
     out = []
     for half in (0.0, 0.5):
         offset = (dither + half) * step
@@ -106,7 +173,8 @@ def cell_llr(
     of it in 1024-bit cells), so a trend fitted to an unsmoothed copy's noise would take some of
     the mark with it: hence both conditions."""
     step = float(params["qim_step"])
-    t0, t1 = hypotheses(S0, dither, step, float(params.get("compensation", 1.0)))
+    t0, t1 = hypotheses(S0, dither, step, float(params.get("compensation", 1.0)),
+                        modulation_of(params))  # fmt: skip
     x = (S - 0.5 * (t0 + t1))[usable]
     half = 0.5 * (t1 - t0)[usable]
     reference = float(params["reference_cell_area"])
@@ -116,6 +184,11 @@ def cell_llr(
         return out
     floor = (SIGMA_FLOOR * step) ** 2
     sigma2, loglik = _fit(x, half, area, floor)
+    bias = stored_bias(params)  # the noise's mean shift (schema 5), its multiple fitted
+    if bias is not None and sigma2 >= (BIAS_MIN_SIGMA * step) ** 2 and np.any(bias[usable] != 0):
+        alpha, sigma2_b, loglik_b = _fit_trend(x, half, area, floor, bias[usable])
+        if alpha > 0 and loglik_b - TREND_PENALTY * np.log(len(x)) > loglik:
+            x, sigma2, loglik = x - alpha * bias[usable], sigma2_b, loglik_b
     if trend is not None and TREND_GAIN * sigma2 >= floor:  # else no fit could explain enough
         b = np.asarray(trend(), np.float64)[usable]
         if np.any(b != 0):
