@@ -420,10 +420,9 @@ def test_the_long_double_path_flags_exactly_the_spans_it_could_round_wrongly():
 
 
 @pytest.mark.parametrize("seed", range(3))
-def test_splice_equals_joining_the_pieces(monkeypatch, seed):
+def test_splice_equals_joining_the_pieces(seed):
     from meshmark.plugins.formats import text as T
 
-    monkeypatch.setattr(T, "_SPLICE_BYTES", 64)  # many gathers, and long stretches sliced
     rng = np.random.default_rng(seed)
     data = rng.integers(32, 127, 5000, dtype=np.uint8).tobytes()
     cuts = np.sort(rng.choice(len(data) + 1, 2 * 300, replace=False))
@@ -437,6 +436,31 @@ def test_splice_equals_joining_the_pieces(monkeypatch, seed):
         pieces += [data[at:a], new]
         at = b
     assert T.splice(data, starts, ends, texts) == b"".join(pieces) + data[at:]
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_fixed_decimals_are_pythons_text_and_the_rest_is_left_to_it(seed):
+    from meshmark.plugins.formats import text as T
+    from meshmark.plugins.formats import text_kernels as K
+
+    rng = np.random.default_rng(seed)
+    n = 3000
+    values = np.concatenate([
+        rng.normal(0, 1, n),
+        rng.normal(0, 1, n) * 10.0 ** rng.integers(-22, 18, n),
+        rng.integers(0, 2**64 - 1, n, dtype=np.uint64).view(np.float64),  # nan, inf, subnormal
+        rng.integers(-(10**6), 10**6, n) / 2.0 ** rng.integers(0, 40, n),  # exact ties
+        [0.0, -0.0, 0.5, 1.5, 2.5, -0.5, 2.675, 1e-320, 5e-324, 2.0**52 - 0.5, 2.0**52, 1e300,
+         np.inf, -np.inf, np.nan, -1e-17, 999999.9999995],
+    ])  # fmt: skip
+    decimals = rng.integers(-1, 22, len(values))
+    texts = T.format_numbers(values, decimals)
+    expected = [(b"%r" % x if d < 0 else b"%.*f" % (d, x)) for x, d in
+                zip(values.tolist(), decimals.tolist(), strict=True)]  # fmt: skip
+    assert texts.tolist() == expected
+    _, _, ok = K.fixed_texts(values, decimals, K.POW10)
+    assert ok.sum() > len(values) // 2  # the compiled loop prints most of them
+    assert not ok[(decimals < 0) | (decimals > K.MAX_DECIMALS) | ~np.isfinite(values)].any()
 
 
 @pytest.mark.parametrize("seed", range(3))

@@ -335,6 +335,9 @@ def warm_up(root: Path) -> None:
                                    face_matrix=np.asarray(mesh.faces, np.int32)))  # fmt: skip
         ms.save_current_mesh(str(path), binary=True)
         one_round(path, "ply", root, "warm")
+        if subdivisions == 5:  # the text writer's loops too
+            ms.save_current_mesh(str(root / "warm5.obj"))
+            one_round(root / "warm5.obj", "obj", root, "warm")
 
 
 def main(argv=None) -> int:

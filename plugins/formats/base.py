@@ -121,9 +121,11 @@ def atomic_write(out_path: Path, write: Callable[[BinaryIO], object]) -> None:
         raise
 
 
-def atomic_write_bytes(out_path: Path, data: bytes) -> None:
-    """Write ``data`` to ``out_path`` atomically (see :func:`atomic_write`)."""
-    atomic_write(out_path, lambda handle: handle.write(data))
+def atomic_write_bytes(out_path: Path, data: bytes | np.ndarray) -> None:
+    """Write ``data`` (bytes, or a contiguous uint8 array) to ``out_path`` atomically (see
+    :func:`atomic_write`)."""
+    view = data if isinstance(data, bytes) else data.data  # an array: its buffer, no copy
+    atomic_write(out_path, lambda handle: handle.write(view))
 
 
 def copy_sidecar(source: Path, target: Path) -> None:

@@ -39,7 +39,7 @@ from meshmark.plugins.formats.text import (
     parse_ints,
     parse_numbers,
     ramp,
-    splice,
+    splice_array,
     tokenize,
 )
 
@@ -88,7 +88,7 @@ class ObjDocument:
         spans = self.spans[moved].reshape(-1, 2)
         texts = format_numbers(P[moved], np.repeat(self.decimals[moved], 3))
         copies = self._material_copies(out_path.parent)  # refused before anything is written
-        atomic_write_bytes(out_path, splice(self.data, spans[:, 0], spans[:, 1], texts))
+        atomic_write_bytes(out_path, splice_array(self.data, spans[:, 0], spans[:, 1], texts))
         for source, target in copies:
             copy_sidecar(source, target)
 

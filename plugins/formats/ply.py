@@ -30,7 +30,7 @@ from meshmark.plugins.formats.text import (
     parse_floats,
     parse_ints,
     ramp,
-    splice,
+    splice_array,
     tokenize,
 )
 
@@ -360,7 +360,7 @@ def _splice_binary(ply: PlyData, raw: bytes, P: np.ndarray) -> bytes | None:
     return None
 
 
-def _splice_text(doc: PlyDocument, P: np.ndarray) -> bytes:
+def _splice_text(doc: PlyDocument, P: np.ndarray) -> np.ndarray:
     """The ASCII input with only the x, y, z tokens whose value changed rewritten.
 
     Values are cast to the property's type first; float32 is printed with 9 significant
@@ -378,7 +378,7 @@ def _splice_text(doc: PlyDocument, P: np.ndarray) -> bytes:
         pattern = "%d" if dtype.kind in "iu" else ("%.9g" if dtype.itemsize == 4 else "%r")
         parts.append((np.flatnonzero(axis_of == axis), format_texts(values, pattern)))
     spans = doc.text_spans[changed]
-    return splice(doc.raw, spans[:, 0], spans[:, 1], join_texts(parts, len(axis_of)))
+    return splice_array(doc.raw, spans[:, 0], spans[:, 1], join_texts(parts, len(axis_of)))
 
 
 def _refuse_plyfile_big_endian_bug(ply: PlyData) -> None:

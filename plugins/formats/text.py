@@ -361,55 +361,58 @@ def join_texts(parts: list[tuple[np.ndarray, Texts]], n: int) -> Texts:
 
 
 def format_numbers(values: np.ndarray, decimals: np.ndarray) -> Texts:
-    """Text of each value: ``%.{d}f`` for ``decimals`` d >= 0, shortest ``repr`` for d < 0."""
+    """Text of each value: ``%.{d}f`` for ``decimals`` d >= 0, shortest ``repr`` for d < 0.
+
+    Fixed decimals are printed by a compiled loop (:func:`.text_kernels.fixed_texts`: Python's
+    own digits); the values it leaves, and the ``repr`` ones, by ``%``.
+    """
+    from meshmark.plugins.formats import text_kernels
+
     values = np.asarray(values, dtype=np.float64).ravel()
-    decimals = np.asarray(decimals).ravel()
-    parts = []
-    for d in np.unique(decimals):
-        where = np.flatnonzero(decimals == d)
+    decimals = np.asarray(decimals, dtype=np.int64).ravel()
+    buffer, ends, ok = text_kernels.fixed_texts(_ro(values), _ro(decimals), text_kernels.POW10)
+    compiled = np.flatnonzero(ok)
+    parts = [(compiled, Texts(buffer.tobytes(), (ends - _text_lengths(ends))[compiled],
+                              ends[compiled]))]  # fmt: skip
+    rest = np.flatnonzero(~ok)
+    for d in np.unique(decimals[rest]):
+        where = rest[decimals[rest] == d]
         parts.append((where, format_texts(values[where], "%r" if d < 0 else f"%.{int(d)}f")))
     return join_texts(parts, len(values))
 
 
-_SPLICE_BYTES = 1 << 22  # output bytes assembled per gather
+def _text_lengths(ends: np.ndarray) -> np.ndarray:
+    """Lengths of texts written back to back that end at ``ends``."""
+    return np.diff(ends, prepend=0)
+
+
+def _ro(a: np.ndarray) -> np.ndarray:
+    """``a`` as a read-only C-contiguous array: the compiled loops see one type."""
+    a = np.ascontiguousarray(a)
+    if a.flags.writeable:
+        a = a.view()
+        a.flags.writeable = False
+    return a
 
 
 def splice(data: bytes, starts: np.ndarray, ends: np.ndarray, texts: Texts) -> bytes:
-    """``data`` with the sorted, disjoint spans [starts, ends) replaced by ``texts``.
-
-    The output is gathered with numpy from the input and the texts' buffer, segment by
-    segment (kept bytes, new text, kept bytes...), a few megabytes at a time; a kept stretch
-    longer than that is copied as one slice.
-    """
+    """``data`` with the sorted, disjoint spans [starts, ends) replaced by ``texts``."""
     if len(starts) == 0:
         return data
-    source = np.concatenate([as_array(data), as_array(texts.blob)])
-    m = len(starts)
-    seg_from = np.empty(2 * m + 1, dtype=np.int64)  # where each segment's bytes come from
-    seg_len = np.empty(2 * m + 1, dtype=np.int64)
-    seg_from[0::2] = np.concatenate([[0], ends])
-    seg_len[0::2] = np.concatenate([starts, [len(data)]]) - seg_from[0::2]
-    seg_from[1::2] = texts.starts + len(data)
-    seg_len[1::2] = texts.ends - texts.starts
-    if np.any(seg_len < 0):
+    return splice_array(data, starts, ends, texts).tobytes()
+
+
+def splice_array(data: bytes, starts: np.ndarray, ends: np.ndarray, texts: Texts) -> np.ndarray:
+    """:func:`splice` as a uint8 array (for a writer: no copy into ``bytes``), copied segment by
+    segment (kept bytes, new text, kept bytes...) by a compiled loop."""
+    from meshmark.plugins.formats import text_kernels
+
+    starts = np.asarray(starts, dtype=np.int64)
+    ends = np.asarray(ends, dtype=np.int64)
+    if len(starts) and (np.any(ends < starts) or np.any(starts[1:] < ends[:-1])
+                        or starts[0] < 0 or ends[-1] > len(data)):  # fmt: skip
         raise ValueError("spans must be sorted and disjoint")
-    seg_to = np.cumsum(seg_len) - seg_len  # where each segment goes
-    out = np.empty(int(seg_to[-1] + seg_len[-1]), dtype=np.uint8)
-    index_type = np.int32 if len(source) < 2**31 else np.int64
-    shift = (seg_from - seg_to).astype(index_type)
-    long = np.flatnonzero(seg_len > _SPLICE_BYTES).tolist()
-    for a, b in zip([-1, *long], [*long, len(seg_len)], strict=True):
-        a += 1  # segments a..b-1 are short: gathered a few megabytes at a time
-        if a < b:
-            lo, hi = int(seg_to[a]), int(seg_to[b - 1] + seg_len[b - 1])
-            cuts = np.searchsorted(seg_to[a:b], np.arange(lo, hi, _SPLICE_BYTES), side="right")
-            bounds = [*np.unique(cuts - 1 + a).tolist(), b]
-            for c, d in zip(bounds[:-1], bounds[1:], strict=True):
-                top = int(seg_to[d - 1] + seg_len[d - 1])
-                index = np.repeat(shift[c:d], seg_len[c:d])
-                index += np.arange(int(seg_to[c]), top, dtype=index_type)
-                out[int(seg_to[c]) : top] = source[index]
-        if b < len(seg_len):  # a long kept stretch: one slice
-            start, size = int(seg_from[b]), int(seg_len[b])
-            out[int(seg_to[b]) : int(seg_to[b]) + size] = source[start : start + size]
-    return out.tobytes()
+    return text_kernels.splice_into(
+        as_array(data), _ro(starts), _ro(ends), as_array(texts.blob),
+        _ro(np.asarray(texts.starts, dtype=np.int64)), _ro(np.asarray(texts.ends, dtype=np.int64)),
+    )
