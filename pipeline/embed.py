@@ -20,11 +20,11 @@ from __future__ import annotations
 
 import logging
 import os
-from collections.abc import Iterator, Mapping
-from contextlib import contextmanager
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -51,6 +51,7 @@ from meshmark.plugins.formats.base import MeshDocument, before_publish
 from meshmark.plugins.formats.safety import read_limits, side_policy
 
 log = logging.getLogger(__name__)
+_T = TypeVar("_T")
 
 
 CLEAN_WRITERS = {".ply": write_ply_mesh, ".obj": write_obj_mesh}
@@ -486,9 +487,16 @@ def _register(
 ) -> tuple[Asset, AssetKey]:
     """Register a new asset with a fresh key, its strength calibrated for ``target_snr_db`` (every
     later copy of the asset is marked at that strength or weaker); a concurrent registration of
-    the same file wins."""
-    key = api.create_key(analysis, n_bits=n_bits, target_snr_db=target_snr_db)
-    reference = reference_for(mesh, path)
+    the same file wins. The registration reference is built beside the key (see
+    :func:`_beside`)."""
+    reference_later = _beside(reference_for, mesh, path)
+    try:
+        key = api.create_key(analysis, n_bits=n_bits, target_snr_db=target_snr_db)
+    except BaseException:
+        with suppress(Exception):  # waited for; the key's error is the one to report
+            reference_later()
+        raise
+    reference = reference_later()
     try:
         asset = repo.add_asset(
             source_sha256=source_sha256,
@@ -508,6 +516,24 @@ def _register(
             raise
         return existing, load_asset_key(repo, existing.id)
     return asset, key
+
+
+def _beside(fn: Callable[..., _T], *args: Any) -> Callable[[], _T]:
+    """``fn(*args)`` started on a second thread when this process may use two cores, and what
+    waits for its result (or its error); run when asked on one core. The key and the reference
+    read the same analysis mesh and share no state but the compiled loops' caches: each gets
+    the same bytes as alone (tests/test_embed_overlap.py), and their compiled loops and numpy's
+    large passes release the GIL, so a second core takes the reference's wall time off the
+    command's (bench/speed/WHOLEPROC.md)."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
+    if cores < 2:
+        return lambda: fn(*args)
+    from concurrent.futures import ThreadPoolExecutor
+
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="meshmark-beside")
+    future = pool.submit(fn, *args)
+    pool.shutdown(wait=False)
+    return future.result
 
 
 def reference_for(mesh: Any, path: Path) -> tuple[bytes, bytes] | None:
