@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-_SLASH, _NEWLINE = 47, 10
+_NEWLINE = 10
 
 
 class NotPlain(Exception):
@@ -270,13 +270,14 @@ def parse_ints(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndar
 
 
 def first_slash_or_end(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
-    """Per span, the offset of its first ``/`` or its end (OBJ ``v/vt/vn`` corners)."""
-    slashes = np.flatnonzero(buf == _SLASH)
-    if len(slashes) == 0:
-        return ends.copy()
-    at = np.searchsorted(slashes, starts)
-    candidate = slashes[np.minimum(at, len(slashes) - 1)]
-    return np.where((at < len(slashes)) & (candidate < ends), candidate, ends)
+    """Per span, the offset of its first ``/`` or its end (OBJ ``v/vt/vn`` corners), by a
+    compiled scan of each span (numpy's search of every slash in the buffer took 0.4-0.7 s on
+    a 130 MB OBJ)."""
+    from meshmark.plugins.formats import text_kernels
+
+    return text_kernels.first_slash_or_end(
+        _ro(buf), _ro(np.asarray(starts, dtype=np.int64)), _ro(np.asarray(ends, dtype=np.int64))
+    )
 
 
 def ramp(lengths: np.ndarray) -> np.ndarray:

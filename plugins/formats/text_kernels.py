@@ -1,11 +1,11 @@
-"""Compiled loops (numba) behind the text writers: fixed-decimal formatting and the splice.
+"""Compiled loops (numba) behind the text formats: fixed decimals, the splice, OBJ corners.
 
 :func:`fixed_texts` prints ``%.{d}f`` of each value exactly as Python does (the exact binary value
 times 10^d, rounded half to even, in 128-bit integer arithmetic), and flags the values it leaves
 to Python (not finite, 2^52 or more in magnitude, d > 19, a result past 64 bits).
 :func:`splice_into` copies the kept bytes and the new texts segment by segment. Both replace
 numpy and ``%`` passes of a second or more each on a 550k-vertex OBJ (bench/speed/WHOLEPROC.md).
-Imported only when a text file is written.
+:func:`first_slash_or_end` finds each OBJ corner's vertex index. Imported where used.
 """
 
 from __future__ import annotations
@@ -156,4 +156,17 @@ def splice_into(data, starts, ends, blob, text_starts, text_ends):
         o += k
         at = ends[i]
     out[o:] = data[at:]
+    return out
+
+
+@_jit
+def first_slash_or_end(buf, starts, ends):
+    """Per span [start, end): the offset of its first ``/``, or its end."""
+    out = np.empty(starts.shape[0], np.int64)
+    for i in range(starts.shape[0]):
+        j = starts[i]
+        end = ends[i]
+        while j < end and buf[j] != 47:
+            j += 1
+        out[i] = j
     return out
