@@ -1007,9 +1007,12 @@ def _face_areas(u, faces, out):
 
 
 def face_areas(u: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(m,) triangle areas of ``u``, as 0.5 |(b - a) x (c - a)| (Mesh.face_areas' values)."""
+    """(m,) triangle areas of ``u``, as 0.5 |(b - a) x (c - a)| (Mesh.face_areas' values), read
+    from the vertices relabelled for the face loops (each face's area from the same three rows:
+    the same values, without the welded mesh's cache misses)."""
     out = np.empty(len(faces))
-    _face_areas(_ro(u), _ro(faces), out)
+    local, v = _local(faces, u)
+    _face_areas(_ro(v), _ro(local), out)
     return out
 
 

@@ -40,11 +40,9 @@ class Sample:
 
 def face_areas(mesh: Mesh) -> np.ndarray:
     """(m,) areas of every face, in one compiled pass (not via the mesh's cached properties: a
-    1M-vertex mesh would keep them), on the vertices relabelled for the face loops (each face's
-    area from the same three rows: the same values; see :func:`volume_moments`)."""
-    faces, local = core_kernels.for_face_loops(np.ascontiguousarray(mesh.faces, np.int64),
-                                               np.ascontiguousarray(mesh.vertices, np.float64))
-    return core_kernels.face_areas(local, faces)
+    1M-vertex mesh would keep them)."""
+    return core_kernels.face_areas(np.ascontiguousarray(mesh.vertices, np.float64),
+                                   np.ascontiguousarray(mesh.faces))  # fmt: skip
 
 
 def area_sample(
