@@ -1040,6 +1040,44 @@ def weighted_pmf(q: np.ndarray) -> np.ndarray:
     return out
 
 
+@_jit
+def _tails_at(q, q_starts, A, a_starts, out):
+    for g in range(q_starts.shape[0] - 1):
+        qg = q[q_starts[g]:q_starts[g + 1]]
+        total = 0
+        for i in range(qg.shape[0]):
+            if qg[i] > 0:
+                total += qg[i]
+        pmf = np.zeros(total + 1)
+        _weighted_pmf(qg, pmf)
+        lowest = total
+        for j in range(a_starts[g], a_starts[g + 1]):
+            lowest = min(lowest, A[j])
+        tail = np.empty(total + 1)  # np.cumsum(pmf[::-1])[::-1] from the top down to lowest
+        acc = pmf[total]
+        tail[total] = acc
+        for a in range(total - 1, lowest - 1, -1):
+            acc = acc + pmf[a]
+            tail[a] = acc
+        for j in range(a_starts[g], a_starts[g + 1]):
+            out[j] = tail[A[j]]
+
+
+def tails_at(qs: list[np.ndarray], As: list[np.ndarray]) -> list[np.ndarray]:
+    """For each (q, A) pair: P(sum_i q_i B_i >= a) at every a of A (0 <= a <= sum q), bitwise
+    ``np.cumsum(weighted_pmf(q)[::-1])[::-1][A]``, every pair in one compiled call (a reading
+    is scored against several residuals: collusion.owner_scores)."""
+    q_starts = np.zeros(len(qs) + 1, np.int64)
+    q_starts[1:] = np.cumsum([len(q) for q in qs])
+    a_starts = np.zeros(len(As) + 1, np.int64)
+    a_starts[1:] = np.cumsum([len(a) for a in As])
+    q = np.concatenate(qs).astype(np.int64) if qs else np.zeros(0, np.int64)
+    A = np.concatenate(As).astype(np.int64) if As else np.zeros(0, np.int64)
+    out = np.empty(len(A))
+    _tails_at(_ro(q), _ro(q_starts), _ro(A), _ro(a_starts), out)
+    return np.split(out, a_starts[1:-1])
+
+
 def umbrella_smooth(u: np.ndarray, faces: np.ndarray, steps: int, lam: float) -> np.ndarray:
     """``steps`` umbrella steps ``v += lam (mean of neighbours - v)`` of ``u`` (n, 3), a
     neighbour counted once per face the two share (an interior edge twice, as its two faces):

@@ -113,28 +113,67 @@ def score_many(soft: SoftBits, expected: np.ndarray, n_candidates: int = 1) -> l
     The reported probability is the exact tail of the weighted agreement, multiplied by
     ``n_candidates`` (Bonferroni) for every candidate the scan tried; capped at 1.
     """
-    expected = np.atleast_2d(np.asarray(expected, bool))
-    use = ~soft.erased
-    n = int(np.count_nonzero(use))
-    agree = soft.bits[use][None, :] == expected[:, use]  # (o, n)
-    k = np.count_nonzero(agree, axis=1)
-    q = quantised_weights(soft.z[use])
-    A = agree.astype(np.int64) @ q
-    tails = log10_weighted_tails(q)
-    log_soft = np.where(10.0 ** tails[A] >= TINY_TAIL, tails[A], log10_hoeffding(q, A))
-    log_p = np.minimum(log_soft + math.log10(max(n_candidates, 1)), 0.0)
-    erasures = int(np.count_nonzero(soft.erased))
-    return [
-        MatchScore(
-            bits_total=n,
-            bits_agree=int(ki),
-            erasures=erasures,
-            bit_accuracy=(int(ki) / n) if n else 0.0,
-            false_alarm_probability=10.0 ** float(lp),
-            log10_false_alarm=float(lp),
+    return score_batch([(soft, expected)], n_candidates)[0]
+
+
+@dataclass(frozen=True)
+class RowScores:
+    """:func:`score_many`'s figures for the rows of one reading, before they are made
+    :class:`MatchScore` objects: ``n`` bits compared, ``agree`` (o,) bits agreeing per row,
+    ``erasures``, ``log_p`` (o,) corrected log10 probabilities."""
+
+    n: int
+    agree: np.ndarray
+    erasures: int
+    log_p: np.ndarray
+
+    def score(self, row: int, log_p: float | None = None,
+              colluders: tuple[str, ...] = ()) -> MatchScore:  # fmt: skip
+        """Row ``row`` as :func:`score_many` gives it, or with ``log_p`` instead of its own."""
+        ki = int(self.agree[row])
+        lp = float(self.log_p[row]) if log_p is None else log_p
+        return MatchScore(
+            bits_total=self.n,
+            bits_agree=ki,
+            erasures=self.erasures,
+            bit_accuracy=(ki / self.n) if self.n else 0.0,
+            false_alarm_probability=10.0**lp,
+            log10_false_alarm=lp,
+            colluders=colluders,
         )
-        for ki, lp in zip(k, log_p, strict=True)
-    ]
+
+
+def row_scores(
+    items: list[tuple[SoftBits, np.ndarray]], n_candidates: int = 1
+) -> list[RowScores]:
+    """:func:`score_many` of every (reading, expected rows) pair, the exact tails of all taken
+    in one compiled pass (a colluder hypothesis scores a pose's reading less each of several
+    owner sets: :func:`meshmark.core.robust.collusion.owner_scores`); bitwise the same figures
+    as one :func:`score_many` call per pair."""
+    parts = []
+    for soft, expected in items:
+        expected = np.atleast_2d(np.asarray(expected, bool))
+        use = ~soft.erased
+        agree = soft.bits[use][None, :] == expected[:, use]  # (o, n)
+        q = quantised_weights(soft.z[use])
+        parts.append((int(np.count_nonzero(use)), np.count_nonzero(agree, axis=1), q,
+                      agree.astype(np.int64) @ q, int(np.count_nonzero(soft.erased))))  # fmt: skip
+    tails = kernels.tails_at([p[2] for p in parts], [p[3] for p in parts])
+    out = []
+    for (n, k, q, A, erasures), tail in zip(parts, tails, strict=True):
+        with np.errstate(divide="ignore"):
+            at_A = np.log10(np.minimum(tail, 1.0))  # log10_weighted_tails(q)[A]
+        log_soft = np.where(10.0**at_A >= TINY_TAIL, at_A, log10_hoeffding(q, A))
+        log_p = np.minimum(log_soft + math.log10(max(n_candidates, 1)), 0.0)
+        out.append(RowScores(n, k, erasures, log_p))
+    return out
+
+
+def score_batch(
+    items: list[tuple[SoftBits, np.ndarray]], n_candidates: int = 1
+) -> list[list[MatchScore]]:
+    """:func:`score_many` of every (reading, expected rows) pair (:func:`row_scores`)."""
+    return [[r.score(i) for i in range(len(r.log_p))] for r in row_scores(items, n_candidates)]
 
 
 @dataclass(frozen=True)

@@ -74,3 +74,55 @@ def test_filled_twice_is_bitwise_two_filled_calls() -> None:
             assert got == want
             checked += got[0][0] > 0
     assert checked  # some pattern met the table (the comparison is not of zeros alone)
+
+
+def _reference_score_many(soft: SoftBits, expected: np.ndarray, n_candidates: int) -> list:
+    """score_many as it was before the batched tails: the whole log10 tail, indexed."""
+    import math
+
+    from meshmark.core import statistics as st
+
+    expected = np.atleast_2d(np.asarray(expected, bool))
+    use = ~soft.erased
+    n = int(np.count_nonzero(use))
+    agree = soft.bits[use][None, :] == expected[:, use]
+    k = np.count_nonzero(agree, axis=1)
+    q = st.quantised_weights(soft.z[use])
+    A = agree.astype(np.int64) @ q
+    tails = st.log10_weighted_tails(q)
+    log_soft = np.where(10.0 ** tails[A] >= st.TINY_TAIL, tails[A], st.log10_hoeffding(q, A))
+    log_p = np.minimum(log_soft + math.log10(max(n_candidates, 1)), 0.0)
+    erasures = int(np.count_nonzero(soft.erased))
+    return [MatchScore(n, int(ki), erasures, (int(ki) / n) if n else 0.0, 10.0 ** float(lp),
+                       float(lp)) for ki, lp in zip(k, log_p, strict=True)]  # fmt: skip
+
+
+@pytest.mark.parametrize("n_bits", [8, 64, 256, 1024])
+def test_batched_scores_bitwise_the_whole_tail(n_bits: int) -> None:
+    """score_batch (the tails of several readings in one compiled pass, log10 taken at the
+    agreements only) gives score_many's old figures to the bit: weak, strong (the Hoeffding
+    branch below TINY_TAIL, 1024 bits) and partly or wholly erased readings, 1-6 rows each."""
+    from meshmark.core.statistics import score_batch
+
+    rng = np.random.default_rng(n_bits)
+    items = []
+    for trial in range(24):
+        rows = 1 + trial % 6
+        expected = rng.random((rows, n_bits)) < 0.5
+        z = rng.normal(size=n_bits) * rng.choice([0.0, 0.3, 1.0, 4.0])
+        if trial % 3 == 1:  # marked for row 0: strong agreement, tiny tails
+            z = z + rng.choice([1.0, 3.0, 8.0]) * np.where(expected[0], 1.0, -1.0)
+        erased = rng.random(n_bits) < (0.0 if trial == 1 else rng.choice([0.0, 0.3, 0.9, 1.0]))
+        items.append((SoftBits(z=z, erased=erased, carriers=(~erased).astype(np.int64)),
+                      expected))  # fmt: skip
+    for n_candidates in (1, 37):
+        want = [_reference_score_many(s, e, n_candidates) for s, e in items]
+        assert score_batch(items, n_candidates) == want
+        assert [score_many(s, e, n_candidates) for s, e in items] == want
+    if n_bits >= 1024:  # the Hoeffding branch met (shorter codewords cannot reach it)
+        from meshmark.core import statistics as st
+
+        soft, expected = items[1]
+        q = st.quantised_weights(soft.z)
+        A = (soft.bits[None, :] == expected).astype(np.int64) @ q
+        assert np.any(10.0 ** st.log10_weighted_tails(q)[A] < st.TINY_TAIL)

@@ -27,7 +27,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from meshmark.core.statistics import MatchScore, SoftBits, score_many
+from meshmark.core.statistics import MatchScore, SoftBits, row_scores, score_many
 
 DEFAULT_COLLUDERS = 4
 SINGLE_SHARE = 0.5  # the single-owner score's share of a candidate's false-alarm budget
@@ -107,15 +107,19 @@ def owner_scores(
         # reading itself (no sign survives, so s_C = 0 and gamma = 0), scored as the single owner
         # was, and corrected by a factor at least the single score's: none can be lower.
         return best
-    factor = hypothesis_factor(tries, len(expected), colluders, 2)
-    for k in range(2, top + 1):
-        for rows, others in colluder_groups(single, k):
-            scores = score_many(residual(soft, expected, others), expected[rows], 1)
-            names = tuple(owners[i] for i in others)
-            for j, s in zip(rows, scores, strict=True):
-                s = replace(_corrected(s, factor), colluders=names)
-                if s.log10_false_alarm < best[j].log10_false_alarm:
-                    best[j] = s
+    # Every residual of every k scored in one batch (the tails in one compiled pass), then
+    # taken in the order the hypotheses are listed; a MatchScore is made only for a score
+    # that replaces an owner's best (bitwise what _corrected and replace give).
+    groups = [g for k in range(2, top + 1) for g in colluder_groups(single, k)]
+    rows_scored = row_scores(
+        [(residual(soft, expected, others), expected[rows]) for rows, others in groups], 1
+    )
+    shift = float(np.log10(max(hypothesis_factor(tries, len(expected), colluders, 2), 1.0)))
+    for (rows, others), scored in zip(groups, rows_scored, strict=True):
+        for i, j in enumerate(rows):
+            log_p = min(float(scored.log_p[i]) + shift, 0.0)
+            if log_p < best[j].log10_false_alarm:
+                best[j] = scored.score(i, log_p, tuple(owners[o] for o in others))
     return best
 
 
