@@ -163,7 +163,8 @@ def row_scores(
     for (n, k, q, A, erasures), tail in zip(parts, tails, strict=True):
         with np.errstate(divide="ignore"):
             at_A = np.log10(np.minimum(tail, 1.0))  # log10_weighted_tails(q)[A]
-        log_soft = np.where(10.0**at_A >= TINY_TAIL, at_A, log10_hoeffding(q, A))
+        exact = 10.0**at_A >= TINY_TAIL
+        log_soft = at_A if exact.all() else np.where(exact, at_A, log10_hoeffding(q, A))
         log_p = np.minimum(log_soft + math.log10(max(n_candidates, 1)), 0.0)
         out.append(RowScores(n, k, erasures, log_p))
     return out

@@ -126,3 +126,17 @@ def test_batched_scores_bitwise_the_whole_tail(n_bits: int) -> None:
         q = st.quantised_weights(soft.z)
         A = (soft.bits[None, :] == expected).astype(np.int64) @ q
         assert np.any(10.0 ** st.log10_weighted_tails(q)[A] < st.TINY_TAIL)
+
+
+def test_swapping_pmf_is_bitwise_the_in_place_one() -> None:
+    from meshmark.core import kernels
+    from meshmark.core.statistics import quantised_weights
+
+    rng = np.random.default_rng(5)
+    for n in (1, 8, 64, 256, 1024):
+        for scale in (0.01, 1.0, 3.0):
+            q = quantised_weights(rng.normal(size=n) * scale)
+            q[rng.random(n) < 0.1] = 0
+            total = int(q.sum())
+            got = kernels._pmf_swapping(q, np.zeros(total + 1), np.zeros(total + 1))
+            assert np.array_equal(got, kernels.weighted_pmf(q))

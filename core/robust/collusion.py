@@ -55,14 +55,17 @@ def _signs(soft: SoftBits, expected: np.ndarray) -> np.ndarray:
     return signs
 
 
-def residual(soft: SoftBits, expected: np.ndarray, others: list[int]) -> SoftBits:
+def residual(
+    soft: SoftBits, expected: np.ndarray, others: list[int], signs: np.ndarray | None = None
+) -> SoftBits:
     """The reading less what the owners ``others`` (rows of ``expected``) explain: ``z - gamma
     s_C``, s_C the sum of their codewords' signs and ``gamma`` >= 0 its least-squares weight in
-    ``z`` (what :func:`owner_scores` compares an owner with under that hypothesis)."""
+    ``z`` (what :func:`owner_scores` compares an owner with under that hypothesis). ``signs``:
+    every row's signs (0 where erased), if the caller made them."""
     expected = np.atleast_2d(np.asarray(expected, bool))
     if not others:
         return soft
-    s_c = _signs(soft, expected)[others].sum(axis=0)
+    s_c = (_signs(soft, expected) if signs is None else signs)[others].sum(axis=0)
     norm = float(s_c @ s_c)
     gamma = max(float(soft.z @ s_c) / norm, 0.0) if norm > 0 else 0.0
     return SoftBits(soft.z - gamma * s_c, soft.erased, soft.carriers)
@@ -111,8 +114,9 @@ def owner_scores(
     # taken in the order the hypotheses are listed; a MatchScore is made only for a score
     # that replaces an owner's best (bitwise what _corrected and replace give).
     groups = [g for k in range(2, top + 1) for g in colluder_groups(single, k)]
+    signs = _signs(soft, expected)
     rows_scored = row_scores(
-        [(residual(soft, expected, others), expected[rows]) for rows, others in groups], 1
+        [(residual(soft, expected, others, signs), expected[rows]) for rows, others in groups], 1
     )
     shift = float(np.log10(max(hypothesis_factor(tries, len(expected), colluders, 2), 1.0)))
     for (rows, others), scored in zip(groups, rows_scored, strict=True):
