@@ -59,6 +59,10 @@ TREND_ROUNDS = 4  # EM rounds of the trend's coefficient
 TREND_PENALTY = 0.5  # BIC: the trend fit must gain 0.5 log(cells) of log-likelihood
 TREND_GAIN = 0.5  # and explain at least half the spread (see cell_llr)
 Z_SCALE = 0.5  # z = LLR / 2: the clip of statistics.SOFT_WEIGHT_CLIP then sits at P(error) ~ 0.2 %
+# The mixture's constant logs, made once (the same numpy scalars the expressions gave)
+_LOG_HALF = np.log(0.5)
+_LOG_INLIER = np.log1p(-OUTLIER)
+_LOG_OUTLIER = np.log(OUTLIER / OUTLIER_WIDTH)
 
 
 def offsets_param(S0: np.ndarray) -> dict:
@@ -129,9 +133,12 @@ def cell_llr(
     return out
 
 
-def _fit(x, half, area, floor: float, rounds: int = SIGMA_ROUNDS) -> tuple[float, float]:
+def _fit(
+    x, half, area, floor: float, rounds: int = SIGMA_ROUNDS, likelihood: bool = True
+) -> tuple[float, float]:
     """(sigma^2, log-likelihood) of the mixture for the cells' ``x`` (see the module
-    docstring)."""
+    docstring); without ``likelihood`` the second is nan (not computed: the trend's inner
+    fits use sigma^2 alone)."""
     beyond = (x**2 - half**2) * area  # spread beyond the two hypotheses
     nearer = (np.abs(x) - np.abs(half)) ** 2 * area  # distance to the nearer one
     # robust start (medians of chi-square(1): 0.455), then responsibility-weighted means
@@ -142,7 +149,7 @@ def _fit(x, half, area, floor: float, rounds: int = SIGMA_ROUNDS) -> tuple[float
         sigma2 = max(
             float(np.sum(resp * beyond)) / total, float(np.sum(resp * nearer)) / total, floor
         )
-    return sigma2, _log_likelihood(x, half, sigma2 / area)
+    return sigma2, (_log_likelihood(x, half, sigma2 / area) if likelihood else float("nan"))
 
 
 def _fit_trend(x, half, area, floor: float, b) -> tuple[float, float, float]:
@@ -158,22 +165,22 @@ def _fit_trend(x, half, area, floor: float, b) -> tuple[float, float, float]:
         weight = area * np.clip(1.0 - (r / (4.685 * scale)) ** 2, 0.0, None) ** 2
         if not np.any(weight > 0):
             weight = area.copy()
-    sigma2 = _fit(x - alpha * b, half, area, floor)[0]
+    sigma2 = _fit(x - alpha * b, half, area, floor, likelihood=False)[0]
     for _ in range(TREND_ROUNDS):
         p0, p1, inlier = _responsibilities(x - alpha * b, half, sigma2 / area)
         w = area * (inlier + (1.0 - inlier) / OUTLIER_WIDTH**2)
         m = (p1 - p0) * half  # the mark's expected value in each cell
         alpha = float(np.sum(w * b * (x - m)) / max(float(np.sum(w * b * b)), 1e-300))
-        sigma2 = _fit(x - alpha * b, half, area, floor)[0]
+        sigma2 = _fit(x - alpha * b, half, area, floor, likelihood=False)[0]
     return alpha, sigma2, _log_likelihood(x - alpha * b, half, sigma2 / area)
 
 
 def _responsibilities(x, half, var) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Each cell's probability of reading bit 0, bit 1 (both inliers) and of being an inlier."""
     l0, l1, lo = _log_densities(x, half, var)
-    total = np.logaddexp(np.logaddexp(l0, l1) + np.log(0.5), lo)
-    p0 = np.exp(l0 + np.log(0.5) - total)
-    p1 = np.exp(l1 + np.log(0.5) - total)
+    total = np.logaddexp(np.logaddexp(l0, l1) + _LOG_HALF, lo)
+    p0 = np.exp(l0 + _LOG_HALF - total)
+    p1 = np.exp(l1 + _LOG_HALF - total)
     return p0, p1, p0 + p1
 
 
@@ -181,16 +188,16 @@ def _log_likelihood(x, half, var) -> float:
     """The mixture's log-likelihood of ``x`` with the normalisation (fits of different sigma
     compare)."""
     l0, l1, lo = _log_densities(x, half, var)
-    return float(np.sum(np.logaddexp(np.logaddexp(l0, l1) + np.log(0.5), lo)
+    return float(np.sum(np.logaddexp(np.logaddexp(l0, l1) + _LOG_HALF, lo)
                         - 0.5 * np.log(2.0 * np.pi * var)))  # fmt: skip
 
 
 def _log_densities(x, half, var):
     """Log densities of ``x`` under bit 0, bit 1 (weighted by 1 - OUTLIER) and the outlier
     component (weighted by OUTLIER, OUTLIER_WIDTH times as wide), up to a shared constant."""
-    l0 = np.log1p(-OUTLIER) - 0.5 * (x + half) ** 2 / var
-    l1 = np.log1p(-OUTLIER) - 0.5 * (x - half) ** 2 / var
-    lo = np.log(OUTLIER / OUTLIER_WIDTH) - 0.5 * x**2 / (OUTLIER_WIDTH**2 * var)
+    l0 = _LOG_INLIER - 0.5 * (x + half) ** 2 / var
+    l1 = _LOG_INLIER - 0.5 * (x - half) ** 2 / var
+    lo = _LOG_OUTLIER - 0.5 * x**2 / (OUTLIER_WIDTH**2 * var)
     return l0, l1, lo
 
 
