@@ -118,9 +118,7 @@ def undo_axis_scaling(
         if i == 0 and own is not None:
             total, centre, variance = 1.0, own.origin, own.axis_variance
         else:
-            scaled = V * factors
-            weights = kernels.vertex_areas(faces, kernels.face_areas(scaled, faces), len(V))
-            total, centre, C = kernels.pose_moments(scaled, weights)
+            total, centre, C = kernels.scaled_pose_moments(V, factors, faces)
             variance = np.diag(C).copy()
         if not (total > 0 and np.all(np.isfinite(variance)) and np.all(variance > 0)):
             return None

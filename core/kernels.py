@@ -891,6 +891,26 @@ def _weighted_skew(V, w, c, F, total):
     return s / total
 
 
+@_jit
+def _scaled_pose_moments(V, factors, faces):
+    scaled = np.empty((V.shape[0], 3))
+    for i in range(V.shape[0]):
+        for k in range(3):
+            scaled[i, k] = V[i, k] * factors[k]
+    face_area = np.empty(faces.shape[0])
+    _face_areas(scaled, faces, face_area)
+    weights = np.zeros(V.shape[0])
+    _vertex_areas(faces, face_area, weights)
+    return _weighted_moments(scaled, weights)
+
+
+def scaled_pose_moments(V: np.ndarray, factors: np.ndarray, faces: np.ndarray):
+    """:func:`pose_moments` of ``V * factors`` under its vertex areas (one compiled call for the
+    four passes ``canonical.undo_axis_scaling`` makes per iteration, bitwise theirs)."""
+    return _scaled_pose_moments(_ro(np.asarray(V, np.float64)),
+                                _ro(np.asarray(factors, np.float64)), _ro(faces))  # fmt: skip
+
+
 def pose_moments(V: np.ndarray, w: np.ndarray):
     """(total weight, centroid (3,), covariance (3, 3)) of ``V`` under ``w`` (canonical_pose's)."""
     return _weighted_moments(_ro(np.asarray(V, np.float64)), _ro(np.asarray(w, np.float64)))

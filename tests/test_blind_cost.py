@@ -140,3 +140,19 @@ def test_swapping_pmf_is_bitwise_the_in_place_one() -> None:
             total = int(q.sum())
             got = kernels._pmf_swapping(q, np.zeros(total + 1), np.zeros(total + 1))
             assert np.array_equal(got, kernels.weighted_pmf(q))
+
+
+def test_scaled_pose_moments_bitwise_the_four_passes() -> None:
+    from meshmark.core import kernels
+    from meshmark.testing.shapes import blob, rounded_box
+
+    for mesh in (blob(4, seed=2), rounded_box(4, exponent=5.0)):
+        V = np.ascontiguousarray(mesh.vertices, np.float64)
+        faces = np.ascontiguousarray(mesh.faces)
+        for factors in (np.ones(3), np.array([1.3, 0.7, 1.01]), np.array([0.2, 5.0, 1 + 1e-9])):
+            scaled = V * factors
+            weights = kernels.vertex_areas(faces, kernels.face_areas(scaled, faces), len(V))
+            total, centre, C = kernels.pose_moments(scaled, weights)
+            got_total, got_centre, got_C = kernels.scaled_pose_moments(V, factors, faces)
+            assert got_total == total
+            assert np.array_equal(got_centre, centre) and np.array_equal(got_C, C)
