@@ -1064,7 +1064,7 @@ def weighted_pmf(q: np.ndarray) -> np.ndarray:
 def _pmf_swapping(q, a, b):
     # _weighted_pmf's values, each the same one operation on the same two old values, written
     # into the other of two zeroed buffers through slices: the loop carries no dependence and
-    # has no index to wrap, so it vectorises (about 5x faster; bitwise, tests/test_blind_cost.py)
+    # has no index to wrap, so it vectorises (bench/scan/BLIND_COST.md; bitwise: the tests)
     cur, nxt = a, b
     cur[0] = 1.0
     top = 0
