@@ -891,6 +891,26 @@ def _weighted_skew(V, w, c, F, total):
     return s / total
 
 
+@_jit
+def _scaled_pose_moments(V, factors, faces):
+    scaled = np.empty((V.shape[0], 3))
+    for i in range(V.shape[0]):
+        for k in range(3):
+            scaled[i, k] = V[i, k] * factors[k]
+    face_area = np.empty(faces.shape[0])
+    _face_areas(scaled, faces, face_area)
+    weights = np.zeros(V.shape[0])
+    _vertex_areas(faces, face_area, weights)
+    return _weighted_moments(scaled, weights)
+
+
+def scaled_pose_moments(V: np.ndarray, factors: np.ndarray, faces: np.ndarray):
+    """:func:`pose_moments` of ``V * factors`` under its vertex areas (one compiled call for the
+    four passes ``canonical.undo_axis_scaling`` makes per iteration, bitwise theirs)."""
+    return _scaled_pose_moments(_ro(np.asarray(V, np.float64)),
+                                _ro(np.asarray(factors, np.float64)), _ro(faces))  # fmt: skip
+
+
 def pose_moments(V: np.ndarray, w: np.ndarray):
     """(total weight, centroid (3,), covariance (3, 3)) of ``V`` under ``w`` (canonical_pose's)."""
     return _weighted_moments(_ro(np.asarray(V, np.float64)), _ro(np.asarray(w, np.float64)))
@@ -1041,6 +1061,65 @@ def weighted_pmf(q: np.ndarray) -> np.ndarray:
     out = np.zeros(int(q[q > 0].sum()) + 1)
     _weighted_pmf(_ro(q), out)
     return out
+
+
+@_jit
+def _pmf_swapping(q, a, b):
+    # _weighted_pmf's values, each the same one operation on the same two old values, written
+    # into the other of two zeroed buffers through slices: the loop carries no dependence and
+    # has no index to wrap, so it vectorises (bench/scan/BLIND_COST.md; bitwise: the tests)
+    cur, nxt = a, b
+    cur[0] = 1.0
+    top = 0
+    for i in range(q.shape[0]):
+        qi = q[i]
+        if qi <= 0:
+            continue
+        for x in range(qi):
+            nxt[x] = 0.5 * cur[x]  # beyond top cur is still 0: buffers are written upwards
+        low, high, out = cur[: top + 1], cur[qi : top + qi + 1], nxt[qi : top + qi + 1]
+        for x in range(top + 1):
+            out[x] = 0.5 * (high[x] + low[x])
+        top += qi
+        cur, nxt = nxt, cur
+    return cur
+
+
+@_jit
+def _tails_at(q, q_starts, A, a_starts, out):
+    for g in range(q_starts.shape[0] - 1):
+        qg = q[q_starts[g]:q_starts[g + 1]]
+        total = 0
+        for i in range(qg.shape[0]):
+            if qg[i] > 0:
+                total += qg[i]
+        pmf = _pmf_swapping(qg, np.zeros(total + 1), np.zeros(total + 1))
+        lowest = total
+        for j in range(a_starts[g], a_starts[g + 1]):
+            lowest = min(lowest, A[j])
+        tail = np.empty(total + 1)  # np.cumsum(pmf[::-1])[::-1] from the top down to lowest
+        acc = pmf[total]
+        tail[total] = acc
+        for a in range(total - 1, lowest - 1, -1):
+            acc = acc + pmf[a]
+            tail[a] = acc
+        for j in range(a_starts[g], a_starts[g + 1]):
+            out[j] = tail[A[j]]
+
+
+def tails_at(qs: list[np.ndarray], As: list[np.ndarray]) -> list[np.ndarray]:
+    """For each (q, A) pair: P(sum_i q_i B_i >= a) at every a of A (0 <= a <= sum q), bitwise
+    ``np.cumsum(weighted_pmf(q)[::-1])[::-1][A]``, every pair in one compiled call (a reading
+    is scored against several residuals: collusion.owner_scores)."""
+    q_starts = np.zeros(len(qs) + 1, np.int64)
+    q_starts[1:] = np.cumsum([len(q) for q in qs])
+    a_starts = np.zeros(len(As) + 1, np.int64)
+    a_starts[1:] = np.cumsum([len(a) for a in As])
+    q = np.concatenate(qs).astype(np.int64) if qs else np.zeros(0, np.int64)
+    A = np.concatenate(As).astype(np.int64) if As else np.zeros(0, np.int64)
+    out = np.empty(len(A))
+    _tails_at(_ro(q), _ro(q_starts), _ro(A), _ro(a_starts), out)
+    return np.split(out, a_starts[1:-1])
 
 
 def umbrella_smooth(u: np.ndarray, faces: np.ndarray, steps: int, lam: float) -> np.ndarray:
