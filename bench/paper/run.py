@@ -9,6 +9,7 @@ probability of the true owner against the best of 20 wrong owners (api.detect, 2
     python bench/paper/run.py                 # everything (writes bench/paper/RESULTS.md + PNG)
     python bench/paper/run.py --quick         # bunny, 256 bits, a few attacks, no files written
     python bench/paper/run.py --models bunny --bits 256 --profiles robust
+    python bench/paper/run.py --profiles robust --displacement window   # keys of another layout
 """
 
 from __future__ import annotations
@@ -240,7 +241,9 @@ def apply_attack(mesh, steps):
 # One job: one model x payload x profile
 
 
-def run_job(model: str, n_bits: int, profile: str, attack_ids: list[str]) -> dict:
+def run_job(
+    model: str, n_bits: int, profile: str, attack_ids: list[str], displacement: str | None = None
+) -> dict:
     from meshmark.core import api
     from meshmark.core.errors import MeshmarkError
     from meshmark.core.hashing import owner_codeword
@@ -258,8 +261,13 @@ def run_job(model: str, n_bits: int, profile: str, attack_ids: list[str]) -> dic
         analysis = api.analyze(mesh, profile)
         out["t_analyze"] = time.perf_counter() - t
         t = time.perf_counter()
+        params = {"displacement": displacement} if displacement and profile == "robust" else None
         key = api.create_key(
-            analysis, n_bits, secret=_secret(model, n_bits, profile), target_snr_db=target
+            analysis,
+            n_bits,
+            secret=_secret(model, n_bits, profile),
+            params=params,
+            target_snr_db=target,
         )
         out["t_key"] = time.perf_counter() - t
     except MeshmarkError as e:
@@ -361,6 +369,11 @@ def render(results: dict, args, attack_ids: list[str], wall: float, header: dict
         f"owner codeword `owner_codeword(secret, '{CODEWORD_OWNER}', n_bits)` (a keyed random "
         "codeword) embedded with `api.embed`; fixed secrets (SHA-256 of model/bits/profile), "
         f"noise seed {NOISE_SEED}, crop along +x (the low-x side is removed)."
+    )
+    L.append(
+        "- robust keys' displacement layout (key schema 4, `core/robust/layout.py`): "
+        + (f"`{args.displacement}` (`--displacement`)" if getattr(args, "displacement", None)
+           else "the product's default for new keys")
     )
     L.append(
         "- **detection ratio** = blind bit accuracy of `api.extract` on the attacked copy, "
@@ -659,6 +672,12 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     ap.add_argument(
+        "--displacement",
+        default=None,
+        choices=("window", "normal", "matched"),
+        help="robust keys' displacement layout (default: the product's default for new keys)",
+    )
+    ap.add_argument(
         "--out",
         default=None,
         help="results markdown (default bench/paper/RESULTS.md; none with --quick)",
@@ -699,6 +718,7 @@ def main(argv=None) -> int:
         header, wall = saved["header"], saved["wall"]
         for k in ("models", "bits", "profiles", "jobs"):
             setattr(args, k, saved["args"][k])
+        args.displacement = saved["args"].get("displacement")
         attack_ids = saved["args"]["attack_ids"]
         results = {}
         for name, v in saved["results"].items():
@@ -722,7 +742,10 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     results: dict = {}
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
-        futs = {pool.submit(run_job, m, b, p, attack_ids): (m, b, p) for m, b, p in jobs}
+        futs = {
+            pool.submit(run_job, m, b, p, attack_ids, args.displacement): (m, b, p)
+            for m, b, p in jobs
+        }
         for fut in as_completed(futs):
             m, b, p = futs[fut]
             j = fut.result()
@@ -755,6 +778,7 @@ def main(argv=None) -> int:
                 "bits": args.bits,
                 "profiles": args.profiles,
                 "jobs": args.jobs,
+                "displacement": args.displacement,
                 "attack_ids": attack_ids,
             },
             "results": {f"{m}/{b}/{p}": v for (m, b, p), v in sorted(results.items())},
