@@ -70,6 +70,7 @@ ATTACKS_256 = ["none", "collusion 2", "collusion 3", "collusion 4"]
 # what decides the marked copies: a change here invalidates the cache
 EMBED_SOURCES = [
     "core/robust/embedding.py",
+    "core/robust/layout.py",  # the displacement layout (its default decides new keys' copies)
     "core/robust/key.py",
     "core/robust/cells.py",
     "core/robust/analysis.py",
