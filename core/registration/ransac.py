@@ -194,10 +194,11 @@ def _ratios_within(P, Q, suspect_index, min_side, lo, hi):  # pragma: no cover -
     """Dr / Ds (Ds, Dr: the pair's lengths in ``P`` and ``Q``) of the valid pairs (distinct
     suspect keypoints, Dr >= min_side, Ds > 0) whose ratio lies in [lo, hi] (tested as
     lo * Ds <= Dr <= hi * Ds: the caller's margin covers the rounding), each pair twice as in
-    the full (m, m) matrices; one triangle, a row at a time, no matrix kept."""
+    the full (m, m) matrices; one triangle, a row at a time, no matrix kept. The test is
+    branch-free (every pair written, the count advanced only for those that pass)."""
     m = P.shape[0]
     PT, QT = np.ascontiguousarray(P.T), np.ascontiguousarray(Q.T)
-    out = np.empty(m * (m - 1))
+    out = np.empty(m * (m - 1) + 2)
     ds = np.empty(m)
     dr = np.empty(m)
     n = 0
@@ -208,18 +209,19 @@ def _ratios_within(P, Q, suspect_index, min_side, lo, hi):  # pragma: no cover -
         for j in range(i + 1, m):
             s = ds[j]
             r = dr[j]
-            if r >= min_side and s > 0 and lo * s <= r <= hi * s and suspect_index[j] != k:
-                x = r / s
-                out[n] = x
-                out[n + 1] = x
-                n += 2
+            ok = (r >= min_side) & (s > 0) & (lo * s <= r) & (r <= hi * s) & (suspect_index[j] != k)
+            x = r / s if s > 0 else 0.0
+            out[n] = x
+            out[n + 1] = x
+            n += 2 * ok
     return out[:n]
 
 
 @_jit
 def _compatible(P, Q, suspect_index, min_side, scale, eps):  # pragma: no cover - compiled
     """(m, m) the valid pairs whose lengths agree at ``scale`` within ``eps``
-    (``|Dr - scale * Ds| < eps``), and each row's count; one triangle, a row at a time."""
+    (``|Dr - scale * Ds| < eps``), and each row's count; one triangle, a row at a time, the
+    test branch-free."""
     m = P.shape[0]
     out = np.zeros((m, m), np.bool_)
     degree = np.zeros(m, np.int64)
@@ -230,15 +232,52 @@ def _compatible(P, Q, suspect_index, min_side, scale, eps):  # pragma: no cover 
         _row_lengths(PT, i, ds)
         _row_lengths(QT, i, dr)
         k = suspect_index[i]
+        row = 0
         for j in range(i + 1, m):
             s = ds[j]
             r = dr[j]
-            if r >= min_side and s > 0 and np.abs(r - scale * s) < eps and suspect_index[j] != k:
-                out[i, j] = True
+            ok = ((r >= min_side) & (s > 0) & (np.abs(r - scale * s) < eps)
+                  & (suspect_index[j] != k))  # fmt: skip
+            out[i, j] = ok
+            row += ok
+        degree[i] += row
+        for j in range(i + 1, m):
+            if out[i, j]:
                 out[j, i] = True
-                degree[i] += 1
                 degree[j] += 1
     return out, degree
+
+
+@_jit
+def _draw_pairs(compatible, a, draws_b, draws_c):  # pragma: no cover - compiled
+    """Per trial t: b = argmax(draws_b[t] * compatible[a[t]]), c = argmax(draws_c[t] *
+    (compatible[a[t]] & compatible[b])) (numpy's argmax: the first maximum), and whether the
+    triple is mutually compatible; the products' values without making them."""
+    T, m = draws_b.shape
+    b = np.zeros(T, np.int64)
+    c = np.zeros(T, np.int64)
+    ok = np.zeros(T, np.bool_)
+    for t in range(T):
+        ra = compatible[a[t]]
+        best = draws_b[t, 0] * ra[0]
+        at = 0
+        for j in range(1, m):
+            v = draws_b[t, j] * ra[j]
+            if v > best:
+                best = v
+                at = j
+        b[t] = at
+        rb = compatible[at]
+        best = draws_c[t, 0] * (ra[0] & rb[0])
+        at2 = 0
+        for j in range(1, m):
+            v = draws_c[t, j] * (ra[j] & rb[j])
+            if v > best:
+                best = v
+                at2 = j
+        c[t] = at2
+        ok[t] = ra[at] & ra[at2] & rb[at2]
+    return b, c, ok
 
 
 def scale_peaks(
@@ -309,10 +348,9 @@ def ransac(
         if len(seeds) == 0:
             continue
         a = rng.choice(seeds, trials)
-        b = np.argmax(rng.random((trials, m)) * compatible[a], axis=1)
-        both = compatible[a] & compatible[b]
-        c = np.argmax(rng.random((trials, m)) * both, axis=1)
-        ok = compatible[a, b] & both[np.arange(trials), c]
+        draws_b = rng.random((trials, m))
+        draws_c = rng.random((trials, m))
+        b, c, ok = _draw_pairs(compatible, a, draws_b, draws_c)
         if not np.any(ok):
             continue
         idx = np.unique(np.column_stack([a, b, c])[ok], axis=0)
