@@ -160,8 +160,9 @@ def _correspondences_with_a_true_similarity(seed, m, widened):
     ("seed", "m", "widened"), [(0, 60, False), (1, 250, False), (2, 200, True)]
 )
 def test_compiled_scale_peaks_and_compatible_pairs_are_the_matrix_codes(seed, m, widened):
-    """The pair passes computed one triangle at a time, lengths on the fly, give the peaks and
-    the compatible pairs the full (m, m) matrices gave, and RANSAC finds the planted scale."""
+    """The pair passes computed one triangle at a time, lengths on the fly (the suspect side's
+    once per base pair when the correspondences are widened), give the peaks and the
+    compatible pairs the full (m, m) matrices gave, and RANSAC finds the planted scale."""
     P, Q, index, scale = _correspondences_with_a_true_similarity(seed, m, widened)
     Ds, Dr = ransac._distances(P), ransac._distances(Q)
     min_side = 0.2
@@ -170,12 +171,15 @@ def test_compiled_scale_peaks_and_compatible_pairs_are_the_matrix_codes(seed, m,
     peaks = ransac.scale_peaks(P, Q, index, min_side, expected, tolerance)
     assert peaks == _scale_peaks_numpy(Ds, Dr, valid, expected, tolerance)
     assert peaks and abs(np.log(peaks[0] / scale)) < 2 * ransac.RATIO_BIN
+    period = ransac._period(P, index)
+    assert period == (m if widened else len(P))
     for peak in peaks:
-        compatible, degree = ransac._compatible(P, Q, index, min_side, peak, 0.05)
         plain = valid & (np.abs(Dr - peak * Ds) < 0.05)
         assert plain.any()
-        assert np.array_equal(compatible, plain)
-        assert np.array_equal(degree, plain.sum(axis=1))
+        for rows in {period, len(P)}:  # the tiled lengths (shared once per base pair) and not
+            compatible, degree = ransac._compatible(P, Q, index, min_side, peak, 0.05, rows)
+            assert np.array_equal(compatible, plain)
+            assert np.array_equal(degree, plain.sum(axis=1))
     hyps = ransac.ransac(P, Q, index, expected, tolerance, 0.05, min_side, seed=seed)
     assert hyps and abs(hyps[0].scale / scale - 1) < 1e-6
 

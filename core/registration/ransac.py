@@ -190,7 +190,36 @@ def _row_lengths(PT, i, out):  # pragma: no cover - compiled
 
 
 @_jit
-def _ratios_within(P, Q, suspect_index, min_side, lo, hi):  # pragma: no cover - compiled
+def _base_lengths(PT, period):  # pragma: no cover - compiled
+    """(period, period) the lengths between the first ``period`` rows of ``PT`` (= P.T), with
+    :func:`_row_lengths`' arithmetic: a pair's length in a tiled ``P`` (rows repeating every
+    ``period``) is its base rows' one, bit for bit (a - b and b - a differ only in sign)."""
+    D = np.zeros((period, period))
+    row = np.empty(PT.shape[1])
+    for i in range(period):
+        _row_lengths(PT[:, :period], i, row)
+        for j in range(i + 1, period):
+            D[i, j] = row[j]
+            D[j, i] = row[j]
+    return D
+
+
+@_jit
+def _tiled_row(base, i, period, out):  # pragma: no cover - compiled
+    """out[j] = |P[i] - P[j]| for j > i from the base lengths of a ``P`` tiled every
+    ``period`` rows (:func:`_base_lengths`)."""
+    m = out.shape[0]
+    b = base[i % period]
+    j = i + 1
+    while j < m:
+        start = j % period
+        stop = min(period, start + m - j)
+        out[j : j + stop - start] = b[start:stop]
+        j += stop - start
+
+
+@_jit
+def _ratios_within(P, Q, suspect_index, min_side, lo, hi, period):  # pragma: no cover - compiled
     """Dr / Ds (Ds, Dr: the pair's lengths in ``P`` and ``Q``) of the valid pairs (distinct
     suspect keypoints, Dr >= min_side, Ds > 0) whose ratio lies in [lo, hi] (tested as
     lo * Ds <= Dr <= hi * Ds: the caller's margin covers the rounding), each pair twice as in
@@ -202,9 +231,14 @@ def _ratios_within(P, Q, suspect_index, min_side, lo, hi):  # pragma: no cover -
     ds = np.empty(m)
     dr = np.empty(m)
     n = 0
+    tiled = period < m
+    base = _base_lengths(PT, period if tiled else 1)
     for i in range(m):
-        _row_lengths(PT, i, ds)
         _row_lengths(QT, i, dr)
+        if tiled:
+            _tiled_row(base, i, period, ds)
+        else:
+            _row_lengths(PT, i, ds)
         k = suspect_index[i]
         for j in range(i + 1, m):
             s = ds[j]
@@ -218,7 +252,7 @@ def _ratios_within(P, Q, suspect_index, min_side, lo, hi):  # pragma: no cover -
 
 
 @_jit
-def _compatible(P, Q, suspect_index, min_side, scale, eps):  # pragma: no cover - compiled
+def _compatible(P, Q, suspect_index, min_side, scale, eps, period):  # pragma: no cover - compiled
     """(m, m) the valid pairs whose lengths agree at ``scale`` within ``eps``
     (``|Dr - scale * Ds| < eps``), and each row's count; one triangle, a row at a time, the
     test branch-free."""
@@ -228,9 +262,14 @@ def _compatible(P, Q, suspect_index, min_side, scale, eps):  # pragma: no cover 
     PT, QT = np.ascontiguousarray(P.T), np.ascontiguousarray(Q.T)
     ds = np.empty(m)
     dr = np.empty(m)
+    tiled = period < m
+    base = _base_lengths(PT, period if tiled else 1)
     for i in range(m):
-        _row_lengths(PT, i, ds)
         _row_lengths(QT, i, dr)
+        if tiled:
+            _tiled_row(base, i, period, ds)
+        else:
+            _row_lengths(PT, i, ds)
         k = suspect_index[i]
         row = 0
         for j in range(i + 1, m):
@@ -280,6 +319,17 @@ def _draw_pairs(compatible, a, draws_b, draws_c):  # pragma: no cover - compiled
     return b, c, ok
 
 
+def _period(P: np.ndarray, index: np.ndarray) -> int:
+    """The least number of rows after which ``P`` and ``index`` repeat exactly (the widened
+    correspondences of a symmetric reference, :func:`symmetric.widen`, repeat their suspect
+    side once per rotation); ``len(P)`` when they do not."""
+    m = len(P)
+    for k in np.flatnonzero(index[1:] == index[0]) + 1 if m else ():
+        if m % k == 0 and np.array_equal(index[k:], index[:-k]) and np.array_equal(P[k:], P[:-k]):
+            return int(k)
+    return m
+
+
 def scale_peaks(
     P: np.ndarray,
     Q: np.ndarray,
@@ -297,7 +347,7 @@ def scale_peaks(
     lo = expected / tolerance * (1.0 - 1e-9)
     hi = expected * tolerance * (1.0 + 1e-9)
     index = np.ascontiguousarray(suspect_index, np.int64)
-    near = _ratios_within(P, Q, index, float(min_side), lo, hi)
+    near = _ratios_within(P, Q, index, float(min_side), lo, hi, _period(P, index))
     ratio = np.log(near) - np.log(expected)
     ratio = ratio[np.abs(ratio) <= np.log(tolerance)]
     if len(ratio) == 0:
@@ -341,8 +391,10 @@ def ransac(
     index = np.ascontiguousarray(suspect_index, np.int64)
     rng = np.random.default_rng(seed)
     out: list[Hypothesis] = []
+    period = _period(P, index)
     for scale in scale_peaks(P, Q, index, min_side, expected_scale, scale_tolerance):
-        compatible, degree = _compatible(P, Q, index, float(min_side), float(scale), float(eps))
+        compatible, degree = _compatible(P, Q, index, float(min_side), float(scale), float(eps),
+                                         period)  # fmt: skip
         seeds = np.argsort(-degree, kind="stable")[:SEEDS]
         seeds = seeds[degree[seeds] >= 2]
         if len(seeds) == 0:
