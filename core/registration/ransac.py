@@ -222,12 +222,12 @@ def _tiled_row(base, i, period, out):  # pragma: no cover - compiled
 def _ratios_within(P, Q, suspect_index, min_side, lo, hi, period):  # pragma: no cover - compiled
     """Dr / Ds (Ds, Dr: the pair's lengths in ``P`` and ``Q``) of the valid pairs (distinct
     suspect keypoints, Dr >= min_side, Ds > 0) whose ratio lies in [lo, hi] (tested as
-    lo * Ds <= Dr <= hi * Ds: the caller's margin covers the rounding), each pair twice as in
-    the full (m, m) matrices; one triangle, a row at a time, no matrix kept. The test is
-    branch-free (every pair written, the count advanced only for those that pass)."""
+    lo * Ds <= Dr <= hi * Ds: the caller's margin covers the rounding), each pair once (the
+    full (m, m) matrices hold it twice); one triangle, a row at a time, no matrix kept. The
+    test is branch-free (every pair written, the count advanced only for those that pass)."""
     m = P.shape[0]
     PT, QT = np.ascontiguousarray(P.T), np.ascontiguousarray(Q.T)
-    out = np.empty(m * (m - 1) + 2)
+    out = np.empty(m * (m - 1) // 2 + 1)
     ds = np.empty(m)
     dr = np.empty(m)
     n = 0
@@ -244,10 +244,8 @@ def _ratios_within(P, Q, suspect_index, min_side, lo, hi, period):  # pragma: no
             s = ds[j]
             r = dr[j]
             ok = (r >= min_side) & (s > 0) & (lo * s <= r) & (r <= hi * s) & (suspect_index[j] != k)
-            x = r / s if s > 0 else 0.0
-            out[n] = x
-            out[n + 1] = x
-            n += 2 * ok
+            out[n] = r / s if s > 0 else 0.0
+            n += ok
     return out[:n]
 
 
@@ -354,6 +352,7 @@ def scale_peaks(
         return []
     bins = max(3, int(np.ceil(2 * np.log(tolerance) / RATIO_BIN)))
     hist, edges = np.histogram(ratio, bins=bins, range=(-np.log(tolerance), np.log(tolerance)))
+    hist *= 2  # each pair counted twice, as in the (m, m) matrices
     smooth = np.convolve(hist, np.ones(3), mode="same")
     level = float(np.median(smooth))
     out: list[float] = []
