@@ -190,55 +190,142 @@ def _row_lengths(PT, i, out):  # pragma: no cover - compiled
 
 
 @_jit
-def _ratios_within(P, Q, suspect_index, min_side, lo, hi):  # pragma: no cover - compiled
+def _base_lengths(PT, period):  # pragma: no cover - compiled
+    """(period, period) the lengths between the first ``period`` rows of ``PT`` (= P.T), with
+    :func:`_row_lengths`' arithmetic: a pair's length in a tiled ``P`` (rows repeating every
+    ``period``) is its base rows' one, bit for bit (a - b and b - a differ only in sign)."""
+    D = np.zeros((period, period))
+    row = np.empty(PT.shape[1])
+    for i in range(period):
+        _row_lengths(PT[:, :period], i, row)
+        for j in range(i + 1, period):
+            D[i, j] = row[j]
+            D[j, i] = row[j]
+    return D
+
+
+@_jit
+def _tiled_row(base, i, period, out):  # pragma: no cover - compiled
+    """out[j] = |P[i] - P[j]| for j > i from the base lengths of a ``P`` tiled every
+    ``period`` rows (:func:`_base_lengths`)."""
+    m = out.shape[0]
+    b = base[i % period]
+    j = i + 1
+    while j < m:
+        start = j % period
+        stop = min(period, start + m - j)
+        out[j : j + stop - start] = b[start:stop]
+        j += stop - start
+
+
+@_jit
+def _ratios_within(P, Q, suspect_index, min_side, lo, hi, period):  # pragma: no cover - compiled
     """Dr / Ds (Ds, Dr: the pair's lengths in ``P`` and ``Q``) of the valid pairs (distinct
     suspect keypoints, Dr >= min_side, Ds > 0) whose ratio lies in [lo, hi] (tested as
-    lo * Ds <= Dr <= hi * Ds: the caller's margin covers the rounding), each pair twice as in
-    the full (m, m) matrices; one triangle, a row at a time, no matrix kept."""
+    lo * Ds <= Dr <= hi * Ds: the caller's margin covers the rounding), each pair once (the
+    full (m, m) matrices hold it twice); one triangle, a row at a time, no matrix kept. The
+    test is branch-free (every pair written, the count advanced only for those that pass)."""
     m = P.shape[0]
     PT, QT = np.ascontiguousarray(P.T), np.ascontiguousarray(Q.T)
-    out = np.empty(m * (m - 1))
+    out = np.empty(m * (m - 1) // 2 + 1)
     ds = np.empty(m)
     dr = np.empty(m)
     n = 0
+    tiled = period < m
+    base = _base_lengths(PT, period if tiled else 1)
     for i in range(m):
-        _row_lengths(PT, i, ds)
         _row_lengths(QT, i, dr)
+        if tiled:
+            _tiled_row(base, i, period, ds)
+        else:
+            _row_lengths(PT, i, ds)
         k = suspect_index[i]
         for j in range(i + 1, m):
             s = ds[j]
             r = dr[j]
-            if r >= min_side and s > 0 and lo * s <= r <= hi * s and suspect_index[j] != k:
-                x = r / s
-                out[n] = x
-                out[n + 1] = x
-                n += 2
+            ok = (r >= min_side) & (s > 0) & (lo * s <= r) & (r <= hi * s) & (suspect_index[j] != k)
+            out[n] = r / s if s > 0 else 0.0
+            n += ok
     return out[:n]
 
 
 @_jit
-def _compatible(P, Q, suspect_index, min_side, scale, eps):  # pragma: no cover - compiled
+def _compatible(P, Q, suspect_index, min_side, scale, eps, period):  # pragma: no cover - compiled
     """(m, m) the valid pairs whose lengths agree at ``scale`` within ``eps``
-    (``|Dr - scale * Ds| < eps``), and each row's count; one triangle, a row at a time."""
+    (``|Dr - scale * Ds| < eps``), and each row's count; one triangle, a row at a time, the
+    test branch-free."""
     m = P.shape[0]
     out = np.zeros((m, m), np.bool_)
     degree = np.zeros(m, np.int64)
     PT, QT = np.ascontiguousarray(P.T), np.ascontiguousarray(Q.T)
     ds = np.empty(m)
     dr = np.empty(m)
+    tiled = period < m
+    base = _base_lengths(PT, period if tiled else 1)
     for i in range(m):
-        _row_lengths(PT, i, ds)
         _row_lengths(QT, i, dr)
+        if tiled:
+            _tiled_row(base, i, period, ds)
+        else:
+            _row_lengths(PT, i, ds)
         k = suspect_index[i]
+        row = 0
         for j in range(i + 1, m):
             s = ds[j]
             r = dr[j]
-            if r >= min_side and s > 0 and np.abs(r - scale * s) < eps and suspect_index[j] != k:
-                out[i, j] = True
+            ok = ((r >= min_side) & (s > 0) & (np.abs(r - scale * s) < eps)
+                  & (suspect_index[j] != k))  # fmt: skip
+            out[i, j] = ok
+            row += ok
+        degree[i] += row
+        for j in range(i + 1, m):
+            if out[i, j]:
                 out[j, i] = True
-                degree[i] += 1
                 degree[j] += 1
     return out, degree
+
+
+@_jit
+def _draw_pairs(compatible, a, draws_b, draws_c):  # pragma: no cover - compiled
+    """Per trial t: b = argmax(draws_b[t] * compatible[a[t]]), c = argmax(draws_c[t] *
+    (compatible[a[t]] & compatible[b])) (numpy's argmax: the first maximum), and whether the
+    triple is mutually compatible; the products' values without making them."""
+    T, m = draws_b.shape
+    b = np.zeros(T, np.int64)
+    c = np.zeros(T, np.int64)
+    ok = np.zeros(T, np.bool_)
+    for t in range(T):
+        ra = compatible[a[t]]
+        best = draws_b[t, 0] * ra[0]
+        at = 0
+        for j in range(1, m):
+            v = draws_b[t, j] * ra[j]
+            if v > best:
+                best = v
+                at = j
+        b[t] = at
+        rb = compatible[at]
+        best = draws_c[t, 0] * (ra[0] & rb[0])
+        at2 = 0
+        for j in range(1, m):
+            v = draws_c[t, j] * (ra[j] & rb[j])
+            if v > best:
+                best = v
+                at2 = j
+        c[t] = at2
+        ok[t] = ra[at] & ra[at2] & rb[at2]
+    return b, c, ok
+
+
+def _period(P: np.ndarray, index: np.ndarray) -> int:
+    """The least number of rows after which ``P`` and ``index`` repeat exactly (the widened
+    correspondences of a symmetric reference, :func:`symmetric.widen`, repeat their suspect
+    side once per rotation); ``len(P)`` when they do not."""
+    m = len(P)
+    for k in np.flatnonzero(index[1:] == index[0]) + 1 if m else ():
+        if m % k == 0 and np.array_equal(index[k:], index[:-k]) and np.array_equal(P[k:], P[:-k]):
+            return int(k)
+    return m
 
 
 def scale_peaks(
@@ -258,13 +345,14 @@ def scale_peaks(
     lo = expected / tolerance * (1.0 - 1e-9)
     hi = expected * tolerance * (1.0 + 1e-9)
     index = np.ascontiguousarray(suspect_index, np.int64)
-    near = _ratios_within(P, Q, index, float(min_side), lo, hi)
+    near = _ratios_within(P, Q, index, float(min_side), lo, hi, _period(P, index))
     ratio = np.log(near) - np.log(expected)
     ratio = ratio[np.abs(ratio) <= np.log(tolerance)]
     if len(ratio) == 0:
         return []
     bins = max(3, int(np.ceil(2 * np.log(tolerance) / RATIO_BIN)))
     hist, edges = np.histogram(ratio, bins=bins, range=(-np.log(tolerance), np.log(tolerance)))
+    hist *= 2  # each pair counted twice, as in the (m, m) matrices
     smooth = np.convolve(hist, np.ones(3), mode="same")
     level = float(np.median(smooth))
     out: list[float] = []
@@ -302,17 +390,18 @@ def ransac(
     index = np.ascontiguousarray(suspect_index, np.int64)
     rng = np.random.default_rng(seed)
     out: list[Hypothesis] = []
+    period = _period(P, index)
     for scale in scale_peaks(P, Q, index, min_side, expected_scale, scale_tolerance):
-        compatible, degree = _compatible(P, Q, index, float(min_side), float(scale), float(eps))
+        compatible, degree = _compatible(P, Q, index, float(min_side), float(scale), float(eps),
+                                         period)  # fmt: skip
         seeds = np.argsort(-degree, kind="stable")[:SEEDS]
         seeds = seeds[degree[seeds] >= 2]
         if len(seeds) == 0:
             continue
         a = rng.choice(seeds, trials)
-        b = np.argmax(rng.random((trials, m)) * compatible[a], axis=1)
-        both = compatible[a] & compatible[b]
-        c = np.argmax(rng.random((trials, m)) * both, axis=1)
-        ok = compatible[a, b] & both[np.arange(trials), c]
+        draws_b = rng.random((trials, m))
+        draws_c = rng.random((trials, m))
+        b, c, ok = _draw_pairs(compatible, a, draws_b, draws_c)
         if not np.any(ok):
             continue
         idx = np.unique(np.column_stack([a, b, c])[ok], axis=0)
