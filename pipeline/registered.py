@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import logging
 import weakref
+from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
@@ -85,15 +86,28 @@ def hypotheses(
     suspect_mesh: Mesh,
     features: registration.SuspectFeatures,
 ) -> list[Hypothesis]:
+    """Every one of :func:`readings`, as a list."""
+    return list(readings(asset_id, reference_bytes, suspect_mesh, features))
+
+
+def readings(
+    asset_id: str,
+    reference_bytes: bytes,
+    suspect_mesh: Mesh,
+    features: registration.SuspectFeatures,
+) -> Iterator[Hypothesis]:
     """The asset's readings of the suspect (:func:`poses`), each the suspect's part on the
     original, in the original's frame, analysed for reading (every vertex kept: vertex indices
-    are the suspect's). A reference this version cannot read raises MeshmarkError (the caller
-    skips the asset); a reading that leaves nothing to analyse is dropped (logged)."""
+    are the suspect's); the alignments as found first, then, computed only if the caller reads
+    on (none of those named an owner), their parts turned onto themselves (:func:`turned`).
+    A reference this version cannot read raises MeshmarkError (the caller skips the asset); a
+    reading that leaves nothing to analyse is dropped (logged)."""
     from meshmark.core import registration
     from meshmark.core.registration import align
 
     reference = registration.Reference.from_bytes(reference_bytes)
     alignments = registration.register(reference, features, max_alignments=REGISTERED)
+    found_on = dict.fromkeys(alignments, features)  # the features each alignment was found on
     if alignments and all(a.rmse > align.MAX_RMSE for a in alignments) or (
         not alignments and looks_noisy(suspect_mesh, features)
     ):  # each passed only on the suspect's roughness, or none and the suspect looks noisy:
@@ -101,14 +115,34 @@ def hypotheses(
         calm = smoothed_features(suspect_mesh, features)
         if calm is not None:
             found = registration.register(reference, calm, max_alignments=REGISTERED)
+            found_on.update(dict.fromkeys(found, calm))
             alignments = merged(reference, alignments, found)
     if not alignments:
         for piece in part_features(suspect_mesh, features):
             alignments = registration.register(reference, piece, max_alignments=REGISTERED)
+            found_on.update(dict.fromkeys(alignments, piece))
             if alignments:
                 break
-    out: list[Hypothesis] = []
-    for i, (alignment, matrix) in enumerate(poses(reference, alignments)):
+    direct = poses(reference, alignments)
+    yield from _analysed(asset_id, suspect_mesh, reference, direct, 0)
+    if not direct or len(direct) >= MAX_ALIGNMENTS:
+        return
+    more = poses(reference, alignments, turned(reference, alignments, found_on))
+    yield from _analysed(asset_id, suspect_mesh, reference, more[len(direct):], len(direct))
+
+
+def _analysed(
+    asset_id: str,
+    suspect_mesh: Mesh,
+    reference: registration.Reference,
+    planned: list[tuple[registration.Alignment, np.ndarray]],
+    first: int,
+) -> Iterator[Hypothesis]:
+    """Each of ``planned`` read: the suspect's part on the original, analysed; numbered from
+    ``first``."""
+    from meshmark.core import registration
+
+    for i, (alignment, matrix) in enumerate(planned, first):
         part = registration.registered_part(suspect_mesh, reference,
                                             replace(alignment, matrix=matrix),
                                             keep_vertices=True)  # fmt: skip
@@ -119,9 +153,7 @@ def hypotheses(
         except MeshmarkError as exc:
             log.info("reading %d of asset %s left nothing to read: %s", i, asset_id, exc)
             continue
-        out.append(Hypothesis(asset_id, i, analysis, float(alignment.overlap),
-                              float(alignment.rmse)))  # fmt: skip
-    return out
+        yield Hypothesis(asset_id, i, analysis, float(alignment.overlap), float(alignment.rmse))
 
 
 _PARTS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -223,13 +255,41 @@ def symmetries(reference: registration.Reference) -> np.ndarray:
     return self_symmetries(reference)
 
 
+def turned(
+    reference: registration.Reference,
+    alignments: list[registration.Alignment],
+    found_on: dict[registration.Alignment, registration.SuspectFeatures],
+) -> list[registration.Alignment]:
+    """Every similarity alignment's part turned onto itself
+    (:func:`meshmark.core.registration.symmetric.part_turns`), refined on the features it was
+    found on and kept if it passes the registration's gates: a nearly symmetric part registers
+    turned over as well as in the true pose, and RANSAC may propose only the wrong one
+    (bench/leaks/SYMMETRIC_PARTS.md). Only accepted alignments are turned, so a suspect that
+    registers nowhere costs nothing more."""
+    from meshmark.core.registration import align, symmetric
+
+    out: list[registration.Alignment] = []
+    for a in alignments:
+        if a.model != "similarity":
+            continue
+        features = found_on[a]
+        for start in symmetric.part_turns(reference, features.sample.points, a.matrix,
+                                          features.sample.normals):  # fmt: skip
+            out += align.refined(reference, features, [(start, False)])  # each apart: turns
+            # near one another would otherwise be refined once, from the first
+    return sorted(out, key=lambda a: -a.coverage)  # read within MAX_ALIGNMENTS, best first
+
+
 def poses(
-    reference: registration.Reference, alignments: list[registration.Alignment]
+    reference: registration.Reference,
+    alignments: list[registration.Alignment],
+    turned: list[registration.Alignment] | tuple = (),
 ) -> list[tuple[registration.Alignment, np.ndarray]]:
     """(alignment, suspect -> original matrix) of every reading: each alignment as found and
     composed with each rotation onto itself, then each axis-scaled alignment composed with each
-    axis map (a stretched box fits as well with its axes swapped); the same pose found twice
-    read once, at most ``MAX_ALIGNMENTS``."""
+    axis map (a stretched box fits as well with its axes swapped), then each of ``turned``
+    (:func:`turned`) and its rotations; the same pose found twice read once, at most
+    ``MAX_ALIGNMENTS``."""
     from meshmark.core.registration.symmetry import is_rigid
 
     S = symmetries(reference)
@@ -240,6 +300,7 @@ def poses(
     out: list[tuple[registration.Alignment, np.ndarray]] = []
     order = [(a, [np.eye(4), *rigid]) for a in alignments]  # every alignment's rotations first
     order += [(a, stretch) for a in alignments if a.model == "axes"]
+    order += [(a, [np.eye(4), *rigid]) for a in turned]
     for alignment, maps in order:
         A = np.asarray(alignment.matrix, np.float64)
         for M in (s @ A for s in maps):

@@ -344,16 +344,18 @@ def _registration_stage(
             key = AssetKey.from_bytes(repo.open_key(sealed_keys[asset_id]))  # never log it
             if key.profile != robust.PROFILE:
                 continue  # the paper profile does not read registered copies (issue 9 #5)
-            found = registered.hypotheses(
+            found = registered.readings(
                 asset_id, repo.open_reference(sealed_references[asset_id]), mesh, features
             )
             scored = owners if only is None else _verify_owners(repo, asset_id, only[1])
             codewords = {o: owner_codeword(key.secret, o, key.n_bits) for o in scored}
-            reads = [
-                (h, robust.detect(h.analysis, key, codewords, stage.n_tests,
-                                  in_original_frame=True))
-                for h in found
-            ]
+            reads = []
+            for h in found:  # until one names an owner: the rest are counted in n_tests anyway
+                reads.append((h, robust.detect(h.analysis, key, codewords, stage.n_tests,
+                                               in_original_frame=True)))  # fmt: skip
+                if any(verdict_for(s, settings.match_threshold) == MATCH
+                       for o, s in reads[-1][1].items() if o in owners):  # fmt: skip
+                    break
         except (MeshmarkError, KeyError, ValueError) as exc:
             log.warning("skipped registering %s to asset %s: %s", path, asset_id,
                         exc if isinstance(exc, MeshmarkError) else type(exc).__name__)

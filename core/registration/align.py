@@ -138,6 +138,19 @@ def register(
     return [_alignment(reference, suspect, fit, axes) for fit, axes in kept]
 
 
+def refined(
+    reference: Reference, suspect: SuspectFeatures, starts: list[tuple[np.ndarray, bool]]
+) -> list[Alignment]:
+    """The alignments :func:`register` would accept from ``starts`` (suspect -> reference
+    matrix, per-axis model), each refined and gated as its own starts are, nearly equal starts
+    refined once; [] when none passes."""
+    X = np.asarray(reference.points, np.float64)
+    fits: list[tuple[icp.Fit, bool]] = []
+    _refine_all(reference, suspect, starts, fits, X[:: max(1, len(X) // 100)],
+                VOXEL * reference.radius)  # fmt: skip
+    return [_alignment(reference, suspect, fit, axes) for fit, axes in fits]
+
+
 def _refine_all(
     reference: Reference,
     suspect: SuspectFeatures,

@@ -11,7 +11,13 @@ symmetry, which the scan reads in every symmetric pose anyway).
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
+
+from meshmark.core.registration.features import VOXEL
+from meshmark.core.registration.reference import Reference
+from meshmark.core.registration.symmetry import EQUAL_MOMENTS, candidate_rotations
 
 MAX_WIDENED = 1000  # most correspondences after widening (RANSAC's pair matrices are m x m)
 
@@ -38,3 +44,71 @@ def widen(
     i_s, targets = i_s[:keep], targets[:keep]
     images = [targets] + [targets @ S[:3, :3].T + S[:3, 3] for S in rotations]
     return np.tile(i_s, len(images)), np.concatenate(images)
+
+
+MIN_PART_POINTS = 100  # suspect points on the reference, for a part's turns to be tried
+PART_POINTS = 4000  # of the suspect's sample, at most, for the part's principal axes
+
+
+def part_turns(
+    reference: Reference, points: np.ndarray, matrix: np.ndarray, normals: np.ndarray | None = None
+) -> list[np.ndarray]:
+    """(suspect -> reference matrices) the alignment ``matrix`` (4, 4) composed with each turn
+    of the suspect's registered part onto itself: a part that is nearly symmetric (a plate cut
+    off an L-bracket, an L with its arms cut about equal) registers as well turned over as in
+    the true pose, the true one may be the turned one, and only one holds the key's cells.
+    The part: the suspect's sample ``points`` (n, 3) that ``matrix`` lays on the reference.
+    Its turns: the half-turns about its principal axes (and their permutations where moments
+    are equal, :func:`meshmark.core.registration.symmetry.candidate_rotations`) about its
+    centroid; and, with ``normals`` (n, 3), the same about the axes of its normals' second
+    moments (a crop cuts a CAD part's faces, it does not tilt them) and the centre of its
+    bounding box in those axes (a crop moves the centroid, seldom every extent).
+    [] when fewer than ``MIN_PART_POINTS`` lie on the reference. Starts, to be refined and
+    gated like any other (bench/leaks/SYMMETRIC_PARTS.md)."""
+    P = np.asarray(points, np.float64)
+    N = None if normals is None else np.asarray(normals, np.float64)
+    if len(P) > PART_POINTS:
+        rows = np.random.default_rng(0).choice(len(P), PART_POINTS, replace=False)
+        P = P[rows]
+        N = None if N is None else N[rows]
+    A = np.asarray(matrix, np.float64)
+    Y = P @ A[:3, :3].T + A[:3, 3]
+    on = np.isfinite(reference.tree.query(
+        Y, distance_upper_bound=2.0 * VOXEL * reference.radius)[0])  # fmt: skip
+    Y = Y[on]
+    if len(Y) < MIN_PART_POINTS:
+        return []
+    centre, rotations = candidate_rotations(Y)
+    frames = [(centre, rotations)]
+    if N is not None:
+        L = A[:3, :3] / np.cbrt(abs(np.linalg.det(A[:3, :3])))
+        M = N[on] @ L.T
+        vals, vecs = np.linalg.eigh(M.T @ M / len(M))
+        U = Y @ vecs
+        middle = 0.5 * (U.min(axis=0) + U.max(axis=0)) @ vecs.T
+        frames.append((middle, _signed_permutations(vals, vecs)))
+    out = []
+    for c, turns in frames:
+        for R in turns:
+            Q = np.eye(4)
+            Q[:3, :3] = R
+            Q[:3, 3] = c - R @ c
+            out.append(Q @ A)
+    return out
+
+
+def _signed_permutations(vals: np.ndarray, vecs: np.ndarray) -> list[np.ndarray]:
+    """Rotations other than the identity that permute the axes ``vecs`` (columns) among axes of
+    equal ``vals`` (within ``EQUAL_MOMENTS`` of the largest), with any signs."""
+    scale = max(float(vals.max()), 1e-300)
+    out = []
+    for perm in itertools.permutations(range(3)):
+        if any(abs(vals[perm[i]] - vals[i]) > EQUAL_MOMENTS * scale for i in range(3)):
+            continue
+        for signs in itertools.product((1.0, -1.0), repeat=3):
+            Q = np.zeros((3, 3))
+            Q[np.arange(3), perm] = signs
+            if np.linalg.det(Q) < 0 or np.allclose(Q, np.eye(3)):
+                continue
+            out.append(vecs @ Q @ vecs.T)
+    return out
