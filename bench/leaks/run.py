@@ -2,7 +2,7 @@
 
     python bench/leaks/run.py [--shapes blob,rounded_box,box] [--seeds 0] [--owners 3]
                               [--crops 20,30,40,50] [--models] [--bits 64]
-                              [--out bench/leaks/RESULTS.md]
+                              [--out bench/leaks/RESULTS.md] [--fixed-keys SEED]
 
 Per model (generated shapes of ``meshmark.testing.shapes``; with ``--models`` also the shared
 models of ``MESHMARK_MODELS``) and seed: a fresh SQLite registry under a temporary home, default
@@ -307,7 +307,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=HERE / "RESULTS.md")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--bits", type=int, default=None, help="payload (default: the settings')")
+    ap.add_argument("--fixed-keys", type=int, default=None, metavar="SEED",
+                    help="asset secrets drawn from SEED, not the OS (paired before/after runs: "
+                         "the same marks on both trees)")  # fmt: skip
     args = ap.parse_args(argv)
+    if args.fixed_keys is not None:  # bench keys only, never a registry's
+        from meshmark.core.keys import AssetKey
+
+        draws = np.random.default_rng(args.fixed_keys)
+        AssetKey.new_secret = staticmethod(lambda: draws.bytes(32))  # type: ignore[method-assign]
     global SLAB
     SLAB = args.slab
     load = machine()
