@@ -7,6 +7,11 @@ for RANSAC's minimum support (why and what it bought: bench/leaks/BOX.md). Each
 correspondence (p, q) is therefore also offered as (p, S q) for every rotation S of the
 reference onto itself; the groups then agree on one pose (the true one composed with a
 symmetry, which the scan reads in every symmetric pose anyway).
+
+A suspect that is only a part of an asymmetric original may itself be nearly symmetric (the
+L-bracket's plate, an L whose arms a crop left about equal): it then fits the original turned
+over as well as in its true pose, and RANSAC may propose only the turned one. :func:`part_turns`
+gives each accepted alignment's part turned onto itself, for the scan to refine and read too.
 """
 
 from __future__ import annotations
