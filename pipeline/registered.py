@@ -49,6 +49,10 @@ REGISTRATION_K = 3  # assets the partial-match shortlist may name per scan
 MAX_PARTS = 3  # components of a capped scene described alone (:func:`part_features`)
 MIN_PART = 0.05  # of the suspect's area, for a component to be
 SAME_POSE = 2.0  # readings whose images of the reference differ less (reference spacings) are one
+MIN_TURNED_OVERLAP = 0.25  # of the suspect an alignment explains, for its part to be turned: a
+# crop that registered turned over is mostly on the reference (0.37-0.99 on the L-bracket's),
+# an alignment laid on some of a scene's boxes is not (0.03-0.12), and a scene that matches
+# nothing should not pay the turns (bench/leaks/SYMMETRIC_PARTS.md)
 
 
 @dataclass(frozen=True)
@@ -272,7 +276,7 @@ def turned(
 
     out: list[registration.Alignment] = []
     for a in alignments:
-        if a.model != "similarity":
+        if a.model != "similarity" or a.overlap < MIN_TURNED_OVERLAP:
             continue
         features = found_on[a]
         for start in symmetric.part_turns(reference, features.sample.points, a.matrix,
