@@ -113,14 +113,17 @@ def register(
 ) -> list[Alignment]:
     """At most ``max_alignments`` distinct alignments of ``suspect`` to ``reference``, the one
     explaining most of the reference first; [] when none explains ``MIN_COVERAGE`` of it within
-    ``MAX_RMSE``. When no descriptor hypothesis does, rotations of the whitened suspect are
-    tried (:func:`_whitened_starts`)."""
+    ``MAX_RMSE``. When no descriptor hypothesis does, the suspect is tried where it lies
+    (:func:`_in_place_starts`: a copy cropped and stretched without being moved), then rotations
+    of the whitened suspect (:func:`_whitened_starts`)."""
     h = VOXEL * reference.radius
     X = np.asarray(reference.points, np.float64)
     probe = X[:: max(1, len(X) // 100)]
     fits: list[tuple[icp.Fit, bool]] = []
     starts = [(m, axes) for _, m, axes in _candidates(reference, suspect)]
     _refine_all(reference, suspect, starts, fits, probe, h)
+    if not fits:
+        _refine_all(reference, suspect, _in_place_starts(reference, suspect), fits, probe, h)
     if not fits:
         _refine_all(reference, suspect, _whitened_starts(reference, suspect), fits, probe, h,
                     continued=ROTATIONS_CONTINUED)  # fmt: skip
@@ -215,6 +218,28 @@ def _trimmed_rmse(
     r = np.sort(r)[: max(1, int(TRIMMED * len(r)))]
     unit = float(np.cbrt(abs(np.linalg.det(fit.map.linear))))
     return float(np.sqrt(np.mean(r**2))) / unit / reference.radius, idx
+
+
+def _in_place_starts(
+    reference: Reference, suspect: SuspectFeatures
+) -> list[tuple[np.ndarray, bool]]:
+    """(suspect -> reference matrix, per-axis model) of the suspect left where it lies: as
+    stored (the identity), and with its per-axis spreads and centroid matched to the
+    reference's (the axis-aligned analogue of whitening). A crop changes the whole suspect's
+    covariance, so its whitened keypoints do not repeat and its stretched descriptors do not
+    match; the rotation of a copy cropped and stretched in place is still known
+    (bench/paper/TABLE9.md, 2026-12-25)."""
+    X = np.asarray(reference.points, np.float64)
+    Y = suspect.sample.points
+    spread_x, spread_y = X.std(axis=0), Y.std(axis=0)
+    out = [(np.eye(4), True)]
+    if np.all(spread_x > 0) and np.all(spread_y > 0):
+        k = spread_x / spread_y  # suspect -> reference, per axis
+        M = np.eye(4)
+        M[:3, :3] = np.diag(k)
+        M[:3, 3] = X.mean(axis=0) - k * Y.mean(axis=0)
+        out.append((M, True))
+    return out
 
 
 def _whitened_starts(
