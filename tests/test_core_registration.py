@@ -97,6 +97,32 @@ def test_axis_scaled_and_reposed_copy_is_registered_with_per_axis_scales(
     assert found[0].model == "axes"
 
 
+@pytest.mark.parametrize(
+    ("direction", "factors", "noise"),
+    [((1.0, 0.0, 0.0), (0.5, 1.0, 1.0), 0.0), ((0.4, -0.8, 0.3), (1.5, 1.5, 0.8), 0.005)],
+)
+def test_a_crop_stretched_in_place_is_registered_with_per_axis_scales(
+    blob, blob_reference, direction, factors, noise
+):
+    """A crop's whitened view does not repeat the whole's and its stretched descriptors do not
+    match: the in-place starts find it (bench/paper/TABLE9.md)."""
+    cropped = attacks.crop(blob, 0.5, np.asarray(direction) / np.linalg.norm(direction))
+    k = np.asarray(factors)
+    about = cropped.vertices.mean(axis=0) + 0.2 * blob_reference.radius
+    suspect = cropped.with_vertices((cropped.vertices - about) * k + about)
+    if noise:
+        suspect = attacks.add_noise(suspect, noise, seed=1)
+    truth = np.eye(4)
+    truth[:3, :3] = np.diag(1.0 / k)
+    truth[:3, 3] = about - about / k
+    found = register(blob_reference, describe_suspect(suspect))
+    assert found, "no alignment"
+    tolerance = TOLERANCE if not noise else 3 * TOLERANCE  # 0.5 % noise: 2.3e-3 measured
+    points = (cropped.vertices - about) * k + about  # the suspect before the noise
+    assert _error(found[0].matrix, truth, points, blob_reference.radius) < tolerance
+    assert found[0].model == "axes"
+
+
 def test_noisy_copy_is_registered(blob, blob_reference):
     leak = with_noise(make_leak(blob, "a", 6, 0.3), 0.003, 0, blob)
     found = register(blob_reference, describe_suspect(leak.mesh))
