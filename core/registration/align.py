@@ -113,19 +113,20 @@ def register(
 ) -> list[Alignment]:
     """At most ``max_alignments`` distinct alignments of ``suspect`` to ``reference``, the one
     explaining most of the reference first; [] when none explains ``MIN_COVERAGE`` of it within
-    ``MAX_RMSE``. When no descriptor hypothesis does, the suspect is tried where it lies
-    (:func:`_in_place_starts`: a copy cropped and stretched without being moved) and in
-    rotations of the whitened suspect (:func:`_whitened_starts`)."""
+    ``MAX_RMSE``. When no descriptor hypothesis does, rotations of the whitened suspect are
+    tried (:func:`_whitened_starts`), and when none of these either, the suspect where it lies
+    (:func:`_in_place_starts`: a copy cropped and stretched without being moved)."""
     h = VOXEL * reference.radius
     X = np.asarray(reference.points, np.float64)
     probe = X[:: max(1, len(X) // 100)]
     fits: list[tuple[icp.Fit, bool]] = []
     starts = [(m, axes) for _, m, axes in _candidates(reference, suspect)]
     _refine_all(reference, suspect, starts, fits, probe, h)
-    if not fits:  # both: on a symmetric shape an in-place start can fit a wrong part
-        _refine_all(reference, suspect, _in_place_starts(reference, suspect), fits, probe, h)
+    if not fits:
         _refine_all(reference, suspect, _whitened_starts(reference, suspect), fits, probe, h,
                     continued=ROTATIONS_CONTINUED)  # fmt: skip
+    if not fits:  # last: on a box an in-place start can fit a wrong part (TABLE9.md)
+        _refine_all(reference, suspect, _in_place_starts(reference, suspect), fits, probe, h)
     fits.sort(key=lambda f: -f[0].coverage)
     kept: list[tuple[icp.Fit, bool]] = []
     for fit, axes in fits:
