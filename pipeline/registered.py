@@ -107,6 +107,8 @@ def hypotheses(
             alignments = registration.register(reference, piece, max_alignments=REGISTERED)
             if alignments:
                 break
+    if not alignments:  # the last resort (align.register_in_place says why last)
+        alignments = align.register_in_place(reference, features, max_alignments=REGISTERED)
     out: list[Hypothesis] = []
     for i, (alignment, matrix) in enumerate(poses(reference, alignments)):
         part = registration.registered_part(suspect_mesh, reference,

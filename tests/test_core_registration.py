@@ -9,6 +9,7 @@ from meshmark.core.errors import CorruptReferenceError
 from meshmark.core.mesh import Mesh
 from meshmark.core.registration import (
     Reference,
+    align,
     build_reference,
     describe_suspect,
     register,
@@ -105,7 +106,7 @@ def test_a_crop_stretched_in_place_is_registered_with_per_axis_scales(
     blob, blob_reference, direction, factors, noise
 ):
     """A crop's whitened view does not repeat the whole's and its stretched descriptors do not
-    match: the in-place starts find it (bench/paper/TABLE9.md)."""
+    match: the last resort, the in-place starts, finds it (bench/paper/TABLE9.md)."""
     cropped = attacks.crop(blob, 0.5, np.asarray(direction) / np.linalg.norm(direction))
     k = np.asarray(factors)
     about = cropped.vertices.mean(axis=0) + 0.2 * blob_reference.radius
@@ -115,7 +116,9 @@ def test_a_crop_stretched_in_place_is_registered_with_per_axis_scales(
     truth = np.eye(4)
     truth[:3, :3] = np.diag(1.0 / k)
     truth[:3, 3] = about - about / k
-    found = register(blob_reference, describe_suspect(suspect))
+    features = describe_suspect(suspect)
+    assert register(blob_reference, features) == []  # neither descriptors nor whitening
+    found = align.register_in_place(blob_reference, features)
     assert found, "no alignment"
     tolerance = TOLERANCE if not noise else 3 * TOLERANCE  # 0.5 % noise: 2.3e-3 measured
     points = (cropped.vertices - about) * k + about  # the suspect before the noise

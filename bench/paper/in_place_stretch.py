@@ -5,8 +5,9 @@ copy of the unmarked original is cropped by a random plane (30 % or 50 % of the 
 scaled along x, y, z by random factors (log-uniform in 0.5-2, about a random point within a
 radius of the centroid), optionally noised (0.5 % of the radius, uniform), and, in the last
 variant, re-posed by a random similarity (the limit of the in-place starts). Each is registered
-(``registered.describe`` + ``registration.register``) with and without the in-place starts
-(``align._in_place_starts`` patched out in this process only); an alignment is right when the
+(``registered.describe`` + ``registration.register``, then ``align.register_in_place`` when
+that found nothing) with and without the in-place starts (``align._in_place_starts`` patched
+out in this process only); an alignment is right when the
 copy's vertices mapped back lie within 1e-2 of the diagonal (RMS) of where the crop left them,
 up to one of the original's self-symmetries (``Reference.symmetries``: a box's alignment turned
 by its symmetry reads the same).
@@ -103,8 +104,11 @@ def main() -> None:
                 for patched in (True, False):
                     align._in_place_starts = (lambda r, s: []) if patched else original
                     try:
-                        alignments = [] if features is None else registration.register(
-                            reference, features, max_alignments=registered.REGISTERED)
+                        alignments = [] if features is None else (
+                            registration.register(reference, features,
+                                                  max_alignments=registered.REGISTERED)
+                            or align.register_in_place(reference, features,
+                                                       max_alignments=registered.REGISTERED))
                     finally:
                         align._in_place_starts = original
                     errors = []

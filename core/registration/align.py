@@ -114,8 +114,7 @@ def register(
     """At most ``max_alignments`` distinct alignments of ``suspect`` to ``reference``, the one
     explaining most of the reference first; [] when none explains ``MIN_COVERAGE`` of it within
     ``MAX_RMSE``. When no descriptor hypothesis does, rotations of the whitened suspect are
-    tried (:func:`_whitened_starts`), and when none of these either, the suspect where it lies
-    (:func:`_in_place_starts`: a copy cropped and stretched without being moved)."""
+    tried (:func:`_whitened_starts`); :func:`register_in_place` is the last resort."""
     h = VOXEL * reference.radius
     X = np.asarray(reference.points, np.float64)
     probe = X[:: max(1, len(X) // 100)]
@@ -125,8 +124,33 @@ def register(
     if not fits:
         _refine_all(reference, suspect, _whitened_starts(reference, suspect), fits, probe, h,
                     continued=ROTATIONS_CONTINUED)  # fmt: skip
-    if not fits:  # last: on a box an in-place start can fit a wrong part (TABLE9.md)
-        _refine_all(reference, suspect, _in_place_starts(reference, suspect), fits, probe, h)
+    return _kept(reference, fits, max_alignments, suspect)
+
+
+def register_in_place(
+    reference: Reference, suspect: SuspectFeatures, *, max_alignments: int = 3
+) -> list[Alignment]:
+    """As :func:`register`, from the suspect where it lies only (:func:`_in_place_starts`: a
+    copy cropped and stretched without being moved). The caller's last resort, once every
+    other registration found nothing: on a box or a noisy copy an in-place start can fit a
+    wrong part and would take the place of a right alignment found otherwise (TABLE9.md)."""
+    h = VOXEL * reference.radius
+    X = np.asarray(reference.points, np.float64)
+    fits: list[tuple[icp.Fit, bool]] = []
+    _refine_all(reference, suspect, _in_place_starts(reference, suspect), fits,
+                X[:: max(1, len(X) // 100)], h)  # fmt: skip
+    return _kept(reference, fits, max_alignments, suspect)
+
+
+def _kept(
+    reference: Reference,
+    fits: list[tuple[icp.Fit, bool]],
+    max_alignments: int,
+    suspect: SuspectFeatures,
+) -> list[Alignment]:
+    """The distinct fits, the one explaining most of the reference first."""
+    h = VOXEL * reference.radius
+    X = np.asarray(reference.points, np.float64)
     fits.sort(key=lambda f: -f[0].coverage)
     kept: list[tuple[icp.Fit, bool]] = []
     for fit, axes in fits:
