@@ -129,6 +129,9 @@ def readings(
             found_on.update(dict.fromkeys(alignments, piece))
             if alignments:
                 break
+    if not alignments:  # the last resort (align.register_in_place says why last)
+        alignments = align.register_in_place(reference, features, max_alignments=REGISTERED)
+        found_on.update(dict.fromkeys(alignments, features))
     direct = poses(reference, alignments)
     yield from _analysed(asset_id, suspect_mesh, reference, direct, 0)
     if not direct or len(direct) >= MAX_ALIGNMENTS:

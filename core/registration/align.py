@@ -114,7 +114,7 @@ def register(
     """At most ``max_alignments`` distinct alignments of ``suspect`` to ``reference``, the one
     explaining most of the reference first; [] when none explains ``MIN_COVERAGE`` of it within
     ``MAX_RMSE``. When no descriptor hypothesis does, rotations of the whitened suspect are
-    tried (:func:`_whitened_starts`)."""
+    tried (:func:`_whitened_starts`); :func:`register_in_place` is the last resort."""
     h = VOXEL * reference.radius
     X = np.asarray(reference.points, np.float64)
     probe = X[:: max(1, len(X) // 100)]
@@ -124,6 +124,33 @@ def register(
     if not fits:
         _refine_all(reference, suspect, _whitened_starts(reference, suspect), fits, probe, h,
                     continued=ROTATIONS_CONTINUED)  # fmt: skip
+    return _kept(reference, fits, max_alignments, suspect)
+
+
+def register_in_place(
+    reference: Reference, suspect: SuspectFeatures, *, max_alignments: int = 3
+) -> list[Alignment]:
+    """As :func:`register`, from the suspect where it lies only (:func:`_in_place_starts`: a
+    copy cropped and stretched without being moved). The caller's last resort, once every
+    other registration found nothing: on a box or a noisy copy an in-place start can fit a
+    wrong part and would take the place of a right alignment found otherwise (TABLE9.md)."""
+    h = VOXEL * reference.radius
+    X = np.asarray(reference.points, np.float64)
+    fits: list[tuple[icp.Fit, bool]] = []
+    _refine_all(reference, suspect, _in_place_starts(reference, suspect), fits,
+                X[:: max(1, len(X) // 100)], h)  # fmt: skip
+    return _kept(reference, fits, max_alignments, suspect)
+
+
+def _kept(
+    reference: Reference,
+    fits: list[tuple[icp.Fit, bool]],
+    max_alignments: int,
+    suspect: SuspectFeatures,
+) -> list[Alignment]:
+    """The distinct fits, the one explaining most of the reference first."""
+    h = VOXEL * reference.radius
+    X = np.asarray(reference.points, np.float64)
     fits.sort(key=lambda f: -f[0].coverage)
     kept: list[tuple[icp.Fit, bool]] = []
     for fit, axes in fits:
@@ -228,6 +255,28 @@ def _trimmed_rmse(
     r = np.sort(r)[: max(1, int(TRIMMED * len(r)))]
     unit = float(np.cbrt(abs(np.linalg.det(fit.map.linear))))
     return float(np.sqrt(np.mean(r**2))) / unit / reference.radius, idx
+
+
+def _in_place_starts(
+    reference: Reference, suspect: SuspectFeatures
+) -> list[tuple[np.ndarray, bool]]:
+    """(suspect -> reference matrix, per-axis model) of the suspect left where it lies: as
+    stored (the identity), and with its per-axis spreads and centroid matched to the
+    reference's (the axis-aligned analogue of whitening). A crop changes the whole suspect's
+    covariance, so its whitened keypoints do not repeat and its stretched descriptors do not
+    match; the rotation of a copy cropped and stretched in place is still known
+    (bench/paper/TABLE9.md, 2026-12-25)."""
+    X = np.asarray(reference.points, np.float64)
+    Y = suspect.sample.points
+    spread_x, spread_y = X.std(axis=0), Y.std(axis=0)
+    out = [(np.eye(4), True)]
+    if np.all(spread_x > 0) and np.all(spread_y > 0):
+        k = spread_x / spread_y  # suspect -> reference, per axis
+        M = np.eye(4)
+        M[:3, :3] = np.diag(k)
+        M[:3, 3] = X.mean(axis=0) - k * Y.mean(axis=0)
+        out.append((M, True))
+    return out
 
 
 def _whitened_starts(
