@@ -16,13 +16,11 @@ gives each accepted alignment's part turned onto itself, for the scan to refine 
 
 from __future__ import annotations
 
-import itertools
-
 import numpy as np
 
 from meshmark.core.registration.features import VOXEL
 from meshmark.core.registration.reference import Reference
-from meshmark.core.registration.symmetry import EQUAL_MOMENTS, candidate_rotations
+from meshmark.core.registration.symmetry import candidate_rotations, signed_permutations
 
 MAX_WIDENED = 1000  # most correspondences after widening (RANSAC's pair matrices are m x m)
 
@@ -91,7 +89,7 @@ def part_turns(
         vals, vecs = np.linalg.eigh(M.T @ M / len(M))
         U = Y @ vecs
         middle = 0.5 * (U.min(axis=0) + U.max(axis=0)) @ vecs.T
-        frames.append((middle, _signed_permutations(vals, vecs)))
+        frames.append((middle, signed_permutations(vals, vecs)))
     out = []
     for c, turns in frames:
         for R in turns:
@@ -99,21 +97,4 @@ def part_turns(
             Q[:3, :3] = R
             Q[:3, 3] = c - R @ c
             out.append(Q @ A)
-    return out
-
-
-def _signed_permutations(vals: np.ndarray, vecs: np.ndarray) -> list[np.ndarray]:
-    """Rotations other than the identity that permute the axes ``vecs`` (columns) among axes of
-    equal ``vals`` (within ``EQUAL_MOMENTS`` of the largest), with any signs."""
-    scale = max(float(vals.max()), 1e-300)
-    out = []
-    for perm in itertools.permutations(range(3)):
-        if any(abs(vals[perm[i]] - vals[i]) > EQUAL_MOMENTS * scale for i in range(3)):
-            continue
-        for signs in itertools.product((1.0, -1.0), repeat=3):
-            Q = np.zeros((3, 3))
-            Q[np.arange(3), perm] = signs
-            if np.linalg.det(Q) < 0 or np.allclose(Q, np.eye(3)):
-                continue
-            out.append(vecs @ Q @ vecs.T)
     return out

@@ -38,6 +38,12 @@ def candidate_rotations(points: np.ndarray) -> tuple[np.ndarray, list[np.ndarray
     X = np.asarray(points, np.float64)
     centre = X.mean(axis=0)
     vals, vecs = np.linalg.eigh(np.cov((X - centre).T))
+    return centre, signed_permutations(vals, vecs)
+
+
+def signed_permutations(vals: np.ndarray, vecs: np.ndarray) -> list[np.ndarray]:
+    """Rotations other than the identity that permute the axes ``vecs`` (columns) among axes of
+    equal ``vals`` (within ``EQUAL_MOMENTS`` of the largest), with any signs."""
     scale = max(float(vals.max()), 1e-300)
     out = []
     for perm in itertools.permutations(range(3)):
@@ -49,7 +55,7 @@ def candidate_rotations(points: np.ndarray) -> tuple[np.ndarray, list[np.ndarray
             if np.linalg.det(Q) < 0 or np.allclose(Q, np.eye(3)):
                 continue
             out.append(vecs @ Q @ vecs.T)
-    return centre, out
+    return out
 
 
 def candidate_axis_maps(points: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
