@@ -57,10 +57,9 @@ DEFAULT = QIM  # what create_key writes unless asked (bench/robustness/NOISE2.md
 MODULATION_SCHEMA = 5  # params["schema"] of an antipodal key
 BIAS_FIELD = "noise_bias"  # key field (schema 5): float32 per table cell, base64 (noise_bias)
 BIAS_LEVEL = 0.015  # the bias is measured under Gaussian noise of this uniform level's variance
-BIAS_PAIRS = 16  # antithetic noise pairs it is averaged over (6: 0.3-0.6 decades less at 2 %)
+BIAS_PAIRS = 16  # antithetic noise pairs it is averaged over (fewer: NOISE2.md, section 5)
 BIAS_SEED = 2010  # their generator's seed (nothing secret: the noise is the original's)
-# the bias is fitted only beyond this spread, in QIM steps (below it the bias, which grows as
-# the noise's variance, is a few % of the cells' squared noise; an unattacked copy pays nothing)
+# the bias is fitted only beyond this spread, in QIM steps (it grows as the noise's variance)
 BIAS_MIN_SIGMA = 0.1
 SIGMA_FLOOR = 0.02  # in QIM steps: the spread an unattacked copy still shows
 CELL_CLIP = 4.0  # largest |log-likelihood ratio| one cell contributes
@@ -102,12 +101,10 @@ def antipodal_signs(dither) -> np.ndarray:
 
 
 def noise_bias(V, faces, pose, cells, S0) -> np.ndarray:
-    """(c,) how far i.i.d. vertex noise moves each cell's offset on average, measured on the
-    original (world vertices ``V``) under Gaussian noise of the variance of uniform noise of
-    ``BIAS_LEVEL`` of the mean radius (antithetic pairs: the first-order response cancels). The
-    statistic is a weighted mean whose weights (areas, windows) move with the vertices, so noise
-    shifts it by about its variance times the surface's curvature there; the reader fits the
-    multiple (:func:`cell_llr`), which the key's offsets alone cannot know."""
+    """(c,) each cell's mean shift of its offset under i.i.d. vertex noise of ``BIAS_LEVEL``,
+    measured on the original (world vertices ``V``) over antithetic pairs, so that the reader
+    (:func:`cell_llr`) can remove it; why noise shifts the statistic at all:
+    bench/robustness/NOISE2.md, section 1."""
     from meshmark.core.robust.analysis import sample_area
     from meshmark.core.robust.cells import statistics
 
