@@ -590,29 +590,16 @@ def vertex_cells(
 
 
 
-@_jit
-def _filled(u, w, M, off, grid, lo, dims, table):
-    windowed = 0.0
-    in_box = 0.0
-    for i in range(u.shape[0]):
-        b0, b1, b2, win = _cube(u[i, 0], u[i, 1], u[i, 2], M, off)
-        i0, i1, i2 = b0 - lo[0], b1 - lo[1], b2 - lo[2]
-        if i0 < 0 or i1 < 0 or i2 < 0 or i0 >= dims[0] or i1 >= dims[1] or i2 >= dims[2]:
-            continue
-        in_box += w[i]
-        if _find(b0, b1, b2, grid, lo, dims, table) >= 0:
-            windowed += win * w[i]
-    return windowed, in_box
-
-
 def filled(u, w, M, off, index: CellIndex) -> tuple[float, float]:
     """(weight of the vertices in the table's cells, each times its window; weight of the
     vertices in the box the table spans): how much of the surface where the cells are lies in
     them, one vertex pass without arrays."""
     if len(index.table) == 0:
         return 0.0, 0.0
-    return _filled(_ro(u), _ro(np.asarray(w, np.float64)), _ro(M), _ro(off), index.grid, index.lo,
-                   index.dims, index.search)  # fmt: skip
+    w = _ro(np.asarray(w, np.float64))
+    windowed, in_box, _, _ = _filled_twice(_ro(u), w, w, _ro(M), _ro(off), index.grid, index.lo,
+                                           index.dims, index.search)  # fmt: skip
+    return windowed, in_box
 
 @_jit
 def _filled_twice(u, w, v, M, off, grid, lo, dims, table):

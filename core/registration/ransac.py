@@ -219,6 +219,16 @@ def _tiled_row(base, i, period, out):  # pragma: no cover - compiled
 
 
 @_jit
+def _suspect_row(PT, base, i, period, out):  # pragma: no cover - compiled
+    """Row ``i`` of the suspect side's pair lengths: from the shared tiles (:func:`_tiled_row`)
+    when the set is widened (``period`` < m), else computed (:func:`_row_lengths`)."""
+    if period < PT.shape[1]:
+        _tiled_row(base, i, period, out)
+    else:
+        _row_lengths(PT, i, out)
+
+
+@_jit
 def _ratios_within(P, Q, suspect_index, min_side, lo, hi, period):  # pragma: no cover - compiled
     """Dr / Ds (Ds, Dr: the pair's lengths in ``P`` and ``Q``) of the valid pairs (distinct
     suspect keypoints, Dr >= min_side, Ds > 0) whose ratio lies in [lo, hi] (tested as
@@ -231,14 +241,10 @@ def _ratios_within(P, Q, suspect_index, min_side, lo, hi, period):  # pragma: no
     ds = np.empty(m)
     dr = np.empty(m)
     n = 0
-    tiled = period < m
-    base = _base_lengths(PT, period if tiled else 1)
+    base = _base_lengths(PT, period if period < m else 1)
     for i in range(m):
         _row_lengths(QT, i, dr)
-        if tiled:
-            _tiled_row(base, i, period, ds)
-        else:
-            _row_lengths(PT, i, ds)
+        _suspect_row(PT, base, i, period, ds)
         k = suspect_index[i]
         for j in range(i + 1, m):
             s = ds[j]
@@ -260,14 +266,10 @@ def _compatible(P, Q, suspect_index, min_side, scale, eps, period):  # pragma: n
     PT, QT = np.ascontiguousarray(P.T), np.ascontiguousarray(Q.T)
     ds = np.empty(m)
     dr = np.empty(m)
-    tiled = period < m
-    base = _base_lengths(PT, period if tiled else 1)
+    base = _base_lengths(PT, period if period < m else 1)
     for i in range(m):
         _row_lengths(QT, i, dr)
-        if tiled:
-            _tiled_row(base, i, period, ds)
-        else:
-            _row_lengths(PT, i, ds)
+        _suspect_row(PT, base, i, period, ds)
         k = suspect_index[i]
         row = 0
         for j in range(i + 1, m):
