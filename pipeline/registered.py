@@ -114,10 +114,7 @@ def readings(
     reference = registration.Reference.from_bytes(reference_bytes)
     alignments = registration.register(reference, features, max_alignments=REGISTERED)
     found_on = dict.fromkeys(alignments, features)  # the features each alignment was found on
-    if alignments and all(a.rmse > align.MAX_RMSE for a in alignments) or (
-        not alignments and looks_noisy(suspect_mesh, features)
-    ):  # each passed only on the suspect's roughness, or none and the suspect looks noisy:
-        # its smoothed copy is registered too (denoise.py says why not always)
+    if wants_smoothed(suspect_mesh, features, alignments):  # denoise.py says why not always
         calm = smoothed_features(suspect_mesh, features)
         if calm is not None:
             found = registration.register(reference, calm, max_alignments=REGISTERED)
@@ -132,6 +129,13 @@ def readings(
     if not alignments:  # the last resort (align.register_in_place says why last)
         alignments = align.register_in_place(reference, features, max_alignments=REGISTERED)
         found_on.update(dict.fromkeys(alignments, features))
+        if wants_smoothed(suspect_mesh, features, alignments):  # from where it lies on the
+            # smoothed copy too, as above (bench/paper/TABLE9_ORACLE.md)
+            calm = smoothed_features(suspect_mesh, features)
+            if calm is not None:
+                found = align.register_in_place(reference, calm, max_alignments=REGISTERED)
+                found_on.update(dict.fromkeys(found, calm))
+                alignments = merged(reference, alignments, found)
     direct = poses(reference, alignments)
     yield from _analysed(asset_id, suspect_mesh, reference, direct, 0)
     if not direct or len(direct) >= MAX_ALIGNMENTS:
@@ -180,6 +184,20 @@ def looks_noisy(mesh: Mesh, features: registration.SuspectFeatures) -> bool:
 
         _NOISY[features] = noise_dominates(mesh)
     return bool(_NOISY[features])
+
+
+def wants_smoothed(
+    mesh: Mesh,
+    features: registration.SuspectFeatures,
+    alignments: list[registration.Alignment],
+) -> bool:
+    """Whether the suspect's smoothed copy is registered too: each of ``alignments`` passed
+    only on the suspect's roughness, or there are none and the suspect looks noisy."""
+    from meshmark.core.registration import align
+
+    if alignments:
+        return all(a.rmse > align.MAX_RMSE for a in alignments)
+    return looks_noisy(mesh, features)
 
 
 def smoothed_features(
