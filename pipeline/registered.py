@@ -114,6 +114,7 @@ def readings(
     reference = registration.Reference.from_bytes(reference_bytes)
     alignments = registration.register(reference, features, max_alignments=REGISTERED)
     found_on = dict.fromkeys(alignments, features)  # the features each alignment was found on
+    calm = None
     if wants_smoothed(suspect_mesh, features, alignments):  # denoise.py says why not always
         calm = smoothed_features(suspect_mesh, features)
         if calm is not None:
@@ -131,7 +132,8 @@ def readings(
         found_on.update(dict.fromkeys(alignments, features))
         if wants_smoothed(suspect_mesh, features, alignments):  # from where it lies on the
             # smoothed copy too, as above (bench/paper/TABLE9_ORACLE.md)
-            calm = smoothed_features(suspect_mesh, features)
+            if calm is None:  # not smoothed above (its registration found the suspect rough)
+                calm = smoothed_features(suspect_mesh, features)
             if calm is not None:
                 found = align.register_in_place(reference, calm, max_alignments=REGISTERED)
                 found_on.update(dict.fromkeys(found, calm))
