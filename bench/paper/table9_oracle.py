@@ -110,15 +110,18 @@ def oracle_job(name: str, seed: int, n_bits: int, noise_seeds: list[int], cells:
                     continue
                 moved = np.asarray(h.analysis.mesh.vertices)
                 r["transform_error"] = float(
-                    np.sqrt(np.mean(np.sum((moved - truth_image) ** 2, axis=1))) / diag)
+                    np.sqrt(np.mean(np.sum((moved - truth_image) ** 2, axis=1))) / diag
+                )
                 r["index"], r["rmse"], r["overlap"] = i, h.rmse, h.overlap
                 if best is None or max(r["owner"], r["wrong"]) > max(best["owner"], best["wrong"]):
                     best = r
             row["found"] = best
             row["hypotheses"] = len(found)
             row["seconds"] = time.perf_counter() - t
-            got = "nothing" if best is None else (
-                f"{best['owner']:.1f} (acc {best['accuracy']}, err {best['transform_error']:.2e})")
+            got = "nothing"
+            if best is not None:
+                err = best["transform_error"]
+                got = f"{best['owner']:.1f} (acc {best['accuracy']}, err {err:.2e})"
             print(f"{name} {out['seed']} {n_bits} {aid} noise {ns}: true {row['true']['owner']:.1f}"
                   f" (acc {row['true']['accuracy']}), found {got}", flush=True)  # fmt: skip
             out["rows"].append(row)
@@ -184,7 +187,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.out:
         Path(args.out).write_text(text)
         Path(args.out).with_suffix(".json").write_text(
-            json.dumps({"header": header, "results": results}, indent=1, default=float))
+            json.dumps({"header": header, "results": results}, indent=1, default=float)
+        )
     return 0
 
 
