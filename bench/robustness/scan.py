@@ -187,7 +187,9 @@ def scan(path: Path, settings, repo, guilty: list[str], reading: str = "trend") 
         seconds = time.perf_counter() - t
     finally:
         informed.TREND_GAIN = saved
-    p = {c.owner_id: c.score.log10_false_alarm + 0.0 for c in result.candidates}
+    p: dict[str, float] = {}  # each owner's best reading (blind or registered: the verdict's)
+    for c in result.candidates:
+        p[c.owner_id] = min(p.get(c.owner_id, 0.0), c.score.log10_false_alarm + 0.0)
     owner = min((p.get(o, 0.0) for o in guilty), default=0.0)
     wrong = min((v for o, v in p.items() if o not in guilty), default=0.0)
     best = result.best
