@@ -19,9 +19,8 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE.parent))
 
-import scan as S  # noqa: E402
-
 import numpy as np  # noqa: E402
+import scan as S  # noqa: E402
 
 
 def describe(soft, truth) -> str:
@@ -29,7 +28,8 @@ def describe(soft, truth) -> str:
     got = soft.z > 0
     right = int(np.sum((got == truth) & ~erased))
     wrong = int(np.sum((got != truth) & ~erased))
-    return f"erased {int(erased.sum())} right {right} wrong {wrong} mean|z| {np.mean(np.abs(soft.z)):.2f}"
+    spread = float(np.mean(np.abs(soft.z)))
+    return f"erased {int(erased.sum())} right {right} wrong {wrong} mean|z| {spread:.2f}"
 
 
 def main(argv=None) -> int:
@@ -51,6 +51,7 @@ def main(argv=None) -> int:
     from meshmark.core.robust.collusion import owner_scores
     from meshmark.core.robust.key import fill_record, read_key
     from meshmark.core.robust.reading import read_pose
+    from meshmark.core.signature import shape_signature
     from meshmark.pipeline import registered
     from meshmark.pipeline.scan import _read_analysis_mesh, scan_file
     from meshmark.plugins.formats import write_ply_mesh
@@ -84,10 +85,8 @@ def main(argv=None) -> int:
               f"registered={c.alignment is not None}")
     print("  registration tests", result.registration_tests, "tests", result.tests)
 
-    asset = repo.list_assets()[0] if hasattr(repo, "list_assets") else None
     sm = _read_analysis_mesh(path, settings)
-    aid = next(iter(repo.owners_of_assets(repo.shortlist(__import__("meshmark.core.signature",
-                fromlist=["x"]).shape_signature(sm), 5))))
+    aid = repo.shortlist(shape_signature(sm), 5)[0]
     sealed = repo.sealed_keys([aid])
     key = read_key(AssetKey.from_bytes(repo.open_key(sealed[aid])))
     truth = owner_codeword(key.secret, S.OWNERS[0], key.n_bits).astype(bool)
@@ -116,7 +115,8 @@ def main(argv=None) -> int:
         soft = read_pose(u, sf, key, reader, sa, signs)
         sc = owner_scores(soft, expected, owners, tries, 1)
         o0 = sc[owners.index(S.OWNERS[0])]
-        wrong = min(s.log10_false_alarm for o, s in zip(owners, sc) if o != S.OWNERS[0])
+        wrong = min(s.log10_false_alarm
+                    for o, s in zip(owners, sc, strict=True) if o != S.OWNERS[0])
         print(f"  pose {name:14s} kept={name in kept} fill area {fa / record[0]:.3f} frac "
               f"{ff / record[1]:.3f} levels {poses.refinement_levels(analysis, key, area)} | "
               f"{describe(soft, truth)} | owner {o0.log10_false_alarm:.2f} wrong {wrong:.2f}")
@@ -129,7 +129,7 @@ def main(argv=None) -> int:
             print("  registration alignments:", len(found))
             for h in found:
                 a2 = own(h.analysis)
-                for name, pu, area, signs in poses.original_frame_hypothesis(a2, key):
+                for _, pu, area, signs in poses.original_frame_hypothesis(a2, key):
                     u, sf, sa = poses.samples(a2, key, pu, c_order(a2.mesh.faces), area)
                     soft = read_pose(u, sf, key, reader, sa, signs)
                     sc = owner_scores(soft, expected, owners, result.tests or tries, 1)

@@ -56,7 +56,10 @@ def pose_hypotheses(
       in the cells the original filled, in a wrong one only where a flipped surface crosses them;
     * with ``reader`` and a key that recorded how its original filled the table, a hypothesis
       that fills it less than ``FILL_GATE`` as well by both of :func:`cells.filled`'s measures
-      (a cropped copy keeps the fraction, a copy in a larger scene the area).
+      (a cropped copy keeps the fraction, a copy in a larger scene the area); for a suspect much
+      coarser than its original, measured on the split faces the pose is read on
+      (:func:`samples`): a coarse mesh's vertex weights sit on its few vertices, away from cells
+      its large faces cross (bench/robustness/WANG_MISSES.md).
     """
     key = read_key(key)
     V = analysis.mesh.vertices
@@ -81,20 +84,30 @@ def pose_hypotheses(
         signs: np.ndarray | None = None,
         weights: np.ndarray | None = None,
         face_area: np.ndarray | None = None,
+        levels: int = 0,
     ) -> bool:
         if record is None or reader is None:
             return True
-        if weights is None and face_area is not None:
-            weights = kernels.vertex_areas(faces, face_area, len(u))
         cells = reader.cells if signs is None else reader.cells.flipped(signs)
-        area, fraction = filled(u, faces, cells, weights)
+        if levels > 0:  # measured on the split faces the pose is read on (samples())
+            split = analysis.refined(levels)
+            u = (analysis.refined_own(levels)[0] if u is analysis.own_coordinates
+                 else split.apply(u))  # fmt: skip
+            area, fraction = filled(u, split.faces, cells)
+        else:
+            if weights is None and face_area is not None:
+                weights = kernels.vertex_areas(faces, face_area, len(u))
+            area, fraction = filled(u, faces, cells, weights)
         return area >= FILL_GATE * record[0] or fraction >= FILL_GATE * record[1]
+
+    def levels_of(area: np.ndarray) -> int:
+        return refinement_levels(analysis, key, area) if record is not None else 0
 
     F = original.frame.T
     if fresh(F, (own.origin - original.origin) @ F):
         u = original.coordinates(V)
         face_area = kernels.face_areas(u, faces)
-        if fills(u, face_area=face_area):
+        if fills(u, face_area=face_area, levels=levels_of(face_area / 3.0)):
             yield "in-place", u, face_area / 3.0, None
     flips = ambiguous_sign_patterns(own)
     gates: list[bool | None] = [None] * len(flips)  # the fill gate, where already measured
@@ -114,11 +127,12 @@ def pose_hypotheses(
         order = np.argsort(area)[::-1]
         keep = [i for i in order if area[i] >= FLIP_KEEP * area[order[0]]]
         flips, gates = [flips[i] for i in keep], [gates[i] for i in keep]
+    own_levels = levels_of(analysis.own_sample_area) if flips else 0
     for signs, gate in zip(flips, gates, strict=True):
         if fresh(own.frame.T * signs, np.zeros(3)) and (
             gate
-            if gate is not None
-            else fills(analysis.own_coordinates, signs, analysis.own_vertex_area)
+            if gate is not None and own_levels == 0
+            else fills(analysis.own_coordinates, signs, analysis.own_vertex_area, None, own_levels)
         ):
             name = "own" + "".join("+" if s > 0 else "-" for s in signs)
             yield name, analysis.own_coordinates, analysis.own_sample_area, signs
@@ -130,7 +144,7 @@ def pose_hypotheses(
             if fresh(A, (own.origin * factors - pose.origin) @ F):
                 u = pose.coordinates(V * factors)
                 face_area = kernels.face_areas(u, faces)
-                if fills(u, face_area=face_area):
+                if fills(u, face_area=face_area, levels=levels_of(face_area / 3.0)):
                     yield name, u, face_area / 3.0, None
 
 
