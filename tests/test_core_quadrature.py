@@ -10,7 +10,7 @@ import pytest
 from meshmark.core import api, kernels, quadrature, robust
 from meshmark.core.hashing import prf_bits
 from meshmark.testing import attacks
-from meshmark.testing.shapes import _split, blob, icosphere
+from meshmark.testing.shapes import _split, blob, icosphere, rounded_box
 
 
 @pytest.mark.parametrize("levels", [1, 2])
@@ -68,3 +68,31 @@ def test_a_coarse_copy_is_read_on_split_faces_and_a_fine_one_as_it_is() -> None:
     as_is = dict(robust.extract_all(coarse, unrecorded))["in-place"]
     assert not np.array_equal(split.z, as_is.z)
     assert np.array_equal(split.bits, bits)
+
+
+def test_a_coarse_copy_fills_its_table_as_measured_on_the_faces_it_is_read_on(monkeypatch) -> None:
+    """A rounded box simplified 90 % keeps few vertices on its flat faces: weighed at those
+    vertices its area misses cells its large faces cross (about 0.89-0.93 of the original's
+    fill), measured on the split faces it is read on it fills the table as the original did
+    (0.99 or more: bench/robustness/WANG_MISSES.md). With the gate raised to 0.97 the vertex
+    measure would refuse the in-place pose; the split one keeps it, and it names the owner."""
+    from meshmark.core.robust import poses
+    from meshmark.core.robust.analysis import c_order
+    from meshmark.core.robust.key import fill_record
+
+    mesh = rounded_box()
+    analysis = api.analyze(mesh)
+    key = api.create_key(analysis, 64, secret=b"r" * 32)
+    bits = prf_bits(b"o" * 32, "owner", 64)
+    marked = mesh.with_vertices(api.embed(analysis, key, bits).vertices)
+    coarse = api.analyze(attacks.simplify(marked, 0.9))
+    reader = robust.reader_of(key)
+    u = robust.stored_pose(key).coordinates(coarse.mesh.vertices)
+    area, _ = poses.filled(u, c_order(coarse.mesh.faces), reader.cells)
+    record = fill_record(key)
+    assert record is not None and area < 0.97 * record[0]  # the vertex measure falls short
+    monkeypatch.setattr(poses, "FILL_GATE", 0.97)
+    names = [name for name, *_ in robust.pose_hypotheses(coarse, key, reader)]
+    assert names[:1] == ["in-place"]
+    score = api.detect(coarse, key, {"owner": bits})["owner"]
+    assert score.false_alarm_probability < 1e-6
