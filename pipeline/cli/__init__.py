@@ -32,6 +32,8 @@ COMMAND_MODULES = (
     "meshmark.pipeline.cli.report",
 )
 EXIT_ERROR = 2
+# click's usage errors, reached through typer (which vendors click from 0.26 on).
+_USAGE_ERROR: type[Exception] = typer.BadParameter.__mro__[1]  # click's UsageError
 
 app = typer.Typer(
     name="meshmark",
@@ -125,11 +127,26 @@ def main(argv: list[str] | None = None) -> None:
             startup.before_exit()
 
 
+def usage_error_line(err: Exception) -> str:
+    """The one line a usage error (missing argument, unknown option, bad value) becomes."""
+    context = getattr(err, "ctx", None)
+    command = context.command_path if context is not None else "meshmark"
+    where = command.partition(" ")[2]  # "scan", "owners add"; empty for the root
+    message = " ".join(str(getattr(err, "format_message", err.__str__)()).split())
+    return one_line(f"meshmark: {where + ': ' if where else ''}{message} "
+                    f"(see '{command} --help')")
+
+
 def _run(argv: list[str] | None) -> None:
     try:
-        app(args=argv, prog_name="meshmark")
+        # Not standalone: click would print its usage errors as a multi-line box.
+        code = app(args=argv, prog_name="meshmark", standalone_mode=False)
     except SystemExit:
         raise
+    except _USAGE_ERROR as err:
+        if type(err).__name__ != "NoArgsIsHelpError":  # that one has printed the help already
+            typer.echo(usage_error_line(err), err=True)
+        sys.exit(EXIT_ERROR)
     except KeyboardInterrupt:
         typer.echo("meshmark: interrupted", err=True)
         sys.exit(130)
@@ -138,3 +155,4 @@ def _run(argv: list[str] | None) -> None:
             raise
         typer.echo(error_line(err), err=True)
         sys.exit(EXIT_ERROR)
+    sys.exit(code if isinstance(code, int) else 0)  # typer.Exit(n) comes back as n

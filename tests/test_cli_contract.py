@@ -1,0 +1,26 @@
+"""The public contract of DESIGN.md as a user meets it at the prompt: every error is one line
+on stderr and exit 2, usage errors included; the documented options exist; help reads whole."""
+
+from __future__ import annotations
+
+import pytest
+
+
+@pytest.mark.parametrize(
+    ("args", "names"),
+    [
+        (("scan",), ("scan", "FILE")),
+        (("embed", "model.ply"), ("embed", "--owner")),
+        (("owners", "add"), ("owners add", "ID")),
+        (("scan", "--no-such-option", "x.ply"), ("scan", "--no-such-option")),
+        (("no-such-command",), ("no-such-command",)),
+        (("audit", "--limit", "0"), ("audit", "--limit")),
+    ],
+)
+def test_usage_errors_are_one_line_and_exit_2(run_cli, args, names) -> None:
+    done = run_cli(*args)
+    lines = done.stderr.splitlines()
+    assert done.returncode == 2, done.stderr
+    assert len(lines) == 1 and lines[0].startswith("meshmark: "), done.stderr
+    assert all(name in lines[0] for name in names), lines[0]
+    assert done.stdout == ""
