@@ -24,3 +24,11 @@ def test_usage_errors_are_one_line_and_exit_2(run_cli, args, names) -> None:
     assert len(lines) == 1 and lines[0].startswith("meshmark: "), done.stderr
     assert all(name in lines[0] for name in names), lines[0]
     assert done.stdout == ""
+
+
+def test_assets_reindex_takes_from_as_design_names_it(run_cli, tmp_path) -> None:
+    assert run_cli("init").returncode == 0
+    for option in ("--from", "--path"):
+        done = run_cli("assets", "reindex", "a-000000000000", option, tmp_path / "missing.ply")
+        assert "No such option" not in done.stderr, done.stderr
+        assert done.returncode == 2 and len(done.stderr.splitlines()) == 1, done.stderr

@@ -67,7 +67,8 @@ def reindex(
     asset_ids: Annotated[list[str] | None, typer.Argument(metavar="[ASSET]...")] = None,
     path: Annotated[
         Path | None,
-        typer.Option("--path", help="The original file (checked against the asset's hash)."),
+        typer.Option("--from", "--path",
+                     help="The original file (checked against the asset's hash)."),
     ] = None,
     as_json: Annotated[bool, JSON_OPTION] = False,
 ) -> None:
