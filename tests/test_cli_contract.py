@@ -32,3 +32,12 @@ def test_assets_reindex_takes_from_as_design_names_it(run_cli, tmp_path) -> None
         done = run_cli("assets", "reindex", "a-000000000000", option, tmp_path / "missing.ply")
         assert "No such option" not in done.stderr, done.stderr
         assert done.returncode == 2 and len(done.stderr.splitlines()) == 1, done.stderr
+
+
+def test_help_paragraphs_are_wrapped_whole_not_at_the_docstring_line_breaks(run_cli) -> None:
+    done = run_cli("scan", "--help", env={"COLUMNS": "200"})
+    assert done.returncode == 0
+    text = " ".join(line.strip(" │") for line in done.stdout.splitlines())
+    # the docstring breaks after "(each error"; a whole paragraph keeps the phrase on one line
+    assert "(each error is one line on stderr" in done.stdout, done.stdout
+    assert "Exit 0 if every file matched" in text

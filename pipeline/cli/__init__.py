@@ -13,6 +13,7 @@ defines ``register(app)`` and calls ``app.command(...)`` or ``app.add_typer(...)
 from __future__ import annotations
 
 import importlib
+import inspect
 import logging
 import sys
 from pathlib import Path
@@ -97,9 +98,26 @@ def configure_logging(debug: bool) -> None:
     logging.getLogger("py.warnings").setLevel(logging.DEBUG if debug else logging.ERROR)
 
 
+def reflowed(doc: str) -> str:
+    """A docstring as help text: its paragraphs each on one line (rich wraps them to the
+    terminal; this typer keeps a docstring's own line breaks, so the help came out ragged)."""
+    paragraphs = inspect.cleandoc(doc).split("\n\n")
+    return "\n\n".join(p if p.startswith("\b") else " ".join(p.split()) for p in paragraphs)
+
+
+def _reflow_help(group: typer.Typer) -> None:
+    for command in group.registered_commands:
+        if command.help is None and command.callback is not None and command.callback.__doc__:
+            command.help = reflowed(command.callback.__doc__)
+    for sub in group.registered_groups:
+        if sub.typer_instance is not None:
+            _reflow_help(sub.typer_instance)
+
+
 def _register_commands() -> None:
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(app)
+    _reflow_help(app)
 
 
 _register_commands()
