@@ -98,7 +98,7 @@ def output_paths(input_path: Path, owner_ids: list[str], out: Path) -> dict[str,
     input_path, out = Path(input_path), Path(out)
     if len(owner_ids) == 1 and not out.is_dir():
         paths = {owner_ids[0]: out}
-        if format_for(out).name != format_for(input_path).name:
+        if format_for(input_path).name != format_for(out).name:  # the input named first
             raise EmbedError(
                 f"output must keep the input's format ({input_path.suffix}), got {out.suffix!r}",
                 str(out),
@@ -298,7 +298,7 @@ def _embedding(path: Path, out: Path, settings: Settings) -> Iterator[None]:
 
 def _checked_target(input_path: Path, target: Path) -> Path:
     """A journaled output path: the input's format, and not the input itself."""
-    if format_for(target).name != format_for(input_path).name:
+    if format_for(input_path).name != format_for(target).name:
         raise EmbedError(
             f"output must keep the input's format ({input_path.suffix}), got {target.suffix!r}",
             str(target),

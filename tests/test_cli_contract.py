@@ -41,3 +41,15 @@ def test_help_paragraphs_are_wrapped_whole_not_at_the_docstring_line_breaks(run_
     # the docstring breaks after "(each error"; a whole paragraph keeps the phrase on one line
     assert "(each error is one line on stderr" in done.stdout, done.stdout
     assert "Exit 0 if every file matched" in text
+
+
+def test_embed_of_an_unsupported_input_names_the_input_not_the_output(run_cli, tmp_path) -> None:
+    assert run_cli("init").returncode == 0
+    assert run_cli("owners", "add", "acme").returncode == 0
+    source = tmp_path / "model.stl"
+    source.write_text("solid x\nendsolid x\n")
+    out = tmp_path / "out" / "copy.stl"
+    done = run_cli("embed", source, "--owner", "acme", "--out", out)
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.startswith(f"meshmark: {source}: unsupported file type"), done.stderr
+    assert not out.parent.exists()
