@@ -8,6 +8,7 @@ import stat
 from pathlib import Path
 
 from meshmark.plugins.formats.errors import CorruptFileError, UnsafeFileError
+from meshmark.plugins.formats.safety import not_regular_reason
 
 _CHUNK = 1 << 20
 
@@ -23,7 +24,7 @@ def sha256_file(path: str | Path) -> str:
         raise CorruptFileError(f"cannot read file: {exc.strerror or exc}", str(path)) from None
     try:
         if not stat.S_ISREG(os.fstat(fd).st_mode):
-            raise UnsafeFileError("not a regular file (a FIFO, device or socket)", str(path))
+            raise UnsafeFileError(not_regular_reason(os.fstat(fd).st_mode), str(path))
         with os.fdopen(fd, "rb", closefd=False) as handle:
             for chunk in iter(lambda: handle.read(_CHUNK), b""):
                 digest.update(chunk)

@@ -53,3 +53,12 @@ def test_embed_of_an_unsupported_input_names_the_input_not_the_output(run_cli, t
     assert done.returncode == 2, done.stderr
     assert done.stderr.startswith(f"meshmark: {source}: unsupported file type"), done.stderr
     assert not out.parent.exists()
+
+
+def test_a_folder_given_as_a_model_is_called_a_folder(run_cli, tmp_path) -> None:
+    assert run_cli("init").returncode == 0
+    folder = tmp_path / "models.ply"
+    folder.mkdir()
+    done = run_cli("scan", folder)
+    assert done.returncode == 2
+    assert done.stderr.strip() == f"meshmark: {folder}: is a folder, not a file", done.stderr

@@ -27,6 +27,7 @@ from meshmark.plugins.formats.errors import (
 )
 from meshmark.plugins.formats.obj import write_obj_mesh
 from meshmark.plugins.formats.ply import write_ply_mesh
+from meshmark.plugins.formats.safety import not_regular_reason
 
 ENTRY_POINT_GROUP = "meshmark.formats"
 
@@ -158,7 +159,7 @@ def read_mesh(path: str | Path) -> MeshDocument:
     if not path.exists():
         raise CorruptFileError("file not found", str(path))
     if not path.is_file():
-        raise UnsafeFileError("not a regular file (a FIFO, device or socket)", str(path))
+        raise UnsafeFileError(not_regular_reason(path.stat().st_mode), str(path))
     if path.stat().st_size == 0:
         raise CorruptFileError("file is empty", str(path))
     try:

@@ -127,6 +127,13 @@ def side_file_target(out_dir: Path, name: str) -> Path:
     return target
 
 
+def not_regular_reason(mode: int) -> str:
+    """Why a path of this ``st_mode`` is refused as a model: what it is instead."""
+    if stat.S_ISDIR(mode):
+        return "is a folder, not a file"
+    return "not a regular file (a FIFO, device or socket)"
+
+
 def read_regular(path: Path, what: str = "file") -> bytes:
     """The bytes of a regular file; a FIFO, device or socket is refused without blocking."""
     flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0)
