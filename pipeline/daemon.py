@@ -15,7 +15,9 @@
    worker as one group, which hashes them once per file and registers their asset once.
 5. **Settled.** Delivered: the input moves to the archive (or stays, ``archive=False``). Failed
    because of the input (corrupt, unsupported, unknown owner, too small): it moves to the
-   quarantine with ``<name>.reason.txt`` beside it. Nothing is ever deleted.
+   quarantine with ``<name>.reason.txt`` beside it; so does one under which the worker
+   process died ``MAX_WORKER_DEATHS`` times (each death is logged and retried). Nothing is
+   ever deleted.
 
 Every step logs one JSON object per line (``event``, ``file``, ``owner``, ``asset``,
 ``outcome``, ``duration_s``); keys never appear. SIGTERM/SIGINT set the stop event: the daemon
@@ -69,6 +71,7 @@ from meshmark.plugins.formats.errors import UnsafeFileError
 RESCAN_SECONDS = 5.0  # safety net under the events (network shares, lost inotify events)
 SHUTDOWN_GRACE_SECONDS = 3.0
 _BUSY_RETRY_SECONDS = 2.0
+MAX_WORKER_DEATHS = 3  # a file that kills its worker this often is quarantined
 _TAKE_EVENTS = {"created", "modified", "closed", "moved"}
 
 
@@ -144,6 +147,7 @@ class Daemon:
         self._arrivals: dict[Path, _Arrival] = {}
         self._in_flight: dict[int, _InFlight] = {}
         self._retry_at: dict[int, float] = {}
+        self._deaths: dict[int, int] = {}  # worker processes that died under a job
         self._settled: dict[Path, tuple[int, int]] = {}  # left in place: (size, mtime) seen done
         self._check_folders()
 
@@ -286,6 +290,8 @@ class Daemon:
         flight = self._in_flight.get(outcome.job_id)
         if flight is None:
             return
+        if outcome.state == OUTCOME_ABANDONED and self._died_too_often(outcome, flight):
+            return
         if outcome.state in (OUTCOME_BUSY, OUTCOME_ABANDONED):
             if outcome.state == OUTCOME_ABANDONED:
                 self.repo.journal.release([outcome.job_id])
@@ -309,6 +315,29 @@ class Daemon:
             self._remember(flight.path)
 
     # ------------------------------------------------------------------ helpers
+
+    def _died_too_often(self, outcome: JobOutcome, flight: _InFlight) -> bool:
+        """A worker process died under this job (OOM killer, a crash in a native library): log
+        it and let it be retried, up to MAX_WORKER_DEATHS times; then fail the job and
+        quarantine its input, instead of feeding the same file to a fresh worker forever."""
+        deaths = self._deaths[outcome.job_id] = self._deaths.get(outcome.job_id, 0) + 1
+        if deaths < MAX_WORKER_DEATHS:
+            self.log("retrying", file=flight.path, owner=flight.plan.owner_id,
+                     job=outcome.job_id, error=outcome.error, attempt=deaths + 1)
+            return False
+        reason = (f"the worker process died {deaths} times while marking this file "
+                  f"(last: {outcome.error})")
+        self.repo.journal.release([outcome.job_id])
+        self.repo.journal.mark_failed(outcome.job_id, reason)
+        del self._in_flight[outcome.job_id]
+        self._deaths.pop(outcome.job_id, None)
+        if flight.path.exists() or flight.path.is_symlink():  # not moved by a sibling job
+            self._quarantine(flight.path, outcome.job_id, reason, flight.noticed_at,
+                             owner=flight.plan.owner_id)
+        else:
+            self.log("failed", file=flight.path, owner=flight.plan.owner_id,
+                     job=outcome.job_id, outcome="failed", error=reason)
+        return True
 
     def _resubmit_due(self, executor: Executor) -> None:
         now = time.monotonic()

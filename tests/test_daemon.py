@@ -27,12 +27,12 @@ import pytest
 from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings, load_settings
 from meshmark.pipeline.connect import open_repository
-from meshmark.pipeline.daemon import Daemon, EventLog
+from meshmark.pipeline.daemon import MAX_WORKER_DEATHS, Daemon, EventLog
 from meshmark.pipeline.errors import UnsafePathError
 from meshmark.pipeline.executors.base import Executor
 from meshmark.pipeline.files import sha256_file
 from meshmark.pipeline.inbox import is_ignored, plan_inbox_file, relative_inside
-from meshmark.pipeline.worker import JobOutcome, run_job, run_jobs
+from meshmark.pipeline.worker import JobOutcome, abandoned_outcome, run_job, run_jobs
 from meshmark.plugins.formats import write_ply_mesh
 from meshmark.testing.shapes import icosphere
 
@@ -468,6 +468,33 @@ def test_a_failure_of_the_system_leaves_the_input_in_place_and_does_not_retake_i
     assert failed["outcome"] == "failed" and "database is locked" in failed["error"]
     assert target.is_file() and not daemon.of("quarantined") and not daemon.of("archived")
     assert len(daemon.of("queued")) == 1  # unchanged since: not taken again
+
+
+class DyingExecutor(InlineExecutor):
+    """Every job's worker process dies under it (a crash in a native library, the OOM killer)."""
+
+    def run(self, job_id: int) -> JobOutcome:
+        assert self.repo.journal.claim(job_id, "dying:1", lease=60.0)
+        return abandoned_outcome(job_id, RuntimeError("A process in the pool was terminated"))
+
+
+def test_a_file_that_keeps_killing_its_worker_is_quarantined_after_a_few_tries(
+    setup: dict[str, Any], daemons: Callable[..., ThreadDaemon], tmp_path: Path
+) -> None:
+    daemon = daemons(DyingExecutor(setup["settings"], setup["repo"]))
+    data = model_bytes(tmp_path)
+    drop(setup["inbox"], "alice/poison.ply", data)
+    [quarantined] = daemon.wait_for(lambda e: e["event"] == "quarantined", timeout=60)
+    daemon.stop()
+    retries = daemon.of("retrying")
+    assert [e["attempt"] for e in retries] == list(range(2, MAX_WORKER_DEATHS + 1))
+    assert all("terminated" in e["error"] for e in retries)
+    assert f"died {MAX_WORKER_DEATHS} times" in quarantined["reason"]
+    kept = setup["settings"].quarantine_dir / "alice" / "poison.ply"
+    assert kept.read_bytes() == data
+    assert "died" in kept.with_name("poison.ply.reason.txt").read_text()
+    [failure] = setup["repo"].journal.recent_failures()
+    assert failure.state == "failed" and "died" in (failure.error or "")
 
 
 class GroupingExecutor(InlineExecutor):
