@@ -28,11 +28,13 @@ from meshmark.pipeline.executors import open_executor
 from meshmark.pipeline.files import sha256_file
 from meshmark.pipeline.inbox import JobPlan, plan_folder
 from meshmark.pipeline.worker import (
+    MAX_WORKER_DEATHS,
     OUTCOME_ABANDONED,
     OUTCOME_BUSY,
     JobOutcome,
     enqueue_many,
     reset_dead_local_workers,
+    worker_deaths_reason,
 )
 
 Progress = Callable[[JobOutcome | None], None]
@@ -118,6 +120,7 @@ def run_batch(
     summary.workers = executor.workers
     finished: dict[int, JobOutcome] = {}
     retry_at: dict[int, float] = {}
+    deaths: dict[int, int] = {}  # worker processes that died under a job
     jobs_of_file: dict[str, set[int]] = {}
     try:
         for digest, files in _by_content(plans).items():
@@ -139,9 +142,12 @@ def run_batch(
                 executor.submit_many(group)
         while executor.outstanding() or retry_at:
             for outcome in executor.poll(0.5):
+                if outcome.state == OUTCOME_ABANDONED:  # its process died: free the claim
+                    repo.journal.release([outcome.job_id])
+                    deaths[outcome.job_id] = deaths.get(outcome.job_id, 0) + 1
+                    if deaths[outcome.job_id] >= MAX_WORKER_DEATHS:  # not forever: fail it
+                        outcome = _failed_for_good(repo, outcome, deaths[outcome.job_id])
                 if outcome.state in (OUTCOME_BUSY, OUTCOME_ABANDONED):
-                    if outcome.state == OUTCOME_ABANDONED:  # its process died: free the claim
-                        repo.journal.release([outcome.job_id])
                     retry_at[outcome.job_id] = time.monotonic() + _BUSY_RETRY_SECONDS
                     continue
                 finished[outcome.job_id] = outcome
@@ -182,6 +188,13 @@ def _by_content(plans: list[JobPlan]) -> dict[str, dict[Path, list[JobPlan]]]:
         files = groups.setdefault(digests[plan.input_path], {})
         files.setdefault(plan.input_path, []).append(plan)
     return groups
+
+
+def _failed_for_good(repo: Repository, outcome: JobOutcome, deaths: int) -> JobOutcome:
+    """The job's worker process died under it ``deaths`` times: record it failed, with why."""
+    job = repo.journal.mark_failed(outcome.job_id, worker_deaths_reason(deaths, outcome.error))
+    return JobOutcome(outcome.job_id, JOB_FAILED, job.owner_id, job.input_path,
+                      job.output_path, error=job.error, permanent=True)
 
 
 def _count(summary: BatchSummary, outcome: JobOutcome) -> None:

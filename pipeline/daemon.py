@@ -60,18 +60,19 @@ from meshmark.pipeline.inbox import (
     walk_models,
 )
 from meshmark.pipeline.worker import (
+    MAX_WORKER_DEATHS,
     OUTCOME_ABANDONED,
     OUTCOME_BUSY,
     JobOutcome,
     enqueue,
     reset_dead_local_workers,
+    worker_deaths_reason,
 )
 from meshmark.plugins.formats.errors import UnsafeFileError
 
 RESCAN_SECONDS = 5.0  # safety net under the events (network shares, lost inotify events)
 SHUTDOWN_GRACE_SECONDS = 3.0
 _BUSY_RETRY_SECONDS = 2.0
-MAX_WORKER_DEATHS = 3  # a file that kills its worker this often is quarantined
 _TAKE_EVENTS = {"created", "modified", "closed", "moved"}
 
 
@@ -325,8 +326,7 @@ class Daemon:
             self.log("retrying", file=flight.path, owner=flight.plan.owner_id,
                      job=outcome.job_id, error=outcome.error, attempt=deaths + 1)
             return False
-        reason = (f"the worker process died {deaths} times while marking this file "
-                  f"(last: {outcome.error})")
+        reason = worker_deaths_reason(deaths, outcome.error)
         self.repo.journal.release([outcome.job_id])
         self.repo.journal.mark_failed(outcome.job_id, reason)
         del self._in_flight[outcome.job_id]

@@ -45,6 +45,7 @@ LEASE_SECONDS = 20.0
 # JobOutcome.state values besides the journal's done/failed.
 OUTCOME_BUSY = "busy"  # another live worker holds the job
 OUTCOME_ABANDONED = "abandoned"  # stopped on shutdown; back to pending
+MAX_WORKER_DEATHS = 3  # a file its worker process died under this often fails for good
 
 
 @dataclass(frozen=True)
@@ -335,6 +336,11 @@ class JournalOutcomes:
         job = self.repo.journal.get(job_id)
         silent = (utcnow() - job.updated_at).total_seconds()
         return job.state == JOB_RUNNING and silent > self.lease
+
+
+def worker_deaths_reason(deaths: int, error: str | None) -> str:
+    """Why a job failed after its worker process died under it ``deaths`` times."""
+    return f"the worker process died {deaths} times while marking this file (last: {error})"
 
 
 def abandoned_outcome(job_id: int, exc: BaseException) -> JobOutcome:

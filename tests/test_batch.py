@@ -133,3 +133,50 @@ def test_cli_batch_prints_a_json_summary(env: Any, run_cli: Any) -> None:
     assert summary["models_per_minute"] > 0 and summary["executor"] == "inprocess"
     status = json.loads(run_cli("status", "--json").stdout)
     assert status["counts"]["done"] == 8
+
+
+class _DyingExecutor:
+    """A pool whose worker process dies under every job (a native crash, the OOM killer)."""
+
+    name, workers = "dying", 1
+
+    def __init__(self, repo: Any) -> None:
+        self.repo, self.queued = repo, []
+
+    def submit(self, job_id: int) -> None:
+        self.submit_many([job_id])
+
+    def submit_many(self, job_ids: Any) -> None:
+        self.queued += list(job_ids)
+
+    def poll(self, timeout: float) -> list[Any]:
+        from meshmark.pipeline.worker import abandoned_outcome
+
+        died, self.queued = self.queued, []
+        for job_id in died:
+            assert self.repo.journal.claim(job_id, "dying:1", lease=60.0)
+        return [abandoned_outcome(i, RuntimeError("A process in the pool was terminated"))
+                for i in died]
+
+    def outstanding(self) -> set[int]:
+        return set(self.queued)
+
+    def close(self, *, cancel: bool = False, grace: float = 5.0) -> list[int]:
+        return []
+
+
+def test_a_file_that_keeps_killing_its_worker_fails_instead_of_looping_forever(
+    env: Any, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import meshmark.pipeline.batch as batch
+    from meshmark.pipeline.worker import MAX_WORKER_DEATHS
+
+    settings, repo, models, outbox = env
+    monkeypatch.setattr(batch, "open_executor", lambda *_a, **_k: _DyingExecutor(repo))
+    monkeypatch.setattr(batch, "_BUSY_RETRY_SECONDS", 0.0)
+    summary = run_batch(models / "kind0", outbox, owner_ids=["alice"], settings=settings,
+                        repo=repo)
+    assert summary.failed == summary.jobs == 2 and summary.delivered == 0
+    assert all(f"died {MAX_WORKER_DEATHS} times" in f["error"] for f in summary.failures)
+    assert repo.journal.counts()["failed"] == 2
+    assert sorted(p.name for p in (models / "kind0").iterdir()) == ["m0.ply", "m2.ply"]

@@ -27,12 +27,18 @@ import pytest
 from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings, load_settings
 from meshmark.pipeline.connect import open_repository
-from meshmark.pipeline.daemon import MAX_WORKER_DEATHS, Daemon, EventLog
+from meshmark.pipeline.daemon import Daemon, EventLog
 from meshmark.pipeline.errors import UnsafePathError
 from meshmark.pipeline.executors.base import Executor
 from meshmark.pipeline.files import sha256_file
 from meshmark.pipeline.inbox import is_ignored, plan_inbox_file, relative_inside
-from meshmark.pipeline.worker import JobOutcome, abandoned_outcome, run_job, run_jobs
+from meshmark.pipeline.worker import (
+    MAX_WORKER_DEATHS,
+    JobOutcome,
+    abandoned_outcome,
+    run_job,
+    run_jobs,
+)
 from meshmark.plugins.formats import write_ply_mesh
 from meshmark.testing.shapes import icosphere
 
