@@ -62,3 +62,21 @@ def test_a_folder_given_as_a_model_is_called_a_folder(run_cli, tmp_path) -> None
     done = run_cli("scan", folder)
     assert done.returncode == 2
     assert done.stderr.strip() == f"meshmark: {folder}: is a folder, not a file", done.stderr
+
+
+def test_debug_shows_meshmark_logs_without_the_compiler_chatter() -> None:
+    import logging
+
+    from meshmark.pipeline.cli import configure_logging
+
+    root = logging.getLogger()
+    saved = root.level, list(root.handlers)
+    try:
+        configure_logging(True)
+        assert logging.getLogger("meshmark.pipeline.scan").isEnabledFor(logging.DEBUG)
+        for chatty in ("numba.core.ssa", "numba.core.byteflow", "matplotlib.font_manager"):
+            assert not logging.getLogger(chatty).isEnabledFor(logging.DEBUG), chatty
+            assert logging.getLogger(chatty).isEnabledFor(logging.WARNING), chatty
+    finally:
+        root.setLevel(saved[0])
+        root.handlers[:] = saved[1]

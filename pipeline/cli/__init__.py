@@ -33,6 +33,7 @@ COMMAND_MODULES = (
     "meshmark.pipeline.cli.report",
 )
 EXIT_ERROR = 2
+NOISY_LIBRARIES = ("numba", "matplotlib", "PIL")  # kept at WARNING under --debug
 # click's usage errors, reached through typer (which vendors click from 0.26 on).
 _USAGE_ERROR: type[Exception] = typer.BadParameter.__mro__[1]  # click's UsageError
 
@@ -85,7 +86,8 @@ class _OneLineFormatter(logging.Formatter):
 
 
 def configure_logging(debug: bool) -> None:
-    """Warnings (debug: everything) on stderr; no module logs key material (see meshmark.db).
+    """Warnings (debug: everything but the compiler's and plotting libraries' own chatter) on
+    stderr; no module logs key material (see meshmark.db).
 
     Python warnings (numpy's overflow notes on a hostile mesh) go to the log: shown under
     ``--debug`` only, so an error stays one line.
@@ -96,6 +98,8 @@ def configure_logging(debug: bool) -> None:
                         force=True)
     logging.captureWarnings(True)
     logging.getLogger("py.warnings").setLevel(logging.DEBUG if debug else logging.ERROR)
+    for chatty in NOISY_LIBRARIES:  # their DEBUG is thousands of compiler and font lines
+        logging.getLogger(chatty).setLevel(logging.WARNING)
 
 
 def reflowed(doc: str) -> str:
