@@ -80,3 +80,22 @@ def test_debug_shows_meshmark_logs_without_the_compiler_chatter() -> None:
     finally:
         root.setLevel(saved[0])
         root.handlers[:] = saved[1]
+
+
+def test_export_into_a_missing_folder_is_one_line_naming_the_file(run_cli, tmp_path) -> None:
+    assert run_cli("init").returncode == 0
+    target = tmp_path / "no-such-folder" / "backup.json"
+    done = run_cli("export", target)
+    assert done.returncode == 2
+    reason = "cannot write the export: No such file or directory"
+    assert done.stderr.strip() == f"meshmark: {target}: {reason}"
+
+
+def test_export_leaves_a_users_file_of_the_temporary_name_alone(run_cli, tmp_path) -> None:
+    assert run_cli("init").returncode == 0
+    mine = tmp_path / "backup.json.tmp"
+    mine.write_text("my notes")
+    assert run_cli("export", tmp_path / "backup.json").returncode == 0
+    assert mine.read_text() == "my notes"
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(("backup", ".backup"))) \
+        == ["backup.json", "backup.json.tmp"]

@@ -8,6 +8,7 @@ import hmac
 import json
 import logging
 import os
+import tempfile
 from collections.abc import Iterable, Mapping
 from datetime import datetime
 from pathlib import Path
@@ -52,6 +53,25 @@ def export_signature(master: bytes, document: Mapping[str, Any]) -> str:
     return hmac.new(key, canonical.encode("ascii"), hashlib.sha256).hexdigest()
 
 
+
+def _write_private(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` atomically, owner-only (0600) from its first byte.
+
+    A fresh temporary name beside it (never a file of the user's), removed if the write fails,
+    so a failure leaves neither a partial export nor a stray file; a RegistryError naming
+    ``path`` otherwise.
+    """
+    tmp: str | None = None
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        with os.fdopen(fd, "w", encoding="utf-8") as handle:
+            handle.write(text)
+        os.replace(tmp, path)
+    except OSError as exc:
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
+        raise RegistryError(f"cannot write the export: {exc.strerror or exc}", str(path)) from None
+
 class BackupRecords:
     """Export, import and rotation (part of :class:`~meshmark.db.repository.Repository`)."""
 
@@ -92,13 +112,7 @@ class BackupRecords:
             "tables": tables,
         }
         document["signature"] = export_signature(self.database.master_key, document)
-        path = Path(path)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.unlink(missing_ok=True)
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)  # owner-only from byte 0
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(json.dumps(document, indent=1, sort_keys=True))
-        tmp.replace(path)
+        _write_private(Path(path), json.dumps(document, indent=1, sort_keys=True))
         return {name: len(rows) for name, rows in tables.items()}
 
     def import_registry(
