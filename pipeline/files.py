@@ -33,3 +33,29 @@ def sha256_file(path: str | Path) -> str:
     finally:
         os.close(fd)
     return digest.hexdigest()
+
+
+def read_small_regular_file(path: str | Path, what: str, max_bytes: int) -> bytes:
+    """The bytes of a regular file (symlinks followed) of at most ``max_bytes``.
+
+    Opened without blocking and checked on the descriptor: a FIFO or device (``/dev/zero``
+    behind a symlink) is refused at once instead of hanging the caller or filling its memory.
+    """
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except OSError as exc:
+        raise CorruptFileError(f"cannot read {what}: {exc.strerror or exc}", str(path)) from None
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise UnsafeFileError(not_regular_reason(info.st_mode), str(path))
+        if info.st_size > max_bytes:
+            raise CorruptFileError(
+                f"{info.st_size} bytes is more than a {what} holds (at most {max_bytes})", str(path)
+            )
+        with os.fdopen(fd, "rb", closefd=False) as handle:
+            return handle.read(max_bytes + 1)[:max_bytes]
+    except OSError as exc:
+        raise CorruptFileError(f"cannot read {what}: {exc.strerror or exc}", str(path)) from None
+    finally:
+        os.close(fd)

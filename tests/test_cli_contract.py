@@ -99,3 +99,17 @@ def test_export_leaves_a_users_file_of_the_temporary_name_alone(run_cli, tmp_pat
     assert mine.read_text() == "my notes"
     assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(("backup", ".backup"))) \
         == ["backup.json", "backup.json.tmp"]
+
+
+@pytest.mark.parametrize("kind", ["fifo", "dev-zero"])
+def test_report_verify_of_a_fifo_or_device_refuses_at_once(run_cli, tmp_path, kind) -> None:
+    import os
+
+    path = tmp_path / "evidence.html"
+    if kind == "fifo":
+        os.mkfifo(path)
+    else:
+        path.symlink_to("/dev/zero")
+    done = run_cli("report", "verify", path, "--public-key", tmp_path / "k.pem", timeout=30)
+    assert done.returncode == 2
+    assert done.stderr.strip() == f"meshmark: {path}: not a regular file (a FIFO, device or socket)"

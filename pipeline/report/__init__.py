@@ -17,7 +17,7 @@ import logging
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from meshmark.core.errors import MeshmarkError
 from meshmark.db.errors import RegistryError
@@ -25,7 +25,11 @@ from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings
 from meshmark.pipeline.scan import ScanContext, ScanResult
 
+if TYPE_CHECKING:
+    from meshmark.pipeline.report import signing
+
 log = logging.getLogger(__name__)
+MAX_REPORT_BYTES = 256 << 20  # far above any report meshmark writes (four pages, PNG pictures)
 
 
 class ReportError(MeshmarkError):
@@ -111,17 +115,15 @@ def _record(repo: Repository, result: ScanResult, report: dict[str, Any]) -> Non
 
 def verify_report(
     path: str | Path, *, settings: Settings | None = None, public_key_file: Path | None = None
-):
+) -> signing.Checked:
     """:class:`signing.Checked` of the report at ``path``, against ``public_key_file`` or the
     home's signing key. MeshmarkError if the file or key cannot be read or it is not a signed
     report."""
+    from meshmark.pipeline.files import read_small_regular_file
     from meshmark.pipeline.report import signing
 
     path = Path(path)
-    try:
-        document = path.read_bytes()
-    except OSError as exc:
-        raise MeshmarkError(f"cannot read report: {exc.strerror or exc}", str(path)) from None
+    document = read_small_regular_file(path, "report", MAX_REPORT_BYTES)
     if public_key_file is not None:
         key = signing.load_public_key(public_key_file)
     else:
