@@ -15,6 +15,7 @@ from meshmark.db.database import safe_url
 from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings
 from meshmark.pipeline.connect import open_repository
+from meshmark.pipeline.files import read_small_regular_file
 
 
 def init_registry(settings: Settings) -> dict[str, Any]:
@@ -73,10 +74,7 @@ def _write_secret_file(path: Path, data: bytes) -> None:
 
 def read_key_file(path: Path) -> bytes:
     """A master key given as a file: raw 32 bytes (``master.key``) or base64 text."""
-    try:
-        data = Path(path).read_bytes()
-    except OSError as exc:
-        raise MeshmarkError(f"cannot read key file: {exc.strerror}", str(path)) from None
+    data = read_small_regular_file(path, "key file", 4096)
     if len(data) == crypto.MASTER_KEY_BYTES:
         return data
     try:
@@ -94,6 +92,7 @@ def import_registry(
 ) -> dict[str, int]:
     """Merge an export; keys sealed under another master key need that key's file."""
     source = read_key_file(source_key_file) if source_key_file is not None else None
+    read_small_regular_file(path, "registry export", None)  # a FIFO would hang the import
     return repo.import_registry(
         Path(path), allow_foreign_master_key=allow_foreign_master_key, source_master_key=source
     )

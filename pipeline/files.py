@@ -35,8 +35,9 @@ def sha256_file(path: str | Path) -> str:
     return digest.hexdigest()
 
 
-def read_small_regular_file(path: str | Path, what: str, max_bytes: int) -> bytes:
-    """The bytes of a regular file (symlinks followed) of at most ``max_bytes``.
+def read_small_regular_file(path: str | Path, what: str, max_bytes: int | None) -> bytes:
+    """The bytes of a regular file (symlinks followed) of at most ``max_bytes``; with
+    ``max_bytes`` None only the check (nothing read, ``b""`` returned).
 
     Opened without blocking and checked on the descriptor: a FIFO or device (``/dev/zero``
     behind a symlink) is refused at once instead of hanging the caller or filling its memory.
@@ -49,6 +50,8 @@ def read_small_regular_file(path: str | Path, what: str, max_bytes: int) -> byte
         info = os.fstat(fd)
         if not stat.S_ISREG(info.st_mode):
             raise UnsafeFileError(not_regular_reason(info.st_mode), str(path))
+        if max_bytes is None:
+            return b""
         if info.st_size > max_bytes:
             raise CorruptFileError(
                 f"{info.st_size} bytes is more than a {what} holds (at most {max_bytes})", str(path)

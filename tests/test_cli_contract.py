@@ -113,3 +113,24 @@ def test_report_verify_of_a_fifo_or_device_refuses_at_once(run_cli, tmp_path, ki
     done = run_cli("report", "verify", path, "--public-key", tmp_path / "k.pem", timeout=30)
     assert done.returncode == 2
     assert done.stderr.strip() == f"meshmark: {path}: not a regular file (a FIFO, device or socket)"
+
+
+@pytest.mark.parametrize("role", ["import", "source-key-file", "public-key"])
+def test_admin_files_that_are_fifos_are_refused_at_once(run_cli, tmp_path, role) -> None:
+    import os
+
+    assert run_cli("init").returncode == 0
+    fifo = tmp_path / f"{role}.fifo"
+    os.mkfifo(fifo)
+    export = tmp_path / "backup.json"
+    assert run_cli("export", export).returncode == 0
+    report = tmp_path / "evidence.html"
+    report.write_text("not a report\n")
+    args = {
+        "import": ("import", fifo),
+        "source-key-file": ("import", export, "--source-key-file", fifo),
+        "public-key": ("report", "verify", report, "--public-key", fifo),
+    }[role]
+    done = run_cli(*args, timeout=30)
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.strip() == f"meshmark: {fifo}: not a regular file (a FIFO, device or socket)"

@@ -106,11 +106,12 @@ def public_key_pem(home: Path) -> str:
 
 def load_public_key(path: Path) -> ECC.EccKey:
     """A public key exported by ``meshmark report public-key``."""
+    from meshmark.pipeline.files import read_small_regular_file
+
+    pem = read_small_regular_file(path, "public key", 64 << 10)  # a FIFO would hang
     try:
-        key = ECC.import_key(Path(path).read_text(encoding="ascii"))
-    except OSError as exc:
-        raise MeshmarkError(f"cannot read public key: {exc.strerror}", str(path)) from None
-    except ValueError:
+        key = ECC.import_key(pem.decode("ascii"))
+    except (ValueError, UnicodeDecodeError):
         raise MeshmarkError("not an Ed25519 public key (PEM)", str(path)) from None
     if key.curve != "Ed25519":
         raise MeshmarkError(f"not an Ed25519 key (curve {key.curve})", str(path))
