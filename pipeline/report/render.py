@@ -145,7 +145,9 @@ def _rasterise(xy, depth, faces, width, height, best_depth, best_face):
                     best_face[k] = f
 
 
-def rasterise(xy: np.ndarray, depth: np.ndarray, faces: np.ndarray, width: int, height: int):
+def rasterise(
+    xy: np.ndarray, depth: np.ndarray, faces: np.ndarray, width: int, height: int
+) -> np.ndarray:
     """(height, width) int64 image of the nearest face at each pixel centre (-1: none).
 
     ``xy`` (n, 2) pixel coordinates (x right, y down, pixel (i, j) covers [i, i+1) x [j, j+1)),

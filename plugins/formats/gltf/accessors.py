@@ -8,6 +8,7 @@ checking that the accessor's last element lies inside its buffer, so a lying ``c
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import pygltflib
@@ -71,7 +72,9 @@ def _view(gltf: dict, buffers: Sequence, index: int) -> np.ndarray:
     )
 
 
-def accessor_layout(gltf: dict, buffers: Sequence, accessor: dict, element_size: int):
+def accessor_layout(
+    gltf: dict, buffers: Sequence, accessor: dict, element_size: int
+) -> tuple[int, int, Any]:
     """(first byte, byte stride, buffer) of an accessor's elements."""
     view = gltf["bufferViews"][accessor["bufferView"]]
     start = int(view.get("byteOffset", 0)) + int(accessor.get("byteOffset", 0))
