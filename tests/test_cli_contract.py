@@ -134,3 +134,25 @@ def test_admin_files_that_are_fifos_are_refused_at_once(run_cli, tmp_path, role)
     done = run_cli(*args, timeout=30)
     assert done.returncode == 2, done.stderr
     assert done.stderr.strip() == f"meshmark: {fifo}: not a regular file (a FIFO, device or socket)"
+
+
+def test_watch_takes_json_as_design_lists_it_and_logs_json_lines(cli_env, tmp_path) -> None:
+    import json
+    import signal
+    import subprocess
+    import sys
+
+    assert subprocess.run([sys.executable, "-m", "meshmark.pipeline.cli", "init"], env=cli_env,
+                          capture_output=True).returncode == 0  # fmt: skip
+    watch = subprocess.Popen(
+        [sys.executable, "-m", "meshmark.pipeline.cli", "watch", str(tmp_path / "in"),
+         "--out", str(tmp_path / "out"), "--json", "--workers", "1"],
+        env=cli_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        first = watch.stdout.readline() if watch.stdout else ""
+    finally:
+        watch.send_signal(signal.SIGTERM)
+        _, err = watch.communicate(timeout=60)
+    assert json.loads(first)["event"] == "started", (first, err)
+    assert watch.returncode == 0, err

@@ -36,6 +36,9 @@ def watch(
     keep_inputs: Annotated[
         bool, typer.Option("--keep-inputs", help="Leave delivered inputs in the INBOX.")
     ] = False,
+    as_json: Annotated[  # noqa: ARG001 - DESIGN.md's `--json`; the log is JSON lines anyway
+        bool, typer.Option("--json", help="Accepted for scripts: the log is always JSON lines.")
+    ] = False,
 ) -> None:
     """Run the drop-folder daemon until SIGTERM or SIGINT (JSON log lines on stdout)."""
     from meshmark.pipeline.daemon import watch as run_daemon
