@@ -15,6 +15,7 @@ import pytest
         (("scan", "--no-such-option", "x.ply"), ("scan", "--no-such-option")),
         (("no-such-command",), ("no-such-command",)),
         (("audit", "--limit", "0"), ("audit", "--limit")),
+        (("status", "--limit", "-1"), ("status", "--limit")),
     ],
 )
 def test_usage_errors_are_one_line_and_exit_2(run_cli, args, names) -> None:

@@ -113,7 +113,7 @@ def batch(
 
 def status(
     ctx: typer.Context,
-    limit: Annotated[int, typer.Option("--limit", help="Recent failures to show.")] = 10,
+    limit: Annotated[int, typer.Option("--limit", min=1, help="Recent failures to show.")] = 10,
     as_json: Annotated[bool, JSON_OPTION] = False,
 ) -> None:
     """Queue counts of the job journal and the most recent failures."""
