@@ -13,6 +13,7 @@ defines ``register(app)`` and calls ``app.command(...)`` or ``app.add_typer(...)
 from __future__ import annotations
 
 import importlib
+import inspect
 import logging
 import sys
 from pathlib import Path
@@ -32,6 +33,9 @@ COMMAND_MODULES = (
     "meshmark.pipeline.cli.report",
 )
 EXIT_ERROR = 2
+NOISY_LIBRARIES = ("numba", "matplotlib", "PIL")  # kept at WARNING under --debug
+# click's usage errors, reached through typer (which vendors click from 0.26 on).
+_USAGE_ERROR: type[Exception] = typer.BadParameter.__mro__[1]  # click's UsageError
 
 app = typer.Typer(
     name="meshmark",
@@ -82,7 +86,8 @@ class _OneLineFormatter(logging.Formatter):
 
 
 def configure_logging(debug: bool) -> None:
-    """Warnings (debug: everything) on stderr; no module logs key material (see meshmark.db).
+    """Warnings (debug: everything but the compiler's and plotting libraries' own chatter) on
+    stderr; no module logs key material (see meshmark.db).
 
     Python warnings (numpy's overflow notes on a hostile mesh) go to the log: shown under
     ``--debug`` only, so an error stays one line.
@@ -93,11 +98,30 @@ def configure_logging(debug: bool) -> None:
                         force=True)
     logging.captureWarnings(True)
     logging.getLogger("py.warnings").setLevel(logging.DEBUG if debug else logging.ERROR)
+    for chatty in NOISY_LIBRARIES:  # their DEBUG is thousands of compiler and font lines
+        logging.getLogger(chatty).setLevel(logging.WARNING)
+
+
+def reflowed(doc: str) -> str:
+    """A docstring as help text: its paragraphs each on one line (rich wraps them to the
+    terminal; this typer keeps a docstring's own line breaks, so the help came out ragged)."""
+    paragraphs = inspect.cleandoc(doc).split("\n\n")
+    return "\n\n".join(p if p.startswith("\b") else " ".join(p.split()) for p in paragraphs)
+
+
+def _reflow_help(group: typer.Typer) -> None:
+    for command in group.registered_commands:
+        if command.help is None and command.callback is not None and command.callback.__doc__:
+            command.help = reflowed(command.callback.__doc__)
+    for sub in group.registered_groups:
+        if sub.typer_instance is not None:
+            _reflow_help(sub.typer_instance)
 
 
 def _register_commands() -> None:
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(app)
+    _reflow_help(app)
 
 
 _register_commands()
@@ -125,11 +149,26 @@ def main(argv: list[str] | None = None) -> None:
             startup.before_exit()
 
 
+def usage_error_line(err: Exception) -> str:
+    """The one line a usage error (missing argument, unknown option, bad value) becomes."""
+    context = getattr(err, "ctx", None)
+    command = context.command_path if context is not None else "meshmark"
+    where = command.partition(" ")[2]  # "scan", "owners add"; empty for the root
+    message = " ".join(str(getattr(err, "format_message", err.__str__)()).split())
+    return one_line(f"meshmark: {where + ': ' if where else ''}{message} "
+                    f"(see '{command} --help')")
+
+
 def _run(argv: list[str] | None) -> None:
     try:
-        app(args=argv, prog_name="meshmark")
+        # Not standalone: click would print its usage errors as a multi-line box.
+        code = app(args=argv, prog_name="meshmark", standalone_mode=False)
     except SystemExit:
         raise
+    except _USAGE_ERROR as err:
+        if type(err).__name__ != "NoArgsIsHelpError":  # that one has printed the help already
+            typer.echo(usage_error_line(err), err=True)
+        sys.exit(EXIT_ERROR)
     except KeyboardInterrupt:
         typer.echo("meshmark: interrupted", err=True)
         sys.exit(130)
@@ -138,3 +177,4 @@ def _run(argv: list[str] | None) -> None:
             raise
         typer.echo(error_line(err), err=True)
         sys.exit(EXIT_ERROR)
+    sys.exit(code if isinstance(code, int) else 0)  # typer.Exit(n) comes back as n

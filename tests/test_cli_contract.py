@@ -1,0 +1,159 @@
+"""The public contract of DESIGN.md as a user meets it at the prompt: every error is one line
+on stderr and exit 2, usage errors included; the documented options exist; help reads whole."""
+
+from __future__ import annotations
+
+import pytest
+
+
+@pytest.mark.parametrize(
+    ("args", "names"),
+    [
+        (("scan",), ("scan", "FILE")),
+        (("embed", "model.ply"), ("embed", "--owner")),
+        (("owners", "add"), ("owners add", "ID")),
+        (("scan", "--no-such-option", "x.ply"), ("scan", "--no-such-option")),
+        (("no-such-command",), ("no-such-command",)),
+        (("audit", "--limit", "0"), ("audit", "--limit")),
+        (("status", "--limit", "-1"), ("status", "--limit")),
+    ],
+)
+def test_usage_errors_are_one_line_and_exit_2(run_cli, args, names) -> None:
+    done = run_cli(*args)
+    lines = done.stderr.splitlines()
+    assert done.returncode == 2, done.stderr
+    assert len(lines) == 1 and lines[0].startswith("meshmark: "), done.stderr
+    assert all(name in lines[0] for name in names), lines[0]
+    assert done.stdout == ""
+
+
+def test_assets_reindex_takes_from_as_design_names_it(run_cli, tmp_path) -> None:
+    assert run_cli("init").returncode == 0
+    for option in ("--from", "--path"):
+        done = run_cli("assets", "reindex", "a-000000000000", option, tmp_path / "missing.ply")
+        assert "No such option" not in done.stderr, done.stderr
+        assert done.returncode == 2 and len(done.stderr.splitlines()) == 1, done.stderr
+
+
+def test_help_paragraphs_are_wrapped_whole_not_at_the_docstring_line_breaks(run_cli) -> None:
+    done = run_cli("scan", "--help", env={"COLUMNS": "200"})
+    assert done.returncode == 0
+    text = " ".join(line.strip(" │") for line in done.stdout.splitlines())
+    # the docstring breaks after "(each error"; a whole paragraph keeps the phrase on one line
+    assert "(each error is one line on stderr" in done.stdout, done.stdout
+    assert "Exit 0 if every file matched" in text
+
+
+def test_embed_of_an_unsupported_input_names_the_input_not_the_output(run_cli, tmp_path) -> None:
+    assert run_cli("init").returncode == 0
+    assert run_cli("owners", "add", "acme").returncode == 0
+    source = tmp_path / "model.stl"
+    source.write_text("solid x\nendsolid x\n")
+    out = tmp_path / "out" / "copy.stl"
+    done = run_cli("embed", source, "--owner", "acme", "--out", out)
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.startswith(f"meshmark: {source}: unsupported file type"), done.stderr
+    assert not out.parent.exists()
+
+
+def test_a_folder_given_as_a_model_is_called_a_folder(run_cli, tmp_path) -> None:
+    assert run_cli("init").returncode == 0
+    folder = tmp_path / "models.ply"
+    folder.mkdir()
+    done = run_cli("scan", folder)
+    assert done.returncode == 2
+    assert done.stderr.strip() == f"meshmark: {folder}: is a folder, not a file", done.stderr
+
+
+def test_debug_shows_meshmark_logs_without_the_compiler_chatter() -> None:
+    import logging
+
+    from meshmark.pipeline.cli import configure_logging
+
+    root = logging.getLogger()
+    saved = root.level, list(root.handlers)
+    try:
+        configure_logging(True)
+        assert logging.getLogger("meshmark.pipeline.scan").isEnabledFor(logging.DEBUG)
+        for chatty in ("numba.core.ssa", "numba.core.byteflow", "matplotlib.font_manager"):
+            assert not logging.getLogger(chatty).isEnabledFor(logging.DEBUG), chatty
+            assert logging.getLogger(chatty).isEnabledFor(logging.WARNING), chatty
+    finally:
+        root.setLevel(saved[0])
+        root.handlers[:] = saved[1]
+
+
+def test_export_into_a_missing_folder_is_one_line_naming_the_file(run_cli, tmp_path) -> None:
+    assert run_cli("init").returncode == 0
+    target = tmp_path / "no-such-folder" / "backup.json"
+    done = run_cli("export", target)
+    assert done.returncode == 2
+    reason = "cannot write the export: No such file or directory"
+    assert done.stderr.strip() == f"meshmark: {target}: {reason}"
+
+
+def test_export_leaves_a_users_file_of_the_temporary_name_alone(run_cli, tmp_path) -> None:
+    assert run_cli("init").returncode == 0
+    mine = tmp_path / "backup.json.tmp"
+    mine.write_text("my notes")
+    assert run_cli("export", tmp_path / "backup.json").returncode == 0
+    assert mine.read_text() == "my notes"
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(("backup", ".backup"))) \
+        == ["backup.json", "backup.json.tmp"]
+
+
+@pytest.mark.parametrize("kind", ["fifo", "dev-zero"])
+def test_report_verify_of_a_fifo_or_device_refuses_at_once(run_cli, tmp_path, kind) -> None:
+    import os
+
+    path = tmp_path / "evidence.html"
+    if kind == "fifo":
+        os.mkfifo(path)
+    else:
+        path.symlink_to("/dev/zero")
+    done = run_cli("report", "verify", path, "--public-key", tmp_path / "k.pem", timeout=30)
+    assert done.returncode == 2
+    assert done.stderr.strip() == f"meshmark: {path}: not a regular file (a FIFO, device or socket)"
+
+
+@pytest.mark.parametrize("role", ["import", "source-key-file", "public-key"])
+def test_admin_files_that_are_fifos_are_refused_at_once(run_cli, tmp_path, role) -> None:
+    import os
+
+    assert run_cli("init").returncode == 0
+    fifo = tmp_path / f"{role}.fifo"
+    os.mkfifo(fifo)
+    export = tmp_path / "backup.json"
+    assert run_cli("export", export).returncode == 0
+    report = tmp_path / "evidence.html"
+    report.write_text("not a report\n")
+    args = {
+        "import": ("import", fifo),
+        "source-key-file": ("import", export, "--source-key-file", fifo),
+        "public-key": ("report", "verify", report, "--public-key", fifo),
+    }[role]
+    done = run_cli(*args, timeout=30)
+    assert done.returncode == 2, done.stderr
+    assert done.stderr.strip() == f"meshmark: {fifo}: not a regular file (a FIFO, device or socket)"
+
+
+def test_watch_takes_json_as_design_lists_it_and_logs_json_lines(cli_env, tmp_path) -> None:
+    import json
+    import signal
+    import subprocess
+    import sys
+
+    assert subprocess.run([sys.executable, "-m", "meshmark.pipeline.cli", "init"], env=cli_env,
+                          capture_output=True).returncode == 0  # fmt: skip
+    watch = subprocess.Popen(
+        [sys.executable, "-m", "meshmark.pipeline.cli", "watch", str(tmp_path / "in"),
+         "--out", str(tmp_path / "out"), "--json", "--workers", "1"],
+        env=cli_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        first = watch.stdout.readline() if watch.stdout else ""
+    finally:
+        watch.send_signal(signal.SIGTERM)
+        _, err = watch.communicate(timeout=60)
+    assert json.loads(first)["event"] == "started", (first, err)
+    assert watch.returncode == 0, err
