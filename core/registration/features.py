@@ -18,9 +18,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial import cKDTree
 
-from meshmark.core.registration import descriptors, keypoints, ransac
+from meshmark.core.registration import descriptors, keypoints, neighbours, ransac
 from meshmark.core.registration.kernels import local_shape
 from meshmark.core.registration.sampling import voxel_thin
 
@@ -61,19 +60,19 @@ def describe(
         empty = np.zeros((0, 3))
         none = np.zeros((0, descriptors.DIM), np.float32)
         return View(size, P, N, empty, none, np.zeros(0, np.int64), none)
-    tree = cKDTree(P)
     # FPFH reads the neighbourhoods of the keypoints and of their neighbours: with few
     # keypoints for the sample's size, a fraction of it, queried apart; else all of it at once
+    # (the grid search of :mod:`.neighbours`: cKDTree's answer, faster on a thinned sample)
     full = limit * k >= 3 * len(P)
     if full:
-        dist, nbr = tree.query(P, k=k)
+        dist, nbr = neighbours.nearest(P, None, k, h)
         near = nbr[:, : keypoints.DETECT_NEIGHBOURS]
     else:
-        near = tree.query(P, k=keypoints.DETECT_NEIGHBOURS)[1]
+        near = neighbours.nearest(P, None, keypoints.DETECT_NEIGHBOURS, h)[1]
     N, curv = local_shape(P, N, near)  # plane-fit normals: face normals tilt under noise
     found = keypoints.detect(P, N, near, h, limit, curv)
     if not full:
-        dist, nbr = _descriptor_neighbours(tree, P, found.index, k)
+        dist, nbr = _descriptor_neighbours(P, found.index, k, h)
     desc = descriptors.fpfh(P, N, nbr, dist, DESCRIPTOR_RADIUS * size, found.index)
     wide = wide_fpfh(P, N, found.index, size)
     return View(size, P, N, P[found.index], desc, found.kind, wide)
@@ -85,11 +84,12 @@ def wide_fpfh(P: np.ndarray, N: np.ndarray, centres: np.ndarray, size: float) ->
     in it."""
     if len(centres) == 0:
         return np.zeros((0, descriptors.DIM), np.float32)
-    keep = np.union1d(voxel_thin(P, WIDE * VOXEL * size), centres)
+    spacing = WIDE * VOXEL * size
+    keep = np.union1d(voxel_thin(P, spacing), centres)
     where = np.searchsorted(keep, centres)
     Pc, Nc = P[keep], N[keep]
     k = min(DESCRIPTOR_NEIGHBOURS, len(Pc))
-    dist, nbr = _descriptor_neighbours(cKDTree(Pc), Pc, where, k)
+    dist, nbr = _descriptor_neighbours(Pc, where, k, spacing)
     return descriptors.fpfh(Pc, Nc, nbr, dist, WIDE * DESCRIPTOR_RADIUS * size, where)
 
 
@@ -108,22 +108,23 @@ def correspondences(
 
 
 def _descriptor_neighbours(
-    tree: cKDTree, P: np.ndarray, centres: np.ndarray, k: int
+    P: np.ndarray, centres: np.ndarray, k: int, spacing: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """(dist, nbr) (n, k): the ``k`` nearest neighbours of the rows FPFH reads (the centres and
     their neighbours), the other rows empty (index n): a fraction of the sample (a third to a
-    half), not all of it, is queried at the descriptor's ``k``."""
+    half), not all of it, is queried at the descriptor's ``k`` (``spacing``: the sample's voxel
+    side, for :func:`.neighbours.nearest`)."""
     n = len(P)
     dist = np.full((n, k), np.inf)
     nbr = np.full((n, k), n, np.int64)
     if len(centres) == 0:
         return dist, nbr
-    d, j = tree.query(P[centres], k=k)
+    d, j = neighbours.nearest(P, centres, k, spacing)
     dist[centres], nbr[centres] = d, j
     rest = np.zeros(n, bool)
     rest[j.ravel()] = True
     rest[centres] = False
     rows = np.flatnonzero(rest)
     if len(rows):
-        dist[rows], nbr[rows] = tree.query(P[rows], k=k)
+        dist[rows], nbr[rows] = neighbours.nearest(P, rows, k, spacing)
     return dist, nbr
