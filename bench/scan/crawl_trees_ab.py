@@ -9,12 +9,13 @@ crawl.py samples them), wall seconds and load, and whether every run's JSON is b
 to the first one's (the same verdicts and scores).
 
     python bench/scan/crawl_trees_ab.py --base 639d459 --work /tmp/crawlblind2 \
-        --trees /tmp/crawlblind2_trees [--rounds 2]
+        --trees /tmp/crawlblind2_trees [--rounds 2] [--every 4]
 """
 
 from __future__ import annotations
 
 import argparse
+import collections
 import hashlib
 import subprocess
 import sys
@@ -73,8 +74,13 @@ def main() -> int:
     parser.add_argument("--branch", default="HEAD")
     parser.add_argument("--trees", type=Path, required=True)
     parser.add_argument("--warm", type=int, default=20)
+    parser.add_argument("--every", type=int, default=1,
+                        help="time every N-th suspect only (the mix kept; a shorter run)")
     args = parser.parse_args()
     manifest = crawl.build(args.work, args.assets, 4, 1.0)
+    manifest = {**manifest, "suspects": manifest["suspects"][:: args.every]}
+    print("suspects timed", len(manifest["suspects"]), dict(collections.Counter(
+        s["kind"] for s in manifest["suspects"])))  # fmt: skip
     trees = {"base": snapshot(args.base, args.trees), "branch": snapshot(args.branch, args.trees)}
     print("trees", {k: str(v) for k, v in trees.items()}, flush=True)
     warm = [s["file"] for s in manifest["suspects"][:: max(1, len(manifest["suspects"])
