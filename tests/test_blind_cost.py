@@ -156,3 +156,28 @@ def test_scaled_pose_moments_bitwise_the_four_passes() -> None:
             got_total, got_centre, got_C = kernels.scaled_pose_moments(V, factors, faces)
             assert got_total == total
             assert np.array_equal(got_centre, centre) and np.array_equal(got_C, C)
+
+
+def test_informed_median_is_np_median_bitwise() -> None:
+    """informed.median against np.median: odd and even sizes, ties, signed zeros (np.median's
+    mean turns -0.0 into 0.0), NaN anywhere, values from 1e-10 to 1e10."""
+    import warnings
+
+    from meshmark.core.robust.informed import median
+
+    rng = np.random.default_rng(11)
+    for n in [*range(1, 30), 250, 251]:
+        for t in range(60):
+            a = rng.standard_normal(n) * 10 ** rng.uniform(-10, 10)
+            if t % 3 == 0:
+                a = np.round(a, 1)  # ties, and -0.0 from small negatives
+            if t % 4 == 0:
+                a[: n // 2] = -0.0
+            if t % 5 == 0 and n > 1:
+                a[rng.integers(n)] = np.nan
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)
+                want = np.float64(np.median(a))
+            got = np.float64(median(a))
+            assert np.array_equal(got, want, equal_nan=True), (n, t)
+            assert np.signbit(got) == np.signbit(want), (n, t)

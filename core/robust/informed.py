@@ -212,7 +212,7 @@ def _fit(
     beyond = (x**2 - half**2) * area  # spread beyond the two hypotheses
     nearer = (np.abs(x) - np.abs(half)) ** 2 * area  # distance to the nearer one
     # robust start (medians of chi-square(1): 0.455), then responsibility-weighted means
-    sigma2 = max(float(np.median(beyond)) / 0.455, float(np.median(nearer)) / 0.455, floor)
+    sigma2 = max(median(beyond) / 0.455, median(nearer) / 0.455, floor)
     for _ in range(rounds):
         resp = _responsibilities(x, half, sigma2 / area)[2]
         total = max(float(np.sum(resp)), 1e-12)
@@ -231,7 +231,7 @@ def _fit_trend(x, half, area, floor: float, b) -> tuple[float, float, float]:
     for _ in range(TREND_START_ROUNDS):
         alpha = float(np.sum(weight * b * x) / max(float(np.sum(weight * b * b)), 1e-300))
         r = x - alpha * b
-        scale = 1.4826 * float(np.median(np.abs(r - np.median(r)))) + 1e-300
+        scale = 1.4826 * median(np.abs(r - median(r))) + 1e-300
         weight = area * np.clip(1.0 - (r / (4.685 * scale)) ** 2, 0.0, None) ** 2
         if not np.any(weight > 0):
             weight = area.copy()
@@ -243,6 +243,26 @@ def _fit_trend(x, half, area, floor: float, b) -> tuple[float, float, float]:
         alpha = float(np.sum(w * b * (x - m)) / max(float(np.sum(w * b * b)), 1e-300))
         sigma2 = _fit(x - alpha * b, half, area, floor, likelihood=False)[0]
     return alpha, sigma2, _log_likelihood(x - alpha * b, half, sigma2 / area)
+
+
+def median(a: np.ndarray) -> float:
+    """``float(np.median(a))`` of a 1-d float64 array, bit for bit, without np.median's
+    generic machinery (axis handling, ``mean``, the NaN check's warning): the same partition at
+    the same indices, the middle value or the sum of the two middle values halved, each sum
+    started at 0.0 (what ``mean`` of them computes), NaN if the array holds one. About 20 per pose read, so
+    its call overhead was a visible share of a suspect that matches nothing
+    (bench/scan/CRAWL_BLIND2.md)."""
+    n = a.size
+    if n == 0 or a.ndim != 1 or a.dtype != np.float64:
+        return float(np.median(a))
+    h = n // 2
+    if n % 2:
+        part = np.partition(a, [h, -1])
+        value = 0.0 + part[h]  # mean's sum starts at 0.0: -0.0 comes out 0.0
+    else:
+        part = np.partition(a, [h - 1, h, -1])
+        value = (0.0 + part[h - 1] + part[h]) / 2
+    return float("nan") if np.isnan(part[-1]) else float(value)
 
 
 def _responsibilities(x, half, var) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
