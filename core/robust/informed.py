@@ -204,28 +204,33 @@ def cell_llr(
 
 
 def _fit(
-    x, half, area, floor: float, rounds: int = SIGMA_ROUNDS, likelihood: bool = True
+    x, half, area, floor: float, rounds: int = SIGMA_ROUNDS, likelihood: bool = True,
+    terms: tuple[np.ndarray, ...] | None = None,
 ) -> tuple[float, float]:
     """(sigma^2, log-likelihood) of the mixture for the cells' ``x`` (see the module
     docstring); without ``likelihood`` the second is nan (not computed: the trend's inner
-    fits use sigma^2 alone)."""
-    beyond = (x**2 - half**2) * area  # spread beyond the two hypotheses
+    fits use sigma^2 alone). ``terms``: :func:`_terms` of ``x``, if the caller has them."""
+    terms = _terms(x, half) if terms is None else terms
+    beyond = (terms[3] - half**2) * area  # spread beyond the two hypotheses
     nearer = (np.abs(x) - np.abs(half)) ** 2 * area  # distance to the nearer one
     # robust start (medians of chi-square(1): 0.455), then responsibility-weighted means
     sigma2 = max(median(beyond) / 0.455, median(nearer) / 0.455, floor)
     for _ in range(rounds):
-        resp = _responsibilities(x, half, sigma2 / area)[2]
+        resp = _responsibilities(x, half, sigma2 / area, terms)[2]
         total = max(float(np.sum(resp)), 1e-12)
         sigma2 = max(
             float(np.sum(resp * beyond)) / total, float(np.sum(resp * nearer)) / total, floor
         )
-    return sigma2, (_log_likelihood(x, half, sigma2 / area) if likelihood else float("nan"))
+    return sigma2, (_log_likelihood(x, half, sigma2 / area, terms) if likelihood
+                    else float("nan"))  # fmt: skip
 
 
 def _fit_trend(x, half, area, floor: float, b) -> tuple[float, float, float]:
     """(alpha, sigma^2, log-likelihood) of the mixture for ``x - alpha * b``: ``alpha`` starts
     from a bisquare-weighted least-squares fit of ``x`` on ``b`` (the mark's +-half and the
-    outlier cells are its noise) and is refined by EM with the mixture's responsibilities."""
+    outlier cells are its noise) and is refined by EM with the mixture's responsibilities.
+    Each ``x - alpha * b`` and its :func:`_terms` are made once, for the fit of that alpha,
+    the next round's responsibilities and (the last) the log-likelihood."""
     weight = area.copy()
     alpha = 0.0
     for _ in range(TREND_START_ROUNDS):
@@ -235,22 +240,26 @@ def _fit_trend(x, half, area, floor: float, b) -> tuple[float, float, float]:
         weight = area * np.clip(1.0 - (r / (4.685 * scale)) ** 2, 0.0, None) ** 2
         if not np.any(weight > 0):
             weight = area.copy()
-    sigma2 = _fit(x - alpha * b, half, area, floor, likelihood=False)[0]
+    r = x - alpha * b
+    terms = _terms(r, half)
+    sigma2 = _fit(r, half, area, floor, likelihood=False, terms=terms)[0]
     for _ in range(TREND_ROUNDS):
-        p0, p1, inlier = _responsibilities(x - alpha * b, half, sigma2 / area)
+        p0, p1, inlier = _responsibilities(r, half, sigma2 / area, terms)
         w = area * (inlier + (1.0 - inlier) / OUTLIER_WIDTH**2)
         m = (p1 - p0) * half  # the mark's expected value in each cell
         alpha = float(np.sum(w * b * (x - m)) / max(float(np.sum(w * b * b)), 1e-300))
-        sigma2 = _fit(x - alpha * b, half, area, floor, likelihood=False)[0]
-    return alpha, sigma2, _log_likelihood(x - alpha * b, half, sigma2 / area)
+        r = x - alpha * b
+        terms = _terms(r, half)
+        sigma2 = _fit(r, half, area, floor, likelihood=False, terms=terms)[0]
+    return alpha, sigma2, _log_likelihood(r, half, sigma2 / area, terms)
 
 
 def median(a: np.ndarray) -> float:
     """``float(np.median(a))`` of a 1-d float64 array, bit for bit, without np.median's
     generic machinery (axis handling, ``mean``, the NaN check's warning): the same partition at
     the same indices, the middle value or the sum of the two middle values halved, each sum
-    started at 0.0 (what ``mean`` of them computes), NaN if the array holds one. About 20 per pose read, so
-    its call overhead was a visible share of a suspect that matches nothing
+    started at 0.0 (what ``mean`` of them computes), NaN if the array holds one. About 20 per
+    pose read, so its call overhead was a visible share of a suspect that matches nothing
     (bench/scan/CRAWL_BLIND2.md)."""
     n = a.size
     if n == 0 or a.ndim != 1 or a.dtype != np.float64:
@@ -265,29 +274,41 @@ def median(a: np.ndarray) -> float:
     return float("nan") if np.isnan(part[-1]) else float(value)
 
 
-def _responsibilities(x, half, var) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _responsibilities(
+    x, half, var, terms: tuple[np.ndarray, ...] | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Each cell's probability of reading bit 0, bit 1 (both inliers) and of being an inlier."""
-    l0, l1, lo = _log_densities(x, half, var)
+    l0, l1, lo = _log_densities(x, half, var, terms)
     total = np.logaddexp(np.logaddexp(l0, l1) + _LOG_HALF, lo)
     p0 = np.exp(l0 + _LOG_HALF - total)
     p1 = np.exp(l1 + _LOG_HALF - total)
     return p0, p1, p0 + p1
 
 
-def _log_likelihood(x, half, var) -> float:
+def _log_likelihood(x, half, var, terms: tuple[np.ndarray, ...] | None = None) -> float:
     """The mixture's log-likelihood of ``x`` with the normalisation (fits of different sigma
     compare)."""
-    l0, l1, lo = _log_densities(x, half, var)
+    l0, l1, lo = _log_densities(x, half, var, terms)
     return float(np.sum(np.logaddexp(np.logaddexp(l0, l1) + _LOG_HALF, lo)
                         - 0.5 * np.log(2.0 * np.pi * var)))  # fmt: skip
 
 
-def _log_densities(x, half, var):
+def _terms(x, half) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """What :func:`_log_densities` computes of ``x`` whatever the variance: ``0.5 (x + half)^2``,
+    ``0.5 (x - half)^2``, ``0.5 x^2``, and ``x^2``, each as it computed them (the same values):
+    a fit reads one ``x`` at several variances."""
+    x2 = x**2
+    return 0.5 * (x + half) ** 2, 0.5 * (x - half) ** 2, 0.5 * x2, x2
+
+
+def _log_densities(x, half, var, terms: tuple[np.ndarray, ...] | None = None):
     """Log densities of ``x`` under bit 0, bit 1 (weighted by 1 - OUTLIER) and the outlier
-    component (weighted by OUTLIER, OUTLIER_WIDTH times as wide), up to a shared constant."""
-    l0 = _LOG_INLIER - 0.5 * (x + half) ** 2 / var
-    l1 = _LOG_INLIER - 0.5 * (x - half) ** 2 / var
-    lo = _LOG_OUTLIER - 0.5 * x**2 / (OUTLIER_WIDTH**2 * var)
+    component (weighted by OUTLIER, OUTLIER_WIDTH times as wide), up to a shared constant
+    (``terms``: :func:`_terms` of ``x``, if the caller has them)."""
+    t0, t1, to = (_terms(x, half) if terms is None else terms)[:3]
+    l0 = _LOG_INLIER - t0 / var
+    l1 = _LOG_INLIER - t1 / var
+    lo = _LOG_OUTLIER - to / (OUTLIER_WIDTH**2 * var)
     return l0, l1, lo
 
 
