@@ -181,3 +181,98 @@ def test_informed_median_is_np_median_bitwise() -> None:
             got = np.float64(median(a))
             assert np.array_equal(got, want, equal_nan=True), (n, t)
             assert np.signbit(got) == np.signbit(want), (n, t)
+
+
+def _reference_fits():
+    """informed's mixture fits as written before their x-terms were shared (np.median, every
+    density from x): the reference the shared-terms code must equal bit for bit."""
+    from meshmark.core.robust import informed as inf
+
+    def log_densities(x, half, var):
+        l0 = inf._LOG_INLIER - 0.5 * (x + half) ** 2 / var
+        l1 = inf._LOG_INLIER - 0.5 * (x - half) ** 2 / var
+        lo = inf._LOG_OUTLIER - 0.5 * x**2 / (inf.OUTLIER_WIDTH**2 * var)
+        return l0, l1, lo
+
+    def responsibilities(x, half, var):
+        l0, l1, lo = log_densities(x, half, var)
+        total = np.logaddexp(np.logaddexp(l0, l1) + inf._LOG_HALF, lo)
+        p0 = np.exp(l0 + inf._LOG_HALF - total)
+        p1 = np.exp(l1 + inf._LOG_HALF - total)
+        return p0, p1, p0 + p1
+
+    def log_likelihood(x, half, var):
+        l0, l1, lo = log_densities(x, half, var)
+        return float(np.sum(np.logaddexp(np.logaddexp(l0, l1) + inf._LOG_HALF, lo)
+                            - 0.5 * np.log(2.0 * np.pi * var)))  # fmt: skip
+
+    def fit(x, half, area, floor, rounds=inf.SIGMA_ROUNDS, likelihood=True):
+        beyond = (x**2 - half**2) * area
+        nearer = (np.abs(x) - np.abs(half)) ** 2 * area
+        sigma2 = max(float(np.median(beyond)) / 0.455, float(np.median(nearer)) / 0.455, floor)
+        for _ in range(rounds):
+            resp = responsibilities(x, half, sigma2 / area)[2]
+            total = max(float(np.sum(resp)), 1e-12)
+            sigma2 = max(float(np.sum(resp * beyond)) / total,
+                         float(np.sum(resp * nearer)) / total, floor)  # fmt: skip
+        return sigma2, (log_likelihood(x, half, sigma2 / area) if likelihood else float("nan"))
+
+    def fit_trend(x, half, area, floor, b):
+        weight = area.copy()
+        alpha = 0.0
+        for _ in range(inf.TREND_START_ROUNDS):
+            alpha = float(np.sum(weight * b * x) / max(float(np.sum(weight * b * b)), 1e-300))
+            r = x - alpha * b
+            scale = 1.4826 * float(np.median(np.abs(r - np.median(r)))) + 1e-300
+            weight = area * np.clip(1.0 - (r / (4.685 * scale)) ** 2, 0.0, None) ** 2
+            if not np.any(weight > 0):
+                weight = area.copy()
+        sigma2 = fit(x - alpha * b, half, area, floor, likelihood=False)[0]
+        for _ in range(inf.TREND_ROUNDS):
+            p0, p1, inlier = responsibilities(x - alpha * b, half, sigma2 / area)
+            w = area * (inlier + (1.0 - inlier) / inf.OUTLIER_WIDTH**2)
+            m = (p1 - p0) * half
+            alpha = float(np.sum(w * b * (x - m)) / max(float(np.sum(w * b * b)), 1e-300))
+            sigma2 = fit(x - alpha * b, half, area, floor, likelihood=False)[0]
+        return alpha, sigma2, log_likelihood(x - alpha * b, half, sigma2 / area)
+
+    return fit, fit_trend, log_densities
+
+
+def test_informed_fits_with_shared_terms_are_the_reference_bitwise(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """_fit, _fit_trend and cell_llr (with a smoothing trend that is kept, one that is not, and
+    the stored-bias fit) against the reference above: every value the same bits."""
+    from meshmark.core.robust import informed as inf
+
+    fit, fit_trend, _ = _reference_fits()
+    rng = np.random.default_rng(3)
+    step = 0.01
+    for n in (5, 64, 257):
+        for t in range(6):
+            x = rng.normal(0, step * (0.05 + t / 4), n)
+            half = np.full(n, step / 4) * rng.choice([-1.0, 1.0], n)
+            area = rng.uniform(0.1, 1.0, n)
+            b = rng.normal(0, step / 3, n)
+            x_t = x + (0.6 if t % 2 else 0.0) * b  # a copy smoothed along the trend, or not
+            floor = (inf.SIGMA_FLOOR * step) ** 2
+            assert fit(x_t, half, area, floor) == inf._fit(x_t, half, area, floor)
+            assert fit_trend(x_t, half, area, floor, b) == inf._fit_trend(
+                x_t, half, area, floor, b)  # fmt: skip
+    # cell_llr end to end: the module's fits against the reference ones swapped in
+    S0 = rng.normal(0, 1, 300)
+    dither = rng.uniform(0, 1, 300)
+    params = {"qim_step": step, "reference_cell_area": 1.0, "min_cell_weight": 0.1}
+    for t in range(4):
+        S = S0 + rng.normal(0, step * (0.1 + t / 3), 300)
+        W = rng.uniform(0.05, 1.5, 300)
+        usable = W >= 0.1
+        trend = rng.normal(0, step / 2, 300)
+        S_t = S + (0.5 if t % 2 else 0.0) * trend
+        got = inf.cell_llr(S_t, W, S0, dither, params, usable, lambda b=trend: b)
+        with monkeypatch.context() as m:
+            m.setattr(inf, "_fit", fit)
+            m.setattr(inf, "_fit_trend", fit_trend)
+            want = inf.cell_llr(S_t, W, S0, dither, params, usable, lambda b=trend: b)
+        assert np.array_equal(got, want)
