@@ -47,7 +47,7 @@ MAX_ALIGNMENTS = 24  # readings per shortlisted asset: alignments, each also com
 REGISTERED = 3  # distinct alignments asked of the registration per asset
 REGISTRATION_K = 3  # assets the partial-match shortlist may name per scan
 MAX_PARTS = 3  # components of a capped scene described alone (:func:`part_features`)
-MIN_PART = 0.05  # of the suspect's area, for a component to be
+MIN_PART = 0.05  # of the suspect's area or faces, for a component to be
 SAME_POSE = 2.0  # readings whose images of the reference differ less (reference spacings) are one
 MIN_TURNED_OVERLAP = 0.25  # of the suspect an alignment explains, for its part to be turned: a
 # crop that registered turned over is mostly on the reference (0.37-0.99 on the L-bracket's),
@@ -225,9 +225,13 @@ def part_features(
     mesh: Mesh, features: registration.SuspectFeatures
 ) -> list[registration.SuspectFeatures]:
     """The suspect's largest connected components (at most ``MAX_PARTS``, each at least
-    ``MIN_PART`` of the area), each described alone, when the whole suspect's sample hit the
-    sampling cap: a model in a large scene then got fewer samples than it would alone, and its
-    keypoints repeat less. Described once per scan (kept with ``features``); [] otherwise."""
+    ``MIN_PART`` of the area or of the faces, the larger share first, a component with the face
+    count and area of one already taken skipped), each described alone, when the whole suspect's
+    sample hit the sampling cap: a model in a large scene then got fewer samples than it would
+    alone, and its keypoints repeat less. Faces count as well as area because a finely
+    tessellated model can be a small part of a scene's area beside a coarse ground slab and its
+    props (two identical boxes are one prop described once): bench/leaks/SCENE_CROPS.md.
+    Described once per scan (kept with ``features``); [] otherwise."""
     if features in _PARTS:
         return _PARTS[features]
     from meshmark.core import registration
@@ -238,9 +242,16 @@ def part_features(
     if len(features.sample.points) >= MAX_DENSE:
         label = face_components(mesh)
         area = np.bincount(label, weights=face_areas(mesh))
-        for c in np.argsort(-area)[:MAX_PARTS]:
-            if area[c] < MIN_PART * area.sum():
+        count = np.bincount(label)
+        share = np.maximum(area / area.sum(), count / count.sum())
+        seen: set[tuple[int, float]] = set()
+        for c in np.argsort(-share, kind="stable"):
+            if share[c] < MIN_PART or len(seen) >= MAX_PARTS:
                 break
+            twin = (int(count[c]), round(float(area[c] / area.sum()), 9))
+            if twin in seen:  # a copy of a component already described (a scene's props)
+                continue
+            seen.add(twin)
             faces = mesh.faces[label == c]
             used = np.unique(faces)
             remap = -np.ones(mesh.n_vertices, np.int64)

@@ -199,7 +199,7 @@ def outcome(result, asset_id: str | None, owner: str | None) -> dict:
 
 
 def run_model(name: str, mesh: Mesh, seed: int, n_owners: int, crops: list[int],
-              n_bits: int | None = None) -> list[dict]:
+              n_bits: int | None = None, only: str | None = None) -> list[dict]:
     rows = []
     with tempfile.TemporaryDirectory(prefix="meshmark-leaks-") as tmp:
         root = Path(tmp)
@@ -222,6 +222,8 @@ def run_model(name: str, mesh: Mesh, seed: int, n_owners: int, crops: list[int],
         rng = np.random.default_rng(seed)
 
         def scan(case: str, suspect: Mesh, owner: str | None) -> None:
+            if only is not None and only not in f"{name} s{seed} {case}":
+                return  # the suspect was still made: the cases after it draw the same numbers
             path = root / "suspect.ply"
             write_ply_mesh(path, suspect.vertices, suspect.faces)
             t = time.perf_counter()
@@ -297,7 +299,8 @@ def render(rows: list[dict], argv: str, load: str) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--shapes", default="blob,rounded_box,box")
+    ap.add_argument("--shapes", default="blob,rounded_box,box",
+                    help="generated shapes and/or shared models (bunny, dragon, horse)")
     ap.add_argument("--seeds", default="0")
     ap.add_argument("--owners", type=int, default=3)
     ap.add_argument("--crops", default="20,30,40,50")
@@ -310,6 +313,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fixed-keys", type=int, default=None, metavar="SEED",
                     help="asset secrets drawn from SEED, not the OS (paired before/after runs: "
                          "the same marks on both trees)")  # fmt: skip
+    ap.add_argument("--only", default=None, metavar="TEXT",
+                    help="scan only the cases whose 'model sSEED case' contains TEXT (every "
+                         "suspect and key is still drawn, so a case reproduces its full run)")
     args = ap.parse_args(argv)
     if args.fixed_keys is not None:  # bench keys only, never a registry's
         from meshmark.core.keys import AssetKey
@@ -320,13 +326,15 @@ def main(argv: list[str] | None = None) -> int:
     SLAB = args.slab
     load = machine()
     crops = [int(c) for c in args.crops.split(",") if c]
-    models: list[tuple[str, Mesh]] = [(s, SHAPES[s]()) for s in args.shapes.split(",") if s]
-    if args.models or os.environ.get("MESHMARK_MODELS"):
+    models: list[tuple[str, Mesh]] = [(s, SHAPES[s]() if s in SHAPES else load_mesh(s))
+                                      for s in args.shapes.split(",") if s]  # or a shared model
+    named = any(s in MODEL_NAMES for s in args.shapes.split(","))
+    if args.models or (os.environ.get("MESHMARK_MODELS") and not named):
         models += [(m, load_mesh(m)) for m in MODEL_NAMES]
     rows: list[dict] = []
     for seed in [int(s) for s in args.seeds.split(",")]:
         for name, mesh in models:
-            rows += run_model(name, mesh, seed, args.owners, crops, args.bits)
+            rows += run_model(name, mesh, seed, args.owners, crops, args.bits, args.only)
     text = render(rows, command_line(), load)
     print(text)
     end = Path("/proc/loadavg").read_text().strip() if Path("/proc/loadavg").exists() else "?"
