@@ -69,9 +69,11 @@ class Alignment:
 
 
 def _candidates(
-    reference: Reference, suspect: SuspectFeatures
+    reference: Reference, suspect: SuspectFeatures, runners_up: list | None = None
 ) -> list[tuple[int, np.ndarray, bool]]:
-    """(support, suspect -> reference matrix, per-axis model) of every RANSAC hypothesis."""
+    """(support, suspect -> reference matrix, per-axis model) of every RANSAC hypothesis: the
+    best of each view, size level and correspondence set; the others RANSAC kept are appended
+    to ``runners_up`` (when given) as (support, matrix)."""
     h = VOXEL * reference.radius
     out: list[tuple[int, np.ndarray, bool]] = []
     levels = np.asarray(reference.keypoint_level)
@@ -87,6 +89,8 @@ def _candidates(
                                      reference.level_size(level) / view.size, SCALE_TOLERANCE,
                                      INLIER_RADIUS * h, MIN_SIDE * h, seed=index)  # fmt: skip
                 out += [(hp.support, hp.matrix, False) for hp in hyps[:1]]  # the best of each
+                if runners_up is not None:
+                    runners_up += [(hp.support, hp.matrix) for hp in hyps[1:]]
     aff = suspect.affine
     if aff is not None and len(reference.affine_keypoints):
         hw = VOXEL * np.sqrt(3.0)
@@ -119,12 +123,50 @@ def register(
     X = np.asarray(reference.points, np.float64)
     probe = X[:: max(1, len(X) // 100)]
     fits: list[tuple[icp.Fit, bool]] = []
-    starts = [(m, axes) for _, m, axes in _candidates(reference, suspect)]
+    others: list[tuple[int, np.ndarray]] = []
+    starts = [(m, axes) for _, m, axes in _candidates(reference, suspect, others)]
     _refine_all(reference, suspect, starts, fits, probe, h)
+    if not fits and others:
+        _refine_all(reference, suspect, _runners_up(reference, starts, others, probe), fits,
+                    probe, h)  # fmt: skip
     if not fits:
         _refine_all(reference, suspect, _whitened_starts(reference, suspect), fits, probe, h,
                     continued=ROTATIONS_CONTINUED)  # fmt: skip
     return _kept(reference, fits, max_alignments, suspect)
+
+
+def _runners_up(
+    reference: Reference,
+    starts: list[tuple[np.ndarray, bool]],
+    others: list[tuple[int, np.ndarray]],
+    probe: np.ndarray,
+) -> list[tuple[np.ndarray, bool]]:
+    """(suspect -> reference matrix, False) of the RANSAC hypotheses that were not the best of
+    their view, size level and correspondence set, most supported first, each at least
+    ``SAME_START`` voxels from every start already refined and from one another, at most
+    ``REFINED``: when every best one failed, the right pose can be a runner-up (on a half box
+    the best of each list is the same wrong pose found several times:
+    bench/leaks/SCENE_CROPS.md)."""
+    h = VOXEL * reference.radius
+    taken = [np.asarray(m, np.float64) for m, _ in starts]
+    out: list[tuple[np.ndarray, bool]] = []
+    for _, m in sorted(others, key=lambda c: -c[0]):
+        image = _back(m, probe)
+        unit = float(np.cbrt(abs(np.linalg.det(m[:3, :3]))))  # suspect -> reference: 1 / unit
+        if any(np.max(np.linalg.norm(image - _back(t, probe), axis=1)) * unit < SAME_START * h
+               for t in taken):  # fmt: skip
+            continue
+        taken.append(m)
+        out.append((m, False))
+        if len(out) >= REFINED:
+            break
+    return out
+
+
+def _back(m: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """``points`` of the reference mapped into the suspect's frame by the inverse of ``m``."""
+    inv = np.linalg.inv(np.asarray(m, np.float64))
+    return points @ inv[:3, :3].T + inv[:3, 3]
 
 
 def register_in_place(
