@@ -27,6 +27,8 @@ INLIER_RADIUS = 2.0  # keypoint inlier distance, in reference voxels
 MIN_SIDE = 3.0  # shortest side of a RANSAC triangle, in reference voxels
 REFINED = 12  # similarity hypotheses refined per reference (the best of each view and size level),
 # the best supported first: a wrong one is dropped after the refinement's first cheap stage
+RUNNER_UP_SUPPORT = 2 * ransac.MIN_INLIERS  # support of a runner-up hypothesis refined when
+# every best one failed (unrelated suspects' runners-up: 6-9, rarely 12; bench/leaks/SCENE_CROPS.md)
 REFINED_AFFINE = 2  # whitened-view hypotheses refined besides
 MIN_COVERAGE = 0.25  # fraction of the reference's points an alignment must explain
 MAX_RMSE = 0.004  # its point-to-plane residual, in reference radii, over the best TRIMMED of
@@ -144,13 +146,15 @@ def _runners_up(
     """(suspect -> reference matrix, False) of the RANSAC hypotheses that were not the best of
     their view, size level and correspondence set, most supported first, each at least
     ``SAME_START`` voxels from every start already refined and from one another, at most
-    ``REFINED``: when every best one failed, the right pose can be a runner-up (on a half box
+    ``REFINED``, each supported by at least ``RUNNER_UP_SUPPORT`` keypoints: when every best one failed, the right pose can be a runner-up (on a half box
     the best of each list is the same wrong pose found several times:
     bench/leaks/SCENE_CROPS.md)."""
     h = VOXEL * reference.radius
     taken = [np.asarray(m, np.float64) for m, _ in starts]
     out: list[tuple[np.ndarray, bool]] = []
-    for _, m in sorted(others, key=lambda c: -c[0]):
+    for support, m in sorted(others, key=lambda c: -c[0]):
+        if support < RUNNER_UP_SUPPORT:
+            break
         image = _back(m, probe)
         unit = float(np.cbrt(abs(np.linalg.det(m[:3, :3]))))  # suspect -> reference: 1 / unit
         if any(np.max(np.linalg.norm(image - _back(t, probe), axis=1)) * unit < SAME_START * h
