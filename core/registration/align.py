@@ -146,9 +146,9 @@ def _runners_up(
     """(suspect -> reference matrix, False) of the RANSAC hypotheses that were not the best of
     their view, size level and correspondence set, most supported first, each at least
     ``SAME_START`` voxels from every start already refined and from one another, at most
-    ``REFINED``, each supported by at least ``RUNNER_UP_SUPPORT`` keypoints: when every best one failed, the right pose can be a runner-up (on a half box
-    the best of each list is the same wrong pose found several times:
-    bench/leaks/SCENE_CROPS.md)."""
+    ``REFINED``, each supported by at least ``RUNNER_UP_SUPPORT`` keypoints. When every best
+    one failed, the right pose can be a runner-up: on half a box the best of each list is one
+    wrong pose found several times (bench/leaks/SCENE_CROPS.md)."""
     h = VOXEL * reference.radius
     taken = [np.asarray(m, np.float64) for m, _ in starts]
     out: list[tuple[np.ndarray, bool]] = []
