@@ -136,8 +136,14 @@ def readings(
     yield from _analysed(asset_id, suspect_mesh, reference, direct, 0)
     if not direct or len(direct) >= MAX_ALIGNMENTS:
         return
-    more = poses(reference, alignments, turned(reference, alignments, found_on))
+    turns = turned(reference, alignments, found_on)
+    more = poses(reference, alignments, turns)
     yield from _analysed(asset_id, suspect_mesh, reference, more[len(direct):], len(direct))
+    if len(more) >= MAX_ALIGNMENTS:
+        return
+    again = poses(reference, alignments,
+                  turns + polished(reference, suspect_mesh, alignments, found_on, features))
+    yield from _analysed(asset_id, suspect_mesh, reference, again[len(more):], len(more))
 
 
 def _analysed(
@@ -263,6 +269,30 @@ def part_features(
                 log.info("component %d of the suspect has no registration features: %s", c, exc)
     _PARTS[features] = out
     return out
+
+
+def polished(
+    reference: registration.Reference,
+    mesh: Mesh,
+    alignments: list[registration.Alignment],
+    found_on: dict[registration.Alignment, registration.SuspectFeatures],
+    features: registration.SuspectFeatures,
+) -> list[registration.Alignment]:
+    """Every similarity alignment found on the whole of a capped scene refined again from where
+    it is on each of the scene's parts described alone (:func:`part_features`), kept if it
+    passes the registration's gates: on the whole scene, sampled at the cap, a crop lying on
+    the slab can converge a little off (dragon seed 1 (d): 0.013 radii, read 10^-2.2; on its
+    component alone 0.002, read 10^-16.6: bench/leaks/SCENE_CROPS.md). Only computed when no
+    reading named an owner, and only from accepted alignments: a suspect that registers
+    nowhere costs nothing more."""
+    from meshmark.core.registration import align
+
+    out: list[registration.Alignment] = []
+    whole = [a for a in alignments if a.model == "similarity" and found_on[a] is features]
+    for piece in part_features(mesh, features) if whole else []:
+        for a in whole:
+            out += align.refined(reference, piece, [(a.matrix, False)])
+    return sorted(out, key=lambda a: -a.coverage)
 
 
 def symmetries(reference: registration.Reference) -> np.ndarray:
