@@ -47,7 +47,7 @@ MAX_ALIGNMENTS = 24  # readings per shortlisted asset: alignments, each also com
 REGISTERED = 3  # distinct alignments asked of the registration per asset
 REGISTRATION_K = 3  # assets the partial-match shortlist may name per scan
 MAX_PARTS = 3  # components of a capped scene described alone (:func:`part_features`)
-MIN_PART = 0.05  # of the suspect's area, for a component to be
+MIN_PART = 0.05  # of the suspect's area or faces, for a component to be
 SAME_POSE = 2.0  # readings whose images of the reference differ less (reference spacings) are one
 MIN_TURNED_OVERLAP = 0.25  # of the suspect an alignment explains, for its part to be turned: a
 # crop that registered turned over is mostly on the reference (0.37-0.99 on the L-bracket's),
@@ -142,8 +142,14 @@ def readings(
     yield from _analysed(asset_id, suspect_mesh, reference, direct, 0)
     if not direct or len(direct) >= MAX_ALIGNMENTS:
         return
-    more = poses(reference, alignments, turned(reference, alignments, found_on))
+    turns = turned(reference, alignments, found_on)
+    more = poses(reference, alignments, turns)
     yield from _analysed(asset_id, suspect_mesh, reference, more[len(direct):], len(direct))
+    if len(more) >= MAX_ALIGNMENTS:
+        return
+    again = poses(reference, alignments,
+                  turns + polished(reference, suspect_mesh, alignments, found_on, features))
+    yield from _analysed(asset_id, suspect_mesh, reference, again[len(more):], len(more))
 
 
 def _analysed(
@@ -245,9 +251,13 @@ def part_features(
     mesh: Mesh, features: registration.SuspectFeatures
 ) -> list[registration.SuspectFeatures]:
     """The suspect's largest connected components (at most ``MAX_PARTS``, each at least
-    ``MIN_PART`` of the area), each described alone, when the whole suspect's sample hit the
-    sampling cap: a model in a large scene then got fewer samples than it would alone, and its
-    keypoints repeat less. Described once per scan (kept with ``features``); [] otherwise."""
+    ``MIN_PART`` of the area or of the faces, the larger share first, a component with the face
+    count and area of one already taken skipped), each described alone, when the whole suspect's
+    sample hit the sampling cap: a model in a large scene then got fewer samples than it would
+    alone, and its keypoints repeat less. Faces count as well as area because a finely
+    tessellated model can be a small part of a scene's area beside a coarse ground slab and its
+    props (two identical boxes are one prop described once): bench/leaks/SCENE_CROPS.md.
+    Described once per scan (kept with ``features``); [] otherwise."""
     if features in _PARTS:
         return _PARTS[features]
     from meshmark.core import registration
@@ -258,9 +268,16 @@ def part_features(
     if len(features.sample.points) >= MAX_DENSE:
         label = face_components(mesh)
         area = np.bincount(label, weights=face_areas(mesh))
-        for c in np.argsort(-area)[:MAX_PARTS]:
-            if area[c] < MIN_PART * area.sum():
+        count = np.bincount(label)
+        share = np.maximum(area / area.sum(), count / count.sum())
+        seen: set[tuple[int, float]] = set()
+        for c in np.argsort(-share, kind="stable"):
+            if share[c] < MIN_PART or len(seen) >= MAX_PARTS:
                 break
+            twin = (int(count[c]), round(float(area[c] / area.sum()), 9))
+            if twin in seen:  # a copy of a component already described (a scene's props)
+                continue
+            seen.add(twin)
             faces = mesh.faces[label == c]
             used = np.unique(faces)
             remap = -np.ones(mesh.n_vertices, np.int64)
@@ -272,6 +289,30 @@ def part_features(
                 log.info("component %d of the suspect has no registration features: %s", c, exc)
     _PARTS[features] = out
     return out
+
+
+def polished(
+    reference: registration.Reference,
+    mesh: Mesh,
+    alignments: list[registration.Alignment],
+    found_on: dict[registration.Alignment, registration.SuspectFeatures],
+    features: registration.SuspectFeatures,
+) -> list[registration.Alignment]:
+    """Every similarity alignment found on the whole of a capped scene refined again from where
+    it is on each of the scene's parts described alone (:func:`part_features`), kept if it
+    passes the registration's gates: on the whole scene, sampled at the cap, a crop lying on
+    the slab can converge a little off (dragon seed 1 (d): 0.013 radii, read 10^-2.2; on its
+    component alone 0.002, read 10^-16.6: bench/leaks/SCENE_CROPS.md). Only computed when no
+    reading named an owner, and only from accepted alignments: a suspect that registers
+    nowhere costs nothing more."""
+    from meshmark.core.registration import align
+
+    out: list[registration.Alignment] = []
+    whole = [a for a in alignments if a.model == "similarity" and found_on[a] is features]
+    for piece in part_features(mesh, features) if whole else []:
+        for a in whole:
+            out += align.refined(reference, piece, [(a.matrix, False)])
+    return sorted(out, key=lambda a: -a.coverage)
 
 
 def symmetries(reference: registration.Reference) -> np.ndarray:
