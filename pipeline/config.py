@@ -19,8 +19,9 @@ Environment
 
 TOML file
 ---------
-Top-level keys: ``db``, ``profile``, ``n_bits``, ``target_snr_db``, ``match_threshold``,
-``shortlist_k``, ``report_candidates``, ``asset_roots``, ``max_vertices``, ``max_faces``. A
+Top-level keys: ``db``, ``profile``, ``n_bits``, ``target_snr_db``, ``modulation``,
+``match_threshold``, ``shortlist_k``, ``report_candidates``, ``asset_roots``, ``max_vertices``,
+``max_faces``. A
 ``[daemon]`` table:
 ``stability_seconds``, ``archive``, ``quarantine``, ``executor`` (``"inprocess"`` or
 ``"celery"``), ``broker_url``, ``workers``.
@@ -32,6 +33,9 @@ Fields
 ------
 ``profile`` embedding profile of new assets (``robust``); ``n_bits`` payload length of new assets
 (64); ``target_snr_db`` embedding strength as the SNR of the marked copy (60 dB);
+``modulation`` how a new robust asset's key moves its cells (``informed.DEFAULT``; ``"qim"`` writes
+the schema 4 keys a meshmark before schema 5 still reads, ``"antipodal"`` the schema 5 keys that
+read noisier copies: bench/robustness/ANTIPODAL_DEFAULT.md; an existing asset keeps its key's);
 ``match_threshold`` a scan says ``match`` iff the false-alarm probability is at most this (1e-6);
 ``shortlist_k`` assets tested per scan, nearest by shape signature (16); ``report_candidates`` how
 many candidates a scan reports (10); daemon: ``stability_seconds`` (5) a dropped file must stay
@@ -69,6 +73,10 @@ EXECUTORS = ("inprocess", "celery")
 # name an owner reliably, more than 4096 is beyond what a mesh's cells carry.
 MIN_SNR_DB, MAX_SNR_DB = 20.0, 100.0
 MIN_N_BITS, MAX_N_BITS = 8, 4096
+# core.robust.informed's MODULATIONS and DEFAULT, spelled out so that loading the settings does
+# not import the robust profile (tests/test_config.py checks they agree)
+MODULATIONS = ("qim", "antipodal")
+DEFAULT_MODULATION = "qim"
 
 
 @dataclass(frozen=True)
@@ -81,6 +89,7 @@ class Settings:
     profile: str = "robust"
     n_bits: int = 64
     target_snr_db: float = 60.0
+    modulation: str = DEFAULT_MODULATION
     match_threshold: float = 1e-6
     shortlist_k: int = 16
     report_candidates: int = 10
@@ -106,6 +115,7 @@ _TOML_KEYS: dict[str, dict[str, str]] = {
         "profile": "profile",
         "n_bits": "n_bits",
         "target_snr_db": "target_snr_db",
+        "modulation": "modulation",
         "match_threshold": "match_threshold",
         "shortlist_k": "shortlist_k",
         "report_candidates": "report_candidates",
@@ -127,6 +137,7 @@ _FIELD_TYPES: dict[str, tuple[type, ...]] = {
     "profile": (str,),
     "n_bits": (int,),
     "target_snr_db": (int, float),
+    "modulation": (str,),
     "match_threshold": (int, float),
     "shortlist_k": (int,),
     "report_candidates": (int,),
@@ -257,6 +268,9 @@ def _validated(settings: Settings) -> Settings:
     source = str(checked.config_file) if checked.config_file else None
     check_n_bits(checked.n_bits, source)
     check_snr_db(checked.target_snr_db, source)
+    if checked.modulation not in MODULATIONS:
+        raise ConfigError(f"modulation must be one of {', '.join(MODULATIONS)}, got "
+                          f"{checked.modulation!r}", source)  # fmt: skip
     if not 0.0 < checked.match_threshold < 1.0:
         raise ConfigError(
             f"match_threshold must be in (0, 1), got {checked.match_threshold}", source

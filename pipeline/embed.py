@@ -400,6 +400,7 @@ def _prepare(
             profile,
             n_bits or settings.n_bits,
             target_snr_db,
+            settings.modulation,
         )
     assert key is not None
     source = _Source(path, source_sha256, document, analysis_mesh, analysis, asset, key,
@@ -484,14 +485,17 @@ def _register(
     profile: str,
     n_bits: int,
     target_snr_db: float,
+    modulation: str | None = None,
 ) -> tuple[Asset, AssetKey]:
     """Register a new asset with a fresh key, its strength calibrated for ``target_snr_db`` (every
     later copy of the asset is marked at that strength or weaker); a concurrent registration of
     the same file wins. The registration reference is built beside the key (see
-    :func:`_beside`)."""
+    :func:`_beside`). ``modulation``: the robust profile's (settings.modulation), None for the
+    profile's default."""
     reference_later = _beside(reference_for, mesh, path)
+    params = {"modulation": modulation} if modulation and profile == "robust" else None
     try:
-        key = api.create_key(analysis, n_bits=n_bits, target_snr_db=target_snr_db)
+        key = api.create_key(analysis, n_bits=n_bits, target_snr_db=target_snr_db, params=params)
     except BaseException:
         with suppress(Exception):  # waited for; the key's error is the one to report
             reference_later()

@@ -144,3 +144,19 @@ def test_innocent_codewords_on_antipodal_readings_are_calibrated(marked) -> None
     assert len(p) >= 1000 and p.min() > 1e-6
     for level in (0.1, 0.01, 0.001):
         assert np.count_nonzero(p <= level) <= binom.ppf(1 - 1e-4, len(p), level)
+
+
+def test_the_modulation_setting_names_the_profiles_modulations(tmp_path) -> None:
+    """Settings spell out informed's modulations (so loading them does not import the robust
+    profile): they must agree, and an unknown one is refused with its file named."""
+    from meshmark.pipeline import config
+    from meshmark.pipeline.errors import ConfigError
+
+    assert config.MODULATIONS == informed.MODULATIONS
+    assert config.DEFAULT_MODULATION == informed.DEFAULT
+    assert config.load_settings(home=tmp_path, environ={}).modulation == informed.DEFAULT
+    (tmp_path / "meshmark.toml").write_text('modulation = "qim"\n')
+    assert config.load_settings(home=tmp_path, environ={}).modulation == "qim"
+    (tmp_path / "meshmark.toml").write_text('modulation = "other"\n')
+    with pytest.raises(ConfigError, match="modulation"):
+        config.load_settings(home=tmp_path, environ={})

@@ -57,7 +57,10 @@ DEFAULT = QIM  # what create_key writes unless asked (bench/robustness/NOISE2.md
 MODULATION_SCHEMA = 5  # params["schema"] of an antipodal key
 BIAS_FIELD = "noise_bias"  # key field (schema 5): float32 per table cell, base64 (noise_bias)
 BIAS_LEVEL = 0.015  # the bias is measured under Gaussian noise of this uniform level's variance
-BIAS_PAIRS = 16  # antithetic noise pairs it is averaged over (fewer: NOISE2.md, section 5)
+BIAS_PAIRS = 16  # antithetic noise pairs it is averaged over, at most (NOISE2.md, section 5)
+# ... and at least one, within this many vertex-pairs (vertices x pairs): each pair is two
+# statistics passes over the whole mesh, so a large mesh gets fewer (ANTIPODAL_DEFAULT.md)
+BIAS_BUDGET = 2_000_000
 BIAS_SEED = 2010  # their generator's seed (nothing secret: the noise is the original's)
 # the bias is fitted only beyond this spread, in QIM steps (it grows as the noise's variance)
 BIAS_MIN_SIGMA = 0.1
@@ -100,24 +103,34 @@ def antipodal_signs(dither) -> np.ndarray:
     return np.where(np.asarray(dither) < 0.5, 1.0, -1.0)
 
 
-def noise_bias(V, faces, pose, cells, S0) -> np.ndarray:
+def bias_pairs(n_vertices: int) -> int:
+    """How many antithetic pairs :func:`noise_bias` averages on a mesh of ``n_vertices``:
+    ``BIAS_PAIRS``, fewer where that would pass ``BIAS_BUDGET`` vertex-pairs, never none."""
+    return int(min(BIAS_PAIRS, max(1, BIAS_BUDGET // max(int(n_vertices), 1))))
+
+
+def noise_bias(
+    V, faces, pose, cells, S0, pairs: int | None = None, seed: int = BIAS_SEED
+) -> np.ndarray:
     """(c,) each cell's mean shift of its offset under i.i.d. vertex noise of ``BIAS_LEVEL``,
-    measured on the original (world vertices ``V``) over antithetic pairs, so that the reader
-    (:func:`cell_llr`) can remove it; why noise shifts the statistic at all:
-    bench/robustness/NOISE2.md, section 1."""
+    measured on the original (world vertices ``V``) over ``pairs`` antithetic pairs
+    (:func:`bias_pairs` unless given), so that the reader (:func:`cell_llr`) can remove it; why
+    noise shifts the statistic at all: bench/robustness/NOISE2.md, section 1."""
     from meshmark.core.robust.analysis import sample_area
     from meshmark.core.robust.cells import statistics
 
     V = np.asarray(V, np.float64)
     sigma = BIAS_LEVEL * float(np.linalg.norm(V - V.mean(axis=0), axis=1).mean()) / np.sqrt(3)
-    rng = np.random.default_rng(BIAS_SEED)
+    if pairs is None:
+        pairs = bias_pairs(len(V))
+    rng = np.random.default_rng(seed)
     total = np.zeros(len(S0))
-    for _ in range(BIAS_PAIRS):
+    for _ in range(pairs):
         xi = rng.standard_normal(V.shape) * sigma
         for sign in (1.0, -1.0):
             u = np.ascontiguousarray(pose.coordinates(V + sign * xi))
             total += statistics(u, faces, sample_area(u, faces), cells)[1] - S0
-    return total / (2 * BIAS_PAIRS)
+    return total / (2 * pairs)
 
 
 def bias_param(bias: np.ndarray) -> dict:
