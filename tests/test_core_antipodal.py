@@ -160,3 +160,24 @@ def test_the_modulation_setting_names_the_profiles_modulations(tmp_path) -> None
     (tmp_path / "meshmark.toml").write_text('modulation = "other"\n')
     with pytest.raises(ConfigError, match="modulation"):
         config.load_settings(home=tmp_path, environ={})
+
+
+def test_the_bias_pairs_fall_with_the_mesh_within_the_budget(monkeypatch) -> None:
+    """Up to BIAS_BUDGET vertex-pairs a mesh gets every pair (so its key is the one written
+    before the budget), a larger one fewer, never none."""
+    assert informed.bias_pairs(10_000) == informed.BIAS_PAIRS
+    assert informed.bias_pairs(informed.BIAS_BUDGET // informed.BIAS_PAIRS) == informed.BIAS_PAIRS
+    assert informed.bias_pairs(informed.BIAS_BUDGET // 4) == 4
+    assert informed.bias_pairs(informed.BIAS_BUDGET // 4 + 1) == 3
+    assert informed.bias_pairs(10**12) == 1
+    mesh = blob(3, seed=5)
+    analysis = api.analyze(mesh)
+    key = api.create_key(analysis, 16, secret=b"b" * 32, target_snr_db=50.0, params=ANTIPODAL)
+    plan = embedding_plan(analysis, key)
+    args = (analysis.mesh.vertices, plan.faces, robust.stored_pose(key), plan.cells, plan.S0)
+    full = informed.noise_bias(*args, pairs=informed.BIAS_PAIRS)
+    assert np.array_equal(informed.noise_bias(*args), full)
+    assert np.array_equal(informed.stored_bias(key.params), full.astype("<f4"))
+    monkeypatch.setattr(informed, "BIAS_BUDGET", 2 * len(mesh.vertices))
+    assert np.array_equal(informed.noise_bias(*args), informed.noise_bias(*args, pairs=2))
+    assert not np.array_equal(informed.noise_bias(*args), full)
