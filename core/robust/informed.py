@@ -73,6 +73,9 @@ TREND_START_ROUNDS = 4  # bisquare reweightings of the smoothing trend's startin
 TREND_ROUNDS = 4  # EM rounds of the trend's coefficient
 TREND_PENALTY = 0.5  # BIC: the trend fit must gain 0.5 log(cells) of log-likelihood
 TREND_GAIN = 0.5  # and explain at least half the spread (see cell_llr)
+# The fits are compared at each one's best spread: the log-likelihood's largest over sigma^2
+# times these (the fitted sigma^2 weights the inliers only; see _profile_log_likelihood)
+PROFILE_GRID = 2.0 ** np.arange(-2.0, 4.01, 0.5)
 Z_SCALE = 0.5  # z = LLR / 2: the clip of statistics.SOFT_WEIGHT_CLIP then sits at P(error) ~ 0.2 %
 # The mixture's constant logs, made once (the same numpy scalars the expressions gave)
 _LOG_HALF = np.log(0.5)
@@ -232,7 +235,8 @@ def _fit(
         sigma2 = max(
             float(np.sum(resp * beyond)) / total, float(np.sum(resp * nearer)) / total, floor
         )
-    return sigma2, (_log_likelihood(x, half, sigma2 / area) if likelihood else float("nan"))
+    return sigma2, (_profile_log_likelihood(x, half, sigma2 / area) if likelihood
+                    else float("nan"))  # fmt: skip
 
 
 def _fit_trend(x, half, area, floor: float, b) -> tuple[float, float, float]:
@@ -255,7 +259,7 @@ def _fit_trend(x, half, area, floor: float, b) -> tuple[float, float, float]:
         m = (p1 - p0) * half  # the mark's expected value in each cell
         alpha = float(np.sum(w * b * (x - m)) / max(float(np.sum(w * b * b)), 1e-300))
         sigma2 = _fit(x - alpha * b, half, area, floor, likelihood=False)[0]
-    return alpha, sigma2, _log_likelihood(x - alpha * b, half, sigma2 / area)
+    return alpha, sigma2, _profile_log_likelihood(x - alpha * b, half, sigma2 / area)
 
 
 def _responsibilities(x, half, var) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -273,6 +277,15 @@ def _log_likelihood(x, half, var) -> float:
     l0, l1, lo = _log_densities(x, half, var)
     return float(np.sum(np.logaddexp(np.logaddexp(l0, l1) + _LOG_HALF, lo)
                         - 0.5 * np.log(2.0 * np.pi * var)))  # fmt: skip
+
+
+def _profile_log_likelihood(x, half, var) -> float:
+    """The mixture's log-likelihood at its best spread over ``PROFILE_GRID`` times ``var``: what
+    cell_llr's BIC tests compare. The fitted sigma^2 is the inliers' (responsibility-weighted),
+    so a fit that leaves most cells tight and a few far reads a smaller spread, at which those
+    few cost more than the whole fit gains: at that spread a trend explaining 97 % of a smoothed
+    copy's spread was rejected (bench/robustness/ANTIPODAL_DEFAULT.md, section 3)."""
+    return max(_log_likelihood(x, half, var * s) for s in PROFILE_GRID)
 
 
 def _log_densities(x, half, var):

@@ -33,6 +33,7 @@ def mesh_of(size: str):
     if size == "10k":
         return shapes.blob(subdivisions=5)
     import run
+
     from meshmark.plugins.cleaning import weld_and_clean
 
     V, F, _ = run.make_mesh(556_000)

@@ -15,7 +15,6 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 import bias_precision as bp  # noqa: E402
-
 import numpy as np  # noqa: E402
 
 
@@ -24,7 +23,8 @@ def one_pair(V, faces, pose, cells, S0, kind: str, rng) -> np.ndarray:
     from meshmark.core.robust.analysis import sample_area
     from meshmark.core.robust.cells import statistics
 
-    sigma = informed.BIAS_LEVEL * float(np.linalg.norm(V - V.mean(axis=0), axis=1).mean()) / np.sqrt(3)
+    radius = float(np.linalg.norm(V - V.mean(axis=0), axis=1).mean())
+    sigma = informed.BIAS_LEVEL * radius / np.sqrt(3)
     if kind == "gaussian":
         xi = rng.standard_normal(V.shape) * sigma
     elif kind == "uniform":
@@ -58,11 +58,14 @@ def main() -> int:
             plan = embedding_plan(analysis, key)
             pose, V = stored_pose(key), analysis.mesh.vertices
             W0 = statistics(plan.u0, plan.faces, plan.area, plan.cells)[0]
-            usable = float(key.params["reference_cell_area"]) * float(key.params["min_cell_weight"]) <= W0
+            least = float(key.params["reference_cell_area"]) * float(key.params["min_cell_weight"])
+            usable = least <= W0
             shifts = []
             for k in range(8):
-                u = np.ascontiguousarray(pose.coordinates(attacks.add_noise(mesh, 0.02, seed=500 + k).vertices))
-                shifts.append(statistics(u, plan.faces, sample_area(u, plan.faces), plan.cells)[1] - plan.S0)
+                noisy = attacks.add_noise(mesh, 0.02, seed=500 + k).vertices
+                u = np.ascontiguousarray(pose.coordinates(noisy))
+                S = statistics(u, plan.faces, sample_area(u, plan.faces), plan.cells)[1]
+                shifts.append(S - plan.S0)
             shifts = np.array(shifts)
             m, var_att = shifts.mean(axis=0), shifts.var(axis=0, ddof=1)
             ok = usable & (var_att > 0)

@@ -24,7 +24,6 @@ sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE.parent))
 import bias_precision  # noqa: E402  (its load knows bench/speed's 556k bunny)
 import noise2  # noqa: E402
-
 import numpy as np  # noqa: E402
 
 ATTACKS = ["none", "noise 1 %", "noise 2 %", "crop 30 % + noise 1 %", "unmarked"]
@@ -56,8 +55,8 @@ def job(model: str, n_bits: int, seed: int, pairs: tuple[int, ...], n_owners: in
             for p in pairs:
                 bias = informed.noise_bias(analysis.mesh.vertices, plan.faces, stored_pose(key),
                                            plan.cells, plan.S0, pairs=p)  # fmt: skip
-                keys[f"antipodal_{p}"] = AssetKey(key.secret, key.profile, key.n_bits,
-                                                  {**base, **informed.bias_param(bias)})  # fmt: skip
+                keys[f"antipodal_{p}"] = AssetKey(
+                    key.secret, key.profile, key.n_bits, {**base, **informed.bias_param(bias)})
         marked = mesh.with_vertices(api.embed(analysis, key, owners["owner-0"],
                                               target_snr_db=snr).vertices)  # fmt: skip
         out = {v: {"model": model, "bits": n_bits, "seed": seed, "variant": v, "key_s": key_s,
