@@ -30,7 +30,7 @@ def as_schema_2(key: AssetKey) -> AssetKey:
 def marked():
     mesh = blob(subdivisions=4)
     analysis = api.analyze(mesh)
-    key = api.create_key(analysis, 64, secret=bytes(range(32)))
+    key = api.create_key(analysis, 64, secret=bytes(range(32)), params={"modulation": "qim"})
     bits = owner_codeword(key.secret, "alice", 64)
     V = api.embed(analysis, key, bits).vertices
     return mesh, analysis, key, bits, mesh.with_vertices(V)

@@ -11,13 +11,13 @@ from meshmark.core.errors import MeshmarkError
 from meshmark.core.hashing import owner_codeword
 from meshmark.core.keys import AssetKey
 from meshmark.core.metrics import snr_db
-from meshmark.core.robust import layout
+from meshmark.core.robust import informed, layout
 from meshmark.core.robust.cells import measured_gain
 from meshmark.core.robust.embedding import embedding_plan
 from meshmark.core.robust.informed import MODULATION_SCHEMA
 from meshmark.testing.shapes import blob, rounded_box
 
-MATCHED = {"displacement": "matched"}
+MATCHED = {"displacement": "matched", "modulation": "qim"}  # schema 4 (antipodal: schema 5)
 
 
 @pytest.mark.parametrize("mesh", [blob(4, seed=3), rounded_box(4)], ids=["blob", "rounded_box"])
@@ -38,16 +38,19 @@ def test_a_matched_key_marks_at_the_target_and_reads_every_bit(mesh):
 
 
 def test_the_window_layout_is_the_key_issued_before_the_field(monkeypatch):
-    """Asking for the window layout gives the very key the default gave while it was the window
-    layout (as every key before the field): schema 3, no field, and the same copy to the last
-    bit (bench/speed/keys_identical.py compares such keys with an earlier revision's)."""
+    """Asking for the window layout of a QIM key gives the very key the default gave while it
+    was the window layout and QIM (as every key before the fields): schema 3, no field, and the
+    same copy to the last bit (bench/speed/keys_identical.py compares such keys with an earlier
+    revision's)."""
     mesh = blob(4, seed=7)
     analysis = api.analyze(mesh)
     asked = api.create_key(analysis, 32, secret=b"w" * 32, target_snr_db=55.0,
-                           params={"displacement": "window"})  # fmt: skip
-    default = api.create_key(api.analyze(mesh), 32, secret=b"w" * 32, target_snr_db=55.0)
+                           params={"displacement": "window", "modulation": "qim"})  # fmt: skip
+    default = api.create_key(api.analyze(mesh), 32, secret=b"w" * 32, target_snr_db=55.0,
+                             params={"modulation": "qim"})  # fmt: skip
     assert default.params["schema"] == layout.DISPLACEMENT_SCHEMA  # the default is another
     monkeypatch.setattr(layout, "DEFAULT", layout.WINDOW)
+    monkeypatch.setattr(informed, "DEFAULT", informed.QIM)
     plain = api.create_key(api.analyze(mesh), 32, secret=b"w" * 32, target_snr_db=55.0)
     assert asked.params == plain.params
     assert plain.params["schema"] == robust.SCHEMA and "displacement" not in plain.params

@@ -13,7 +13,7 @@ the pose count). Per copy: SNR, MSDM (bench/robustness/msdm.py), the largest ver
 the bounding box diagonal (an upper bound of the one-sided Hausdorff distance: the copy keeps the
 original's faces).
 
-Variants (``--variants``): ``normal`` (the default key), ``antipodal`` (key param
+Variants (``--variants``): ``normal`` (a QIM key, the default normal layout), ``antipodal`` (key param
 ``modulation: antipodal``, schema 5, core/robust/informed.py; its copy is also read by the key
 less its ``noise_bias`` field: ``antipodal_nobias``), ``window``, ``matched``.
 
@@ -51,7 +51,7 @@ ATTACKS = ["none", "noise 1 %", "noise 2 %", "crop 30 % + noise 1 %", "unmarked"
 MORE = ["simplify 90 %", "laplacian 10", "laplacian 30", "laplacian 50", "taubin 10",
         "quantise 8", "quantise 7", "average 2", "average 3", "average 4"]  # fmt: skip
 VARIANTS = {
-    "normal": {},
+    "normal": {"modulation": "qim"},  # a QIM key: the default before session 10
     "antipodal": {"modulation": "antipodal"},
     "antipodal_nobias": None,  # antipodal's copy, read by its key less the noise bias
     "antipodal_matched": {"modulation": "antipodal", "displacement": "matched"},
