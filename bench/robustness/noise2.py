@@ -13,8 +13,8 @@ the pose count). Per copy: SNR, MSDM (bench/robustness/msdm.py), the largest ver
 the bounding box diagonal (an upper bound of the one-sided Hausdorff distance: the copy keeps the
 original's faces).
 
-Variants (``--variants``): ``normal`` (a QIM key, the default normal layout), ``antipodal`` (key param
-``modulation: antipodal``, schema 5, core/robust/informed.py; its copy is also read by the key
+Variants (``--variants``): ``normal`` (a QIM key, the default normal layout), ``antipodal``
+(key param ``modulation: antipodal``, schema 5, core/robust/informed.py; its copy is read by the key
 less its ``noise_bias`` field: ``antipodal_nobias``), ``window``, ``matched``.
 
 Cell: the owner's -log10 p mean / worst seed / most significant innocent (worst seed);

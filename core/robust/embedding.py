@@ -467,8 +467,9 @@ def create_key(
     the QIM step that marks it at ``target_snr_db``. ``params["displacement"]``: the mark's
     layout (:mod:`meshmark.core.robust.layout`; ``layout.DEFAULT`` unless given): the window
     layout's keys are schema 3 without the field, as every key before it; another's schema 4.
-    ``params["modulation"]``: ``"qim"`` (``informed.DEFAULT``; no field) or ``"antipodal"``
-    (schema 5, with the original's noise bias: :mod:`meshmark.core.robust.informed`)."""
+    ``params["modulation"]``: ``"antipodal"`` (``informed.DEFAULT``: schema 5, with the
+    original's noise bias, :mod:`meshmark.core.robust.informed`) or ``"qim"`` (no field: the
+    schema 3 / 4 key of before)."""
     mine = own(analysis)
     p = key_params(mine, n_bits, {displacement.FIELD: displacement.DEFAULT,
                                   informed.MODULATION_FIELD: informed.DEFAULT, **(params or {})})

@@ -20,8 +20,9 @@ Key generations (``params["schema"]``; docs/DESIGN.md, "Key schema"):
   refuses the key. Keys of the window layout stay schema 3 and carry no such field.
 * schema 5: schema 4's fields and ``modulation: antipodal`` (:mod:`meshmark.core.robust.informed`:
   each cell moved by a quarter step either way of the original's offset instead of to a QIM
-  coset) and ``noise_bias`` (each cell's mean shift under noise, for the reader to fit); asked
-  for explicitly (``params={"modulation": "antipodal"}``).
+  coset) and ``noise_bias`` (each cell's mean shift under noise, for the reader to fit); new
+  keys' default since session 10 (bench/robustness/ANTIPODAL_DEFAULT.md). A QIM key, asked for
+  with ``params={"modulation": "qim"}``, is schema 3 or 4 as before.
 """
 
 from __future__ import annotations
