@@ -180,3 +180,26 @@ def test_the_bias_pairs_fall_with_the_mesh_within_the_budget(monkeypatch) -> Non
     monkeypatch.setattr(informed, "BIAS_BUDGET", 2 * len(mesh.vertices))
     assert np.array_equal(informed.noise_bias(*args), informed.noise_bias(*args, pairs=2))
     assert not np.array_equal(informed.noise_bias(*args), full)
+
+
+def test_a_new_asset_is_keyed_with_the_settings_modulation(monkeypatch) -> None:
+    """pipeline.embed's registration asks the robust profile for the settings' modulation."""
+    from pathlib import Path
+
+    from meshmark.pipeline import embed as embed_module
+
+    asked: list = []
+
+    def create_key(analysis, n_bits, target_snr_db, params=None):
+        asked.append(params)
+        raise RuntimeError("stop here")  # the registry is not needed to see what was asked
+
+    monkeypatch.setattr(embed_module.api, "create_key", create_key)
+    mesh = blob(3, seed=1)
+    for modulation, profile, expected in (("qim", "robust", {"modulation": "qim"}),
+                                          ("antipodal", "robust", {"modulation": "antipodal"}),
+                                          ("qim", "paper", None)):  # fmt: skip
+        with pytest.raises(RuntimeError, match="stop here"):
+            embed_module._register(None, Path("m.ply"), "0" * 64, mesh, None, profile, 32, 55.0,
+                                   modulation)  # fmt: skip
+        assert asked[-1] == expected
