@@ -45,11 +45,10 @@ def test_an_antipodal_key_is_schema_5_and_a_qim_key_is_as_before(marked) -> None
     assert informed.stored_bias(key.params).shape == informed.original_offsets(key.params).shape
     assert robust.read_key(key) is key
     assert AssetKey.from_bytes(key.to_bytes()) == key
-    qim = api.create_key(analysis, 64, secret=bytes(range(32)))
+    assert api.create_key(analysis, 64, secret=bytes(range(32))) == key  # the default
+    qim = api.create_key(analysis, 64, secret=bytes(range(32)), params={"modulation": "qim"})
     assert "modulation" not in qim.params and informed.BIAS_FIELD not in qim.params
-    assert qim.params["schema"] == 4
-    asked = api.create_key(analysis, 64, secret=bytes(range(32)), params={"modulation": "qim"})
-    assert asked == qim  # asking for QIM gives the key the default gave
+    assert qim.params["schema"] == 4  # as every QIM key of the normal layout before
     newer = AssetKey(key.secret, key.profile, key.n_bits, {**key.params, "schema": 6})
     with pytest.raises(MeshmarkError, match="schema"):
         robust.read_key(newer)
@@ -144,3 +143,63 @@ def test_innocent_codewords_on_antipodal_readings_are_calibrated(marked) -> None
     assert len(p) >= 1000 and p.min() > 1e-6
     for level in (0.1, 0.01, 0.001):
         assert np.count_nonzero(p <= level) <= binom.ppf(1 - 1e-4, len(p), level)
+
+
+def test_the_modulation_setting_names_the_profiles_modulations(tmp_path) -> None:
+    """Settings spell out informed's modulations (so loading them does not import the robust
+    profile): they must agree, and an unknown one is refused with its file named."""
+    from meshmark.pipeline import config
+    from meshmark.pipeline.errors import ConfigError
+
+    assert config.MODULATIONS == informed.MODULATIONS
+    assert config.DEFAULT_MODULATION == informed.DEFAULT
+    assert config.load_settings(home=tmp_path, environ={}).modulation == informed.DEFAULT
+    (tmp_path / "meshmark.toml").write_text('modulation = "qim"\n')
+    assert config.load_settings(home=tmp_path, environ={}).modulation == "qim"
+    (tmp_path / "meshmark.toml").write_text('modulation = "other"\n')
+    with pytest.raises(ConfigError, match="modulation"):
+        config.load_settings(home=tmp_path, environ={})
+
+
+def test_the_bias_pairs_fall_with_the_mesh_within_the_budget(monkeypatch) -> None:
+    """Up to BIAS_BUDGET vertex-pairs a mesh gets every pair (so its key is the one written
+    before the budget), a larger one fewer, never none."""
+    assert informed.bias_pairs(10_000) == informed.BIAS_PAIRS
+    assert informed.bias_pairs(informed.BIAS_BUDGET // informed.BIAS_PAIRS) == informed.BIAS_PAIRS
+    assert informed.bias_pairs(informed.BIAS_BUDGET // 4) == 4
+    assert informed.bias_pairs(informed.BIAS_BUDGET // 4 + 1) == 3
+    assert informed.bias_pairs(10**12) == 1
+    mesh = blob(3, seed=5)
+    analysis = api.analyze(mesh)
+    key = api.create_key(analysis, 16, secret=b"b" * 32, target_snr_db=50.0, params=ANTIPODAL)
+    plan = embedding_plan(analysis, key)
+    args = (analysis.mesh.vertices, plan.faces, robust.stored_pose(key), plan.cells, plan.S0)
+    full = informed.noise_bias(*args, pairs=informed.BIAS_PAIRS)
+    assert np.array_equal(informed.noise_bias(*args), full)
+    assert np.array_equal(informed.stored_bias(key.params), full.astype("<f4"))
+    monkeypatch.setattr(informed, "BIAS_BUDGET", 2 * len(mesh.vertices))
+    assert np.array_equal(informed.noise_bias(*args), informed.noise_bias(*args, pairs=2))
+    assert not np.array_equal(informed.noise_bias(*args), full)
+
+
+def test_a_new_asset_is_keyed_with_the_settings_modulation(monkeypatch) -> None:
+    """pipeline.embed's registration asks the robust profile for the settings' modulation."""
+    from pathlib import Path
+
+    from meshmark.pipeline import embed as embed_module
+
+    asked: list = []
+
+    def create_key(analysis, n_bits, target_snr_db, params=None):
+        asked.append(params)
+        raise RuntimeError("stop here")  # the registry is not needed to see what was asked
+
+    monkeypatch.setattr(embed_module.api, "create_key", create_key)
+    mesh = blob(3, seed=1)
+    for modulation, profile, expected in (("qim", "robust", {"modulation": "qim"}),
+                                          ("antipodal", "robust", {"modulation": "antipodal"}),
+                                          ("qim", "paper", None)):  # fmt: skip
+        with pytest.raises(RuntimeError, match="stop here"):
+            embed_module._register(None, Path("m.ply"), "0" * 64, mesh, None, profile, 32, 55.0,
+                                   modulation)  # fmt: skip
+        assert asked[-1] == expected

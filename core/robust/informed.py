@@ -53,11 +53,14 @@ MODULATION_FIELD = "modulation"  # key field: how a cell's bit moves it (absent:
 QIM = "qim"  # t_b: the nearest point of bit b's coset (every key before the field)
 ANTIPODAL = "antipodal"  # t_b = S0 +- step / 4, the sign keyed per cell (schema 5)
 MODULATIONS = (QIM, ANTIPODAL)
-DEFAULT = QIM  # what create_key writes unless asked (bench/robustness/NOISE2.md)
+DEFAULT = ANTIPODAL  # what create_key writes unless asked (bench/robustness/ANTIPODAL_DEFAULT.md)
 MODULATION_SCHEMA = 5  # params["schema"] of an antipodal key
 BIAS_FIELD = "noise_bias"  # key field (schema 5): float32 per table cell, base64 (noise_bias)
 BIAS_LEVEL = 0.015  # the bias is measured under Gaussian noise of this uniform level's variance
-BIAS_PAIRS = 16  # antithetic noise pairs it is averaged over (fewer: NOISE2.md, section 5)
+BIAS_PAIRS = 16  # antithetic noise pairs it is averaged over, at most (NOISE2.md, section 5)
+# ... and at least one, within this many vertex-pairs (vertices x pairs): each pair is two
+# statistics passes over the whole mesh, so a large mesh gets fewer (ANTIPODAL_DEFAULT.md)
+BIAS_BUDGET = 1_000_000
 BIAS_SEED = 2010  # their generator's seed (nothing secret: the noise is the original's)
 # the bias is fitted only beyond this spread, in QIM steps (it grows as the noise's variance)
 BIAS_MIN_SIGMA = 0.1
@@ -70,6 +73,9 @@ TREND_START_ROUNDS = 4  # bisquare reweightings of the smoothing trend's startin
 TREND_ROUNDS = 4  # EM rounds of the trend's coefficient
 TREND_PENALTY = 0.5  # BIC: the trend fit must gain 0.5 log(cells) of log-likelihood
 TREND_GAIN = 0.5  # and explain at least half the spread (see cell_llr)
+# The fits are compared at each one's best spread: the log-likelihood's largest over sigma^2
+# times these (the fitted sigma^2 weights the inliers only; see _profile_log_likelihood)
+PROFILE_GRID = 2.0 ** np.arange(-2.0, 4.01, 0.5)
 Z_SCALE = 0.5  # z = LLR / 2: the clip of statistics.SOFT_WEIGHT_CLIP then sits at P(error) ~ 0.2 %
 # The mixture's constant logs, made once (the same numpy scalars the expressions gave)
 _LOG_HALF = np.log(0.5)
@@ -100,24 +106,34 @@ def antipodal_signs(dither) -> np.ndarray:
     return np.where(np.asarray(dither) < 0.5, 1.0, -1.0)
 
 
-def noise_bias(V, faces, pose, cells, S0) -> np.ndarray:
+def bias_pairs(n_vertices: int) -> int:
+    """How many antithetic pairs :func:`noise_bias` averages on a mesh of ``n_vertices``:
+    ``BIAS_PAIRS``, fewer where that would pass ``BIAS_BUDGET`` vertex-pairs, never none."""
+    return int(min(BIAS_PAIRS, max(1, BIAS_BUDGET // max(int(n_vertices), 1))))
+
+
+def noise_bias(
+    V, faces, pose, cells, S0, pairs: int | None = None, seed: int = BIAS_SEED
+) -> np.ndarray:
     """(c,) each cell's mean shift of its offset under i.i.d. vertex noise of ``BIAS_LEVEL``,
-    measured on the original (world vertices ``V``) over antithetic pairs, so that the reader
-    (:func:`cell_llr`) can remove it; why noise shifts the statistic at all:
-    bench/robustness/NOISE2.md, section 1."""
+    measured on the original (world vertices ``V``) over ``pairs`` antithetic pairs
+    (:func:`bias_pairs` unless given), so that the reader (:func:`cell_llr`) can remove it; why
+    noise shifts the statistic at all: bench/robustness/NOISE2.md, section 1."""
     from meshmark.core.robust.analysis import sample_area
     from meshmark.core.robust.cells import statistics
 
     V = np.asarray(V, np.float64)
     sigma = BIAS_LEVEL * float(np.linalg.norm(V - V.mean(axis=0), axis=1).mean()) / np.sqrt(3)
-    rng = np.random.default_rng(BIAS_SEED)
+    if pairs is None:
+        pairs = bias_pairs(len(V))
+    rng = np.random.default_rng(seed)
     total = np.zeros(len(S0))
-    for _ in range(BIAS_PAIRS):
+    for _ in range(pairs):
         xi = rng.standard_normal(V.shape) * sigma
         for sign in (1.0, -1.0):
             u = np.ascontiguousarray(pose.coordinates(V + sign * xi))
             total += statistics(u, faces, sample_area(u, faces), cells)[1] - S0
-    return total / (2 * BIAS_PAIRS)
+    return total / (2 * pairs)
 
 
 def bias_param(bias: np.ndarray) -> dict:
@@ -221,7 +237,7 @@ def _fit(
         sigma2 = max(
             float(np.sum(resp * beyond)) / total, float(np.sum(resp * nearer)) / total, floor
         )
-    return sigma2, (_log_likelihood(x, half, sigma2 / area, terms) if likelihood
+    return sigma2, (_profile_log_likelihood(x, half, sigma2 / area, terms) if likelihood
                     else float("nan"))  # fmt: skip
 
 
@@ -251,7 +267,7 @@ def _fit_trend(x, half, area, floor: float, b) -> tuple[float, float, float]:
         r = x - alpha * b
         terms = _terms(r, half)
         sigma2 = _fit(r, half, area, floor, likelihood=False, terms=terms)[0]
-    return alpha, sigma2, _log_likelihood(r, half, sigma2 / area, terms)
+    return alpha, sigma2, _profile_log_likelihood(r, half, sigma2 / area, terms)
 
 
 def median(a: np.ndarray) -> float:
@@ -291,6 +307,15 @@ def _log_likelihood(x, half, var, terms: tuple[np.ndarray, ...] | None = None) -
     l0, l1, lo = _log_densities(x, half, var, terms)
     return float(np.sum(np.logaddexp(np.logaddexp(l0, l1) + _LOG_HALF, lo)
                         - 0.5 * np.log(2.0 * np.pi * var)))  # fmt: skip
+
+
+def _profile_log_likelihood(x, half, var, terms: tuple[np.ndarray, ...] | None = None) -> float:
+    """The mixture's log-likelihood at its best spread over ``PROFILE_GRID`` times ``var``: what
+    cell_llr's BIC tests compare. The fitted sigma^2 is the inliers' (responsibility-weighted),
+    so a fit that leaves most cells tight and a few far reads a smaller spread, at which those
+    few cost more than the whole fit gains: at that spread a trend explaining 97 % of a smoothed
+    copy's spread was rejected (bench/robustness/ANTIPODAL_DEFAULT.md, section 3)."""
+    return max(_log_likelihood(x, half, var * s, terms) for s in PROFILE_GRID)
 
 
 def _terms(x, half) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
