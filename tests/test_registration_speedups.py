@@ -222,3 +222,135 @@ def test_grid_nearest_point_is_the_trees(mesh):
     for other in range(icp.GRID_TREES + 1):  # evicts the first tree's grids
         icp.nearest(cKDTree(points + other), y, spacing)
     assert np.array_equal(icp.nearest(tree, y, spacing)[1], _query_tree(tree, y, spacing)[1])
+
+
+def _iterate_numpy(m, X, NX, tree, target_points, target_normals, voxel, steps, axes):
+    """ICP's Gauss-Newton steps as numpy's ``sum(axis=1)``, ``cross`` and ``hstack`` wrote
+    them (the code the per-component rows replaced)."""
+    from meshmark.core.registration import icp
+
+    for tau in steps:
+        y, n, x_c, z, keep, idx = _pairs_numpy(m, X, NX, tree, target_normals, tau * voxel)
+        if np.count_nonzero(keep) < 12:
+            return None
+        y, n, x_c, z = y[keep], n[keep], x_c[keep], z[keep]
+        r = np.sum(n * (y - target_points[idx[keep]]), axis=1)
+        cols = [np.cross(z, n)]
+        if axes:
+            cols.append((n @ m.rotation) * m.scales[None, :] * x_c)
+        else:
+            cols.append(np.sum(n * z, axis=1, keepdims=True))
+        cols.append(n)
+        J = np.hstack(cols)
+        scale = np.sqrt(np.mean(J**2, axis=0)) + 1e-300
+        Js = J / scale
+        delta = -np.linalg.solve(Js.T @ Js + 1e-9 * len(r) * np.eye(J.shape[1]), Js.T @ r) / scale
+        w = delta[:3]
+        d, dt = (delta[3:6], delta[6:9]) if axes else (np.full(3, delta[3]), delta[4:7])
+        m = icp.AxisMap(icp.rodrigues(w) @ m.rotation, m.scales * (1.0 + d), m.centre,
+                        m.offset + dt)  # fmt: skip
+    return m
+
+
+def _pairs_numpy(m, X, NX, tree, TN, tau_ref):
+    from meshmark.core.registration import icp
+
+    x_c = X - m.centre
+    z = x_c @ m.linear.T
+    y = z + m.offset
+    unit = float(np.cbrt(abs(np.linalg.det(m.linear))))
+    found, idx = icp.nearest(tree, y, tau_ref * unit)
+    mapped_normals = NX @ np.linalg.inv(m.linear)
+    mapped_normals /= np.maximum(np.linalg.norm(mapped_normals, axis=1, keepdims=True), 1e-300)
+    n = TN[idx]
+    keep = found & (np.sum(n * mapped_normals, axis=1) >= icp.NORMAL_AGREEMENT)
+    return y, n, x_c, z, keep, idx
+
+
+def test_row_sums_and_cross_products_are_numpys():
+    """ICP's per-component row dot products and cross products give numpy's values bit for
+    bit, at magnitudes from 1e-3 to 1e3 and on strided (gathered) rows."""
+    from meshmark.core.registration import icp
+
+    rng = np.random.default_rng(11)
+    for k, size in [(1, 1.0), (13, 1e-3), (2500, 1e3), (7001, 1.0)]:
+        a = rng.normal(size=(2 * k, 3))[::2] * size
+        b = rng.normal(size=(k, 3)) * rng.uniform(0.1, 10.0)
+        assert np.array_equal(icp._dot(a, b), np.sum(a * b, axis=1))
+        out = np.full((k, 7), np.nan)
+        icp._cross_into(a, b, out)
+        assert np.array_equal(out[:, :3], np.cross(a, b))
+        assert np.isnan(out[:, 3:]).all()
+        mapped = a.copy()
+        mapped /= np.maximum(np.sqrt(icp._dot(a, a)), 1e-300)[:, None]
+        assert np.array_equal(mapped, a / np.maximum(np.linalg.norm(a, axis=1, keepdims=True),
+                                                     1e-300))  # fmt: skip
+
+
+def test_unique_triples_are_numpys():
+    rng = np.random.default_rng(5)
+    for m, k in [(6, 50), (250, 400), (1000, 200)]:
+        a, b, c = (rng.integers(0, m, k) for _ in range(3))
+        want = np.unique(np.column_stack([a, b, c]), axis=0)
+        assert np.array_equal(ransac._unique_triples(a, b, c, m), want)
+
+
+@pytest.mark.parametrize(
+    ("asset", "suspect"),
+    [
+        (shapes.blob(4, seed=1), shapes.blob(4, seed=2)),  # matches nothing
+        (shapes.blob(4, seed=1), shapes.blob(4, seed=1)),  # the asset itself
+        (shapes.rounded_box(4, 5.0), shapes.box(30, (1.7, 1.1, 0.6))),
+    ],
+)
+def test_icp_refinements_are_the_numpy_loops(monkeypatch, asset, suspect):
+    """Every ICP refinement and first stage the registration runs (RANSAC's, the whitened
+    search's and the in-place starts, similarity and per-axis models) gives, with the
+    per-component rows, the map, coverage, residual, present and matched arrays that numpy's
+    ``sum``/``cross``/``hstack`` loop gave, bit for bit; and so the same alignments."""
+    from meshmark.core.registration import align, describe_suspect, icp
+
+    reference = build_reference(asset, seed=0)
+    features_ = describe_suspect(suspect)
+    calls = []
+    real_refine, real_first = icp.refine, icp.first_stage
+
+    def refine(*args, **kwargs):
+        fit = real_refine(*args, **kwargs)
+        calls.append(("refine", args, kwargs, fit))
+        return fit
+
+    def first_stage(*args, **kwargs):
+        coarse = real_first(*args, **kwargs)
+        calls.append(("first", args, kwargs, coarse))
+        return coarse
+
+    monkeypatch.setattr(icp, "refine", refine)
+    monkeypatch.setattr(icp, "first_stage", first_stage)
+    found = align.register(reference, features_) + align.register_in_place(reference, features_)
+    found += align.refined(reference, features_,
+                           [(a.matrix, a.model == "axes") for a in found])  # fmt: skip
+    monkeypatch.setattr(icp, "refine", real_refine)
+    monkeypatch.setattr(icp, "first_stage", real_first)
+    assert sum(kind == "refine" for kind, *_ in calls) >= 3
+    axes_seen = set()
+    monkeypatch.setattr(icp, "_iterate", _iterate_numpy)
+    monkeypatch.setattr(icp, "_pairs", _pairs_numpy)
+    for kind, args, kwargs, got in calls:
+        want = (icp.refine if kind == "refine" else icp.first_stage)(*args, **kwargs)
+        axes_seen.add(bool(args[8] if kind == "refine" else args[7]))
+        a, b = (got.map, want.map)
+        if a is None or b is None:
+            assert a is b
+        else:
+            for field in ("rotation", "scales", "centre", "offset"):
+                assert np.array_equal(getattr(a, field), getattr(b, field))
+        if kind == "refine":
+            assert (got.coverage, got.rmse) == (want.coverage, want.rmse) or (
+                np.isinf(got.rmse) and np.isinf(want.rmse) and got.coverage == want.coverage)
+            assert np.array_equal(got.present, want.present)
+            assert (got.matched is None and want.matched is None) or np.array_equal(
+                got.matched, want.matched)
+        else:
+            assert got.presence == want.presence
+    assert axes_seen == {True, False}

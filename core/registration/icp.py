@@ -10,6 +10,7 @@ stretched along the original's axes, then re-posed).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -111,7 +112,7 @@ def first_stage(
     X_all = np.asarray(ref_points, np.float64)
     NX_all = np.asarray(ref_normals, np.float64)
     count, iterations, first, last = STAGES[0]
-    rows = np.random.default_rng(0).permutation(len(X_all))[:count]
+    rows = _order(len(X_all))[:count]
     X, NX = X_all[rows], NX_all[rows]
     m = _iterate(start, X, NX, tree, target_points, target_normals, voxel,
                  np.geomspace(first, last, iterations), axes)  # fmt: skip
@@ -139,7 +140,7 @@ def refine(
     X_all = np.asarray(ref_points, np.float64)
     NX_all = np.asarray(ref_normals, np.float64)
     m = start
-    order = np.random.default_rng(0).permutation(len(X_all))
+    order = _order(len(X_all))
     for stage, (count, iterations, first, last) in enumerate(STAGES):
         rows = order if count is None else order[:count]
         X, NX = X_all[rows], NX_all[rows]
@@ -165,24 +166,36 @@ def refine(
     return Fit(m, float(np.mean(keep)), rmse, keep, idx)
 
 
+@functools.lru_cache(maxsize=16)
+def _order(n: int) -> np.ndarray:
+    """``np.random.default_rng(0).permutation(n)``, the order in which the stages take the
+    reference's points, made once per reference size (read-only)."""
+    out = np.random.default_rng(0).permutation(n)
+    out.flags.writeable = False
+    return out
+
+
 def _iterate(
     m: AxisMap, X, NX, tree, target_points, target_normals, voxel, steps, axes
 ) -> AxisMap | None:
     """Gauss-Newton steps of the trimmed point-to-plane problem, one per trimming distance;
-    None if too few pairs remain."""
+    None if too few pairs remain. The row sums and cross products are written out per
+    component (:func:`_dot`, :func:`_cross_into`): numpy's ``sum(axis=1)`` and ``cross`` on
+    (k, 3) rows cost several times the arithmetic, and add in the same order."""
     for tau in steps:
         y, n, x_c, z, keep, idx = _pairs(m, X, NX, tree, target_normals, tau * voxel)
         if np.count_nonzero(keep) < 12:
             return None
         y, n, x_c, z = y[keep], n[keep], x_c[keep], z[keep]
-        r = np.sum(n * (y - target_points[idx[keep]]), axis=1)
-        cols = [np.cross(z, n)]
+        r = _dot(n, y - target_points[idx[keep]])
+        J = np.empty((len(r), 9 if axes else 7))
+        _cross_into(z, n, J)
         if axes:
-            cols.append((n @ m.rotation) * m.scales[None, :] * x_c)
+            J[:, 3:6] = (n @ m.rotation) * m.scales[None, :] * x_c
+            J[:, 6:9] = n
         else:
-            cols.append(np.sum(n * z, axis=1, keepdims=True))
-        cols.append(n)
-        J = np.hstack(cols)
+            J[:, 3] = _dot(n, z)
+            J[:, 4:7] = n
         scale = np.sqrt(np.mean(J**2, axis=0)) + 1e-300
         Js = J / scale
         delta = -np.linalg.solve(Js.T @ Js + 1e-9 * len(r) * np.eye(J.shape[1]), Js.T @ r) / scale
@@ -195,18 +208,36 @@ def _iterate(
     return m
 
 
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(k,) row dot products of (k, 3) ``a`` and ``b``: ``np.sum(a * b, axis=1)``, the same
+    sum in the same order (x + y, then + z)."""
+    p = a * b
+    return p[:, 0] + p[:, 1] + p[:, 2]
+
+
+def _cross_into(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+    """``out[:, :3] = np.cross(a, b)`` for (k, 3) rows: numpy's own formula per component
+    (``a1 * b2 - a2 * b1``, ...), so the same values."""
+    a0, a1, a2 = a[:, 0], a[:, 1], a[:, 2]
+    b0, b1, b2 = b[:, 0], b[:, 1], b[:, 2]
+    out[:, 0] = a1 * b2 - a2 * b1
+    out[:, 1] = a2 * b0 - a0 * b2
+    out[:, 2] = a0 * b1 - a1 * b0
+
+
 def _pairs(m: AxisMap, X, NX, tree, TN, tau_ref):
     """Mapped points y, their matched target normals, centred inputs, z = y - offset, which pairs
     count (within ``tau_ref`` reference units, normals agreeing), and the matched indices."""
+    L = m.linear
     x_c = X - m.centre
-    z = x_c @ m.linear.T
+    z = x_c @ L.T
     y = z + m.offset
-    unit = float(np.cbrt(abs(np.linalg.det(m.linear))))
+    unit = float(np.cbrt(abs(np.linalg.det(L))))
     found, idx = nearest(tree, y, tau_ref * unit)
-    mapped_normals = NX @ np.linalg.inv(m.linear)
-    mapped_normals /= np.maximum(np.linalg.norm(mapped_normals, axis=1, keepdims=True), 1e-300)
+    mapped_normals = NX @ np.linalg.inv(L)
+    mapped_normals /= np.maximum(np.sqrt(_dot(mapped_normals, mapped_normals)), 1e-300)[:, None]
     n = TN[idx]
-    keep = found & (np.sum(n * mapped_normals, axis=1) >= NORMAL_AGREEMENT)
+    keep = found & (_dot(n, mapped_normals) >= NORMAL_AGREEMENT)
     return y, n, x_c, z, keep, idx
 
 

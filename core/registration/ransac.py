@@ -406,7 +406,7 @@ def ransac(
         b, c, ok = _draw_pairs(compatible, a, draws_b, draws_c)
         if not np.any(ok):
             continue
-        idx = np.unique(np.column_stack([a, b, c])[ok], axis=0)
+        idx = _unique_triples(a[ok], b[ok], c[ok], m)
         s, R, t = umeyama(P[idx], Q[idx])
         members = _inliers(s, R, t, P, Q, eps)
         count = members.sum(axis=1)
@@ -428,6 +428,14 @@ def ransac(
             out.append(hyp)
     out.sort(key=lambda h: -h.support)
     return out
+
+
+def _unique_triples(a: np.ndarray, b: np.ndarray, c: np.ndarray, m: int) -> np.ndarray:
+    """(k, 3) the distinct rows (a, b, c), each in [0, m), in lexicographic order: what
+    ``np.unique(np.column_stack([a, b, c]), axis=0)`` gives, from one integer code per row
+    (numpy's unique over rows sorts a structured view, several times slower)."""
+    code = np.unique((a.astype(np.int64) * m + b) * m + c)
+    return np.column_stack([code // (m * m), code // m % m, code % m])
 
 
 def _refit(P, Q, members, suspect_index, eps) -> Hypothesis | None:
