@@ -276,13 +276,13 @@ def test_row_sums_and_cross_products_are_numpys():
     for k, size in [(1, 1.0), (13, 1e-3), (2500, 1e3), (7001, 1.0)]:
         a = rng.normal(size=(2 * k, 3))[::2] * size
         b = rng.normal(size=(k, 3)) * rng.uniform(0.1, 10.0)
-        assert np.array_equal(icp._dot(a, b), np.sum(a * b, axis=1))
+        assert np.array_equal(icp.row_dot(a, b), np.sum(a * b, axis=1))
         out = np.full((k, 7), np.nan)
         icp._cross_into(a, b, out)
         assert np.array_equal(out[:, :3], np.cross(a, b))
         assert np.isnan(out[:, 3:]).all()
         mapped = a.copy()
-        mapped /= np.maximum(np.sqrt(icp._dot(a, a)), 1e-300)[:, None]
+        mapped /= np.maximum(np.sqrt(icp.row_dot(a, a)), 1e-300)[:, None]
         assert np.array_equal(mapped, a / np.maximum(np.linalg.norm(a, axis=1, keepdims=True),
                                                      1e-300))  # fmt: skip
 

@@ -251,7 +251,7 @@ def _trimmed_rmse(
         idx = fit.matched[fit.present]
     else:
         _, idx = suspect.tree.query(y)
-    r = np.abs(np.sum(suspect.sample.normals[idx] * (y - suspect.sample.points[idx]), axis=1))
+    r = np.abs(icp.row_dot(suspect.sample.normals[idx], y - suspect.sample.points[idx]))
     r = np.sort(r)[: max(1, int(TRIMMED * len(r)))]
     unit = float(np.cbrt(abs(np.linalg.det(fit.map.linear))))
     return float(np.sqrt(np.mean(r**2))) / unit / reference.radius, idx

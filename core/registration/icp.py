@@ -160,7 +160,7 @@ def refine(
                 return Fit(m, presence, np.inf, np.zeros(len(X_all), bool))
     X, NX = X_all, NX_all
     y, n, _, _, keep, idx = _pairs(m, X, NX, tree, target_normals, MATCH * voxel)
-    r = np.sum(n * (y - target_points[idx]), axis=1)
+    r = row_dot(n, y - target_points[idx])
     unit = float(np.cbrt(abs(np.linalg.det(m.linear))))
     rmse = float(np.sqrt(np.mean(r[keep] ** 2))) / unit / radius if np.any(keep) else np.inf
     return Fit(m, float(np.mean(keep)), rmse, keep, idx)
@@ -180,21 +180,22 @@ def _iterate(
 ) -> AxisMap | None:
     """Gauss-Newton steps of the trimmed point-to-plane problem, one per trimming distance;
     None if too few pairs remain. The row sums and cross products are written out per
-    component (:func:`_dot`, :func:`_cross_into`): numpy's ``sum(axis=1)`` and ``cross`` on
+    component (:func:`row_dot`, :func:`_cross_into`): numpy's ``sum(axis=1)`` and ``cross`` on
     (k, 3) rows cost several times the arithmetic, and add in the same order."""
     for tau in steps:
         y, n, x_c, z, keep, idx = _pairs(m, X, NX, tree, target_normals, tau * voxel)
         if np.count_nonzero(keep) < 12:
             return None
-        y, n, x_c, z = y[keep], n[keep], x_c[keep], z[keep]
-        r = _dot(n, y - target_points[idx[keep]])
+        rows = np.flatnonzero(keep)  # one pass over the mask, not one per array
+        y, n, x_c, z = y[rows], n[rows], x_c[rows], z[rows]
+        r = row_dot(n, y - target_points[idx[rows]])
         J = np.empty((len(r), 9 if axes else 7))
         _cross_into(z, n, J)
         if axes:
             J[:, 3:6] = (n @ m.rotation) * m.scales[None, :] * x_c
             J[:, 6:9] = n
         else:
-            J[:, 3] = _dot(n, z)
+            J[:, 3] = row_dot(n, z)
             J[:, 4:7] = n
         scale = np.sqrt(np.mean(J**2, axis=0)) + 1e-300
         Js = J / scale
@@ -208,7 +209,7 @@ def _iterate(
     return m
 
 
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def row_dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(k,) row dot products of (k, 3) ``a`` and ``b``: ``np.sum(a * b, axis=1)``, the same
     sum in the same order (x + y, then + z)."""
     p = a * b
@@ -235,9 +236,9 @@ def _pairs(m: AxisMap, X, NX, tree, TN, tau_ref):
     unit = float(np.cbrt(abs(np.linalg.det(L))))
     found, idx = nearest(tree, y, tau_ref * unit)
     mapped_normals = NX @ np.linalg.inv(L)
-    mapped_normals /= np.maximum(np.sqrt(_dot(mapped_normals, mapped_normals)), 1e-300)[:, None]
+    mapped_normals /= np.maximum(np.sqrt(row_dot(mapped_normals, mapped_normals)), 1e-300)[:, None]
     n = TN[idx]
-    keep = found & (_dot(n, mapped_normals) >= NORMAL_AGREEMENT)
+    keep = found & (row_dot(n, mapped_normals) >= NORMAL_AGREEMENT)
     return y, n, x_c, z, keep, idx
 
 
