@@ -53,14 +53,14 @@ MODULATION_FIELD = "modulation"  # key field: how a cell's bit moves it (absent:
 QIM = "qim"  # t_b: the nearest point of bit b's coset (every key before the field)
 ANTIPODAL = "antipodal"  # t_b = S0 +- step / 4, the sign keyed per cell (schema 5)
 MODULATIONS = (QIM, ANTIPODAL)
-DEFAULT = ANTIPODAL  # what create_key writes unless asked (bench/robustness/ANTIPODAL_DEFAULT.md)
+DEFAULT = QIM  # what create_key writes unless asked (bench/robustness/NOISE2.md)
 MODULATION_SCHEMA = 5  # params["schema"] of an antipodal key
 BIAS_FIELD = "noise_bias"  # key field (schema 5): float32 per table cell, base64 (noise_bias)
 BIAS_LEVEL = 0.015  # the bias is measured under Gaussian noise of this uniform level's variance
 BIAS_PAIRS = 16  # antithetic noise pairs it is averaged over, at most (NOISE2.md, section 5)
 # ... and at least one, within this many vertex-pairs (vertices x pairs): each pair is two
 # statistics passes over the whole mesh, so a large mesh gets fewer (ANTIPODAL_DEFAULT.md)
-BIAS_BUDGET = 1_000_000
+BIAS_BUDGET = 2_000_000
 BIAS_SEED = 2010  # their generator's seed (nothing secret: the noise is the original's)
 # the bias is fitted only beyond this spread, in QIM steps (it grows as the noise's variance)
 BIAS_MIN_SIGMA = 0.1
