@@ -206,6 +206,9 @@ def _reference_fits():
         return float(np.sum(np.logaddexp(np.logaddexp(l0, l1) + inf._LOG_HALF, lo)
                             - 0.5 * np.log(2.0 * np.pi * var)))  # fmt: skip
 
+    def profile_log_likelihood(x, half, var):  # the BIC tests' profiled likelihood
+        return max(log_likelihood(x, half, var * s) for s in inf.PROFILE_GRID)
+
     def fit(x, half, area, floor, rounds=inf.SIGMA_ROUNDS, likelihood=True):
         beyond = (x**2 - half**2) * area
         nearer = (np.abs(x) - np.abs(half)) ** 2 * area
@@ -215,7 +218,9 @@ def _reference_fits():
             total = max(float(np.sum(resp)), 1e-12)
             sigma2 = max(float(np.sum(resp * beyond)) / total,
                          float(np.sum(resp * nearer)) / total, floor)  # fmt: skip
-        return sigma2, (log_likelihood(x, half, sigma2 / area) if likelihood else float("nan"))
+        return sigma2, (
+            profile_log_likelihood(x, half, sigma2 / area) if likelihood else float("nan")
+        )
 
     def fit_trend(x, half, area, floor, b):
         weight = area.copy()
@@ -234,7 +239,7 @@ def _reference_fits():
             m = (p1 - p0) * half
             alpha = float(np.sum(w * b * (x - m)) / max(float(np.sum(w * b * b)), 1e-300))
             sigma2 = fit(x - alpha * b, half, area, floor, likelihood=False)[0]
-        return alpha, sigma2, log_likelihood(x - alpha * b, half, sigma2 / area)
+        return alpha, sigma2, profile_log_likelihood(x - alpha * b, half, sigma2 / area)
 
     return fit, fit_trend, log_densities
 

@@ -60,7 +60,7 @@ BIAS_LEVEL = 0.015  # the bias is measured under Gaussian noise of this uniform 
 BIAS_PAIRS = 16  # antithetic noise pairs it is averaged over, at most (NOISE2.md, section 5)
 # ... and at least one, within this many vertex-pairs (vertices x pairs): each pair is two
 # statistics passes over the whole mesh, so a large mesh gets fewer (ANTIPODAL_DEFAULT.md)
-BIAS_BUDGET = 2_000_000
+BIAS_BUDGET = 1_000_000
 BIAS_SEED = 2010  # their generator's seed (nothing secret: the noise is the original's)
 # the bias is fitted only beyond this spread, in QIM steps (it grows as the noise's variance)
 BIAS_MIN_SIGMA = 0.1
