@@ -3,11 +3,14 @@
     python bench/leaks/run.py [--shapes blob,rounded_box,box] [--seeds 0] [--owners 3]
                               [--crops 20,30,40,50] [--models] [--bits 64]
                               [--out bench/leaks/RESULTS.md] [--fixed-keys SEED]
+                              [--modulation {qim,antipodal}]
 
 Per model (generated shapes of ``meshmark.testing.shapes``; with ``--models`` also the shared
 models of ``MESHMARK_MODELS``) and seed: a fresh SQLite registry under a temporary home, default
-settings (robust profile, 64 bits or ``--bits``, 60 dB), the model marked with the real
-``embed_file`` for ``--owners`` owners, and a neighbour asset (another shape) registered too.
+settings (robust profile, 64 bits or ``--bits``, 60 dB, the product's modulation or
+``--modulation``, written in the home's ``meshmark.toml`` as a user would), the model marked
+with the real ``embed_file`` for ``--owners`` owners, and a neighbour asset (another shape)
+registered too.
 Each case below is one owner's copy (owners dealt round robin), written as PLY and scanned with
 the real ``scan_file``:
 
@@ -42,7 +45,13 @@ from pathlib import Path
 import numpy as np
 
 from meshmark.core.mesh import Mesh
-from meshmark.pipeline.config import load_settings
+from meshmark.pipeline.config import (
+    CONFIG_FILE_NAME,
+    DEFAULT_MODULATION,
+    MODULATIONS,
+    Settings,
+    load_settings,
+)
 from meshmark.pipeline.connect import open_repository
 from meshmark.pipeline.embed import embed_file
 from meshmark.pipeline.scan import MATCH, scan_file
@@ -198,12 +207,23 @@ def outcome(result, asset_id: str | None, owner: str | None) -> dict:
     return out
 
 
+def bench_settings(root: Path, n_bits: int | None = None,
+                   modulation: str = DEFAULT_MODULATION) -> Settings:
+    """Settings of a fresh home under ``root``: defaults, ``n_bits`` as a flag, and ``modulation``
+    in the home's ``meshmark.toml``, the way a user opts in to antipodal keys."""
+    home = root / "home"
+    home.mkdir(parents=True, exist_ok=True)
+    (home / CONFIG_FILE_NAME).write_text(f'modulation = "{modulation}"\n')
+    return load_settings(home=home, environ={}, n_bits=n_bits)
+
+
 def run_model(name: str, mesh: Mesh, seed: int, n_owners: int, crops: list[int],
-              n_bits: int | None = None, only: str | None = None) -> list[dict]:
+              n_bits: int | None = None, only: str | None = None,
+              modulation: str = DEFAULT_MODULATION) -> list[dict]:
     rows = []
     with tempfile.TemporaryDirectory(prefix="meshmark-leaks-") as tmp:
         root = Path(tmp)
-        settings = load_settings(home=root / "home", environ={}, n_bits=n_bits)
+        settings = bench_settings(root, n_bits, modulation)
         repo = open_repository(settings, create=True)
         owners = [f"owner-{i}" for i in range(n_owners)]
         for o in [*owners, "neighbour-owner"]:
@@ -248,7 +268,7 @@ def run_model(name: str, mesh: Mesh, seed: int, n_owners: int, crops: list[int],
     return rows
 
 
-def render(rows: list[dict], argv: str, load: str) -> str:
+def render(rows: list[dict], argv: str, load: str, modulation: str = DEFAULT_MODULATION) -> str:
     cases = [r for r in rows if r["case"] != "_embed"]
     by_case: dict[str, list[dict]] = defaultdict(list)
     for r in cases:
@@ -259,7 +279,8 @@ def render(rows: list[dict], argv: str, load: str) -> str:
         "",
         f"Command: `{argv}`  ",
         f"Tree: {git_revision()}, {now()}  ",
-        f"Machine: {load}",
+        f"Machine: {load}  ",
+        f"Keys: robust profile, {modulation} modulation",
         "",
         "Each cell: `ok` (positive: owner named at p <= 1e-6, every wrong owner above 1e-2; "
         "negative: no match) or the verdict and log10 p of the best candidate; `r` marks a "
@@ -313,6 +334,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fixed-keys", type=int, default=None, metavar="SEED",
                     help="asset secrets drawn from SEED, not the OS (paired before/after runs: "
                          "the same marks on both trees)")  # fmt: skip
+    ap.add_argument("--modulation", choices=MODULATIONS, default=DEFAULT_MODULATION,
+                    help="modulation of every key the bench issues (default: the product's); "
+                         "with --fixed-keys both modulations get the same secrets")
     ap.add_argument("--only", default=None, metavar="TEXT",
                     help="scan only the cases whose 'model sSEED case' contains TEXT (every "
                          "suspect and key is still drawn, so a case reproduces its full run)")
@@ -334,8 +358,9 @@ def main(argv: list[str] | None = None) -> int:
     rows: list[dict] = []
     for seed in [int(s) for s in args.seeds.split(",")]:
         for name, mesh in models:
-            rows += run_model(name, mesh, seed, args.owners, crops, args.bits, args.only)
-    text = render(rows, command_line(), load)
+            rows += run_model(name, mesh, seed, args.owners, crops, args.bits, args.only,
+                              args.modulation)
+    text = render(rows, command_line(), load, args.modulation)
     print(text)
     end = Path("/proc/loadavg").read_text().strip() if Path("/proc/loadavg").exists() else "?"
     print("load average:", end)
