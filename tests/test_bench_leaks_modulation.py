@@ -49,4 +49,3 @@ def test_the_bench_keys_have_the_modulation_asked_for(tmp_path, monkeypatch, mod
     finally:
         repo.close()
     assert [modulation_of(k.params) for k in issued] == [modulation]
-
