@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import logging
 import weakref
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
@@ -114,13 +114,8 @@ def readings(
     reference = registration.Reference.from_bytes(reference_bytes)
     alignments = registration.register(reference, features, max_alignments=REGISTERED)
     found_on = dict.fromkeys(alignments, features)  # the features each alignment was found on
-    calm = None
-    if wants_smoothed(suspect_mesh, features, alignments):  # denoise.py says why not always
-        calm = smoothed_features(suspect_mesh, features)
-        if calm is not None:
-            found = registration.register(reference, calm, max_alignments=REGISTERED)
-            found_on.update(dict.fromkeys(found, calm))
-            alignments = merged(reference, alignments, found)
+    alignments = also_smoothed(registration.register, reference, suspect_mesh, features,
+                               alignments, found_on)  # fmt: skip
     if not alignments:
         for piece in part_features(suspect_mesh, features):
             alignments = registration.register(reference, piece, max_alignments=REGISTERED)
@@ -130,14 +125,8 @@ def readings(
     if not alignments:  # the last resort (align.register_in_place says why last)
         alignments = align.register_in_place(reference, features, max_alignments=REGISTERED)
         found_on.update(dict.fromkeys(alignments, features))
-        if wants_smoothed(suspect_mesh, features, alignments):  # from where it lies on the
-            # smoothed copy too, as above (bench/paper/TABLE9_ORACLE.md)
-            if calm is None:  # not smoothed above (its registration found the suspect rough)
-                calm = smoothed_features(suspect_mesh, features)
-            if calm is not None:
-                found = align.register_in_place(reference, calm, max_alignments=REGISTERED)
-                found_on.update(dict.fromkeys(found, calm))
-                alignments = merged(reference, alignments, found)
+        alignments = also_smoothed(align.register_in_place, reference, suspect_mesh, features,
+                                   alignments, found_on)  # fmt: skip
     direct = poses(reference, alignments)
     yield from _analysed(asset_id, suspect_mesh, reference, direct, 0)
     if not direct or len(direct) >= MAX_ALIGNMENTS:
@@ -206,6 +195,28 @@ def wants_smoothed(
     if alignments:
         return all(a.rmse > align.MAX_RMSE for a in alignments)
     return looks_noisy(mesh, features)
+
+
+def also_smoothed(
+    register: Callable[..., list[registration.Alignment]],
+    reference: registration.Reference,
+    mesh: Mesh,
+    features: registration.SuspectFeatures,
+    alignments: list[registration.Alignment],
+    found_on: dict[registration.Alignment, registration.SuspectFeatures],
+) -> list[registration.Alignment]:
+    """``alignments`` merged (:func:`merged`) with what ``register`` (the descriptor
+    registration or the in-place last resort) finds on the smoothed copy, when
+    :func:`wants_smoothed` asks for it (denoise.py says why not always;
+    bench/paper/TABLE9_ORACLE.md for the last resort); ``found_on`` records the copy."""
+    if not wants_smoothed(mesh, features, alignments):
+        return alignments
+    calm = smoothed_features(mesh, features)
+    if calm is None:
+        return alignments
+    found = register(reference, calm, max_alignments=REGISTERED)
+    found_on.update(dict.fromkeys(found, calm))
+    return merged(reference, alignments, found)
 
 
 def smoothed_features(
@@ -301,8 +312,8 @@ def polished(
     """Every similarity alignment found on the whole of a capped scene refined again from where
     it is on each of the scene's parts described alone (:func:`part_features`), kept if it
     passes the registration's gates: on the whole scene, sampled at the cap, a crop lying on
-    the slab can converge a little off (dragon seed 1 (d): 0.013 radii, read 10^-2.2; on its
-    component alone 0.002, read 10^-16.6: bench/leaks/SCENE_CROPS.md). Only computed when no
+    the slab can converge a little off, and on its component alone it does not
+    (bench/leaks/SCENE_CROPS.md). Only computed when no
     reading named an owner, and only from accepted alignments: a suspect that registers
     nowhere costs nothing more."""
     from meshmark.core.registration import align

@@ -150,10 +150,11 @@ def test_a_clean_suspect_that_registers_nowhere_is_not_smoothed(
     stranger = shapes.blob(5, seed=41)
     features = registered.describe(stranger)
     assert features is not None
-    asked: list[int] = []
-    real = registered.smoothed_features
-    monkeypatch.setattr(registered, "smoothed_features",
-                        lambda m, f: asked.append(1) or real(m, f))  # fmt: skip
+    from meshmark.core.registration import denoise
+
+    asked: list[int] = []  # smoothed copies made (each then described once)
+    real = denoise.smoothed
+    monkeypatch.setattr(denoise, "smoothed", lambda m: asked.append(1) or real(m))
     assert registered.hypotheses("b", blob_reference.to_bytes(), stranger, features) == []
     assert asked == []
     noisy = attacks.add_noise(stranger, 0.02, seed=5)

@@ -116,7 +116,7 @@ def noise_bias(
     V, faces, pose, cells, S0, pairs: int | None = None, seed: int = BIAS_SEED
 ) -> np.ndarray:
     """(c,) each cell's mean shift of its offset under i.i.d. vertex noise of ``BIAS_LEVEL``,
-    measured on the original (world vertices ``V``) over ``pairs`` antithetic pairs
+    on the original (world vertices ``V``), averaged over ``pairs`` antithetic pairs
     (:func:`bias_pairs` unless given), so that the reader (:func:`cell_llr`) can remove it; why
     noise shifts the statistic at all: bench/robustness/NOISE2.md, section 1."""
     from meshmark.core.robust.analysis import sample_area

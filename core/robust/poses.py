@@ -57,7 +57,7 @@ def pose_hypotheses(
     * with ``reader`` and a key that recorded how its original filled the table, a hypothesis
       that fills it less than ``FILL_GATE`` as well by both of :func:`cells.filled`'s measures
       (a cropped copy keeps the fraction, a copy in a larger scene the area); for a suspect much
-      coarser than its original, measured on the split faces the pose is read on
+      coarser than its original, taken on the split faces the pose is read on
       (:func:`samples`): a coarse mesh's vertex weights sit on its few vertices, away from cells
       its large faces cross (bench/robustness/WANG_MISSES.md).
     """
@@ -89,7 +89,7 @@ def pose_hypotheses(
         if record is None or reader is None:
             return True
         cells = reader.cells if signs is None else reader.cells.flipped(signs)
-        if levels > 0:  # measured on the split faces the pose is read on (samples())
+        if levels > 0:  # on the split faces the pose is read on (samples())
             split = analysis.refined(levels)
             u = (analysis.refined_own(levels)[0] if u is analysis.own_coordinates
                  else split.apply(u))  # fmt: skip
