@@ -10,6 +10,8 @@ probability of the true owner against the best of 20 wrong owners (api.detect, 2
     python bench/paper/run.py --quick         # bunny, 256 bits, a few attacks, no files written
     python bench/paper/run.py --models bunny --bits 256 --profiles robust
     python bench/paper/run.py --profiles robust --displacement window   # keys of another layout
+    python bench/paper/run.py --profiles robust --modulation antipodal \
+        --out bench/paper/RESULTS_X.md        # antipodal keys; RESULTS_X.json and .png beside it
 """
 
 from __future__ import annotations
@@ -242,7 +244,12 @@ def apply_attack(mesh, steps):
 
 
 def run_job(
-    model: str, n_bits: int, profile: str, attack_ids: list[str], displacement: str | None = None
+    model: str,
+    n_bits: int,
+    profile: str,
+    attack_ids: list[str],
+    displacement: str | None = None,
+    modulation: str | None = None,
 ) -> dict:
     from meshmark.core import api
     from meshmark.core.errors import MeshmarkError
@@ -261,7 +268,7 @@ def run_job(
         analysis = api.analyze(mesh, profile)
         out["t_analyze"] = time.perf_counter() - t
         t = time.perf_counter()
-        params = {"displacement": displacement} if displacement and profile == "robust" else None
+        params = robust_params(profile, displacement, modulation)
         key = api.create_key(
             analysis,
             n_bits,
@@ -319,6 +326,29 @@ def run_job(
     return out
 
 
+def robust_params(profile: str, displacement: str | None, modulation: str | None) -> dict | None:
+    """create_key's params: the layout and modulation asked for (robust keys only; neither asked:
+    None, the product's default key). The secret does not depend on them, so a QIM and an
+    antipodal run share secrets, codewords and attack draws."""
+    if profile != "robust":
+        return None
+    params = {}
+    if displacement:
+        params["displacement"] = displacement
+    if modulation:
+        params["modulation"] = modulation
+    return params or None
+
+
+def side_files(out: Path) -> tuple[Path, Path]:
+    """The JSON and PNG written beside the markdown: results.json and detection_ratio.png for
+    RESULTS.md, <stem>.json and <stem>.png for any other name (so a side run never overwrites
+    the main run's files)."""
+    if out.name == "RESULTS.md":
+        return out.with_name("results.json"), out.with_name("detection_ratio.png")
+    return out.with_suffix(".json"), out.with_suffix(".png")
+
+
 def _secret(model: str, n_bits: int, profile: str) -> bytes:
     """A fixed 256-bit secret per job, so reruns give the same key, codeword and numbers."""
     import hashlib
@@ -374,6 +404,11 @@ def render(results: dict, args, attack_ids: list[str], wall: float, header: dict
         "- robust keys' displacement layout (key schema 4, `core/robust/layout.py`): "
         + (f"`{args.displacement}` (`--displacement`)" if getattr(args, "displacement", None)
            else "the product's default for new keys")
+    )
+    L.append(
+        "- robust keys' modulation (`core/robust/informed.py`): "
+        + (f"`{args.modulation}` (`--modulation`)" if getattr(args, "modulation", None)
+           else "the product's default for new keys (`informed.DEFAULT`)")
     )
     L.append(
         "- **detection ratio** = blind bit accuracy of `api.extract` on the attacked copy, "
@@ -678,6 +713,12 @@ def main(argv=None) -> int:
         help="robust keys' displacement layout (default: the product's default for new keys)",
     )
     ap.add_argument(
+        "--modulation",
+        default=None,
+        choices=("qim", "antipodal"),
+        help="robust keys' modulation (default: the product's default for new keys)",
+    )
+    ap.add_argument(
         "--out",
         default=None,
         help="results markdown (default bench/paper/RESULTS.md; none with --quick)",
@@ -705,7 +746,7 @@ def main(argv=None) -> int:
     out = Path(args.out) if args.out else (None if args.quick else HERE / "RESULTS.md")
     if out:
         out.parent.mkdir(parents=True, exist_ok=True)
-    args.plot = str(out.with_name("detection_ratio.png")) if out else None
+    args.plot = str(side_files(out)[1]) if out else None
 
     header = {
         "command": common.command_line(),
@@ -719,6 +760,7 @@ def main(argv=None) -> int:
         for k in ("models", "bits", "profiles", "jobs"):
             setattr(args, k, saved["args"][k])
         args.displacement = saved["args"].get("displacement")
+        args.modulation = saved["args"].get("modulation")
         attack_ids = saved["args"]["attack_ids"]
         results = {}
         for name, v in saved["results"].items():
@@ -743,7 +785,11 @@ def main(argv=None) -> int:
     results: dict = {}
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         futs = {
-            pool.submit(run_job, m, b, p, attack_ids, args.displacement): (m, b, p)
+            pool.submit(run_job, m, b, p, attack_ids, args.displacement, args.modulation): (
+                m,
+                b,
+                p,
+            )
             for m, b, p in jobs
         }
         for fut in as_completed(futs):
@@ -779,11 +825,12 @@ def main(argv=None) -> int:
                 "profiles": args.profiles,
                 "jobs": args.jobs,
                 "displacement": args.displacement,
+                "modulation": args.modulation,
                 "attack_ids": attack_ids,
             },
             "results": {f"{m}/{b}/{p}": v for (m, b, p), v in sorted(results.items())},
         }
-        out.with_name("results.json").write_text(json.dumps(saved, indent=1))
+        side_files(out)[0].write_text(json.dumps(saved, indent=1))
     return finish(results, args, attack_ids, wall, header, out)
 
 
