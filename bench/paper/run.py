@@ -596,7 +596,8 @@ def render(results: dict, args, attack_ids: list[str], wall: float, header: dict
     if args.plot:
         L.append("## Plot\n")
         L.append(f"![detection ratio vs attack strength]({Path(args.plot).name})\n")
-        lines = "solid 256 bits, dashed 1024 bits" if len(bitss) > 1 else f"{bitss[0]} bits"
+        first, second = sorted(bitss)[:2] if len(bitss) > 1 else (bitss[0], None)
+        lines = f"solid {first} bits, dashed {second} bits" if second else f"{first} bits"
         L.append(
             "Detection ratio against attack strength for noise, simplification and cropping: the "
             f"paper's figure, meshmark robust and the paper profile, averaged over the models "
