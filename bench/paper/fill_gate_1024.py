@@ -5,6 +5,7 @@ hypothesis the fill gate's two measures against the key's record, with the gate 
 api.detect reads) and without it (reader=None: no gate).
 
     MESHMARK_MODELS=/work/shared/models python bench/paper/fill_gate_1024.py --models dragon horse
+    ... --models dragon horse --attacks "simplification 70 %" "simplification 90 %" --read
     ... --models horse --attacks "crop + noise 30 % / 1 %" "crop + noise 20 % / 1 %"
 """
 
@@ -43,6 +44,11 @@ def main(argv=None) -> int:
         help="run.py's attack ids",
     )
     ap.add_argument("--modulation", default="qim")
+    ap.add_argument(
+        "--read",
+        action="store_true",
+        help="also api.detect's owner / best wrong owner with the gate and with it at 0 (no gate)",
+    )
     args = ap.parse_args(argv)
     for model in args.models:
         mesh = common.load_mesh(model)
@@ -60,6 +66,20 @@ def main(argv=None) -> int:
         steps = {run.attack_id(a[1], a[2]): a[3] for a in run.ATTACKS}
         for aid in args.attacks:
             suspect = own(api.analyze(run.apply_attack(marked, steps[aid])))
+            if args.read:
+                codewords = {w: owner_codeword(key.secret, w, args.bits)
+                             for w in [run.CODEWORD_OWNER, *run.WRONG_OWNERS]}  # fmt: skip
+                gate = poses.FILL_GATE
+                for value in (gate, 0.0):
+                    poses.FILL_GATE = value  # read at each call by pose_hypotheses
+                    try:
+                        det = api.detect(suspect, key, codewords, run.N_CANDIDATES)
+                    finally:
+                        poses.FILL_GATE = gate
+                    wrong = max(-det[w].log10_false_alarm for w in run.WRONG_OWNERS)
+                    mine = det[run.CODEWORD_OWNER]
+                    print(f"  {aid} gate {value}: owner {-mine.log10_false_alarm:.1f} / wrong "
+                          f"{wrong:.1f}, accuracy {mine.bit_accuracy:.3f}", flush=True)  # fmt: skip
             faces = c_order(suspect.mesh.faces)
             gated = [h[0] for h in poses.pose_hypotheses(suspect, key, reader)]
             for name, u, area, signs in poses.pose_hypotheses(suspect, key, None):
