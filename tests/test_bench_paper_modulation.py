@@ -1,6 +1,6 @@
 """bench/paper/run.py's ``--modulation``: the option reaches the robust key each job issues (and
-only the robust profile's), and a side run's JSON / PNG are named after its ``--out``
-(bench/paper/ANTIPODAL.md)."""
+only the robust profile's), a side run's JSON / PNG are named after its ``--out``, and
+``--salt`` gives other fixed keys while no salt keeps every earlier run's (bench/paper/ANTIPODAL.md)."""
 
 from __future__ import annotations
 
@@ -62,3 +62,14 @@ def test_a_side_run_does_not_overwrite_the_main_runs_files(tmp_path) -> None:
     assert main == (tmp_path / "results.json", tmp_path / "detection_ratio.png")
     side = bench.side_files(tmp_path / "RESULTS_X.md")
     assert side == (tmp_path / "RESULTS_X.json", tmp_path / "RESULTS_X.png")
+
+
+def test_a_salt_gives_other_keys_and_none_the_keys_of_before() -> None:
+    import hashlib
+
+    bench = _bench()
+    before = hashlib.sha256(b"meshmark bench/paper dragon 256 robust").digest()
+    assert bench._secret("dragon", 256, "robust") == before
+    assert bench._secret("dragon", 256, "robust", None) == before
+    salted = {bench._secret("dragon", 256, "robust", salt) for salt in ("k2", "k3")}
+    assert len(salted) == 2 and before not in salted

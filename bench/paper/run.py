@@ -250,6 +250,7 @@ def run_job(
     attack_ids: list[str],
     displacement: str | None = None,
     modulation: str | None = None,
+    salt: str | None = None,
 ) -> dict:
     from meshmark.core import api
     from meshmark.core.errors import MeshmarkError
@@ -272,7 +273,7 @@ def run_job(
         key = api.create_key(
             analysis,
             n_bits,
-            secret=_secret(model, n_bits, profile),
+            secret=_secret(model, n_bits, profile, salt),
             params=params,
             target_snr_db=target,
         )
@@ -349,11 +350,13 @@ def side_files(out: Path) -> tuple[Path, Path]:
     return out.with_suffix(".json"), out.with_suffix(".png")
 
 
-def _secret(model: str, n_bits: int, profile: str) -> bytes:
-    """A fixed 256-bit secret per job, so reruns give the same key, codeword and numbers."""
+def _secret(model: str, n_bits: int, profile: str, salt: str | None = None) -> bytes:
+    """A fixed 256-bit secret per job, so reruns give the same key, codeword and numbers;
+    ``salt`` (``--salt``): another fixed key per job, to see a cell over more than one key."""
     import hashlib
 
-    return hashlib.sha256(f"meshmark bench/paper {model} {n_bits} {profile}".encode()).digest()
+    label = f"meshmark bench/paper {model} {n_bits} {profile}" + (f" {salt}" if salt else "")
+    return hashlib.sha256(label.encode()).digest()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -399,6 +402,7 @@ def render(results: dict, args, attack_ids: list[str], wall: float, header: dict
         f"owner codeword `owner_codeword(secret, '{CODEWORD_OWNER}', n_bits)` (a keyed random "
         "codeword) embedded with `api.embed`; fixed secrets (SHA-256 of model/bits/profile), "
         f"noise seed {NOISE_SEED}, crop along +x (the low-x side is removed)."
+        + (f" Secrets salted with `{args.salt}` (`--salt`)." if getattr(args, "salt", None) else "")
     )
     L.append(
         "- robust keys' displacement layout (key schema 4, `core/robust/layout.py`): "
@@ -720,6 +724,11 @@ def main(argv=None) -> int:
         help="robust keys' modulation (default: the product's default for new keys)",
     )
     ap.add_argument(
+        "--salt",
+        default=None,
+        help="another fixed secret per job (default: the secrets of every run before the option)",
+    )
+    ap.add_argument(
         "--out",
         default=None,
         help="results markdown (default bench/paper/RESULTS.md; none with --quick)",
@@ -762,6 +771,7 @@ def main(argv=None) -> int:
             setattr(args, k, saved["args"][k])
         args.displacement = saved["args"].get("displacement")
         args.modulation = saved["args"].get("modulation")
+        args.salt = saved["args"].get("salt")
         attack_ids = saved["args"]["attack_ids"]
         results = {}
         for name, v in saved["results"].items():
@@ -786,7 +796,9 @@ def main(argv=None) -> int:
     results: dict = {}
     with ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         futs = {
-            pool.submit(run_job, m, b, p, attack_ids, args.displacement, args.modulation): (
+            pool.submit(
+                run_job, m, b, p, attack_ids, args.displacement, args.modulation, args.salt
+            ): (
                 m,
                 b,
                 p,
@@ -827,6 +839,7 @@ def main(argv=None) -> int:
                 "jobs": args.jobs,
                 "displacement": args.displacement,
                 "modulation": args.modulation,
+                "salt": args.salt,
                 "attack_ids": attack_ids,
             },
             "results": {f"{m}/{b}/{p}": v for (m, b, p), v in sorted(results.items())},
