@@ -1,6 +1,7 @@
 """bench/paper/run.py's ``--modulation``: the option reaches the robust key each job issues (and
 only the robust profile's), a side run's JSON / PNG are named after its ``--out``, and
-``--salt`` gives other fixed keys while no salt keeps every earlier run's (bench/paper/ANTIPODAL.md)."""
+``--salt`` gives other fixed keys while no salt keeps every earlier run's
+(bench/paper/ANTIPODAL.md)."""
 
 from __future__ import annotations
 
