@@ -186,6 +186,50 @@ def test_a_noisy_long_codeword_reads_soft_and_stays_calibrated(noisy_long_codewo
         assert count <= int(binom.ppf(MARGIN_QUANTILE, len(wrong), level)), (level, count)
 
 
+N_TAUBIN_WRONG = 1200
+
+
+@pytest.fixture(scope="module")
+def taubin_smoothed() -> tuple[np.ndarray, float, float]:
+    """On a 64-bit copy after 60 Taubin steps, which the ordinary reading does not name (the
+    Taubin-trend reading does: reading.read_pose_hypotheses): the wrong owners' probabilities
+    (each the better of the two readings, as detect scores them), the owner's, and the owner's
+    without the trend hypothesis."""
+    from meshmark.core.robust import reading
+    from meshmark.testing.attacks import taubin_smooth
+
+    rng = np.random.default_rng(20261225)
+    original_analysis = analysis_of(blob(subdivisions=4, seed=3))
+    key = api.create_key(original_analysis, 64, secret=b"\x07" * 32)
+    alice = owner_codeword(key.secret, "alice", key.n_bits)
+    marked = api.embed(original_analysis, key, alice).vertices
+    analysis = api.analyze(
+        taubin_smooth(Mesh.from_arrays(marked, original_analysis.mesh.faces), 60)
+    )
+    codewords = {"alice": alice, **random_codewords(rng, N_TAUBIN_WRONG, key.n_bits, "w")}
+    scores = api.detect(analysis, key, codewords, n_candidates=1)
+    wrong = np.array([s.false_alarm_probability for o, s in scores.items() if o != "alice"])
+    saved = reading.TAUBIN_TREND
+    reading.TAUBIN_TREND = False
+    try:
+        without = api.detect(analysis, key, {"alice": alice}, n_candidates=1)["alice"]
+    finally:
+        reading.TAUBIN_TREND = saved
+    return wrong, scores["alice"].false_alarm_probability, without.false_alarm_probability
+
+
+def test_the_taubin_trend_reading_stays_calibrated(taubin_smoothed) -> None:
+    """Every wrong owner is scored on both readings of every pose and keeps the better: each
+    reading's share of the budget (reading.trend_factors) keeps the rate within the margin."""
+    wrong, owner, without = taubin_smoothed
+    assert owner <= MATCH_THRESHOLD < without  # the draws are read where the trend decides
+    assert len(wrong) >= 1000 and wrong.min() > MATCH_THRESHOLD
+    assert np.count_nonzero(wrong < 1.0) >= 100
+    for level in LEVELS:
+        count = int(np.count_nonzero(wrong <= level))
+        assert count <= int(binom.ppf(MARGIN_QUANTILE, len(wrong), level)), (level, count)
+
+
 # --- the QIM step's calibration (robust/embedding.py: calibrate_key) --------------------------
 
 

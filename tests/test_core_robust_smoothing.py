@@ -31,7 +31,7 @@ def test_the_own_pose_is_smoothed_once_and_reads_as_before(keys_and_suspect, mon
     keys, suspect = keys_and_suspect
     calls = []
     smooth = kernels.umbrella_smooth
-    monkeypatch.setattr(kernels, "umbrella_smooth", lambda *a: calls.append(1) or smooth(*a))
+    monkeypatch.setattr(kernels, "umbrella_smooth", lambda *a: calls.append(a[3]) or smooth(*a))
 
     def scores(analysis):
         out = []
@@ -41,12 +41,16 @@ def test_the_own_pose_is_smoothed_once_and_reads_as_before(keys_and_suspect, mon
             out.append({o: s.log10_false_alarm for o, s in found.items()})
         return out
 
+    def made(lam: float) -> int:  # smoothings of the trend (lambda 0.03) or the Taubin step
+        return sum(1 for x in calls if x == lam)
+
     cached = scores(api.analyze(suspect))
-    n_cached = len(calls)
-    monkeypatch.setattr(reading, "_own_smoothing", lambda *a: None)
+    n_cached = made(reading.TREND_LAMBDA), made(reading.TAUBIN_LAMBDA)
+    monkeypatch.setattr(reading, "_own_smoothing", lambda *a, **k: None)
     calls.clear()
     per_read = scores(api.analyze(suspect))
-    assert n_cached == 1 < len(calls)  # the trend paid off under several reads
+    assert n_cached[0] == 1 < made(reading.TREND_LAMBDA)  # the trend paid off under several reads
+    assert n_cached[1] <= 1 <= made(reading.TAUBIN_LAMBDA)  # the Taubin step: once at most
     assert cached == per_read  # bitwise
     assert cached[0]["alice"] < -6 < cached[1]["alice"]
 

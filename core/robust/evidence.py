@@ -25,7 +25,13 @@ from meshmark.core.robust.poses import (
     pose_hypotheses,
     samples,
 )
-from meshmark.core.robust.reading import SOFT_SCALE, read_pose, smoothing_trend
+from meshmark.core.robust.reading import (
+    SOFT_SCALE,
+    read_pose_hypotheses,
+    smoothing_trend,
+    taubin_trend,
+    trend_factors,
+)
 from meshmark.core.statistics import MatchScore, SoftBits
 
 
@@ -37,16 +43,18 @@ class CellReading:
     ``coordinates`` (n, 3) the suspect's vertices in the key's canonical frame under that pose;
     ``axis_scale`` (3,) the original's standard deviation along each canonical axis
     (``coordinates * axis_scale`` is the suspect undistorted, in the original's units);
-    ``soft`` the pose's :func:`read_pose`; ``score`` the owner's score (``detect``'s);
-    ``scored`` the reading that score compares with the owner's codeword (``soft``, or under a
-    colluder hypothesis ``soft`` less the other colluders' share: :func:`.collusion.residual`);
+    ``soft`` the pose's :func:`read_pose` (or its Taubin-trend reading); ``score`` the owner's
+    score (``detect``'s); ``scored`` the reading that score compares with the owner's codeword
+    (``soft``, or under a colluder hypothesis ``soft`` less the other colluders' share:
+    :func:`.collusion.residual`);
     ``tries`` the factor its exact tail is multiplied by (candidates x :func:`pose_count`, over
     the hypothesis's share of the budget: :func:`.collusion.hypothesis_factor`); per table cell
     (c,): ``centres`` (c, 3) canonical, ``cell_bits`` the bit it carries, ``reliability`` in
     [0, 1] (0: not read), ``vote`` in [-3, 3] (positive reads bit 1), ``contribution`` each
     cell's share of its bit's z (they sum to ``soft.z`` per bit, blind or informed);
     ``expected`` (n_bits,) bool the owner's codeword; ``vertex_cell`` (n,) the table cell of
-    each vertex (-1: in none).
+    each vertex (-1: in none); ``taubin``: the pose was read with the Taubin trend
+    (:func:`.reading.read_pose_hypotheses`; ``tries`` then counts that hypothesis's share).
     """
 
     pose: str
@@ -63,6 +71,7 @@ class CellReading:
     contribution: np.ndarray
     expected: np.ndarray
     vertex_cell: np.ndarray
+    taubin: bool = False
 
     @property
     def agreement(self) -> np.ndarray:
@@ -87,7 +96,9 @@ def read_cells(
     cells' votes sum to the pose's :func:`read_pose` z (tested)."""
     mine, key = own(analysis), read_key(key)
     faces = c_order(mine.mesh.faces)
-    tries = n_candidates * (1 if in_original_frame else pose_count(mine))
+    poses = 1 if in_original_frame else pose_count(mine)
+    tries = n_candidates * poses
+    ordinary, banded = trend_factors(key, tries, poses) if not in_original_frame else (tries, None)
     reader = reader_of(key)
     owners = list(codewords)
     expected = np.array([codewords[o] for o in owners], bool).reshape(len(owners), key.n_bits)
@@ -98,18 +109,28 @@ def read_cells(
                   else pose_hypotheses(mine, key, reader))  # fmt: skip
     for name, u, area, signs in hypotheses:
         su, split_faces, sarea = samples(mine, key, u, faces, area)
-        soft = read_pose(su, split_faces, key, reader, sarea, signs)
-        scores = owner_scores(soft, expected, owners, tries, colluders)
-        if best is None or scores[index].log10_false_alarm < best[0].log10_false_alarm:
-            best = (scores[index], name, u, su, split_faces, sarea, signs, soft)
-        least = min(least, *(s.false_alarm_probability for s in scores))
-        if stop_below is not None and least <= stop_below:
-            break
+        soft, band = read_pose_hypotheses(su, split_faces, key, reader, sarea, signs)
+        readings = [(soft, ordinary, False)]
+        for soft, count, taubin in readings:  # the ordinary reading, then (as detect) the trend's
+            scores = owner_scores(soft, expected, owners, count, colluders)
+            if best is None or scores[index].log10_false_alarm < best[0].log10_false_alarm:
+                best = (scores[index], name, u, su, split_faces, sarea, signs, soft, count,
+                        taubin)  # fmt: skip
+            least = min(least, *(s.false_alarm_probability for s in scores))
+            if stop_below is not None and least <= stop_below:
+                break
+            if not taubin and banded is not None and band is not None:  # as detect
+                other = band()
+                if other is not None:
+                    readings.append((other, banded, True))
+        else:
+            continue
+        break
     if best is None:
         return None
-    score, name, u, su, split_faces, sarea, signs, soft = best
+    score, name, u, su, split_faces, sarea, signs, soft, count, taubin = best
     others = [owners.index(o) for o in score.colluders]
-    factor = hypothesis_factor(tries, len(owners), colluders, len(others) + 1)
+    factor = hypothesis_factor(count, len(owners), colluders, len(others) + 1)
     cells = reader.cells if signs is None else reader.cells.flipped(signs)
     su = np.ascontiguousarray(su, np.float64)
     sarea = sample_area(su, split_faces) if sarea is None else sarea
@@ -119,8 +140,8 @@ def read_cells(
     reliability[reference * key.params["min_cell_weight"] > W] = 0.0
     if reader.offsets is not None:  # informed reading: a cell's z share is its LLR / 2
         usable = reference * float(key.params["min_cell_weight"]) <= W  # as read_pose
-        def trend() -> np.ndarray:  # as read_pose
-            return smoothing_trend(su, split_faces, cells, S)
+        def trend() -> np.ndarray:  # as read_pose (the Taubin-trend reading: its trend)
+            return (taubin_trend if taubin else smoothing_trend)(su, split_faces, cells, S)
 
         contribution = informed.Z_SCALE * informed.cell_llr(
             S, W, reader.offsets, reader.dither, key.params, usable, trend
@@ -152,4 +173,5 @@ def read_cells(
         contribution=contribution,
         expected=expected[index],
         vertex_cell=vertex_cell,
+        taubin=taubin,
     )

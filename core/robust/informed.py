@@ -177,7 +177,21 @@ def cell_llr(
     usable: np.ndarray,
     trend: Callable[[], np.ndarray] | None = None,
 ) -> np.ndarray:
-    """(c,) each cell's log-likelihood ratio of bit 1 against bit 0 (0 where not ``usable``).
+    """(c,) each cell's log-likelihood ratio of bit 1 against bit 0 (0 where not ``usable``);
+    :func:`trend_llr` says how, and whether ``trend`` was kept."""
+    return trend_llr(S, W, S0, dither, params, usable, trend)[0]
+
+
+def trend_llr(
+    S,
+    W,
+    S0,
+    dither,
+    params: dict,
+    usable: np.ndarray,
+    trend: Callable[[], np.ndarray] | None = None,
+) -> tuple[np.ndarray, bool]:
+    """((c,) each cell's log-likelihood ratio of bit 1 against bit 0 (0 where not ``usable``).
 
     ``trend()``: (c,) how far each cell's offset moves when the suspect is smoothed a little
     more (:func:`meshmark.core.robust.reading.smoothing_trend`; called only if it could pay).
@@ -188,7 +202,7 @@ def cell_llr(
     would model a roughening), it explains at least ``TREND_GAIN`` of the spread and gains more
     likelihood than BIC's penalty. Smoothing the suspect smooths the mark a little too (a fifth
     of it in 1024-bit cells), so a trend fitted to an unsmoothed copy's noise would take some of
-    the mark with it: hence both conditions."""
+    the mark with it: hence both conditions. The second value: whether the trend was kept."""
     step = float(params["qim_step"])
     t0, t1 = hypotheses(S0, dither, step, float(params.get("compensation", 1.0)),
                         modulation_of(params))  # fmt: skip
@@ -198,7 +212,7 @@ def cell_llr(
     area = np.minimum(W[usable], reference) / reference  # 1 / relative variance
     out = np.zeros(len(S))
     if len(x) == 0:
-        return out
+        return out, False
     floor = (SIGMA_FLOOR * step) ** 2
     sigma2, loglik = _fit(x, half, area, floor)
     bias = stored_bias(params)  # the noise's mean shift (schema 5), its multiple fitted
@@ -206,17 +220,18 @@ def cell_llr(
         alpha, sigma2_b, loglik_b = _fit_trend(x, half, area, floor, bias[usable])
         if alpha > 0 and loglik_b - TREND_PENALTY * np.log(len(x)) > loglik:
             x, sigma2, loglik = x - alpha * bias[usable], sigma2_b, loglik_b
+    kept = False
     if trend is not None and TREND_GAIN * sigma2 >= floor:  # else no fit could explain enough
         b = np.asarray(trend(), np.float64)[usable]
         if np.any(b != 0):
             alpha, sigma2_t, loglik_t = _fit_trend(x, half, area, floor, b)
             penalty = TREND_PENALTY * np.log(len(x))
             if alpha > 0 and sigma2_t <= TREND_GAIN * sigma2 and loglik_t - penalty > loglik:
-                x, sigma2 = x - alpha * b, sigma2_t
+                x, sigma2, kept = x - alpha * b, sigma2_t, True
     l0, l1, lo = _log_densities(x, half, sigma2 / area)
     llr = np.logaddexp(l1, lo) - np.logaddexp(l0, lo)
     out[usable] = np.clip(llr, -CELL_CLIP, CELL_CLIP)
-    return out
+    return out, kept
 
 
 def _fit(
@@ -342,11 +357,26 @@ def soft_bits(
     trend: Callable[[], np.ndarray] | None = None,
 ):
     """Per-bit soft values for the statistics (``z`` = half the bit's log-likelihood ratio)."""
-    from meshmark.core.statistics import SoftBits
-
     reference = float(params["reference_cell_area"])
     usable = reference * float(params["min_cell_weight"]) <= W
-    llr = cell_llr(S, W, S0, dither, params, usable, trend)
+    return _soft(cell_llr(S, W, S0, dither, params, usable, trend), usable, table_bits, n_bits)
+
+
+def trend_soft_bits(
+    S, W, S0, dither, table_bits, params: dict, n_bits: int, trend: Callable[[], np.ndarray]
+):
+    """:func:`soft_bits` read with ``trend``, or None unless :func:`cell_llr` keeps that trend
+    (the reading would then be the one without it: not a hypothesis of its own)."""
+    reference = float(params["reference_cell_area"])
+    usable = reference * float(params["min_cell_weight"]) <= W
+    llr, kept = trend_llr(S, W, S0, dither, params, usable, trend)
+    return _soft(llr, usable, table_bits, n_bits) if kept else None
+
+
+def _soft(llr: np.ndarray, usable: np.ndarray, table_bits, n_bits: int):
+    """The statistics' soft bits of the cells' ``llr``: half each bit's sum over its cells."""
+    from meshmark.core.statistics import SoftBits
+
     z = Z_SCALE * np.bincount(table_bits, llr, n_bits)
     count = np.bincount(table_bits, usable.astype(np.float64), n_bits).astype(np.int64)
     present = count > 0

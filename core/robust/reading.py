@@ -26,6 +26,12 @@ from meshmark.core.statistics import MatchScore, SoftBits
 SOFT_SCALE = 3.0  # a cell exactly on a coset reads as a vote of +-3
 TREND_STEPS = 10  # umbrella steps of the smoothing trend (smoothing_trend)
 TREND_LAMBDA = 0.03  # their factor
+# The Taubin-trend reading hypothesis (taubin_trend): one lambda|mu step, Taubin 1995's and
+# MeshLab's defaults (what a Taubin-smoothing attack applies; nothing fitted to a model). False:
+# read and correct exactly as before it (bench/robustness/TAUBIN_TREND.md's A/B)
+TAUBIN_TREND = True
+TAUBIN_LAMBDA = 0.5
+TAUBIN_MU = -0.53
 
 # (coordinates smoothed by the trend's steps, their samples' weights)
 Smoothed = tuple[np.ndarray, np.ndarray]
@@ -46,6 +52,24 @@ def read_pose(
     ``u``, if the caller has them; ``signs``: read the pose ``u * signs`` (the same values,
     without the copy); ``smoothed``: gives ``u`` smoothed for the trend, if the caller keeps it
     (:func:`smoothed_own`)."""
+    return read_pose_hypotheses(u, faces, key, reader, area, signs, smoothed)[0]
+
+
+def read_pose_hypotheses(
+    u: np.ndarray,
+    faces: np.ndarray,
+    key: AssetKey,
+    reader: Reader | None = None,
+    area: np.ndarray | None = None,
+    signs: np.ndarray | None = None,
+    smoothed: Callable[[], Smoothed] | None = None,
+    banded: Callable[[], Smoothed] | None = None,
+) -> tuple[SoftBits, Callable[[], SoftBits | None] | None]:
+    """(:func:`read_pose`'s reading, the Taubin-trend reading of the same pose or None): the
+    second is a callable, for an informed key while ``TAUBIN_TREND``, that reads the pose with
+    :func:`taubin_trend` in place of the smoothing trend and gives None unless that trend is kept
+    (:func:`informed.trend_soft_bits`); it reuses this pose's statistics. ``banded``: gives ``u``
+    after the Taubin step, if the caller keeps it (:func:`smoothed_own`)."""
     key = read_key(key)
     reader = reader_of(key) if reader is None else reader
     table_bits, dither = reader.table_bits, reader.dither
@@ -54,12 +78,21 @@ def read_pose(
     cells = reader.cells if signs is None else reader.cells.flipped(signs)
     W, S = statistics(u, faces, area, cells)
     if reader.offsets is not None:  # the key knows the original: informed reading
+        offsets = reader.offsets
+
         def trend() -> np.ndarray:
             return smoothing_trend(u, faces, cells, S, None if smoothed is None else smoothed())
 
-        return informed.soft_bits(
-            S, W, reader.offsets, dither, table_bits, key.params, key.n_bits, trend
-        )
+        def band() -> np.ndarray:
+            return taubin_trend(u, faces, cells, S, None if banded is None else banded())
+
+        def band_reading() -> SoftBits | None:
+            return informed.trend_soft_bits(
+                S, W, offsets, dither, table_bits, key.params, key.n_bits, band
+            )
+
+        soft = informed.soft_bits(S, W, offsets, dither, table_bits, key.params, key.n_bits, trend)
+        return soft, (band_reading if TAUBIN_TREND else None)
     phase = S / float(key.params["qim_step"]) - dither
     vote = -SOFT_SCALE * np.cos(2.0 * np.pi * phase)  # bit 0 at phase 0, bit 1 at phase 1/2
     reference = float(key.params["reference_cell_area"])
@@ -71,7 +104,23 @@ def read_pose(
     count = np.bincount(table_bits, (reliability > 0).astype(np.float64), n).astype(np.int64)
     present = den > 0
     z = np.where(present, num / np.where(present, den, 1.0), 0.0)
-    return SoftBits(z=z, erased=~present, carriers=count)
+    return SoftBits(z=z, erased=~present, carriers=count), None
+
+
+def trend_factors(key: AssetKey, tries: int, poses: int) -> tuple[int, int | None]:
+    """(what an ordinary reading's score is multiplied by, what a Taubin-trend reading's is;
+    None: the key has none). ``tries``: candidates x ``poses``, the reading's whole count. The
+    Taubin-trend readings of all ``poses`` together count as one more pose (a weighted
+    Bonferroni bound: each ordinary reading ``1 / (poses + 1)`` of a candidate's budget, each
+    trend reading ``1 / (poses (poses + 1))``, ``poses`` of each: the whole budget), so every
+    probability stays a bound on naming an innocent by either reading; whether the trend
+    reading is read at all may then depend on the codewords (:func:`detect` reads it only when
+    the ordinary readings named nobody). An ordinary score pays log10((poses + 1) / poses), a
+    trend score log10(poses + 1). Integer factors, so a report's figure is the scan's."""
+    if not (TAUBIN_TREND and read_key(key).params.get(informed.OFFSETS_FIELD) is not None):
+        return tries, None
+    candidates = tries // max(poses, 1)
+    return candidates * (poses + 1), tries * (poses + 1)
 
 
 def smoothing_trend(
@@ -98,31 +147,60 @@ def smooth(u: np.ndarray, faces: np.ndarray) -> Smoothed:
     return v, sample_area(v, faces)
 
 
-def smoothed_own(analysis: RobustAnalysis, u: np.ndarray, faces: np.ndarray) -> Smoothed:
-    """:func:`smooth` of the suspect's own pose (``u``: ``analysis.own_coordinates`` or a
-    refinement's of it, on ``faces``), made once per analysis: every key and axis-sign pattern
-    a scan reads reads that same array, and its smoothing was most of the trend's cost for a
-    suspect that matches nothing (bench/scan/RESULTS.md, "Smoothing the own pose once").
-    Kept with the analysis, so it goes when the suspect's analysis does."""
+def taubin_trend(
+    u: np.ndarray,
+    faces: np.ndarray,
+    cells: Cells,
+    S: np.ndarray | None = None,
+    banded: Smoothed | None = None,
+) -> np.ndarray:
+    """(c,) how far each cell's offset moves under one more Taubin step of the suspect
+    (:func:`taubin_smooth`): the Taubin-trend reading's trend. Taubin smoothing is a band-pass
+    (a shrinking step, then an inflating one), which moves the host's cells by a pattern
+    :func:`smoothing_trend`'s pure shrinkage does not model; one more step moves them again
+    nearly in proportion (bench/robustness/WANG_MISSES.md, section 7). ``banded``:
+    :func:`taubin_smooth` of ``u``, if the caller keeps it."""
+    return smoothing_trend(u, faces, cells, S, taubin_smooth(u, faces) if banded is None
+                           else banded)  # fmt: skip
+
+
+def taubin_smooth(u: np.ndarray, faces: np.ndarray) -> Smoothed:
+    """``u`` after one Taubin step (``TAUBIN_LAMBDA``, then ``TAUBIN_MU``), with its samples'
+    weights."""
+    v = kernels.umbrella_smooth(u, faces, 1, TAUBIN_LAMBDA)
+    v = kernels.umbrella_smooth(v, faces, 1, TAUBIN_MU)
+    return v, sample_area(v, faces)
+
+
+def smoothed_own(
+    analysis: RobustAnalysis, u: np.ndarray, faces: np.ndarray, taubin: bool = False
+) -> Smoothed:
+    """:func:`smooth` (``taubin``: :func:`taubin_smooth`) of the suspect's own pose (``u``:
+    ``analysis.own_coordinates`` or a refinement's of it, on ``faces``), made once per
+    analysis: every key and axis-sign pattern a scan reads reads that same array, and its
+    smoothing was most of the trend's cost for a suspect that matches nothing
+    (bench/scan/RESULTS.md, "Smoothing the own pose once"). Kept with the analysis, so it goes
+    when the suspect's analysis does."""
     made: list[tuple[np.ndarray, np.ndarray, Smoothed]]
-    made = analysis.__dict__.setdefault("_smoothed_own", [])
+    made = analysis.__dict__.setdefault("_banded_own" if taubin else "_smoothed_own", [])
     for u_made, faces_made, out in made:
         if u_made is u and (faces_made is faces or np.array_equal(faces_made, faces)):
             return out  # (faces in Fortran order come as a fresh C-order copy per key)
-    out = smooth(u, faces)
+    out = taubin_smooth(u, faces) if taubin else smooth(u, faces)
     made.append((u, faces, out))
     return out
 
 
 def _own_smoothing(
-    analysis: RobustAnalysis, pose_u: np.ndarray, u: np.ndarray, faces: np.ndarray
+    analysis: RobustAnalysis, pose_u: np.ndarray, u: np.ndarray, faces: np.ndarray,
+    taubin: bool = False,
 ) -> Callable[[], Smoothed] | None:
     """For :func:`read_pose`: :func:`smoothed_own` of the samples ``u`` on ``faces`` when the
     hypothesis read the own pose (``pose_u``, before :func:`samples`, is the analysis's own
     coordinates: then ``u`` and ``faces`` are arrays the analysis keeps); None otherwise."""
     if pose_u is not analysis.own_coordinates:
         return None
-    return lambda: smoothed_own(analysis, u, faces)
+    return lambda: smoothed_own(analysis, u, faces, taubin)
 
 
 def extract_all(analysis: RobustAnalysis, key: AssetKey) -> list[tuple[str, SoftBits]]:
@@ -170,31 +248,46 @@ def detect(
     frame (registered to it): read that one pose only, corrected for ``n_candidates`` alone.
     Each owner is also scored as one of 2..``colluders`` customers who averaged their copies
     (:mod:`.collusion`; the correction counts those hypotheses; 1: the single-owner score
-    alone). :func:`meshmark.core.robust.evidence.read_cells` reproduces every score."""
+    alone). Blind, an informed key's pose is also read with the Taubin trend
+    (:func:`read_pose_hypotheses`) when its ordinary reading leaves every owner above
+    ``stop_below`` (always without it), each reading corrected by :func:`trend_factors` (which
+    counts the trend readings whether read or not, so the gate may read the codewords).
+    :func:`meshmark.core.robust.evidence.read_cells` reproduces every score."""
     mine, key = own(analysis), read_key(key)
     faces = c_order(mine.mesh.faces)
-    tries = n_candidates * (1 if in_original_frame else pose_count(mine))
+    poses = 1 if in_original_frame else pose_count(mine)
+    tries = n_candidates * poses
+    ordinary, banded = trend_factors(key, tries, poses) if not in_original_frame else (tries, None)
     reader = reader_of(key)
     owners = list(codewords)
     expected = np.array([codewords[o] for o in owners], bool).reshape(len(owners), key.n_bits)
     best: dict[str, MatchScore] = {}
+
+    def keep(soft: SoftBits, factor: int) -> bool:
+        """Each owner's better score; True once the best owner reaches ``stop_below``."""
+        for owner, s in zip(owners, owner_scores(soft, expected, owners, factor, colluders),
+                            strict=True):  # fmt: skip
+            if owner not in best or s.log10_false_alarm < best[owner].log10_false_alarm:
+                best[owner] = s
+        return (stop_below is not None and bool(best)
+                and min(s.false_alarm_probability for s in best.values()) <= stop_below)
+
     hypotheses = (original_frame_hypothesis(mine, key) if in_original_frame
                   else pose_hypotheses(mine, key, reader))  # fmt: skip
     for _, pose_u, area, signs in hypotheses:
         u, split_faces, split_area = samples(mine, key, pose_u, faces, area)
         smoothed = _own_smoothing(mine, pose_u, u, split_faces)
-        soft = read_pose(u, split_faces, key, reader, split_area, signs, smoothed)
-        scores = owner_scores(soft, expected, owners, tries, colluders)
-        for owner, s in zip(owners, scores, strict=True):
-            if owner not in best or s.log10_false_alarm < best[owner].log10_false_alarm:
-                best[owner] = s
-        if (
-            stop_below is not None
-            and best
-            and min(s.false_alarm_probability for s in best.values()) <= stop_below
-        ):
+        soft, band = read_pose_hypotheses(
+            u, split_faces, key, reader, split_area, signs, smoothed,
+            _own_smoothing(mine, pose_u, u, split_faces, taubin=True),
+        )
+        if keep(soft, ordinary):
             break
+        if banded is not None and band is not None:
+            other = band()
+            if other is not None and keep(other, banded):
+                break
     if not best and owners:  # no pose fills the key's table: nothing of the mark to compare
-        nothing = owner_scores(_nothing_read(key.n_bits), expected, owners, tries, colluders)
+        nothing = owner_scores(_nothing_read(key.n_bits), expected, owners, ordinary, colluders)
         best = dict(zip(owners, nothing, strict=True))
     return best

@@ -27,6 +27,7 @@ from meshmark.core.canonical import canonical_pose, vertex_weights
 from meshmark.core.errors import MeshmarkError
 from meshmark.core.hashing import owner_codeword
 from meshmark.core.mesh import Mesh
+from meshmark.core.robust.reading import trend_factors
 from meshmark.core.statistics import NullDistribution, null_distribution
 from meshmark.db.database import safe_url
 from meshmark.db.repository import Repository
@@ -135,6 +136,7 @@ class _Reading:
     cells: robust.CellReading | None
     tries: int
     hypotheses: float = 1.0  # what ``tries`` counts beyond candidates x poses (the hypothesis)
+    trend: bool = False  # blind, and the key's poses were also read with the Taubin trend
 
 
 def _read_candidate(
@@ -161,8 +163,10 @@ def _read_candidate(
             return _Reading(None, None, context.n_candidates * robust.pose_count(analysis)), key
         null = null_distribution(cells.scored, expected, cells.tries)
         assert isinstance(analysis, robust.RobustAnalysis)
-        base = context.n_candidates * robust.pose_count(analysis)
-        return _Reading(null, cells, cells.tries, cells.tries / base), key
+        poses = robust.pose_count(analysis)
+        base = context.n_candidates * poses
+        trend = trend_factors(key, base, poses)[1] is not None
+        return _Reading(null, cells, cells.tries, cells.tries / base, trend), key
     soft = api.extract(analysis, key)
     return _Reading(
         null_distribution(soft, expected, context.n_candidates), None, context.n_candidates
@@ -611,6 +615,23 @@ def _no_match_reasons(result: ScanResult, best: Candidate | None, threshold: flo
     return reasons
 
 
+def _trend_share(reading, poses: float) -> str:
+    """What the Taubin-trend hypothesis (core.robust.reading.trend_factors) adds to the
+    correction's explanation of a blind reading ('' if the key has none)."""
+    if reading is None or reading.cells is None:
+        return ""
+    if not reading.trend:
+        return ""
+    n = round(poses)
+    won = ("this reading is the Taubin one" if reading.cells.taubin
+           else "this reading is an ordinary one")  # fmt: skip
+    return (
+        "; each pose is also read assuming Taubin smoothing, and those readings together count "
+        f"as one more pose: an ordinary reading keeps 1/{n + 1} of the budget, a Taubin one "
+        f"1/{n * (n + 1)} ({won})"
+    )
+
+
 def _figures(result, best, reading, threshold, mode) -> list[Row]:
     if best is None:
         return [
@@ -668,7 +689,8 @@ def _figures(result, best, reading, threshold, mode) -> list[Row]:
                 "\u2018one of 2, 3 or 4 customers who averaged their copies\u2019"
                 if share != 1
                 else ""
-            ),
+            )
+            + _trend_share(reading, base / max(result.pairs_tested, 1)),
         ),
         Row(
             "Match threshold",
