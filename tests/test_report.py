@@ -108,6 +108,23 @@ def test_the_leaks_report_names_its_owner_and_its_figures_are_the_scans(world) -
     assert not re.search(r"(src|href)=\"(https?:)?//", html)  # nothing to fetch
 
 
+def test_a_report_read_through_the_taubin_trend_reproduces_the_scan(world) -> None:
+    """A copy smoothed by 150 Taubin steps is named by the Taubin-trend reading: the report's
+    re-read is the scan's (the null plot is kept) and its count says which reading won."""
+    root, settings, repo = world["root"], world["settings"], world["repo"]
+    document = read_mesh(world["issued"]["bob"].output)
+    smoothed = attacks.taubin_smooth(Mesh.from_arrays(document.positions, document.faces), 150)
+    path = root / "leaked" / "smoothed.ply"
+    write_ply_mesh(path, smoothed.vertices, smoothed.faces)
+    result, context = scan_file_in_context(path, settings=settings, repo=repo)
+    assert result.verdict == "match" and result.best.owner_id == "bob"
+    report = write_report(result, context, root / "reports" / "smoothed.html", mode="scan",
+                          settings=settings, repo=repo)  # fmt: skip
+    html = report.path.read_text(encoding="utf-8")
+    assert "differs from the scan" not in html
+    assert "this reading is the Taubin one" in html
+
+
 def test_the_audit_entry_records_the_reports_hash(world) -> None:
     match = world["match"]
     assert match.sha256 == hashlib.sha256(match.path.read_bytes()).hexdigest()
