@@ -6,6 +6,8 @@
    (``.*``, ``~*``, ``*.tmp``, ``*.part``) are not files yet: they are ignored.
 2. **Stable.** It is taken only once its size and mtime have stayed unchanged for
    ``settings.stability_seconds`` (default 5), so a copy in progress is never read half-way.
+   Side files (an OBJ's ``.mtl`` and textures, a glTF's ``.bin`` and images) are not jobs: they
+   stay in the INBOX and go out with the model naming them, which waits while one is arriving.
 3. **Planned and journaled.** ``OUTBOX/<owner-id>/<same relative path>``, both paths checked to
    stay inside their roots (``..`` or a symlink leading out is refused and quarantined). The job
    (input hash, owner, output) goes into the registry's journal; one already done is not redone.
@@ -54,6 +56,7 @@ from meshmark.pipeline.inbox import (
     IGNORED_PREFIXES,
     JobPlan,
     is_ignored,
+    is_side_file,
     move_aside,
     plan_inbox_file,
     quarantine,
@@ -229,9 +232,15 @@ class Daemon:
             known.size, known.mtime_ns, known.unchanged_since = *signature, now
 
     def _stable_arrivals(self) -> list[Path]:
-        """Step 2: files unchanged for the stability delay (checked again on disk now)."""
+        """Step 2: files unchanged for the stability delay (checked again on disk now).
+
+        Side files (materials, textures, buffers: :func:`is_side_file`) are never taken: their
+        model's writer copies them. While one is still arriving, every model in its folder or
+        above waits, so a model is not delivered with half a texture or without its buffer.
+        """
         now = time.monotonic()
-        ready = []
+        stable = []
+        arriving_sides: set[Path] = set()
         for path, arrival in list(self._arrivals.items()):
             try:
                 stat = path.lstat()
@@ -241,9 +250,21 @@ class Daemon:
             if (stat.st_size, stat.st_mtime_ns) != (arrival.size, arrival.mtime_ns):
                 arrival.size, arrival.mtime_ns = stat.st_size, stat.st_mtime_ns
                 arrival.unchanged_since = now
-            elif now - arrival.unchanged_since >= self.settings.stability_seconds:
-                ready.append(path)
-        return ready
+                if is_side_file(path):
+                    arriving_sides.add(path.parent)
+            elif now - arrival.unchanged_since < self.settings.stability_seconds:
+                if is_side_file(path):
+                    arriving_sides.add(path.parent)
+            elif is_side_file(path):
+                del self._arrivals[path]
+                self.log("skipped", file=path, outcome="side_file",
+                         reason="a material, texture or buffer: it goes with the model naming it")
+                self._remember(path)
+            else:
+                stable.append(path)
+        return [path for path in stable
+                if not any(folder == path.parent or path.parent in folder.parents
+                           for folder in arriving_sides)]
 
     def take(
         self, path: Path, executor: Executor, batch: dict[str, list[int]] | None = None

@@ -22,6 +22,12 @@ from meshmark.pipeline.errors import UnsafePathError
 # Names a copier uses while a file is still arriving, or that are not models at all.
 IGNORED_PREFIXES = (".", "~")
 IGNORED_SUFFIXES = (".tmp", ".part", ".partial", ".crdownload", ".swp", ".reason.txt")
+# Files a model names beside itself (OBJ materials and textures, glTF buffers and images): they
+# travel with their model (its writer copies them), so they are not jobs of their own.
+SIDE_FILE_SUFFIXES = (
+    ".mtl", ".bin", ".png", ".jpg", ".jpeg", ".tga", ".bmp", ".gif", ".tif", ".tiff", ".dds",
+    ".exr", ".hdr", ".webp", ".ktx", ".ktx2", ".basis",
+)
 
 
 @dataclass(frozen=True)
@@ -38,6 +44,15 @@ def is_ignored(path: Path) -> bool:
     """Hidden, temporary and partial files: a copier is still at work, or they are not models."""
     name = path.name
     return name.startswith(IGNORED_PREFIXES) or name.lower().endswith(IGNORED_SUFFIXES)
+
+
+def is_side_file(path: Path) -> bool:
+    """A material, texture or buffer that a model dropped beside it names (not a model itself).
+
+    Taken as a job, it would be refused as unsupported and moved to quarantine, and the model
+    naming it would be delivered without it (or not at all: a glTF whose buffer was moved).
+    """
+    return path.suffix.lower() in SIDE_FILE_SUFFIXES
 
 
 def relative_inside(root: Path, path: Path) -> Path:
@@ -85,11 +100,14 @@ def plan_folder(
     """Every job of a batch run, and the files refused (with the reason).
 
     With owners: each model under ``folder`` goes to every owner at ``OUTBOX/<owner>/<rel>``.
-    Without: ``folder`` has the INBOX layout, ``<owner>/<rel>``.
+    Without: ``folder`` has the INBOX layout, ``<owner>/<rel>``. Side files (:func:`is_side_file`)
+    are neither: they go with the model that names them.
     """
     plans: list[JobPlan] = []
     refused: list[tuple[Path, str]] = []
     for path in walk_models(folder):
+        if is_side_file(path):
+            continue
         try:
             if owner_ids:
                 relative = relative_inside(folder, path)
