@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import logging
+from typing import Any
 
-from sqlalchemy import select
+from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 
 from meshmark.db.database import Database
@@ -22,12 +23,23 @@ class OwnerRecords:
 
     def add_owner(self, owner_id: str, name: str | None = None, email: str | None = None) -> Owner:
         """Register a customer; its id is kept exactly as given and must follow
-        :mod:`meshmark.db.owner_ids` (it names the owner's folders)."""
+        :mod:`meshmark.db.owner_ids` (it names the owner's folders).
+
+        An id that differs from an existing one only in case is refused: on a case-insensitive
+        file system (macOS, Windows, most SMB shares an OUTBOX lives on) ``acme/`` and ``ACME/``
+        are one folder, and one customer's copy would replace the other's.
+        """
         check_owner_id(owner_id)
         try:
             with self.database.write() as session:
                 if session.get(Owner, owner_id) is not None:
                     raise RegistryError(f"owner {owner_id} already exists")
+                twin = _case_twin(session, owner_id)
+                if twin is not None:
+                    raise RegistryError(
+                        f"owner id {owner_id} differs from the existing owner {twin} only in case "
+                        "(one folder on a case-insensitive file system)"
+                    )
                 owner = Owner(
                     id=owner_id, name=name, email=email, status=OWNER_ACTIVE, created_at=utcnow()
                 )
@@ -66,3 +78,13 @@ class OwnerRecords:
             owner.status = OWNER_DISABLED
         log.info("disabled owner %s", owner_id)
         return owner
+
+
+def _case_twin(session: Any, owner_id: str) -> str | None:
+    """An existing owner id equal to ``owner_id`` but for case, or None."""
+    if owner_id.isascii():  # SQL lower() folds ASCII on every backend: let the index narrow it
+        ids = session.scalars(select(Owner.id).where(func.lower(Owner.id) == owner_id.lower()))
+    else:
+        ids = session.scalars(select(Owner.id))
+    folded = owner_id.casefold()
+    return next((other for other in ids if other.casefold() == folded), None)
