@@ -157,3 +157,23 @@ def test_watch_takes_json_as_design_lists_it_and_logs_json_lines(cli_env, tmp_pa
         _, err = watch.communicate(timeout=60)
     assert json.loads(first)["event"] == "started", (first, err)
     assert watch.returncode == 0, err
+
+
+@pytest.mark.parametrize("target", ["suspect", "suspect-respelt", "side-file"])
+def test_a_report_never_overwrites_the_suspect_or_a_model_file(run_cli, tmp_path, target) -> None:
+    from meshmark.plugins.formats import write_ply_mesh
+    from meshmark.testing.shapes import icosphere
+
+    assert run_cli("init").returncode == 0
+    suspect = tmp_path / "leak.ply"
+    mesh = icosphere(3)
+    write_ply_mesh(suspect, mesh.vertices, mesh.faces)
+    evidence = suspect.read_bytes()
+    report = {"suspect": suspect, "suspect-respelt": tmp_path / "x" / ".." / "leak.ply",
+              "side-file": tmp_path / "leak.bin"}[target]
+    (tmp_path / "x").mkdir()
+    done = run_cli("scan", suspect, "--report", report)
+    assert done.returncode == 2, done.stderr
+    assert len(done.stderr.splitlines()) == 1 and str(report) in done.stderr, done.stderr
+    assert suspect.read_bytes() == evidence  # the evidence is untouched
+    assert target != "side-file" or not report.exists()

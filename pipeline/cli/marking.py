@@ -137,6 +137,24 @@ REPORT_OPTION = typer.Option(
 )
 
 
+def check_report_target(report: Path, suspect: Path) -> None:
+    """Refuse, before the scan, a ``--report`` path that would replace the suspect itself (the
+    evidence) or any model or side file: a report is HTML, and the atomic write replaces
+    whatever is at its path."""
+    from meshmark.pipeline.inbox import is_side_file
+    from meshmark.plugins.formats import available_formats
+
+    with contextlib.suppress(OSError):
+        if report.exists() and suspect.exists() and report.samefile(suspect):
+            raise MeshmarkError("the report would overwrite the suspect file", str(report))
+    model_suffixes = {s.lower() for f in available_formats().values() for s in f.suffixes}
+    if report.suffix.lower() in model_suffixes or is_side_file(report):
+        raise MeshmarkError(
+            f"the report is HTML: a {report.suffix} path would overwrite a model or its side "
+            "file (name it PATH.html)", str(report),
+        )
+
+
 WORKERS_OPTION = typer.Option(
     "--workers", min=1,
     help="Processes scanning several FILEs at once (default: this machine's CPUs; 1 scans "
@@ -167,6 +185,8 @@ def scan(
     if report is not None and len(files) != 1:
         raise MeshmarkError("--report writes the report of one FILE: scan one file at a time",
                             str(report))  # fmt: skip
+    if report is not None:
+        check_report_target(report, files[0])
     if len(files) == 1:
         with cli.repository(settings) as repo:
             result, context = scan_file_in_context(files[0], settings=settings, repo=repo)
@@ -243,6 +263,8 @@ def verify(
 
     cli = state(ctx)
     settings = cli.settings()
+    if report is not None:
+        check_report_target(report, file)
     written = None
     with cli.repository(settings) as repo:
         candidate, result, context = verify_file_in_context(
