@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from meshmark.core.errors import MeshmarkError
 from meshmark.db.models import JOB_DONE, JOB_FAILED
 from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings
@@ -87,6 +88,14 @@ class BatchSummary:
         }
 
 
+def _check_outbox_outside(folder: Path, outbox: Path) -> None:
+    """An OUTBOX inside DIR would be read by the next run: every delivered copy marked again
+    and registered as a new asset (the daemon refuses the same layout)."""
+    real_folder, real_outbox = folder.resolve(), outbox.resolve()
+    if real_outbox == real_folder or real_folder in real_outbox.parents:
+        raise MeshmarkError("the outbox must not be inside the folder being marked", str(outbox))
+
+
 def run_batch(
     folder: str | Path,
     outbox: str | Path,
@@ -105,6 +114,7 @@ def run_batch(
     """
     started = time.monotonic()
     folder, outbox = Path(folder), Path(outbox)
+    _check_outbox_outside(folder, outbox)
     plans, refused = plan_folder(folder, outbox, owner_ids)
     summary = BatchSummary(refused=len(refused), executor=settings.executor)
     summary.failures += [{"file": str(p), "owner_id": None, "error": r} for p, r in refused]

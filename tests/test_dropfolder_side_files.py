@@ -81,3 +81,25 @@ def test_a_model_dropped_with_its_material_texture_and_buffer_keeps_them(
     skipped = [Path(e["file"]).name for e in daemon.of("skipped")]
     assert sorted(skipped) == ["chair.mtl", "chair.png", "robot.bin"]
     assert setup["repo"].journal.counts()["failed"] == 0
+
+
+@pytest.mark.parametrize("inside", ["out", "."])
+def test_a_batch_refuses_an_outbox_inside_its_folder(
+    tmp_path: Path, meshmark_home: Path, inside: str
+) -> None:
+    """The next run would read the delivered copies as models: marked twice, new assets."""
+    from meshmark.core.errors import MeshmarkError
+    from meshmark.pipeline.batch import run_batch
+    from meshmark.pipeline.config import load_settings
+    from meshmark.pipeline.connect import open_repository
+
+    models = tmp_path / "models"
+    models.mkdir()
+    settings = load_settings(home=meshmark_home, environ={})
+    repo = open_repository(settings, create=True)
+    try:
+        with pytest.raises(MeshmarkError, match="outbox must not be inside"):
+            run_batch(models, models / inside, owner_ids=["alice"], settings=settings,
+                      repo=repo, workers=1)
+    finally:
+        repo.close()
