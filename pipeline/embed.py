@@ -91,8 +91,9 @@ class IssueResult:
 def output_paths(input_path: Path, owner_ids: list[str], out: Path) -> dict[str, Path]:
     """Where each owner's copy goes.
 
-    One owner: ``out`` is the file (or, if ``out`` is an existing folder, ``out/<input name>``).
-    Several owners: ``out`` is a folder holding ``<owner-id>/<input name>``. The output keeps the
+    One owner: ``out`` is the file, unless it is an existing folder. Several owners, or one
+    owner and an existing folder: ``out`` is a folder holding ``<owner-id>/<input name>`` (the
+    same layout whatever the number of owners). The output keeps the
     input's format, so a file ``out`` must have a suffix of the same format.
     """
     input_path, out = Path(input_path), Path(out)

@@ -177,3 +177,13 @@ def test_a_report_never_overwrites_the_suspect_or_a_model_file(run_cli, tmp_path
     assert len(done.stderr.splitlines()) == 1 and str(report) in done.stderr, done.stderr
     assert suspect.read_bytes() == evidence  # the evidence is untouched
     assert target != "side-file" or not report.exists()
+
+
+def test_one_owner_and_an_existing_folder_gets_the_owner_layout_as_help_says(tmp_path) -> None:
+    from meshmark.pipeline.embed import output_paths
+
+    (tmp_path / "out").mkdir()
+    paths = output_paths(tmp_path / "robot.glb", ["acme"], tmp_path / "out")
+    assert paths == {"acme": tmp_path / "out" / "acme" / "robot.glb"}
+    assert output_paths(tmp_path / "robot.glb", ["acme"], tmp_path / "x.glb") == {
+        "acme": tmp_path / "x.glb"}

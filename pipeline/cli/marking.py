@@ -40,8 +40,8 @@ def embed(
     out: Annotated[
         Path,
         typer.Option(
-            help="Output FILE for one owner (an existing folder gets <input name> inside); "
-            "for several owners a FOLDER receiving <owner-id>/<input name>."
+            help="Output FILE for one owner; a FOLDER (several owners, or an existing folder "
+            "for one) receives <owner-id>/<input name>."
         ),
     ],
     asset: Annotated[
