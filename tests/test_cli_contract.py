@@ -187,3 +187,38 @@ def test_one_owner_and_an_existing_folder_gets_the_owner_layout_as_help_says(tmp
     assert paths == {"acme": tmp_path / "out" / "acme" / "robot.glb"}
     assert output_paths(tmp_path / "robot.glb", ["acme"], tmp_path / "x.glb") == {
         "acme": tmp_path / "x.glb"}
+
+
+@pytest.mark.parametrize(
+    ("command", "name"),
+    [
+        (("export",), "master.key"),
+        (("export",), "registry.db"),
+        (("export",), "registry.db-wal"),
+        (("report", "public-key", "--out"), "report-signing.pem"),
+        (("report", "public-key", "--out"), "master.key"),
+        (("scan", "SUSPECT", "--report"), "master.key"),
+    ],
+)
+def test_outputs_never_replace_meshmarks_own_state(
+    run_cli, tmp_path, meshmark_home, command, name
+) -> None:
+    """`export ~/.meshmark/master.key` replaced the master key with the backup: every asset key
+    was lost at once."""
+    from meshmark.plugins.formats import write_ply_mesh
+    from meshmark.testing.shapes import icosphere
+
+    assert run_cli("init").returncode == 0
+    assert run_cli("report", "public-key").returncode == 0  # creates the signing key
+    suspect = tmp_path / "leak.ply"
+    mesh = icosphere(3)
+    write_ply_mesh(suspect, mesh.vertices, mesh.faces)
+    state = {p.name: p.read_bytes() for p in meshmark_home.iterdir() if p.is_file()}
+    target = meshmark_home / name
+    args = [suspect if a == "SUSPECT" else a for a in command]
+    done = run_cli(*args, target)
+    assert done.returncode == 2, done.stderr
+    assert len(done.stderr.splitlines()) == 1 and "own state" in done.stderr, done.stderr
+    assert state["master.key"] == (meshmark_home / "master.key").read_bytes()
+    assert state["report-signing.pem"] == (meshmark_home / "report-signing.pem").read_bytes()
+    assert run_cli("owners", "list").returncode == 0

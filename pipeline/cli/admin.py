@@ -7,7 +7,15 @@ from typing import Annotated
 
 import typer
 
-from meshmark.pipeline.cli.common import JSON_OPTION, print_json, probability, record, state, table
+from meshmark.pipeline.cli.common import (
+    JSON_OPTION,
+    print_json,
+    probability,
+    record,
+    refuse_meshmark_state,
+    state,
+    table,
+)
 
 
 def init(ctx: typer.Context, as_json: Annotated[bool, JSON_OPTION] = False) -> None:
@@ -27,7 +35,10 @@ def export(
     as_json: Annotated[bool, JSON_OPTION] = False,
 ) -> None:
     """Back the whole registry up to one JSON file."""
-    with state(ctx).repository() as repo:
+    cli = state(ctx)
+    settings = cli.settings()
+    refuse_meshmark_state(path, settings)
+    with cli.repository(settings) as repo:
         counts = repo.export_registry(path)
     if as_json:
         print_json({"path": str(path), "rows": counts})

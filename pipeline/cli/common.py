@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -55,6 +56,33 @@ class CliState:
             yield repo
         finally:
             repo.close()
+
+
+def refuse_meshmark_state(path: Path, settings: Settings) -> None:
+    """Refuse an output path (``export``, ``--report``, ``report public-key --out``) that would
+    replace meshmark's own state: any existing file directly in the home (the master key, the
+    registry, the report-signing key, meshmark.toml), the SQLite registry and its journal files
+    wherever ``--db`` puts them, the config file. Overwriting the master key with a backup loses
+    every asset key at once."""
+    from sqlalchemy.engine import make_url
+
+    from meshmark.core.errors import MeshmarkError
+
+    real = Path(os.path.abspath(path)).resolve()
+    protected: set[Path] = set()
+    if settings.config_file is not None:
+        protected.add(Path(settings.config_file).resolve())
+    url = make_url(settings.db_url)
+    if url.get_backend_name() == "sqlite" and url.database not in (None, "", ":memory:"):
+        db = Path(url.database).resolve()
+        protected |= {db, *(db.with_name(db.name + end) for end in ("-wal", "-shm", "-journal"))}
+    in_home = real.parent == Path(settings.home).resolve() and (
+        real.exists() or real.name in ("master.key", "registry.db", "report-signing.pem"))
+    if in_home or real in protected:
+        raise MeshmarkError(
+            "would overwrite meshmark's own state (master key, registry, signing key or "
+            "settings); write it elsewhere", str(path),
+        )
 
 
 def one_line(text: str) -> str:

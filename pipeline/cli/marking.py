@@ -18,6 +18,7 @@ from meshmark.pipeline.cli.common import (
     print_json,
     probability,
     record,
+    refuse_meshmark_state,
     state,
     table,
 )
@@ -187,6 +188,7 @@ def scan(
                             str(report))  # fmt: skip
     if report is not None:
         check_report_target(report, files[0])
+        refuse_meshmark_state(report, settings)
     if len(files) == 1:
         with cli.repository(settings) as repo:
             result, context = scan_file_in_context(files[0], settings=settings, repo=repo)
@@ -265,6 +267,7 @@ def verify(
     settings = cli.settings()
     if report is not None:
         check_report_target(report, file)
+        refuse_meshmark_state(report, settings)
     written = None
     with cli.repository(settings) as repo:
         candidate, result, context = verify_file_in_context(

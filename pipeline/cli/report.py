@@ -7,7 +7,13 @@ from typing import Annotated
 
 import typer
 
-from meshmark.pipeline.cli.common import JSON_OPTION, print_json, record, state
+from meshmark.pipeline.cli.common import (
+    JSON_OPTION,
+    print_json,
+    record,
+    refuse_meshmark_state,
+    state,
+)
 
 app = typer.Typer(
     help="Check evidence reports (written by scan/verify --report).", no_args_is_help=True
@@ -55,7 +61,10 @@ def public_key(
     from meshmark.pipeline.report import signing
     from meshmark.plugins.formats.base import atomic_write_bytes
 
-    home = state(ctx).settings().home
+    settings = state(ctx).settings()
+    if out is not None:
+        refuse_meshmark_state(out, settings)
+    home = settings.home
     pem = signing.public_key_pem(home)
     fingerprint = signing.key_id(signing.public_key(home))
     if out is not None:
