@@ -323,6 +323,7 @@ class _Source:
     new_asset: bool
     target_snr_db: float
     clean_output: bool
+    match_threshold: float = 1e-6
 
 
 class SharedSource:
@@ -405,7 +406,7 @@ def _prepare(
         )
     assert key is not None
     source = _Source(path, source_sha256, document, analysis_mesh, analysis, asset, key,
-                     new_asset, target_snr_db, clean_output)
+                     new_asset, target_snr_db, clean_output, settings.match_threshold)
     if shared is not None:
         shared.keep(source)
     return source
@@ -418,7 +419,32 @@ def _mark(source: _Source, owner_id: str) -> _Marked:
     result = api.embed(source.analysis, key, codeword, target_snr_db=source.target_snr_db)
     positions = apply_displacement(source.document.positions, source.analysis_mesh,
                                    result.vertices)
+    _check_reads_back(source, owner_id, codeword, result.vertices)
     return _Marked(owner_id, codeword, positions, result)
+
+
+def _check_reads_back(
+    source: _Source, owner_id: str, codeword: np.ndarray, marked: np.ndarray
+) -> None:
+    """A file that is not the one its asset (``--asset``) was registered from: its copy must read
+    back as the owner's, or it is refused. The key's lattice and pose were fitted to the
+    original; on another model the copy carried no readable mark while the registry recorded it
+    as issued, so its leak could never be traced. The ``paper`` profile does not read its own
+    bits reliably (bench/paper/PAPER_PROFILE.md), so it is not checked."""
+    if source.asset.source_sha256 == source.source_sha256 or source.key.profile == "paper":
+        return
+    from meshmark.core.mesh import Mesh
+
+    mesh = Mesh(np.asarray(marked, dtype=np.float64), source.analysis_mesh.mesh.faces)
+    analysis = api.analyze(mesh, profile=source.key.profile)
+    score = api.detect(analysis, source.key, {owner_id: codeword})[owner_id]
+    if not score.false_alarm_probability <= source.match_threshold:
+        raise EmbedError(
+            f"this file is not the model asset {source.asset.id} was registered from: its marked "
+            f"copy does not read back ({score.bits_agree}/{score.bits_total} bits, false-alarm "
+            f"probability {score.false_alarm_probability:.2g}); embed it as a new asset",
+            str(source.path),
+        )
 
 
 def _deliver(source: _Source, marked: _Marked, target: Path, repo: Repository) -> IssueResult:
