@@ -35,6 +35,7 @@ from __future__ import annotations
 import json
 import os
 import queue
+import re
 import sys
 import threading
 import time
@@ -76,6 +77,16 @@ from meshmark.plugins.formats.errors import UnsafeFileError
 RESCAN_SECONDS = 5.0  # safety net under the events (network shares, lost inotify events)
 SHUTDOWN_GRACE_SECONDS = 3.0
 _BUSY_RETRY_SECONDS = 2.0
+_SUBMIT_RETRY_SECONDS = 1.0  # doubled after each refusal, up to the maximum
+_SUBMIT_RETRY_MAX_SECONDS = 60.0
+_URL_PASSWORD = re.compile(r"(://[^:/@\s]*:)\S*@")
+
+
+def _masked(text: str) -> str:
+    """``text`` with the password of any URL in it (a broker's) replaced by ``***``."""
+    return " ".join(_URL_PASSWORD.sub(r"\1***@", text).split())
+
+
 _TAKE_EVENTS = {"created", "modified", "closed", "moved"}
 
 
@@ -152,6 +163,7 @@ class Daemon:
         self._in_flight: dict[int, _InFlight] = {}
         self._retry_at: dict[int, float] = {}
         self._deaths: dict[int, int] = {}  # worker processes that died under a job
+        self._submit_failures: dict[int, int] = {}  # the executor refused the job this often
         self._settled: dict[Path, tuple[int, int]] = {}  # left in place: (size, mtime) seen done
         self._check_folders()
 
@@ -195,7 +207,7 @@ class Daemon:
                 for path in self._stable_arrivals():
                     self.take(path, executor, taken)
                 for group in taken.values():  # the same bytes for several owners: read once
-                    executor.submit_many(group)
+                    self._submit(executor, group)
                 self._resubmit_due(executor)
                 for outcome in executor.poll(0.1 if self._in_flight else 0.0):
                     self.settle(outcome, executor)
@@ -303,7 +315,7 @@ class Daemon:
         self._in_flight[job.id] = flight
         self.log("queued", file=path, owner=plan.owner_id, job=job.id)
         if batch is None:
-            executor.submit(job.id)
+            self._submit(executor, [job.id])
         else:
             batch.setdefault(digest, []).append(job.id)
 
@@ -365,7 +377,28 @@ class Daemon:
         for job_id, when in list(self._retry_at.items()):
             if when <= now:
                 del self._retry_at[job_id]
-                executor.submit(job_id)
+                self._submit(executor, [job_id])
+
+    def _submit(self, executor: Executor, job_ids: list[int]) -> None:
+        """Hand jobs to the executor; if it refuses (the Celery broker is down), log it and try
+        again later, backing off up to a minute: the jobs stay journaled as pending, and a broker
+        outage must not stop the daemon."""
+        try:
+            if len(job_ids) == 1:
+                executor.submit(job_ids[0])
+            else:
+                executor.submit_many(job_ids)
+        except Exception as exc:  # kombu/redis/amqp errors have no common base class
+            failures = max(self._submit_failures.get(j, 0) for j in job_ids) + 1
+            delay = min(_SUBMIT_RETRY_MAX_SECONDS, _SUBMIT_RETRY_SECONDS * 2 ** (failures - 1))
+            self.log("error", jobs=job_ids, outcome="submit_failed", retry_in_s=delay,
+                     error=_masked(f"{type(exc).__name__}: {exc}"))
+            for job_id in job_ids:
+                self._submit_failures[job_id] = failures
+                self._retry_at[job_id] = time.monotonic() + delay
+            return
+        for job_id in job_ids:
+            self._submit_failures.pop(job_id, None)
 
     def _is_in_flight(self, path: Path) -> bool:
         return any(f.path == path for f in self._in_flight.values())

@@ -8,6 +8,7 @@ counted as a batch's failures.
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -103,3 +104,38 @@ def test_a_batch_refuses_an_outbox_inside_its_folder(
                       repo=repo, workers=1)
     finally:
         repo.close()
+
+
+class _BrokerDownExecutor:
+    """The in-process executor of test_daemon, refusing its first submissions as a Celery
+    executor does while its broker is unreachable (kombu raises OperationalError)."""
+
+    def __new__(cls, settings: Any, repo: Any, refusals: int) -> Any:
+        from test_daemon import InlineExecutor
+
+        class Flaky(InlineExecutor):
+            left = refusals
+
+            def submit(self, job_id: int) -> None:
+                if Flaky.left > 0:
+                    Flaky.left -= 1
+                    raise ConnectionError(
+                        "Error 111 connecting to redis://:hunter2@127.0.0.1:6391/0.")
+                super().submit(job_id)
+
+        return Flaky(settings, repo)
+
+
+def test_a_broker_outage_is_logged_and_retried_without_stopping_the_daemon(
+    setup: dict[str, Any], daemons: Callable[..., ThreadDaemon], tmp_path: Path  # noqa: F811
+) -> None:
+    from test_daemon import model_bytes
+
+    daemon = daemons(_BrokerDownExecutor(setup["settings"], setup["repo"], refusals=2))
+    drop(setup["inbox"], "alice/a.ply", model_bytes(tmp_path))
+    [delivered] = daemon.wait_for(lambda e: e["event"] == "delivered", timeout=90)
+    daemon.stop()
+    refused = [e for e in daemon.events if e.get("outcome") == "submit_failed"]
+    assert len(refused) == 2 and delivered["owner"] == "alice"
+    assert all("hunter2" not in json.dumps(e) for e in daemon.events)
+    assert "***" in refused[0]["error"]
