@@ -316,8 +316,15 @@ def test_icp_refinements_are_the_numpy_loops(monkeypatch, asset, suspect):
     real_refine, real_first = icp.refine, icp.first_stage
 
     def refine(*args, **kwargs):
+        args = list(args)
+        answers: list[bool] = []
+        asked = args[10] if len(args) > 10 else None
+        if asked is not None:  # ``known``: its answers recorded, and replayed below
+            args[10] = lambda m: answers.append(asked(m)) or answers[-1]
         fit = real_refine(*args, **kwargs)
-        calls.append(("refine", args, kwargs, fit))
+        if asked is not None:
+            args[10] = lambda m, it=iter(answers): next(it)
+        calls.append(("refine", tuple(args), kwargs, fit))
         return fit
 
     def first_stage(*args, **kwargs):

@@ -125,15 +125,16 @@ def register(
     X = np.asarray(reference.points, np.float64)
     probe = X[:: max(1, len(X) // 100)]
     fits: list[tuple[icp.Fit, bool]] = []
+    refused: list[np.ndarray] = []
     others: list[tuple[int, np.ndarray]] = []
     starts = [(m, axes) for _, m, axes in _candidates(reference, suspect, others)]
-    _refine_all(reference, suspect, starts, fits, probe, h)
+    _refine_all(reference, suspect, starts, fits, probe, h, refused=refused)
     if not fits and others:
         _refine_all(reference, suspect, _runners_up(reference, starts, others, probe), fits,
-                    probe, h)  # fmt: skip
+                    probe, h, refused=refused)  # fmt: skip
     if not fits:
         _refine_all(reference, suspect, _whitened_starts(reference, suspect), fits, probe, h,
-                    continued=ROTATIONS_CONTINUED)  # fmt: skip
+                    continued=ROTATIONS_CONTINUED, refused=refused)  # fmt: skip
     return _kept(reference, fits, max_alignments, suspect)
 
 
@@ -232,11 +233,16 @@ def _refine_all(
     probe: np.ndarray,
     h: float,
     continued: int | None = None,
+    refused: list[np.ndarray] | None = None,
 ) -> None:
     """Refine each start (suspect -> reference matrix, per-axis model) not near a fit already
     in ``fits``; append those that pass the coverage, residual and stretch gates.
     ``continued``: every start's first ICP stage is run, and only the ``continued`` most
-    present after it are refined further (the rest are dropped, in their order)."""
+    present after it are refined further (the rest are dropped, in their order).
+    ``refused``: the probe's images under the refinements that ran every ICP stage and were
+    refused by a gate; a start near one of them is that refused alignment found again and is
+    skipped as a start near an accepted one is (the same test, the same ``SAME_START``), and
+    each refusal of this call is appended."""
     maps = [(icp.AxisMap.from_matrix(np.linalg.inv(m), reference.centre), axes)
             for m, axes in starts]  # fmt: skip
     coarse: list[icp.Coarse | None] = [None] * len(maps)
@@ -253,21 +259,42 @@ def _refine_all(
         if any(np.max(np.linalg.norm(image - f.map.apply(probe), axis=1)) < SAME_START * h * unit
                for f, _ in fits):  # fmt: skip
             continue  # the same alignment, found again from another view or size level
+        if refused and _near(start, probe, refused, h):
+            continue  # a refused alignment, found again
         fit = icp.refine(reference.points, reference.normals, suspect.tree,
                          suspect.sample.points, suspect.sample.normals, start, h,
-                         reference.radius, axes, first)  # fmt: skip
-        scales = fit.map.scales
-        if not (fit.coverage >= MIN_COVERAGE and np.isfinite(fit.rmse)):
-            continue
-        if scales.max() > MAX_STRETCH * scales.min():
-            continue
-        rmse, rows = _trimmed_rmse(reference, suspect, fit)
-        fit = replace(fit, rmse=rmse)
-        if not fit.rmse <= max(MAX_RMSE, ROUGH_CEILING):
-            continue  # above any gate the suspect's roughness could set: not worth measuring it
-        if not fit.rmse <= _gate(reference, suspect, fit, rows):
-            continue
-        fits.append((fit, axes))
+                         reference.radius, axes, first,
+                         None if not refused else lambda m: _near(m, probe, refused, h))  # fmt: skip
+        accepted = _gated(reference, suspect, fit)
+        if accepted is not None:
+            fits.append((accepted, axes))
+        elif refused is not None and np.isfinite(fit.rmse):  # every stage ran, then refused
+            refused.append(fit.map.apply(probe))
+
+
+def _near(m: icp.AxisMap, probe: np.ndarray, images: list[np.ndarray], h: float) -> bool:
+    """Whether ``m`` maps ``probe`` within ``SAME_START`` voxels (``h``, scaled by ``m``) of
+    one of ``images``: a start of that alignment."""
+    image = m.apply(probe)
+    limit = SAME_START * h * float(np.cbrt(abs(np.linalg.det(m.linear))))
+    return any(np.max(np.linalg.norm(image - r, axis=1)) < limit for r in images)
+
+
+def _gated(reference: Reference, suspect: SuspectFeatures, fit: icp.Fit) -> icp.Fit | None:
+    """``fit`` with its trimmed residual if it passes the coverage, stretch and residual
+    gates, else None."""
+    scales = fit.map.scales
+    if not (fit.coverage >= MIN_COVERAGE and np.isfinite(fit.rmse)):
+        return None
+    if scales.max() > MAX_STRETCH * scales.min():
+        return None
+    rmse, rows = _trimmed_rmse(reference, suspect, fit)
+    fit = replace(fit, rmse=rmse)
+    if not fit.rmse <= max(MAX_RMSE, ROUGH_CEILING):
+        return None  # above any gate the suspect's roughness could set: not worth measuring it
+    if not fit.rmse <= _gate(reference, suspect, fit, rows):
+        return None
+    return fit
 
 
 def _gate(

@@ -11,6 +11,7 @@ stretched along the original's axes, then re-posed).
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -133,10 +134,14 @@ def refine(
     radius: float,
     axes: bool,
     coarse: Coarse | None = None,
+    known: Callable[[AxisMap], bool] | None = None,
 ) -> Fit:
     """Refine ``start`` (reference -> suspect) by trimmed point-to-plane ICP; ``voxel`` and
     ``radius`` in reference units; ``axes``: per-axis scales (else one scale). ``coarse``:
-    ``start``'s :func:`first_stage`, already run (continued from, not repeated)."""
+    ``start``'s :func:`first_stage`, already run (continued from, not repeated). ``known``:
+    asked after each stage but the last whether the map reached is an alignment already
+    refined and refused (the rest of the refinement would be a start of it); if so the
+    refinement stops there, as a start dropped at ``ABORT`` does (infinite residual)."""
     X_all = np.asarray(ref_points, np.float64)
     NX_all = np.asarray(ref_normals, np.float64)
     m = start
@@ -156,7 +161,7 @@ def refine(
         if stage < len(STAGES) - 1:
             if presence is None:
                 presence = float(np.mean(_pairs(m, X, NX, tree, target_normals, last * voxel)[4]))
-            if presence < ABORT[stage]:
+            if presence < ABORT[stage] or (known is not None and known(m)):
                 return Fit(m, presence, np.inf, np.zeros(len(X_all), bool))
     X, NX = X_all, NX_all
     y, n, _, _, keep, idx = _pairs(m, X, NX, tree, target_normals, MATCH * voxel)
