@@ -261,10 +261,10 @@ def _refine_all(
             continue  # the same alignment, found again from another view or size level
         if refused and _near(start, probe, refused, h):
             continue  # a refused alignment, found again
+        known = None if not refused else lambda m: _near(m, probe, refused, h)
         fit = icp.refine(reference.points, reference.normals, suspect.tree,
                          suspect.sample.points, suspect.sample.normals, start, h,
-                         reference.radius, axes, first,
-                         None if not refused else lambda m: _near(m, probe, refused, h))  # fmt: skip
+                         reference.radius, axes, first, known)  # fmt: skip
         accepted = _gated(reference, suspect, fit)
         if accepted is not None:
             fits.append((accepted, axes))
