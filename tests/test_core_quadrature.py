@@ -96,3 +96,39 @@ def test_a_coarse_copy_fills_its_table_as_measured_on_the_faces_it_is_read_on(mo
     assert names[:1] == ["in-place"]
     score = api.detect(coarse, key, {"owner": bits})["owner"]
     assert score.false_alarm_probability < 1e-6
+
+
+def test_a_coarse_copy_is_read_if_its_own_vertices_fill_the_table(monkeypatch) -> None:
+    """Split faces are chords: where a 1024-bit key's cells are about as small as a simplified
+    copy's faces they leave a curved surface's cells, and the split measure of the correct pose
+    falls short (dragon and horse 70-90 %: 0.80-0.88 of the record, bench/paper/FILL_GATE.md)
+    while the copy's own vertices, which simplification keeps on the surface, still fill it. A
+    blob simplified 90 % under a 1024-bit key (about a vertex per 4 cells) fills its table 0.98
+    on split faces and 1.2 on its vertices: with the gate raised to 0.99 the split measure alone
+    refused every pose (every bit erased); either measure passing, the owner is named."""
+    from meshmark.core.robust import poses
+    from meshmark.core.robust.analysis import c_order
+    from meshmark.core.robust.key import fill_record
+
+    mesh = blob(5, seed=2)
+    analysis = api.analyze(mesh)
+    key = api.create_key(analysis, 1024, secret=b"f" * 32)
+    bits = prf_bits(b"o" * 32, "owner", 1024)
+    marked = mesh.with_vertices(api.embed(analysis, key, bits).vertices)
+    coarse = api.analyze(attacks.simplify(marked, 0.9))
+    reader = robust.reader_of(key)
+    record = fill_record(key)
+    assert record is not None
+    levels = robust.refinement_levels(coarse, key)
+    assert levels > 0
+    u = robust.stored_pose(key).coordinates(coarse.mesh.vertices)
+    split = coarse.refined(levels)
+    on_split = poses.filled(split.apply(u), split.faces, reader.cells)
+    on_vertices = poses.filled(u, c_order(coarse.mesh.faces), reader.cells)
+    monkeypatch.setattr(poses, "FILL_GATE", 0.99)
+    assert on_split[0] < 0.99 * record[0] and on_split[1] < 0.99 * record[1]
+    assert on_vertices[0] >= 0.99 * record[0]
+    names = [name for name, *_ in robust.pose_hypotheses(coarse, key, reader)]
+    assert names[:1] == ["in-place"]
+    score = api.detect(coarse, key, {"owner": bits})["owner"]
+    assert score.false_alarm_probability < 1e-6

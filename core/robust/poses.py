@@ -56,10 +56,14 @@ def pose_hypotheses(
       in the cells the original filled, in a wrong one only where a flipped surface crosses them;
     * with ``reader`` and a key that recorded how its original filled the table, a hypothesis
       that fills it less than ``FILL_GATE`` as well by both of :func:`cells.filled`'s measures
-      (a cropped copy keeps the fraction, a copy in a larger scene the area); for a suspect much
-      coarser than its original, taken on the split faces the pose is read on
-      (:func:`samples`): a coarse mesh's vertex weights sit on its few vertices, away from cells
-      its large faces cross (bench/robustness/WANG_MISSES.md).
+      (a cropped copy keeps the fraction, a copy in a larger scene the area), measured on the
+      suspect's vertices and, for a suspect much coarser than its original, also on the split
+      faces the pose is read on (:func:`samples`): the pose is read if either measure passes.
+      Each falls short for a correct pose in its own way: a coarse mesh's vertex weights sit on
+      its few vertices, away from cells its large flat faces cross (bench/robustness/
+      WANG_MISSES.md); split faces are chords that leave a curved surface's cells when the
+      cells are about as small as the faces, e.g. a 1024-bit key after 70-90 % simplification
+      (bench/paper/FILL_GATE.md). Neither is a probability: :func:`pose_count` is unchanged.
     """
     key = read_key(key)
     V = analysis.mesh.vertices
@@ -79,6 +83,18 @@ def pose_hypotheses(
     faces = c_order(analysis.mesh.faces)
     record = fill_record(key) if reader is not None else None
 
+    def passes(measured: tuple[float, float]) -> bool:
+        assert record is not None
+        return measured[0] >= FILL_GATE * record[0] or measured[1] >= FILL_GATE * record[1]
+
+    def fills_split(u: np.ndarray, signs: np.ndarray | None, levels: int) -> bool:
+        assert reader is not None
+        cells = reader.cells if signs is None else reader.cells.flipped(signs)
+        split = analysis.refined(levels)  # the split faces the pose is read on (samples())
+        u = (analysis.refined_own(levels)[0] if u is analysis.own_coordinates
+             else split.apply(u))  # fmt: skip
+        return passes(filled(u, split.faces, cells))
+
     def fills(
         u: np.ndarray,
         signs: np.ndarray | None = None,
@@ -89,16 +105,11 @@ def pose_hypotheses(
         if record is None or reader is None:
             return True
         cells = reader.cells if signs is None else reader.cells.flipped(signs)
-        if levels > 0:  # on the split faces the pose is read on (samples())
-            split = analysis.refined(levels)
-            u = (analysis.refined_own(levels)[0] if u is analysis.own_coordinates
-                 else split.apply(u))  # fmt: skip
-            area, fraction = filled(u, split.faces, cells)
-        else:
-            if weights is None and face_area is not None:
-                weights = kernels.vertex_areas(faces, face_area, len(u))
-            area, fraction = filled(u, faces, cells, weights)
-        return area >= FILL_GATE * record[0] or fraction >= FILL_GATE * record[1]
+        if weights is None and face_area is not None:
+            weights = kernels.vertex_areas(faces, face_area, len(u))
+        if passes(filled(u, faces, cells, weights)):  # on the suspect's own vertices
+            return True
+        return levels > 0 and fills_split(u, signs, levels)
 
     def levels_of(area: np.ndarray) -> int:
         return refinement_levels(analysis, key, area) if record is not None else 0
@@ -122,17 +133,17 @@ def pose_hypotheses(
                     u, faces, reader.cells.flipped(s), analysis.weights, analysis.own_vertex_area
                 )
                 area.append(a)
-                gates.append(g_area >= FILL_GATE * record[0]
-                             or g_fraction >= FILL_GATE * record[1])  # fmt: skip
+                gates.append(passes((g_area, g_fraction)))
         order = np.argsort(area)[::-1]
         keep = [i for i in order if area[i] >= FLIP_KEEP * area[order[0]]]
         flips, gates = [flips[i] for i in keep], [gates[i] for i in keep]
     own_levels = levels_of(analysis.own_sample_area) if flips else 0
     for signs, gate in zip(flips, gates, strict=True):
         if fresh(own.frame.T * signs, np.zeros(3)) and (
-            gate
-            if gate is not None and own_levels == 0
-            else fills(analysis.own_coordinates, signs, analysis.own_vertex_area, None, own_levels)
+            fills(analysis.own_coordinates, signs, analysis.own_vertex_area, None, own_levels)
+            if gate is None
+            else gate or (own_levels > 0 and fills_split(analysis.own_coordinates, signs,
+                                                         own_levels))  # fmt: skip
         ):
             name = "own" + "".join("+" if s > 0 else "-" for s in signs)
             yield name, analysis.own_coordinates, analysis.own_sample_area, signs
