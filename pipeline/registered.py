@@ -116,6 +116,7 @@ def readings(
     found_on = dict.fromkeys(alignments, features)  # the features each alignment was found on
     alignments = also_smoothed(registration.register, reference, suspect_mesh, features,
                                alignments, found_on)  # fmt: skip
+    parts_tried = not alignments
     if not alignments:
         for piece in part_features(suspect_mesh, features):
             alignments = registration.register(reference, piece, max_alignments=REGISTERED)
@@ -131,9 +132,16 @@ def readings(
     yield from _analysed(asset_id, suspect_mesh, reference, direct, 0)
     if not direct or len(direct) >= MAX_ALIGNMENTS:
         return
-    turns = turned(reference, alignments, found_on)
+    alone = [] if parts_tried else apart(reference, suspect_mesh, features, found_on)
+    done = direct
+    if alone:
+        done = poses(reference, alignments, alone)
+        yield from _analysed(asset_id, suspect_mesh, reference, done[len(direct):], len(direct))
+        if len(done) >= MAX_ALIGNMENTS:
+            return
+    turns = alone + turned(reference, alignments + alone, found_on)
     more = poses(reference, alignments, turns)
-    yield from _analysed(asset_id, suspect_mesh, reference, more[len(direct):], len(direct))
+    yield from _analysed(asset_id, suspect_mesh, reference, more[len(done):], len(done))
     if len(more) >= MAX_ALIGNMENTS:
         return
     again = poses(reference, alignments,
@@ -268,7 +276,8 @@ def part_features(
     alone, and its keypoints repeat less. Faces count as well as area because a finely
     tessellated model can be a small part of a scene's area beside a coarse ground slab and its
     props (two identical boxes are one prop described once): bench/leaks/SCENE_CROPS.md.
-    Described once per scan (kept with ``features``); [] otherwise."""
+    Described once per scan (kept with ``features``); [] otherwise, and for a suspect of one
+    component (it would be described again as it was)."""
     if features in _PARTS:
         return _PARTS[features]
     from meshmark.core import registration
@@ -278,6 +287,9 @@ def part_features(
     out: list[registration.SuspectFeatures] = []
     if len(features.sample.points) >= MAX_DENSE:
         label = face_components(mesh)
+        if label.max(initial=0) == 0:  # one component: described alone it is the whole again
+            _PARTS[features] = out
+            return out
         area = np.bincount(label, weights=face_areas(mesh))
         count = np.bincount(label)
         share = np.maximum(area / area.sum(), count / count.sum())
@@ -300,6 +312,29 @@ def part_features(
                 log.info("component %d of the suspect has no registration features: %s", c, exc)
     _PARTS[features] = out
     return out
+
+
+def apart(
+    reference: registration.Reference,
+    mesh: Mesh,
+    features: registration.SuspectFeatures,
+    found_on: dict[registration.Alignment, registration.SuspectFeatures],
+) -> list[registration.Alignment]:
+    """What the registration finds on each of a capped scene's parts described alone
+    (:func:`part_features`), asked only when the whole scene registered but no reading named an
+    owner (``found_on`` records the part each was found on): on the whole scene a flat-faced
+    crop's keypoints are outnumbered by the slab's and the boxes', RANSAC's best hypotheses lay
+    the crop's planes on theirs (alignments explaining a tenth of the scene), and the crop
+    described alone registers (bench/leaks/CAD_S11.md). A suspect that registers nowhere, or
+    whose parts were already registered alone, costs nothing more."""
+    from meshmark.core import registration
+
+    out: list[registration.Alignment] = []
+    for piece in part_features(mesh, features):
+        found = registration.register(reference, piece, max_alignments=REGISTERED)
+        found_on.update(dict.fromkeys(found, piece))
+        out += found
+    return sorted(out, key=lambda a: -a.coverage)
 
 
 def polished(
