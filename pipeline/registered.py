@@ -133,6 +133,7 @@ def readings(
     if not direct or len(direct) >= MAX_ALIGNMENTS:
         return
     alone = [] if parts_tried else apart(reference, suspect_mesh, features, found_on)
+    alone += stretched(reference, features, alignments, found_on)
     done = direct
     if alone:
         done = poses(reference, alignments, alone)
@@ -335,6 +336,29 @@ def apart(
         found_on.update(dict.fromkeys(found, piece))
         out += found
     return sorted(out, key=lambda a: -a.coverage)
+
+
+def stretched(
+    reference: registration.Reference,
+    features: registration.SuspectFeatures,
+    alignments: list[registration.Alignment],
+    found_on: dict[registration.Alignment, registration.SuspectFeatures],
+) -> list[registration.Alignment]:
+    """The axis-scaled alignments refined from rotations of the whitened suspect
+    (``align._whitened_starts``), asked only when the whole suspect registered with similarity
+    alignments alone and no reading named an owner: the registration tries those rotations
+    only when nothing else registers, and a copy stretched along its axes and simplified can fit
+    part of the original with a wrong similarity (a box's face on another face), which then
+    hides the right stretched fit (bench/leaks/CAD_S11.md). A suspect that registers nowhere,
+    or already with an axis-scaled alignment, costs nothing more."""
+    from meshmark.core.registration import align
+
+    whole = [a for a in alignments if found_on[a] is features]
+    if features.affine is None or not whole or any(a.model == "axes" for a in whole):
+        return []
+    found = align.refined(reference, features, align._whitened_starts(reference, features))
+    found_on.update(dict.fromkeys(found, features))
+    return sorted(found, key=lambda a: -a.coverage)
 
 
 def polished(
