@@ -68,3 +68,33 @@ def test_a_capped_suspect_of_one_component_is_not_described_again(monkeypatch) -
     features = describe_suspect(blob)
     monkeypatch.setattr(sampling, "MAX_DENSE", len(features.sample.points))  # as if capped
     assert registered.part_features(blob, features) == []
+
+
+def test_a_stretched_copy_fit_by_a_wrong_similarity_is_also_tried_stretched(monkeypatch) -> None:
+    """A copy scaled along its axes that registered only with a wrong similarity (a simplified
+    box's face on another face): the whitened rotations are refined too before the scan gives
+    up on the asset (``registered.stretched``), and one of the readings is the true pose."""
+    from meshmark.testing.leak_attacks import make_leak, registration_error
+
+    original = shapes.blob(4, seed=3)
+    reference = build_reference(original)
+    leak = make_leak(original, "e", 0)
+    features = describe_suspect(leak.mesh)
+    real_part = registration.registered_part
+    wrong = np.eye(4)
+    wrong[:3, 3] = [5.0, 0.0, 0.0]  # about 3 of the original's radii off
+
+    def register(ref, suspect, **kw):  # the whole copy fits only a wrong similarity
+        return [Alignment(wrong, overlap=0.1, rmse=0.001, coverage=0.3)]
+
+    read: list[np.ndarray] = []
+
+    def registered_part(mesh, ref, alignment, **kw):
+        read.append(np.asarray(alignment.matrix))
+        return real_part(mesh, ref, alignment, **kw)
+
+    monkeypatch.setattr(registration, "register", register)
+    monkeypatch.setattr(registration, "registered_part", registered_part)
+    found = registered.hypotheses("a", reference.to_bytes(), leak.mesh, features)
+    assert 0 < len(found) <= registered.MAX_ALIGNMENTS
+    assert min(registration_error(M, leak, original) for M in read) < 2e-3

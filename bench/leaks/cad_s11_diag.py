@@ -13,7 +13,6 @@ over the reference's points of the found map's image against the true map's, in 
 from __future__ import annotations
 
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -77,8 +76,8 @@ def err(reference, A, T):
 def scan_file(path, *, settings, repo):
     from meshmark.core import registration
     from meshmark.core.mesh import Mesh
-    from meshmark.pipeline import registered, shortlist
     from meshmark.core.registration import align
+    from meshmark.pipeline import registered, shortlist
 
     M = STATE["sims"][-1][1]
     if len(STATE["sims"]) > 1 and STATE["sims"][-2][0] == "axes":  # axis scaling, then the sim
@@ -113,7 +112,8 @@ def scan_file(path, *, settings, repo):
             e = min(err(reference, s @ a.matrix, T) for s in [np.eye(4), *S])
             print(f"   {name}: err {e:.4f} ov {a.overlap:.2f} cov {a.coverage:.2f} "
                   f"rmse {a.rmse:.4f} {a.model}")
-    print("   views:", [len(v.keypoints) for v in features.views], "sample", len(features.sample.points))
+    print("   views:", [len(v.keypoints) for v in features.views],
+          "sample", len(features.sample.points))
     found = registration.register(reference, features, max_alignments=registered.REGISTERED)
     show("whole", found)
     if registered.wants_smoothed(mesh, features, found):
@@ -125,7 +125,10 @@ def scan_file(path, *, settings, repo):
     found_on = dict.fromkeys(found, features)
     show("turned", registered.turned(reference, found, found_on))
     show("polished", registered.polished(reference, mesh, found, found_on, features))
-    show("in_place", align.register_in_place(reference, features, max_alignments=3) if not found else [])
+    show("whitened rotations",
+         align.refined(reference, features, align._whitened_starts(reference, features)))
+    if not found:
+        show("in_place", align.register_in_place(reference, features, max_alignments=3))
     # the asset's component alone (the truth says which faces lie on the original)
     part = registration.registered_part(mesh, reference, registration.Alignment(T, 1, 0, 1))
     if part is not None:
