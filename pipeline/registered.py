@@ -14,9 +14,11 @@ a box registers as well upside down, and the key's cells sit in one pose only): 
 vertices moved into the original's frame, the faces the original does not explain dropped (the
 rest of a scene, which would only add noise to the key's cells;
 :func:`meshmark.core.registration.registered_part`), read in the key's stored pose
-(``robust.detect(..., in_original_frame=True)``). When none of those names an owner, each
-alignment's part is also turned onto itself (a nearly symmetric crop registers turned over:
-:func:`turned`) and read. Every hypothesis is one test in the false-alarm correction,
+(``robust.detect(..., in_original_frame=True)``). When none of those names an owner, a
+scene's parts are registered alone even though the whole registered (:func:`apart`), a suspect
+that fit only similarities is also tried stretched (:func:`stretched`), each alignment's part is
+turned onto itself (a nearly symmetric crop registers turned over: :func:`turned`), and all of
+those are read. Every hypothesis is one test in the false-alarm correction,
 ``MAX_ALIGNMENTS`` planned per asset whatever is found and read; an asset where no alignment is
 found gives none.
 """
