@@ -44,6 +44,7 @@ tail still applies unchanged.
 from __future__ import annotations
 
 import base64
+import functools
 from collections.abc import Callable
 
 import numpy as np
@@ -76,6 +77,9 @@ TREND_GAIN = 0.5  # and explain at least half the spread (see cell_llr)
 # The fits are compared at each one's best spread: the log-likelihood's largest over sigma^2
 # times these (the fitted sigma^2 weights the inliers only; see _profile_log_likelihood)
 PROFILE_GRID = 2.0 ** np.arange(-2.0, 4.01, 0.5)
+_GRID_COLUMN = PROFILE_GRID[:, None]
+# np.sum of a 1-d array without its wrapper: the same reduction (pairwise), the same value
+_SUM = np.add.reduce
 Z_SCALE = 0.5  # z = LLR / 2: the clip of statistics.SOFT_WEIGHT_CLIP then sits at P(error) ~ 0.2 %
 # The mixture's constant logs, made once (the same numpy scalars the expressions gave)
 _LOG_HALF = np.log(0.5)
@@ -203,6 +207,46 @@ def trend_llr(
     likelihood than BIC's penalty. Smoothing the suspect smooths the mark a little too (a fifth
     of it in 1024-bit cells), so a trend fitted to an unsmoothed copy's noise would take some of
     the mark with it: hence both conditions. The second value: whether the trend was kept."""
+    llr, kept = _trend_llr(S, W, S0, dither, params, usable, trend, _untrended(
+        S, W, S0, dither, params, usable))  # fmt: skip
+    assert llr is not None
+    return llr, kept
+
+
+def _trend_llr(
+    S, W, S0, dither, params: dict, usable: np.ndarray,
+    trend: Callable[[], np.ndarray] | None, base: tuple | None, rejected: bool = True,
+) -> tuple[np.ndarray | None, bool]:
+    """:func:`trend_llr` from ``base`` (:func:`_untrended` of the same cells); without
+    ``rejected``, (None, False) where the trend is not kept (the llr is then not computed).
+    Each likelihood is computed only where its comparison is reached (``and`` stops at the
+    first failed condition, so the verdicts are those of computing them all)."""
+    out = np.zeros(len(S))
+    if base is None:
+        return out, False
+    x, half, area, floor, sigma2, loglik = base
+    kept = False
+    if trend is not None and TREND_GAIN * sigma2 >= floor:  # else no fit could explain enough
+        b = np.asarray(trend(), np.float64)[usable]
+        if np.any(b != 0):
+            alpha, sigma2_t, loglik_t = _trend_fit(x, half, area, floor, b)
+            penalty = TREND_PENALTY * np.log(len(x))
+            if alpha > 0 and sigma2_t <= TREND_GAIN * sigma2 and loglik_t() - penalty > loglik():
+                x, sigma2, kept = x - alpha * b, sigma2_t, True
+    if not (kept or rejected):
+        return None, False
+    l0, l1, lo = _log_densities(x, half, sigma2 / area)
+    llr = np.logaddexp(l1, lo) - np.logaddexp(l0, lo)
+    out[usable] = np.clip(llr, -CELL_CLIP, CELL_CLIP)
+    return out, kept
+
+
+def _untrended(S, W, S0, dither, params: dict, usable: np.ndarray) -> tuple | None:
+    """(x, half, area, floor, sigma^2, log-likelihood as a callable) of the cells read before
+    any smoothing trend: the untrended fit, with the stored noise bias's multiple where kept
+    (see :func:`trend_llr`); None where no cell is usable. Kept (:data:`_LAST_UNTRENDED`) for
+    :func:`trend_soft_bits`, which reads the same cells again with another trend."""
+    global _LAST_UNTRENDED
     step = float(params["qim_step"])
     t0, t1 = hypotheses(S0, dither, step, float(params.get("compensation", 1.0)),
                         modulation_of(params))  # fmt: skip
@@ -210,28 +254,54 @@ def trend_llr(
     half = 0.5 * (t1 - t0)[usable]
     reference = float(params["reference_cell_area"])
     area = np.minimum(W[usable], reference) / reference  # 1 / relative variance
-    out = np.zeros(len(S))
-    if len(x) == 0:
-        return out, False
-    floor = (SIGMA_FLOOR * step) ** 2
-    sigma2, loglik = _fit(x, half, area, floor)
-    bias = stored_bias(params)  # the noise's mean shift (schema 5), its multiple fitted
-    if bias is not None and sigma2 >= (BIAS_MIN_SIGMA * step) ** 2 and np.any(bias[usable] != 0):
-        alpha, sigma2_b, loglik_b = _fit_trend(x, half, area, floor, bias[usable])
-        if alpha > 0 and loglik_b - TREND_PENALTY * np.log(len(x)) > loglik:
-            x, sigma2, loglik = x - alpha * bias[usable], sigma2_b, loglik_b
-    kept = False
-    if trend is not None and TREND_GAIN * sigma2 >= floor:  # else no fit could explain enough
-        b = np.asarray(trend(), np.float64)[usable]
-        if np.any(b != 0):
-            alpha, sigma2_t, loglik_t = _fit_trend(x, half, area, floor, b)
-            penalty = TREND_PENALTY * np.log(len(x))
-            if alpha > 0 and sigma2_t <= TREND_GAIN * sigma2 and loglik_t - penalty > loglik:
-                x, sigma2, kept = x - alpha * b, sigma2_t, True
-    l0, l1, lo = _log_densities(x, half, sigma2 / area)
-    llr = np.logaddexp(l1, lo) - np.logaddexp(l0, lo)
-    out[usable] = np.clip(llr, -CELL_CLIP, CELL_CLIP)
-    return out, kept
+    base = None
+    if len(x):
+        floor = (SIGMA_FLOOR * step) ** 2
+        sigma2 = _fit(x, half, area, floor, likelihood=False)[0]
+        loglik = _lazy(functools.partial(_profile_log_likelihood, x, half, sigma2 / area))
+        bias = stored_bias(params)  # the noise's mean shift (schema 5), its multiple fitted
+        if (bias is not None and sigma2 >= (BIAS_MIN_SIGMA * step) ** 2
+                and np.any(bias[usable] != 0)):  # fmt: skip
+            alpha, sigma2_b, loglik_b = _trend_fit(x, half, area, floor, bias[usable])
+            if alpha > 0 and loglik_b() - TREND_PENALTY * np.log(len(x)) > loglik():
+                x, sigma2, loglik = x - alpha * bias[usable], sigma2_b, loglik_b
+        base = (x, half, area, floor, sigma2, loglik)
+    _LAST_UNTRENDED = (_inputs(S, W, S0, dither, params, usable), base)
+    return base
+
+
+# (inputs, base) of the last _untrended: the ordinary reading of a pose, which its
+# Taubin-trend reading (trend_soft_bits) follows on the same cells
+_LAST_UNTRENDED: tuple | None = None
+
+
+def _inputs(S, W, S0, dither, params: dict, usable: np.ndarray) -> tuple:
+    """What :func:`_untrended` reads: its arrays (copied: compared by value, so a caller's
+    later change of them cannot pass for the same cells) and the key's values it uses."""
+    return (np.array(S), np.array(W), np.array(S0), np.array(dither), np.array(usable),
+            params["qim_step"], params.get("compensation", 1.0), modulation_of(params),
+            params["reference_cell_area"], params.get(BIAS_FIELD))  # fmt: skip
+
+
+def _same_inputs(made: tuple, S, W, S0, dither, params: dict, usable: np.ndarray) -> bool:
+    """Whether :func:`_untrended`'s inputs ``made`` are these (every array equal, element for
+    element; NaN never is, so such cells are fitted again)."""
+    arrays = (S, W, S0, dither, usable)
+    return all(np.array_equal(a, b) for a, b in zip(made[:5], arrays, strict=True)) and made[
+        5:] == (params["qim_step"], params.get("compensation", 1.0), modulation_of(params),
+                params["reference_cell_area"], params.get(BIAS_FIELD))  # fmt: skip
+
+
+def _lazy(make: Callable[[], float]) -> Callable[[], float]:
+    """``make``, called once, at the first call (a likelihood only some comparisons reach)."""
+    done: list[float] = []
+
+    def value() -> float:
+        if not done:
+            done.append(make())
+        return done[0]
+
+    return value
 
 
 def _fit(
@@ -242,47 +312,67 @@ def _fit(
     docstring); without ``likelihood`` the second is nan (not computed: the trend's inner
     fits use sigma^2 alone). ``terms``: :func:`_terms` of ``x``, if the caller has them."""
     terms = _terms(x, half) if terms is None else terms
-    beyond = (terms[3] - half**2) * area  # spread beyond the two hypotheses
-    nearer = (np.abs(x) - np.abs(half)) ** 2 * area  # distance to the nearer one
-    # robust start (medians of chi-square(1): 0.455), then responsibility-weighted means
-    sigma2 = max(median(beyond) / 0.455, median(nearer) / 0.455, floor)
-    for _ in range(rounds):
-        resp = _responsibilities(x, half, sigma2 / area, terms)[2]
-        total = max(float(np.sum(resp)), 1e-12)
-        sigma2 = max(
-            float(np.sum(resp * beyond)) / total, float(np.sum(resp * nearer)) / total, floor
-        )
+    sigma2 = _sigma2(x, half, area, floor, rounds, terms)
     return sigma2, (_profile_log_likelihood(x, half, sigma2 / area, terms) if likelihood
                     else float("nan"))  # fmt: skip
 
 
+def _sigma2(x, half, area, floor: float, rounds: int, terms: tuple[np.ndarray, ...]) -> float:
+    """:func:`_fit`'s sigma^2."""
+    beyond = (terms[3] - half**2) * area  # spread beyond the two hypotheses
+    nearer = (np.abs(x) - np.abs(half)) ** 2 * area  # distance to the nearer one
+    # robust start (medians of chi-square(1): 0.455), then responsibility-weighted means
+    sigma2 = max(median(beyond) / 0.455, median(nearer) / 0.455, floor)
+    t0, t1, to = terms[:3]
+    for _ in range(rounds):  # _responsibilities' inlier probability, as it computes it
+        var = sigma2 / area
+        l0 = _LOG_INLIER - t0 / var
+        l1 = _LOG_INLIER - t1 / var
+        total = np.logaddexp(np.logaddexp(l0, l1) + _LOG_HALF,
+                             _LOG_OUTLIER - to / (OUTLIER_WIDTH**2 * var))  # fmt: skip
+        resp = np.exp(l0 + _LOG_HALF - total) + np.exp(l1 + _LOG_HALF - total)
+        total = max(float(_SUM(resp)), 1e-12)
+        sigma2 = max(float(_SUM(resp * beyond)) / total, float(_SUM(resp * nearer)) / total,
+                     floor)  # fmt: skip
+    return sigma2
+
+
 def _fit_trend(x, half, area, floor: float, b) -> tuple[float, float, float]:
-    """(alpha, sigma^2, log-likelihood) of the mixture for ``x - alpha * b``: ``alpha`` starts
-    from a bisquare-weighted least-squares fit of ``x`` on ``b`` (the mark's +-half and the
-    outlier cells are its noise) and is refined by EM with the mixture's responsibilities.
-    Each ``x - alpha * b`` and its :func:`_terms` are made once, for the fit of that alpha,
-    the next round's responsibilities and (the last) the log-likelihood."""
+    """(alpha, sigma^2, log-likelihood) of the mixture for ``x - alpha * b``
+    (:func:`_trend_fit`, its likelihood computed)."""
+    alpha, sigma2, loglik = _trend_fit(x, half, area, floor, b)
+    return alpha, sigma2, loglik()
+
+
+def _trend_fit(x, half, area, floor: float, b) -> tuple[float, float, Callable[[], float]]:
+    """(alpha, sigma^2, log-likelihood as a callable: computed at its first call) of the mixture
+    for ``x - alpha * b``: ``alpha`` starts from a bisquare-weighted least-squares fit of ``x``
+    on ``b`` (the mark's +-half and the outlier cells are its noise) and is refined by EM with
+    the mixture's responsibilities. Each ``x - alpha * b`` and its :func:`_terms` are made
+    once, for the fit of that alpha, the next round's responsibilities and (the last) the
+    log-likelihood."""
     weight = area.copy()
     alpha = 0.0
     for _ in range(TREND_START_ROUNDS):
-        alpha = float(np.sum(weight * b * x) / max(float(np.sum(weight * b * b)), 1e-300))
+        alpha = float(_SUM(weight * b * x) / max(float(_SUM(weight * b * b)), 1e-300))
         r = x - alpha * b
         scale = 1.4826 * median(np.abs(r - median(r))) + 1e-300
-        weight = area * np.clip(1.0 - (r / (4.685 * scale)) ** 2, 0.0, None) ** 2
-        if not np.any(weight > 0):
+        weight = area * np.maximum(1.0 - (r / (4.685 * scale)) ** 2, 0.0) ** 2
+        if not (weight > 0).any():
             weight = area.copy()
     r = x - alpha * b
     terms = _terms(r, half)
-    sigma2 = _fit(r, half, area, floor, likelihood=False, terms=terms)[0]
+    sigma2 = _sigma2(r, half, area, floor, SIGMA_ROUNDS, terms)
     for _ in range(TREND_ROUNDS):
         p0, p1, inlier = _responsibilities(r, half, sigma2 / area, terms)
         w = area * (inlier + (1.0 - inlier) / OUTLIER_WIDTH**2)
         m = (p1 - p0) * half  # the mark's expected value in each cell
-        alpha = float(np.sum(w * b * (x - m)) / max(float(np.sum(w * b * b)), 1e-300))
+        alpha = float(_SUM(w * b * (x - m)) / max(float(_SUM(w * b * b)), 1e-300))
         r = x - alpha * b
         terms = _terms(r, half)
-        sigma2 = _fit(r, half, area, floor, likelihood=False, terms=terms)[0]
-    return alpha, sigma2, _profile_log_likelihood(r, half, sigma2 / area, terms)
+        sigma2 = _sigma2(r, half, area, floor, SIGMA_ROUNDS, terms)
+    return alpha, sigma2, _lazy(functools.partial(_profile_log_likelihood, r, half,
+                                                  sigma2 / area, terms))  # fmt: skip
 
 
 def median(a: np.ndarray) -> float:
@@ -330,7 +420,13 @@ def _profile_log_likelihood(x, half, var, terms: tuple[np.ndarray, ...] | None =
     so a fit that leaves most cells tight and a few far reads a smaller spread, at which those
     few cost more than the whole fit gains: at that spread a trend explaining 97 % of a smoothed
     copy's spread was rejected (bench/robustness/ANTIPODAL_DEFAULT.md, section 3)."""
-    return max(_log_likelihood(x, half, var * s, terms) for s in PROFILE_GRID)
+    # every grid point in one (grid, cells) pass: the same elementwise values, and each row's
+    # sum the same pairwise sum as _log_likelihood's (tests/test_core_taubin_trend.py)
+    t0, t1, to = (_terms(x, half) if terms is None else terms)[:3]
+    v = _GRID_COLUMN * var
+    total = np.logaddexp(np.logaddexp(_LOG_INLIER - t0 / v, _LOG_INLIER - t1 / v) + _LOG_HALF,
+                         _LOG_OUTLIER - to / (OUTLIER_WIDTH**2 * v))  # fmt: skip
+    return max(float(s) for s in np.sum(total - 0.5 * np.log(2.0 * np.pi * v), axis=1))
 
 
 def _terms(x, half) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -366,11 +462,18 @@ def trend_soft_bits(
     S, W, S0, dither, table_bits, params: dict, n_bits: int, trend: Callable[[], np.ndarray]
 ):
     """:func:`soft_bits` read with ``trend``, or None unless :func:`cell_llr` keeps that trend
-    (the reading would then be the one without it: not a hypothesis of its own)."""
+    (the reading would then be the one without it: not a hypothesis of its own). The untrended
+    fit is the last :func:`cell_llr`'s where that read the same cells with the same key (the
+    pose's ordinary reading, just before), else made again: the same values either way."""
     reference = float(params["reference_cell_area"])
     usable = reference * float(params["min_cell_weight"]) <= W
-    llr, kept = trend_llr(S, W, S0, dither, params, usable, trend)
-    return _soft(llr, usable, table_bits, n_bits) if kept else None
+    last = _LAST_UNTRENDED
+    if last is not None and _same_inputs(last[0], S, W, S0, dither, params, usable):
+        base = last[1]
+    else:
+        base = _untrended(S, W, S0, dither, params, usable)
+    llr, kept = _trend_llr(S, W, S0, dither, params, usable, trend, base, rejected=False)
+    return _soft(llr, usable, table_bits, n_bits) if kept and llr is not None else None
 
 
 def _soft(llr: np.ndarray, usable: np.ndarray, table_bits, n_bits: int):

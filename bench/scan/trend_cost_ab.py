@@ -1,0 +1,92 @@
+"""Same-process CPU A/B of the Taubin-trend reading's cost: ``core/robust/informed.py`` at a
+base revision (``--before``, default ``main``: loaded from git as a module of its own) against
+this checkout's, on the blind key tests of ``blind_cost.py`` (16 shortlisted keys, 4 owners
+each, early stop at 1e-6 as the scan), alternated call by call so the load of a shared machine
+falls on both alike. Only ``reading.informed`` is swapped: the poses, statistics and trends are
+the same code. Prints the median CPU s per suspect and whether every score of every key (each
+MatchScore, every field) is the same before and after, to the bit.
+
+    nice -n 10 python bench/scan/trend_cost_ab.py --work /tmp/blindcost [--rounds 5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import time
+import types
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import blind_cost  # noqa: E402
+
+from meshmark.core.mesh import Mesh  # noqa: E402
+from meshmark.core.robust import informed, reading  # noqa: E402
+from meshmark.testing import attacks  # noqa: E402
+from meshmark.testing.shapes import blob, box, rounded_box  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def module_at(revision: str) -> types.ModuleType:
+    """``core/robust/informed.py`` as it is at ``revision``, as a module of its own."""
+    source = subprocess.run(["git", "-C", str(ROOT), "show", f"{revision}:core/robust/informed.py"],
+                            check=True, capture_output=True, text=True).stdout  # fmt: skip
+    module = types.ModuleType("meshmark.core.robust._informed_before")
+    module.__file__ = f"{revision}:core/robust/informed.py"
+    exec(compile(source, module.__file__, "exec"), module.__dict__)
+    return module
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--work", type=Path, required=True)
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--before", default="main")
+    args = parser.parse_args()
+    before = module_at(args.before)
+    raw_keys, mv, mf = blind_cost.keys(args.work)
+    rb = rounded_box(5, exponent=6.0)
+    marked = Mesh.from_arrays(mv, mf)
+    suspects = {
+        "unrelated blob": blob(5, seed=5001),
+        "unrelated rounded box": rb.with_vertices(rb.vertices * np.array([1.4, 0.8, 1.1])),
+        "unrelated box": box(40, size=(1.5, 0.7, 1.2)),
+        "marked": marked,
+        "marked, Taubin 60": attacks.taubin_smooth(marked, 60),
+        "marked, noise 1 %": attacks.add_noise(marked, 0.01, seed=1),
+    }
+    modules = {"before": before, "after": informed}
+    print(f"{len(raw_keys)} keys, {args.rounds} alternated rounds (+1 warm-up), before = "
+          f"{args.before}")  # fmt: skip
+    print("| suspect | CPU s before | CPU s after | ratio | every score the same |")
+    print("|---|---|---|---|---|")
+    totals = {"before": 0.0, "after": 0.0}
+    for name, mesh in suspects.items():
+        times: dict[str, list[float]] = {"before": [], "after": []}
+        same = True
+        for _ in range(args.rounds + 1):  # the first round warms both: not counted
+            got = {}
+            for which in ("before", "after"):
+                reading.informed = modules[which]
+                t0 = time.process_time()
+                got[which] = blind_cost.blind_stage(mesh, raw_keys, 1e-6)
+                times[which].append(time.process_time() - t0)
+            same = same and got["before"] == got["after"]
+        reading.informed = informed
+        b, a = sorted(times["before"][1:]), sorted(times["after"][1:])
+        mb, ma = b[len(b) // 2], a[len(a) // 2]
+        totals["before"] += mb
+        totals["after"] += ma
+        print(f"| {name} | {mb:.3f} | {ma:.3f} | {ma / mb:.2f} | {'yes' if same else 'NO'} |",
+              flush=True)
+    print(f"| all | {totals['before']:.3f} | {totals['after']:.3f} | "
+          f"{totals['after'] / totals['before']:.2f} | |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
