@@ -2,9 +2,11 @@
 base revision (``--before``, default ``main``: loaded from git as a module of its own) against
 this checkout's, on the blind key tests of ``blind_cost.py`` (16 shortlisted keys, 4 owners
 each, early stop at 1e-6 as the scan), alternated call by call so the load of a shared machine
-falls on both alike. Only ``reading.informed`` is swapped: the poses, statistics and trends are
-the same code. Prints the median CPU s per suspect and whether every score of every key (each
-MatchScore, every field) is the same before and after, to the bit.
+falls on all alike. Only ``reading.informed`` is swapped: the poses, statistics and trends are
+the same code. A third column, "none": the base revision without the Taubin-trend reading
+(``reading.TAUBIN_TREND = False``), so that "before - none" is what the reading cost and
+"after - none" what it costs now. Prints the median CPU s per suspect and whether every score
+of every key (each MatchScore, every field) is the same before and after, to the bit.
 
     nice -n 10 python bench/scan/trend_cost_ab.py --work /tmp/blindcost [--rounds 5]
 """
@@ -59,32 +61,35 @@ def main() -> int:
         "marked, Taubin 60": attacks.taubin_smooth(marked, 60),
         "marked, noise 1 %": attacks.add_noise(marked, 0.01, seed=1),
     }
-    modules = {"before": before, "after": informed}
+    modules = {"none": before, "before": before, "after": informed}
     print(f"{len(raw_keys)} keys, {args.rounds} alternated rounds (+1 warm-up), before = "
           f"{args.before}")  # fmt: skip
-    print("| suspect | CPU s before | CPU s after | ratio | every score the same |")
-    print("|---|---|---|---|---|")
-    totals = {"before": 0.0, "after": 0.0}
+    print("| suspect | CPU s none | before | after | after / before | Taubin reading's share "
+          "before -> after | every score the same |")
+    print("|---|---|---|---|---|---|---|")
+    totals = {"none": 0.0, "before": 0.0, "after": 0.0}
     for name, mesh in suspects.items():
-        times: dict[str, list[float]] = {"before": [], "after": []}
+        times: dict[str, list[float]] = {"none": [], "before": [], "after": []}
         same = True
         for _ in range(args.rounds + 1):  # the first round warms both: not counted
             got = {}
-            for which in ("before", "after"):
+            for which in ("none", "before", "after"):
                 reading.informed = modules[which]
+                reading.TAUBIN_TREND = which != "none"
                 t0 = time.process_time()
                 got[which] = blind_cost.blind_stage(mesh, raw_keys, 1e-6)
                 times[which].append(time.process_time() - t0)
             same = same and got["before"] == got["after"]
-        reading.informed = informed
-        b, a = sorted(times["before"][1:]), sorted(times["after"][1:])
-        mb, ma = b[len(b) // 2], a[len(a) // 2]
-        totals["before"] += mb
-        totals["after"] += ma
-        print(f"| {name} | {mb:.3f} | {ma:.3f} | {ma / mb:.2f} | {'yes' if same else 'NO'} |",
+        reading.informed, reading.TAUBIN_TREND = informed, True
+        mn, mb, ma = (sorted(t[1:])[len(t[1:]) // 2] for t in times.values())
+        for which, value in zip(totals, (mn, mb, ma), strict=True):
+            totals[which] += value
+        print(f"| {name} | {mn:.3f} | {mb:.3f} | {ma:.3f} | {ma / mb:.2f} | "
+              f"{mb / mn - 1:+.0%} -> {ma / mn - 1:+.0%} | {'yes' if same else 'NO'} |",
               flush=True)
-    print(f"| all | {totals['before']:.3f} | {totals['after']:.3f} | "
-          f"{totals['after'] / totals['before']:.2f} | |")
+    mn, mb, ma = totals.values()
+    print(f"| all | {mn:.3f} | {mb:.3f} | {ma:.3f} | {ma / mb:.2f} | "
+          f"{mb / mn - 1:+.0%} -> {ma / mn - 1:+.0%} | |")
     return 0
 
 
