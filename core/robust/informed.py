@@ -354,7 +354,8 @@ def _trend_fit(x, half, area, floor: float, b) -> tuple[float, float, Callable[[
     weight = area.copy()
     alpha = 0.0
     for _ in range(TREND_START_ROUNDS):
-        alpha = float(_SUM(weight * b * x) / max(float(_SUM(weight * b * b)), 1e-300))
+        wb = weight * b  # (weight * b) * x, as the expression weight * b * x computes it
+        alpha = float(_SUM(wb * x) / max(float(_SUM(wb * b)), 1e-300))
         r = x - alpha * b
         scale = 1.4826 * median(np.abs(r - median(r))) + 1e-300
         weight = area * np.maximum(1.0 - (r / (4.685 * scale)) ** 2, 0.0) ** 2
@@ -367,7 +368,8 @@ def _trend_fit(x, half, area, floor: float, b) -> tuple[float, float, Callable[[
         p0, p1, inlier = _responsibilities(r, half, sigma2 / area, terms)
         w = area * (inlier + (1.0 - inlier) / OUTLIER_WIDTH**2)
         m = (p1 - p0) * half  # the mark's expected value in each cell
-        alpha = float(_SUM(w * b * (x - m)) / max(float(_SUM(w * b * b)), 1e-300))
+        wb = w * b
+        alpha = float(_SUM(wb * (x - m)) / max(float(_SUM(wb * b)), 1e-300))
         r = x - alpha * b
         terms = _terms(r, half)
         sigma2 = _sigma2(r, half, area, floor, SIGMA_ROUNDS, terms)
