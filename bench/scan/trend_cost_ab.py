@@ -6,8 +6,9 @@ falls on all alike. Only ``reading.informed`` is swapped: the poses, statistics 
 the same code. A third column, "none": the base revision without the Taubin-trend reading
 (``reading.TAUBIN_TREND = False``), so that "before - none" is what the reading cost and
 "after - none" what it costs now; and, less exposed to the load, the CPU inside the Taubin
-readings themselves (``trend_soft_bits``, its trend's statistics pass included), summed over
-the stage. Prints the medians per suspect and whether every score of every key (each
+readings themselves (``trend_soft_bits``), summed over the stage, and of that the part in
+its trend (``reading.taubin_trend``: the Taubin step where not cached, one statistics pass);
+the rest is the fit. Prints the medians per suspect and whether every score of every key (each
 MatchScore, every field) is the same before and after, to the bit.
 
     nice -n 10 python bench/scan/trend_cost_ab.py --work /tmp/blindcost [--rounds 5]
@@ -45,18 +46,18 @@ def module_at(revision: str) -> types.ModuleType:
     return module
 
 
-def timed(module: types.ModuleType, spent: list[float]) -> None:
-    """Wrap ``module.trend_soft_bits`` to add the CPU s of each call to ``spent[0]``."""
-    inner = module.trend_soft_bits
+def timed(module: types.ModuleType, spent: list[float], name: str = "trend_soft_bits") -> None:
+    """Wrap ``module.<name>`` to add the CPU s of each call to ``spent[0]``."""
+    inner = getattr(module, name)
 
-    def trend_soft_bits(*args):
+    def wrapper(*args, **kwargs):
         t0 = time.process_time()
         try:
-            return inner(*args)
+            return inner(*args, **kwargs)
         finally:
             spent[0] += time.process_time() - t0
 
-    module.trend_soft_bits = trend_soft_bits
+    setattr(module, name, wrapper)
 
 
 def main() -> int:
@@ -78,38 +79,41 @@ def main() -> int:
         "marked, noise 1 %": attacks.add_noise(marked, 0.01, seed=1),
     }
     modules = {"none": before, "before": before, "after": informed}
-    spent = [0.0]
+    spent, trend = [0.0], [0.0]
     timed(before, spent)
     timed(informed, spent)
+    timed(reading, trend, "taubin_trend")
     print(f"{len(raw_keys)} keys, {args.rounds} alternated rounds (+1 warm-up), before = "
           f"{args.before}")  # fmt: skip
     print("| suspect | CPU s none | before | after | after / before | Taubin reading's share "
-          "before -> after | CPU s in Taubin readings before | after | every score the same |")
+          "before -> after | CPU s in Taubin readings before (trend + fit) | after (trend + fit) | "
+          "every score the same |")
     print("|---|---|---|---|---|---|---|---|---|")
     totals = {"none": 0.0, "before": 0.0, "after": 0.0}
     for name, mesh in suspects.items():
         times: dict[str, list[float]] = {"none": [], "before": [], "after": []}
-        inside: dict[str, list[float]] = {"before": [], "after": []}
+        inside: dict[str, list[tuple[float, float]]] = {"before": [], "after": []}
         same = True
         for _ in range(args.rounds + 1):  # the first round warms both: not counted
             got = {}
             for which in ("none", "before", "after"):
                 reading.informed = modules[which]
                 reading.TAUBIN_TREND = which != "none"
-                spent[0] = 0.0
+                spent[0] = trend[0] = 0.0
                 t0 = time.process_time()
                 got[which] = blind_cost.blind_stage(mesh, raw_keys, 1e-6)
                 times[which].append(time.process_time() - t0)
                 if which in inside:
-                    inside[which].append(spent[0])
+                    inside[which].append((spent[0], trend[0]))
             same = same and got["before"] == got["after"]
         reading.informed, reading.TAUBIN_TREND = informed, True
         mn, mb, ma = (sorted(t[1:])[len(t[1:]) // 2] for t in times.values())
-        ib, ia = (sorted(t[1:])[len(t[1:]) // 2] for t in inside.values())
+        ib, ia = (sorted(t[1:])[len(t[1:]) // 2] for t in inside.values())  # by the total
         for which, value in zip(totals, (mn, mb, ma), strict=True):
             totals[which] += value
         print(f"| {name} | {mn:.3f} | {mb:.3f} | {ma:.3f} | {ma / mb:.2f} | "
-              f"{mb / mn - 1:+.0%} -> {ma / mn - 1:+.0%} | {ib:.4f} | {ia:.4f} | "
+              f"{mb / mn - 1:+.0%} -> {ma / mn - 1:+.0%} | {ib[0]:.4f} ({ib[1]:.4f} + "
+              f"{ib[0] - ib[1]:.4f}) | {ia[0]:.4f} ({ia[1]:.4f} + {ia[0] - ia[1]:.4f}) | "
               f"{'yes' if same else 'NO'} |",
               flush=True)
     mn, mb, ma = totals.values()

@@ -423,7 +423,7 @@ def _profile_log_likelihood(x, half, var, terms: tuple[np.ndarray, ...] | None =
     few cost more than the whole fit gains: at that spread a trend explaining 97 % of a smoothed
     copy's spread was rejected (bench/robustness/ANTIPODAL_DEFAULT.md, section 3)."""
     # every grid point in one (grid, cells) pass: the same elementwise values, and each row's
-    # sum the same pairwise sum as _log_likelihood's (tests/test_core_taubin_trend.py)
+    # sum the same pairwise sum as _log_likelihood's (tests/test_blind_cost.py: bit for bit)
     t0, t1, to = (_terms(x, half) if terms is None else terms)[:3]
     v = _GRID_COLUMN * var
     total = np.logaddexp(np.logaddexp(_LOG_INLIER - t0 / v, _LOG_INLIER - t1 / v) + _LOG_HALF,
