@@ -76,7 +76,7 @@ MIN_N_BITS, MAX_N_BITS = 8, 4096
 # core.robust.informed's MODULATIONS and DEFAULT, spelled out so that loading the settings does
 # not import the robust profile (tests/test_config.py checks they agree)
 MODULATIONS = ("qim", "antipodal")
-DEFAULT_MODULATION = "qim"
+DEFAULT_MODULATION = "antipodal"
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,7 @@ from meshmark.core import api
 from meshmark.core.hashing import owner_codeword
 from meshmark.core.keys import AssetKey
 from meshmark.core.mesh import Mesh
+from meshmark.core.robust import informed
 from meshmark.plugins.cleaning import weld_and_clean
 from meshmark.testing.shapes import blob
 
@@ -52,6 +53,8 @@ def innocent_probabilities() -> dict[str, np.ndarray]:
     original = blob(subdivisions=4)
     original_analysis = analysis_of(original)
     key = api.create_key(original_analysis)
+    # the draws are of the default key generation (antipodal since session 11)
+    assert informed.modulation_of(key.params) == informed.DEFAULT == informed.ANTIPODAL
     marked_vertices = api.embed(
         original_analysis, key, owner_codeword(key.secret, "alice", key.n_bits)
     ).vertices

@@ -45,11 +45,10 @@ def test_an_antipodal_key_is_schema_5_and_a_qim_key_is_as_before(marked) -> None
     assert informed.stored_bias(key.params).shape == informed.original_offsets(key.params).shape
     assert robust.read_key(key) is key
     assert AssetKey.from_bytes(key.to_bytes()) == key
-    qim = api.create_key(analysis, 64, secret=bytes(range(32)))
+    assert api.create_key(analysis, 64, secret=bytes(range(32))) == key  # the default
+    qim = api.create_key(analysis, 64, secret=bytes(range(32)), params={"modulation": "qim"})
     assert "modulation" not in qim.params and informed.BIAS_FIELD not in qim.params
-    assert qim.params["schema"] == 4
-    asked = api.create_key(analysis, 64, secret=bytes(range(32)), params={"modulation": "qim"})
-    assert asked == qim  # asking for QIM gives the key the default gave
+    assert qim.params["schema"] == 4  # as every QIM key of the normal layout before
     newer = AssetKey(key.secret, key.profile, key.n_bits, {**key.params, "schema": 6})
     with pytest.raises(MeshmarkError, match="schema"):
         robust.read_key(newer)

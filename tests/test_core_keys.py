@@ -61,13 +61,17 @@ def test_the_fixture_predates_the_schema_number(fixture):
 def test_a_new_key_carries_the_current_schema_and_every_field(fixture):
     _, original, _, _ = fixture
     key = api.create_key(api.analyze(original), 32, secret=b"s" * 32, target_snr_db=55.0)
-    # the default displacement layout is not the window's: schema 4 (core/robust/layout.py)
-    assert key.params["schema"] == DISPLACEMENT_SCHEMA
-    assert key.params["displacement"] == "normal"
+    # the default modulation is antipodal: schema 5 (core/robust/informed.py)
+    assert key.params["schema"] == MODULATION_SCHEMA
+    assert key.params["displacement"] == "normal" and key.params["modulation"] == "antipodal"
     assert robust.read_key(key) is key
     assert {"compensation", "sample_scale", "filled_area", "filled_fraction",
-            "cell_offsets"} <= set(key.params)  # fmt: skip
+            "cell_offsets", "noise_bias"} <= set(key.params)  # fmt: skip
     assert AssetKey.from_bytes(key.to_bytes()) == key
+    # a QIM key, asked for, is schema 4's (the default normal displacement layout)
+    qim = api.create_key(api.analyze(original), 32, secret=b"s" * 32, target_snr_db=55.0,
+                         params={"modulation": "qim"})  # fmt: skip
+    assert qim.params["schema"] == DISPLACEMENT_SCHEMA and "modulation" not in qim.params
 
 
 @pytest.mark.parametrize("generation", list(GENERATIONS))

@@ -53,7 +53,7 @@ MODULATION_FIELD = "modulation"  # key field: how a cell's bit moves it (absent:
 QIM = "qim"  # t_b: the nearest point of bit b's coset (every key before the field)
 ANTIPODAL = "antipodal"  # t_b = S0 +- step / 4, the sign keyed per cell (schema 5)
 MODULATIONS = (QIM, ANTIPODAL)
-DEFAULT = QIM  # what create_key writes unless asked (bench/robustness/NOISE2.md)
+DEFAULT = ANTIPODAL  # what create_key writes unless asked (bench/robustness/ANTIPODAL_DEFAULT.md)
 MODULATION_SCHEMA = 5  # params["schema"] of an antipodal key
 BIAS_FIELD = "noise_bias"  # key field (schema 5): float32 per table cell, base64 (noise_bias)
 BIAS_LEVEL = 0.015  # the bias is measured under Gaussian noise of this uniform level's variance

@@ -21,7 +21,7 @@ Key generations (``params["schema"]``; docs/DESIGN.md, "Key schema"):
 * schema 5: schema 4's fields and ``modulation: antipodal`` (:mod:`meshmark.core.robust.informed`:
   each cell moved by a quarter step either way of the original's offset instead of to a QIM
   coset) and ``noise_bias`` (each cell's mean shift under noise, for the reader to fit); new
-  keys' default since session 10 (bench/robustness/ANTIPODAL_DEFAULT.md). A QIM key, asked for
+  keys' default since session 11 (bench/robustness/ANTIPODAL_DEFAULT.md). A QIM key, asked for
   with ``params={"modulation": "qim"}``, is schema 3 or 4 as before.
 """
 
