@@ -1,5 +1,6 @@
 """The default profile: keyed lattice cells in a canonical pose, each cell's surface offset along
-its normal on a QIM lattice.
+its normal moved a quarter step either way of the original's (antipodal keys, new keys' default)
+or onto a QIM lattice (keys asked for with ``modulation = "qim"``, and every key before schema 5).
 
 What it keeps from the paper: a keyed assignment of carriers to bits, many carriers voting per bit,
 blind extraction with a key whose synchronisation data is computed from the original (the paper's K;
@@ -13,8 +14,8 @@ recorded in docs/DESIGN.md (the paper's own two-plane relation is the ``paper`` 
   bits round robin in a keyed order (the cell table, part of the key: :mod:`.key`).
 * **A cell's statistic is a surface integral**: the offset of the cell's surface patch along the
   patch normal the original had (:mod:`.cells`).
-* **Quantisation index modulation** of each cell's statistic with a keyed dither, at a step fixed
-  per asset from the target SNR (:mod:`.embedding`).
+* **Antipodal or quantisation index modulation** of each cell's statistic with a keyed dither, at
+  a step fixed per asset from the target SNR (:mod:`.embedding`, :mod:`.informed`).
 * **Several poses are tried at extraction**, each a hypothesis counted in the Bonferroni
   correction (:mod:`.poses`, :mod:`.reading`).
 * **Every owner is also scored as one of 2-4 colluders** who averaged their copies, the others'

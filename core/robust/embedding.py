@@ -2,9 +2,11 @@
 codeword, the calibration of the QIM step on the original, and the profile's ``create_key`` and
 ``embed``.
 
-Quantisation index modulation of each cell's statistic with a keyed dither: every vertex moves
-along its cell's normal by the cell's shift times its window, the shifts found by a few
-fixed-point steps that read the cells as the detector will. The step is fixed per asset, from the
+Quantisation index modulation of each cell's statistic with a keyed dither (an antipodal key, new
+keys' default, moves the cell a quarter step either way of the original's offset instead, the
+sign keyed: :mod:`.informed`): every vertex moves along its cell's normal by the cell's shift
+times its window, the shifts found by a few fixed-point steps that read the cells as the
+detector will. The step is fixed per asset, from the
 target SNR, in the key (docs/DESIGN.md, "QIM and its calibration").
 """
 
