@@ -82,7 +82,9 @@ def test_a_coarse_copy_fills_its_table_as_measured_on_the_faces_it_is_read_on(mo
 
     mesh = rounded_box()
     analysis = api.analyze(mesh)
-    key = api.create_key(analysis, 64, secret=b"r" * 32)
+    # a QIM key: its copy simplifies to one whose vertex measure falls short (0.90 of the record;
+    # the antipodal default's copy of this box to one that does not, 1.04, and is named as well)
+    key = api.create_key(analysis, 64, secret=b"r" * 32, params={"modulation": "qim"})
     bits = prf_bits(b"o" * 32, "owner", 64)
     marked = mesh.with_vertices(api.embed(analysis, key, bits).vertices)
     coarse = api.analyze(attacks.simplify(marked, 0.9))
