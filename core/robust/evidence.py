@@ -9,9 +9,9 @@ import numpy as np
 from meshmark.core import kernels
 from meshmark.core.keys import AssetKey
 from meshmark.core.profile import Analysis
-from meshmark.core.robust import informed
+from meshmark.core.robust import informed, quantisation
 from meshmark.core.robust.analysis import c_order, own, sample_area
-from meshmark.core.robust.cells import reader_of, statistics
+from meshmark.core.robust.cells import reader_of
 from meshmark.core.robust.collusion import (
     DEFAULT_COLLUDERS,
     hypothesis_factor,
@@ -27,6 +27,7 @@ from meshmark.core.robust.poses import (
 )
 from meshmark.core.robust.reading import (
     SOFT_SCALE,
+    pose_statistics,
     read_pose_hypotheses,
     smoothing_trend,
     taubin_trend,
@@ -105,11 +106,12 @@ def read_cells(
     index = owners.index(owner)
     best = None
     least = np.inf
+    grid = quantisation.analysis_grid(mine)
     hypotheses = (original_frame_hypothesis(mine, key) if in_original_frame
                   else pose_hypotheses(mine, key, reader))  # fmt: skip
     for name, u, area, signs in hypotheses:
         su, split_faces, sarea = samples(mine, key, u, faces, area)
-        soft, band = read_pose_hypotheses(su, split_faces, key, reader, sarea, signs)
+        soft, band = read_pose_hypotheses(su, split_faces, key, reader, sarea, signs, grid=grid)
         readings = [(soft, ordinary, False)]
         for soft, count, taubin in readings:  # the ordinary reading, then (as detect) the trend's
             scores = owner_scores(soft, expected, owners, count, colluders)
@@ -134,7 +136,8 @@ def read_cells(
     cells = reader.cells if signs is None else reader.cells.flipped(signs)
     su = np.ascontiguousarray(su, np.float64)
     sarea = sample_area(su, split_faces) if sarea is None else sarea
-    W, S = statistics(su, split_faces, sarea, cells)  # as read_pose reads them
+    W, S, extra = pose_statistics(su, split_faces, sarea, cells, grid,
+                                  reader.offsets is not None)  # as read_pose reads them
     reference = float(key.params["reference_cell_area"])
     reliability = np.clip(W / reference, 0.0, 1.0)
     reliability[reference * key.params["min_cell_weight"] > W] = 0.0
@@ -144,7 +147,7 @@ def read_cells(
             return (taubin_trend if taubin else smoothing_trend)(su, split_faces, cells, S)
 
         contribution = informed.Z_SCALE * informed.cell_llr(
-            S, W, reader.offsets, reader.dither, key.params, usable, trend
+            S, W, reader.offsets, reader.dither, key.params, usable, trend, extra
         )
         vote = SOFT_SCALE * np.tanh(contribution)  # tanh(LLR / 2): the cell's expected +-1
     else:

@@ -176,10 +176,46 @@ def cell_llr(
     params: dict,
     usable: np.ndarray,
     trend: Callable[[], np.ndarray] | None = None,
+    extra: np.ndarray | None = None,
 ) -> np.ndarray:
     """(c,) each cell's log-likelihood ratio of bit 1 against bit 0 (0 where not ``usable``);
-    :func:`trend_llr` says how, and whether ``trend`` was kept."""
+    :func:`trend_llr` says how, and whether ``trend`` was kept. ``extra``: (c,) a variance each
+    cell's offset has beyond ``sigma^2 / area`` (:mod:`.quantisation`'s rounding to a grid), or
+    None: read by :func:`extra_llr` (neither the noise bias nor ``trend`` is fitted then)."""
+    if extra is not None:
+        return extra_llr(S, W, S0, dither, params, usable, extra)
     return trend_llr(S, W, S0, dither, params, usable, trend)[0]
+
+
+def extra_llr(S, W, S0, dither, params: dict, usable: np.ndarray, extra: np.ndarray) -> np.ndarray:
+    """(c,) :func:`cell_llr` with each cell read at variance ``sigma^2 / area + extra``:
+    ``sigma^2`` fitted as :func:`_fit` fits it, of the spread beyond ``extra`` (the moments
+    less ``extra``, the responsibilities at the cells' whole variance)."""
+    step = float(params["qim_step"])
+    t0, t1 = hypotheses(S0, dither, step, float(params.get("compensation", 1.0)),
+                        modulation_of(params))  # fmt: skip
+    x = (S - 0.5 * (t0 + t1))[usable]
+    half = 0.5 * (t1 - t0)[usable]
+    reference = float(params["reference_cell_area"])
+    area = np.minimum(W[usable], reference) / reference
+    v = np.asarray(extra, np.float64)[usable]
+    out = np.zeros(len(S))
+    if len(x) == 0:
+        return out
+    floor = (SIGMA_FLOOR * step) ** 2
+    terms = _terms(x, half)
+    beyond = (terms[3] - half**2 - v) * area
+    nearer = ((np.abs(x) - np.abs(half)) ** 2 - v) * area
+    sigma2 = max(median(beyond) / 0.455, median(nearer) / 0.455, floor)
+    for _ in range(SIGMA_ROUNDS):
+        resp = _responsibilities(x, half, sigma2 / area + v, terms)[2]
+        total = max(float(np.sum(resp)), 1e-12)
+        sigma2 = max(
+            float(np.sum(resp * beyond)) / total, float(np.sum(resp * nearer)) / total, floor
+        )
+    l0, l1, lo = _log_densities(x, half, sigma2 / area + v, terms)
+    out[usable] = np.clip(np.logaddexp(l1, lo) - np.logaddexp(l0, lo), -CELL_CLIP, CELL_CLIP)
+    return out
 
 
 def trend_llr(
@@ -354,12 +390,14 @@ def _log_densities(x, half, var, terms: tuple[np.ndarray, ...] | None = None):
 
 def soft_bits(
     S, W, S0, dither, table_bits, params: dict, n_bits: int,
-    trend: Callable[[], np.ndarray] | None = None,
+    trend: Callable[[], np.ndarray] | None = None, extra: np.ndarray | None = None,
 ):
-    """Per-bit soft values for the statistics (``z`` = half the bit's log-likelihood ratio)."""
+    """Per-bit soft values for the statistics (``z`` = half the bit's log-likelihood ratio;
+    ``extra``: :func:`cell_llr`'s)."""
     reference = float(params["reference_cell_area"])
     usable = reference * float(params["min_cell_weight"]) <= W
-    return _soft(cell_llr(S, W, S0, dither, params, usable, trend), usable, table_bits, n_bits)
+    llr = cell_llr(S, W, S0, dither, params, usable, trend, extra)
+    return _soft(llr, usable, table_bits, n_bits)
 
 
 def trend_soft_bits(

@@ -10,9 +10,9 @@ import numpy as np
 from meshmark.core import kernels
 from meshmark.core.keys import AssetKey
 from meshmark.core.profile import Analysis
-from meshmark.core.robust import informed
+from meshmark.core.robust import informed, quantisation
 from meshmark.core.robust.analysis import RobustAnalysis, c_order, own, sample_area
-from meshmark.core.robust.cells import Cells, Reader, reader_of, statistics
+from meshmark.core.robust.cells import Cells, Reader, reader_of, recorded_statistics, statistics
 from meshmark.core.robust.collusion import DEFAULT_COLLUDERS, owner_scores
 from meshmark.core.robust.key import read_key
 from meshmark.core.robust.poses import (
@@ -45,14 +45,29 @@ def read_pose(
     area: np.ndarray | None = None,
     signs: np.ndarray | None = None,
     smoothed: Callable[[], Smoothed] | None = None,
+    grid: quantisation.Grid | None = None,
 ) -> SoftBits:
     """Per-bit soft values under one pose: each cell's coset vote (+-3 on a coset centre),
     weighted by how much of its surface is there, summed over the bit's cells. ``reader``: the
     key's (:func:`cells.reader_of`), if the caller has it; ``area``: the samples' weights of
     ``u``, if the caller has them; ``signs``: read the pose ``u * signs`` (the same values,
     without the copy); ``smoothed``: gives ``u`` smoothed for the trend, if the caller keeps it
-    (:func:`smoothed_own`)."""
-    return read_pose_hypotheses(u, faces, key, reader, area, signs, smoothed)[0]
+    (:func:`smoothed_own`); ``grid``: the grid the suspect's world vertices sit on
+    (:func:`quantisation.analysis_grid`), if any (:func:`pose_statistics`)."""
+    return read_pose_hypotheses(u, faces, key, reader, area, signs, smoothed, grid=grid)[0]
+
+
+def pose_statistics(
+    u: np.ndarray, faces: np.ndarray, area: np.ndarray, cells: Cells,
+    grid: quantisation.Grid | None, informed_key: bool,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """(W, S, extra) of one pose: :func:`cells.statistics`, and for an informed key's suspect on
+    a ``grid`` the variance rounding to it adds to each cell (:func:`quantisation.cell_variance`,
+    None without a grid or where the pose is read on split faces) for :func:`informed.cell_llr`."""
+    if grid is None or not informed_key:
+        return (*statistics(u, faces, area, cells), None)
+    W, S, layout = recorded_statistics(u, faces, area, cells)
+    return W, S, quantisation.cell_variance(grid, u, faces, cells.normals, layout, len(S))
 
 
 def read_pose_hypotheses(
@@ -64,21 +79,26 @@ def read_pose_hypotheses(
     signs: np.ndarray | None = None,
     smoothed: Callable[[], Smoothed] | None = None,
     banded: Callable[[], Smoothed] | None = None,
+    grid: quantisation.Grid | None = None,
 ) -> tuple[SoftBits, Callable[[], SoftBits | None] | None]:
     """(:func:`read_pose`'s reading, the Taubin-trend reading of the same pose or None): the
     second is a callable, for an informed key while ``TAUBIN_TREND``, that reads the pose with
     :func:`taubin_trend` in place of the smoothing trend and gives None unless that trend is kept
     (:func:`informed.trend_soft_bits`); it reuses this pose's statistics. ``banded``: gives ``u``
-    after the Taubin step, if the caller keeps it (:func:`smoothed_own`)."""
+    after the Taubin step, if the caller keeps it (:func:`smoothed_own`). ``grid``: as
+    :func:`read_pose` (a pose read with rounding's variance fits no trend: no Taubin reading)."""
     key = read_key(key)
     reader = reader_of(key) if reader is None else reader
     table_bits, dither = reader.table_bits, reader.dither
     u, faces = np.ascontiguousarray(u, np.float64), c_order(faces)
     area = sample_area(u, faces) if area is None else area
     cells = reader.cells if signs is None else reader.cells.flipped(signs)
-    W, S = statistics(u, faces, area, cells)
+    W, S, extra = pose_statistics(u, faces, area, cells, grid, reader.offsets is not None)
     if reader.offsets is not None:  # the key knows the original: informed reading
         offsets = reader.offsets
+        if extra is not None:
+            return informed.soft_bits(S, W, offsets, dither, table_bits, key.params,
+                                      key.n_bits, extra=extra), None  # fmt: skip
 
         def trend() -> np.ndarray:
             return smoothing_trend(u, faces, cells, S, None if smoothed is None else smoothed())
@@ -213,7 +233,8 @@ def extract_all(analysis: RobustAnalysis, key: AssetKey) -> list[tuple[str, Soft
     for name, pose_u, area, signs in pose_hypotheses(analysis, key, reader):
         u, split_faces, split_area = samples(analysis, key, pose_u, faces, area)
         smoothed = _own_smoothing(analysis, pose_u, u, split_faces)
-        out.append((name, read_pose(u, split_faces, key, reader, split_area, signs, smoothed)))
+        out.append((name, read_pose(u, split_faces, key, reader, split_area, signs, smoothed,
+                                    quantisation.analysis_grid(analysis))))
     return out
 
 
@@ -272,6 +293,7 @@ def detect(
         return (stop_below is not None and bool(best)
                 and min(s.false_alarm_probability for s in best.values()) <= stop_below)
 
+    grid = quantisation.analysis_grid(mine)
     hypotheses = (original_frame_hypothesis(mine, key) if in_original_frame
                   else pose_hypotheses(mine, key, reader))  # fmt: skip
     for _, pose_u, area, signs in hypotheses:
@@ -279,7 +301,7 @@ def detect(
         smoothed = _own_smoothing(mine, pose_u, u, split_faces)
         soft, band = read_pose_hypotheses(
             u, split_faces, key, reader, split_area, signs, smoothed,
-            _own_smoothing(mine, pose_u, u, split_faces, taubin=True),
+            _own_smoothing(mine, pose_u, u, split_faces, taubin=True), grid,
         )
         if keep(soft, ordinary):
             break
