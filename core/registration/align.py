@@ -234,10 +234,11 @@ def whitened(
     alignments refined from rotations of the whitened suspect (:func:`_whitened_starts`, the
     ``ROTATIONS_CONTINUED`` most present after the first ICP stage refined on), the one
     explaining most of the reference first, whether or not a descriptor hypothesis registered.
-    ``refusals`` as :func:`register`'s (by default none kept)."""
+    ``refusals`` as :func:`register`'s (by default this call's own)."""
     X = np.asarray(reference.points, np.float64)
     fits: list[tuple[icp.Fit, bool]] = []
-    refused = None if refusals is None else refusals.of(reference, suspect)
+    refusals = Refusals(reference, suspect) if refusals is None else refusals
+    refused = refusals.of(reference, suspect)
     _refine_all(reference, suspect, _whitened_starts(reference, suspect), fits,
                 X[:: max(1, len(X) // 100)], VOXEL * reference.radius,
                 continued=ROTATIONS_CONTINUED, refused=refused)  # fmt: skip
