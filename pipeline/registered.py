@@ -40,7 +40,6 @@ from meshmark.pipeline.shortlist import index_blob
 
 if TYPE_CHECKING:  # the registration stack (scipy.spatial) loads when a scan first needs it
     from meshmark.core import registration
-    from meshmark.core.registration import align
 
 log = logging.getLogger(__name__)
 
@@ -115,12 +114,10 @@ def readings(
     from meshmark.core.registration import align
 
     reference = registration.Reference.from_bytes(reference_bytes)
-    refusals = Refusals(reference)
-    alignments = registration.register(reference, features, max_alignments=REGISTERED,
-                                       refusals=refusals(features))  # fmt: skip
+    alignments = registration.register(reference, features, max_alignments=REGISTERED)
     found_on = dict.fromkeys(alignments, features)  # the features each alignment was found on
     alignments = also_smoothed(registration.register, reference, suspect_mesh, features,
-                               alignments, found_on, refusals)  # fmt: skip
+                               alignments, found_on)  # fmt: skip
     parts_tried = not alignments
     if not alignments:
         for piece in part_features(suspect_mesh, features):
@@ -129,11 +126,10 @@ def readings(
             if alignments:
                 break
     if not alignments:  # the last resort (align.register_in_place says why last)
-        alignments = align.register_in_place(reference, features, max_alignments=REGISTERED,
-                                             refusals=refusals(features))  # fmt: skip
+        alignments = align.register_in_place(reference, features, max_alignments=REGISTERED)
         found_on.update(dict.fromkeys(alignments, features))
         alignments = also_smoothed(align.register_in_place, reference, suspect_mesh, features,
-                                   alignments, found_on, refusals)  # fmt: skip
+                                   alignments, found_on)  # fmt: skip
     direct = poses(reference, alignments)
     yield from _analysed(asset_id, suspect_mesh, reference, direct, 0)
     if not direct or len(direct) >= MAX_ALIGNMENTS:
@@ -154,27 +150,6 @@ def readings(
     again = poses(reference, alignments,
                   turns + polished(reference, suspect_mesh, alignments, found_on, features))
     yield from _analysed(asset_id, suspect_mesh, reference, again[len(more):], len(more))
-
-
-class Refusals:
-    """The registrations' refusals against one reference (:class:`align.Refusals`), one list per
-    suspect sample: the whole suspect's is shared by its descriptor registration and the
-    in-place last resort, the smoothed copy's by the copy's two; a part's, registered once per
-    reference, is its own. A refusal is not shared between samples: another point set is
-    another refinement and another gate."""
-
-    def __init__(self, reference: registration.Reference) -> None:
-        self.reference = reference
-        self.kept: dict[int, align.Refusals] = {}
-
-    def __call__(self, features: registration.SuspectFeatures) -> align.Refusals:
-        """The refusals against the reference on ``features``'s sample."""
-        from meshmark.core.registration import align
-
-        known = self.kept.get(id(features))
-        if known is None or known.suspect is not features:
-            known = self.kept[id(features)] = align.Refusals(self.reference, features)
-        return known
 
 
 def _analysed(
@@ -240,20 +215,17 @@ def also_smoothed(
     features: registration.SuspectFeatures,
     alignments: list[registration.Alignment],
     found_on: dict[registration.Alignment, registration.SuspectFeatures],
-    refusals: Refusals | None = None,
 ) -> list[registration.Alignment]:
     """``alignments`` merged (:func:`merged`) with what ``register`` (the descriptor
     registration or the in-place last resort) finds on the smoothed copy, when
     :func:`wants_smoothed` asks for it (denoise.py says why not always;
-    bench/paper/TABLE9_ORACLE.md for the last resort); ``found_on`` records the copy;
-    ``refusals`` (when given) the copy's refusals, shared by its registrations."""
+    bench/paper/TABLE9_ORACLE.md for the last resort); ``found_on`` records the copy."""
     if not wants_smoothed(mesh, features, alignments):
         return alignments
     calm = smoothed_features(mesh, features)
     if calm is None:
         return alignments
-    kw = {} if refusals is None else {"refusals": refusals(calm)}
-    found = register(reference, calm, max_alignments=REGISTERED, **kw)
+    found = register(reference, calm, max_alignments=REGISTERED)
     found_on.update(dict.fromkeys(found, calm))
     return merged(reference, alignments, found)
 
@@ -375,19 +347,18 @@ def stretched(
     found_on: dict[registration.Alignment, registration.SuspectFeatures],
 ) -> list[registration.Alignment]:
     """The axis-scaled alignments refined from rotations of the whitened suspect
-    (:func:`align.whitened`, what the registration's last step finds), asked only when the
-    whole suspect registered with similarity alignments alone and no reading named an owner:
-    the registration tries those rotations only when nothing else registers, and a copy
-    stretched along its axes and simplified can fit part of the original with a wrong
-    similarity (a box's face on another face), which then hides the right stretched fit
-    (bench/leaks/CAD_S11.md). A suspect that registers nowhere, or already with an
-    axis-scaled alignment, costs nothing more."""
+    (``align._whitened_starts``), asked only when the whole suspect registered with similarity
+    alignments alone and no reading named an owner: the registration tries those rotations
+    only when nothing else registers, and a copy stretched along its axes and simplified can fit
+    part of the original with a wrong similarity (a box's face on another face), which then
+    hides the right stretched fit (bench/leaks/CAD_S11.md). A suspect that registers nowhere,
+    or already with an axis-scaled alignment, costs nothing more."""
     from meshmark.core.registration import align
 
     whole = [a for a in alignments if found_on[a] is features]
     if features.affine is None or not whole or any(a.model == "axes" for a in whole):
         return []
-    found = align.whitened(reference, features, max_alignments=REGISTERED)
+    found = align.refined(reference, features, align._whitened_starts(reference, features))
     found_on.update(dict.fromkeys(found, features))
     return sorted(found, key=lambda a: -a.coverage)
 

@@ -9,7 +9,7 @@ false-alarm correction, so only distinct, well-supported ones are returned.
 from __future__ import annotations
 
 import weakref
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -70,27 +70,6 @@ class Alignment:
     model: str = "similarity"
 
 
-@dataclass(eq=False)
-class Refusals:
-    """The alignments refined through every ICP stage and refused by a gate, against
-    ``reference`` on ``suspect``'s sample (the probe's images under them), kept across the
-    registrations of one scan: a start, or a refinement after its first or second stage, within
-    ``SAME_START`` of one is that refusal found again and is not refined on (:func:`_refine_all`),
-    as a start near an accepted alignment is not. Bound to one suspect's sample: a refusal on
-    another point set (the smoothed copy, a part alone) is a different refinement and gate, so
-    the registrations refuse a ``Refusals`` of another reference or suspect."""
-
-    reference: Reference
-    suspect: SuspectFeatures
-    images: list[np.ndarray] = field(default_factory=list)
-
-    def of(self, reference: Reference, suspect: SuspectFeatures) -> list[np.ndarray]:
-        """``images``, once checked to be of ``reference`` and ``suspect``."""
-        if self.reference is not reference or self.suspect is not suspect:
-            raise ValueError("refusals of another reference or suspect sample")
-        return self.images
-
-
 def _candidates(
     reference: Reference, suspect: SuspectFeatures, runners_up: list | None = None
 ) -> list[tuple[int, np.ndarray, bool]]:
@@ -136,24 +115,17 @@ def _candidates(
 
 
 def register(
-    reference: Reference,
-    suspect: SuspectFeatures,
-    *,
-    max_alignments: int = 3,
-    refusals: Refusals | None = None,
+    reference: Reference, suspect: SuspectFeatures, *, max_alignments: int = 3
 ) -> list[Alignment]:
     """At most ``max_alignments`` distinct alignments of ``suspect`` to ``reference``, the one
     explaining most of the reference first; [] when none explains ``MIN_COVERAGE`` of it within
     ``MAX_RMSE``. When no descriptor hypothesis does, rotations of the whitened suspect are
-    tried (:func:`_whitened_starts`); :func:`register_in_place` is the last resort.
-    ``refusals``: the refusals of earlier registrations of this reference on this suspect,
-    not refined again, this call's appended (:class:`Refusals`); by default this call's own."""
+    tried (:func:`_whitened_starts`); :func:`register_in_place` is the last resort."""
     h = VOXEL * reference.radius
     X = np.asarray(reference.points, np.float64)
     probe = X[:: max(1, len(X) // 100)]
     fits: list[tuple[icp.Fit, bool]] = []
-    refusals = Refusals(reference, suspect) if refusals is None else refusals
-    refused = refusals.of(reference, suspect)
+    refused: list[np.ndarray] = []
     others: list[tuple[int, np.ndarray]] = []
     starts = [(m, axes) for _, m, axes in _candidates(reference, suspect, others)]
     _refine_all(reference, suspect, starts, fits, probe, h, refused=refused)
@@ -203,45 +175,17 @@ def _back(m: np.ndarray, points: np.ndarray) -> np.ndarray:
 
 
 def register_in_place(
-    reference: Reference,
-    suspect: SuspectFeatures,
-    *,
-    max_alignments: int = 3,
-    refusals: Refusals | None = None,
+    reference: Reference, suspect: SuspectFeatures, *, max_alignments: int = 3
 ) -> list[Alignment]:
     """As :func:`register`, from the suspect where it lies only (:func:`_in_place_starts`: a
     copy cropped and stretched without being moved). The caller's last resort, once every
     other registration found nothing: on a box or a noisy copy an in-place start can fit a
-    wrong part and would take the place of a right alignment found otherwise (TABLE9.md).
-    ``refusals`` as :func:`register`'s (by default none kept)."""
+    wrong part and would take the place of a right alignment found otherwise (TABLE9.md)."""
     h = VOXEL * reference.radius
     X = np.asarray(reference.points, np.float64)
     fits: list[tuple[icp.Fit, bool]] = []
-    refused = None if refusals is None else refusals.of(reference, suspect)
     _refine_all(reference, suspect, _in_place_starts(reference, suspect), fits,
-                X[:: max(1, len(X) // 100)], h, refused=refused)  # fmt: skip
-    return _kept(reference, fits, max_alignments, suspect)
-
-
-def whitened(
-    reference: Reference,
-    suspect: SuspectFeatures,
-    *,
-    max_alignments: int = 3,
-    refusals: Refusals | None = None,
-) -> list[Alignment]:
-    """What :func:`register`'s last step finds: at most ``max_alignments`` distinct axis-scaled
-    alignments refined from rotations of the whitened suspect (:func:`_whitened_starts`, the
-    ``ROTATIONS_CONTINUED`` most present after the first ICP stage refined on), the one
-    explaining most of the reference first, whether or not a descriptor hypothesis registered.
-    ``refusals`` as :func:`register`'s (by default this call's own)."""
-    X = np.asarray(reference.points, np.float64)
-    fits: list[tuple[icp.Fit, bool]] = []
-    refusals = Refusals(reference, suspect) if refusals is None else refusals
-    refused = refusals.of(reference, suspect)
-    _refine_all(reference, suspect, _whitened_starts(reference, suspect), fits,
-                X[:: max(1, len(X) // 100)], VOXEL * reference.radius,
-                continued=ROTATIONS_CONTINUED, refused=refused)  # fmt: skip
+                X[:: max(1, len(X) // 100)], h)  # fmt: skip
     return _kept(reference, fits, max_alignments, suspect)
 
 
