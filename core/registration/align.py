@@ -28,7 +28,7 @@ MIN_SIDE = 3.0  # shortest side of a RANSAC triangle, in reference voxels
 REFINED = 12  # similarity hypotheses refined per reference (the best of each view and size level),
 # the best supported first: a wrong one is dropped after the refinement's first cheap stage
 RUNNER_UP_SUPPORT = 2 * ransac.MIN_INLIERS  # support of a runner-up hypothesis refined when
-# every best one failed (chosen from measured supports, not derived: bench/leaks/SCENE_CROPS.md)
+# every best one failed (a choice, not derived: its supports are in bench/leaks/SCENE_CROPS.md)
 REFINED_AFFINE = 2  # whitened-view hypotheses refined besides
 MIN_COVERAGE = 0.25  # fraction of the reference's points an alignment must explain
 MAX_RMSE = 0.004  # its point-to-plane residual, in reference radii, over the best TRIMMED of

@@ -56,14 +56,12 @@ def pose_hypotheses(
       in the cells the original filled, in a wrong one only where a flipped surface crosses them;
     * with ``reader`` and a key that recorded how its original filled the table, a hypothesis
       that fills it less than ``FILL_GATE`` as well by both of :func:`cells.filled`'s measures
-      (a cropped copy keeps the fraction, a copy in a larger scene the area), measured on the
+      (a cropped copy keeps the fraction, a copy in a larger scene the area), taken on the
       suspect's vertices and, for a suspect much coarser than its original, also on the split
-      faces the pose is read on (:func:`samples`): the pose is read if either measure passes.
-      Each falls short for a correct pose in its own way: a coarse mesh's vertex weights sit on
-      its few vertices, away from cells its large flat faces cross (bench/robustness/
-      WANG_MISSES.md); split faces are chords that leave a curved surface's cells when the
-      cells are about as small as the faces, e.g. a 1024-bit key after 70-90 % simplification
-      (bench/paper/FILL_GATE.md). Neither is a probability: :func:`pose_count` is unchanged.
+      faces the pose is read on (:func:`samples`): the pose is read if either passes, since each
+      can fall short for a correct pose (a coarse mesh's few vertices miss cells its flat faces
+      cross; split faces are chords that leave a curved surface's small cells: why, in
+      bench/paper/FILL_GATE.md). Neither is a probability: :func:`pose_count` is unchanged.
     """
     key = read_key(key)
     V = analysis.mesh.vertices
@@ -83,9 +81,9 @@ def pose_hypotheses(
     faces = c_order(analysis.mesh.faces)
     record = fill_record(key) if reader is not None else None
 
-    def passes(measured: tuple[float, float]) -> bool:
+    def passes(fill: tuple[float, float]) -> bool:
         assert record is not None
-        return measured[0] >= FILL_GATE * record[0] or measured[1] >= FILL_GATE * record[1]
+        return fill[0] >= FILL_GATE * record[0] or fill[1] >= FILL_GATE * record[1]
 
     def fills_split(u: np.ndarray, signs: np.ndarray | None, levels: int) -> bool:
         assert reader is not None
