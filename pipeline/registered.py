@@ -347,7 +347,7 @@ def stretched(
     found_on: dict[registration.Alignment, registration.SuspectFeatures],
 ) -> list[registration.Alignment]:
     """The axis-scaled alignments refined from rotations of the whitened suspect
-    (``align._whitened_starts``), asked only when the whole suspect registered with similarity
+    (``align.whitened_starts``), asked only when the whole suspect registered with similarity
     alignments alone and no reading named an owner: the registration tries those rotations
     only when nothing else registers, and a copy stretched along its axes and simplified can fit
     part of the original with a wrong similarity (a box's face on another face), which then
@@ -358,7 +358,7 @@ def stretched(
     whole = [a for a in alignments if found_on[a] is features]
     if features.affine is None or not whole or any(a.model == "axes" for a in whole):
         return []
-    found = align.refined(reference, features, align._whitened_starts(reference, features))
+    found = align.refined(reference, features, align.whitened_starts(reference, features))
     found_on.update(dict.fromkeys(found, features))
     return sorted(found, key=lambda a: -a.coverage)
 

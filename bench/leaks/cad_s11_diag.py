@@ -125,13 +125,13 @@ def scan_file(path, *, settings, repo):
     found_on = dict.fromkeys(found, features)
     show("turned", registered.turned(reference, found, found_on))
     show("polished", registered.polished(reference, mesh, found, found_on, features))
-    starts = align._whitened_starts(reference, features)
+    starts = align.whitened_starts(reference, features)
     print("   whitened starts' errors:",
           sorted(round(min(err(reference, s @ m, T) for s in [np.eye(4), *S]), 3)
                  for m, _ in starts))
     show("refined from the TRUE pose", align.refined(reference, features, [(T, True)]))
     show("whitened rotations",
-         align.refined(reference, features, align._whitened_starts(reference, features)))
+         align.refined(reference, features, align.whitened_starts(reference, features)))
     if not found:
         show("in_place", align.register_in_place(reference, features, max_alignments=3))
     # the asset's component alone (the truth says which faces lie on the original)

@@ -71,7 +71,7 @@ def main() -> None:
 
     icp.refine = refine_outcome
     for module, name in [(align, "register"), (align, "register_in_place"), (align, "_candidates"),
-                         (align, "_whitened_starts"), (align, "_refine_all"), (align, "refined"),
+                         (align, "whitened_starts"), (align, "_refine_all"), (align, "refined"),
                          (align, "_gate"), (align, "_trimmed_rmse"), (align, "_alignment"),
                          (icp, "refine"), (icp, "first_stage"), (icp, "nearest"),
                          (ransac, "ransac"), (ransac, "scale_peaks"), (ransac, "correspondences"),

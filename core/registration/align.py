@@ -120,7 +120,7 @@ def register(
     """At most ``max_alignments`` distinct alignments of ``suspect`` to ``reference``, the one
     explaining most of the reference first; [] when none explains ``MIN_COVERAGE`` of it within
     ``MAX_RMSE``. When no descriptor hypothesis does, rotations of the whitened suspect are
-    tried (:func:`_whitened_starts`); :func:`register_in_place` is the last resort."""
+    tried (:func:`whitened_starts`); :func:`register_in_place` is the last resort."""
     h = VOXEL * reference.radius
     X = np.asarray(reference.points, np.float64)
     probe = X[:: max(1, len(X) // 100)]
@@ -133,7 +133,7 @@ def register(
         _refine_all(reference, suspect, _runners_up(reference, starts, others, probe), fits,
                     probe, h, refused=refused)  # fmt: skip
     if not fits:
-        _refine_all(reference, suspect, _whitened_starts(reference, suspect), fits, probe, h,
+        _refine_all(reference, suspect, whitened_starts(reference, suspect), fits, probe, h,
                     continued=ROTATIONS_CONTINUED, refused=refused)  # fmt: skip
     return _kept(reference, fits, max_alignments, suspect)
 
@@ -352,7 +352,7 @@ def _in_place_starts(
     return out
 
 
-def _whitened_starts(
+def whitened_starts(
     reference: Reference, suspect: SuspectFeatures
 ) -> list[tuple[np.ndarray, bool]]:
     """(suspect -> reference matrix, per-axis model) of ``ROTATION_STARTS`` seeded rotations
