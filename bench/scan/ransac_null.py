@@ -12,13 +12,16 @@ correspondences, and the largest best support over ``--shuffles`` runs of the sa
 seed, scale window, inlier radius, widening by the reference's symmetries) on the same
 correspondences with their reference targets permuted (the geometric link destroyed, the
 descriptor matches' multiset kept). A set whose real support is not above that maximum is one
-the null could not tell from chance. Prints one line per (suspect, asset) and a tally.
+the null could not tell from chance. Prints one line per (suspect, asset) and a tally: the
+other assets' sets and the suspect's own asset's sets at chance, and the CPU seconds of the real
+RANSAC runs and of the shuffled ones (what a null computed this way would add to a scan).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -45,7 +48,8 @@ def main() -> None:
     truth = {Path(s["file"]).stem: s["asset_id"] for s in manifest["suspects"]}
     settings = load_settings(home=manifest["home"], environ={})
     repo = pcrawl.open_crawl_repository(settings)
-    tally = {"sets": 0, "chance": 0, "pairs": 0, "all_chance": 0}
+    tally = {"sets": 0, "chance": 0, "pairs": 0, "all_chance": 0, "real_s": 0.0, "null_s": 0.0,
+             "own_sets": 0, "own_chance": 0}
     for name in args.suspects.split(","):
         doc = read_mesh(args.work / "suspects" / f"{name}.ply")
         described = registered.describe(Mesh.from_arrays(doc.positions, doc.faces))
@@ -77,13 +81,22 @@ def main() -> None:
                             found = ransac.ransac(view.keypoints[s], q, s, *window, seed=index)
                             return found[0].support if found else 0
 
+                        t0 = time.process_time()
                         real.append(best(target))
+                        t1 = time.process_time()
                         null.append(max(
                             best(target[np.random.default_rng(1000 + r).permutation(len(i_r))])
                             for r in range(args.shuffles)))  # fmt: skip
+                        t2 = time.process_time()
+                        tally["real_s"] += t1 - t0
+                        tally["null_s"] += t2 - t1
             own = asset_id == truth.get(name)
             print(f"{name:16s} {asset_id[:10]} {'OWN' if own else '   '} real={real} "
                   f"null(max of {args.shuffles})={null}", flush=True)
+            if own:
+                with_h = [(r, n) for r, n in zip(real, null, strict=True) if r > 0]
+                tally["own_sets"] += len(with_h)
+                tally["own_chance"] += sum(r <= n for r, n in with_h)
             if not own:
                 with_h = [(r, n) for r, n in zip(real, null, strict=True) if r > 0]
                 chance = sum(r <= n for r, n in with_h)
@@ -94,7 +107,9 @@ def main() -> None:
     repo.close()
     print(f"other assets' pairs {tally['pairs']}: sets with a hypothesis {tally['sets']}, real "
           f"best support <= the null's {tally['chance']}; pairs with every set so "
-          f"{tally['all_chance']}")
+          f"{tally['all_chance']}; own asset's sets {tally['own_sets']}, at chance "
+          f"{tally['own_chance']}; "
+          f"CPU s real RANSAC {tally['real_s']:.2f}, shuffled {tally['null_s']:.2f}")
 
 
 if __name__ == "__main__":
