@@ -13,7 +13,7 @@ from meshmark.core import api, robust
 from meshmark.core.hashing import owner_codeword
 from meshmark.core.mesh import Mesh
 from meshmark.core.robust import collusion
-from meshmark.core.robust.reading import LEAD_SHARE, trend_factors
+from meshmark.core.robust.reading import trend_factors
 from meshmark.core.statistics import SoftBits, score, score_many
 from meshmark.testing.shapes import blob
 
@@ -88,11 +88,8 @@ def test_an_average_of_three_names_colluders_and_read_cells_shows_why(averaged) 
     assert replace(again, colluders=scores[best].colluders) == scores[best]
     k = len(scores[best].colluders) + 1
     poses = robust.pose_count(analysis)
-    ordinary = trend_factors(key, 4 * poses, poses)[0]  # an even share of the poses' budget
-    # the copy is read in place: the most confident pose, which keeps the lead share
-    assert reading.lead and reading.pose_factor < ordinary
-    assert reading.pose_factor == math.ceil(4 / (LEAD_SHARE + (1 - LEAD_SHARE) / (poses + 1)))
+    ordinary = trend_factors(key, 4 * poses, poses)[0]  # an ordinary reading's share of them
     assert reading.tries == round(collusion.hypothesis_factor(
-        reading.pose_factor, 4, collusion.DEFAULT_COLLUDERS, k))  # fmt: skip
+        ordinary, 4, collusion.DEFAULT_COLLUDERS, k))  # fmt: skip
     assert not np.allclose(reading.scored.z, reading.soft.z)
     assert math.isfinite(reading.score.log10_false_alarm)

@@ -70,9 +70,8 @@ def test_the_two_readings_share_each_candidate_budget(marked, monkeypatch) -> No
 
 def test_an_ordinary_score_pays_one_more_pose_of_the_count(marked, monkeypatch) -> None:
     """Where the ordinary reading wins, its score is the one before the hypothesis times
-    (poses + 1) / poses, exactly (every pose an even share: reading.LEAD_SHARE 0)."""
+    (poses + 1) / poses, exactly."""
     key, codewords, copy = marked
-    monkeypatch.setattr(reading, "LEAD_SHARE", 0)
     analysis = api.analyze(attacks.add_noise(copy, 0.004, seed=2))
     poses = robust.pose_count(own(analysis))
     before = scores(analysis, key, codewords, False, monkeypatch)

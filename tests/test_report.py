@@ -122,8 +122,7 @@ def test_a_report_read_through_the_taubin_trend_reproduces_the_scan(world) -> No
                           settings=settings, repo=repo)  # fmt: skip
     html = report.path.read_text(encoding="utf-8")
     assert "differs from the scan" not in html
-    if ("this reading is the most confident pose" in html
-            or "this reading is another pose" in html):  # the world's keys are drawn at random
+    if "this reading is an ordinary one" in html:  # the world's keys are drawn at random
         pytest.skip("this key's ordinary reading names the 150-step copy itself: the Taubin "
                     "reading is not the one exercised")  # fmt: skip
     assert "this reading is the Taubin one" in html

@@ -27,12 +27,11 @@ from meshmark.core.robust.poses import (
 )
 from meshmark.core.robust.reading import (
     SOFT_SCALE,
-    lead_of,
     pose_statistics,
     read_pose_hypotheses,
-    reading_factors,
     smoothing_trend,
     taubin_trend,
+    trend_factors,
 )
 from meshmark.core.statistics import MatchScore, SoftBits
 
@@ -49,11 +48,8 @@ class CellReading:
     score (``detect``'s); ``scored`` the reading that score compares with the owner's codeword
     (``soft``, or under a colluder hypothesis ``soft`` less the other colluders' share:
     :func:`.collusion.residual`);
-    ``tries`` the factor its exact tail is multiplied by (``pose_factor``, over the colluder
-    hypothesis's share of the budget: :func:`.collusion.hypothesis_factor`); ``pose_factor``
-    the reading's own factor before that split (candidates over the pose's share of the budget:
-    :func:`.reading.pose_factors`); ``lead``: the pose was the most confident of those read,
-    which keeps the larger share (:func:`.reading.lead_of`); per table cell
+    ``tries`` the factor its exact tail is multiplied by (candidates x :func:`pose_count`, over
+    the hypothesis's share of the budget: :func:`.collusion.hypothesis_factor`); per table cell
     (c,): ``centres`` (c, 3) canonical, ``cell_bits`` the bit it carries, ``reliability`` in
     [0, 1] (0: not read), ``vote`` in [-3, 3] (positive reads bit 1), ``contribution`` each
     cell's share of its bit's z (they sum to ``soft.z`` per bit, blind or informed);
@@ -77,8 +73,6 @@ class CellReading:
     expected: np.ndarray
     vertex_cell: np.ndarray
     taubin: bool = False
-    pose_factor: int = 1
-    lead: bool = False
 
     @property
     def agreement(self) -> np.ndarray:
@@ -104,6 +98,8 @@ def read_cells(
     mine, key = own(analysis), read_key(key)
     faces = c_order(mine.mesh.faces)
     poses = 1 if in_original_frame else pose_count(mine)
+    tries = n_candidates * poses
+    ordinary, banded = trend_factors(key, tries, poses) if not in_original_frame else (tries, None)
     reader = reader_of(key)
     owners = list(codewords)
     expected = np.array([codewords[o] for o in owners], bool).reshape(len(owners), key.n_bits)
@@ -113,36 +109,28 @@ def read_cells(
     grid = quantisation.analysis_grid(mine)
     hypotheses = (original_frame_hypothesis(mine, key) if in_original_frame
                   else pose_hypotheses(mine, key, reader))  # fmt: skip
-    read = []
     for name, u, area, signs in hypotheses:
         su, split_faces, sarea = samples(mine, key, u, faces, area)
         soft, band = read_pose_hypotheses(su, split_faces, key, reader, sarea, signs, grid=grid)
-        read.append((name, u, su, split_faces, sarea, signs, soft, band))
-    factors, banded = reading_factors(key, n_candidates, poses, [r[6] for r in read],
-                                      in_original_frame)  # fmt: skip
-
-    def in_order():  # as detect: every ordinary reading, then (while nobody is named) the trend's
-        for r, f in zip(read, factors, strict=True):
-            yield r, r[6], f, False
-        if banded is not None:
-            for r in read:
-                other = r[7]() if r[7] is not None else None
+        readings = [(soft, ordinary, False)]
+        for soft, count, taubin in readings:  # the ordinary reading, then (as detect) the trend's
+            scores = owner_scores(soft, expected, owners, count, colluders)
+            if best is None or scores[index].log10_false_alarm < best[0].log10_false_alarm:
+                best = (scores[index], name, u, su, split_faces, sarea, signs, soft, count,
+                        taubin)  # fmt: skip
+            least = min(least, *(s.false_alarm_probability for s in scores))
+            if stop_below is not None and least <= stop_below:
+                break
+            if not taubin and banded is not None and band is not None:  # as detect
+                other = band()
                 if other is not None:
-                    yield r, other, banded, True
-
-    lead = lead_of([r[6] for r in read]) if not in_original_frame else None
-    for r, soft, count, taubin in in_order():
-        name, u, su, split_faces, sarea, signs = r[:6]
-        scores = owner_scores(soft, expected, owners, count, colluders)
-        if best is None or scores[index].log10_false_alarm < best[0].log10_false_alarm:
-            best = (scores[index], name, u, su, split_faces, sarea, signs, soft, count,
-                    taubin, lead is not None and r is read[lead])  # fmt: skip
-        least = min(least, *(s.false_alarm_probability for s in scores))
-        if stop_below is not None and least <= stop_below:
-            break
+                    readings.append((other, banded, True))
+        else:
+            continue
+        break
     if best is None:
         return None
-    score, name, u, su, split_faces, sarea, signs, soft, count, taubin, is_lead = best
+    score, name, u, su, split_faces, sarea, signs, soft, count, taubin = best
     others = [owners.index(o) for o in score.colluders]
     factor = hypothesis_factor(count, len(owners), colluders, len(others) + 1)
     cells = reader.cells if signs is None else reader.cells.flipped(signs)
@@ -189,6 +177,4 @@ def read_cells(
         expected=expected[index],
         vertex_cell=vertex_cell,
         taubin=taubin,
-        pose_factor=int(count),
-        lead=bool(is_lead and not taubin),
     )

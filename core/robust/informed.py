@@ -282,6 +282,7 @@ def _untrended(S, W, S0, dither, params: dict, usable: np.ndarray) -> tuple | No
     any smoothing trend: the untrended fit, with the stored noise bias's multiple where kept
     (see :func:`trend_llr`); None where no cell is usable. Kept (:data:`_LAST_UNTRENDED`) for
     :func:`trend_soft_bits`, which reads the same cells again with another trend."""
+    global _LAST_UNTRENDED
     step = float(params["qim_step"])
     t0, t1 = hypotheses(S0, dither, step, float(params.get("compensation", 1.0)),
                         modulation_of(params))  # fmt: skip
@@ -301,16 +302,13 @@ def _untrended(S, W, S0, dither, params: dict, usable: np.ndarray) -> tuple | No
             if alpha > 0 and loglik_b() - TREND_PENALTY * np.log(len(x)) > loglik():
                 x, sigma2, loglik = x - alpha * bias[usable], sigma2_b, loglik_b
         base = (x, half, area, floor, sigma2, loglik)
-    _LAST_UNTRENDED.append((_inputs(S, W, S0, dither, params, usable), base))
-    del _LAST_UNTRENDED[:-UNTRENDED_KEPT]
+    _LAST_UNTRENDED = (_inputs(S, W, S0, dither, params, usable), base)
     return base
 
 
-# (inputs, base) of the last UNTRENDED_KEPT _untrended fits, newest last: the ordinary readings
-# of a suspect's poses, which their Taubin-trend readings (trend_soft_bits) follow on the same
-# cells once every pose is read (reading.detect)
-UNTRENDED_KEPT = 16
-_LAST_UNTRENDED: list[tuple] = []
+# (inputs, base) of the last _untrended: the ordinary reading of a pose, which its
+# Taubin-trend reading (trend_soft_bits) follows on the same cells
+_LAST_UNTRENDED: tuple | None = None
 
 
 def _inputs(S, W, S0, dither, params: dict, usable: np.ndarray) -> tuple:
@@ -505,14 +503,13 @@ def trend_soft_bits(
 ):
     """:func:`soft_bits` read with ``trend``, or None unless :func:`cell_llr` keeps that trend
     (the reading would then be the one without it: not a hypothesis of its own). The untrended
-    fit is a recent :func:`cell_llr`'s where that read the same cells with the same key (the
-    pose's ordinary reading), else made again: the same values either way."""
+    fit is the last :func:`cell_llr`'s where that read the same cells with the same key (the
+    pose's ordinary reading, just before), else made again: the same values either way."""
     reference = float(params["reference_cell_area"])
     usable = reference * float(params["min_cell_weight"]) <= W
-    for made, fit in reversed(_LAST_UNTRENDED):
-        if _same_inputs(made, S, W, S0, dither, params, usable):
-            base = fit
-            break
+    last = _LAST_UNTRENDED
+    if last is not None and _same_inputs(last[0], S, W, S0, dither, params, usable):
+        base = last[1]
     else:
         base = _untrended(S, W, S0, dither, params, usable)
     llr, kept = _trend_llr(S, W, S0, dither, params, usable, trend, base, rejected=False)

@@ -3,9 +3,7 @@ score over the pose hypotheses."""
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
-from fractions import Fraction
 
 import numpy as np
 
@@ -34,10 +32,6 @@ TREND_LAMBDA = 0.03  # their factor
 TAUBIN_TREND = True
 TAUBIN_LAMBDA = 0.5
 TAUBIN_MU = -0.53
-# The most confident pose's share of each candidate's budget on top of its even share of the
-# rest (pose_factors; 0: every ordinary reading an even share, as before it). Why a half and what
-# it buys: bench/robustness/NOISE2_S12.md
-LEAD_SHARE = Fraction(1, 2)
 
 # (coordinates smoothed by the trend's steps, their samples' weights)
 Smoothed = tuple[np.ndarray, np.ndarray]
@@ -135,8 +129,7 @@ def read_pose_hypotheses(
 
 def trend_factors(key: AssetKey, tries: int, poses: int) -> tuple[int, int | None]:
     """(what an ordinary reading's score is multiplied by, what a Taubin-trend reading's is;
-    None: the key has none), every ordinary reading given an even share (:func:`pose_factors`
-    with ``LEAD_SHARE`` 0). ``tries``: candidates x ``poses``, the reading's whole count. The
+    None: the key has none). ``tries``: candidates x ``poses``, the reading's whole count. The
     Taubin-trend readings of all ``poses`` together count as one more pose (a weighted
     Bonferroni bound: each ordinary reading ``1 / (poses + 1)`` of a candidate's budget, each
     trend reading ``1 / (poses (poses + 1))``, ``poses`` of each: the whole budget), so every
@@ -148,60 +141,6 @@ def trend_factors(key: AssetKey, tries: int, poses: int) -> tuple[int, int | Non
         return tries, None
     candidates = tries // max(poses, 1)
     return candidates * (poses + 1), tries * (poses + 1)
-
-
-def confidence(soft: SoftBits) -> float:
-    """How confidently a pose's ordinary reading reads (mean |z|, as :func:`extract` ranks the
-    poses): a function of the suspect and the key alone, no codeword."""
-    return float(np.mean(np.abs(soft.z))) if len(soft.z) else 0.0
-
-
-def lead_of(readings: list[SoftBits]) -> int | None:
-    """The index of the most confident of a suspect's ordinary pose readings (the first of
-    equals; None: no reading)."""
-    if not readings:
-        return None
-    values = [confidence(s) for s in readings]
-    return int(np.argmax(values))
-
-
-def pose_factors(
-    key: AssetKey, candidates: int, poses: int, readings: list[SoftBits]
-) -> tuple[list[int], int | None]:
-    """(each ordinary reading's factor, in the order of ``readings``; each Taubin-trend
-    reading's, None where the key has none), for a suspect with ``poses`` hypotheses
-    (:func:`pose_count`) of which ``readings`` were read, scored against ``candidates``.
-
-    A weighted Bonferroni bound over the poses whose weights the suspect chooses: of each
-    candidate's budget, the most confident ordinary reading (:func:`lead_of`) keeps
-    ``LEAD_SHARE``; the rest is spread as :func:`trend_factors` spreads the whole (each of the
-    ``poses`` ordinary readings, read or not, an even share; the trend readings together one
-    more). The weights sum to at most 1 and depend on the suspect and the key only: an innocent
-    owner's codeword is independent of them, so each reading's exact tail times its factor
-    still bounds the chance of naming that owner by any reading. The lead is known only once
-    every pose is read, so a caller reads them all before scoring any. Factors are rounded up
-    to integers (a report's figure is the scan's). ``LEAD_SHARE`` 0: :func:`trend_factors`."""
-    ordinary, banded = trend_factors(key, candidates * poses, poses)
-    lead = lead_of(readings)
-    if not LEAD_SHARE or lead is None:
-        return [ordinary] * len(readings), banded
-    units = poses + (1 if banded is not None else 0)  # the even shares of the rest
-    rest = 1 - LEAD_SHARE
-    others = math.ceil(Fraction(candidates * units) / rest)
-    first = math.ceil(Fraction(candidates) / (LEAD_SHARE + rest / units))
-    trend = None if banded is None else math.ceil(Fraction(candidates * units * poses) / rest)
-    return [first if i == lead else others for i in range(len(readings))], trend
-
-
-def reading_factors(
-    key: AssetKey, n_candidates: int, poses: int, readings: list[SoftBits],
-    in_original_frame: bool = False,
-) -> tuple[list[int], int | None]:
-    """:func:`pose_factors` of :func:`detect`'s readings (``in_original_frame``: its one
-    registered reading, corrected for ``n_candidates`` alone, no trend)."""
-    if in_original_frame:
-        return [n_candidates] * len(readings), None
-    return pose_factors(key, n_candidates, poses, readings)
 
 
 def smoothing_trend(
@@ -324,22 +263,22 @@ def detect(
     colluders: int = DEFAULT_COLLUDERS,
 ) -> dict[str, MatchScore]:
     """Best score of each owner over the pose hypotheses, Bonferroni-corrected for all
-    ``pose_count`` of them whether tried or not, the most confident pose's reading with a larger
-    share of the budget (:func:`pose_factors`: every pose is read before any is scored); with
-    ``stop_below``, the readings after the first whose best owner reaches that probability are
-    not scored (the bound stays valid: it already counts them). ``in_original_frame``: the
-    suspect's vertices are already in its original's frame (registered to it): read that one
-    pose only, corrected for ``n_candidates`` alone.
+    ``pose_count`` of them whether tried or not; with ``stop_below``, the poses after the first
+    whose best owner reaches that probability are not tried (the bound stays valid: it already
+    counts them). ``in_original_frame``: the suspect's vertices are already in its original's
+    frame (registered to it): read that one pose only, corrected for ``n_candidates`` alone.
     Each owner is also scored as one of 2..``colluders`` customers who averaged their copies
     (:mod:`.collusion`; the correction counts those hypotheses; 1: the single-owner score
-    alone). Blind, an informed key's poses are also read with the Taubin trend
-    (:func:`read_pose_hypotheses`), in order, while every owner stays above ``stop_below``
-    (always without it), each reading corrected by :func:`pose_factors` (which counts the trend
-    readings whether read or not, so the gate may read the codewords).
+    alone). Blind, an informed key's pose is also read with the Taubin trend
+    (:func:`read_pose_hypotheses`) when its ordinary reading leaves every owner above
+    ``stop_below`` (always without it), each reading corrected by :func:`trend_factors` (which
+    counts the trend readings whether read or not, so the gate may read the codewords).
     :func:`meshmark.core.robust.evidence.read_cells` reproduces every score."""
     mine, key = own(analysis), read_key(key)
     faces = c_order(mine.mesh.faces)
     poses = 1 if in_original_frame else pose_count(mine)
+    tries = n_candidates * poses
+    ordinary, banded = trend_factors(key, tries, poses) if not in_original_frame else (tries, None)
     reader = reader_of(key)
     owners = list(codewords)
     expected = np.array([codewords[o] for o in owners], bool).reshape(len(owners), key.n_bits)
@@ -357,24 +296,20 @@ def detect(
     grid = quantisation.analysis_grid(mine)
     hypotheses = (original_frame_hypothesis(mine, key) if in_original_frame
                   else pose_hypotheses(mine, key, reader))  # fmt: skip
-    readings = []
     for _, pose_u, area, signs in hypotheses:
         u, split_faces, split_area = samples(mine, key, pose_u, faces, area)
         smoothed = _own_smoothing(mine, pose_u, u, split_faces)
-        readings.append(read_pose_hypotheses(
+        soft, band = read_pose_hypotheses(
             u, split_faces, key, reader, split_area, signs, smoothed,
             _own_smoothing(mine, pose_u, u, split_faces, taubin=True), grid,
-        ))  # fmt: skip
-    factors, banded = reading_factors(key, n_candidates, poses, [s for s, _ in readings],
-                                      in_original_frame)  # fmt: skip
-    stopped = any(keep(soft, f) for (soft, _), f in zip(readings, factors, strict=True))
-    if not stopped and banded is not None:
-        for _, band in readings:
-            other = band() if band is not None else None
+        )
+        if keep(soft, ordinary):
+            break
+        if banded is not None and band is not None:
+            other = band()
             if other is not None and keep(other, banded):
                 break
     if not best and owners:  # no pose fills the key's table: nothing of the mark to compare
-        nothing = owner_scores(_nothing_read(key.n_bits), expected, owners,
-                               n_candidates * poses, colluders)  # fmt: skip
+        nothing = owner_scores(_nothing_read(key.n_bits), expected, owners, ordinary, colluders)
         best = dict(zip(owners, nothing, strict=True))
     return best

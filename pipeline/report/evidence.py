@@ -135,9 +135,8 @@ class _Reading:
     null: NullDistribution | None
     cells: robust.CellReading | None
     tries: int
-    hypotheses: float = 1.0  # what ``tries`` counts beyond the pose's factor (the hypothesis)
+    hypotheses: float = 1.0  # what ``tries`` counts beyond candidates x poses (the hypothesis)
     trend: bool = False  # blind, and the key's poses were also read with the Taubin trend
-    poses: int = 1  # blind: the poses counted (core.robust.pose_count)
 
 
 def _read_candidate(
@@ -165,9 +164,9 @@ def _read_candidate(
         null = null_distribution(cells.scored, expected, cells.tries)
         assert isinstance(analysis, robust.RobustAnalysis)
         poses = robust.pose_count(analysis)
-        trend = trend_factors(key, context.n_candidates * poses, poses)[1] is not None
-        return _Reading(null, cells, cells.tries, cells.tries / cells.pose_factor, trend,
-                        poses), key  # fmt: skip
+        base = context.n_candidates * poses
+        trend = trend_factors(key, base, poses)[1] is not None
+        return _Reading(null, cells, cells.tries, cells.tries / base, trend), key
     soft = api.extract(analysis, key)
     return _Reading(
         null_distribution(soft, expected, context.n_candidates), None, context.n_candidates
@@ -616,24 +615,20 @@ def _no_match_reasons(result: ScanResult, best: Candidate | None, threshold: flo
     return reasons
 
 
-def _pose_share(reading) -> str:
-    """How a blind reading's poses share the correction (core.robust.reading.pose_factors):
-    the most confident pose's reading keeps half of each candidate's budget, and with the
-    Taubin-trend hypothesis (trend_factors) those readings together count as one more pose
-    ('' without a blind cell reading)."""
+def _trend_share(reading, poses: float) -> str:
+    """What the Taubin-trend hypothesis (core.robust.reading.trend_factors) adds to the
+    correction's explanation of a blind reading ('' if the key has none)."""
     if reading is None or reading.cells is None:
         return ""
-    n = reading.poses
-    units = n + 1 if reading.trend else n
+    if not reading.trend:
+        return ""
+    n = round(poses)
     won = ("this reading is the Taubin one" if reading.cells.taubin
-           else "this reading is the most confident pose's" if reading.cells.lead
-           else "this reading is another pose's")  # fmt: skip
-    trend = ("; each pose is also read assuming Taubin smoothing, and those readings together "
-             "count as one more pose" if reading.trend else "")  # fmt: skip
+           else "this reading is an ordinary one")  # fmt: skip
     return (
-        f"; the most confident of the {n} pose(s) keeps half of the budget, and the other half "
-        f"is split evenly, {units} ways{trend} ({won}: {reading.cells.pose_factor} tries "
-        "before the hypotheses)"
+        "; each pose is also read assuming Taubin smoothing, and those readings together count "
+        f"as one more pose: an ordinary reading keeps 1/{n + 1} of the budget, a Taubin one "
+        f"1/{n * (n + 1)} ({won})"
     )
 
 
@@ -681,7 +676,7 @@ def _figures(result, best, reading, threshold, mode) -> list[Row]:
             "Corrected for",
             f"{result.pairs_tested} candidate(s)"
             + (
-                f" \u00d7 {base / max(result.pairs_tested, 1):.3g} for the pose"
+                f" \u00d7 {round(base / max(result.pairs_tested, 1))} pose(s)"
                 if round(base) != result.pairs_tested
                 else ""
             )
@@ -695,7 +690,7 @@ def _figures(result, best, reading, threshold, mode) -> list[Row]:
                 if share != 1
                 else ""
             )
-            + _pose_share(reading),
+            + _trend_share(reading, base / max(result.pairs_tested, 1)),
         ),
         Row(
             "Match threshold",
