@@ -171,7 +171,7 @@ def _reference_reading():
             sigma2 = fit(r, half, area, floor, likelihood=False, terms=terms)[0]
         return alpha, sigma2, profile(r, half, sigma2 / area, terms)
 
-    def trend_llr(S, W, S0, dither, params, usable, trend=None):
+    def trend_llr(S, W, S0, dither, params, usable, trend=None, base=None):
         step = float(params["qim_step"])
         t0, t1 = inf.hypotheses(S0, dither, step, float(params.get("compensation", 1.0)),
                                 inf.modulation_of(params))  # fmt: skip
@@ -204,7 +204,7 @@ def _reference_reading():
         out[usable] = np.clip(llr, -inf.CELL_CLIP, inf.CELL_CLIP)
         return out, kept
 
-    def trend_soft_bits(S, W, S0, dither, table_bits, params, n_bits, trend):
+    def trend_soft_bits(S, W, S0, dither, table_bits, params, n_bits, trend, base=None):
         reference = float(params["reference_cell_area"])
         usable = reference * float(params["min_cell_weight"]) <= W
         llr, kept = trend_llr(S, W, S0, dither, params, usable, trend)

@@ -181,14 +181,16 @@ def cell_llr(
     usable: np.ndarray,
     trend: Callable[[], np.ndarray] | None = None,
     extra: np.ndarray | None = None,
+    base: tuple | None = None,
 ) -> np.ndarray:
     """(c,) each cell's log-likelihood ratio of bit 1 against bit 0 (0 where not ``usable``);
     :func:`trend_llr` says how, and whether ``trend`` was kept. ``extra``: (c,) a variance each
     cell's offset has beyond ``sigma^2 / area`` (:mod:`.quantisation`'s rounding to a grid), or
-    None: read by :func:`extra_llr` (neither the noise bias nor ``trend`` is fitted then)."""
+    None: read by :func:`extra_llr` (neither the noise bias nor ``trend`` is fitted then).
+    ``base``: :func:`untrended` of these cells, if the caller has it (as :func:`trend_llr`)."""
     if extra is not None:
         return extra_llr(S, W, S0, dither, params, usable, extra)
-    return trend_llr(S, W, S0, dither, params, usable, trend)[0]
+    return trend_llr(S, W, S0, dither, params, usable, trend, base)[0]
 
 
 def extra_llr(S, W, S0, dither, params: dict, usable: np.ndarray, extra: np.ndarray) -> np.ndarray:
@@ -230,6 +232,7 @@ def trend_llr(
     params: dict,
     usable: np.ndarray,
     trend: Callable[[], np.ndarray] | None = None,
+    base: tuple | None = None,
 ) -> tuple[np.ndarray, bool]:
     """((c,) each cell's log-likelihood ratio of bit 1 against bit 0 (0 where not ``usable``).
 
@@ -242,9 +245,12 @@ def trend_llr(
     would model a roughening), it explains at least ``TREND_GAIN`` of the spread and gains more
     likelihood than BIC's penalty. Smoothing the suspect smooths the mark a little too (a fifth
     of it in 1024-bit cells), so a trend fitted to an unsmoothed copy's noise would take some of
-    the mark with it: hence both conditions. The second value: whether the trend was kept."""
-    llr, kept = _trend_llr(S, W, S0, dither, params, usable, trend, _untrended(
-        S, W, S0, dither, params, usable))  # fmt: skip
+    the mark with it: hence both conditions. The second value: whether the trend was kept.
+    ``base``: :func:`untrended` of these cells (the same ``usable``), if the caller has it (a
+    pose's ordinary and Taubin-trend readings share one); None: made here."""
+    if base is None:
+        base = _untrended(S, W, S0, dither, params, usable)
+    llr, kept = _trend_llr(S, W, S0, dither, params, usable, trend, base)
     assert llr is not None
     return llr, kept
 
@@ -280,9 +286,7 @@ def _trend_llr(
 def _untrended(S, W, S0, dither, params: dict, usable: np.ndarray) -> tuple | None:
     """(x, half, area, floor, sigma^2, log-likelihood as a callable) of the cells read before
     any smoothing trend: the untrended fit, with the stored noise bias's multiple where kept
-    (see :func:`trend_llr`); None where no cell is usable. Kept (:data:`_LAST_UNTRENDED`) for
-    :func:`trend_soft_bits`, which reads the same cells again with another trend."""
-    global _LAST_UNTRENDED
+    (see :func:`trend_llr`); None where no cell is usable."""
     step = float(params["qim_step"])
     t0, t1 = hypotheses(S0, dither, step, float(params.get("compensation", 1.0)),
                         modulation_of(params))  # fmt: skip
@@ -302,30 +306,21 @@ def _untrended(S, W, S0, dither, params: dict, usable: np.ndarray) -> tuple | No
             if alpha > 0 and loglik_b() - TREND_PENALTY * np.log(len(x)) > loglik():
                 x, sigma2, loglik = x - alpha * bias[usable], sigma2_b, loglik_b
         base = (x, half, area, floor, sigma2, loglik)
-    _LAST_UNTRENDED = (_inputs(S, W, S0, dither, params, usable), base)
     return base
 
 
-# (inputs, base) of the last _untrended: the ordinary reading of a pose, which its
-# Taubin-trend reading (trend_soft_bits) follows on the same cells
-_LAST_UNTRENDED: tuple | None = None
+def usable_cells(W, params: dict) -> np.ndarray:
+    """(c,) which cells :func:`soft_bits` reads: those of at least ``min_cell_weight`` of the
+    reference cell's area."""
+    return float(params["reference_cell_area"]) * float(params["min_cell_weight"]) <= W
 
 
-def _inputs(S, W, S0, dither, params: dict, usable: np.ndarray) -> tuple:
-    """What :func:`_untrended` reads: its arrays (copied: compared by value, so a caller's
-    later change of them cannot pass for the same cells) and the key's values it uses."""
-    return (np.array(S), np.array(W), np.array(S0), np.array(dither), np.array(usable),
-            params["qim_step"], params.get("compensation", 1.0), modulation_of(params),
-            params["reference_cell_area"], params.get(BIAS_FIELD))  # fmt: skip
-
-
-def _same_inputs(made: tuple, S, W, S0, dither, params: dict, usable: np.ndarray) -> bool:
-    """Whether :func:`_untrended`'s inputs ``made`` are these (every array equal, element for
-    element; NaN never is, so such cells are fitted again)."""
-    arrays = (S, W, S0, dither, usable)
-    return all(np.array_equal(a, b) for a, b in zip(made[:5], arrays, strict=True)) and made[
-        5:] == (params["qim_step"], params.get("compensation", 1.0), modulation_of(params),
-                params["reference_cell_area"], params.get(BIAS_FIELD))  # fmt: skip
+def untrended(S, W, S0, dither, params: dict) -> tuple | None:
+    """The untrended fit of the cells :func:`soft_bits` reads (:func:`_untrended`; None where no
+    cell is usable). A pose's ordinary reading and its Taubin-trend reading read the same cells,
+    so the caller makes this once and hands it to both (``base``): the same values as each
+    making its own."""
+    return _untrended(S, W, S0, dither, params, usable_cells(W, params))
 
 
 def _lazy(make: Callable[[], float]) -> Callable[[], float]:
@@ -489,28 +484,26 @@ def _log_densities(x, half, var, terms: tuple[np.ndarray, ...] | None = None):
 def soft_bits(
     S, W, S0, dither, table_bits, params: dict, n_bits: int,
     trend: Callable[[], np.ndarray] | None = None, extra: np.ndarray | None = None,
+    base: tuple | None = None,
 ):
     """Per-bit soft values for the statistics (``z`` = half the bit's log-likelihood ratio;
-    ``extra``: :func:`cell_llr`'s)."""
-    reference = float(params["reference_cell_area"])
-    usable = reference * float(params["min_cell_weight"]) <= W
-    llr = cell_llr(S, W, S0, dither, params, usable, trend, extra)
+    ``extra``: :func:`cell_llr`'s; ``base``: :func:`untrended` of these cells, if the caller
+    has it)."""
+    usable = usable_cells(W, params)
+    llr = cell_llr(S, W, S0, dither, params, usable, trend, extra, base)
     return _soft(llr, usable, table_bits, n_bits)
 
 
 def trend_soft_bits(
-    S, W, S0, dither, table_bits, params: dict, n_bits: int, trend: Callable[[], np.ndarray]
+    S, W, S0, dither, table_bits, params: dict, n_bits: int, trend: Callable[[], np.ndarray],
+    base: tuple | None = None,
 ):
     """:func:`soft_bits` read with ``trend``, or None unless :func:`cell_llr` keeps that trend
-    (the reading would then be the one without it: not a hypothesis of its own). The untrended
-    fit is the last :func:`cell_llr`'s where that read the same cells with the same key (the
-    pose's ordinary reading, just before), else made again: the same values either way."""
-    reference = float(params["reference_cell_area"])
-    usable = reference * float(params["min_cell_weight"]) <= W
-    last = _LAST_UNTRENDED
-    if last is not None and _same_inputs(last[0], S, W, S0, dither, params, usable):
-        base = last[1]
-    else:
+    (the reading would then be the one without it: not a hypothesis of its own). ``base``:
+    :func:`untrended` of these cells, as the pose's ordinary reading had it (the caller hands
+    it over); None: made again, the same values."""
+    usable = usable_cells(W, params)
+    if base is None:
         base = _untrended(S, W, S0, dither, params, usable)
     llr, kept = _trend_llr(S, W, S0, dither, params, usable, trend, base, rejected=False)
     return _soft(llr, usable, table_bits, n_bits) if kept and llr is not None else None

@@ -106,12 +106,15 @@ def read_pose_hypotheses(
         def band() -> np.ndarray:
             return taubin_trend(u, faces, cells, S, None if banded is None else banded())
 
+        base = informed.untrended(S, W, offsets, dither, key.params)  # both readings' fit
+
         def band_reading() -> SoftBits | None:
             return informed.trend_soft_bits(
-                S, W, offsets, dither, table_bits, key.params, key.n_bits, band
+                S, W, offsets, dither, table_bits, key.params, key.n_bits, band, base
             )
 
-        soft = informed.soft_bits(S, W, offsets, dither, table_bits, key.params, key.n_bits, trend)
+        soft = informed.soft_bits(S, W, offsets, dither, table_bits, key.params, key.n_bits,
+                                  trend, base=base)  # fmt: skip
         return soft, (band_reading if TAUBIN_TREND else None)
     phase = S / float(key.params["qim_step"]) - dither
     vote = -SOFT_SCALE * np.cos(2.0 * np.pi * phase)  # bit 0 at phase 0, bit 1 at phase 1/2
