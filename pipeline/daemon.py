@@ -3,7 +3,9 @@
 1. **Noticed.** A file appears under ``INBOX/<owner-id>/`` (watchdog: created, modified,
    close-write and moved-in events; a periodic rescan catches anything the events missed, and
    the first scan picks up files already there at start-up). Hidden and temporary names
-   (``.*``, ``~*``, ``*.tmp``, ``*.part``) are not files yet: they are ignored.
+   (``.*``, ``~*``, ``*.tmp``, ``*.part``) are not files yet: they are ignored. A symlinked
+   folder is never entered (it may lead anywhere): it is logged once (``skipped``,
+   ``linked_folder``) and left, with its files, where it is.
 2. **Stable.** It is taken only once its size and mtime have stayed unchanged for
    ``settings.stability_seconds`` (default 5), so a copy in progress is never read half-way.
    Side files (an OBJ's ``.mtl`` and textures, a glTF's ``.bin`` and images) are not jobs: they
@@ -55,6 +57,7 @@ from meshmark.pipeline.executors import Executor, open_executor
 from meshmark.pipeline.files import sha256_file
 from meshmark.pipeline.inbox import (
     IGNORED_PREFIXES,
+    LINKED_FOLDER_REASON,
     JobPlan,
     is_ignored,
     is_side_file,
@@ -165,6 +168,7 @@ class Daemon:
         self._deaths: dict[int, int] = {}  # worker processes that died under a job
         self._submit_failures: dict[int, int] = {}  # the executor refused the job this often
         self._settled: dict[Path, tuple[int, int]] = {}  # left in place: (size, mtime) seen done
+        self._linked_folders: set[Path] = set()  # symlinked folders not followed, logged once
         self._check_folders()
 
     def _check_folders(self) -> None:
@@ -195,7 +199,10 @@ class Daemon:
             while not stop.is_set():
                 now = time.monotonic()
                 if now - last_scan >= RESCAN_SECONDS:
-                    for path in walk_models(self.inbox):
+                    linked: list[Path] = []
+                    for path in walk_models(self.inbox, linked):
+                        self.notice(path)
+                    for path in linked:
                         self.notice(path)
                     last_scan = now
                 while True:
@@ -231,7 +238,12 @@ class Daemon:
         except (FileNotFoundError, ValueError):
             self._arrivals.pop(path, None)
             return
-        if path.is_dir() or self._is_in_flight(path):
+        if path.is_dir():
+            if path.is_symlink() and path not in self._linked_folders:  # said once per start
+                self._linked_folders.add(path)
+                self.log("skipped", file=path, outcome="linked_folder", reason=LINKED_FOLDER_REASON)
+            return
+        if self._is_in_flight(path):
             return
         signature = (stat.st_size, stat.st_mtime_ns)
         if self._settled.get(path) == signature:

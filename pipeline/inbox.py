@@ -97,7 +97,7 @@ def plan_inbox_file(inbox: Path, outbox: Path, path: Path) -> JobPlan:
 def plan_folder(
     folder: Path, outbox: Path, owner_ids: list[str] | None
 ) -> tuple[list[JobPlan], list[tuple[Path, str]]]:
-    """Every job of a batch run, and the files refused (with the reason).
+    """Every job of a batch run, and the files (and symlinked folders) refused, with the reason.
 
     With owners: each model under ``folder`` goes to every owner at ``OUTBOX/<owner>/<rel>``.
     Without: ``folder`` has the INBOX layout, ``<owner>/<rel>``. Side files (:func:`is_side_file`)
@@ -105,7 +105,8 @@ def plan_folder(
     """
     plans: list[JobPlan] = []
     refused: list[tuple[Path, str]] = []
-    for path in walk_models(folder):
+    linked: list[Path] = []
+    for path in walk_models(folder, linked):
         if is_side_file(path):
             continue
         try:
@@ -119,16 +120,29 @@ def plan_folder(
                 plans.append(plan_inbox_file(folder, outbox, path))
         except UnsafePathError as exc:
             refused.append((path, exc.reason))
+    refused += [(path, LINKED_FOLDER_REASON) for path in linked]
     return plans, refused
 
 
-def walk_models(folder: Path) -> Iterator[Path]:
+# Why a symlinked folder under an INBOX or batch folder is not read (logged, or refused by batch).
+LINKED_FOLDER_REASON = (
+    "a symlinked folder is not followed (it may lead out of the tree): its files are not "
+    "taken; move or copy them in instead"
+)
+
+
+def walk_models(folder: Path, linked_folders: list[Path] | None = None) -> Iterator[Path]:
     """Candidate files under ``folder`` in a stable order, skipping hidden and temporary names.
 
-    Symlinked entries are yielded (not followed) so the caller refuses them by name.
+    Symlinked files are yielded (not followed) so the caller refuses them by name. Symlinked
+    folders are never entered; with ``linked_folders``, each one met is appended there, so the
+    caller can say why its files are not taken.
     """
     for dirpath, dirnames, filenames in os.walk(folder):
         dirnames[:] = sorted(d for d in dirnames if not is_ignored(Path(d)))
+        if linked_folders is not None:
+            linked_folders += [Path(dirpath) / d for d in dirnames
+                               if (Path(dirpath) / d).is_symlink()]  # fmt: skip
         for name in sorted(filenames):
             path = Path(dirpath) / name
             if not is_ignored(path):
