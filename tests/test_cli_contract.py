@@ -222,3 +222,24 @@ def test_outputs_never_replace_meshmarks_own_state(
     assert state["master.key"] == (meshmark_home / "master.key").read_bytes()
     assert state["report-signing.pem"] == (meshmark_home / "report-signing.pem").read_bytes()
     assert run_cli("owners", "list").returncode == 0
+
+
+@pytest.mark.parametrize("where", ["missing-folder", "a-folder"])
+def test_public_key_out_is_a_file_in_an_existing_folder_as_report_is(
+    run_cli, tmp_path, where
+) -> None:
+    """`report public-key --out keys` (an existing folder) ended in "internal error:
+    IsADirectoryError", and `--out typo/k.pem` made the folder `typo/`, where `--report` and
+    `export` refuse a missing folder: one line, exit 2, nothing written."""
+    assert run_cli("init").returncode == 0
+    folder = tmp_path / "keys"
+    if where == "a-folder":
+        folder.mkdir()
+    target = folder if where == "a-folder" else folder / "k.pem"
+    done = run_cli("report", "public-key", "--out", target)
+    assert done.returncode == 2, done.stderr
+    lines = done.stderr.splitlines()
+    assert len(lines) == 1 and "cannot write the public key" in lines[0], done.stderr
+    assert "internal error" not in done.stderr
+    assert not (folder / "k.pem").exists() and folder.exists() == (where == "a-folder")
+    assert list(tmp_path.glob("**/*.tmp")) == []

@@ -57,13 +57,16 @@ def public_key(
     ] = None,
     as_json: Annotated[bool, JSON_OPTION] = False,
 ) -> None:
-    """Print the public key reports are signed with (PEM; created with the key if missing)."""
-    from meshmark.pipeline.report import signing
+    """Print the public key reports are signed with (PEM; created with the key if missing).
+
+    ``--out`` must name a file in an existing folder, as ``--report`` and ``export`` do."""
+    from meshmark.pipeline.report import check_writable, signing
     from meshmark.plugins.formats.base import atomic_write_bytes
 
     settings = state(ctx).settings()
     if out is not None:
         refuse_meshmark_state(out, settings)
+        check_writable(out, "the public key")
     home = settings.home
     pem = signing.public_key_pem(home)
     fingerprint = signing.key_id(signing.public_key(home))

@@ -47,17 +47,18 @@ class ReportRecord:
         return {"path": str(self.path), "sha256": self.sha256}
 
 
-def check_writable(path: Path) -> None:
+def check_writable(path: Path, what: str = "the report") -> None:
     """ReportError unless ``path`` can be created or replaced (its folder exists, is writable,
-    and the path is not a folder)."""
+    and the path is not a folder). A missing folder is refused, not made: a mistyped folder
+    would otherwise hide the file where the user will not look. ``what``: named in the error."""
     path = Path(path)
     folder = path.parent if str(path.parent) else Path(".")
     if path.is_dir():
-        raise ReportError("cannot write the report: it is a folder", str(path))
+        raise ReportError(f"cannot write {what}: it is a folder", str(path))
     if not folder.is_dir():
-        raise ReportError("cannot write the report: its folder does not exist", str(path))
+        raise ReportError(f"cannot write {what}: its folder does not exist", str(path))
     if not os.access(folder, os.W_OK | os.X_OK) or (path.exists() and not os.access(path, os.W_OK)):
-        raise ReportError("cannot write the report: permission denied", str(path))
+        raise ReportError(f"cannot write {what}: permission denied", str(path))
 
 
 def write_report(
