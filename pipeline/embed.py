@@ -88,18 +88,28 @@ class IssueResult:
         }
 
 
-def output_paths(input_path: Path, owner_ids: list[str], out: Path) -> dict[str, Path]:
+def output_paths(
+    input_path: Path, owner_ids: list[str], out: Path, folder: bool = False
+) -> dict[str, Path]:
     """Where each owner's copy goes.
 
-    One owner: ``out`` is the file, unless it is an existing folder. Several owners, or one
-    owner and an existing folder: ``out`` is a folder holding ``<owner-id>/<input name>`` (the
-    same layout whatever the number of owners). The output keeps the
-    input's format, so a file ``out`` must have a suffix of the same format.
+    One owner: ``out`` is the file, unless it is an existing folder or ``folder`` (the user
+    wrote it with a trailing slash, ``--out delivered/``: a folder, made if missing). Several
+    owners, or one owner and a folder: ``out`` is a folder holding ``<owner-id>/<input name>``
+    (the same layout whatever the number of owners). The output keeps the input's format, so a
+    file ``out`` must have a suffix of the same format.
     """
     input_path, out = Path(input_path), Path(out)
-    if len(owner_ids) == 1 and not out.is_dir():
+    if len(owner_ids) == 1 and not out.is_dir() and not folder:
         paths = {owner_ids[0]: out}
-        if format_for(input_path).name != format_for(out).name:  # the input named first
+        format_for(input_path)  # the input named first
+        if not out.suffix:
+            raise EmbedError(
+                f"output for one owner is a file ending in {input_path.suffix}, or a folder: "
+                "write it with a trailing '/' (or create it first)",
+                str(out),
+            )
+        if format_for(input_path).name != format_for(out).name:
             raise EmbedError(
                 f"output must keep the input's format ({input_path.suffix}), got {out.suffix!r}",
                 str(out),
@@ -116,6 +126,12 @@ def output_paths(input_path: Path, owner_ids: list[str], out: Path) -> dict[str,
         if path.resolve() == source:
             raise EmbedError("output would overwrite the input", str(path))
     return paths
+
+
+def _names_folder(out: str | Path) -> bool:
+    """Whether ``out`` as the user wrote it ends with a path separator (``delivered/``): a
+    folder, even one that does not exist yet (a Path has lost the slash: False)."""
+    return isinstance(out, str) and out.endswith(("/", os.sep))
 
 
 def _check_owners(repo: Repository, owner_ids: list[str]) -> list[str]:
@@ -212,7 +228,7 @@ def embed_file(
                     f"{Path(path).suffix or 'files without a suffix'}"
                 )
             owners = _check_owners(repo, list(owner_ids))
-            targets = output_paths(Path(path), owners, Path(out))
+            targets = output_paths(Path(path), owners, Path(out), folder=_names_folder(out))
             source = _prepare(
                 Path(path), sha256_file(path), asset_id=asset_id, n_bits=n_bits,
                 target_snr_db=snr, clean_output=clean_output, settings=settings, repo=repo,

@@ -243,3 +243,25 @@ def test_public_key_out_is_a_file_in_an_existing_folder_as_report_is(
     assert "internal error" not in done.stderr
     assert not (folder / "k.pem").exists() and folder.exists() == (where == "a-folder")
     assert list(tmp_path.glob("**/*.tmp")) == []
+
+
+def test_one_owner_and_out_with_a_trailing_slash_is_a_folder_even_if_missing(
+    run_cli, tmp_path
+) -> None:
+    """`embed robot.ply --owner acme --out delivered/` with no `delivered/` yet said
+    "delivered: unsupported file type '(no suffix)'": the slash says it is a folder. A path
+    with neither a suffix nor a slash now says what --out wants."""
+    from meshmark.plugins.formats import write_ply_mesh
+    from meshmark.testing.shapes import icosphere
+
+    assert run_cli("init").returncode == 0
+    assert run_cli("owners", "add", "acme").returncode == 0
+    source = tmp_path / "robot.ply"
+    mesh = icosphere(3)
+    write_ply_mesh(source, mesh.vertices, mesh.faces)
+    done = run_cli("embed", source, "--owner", "acme", "--out", f"{tmp_path / 'delivered'}/")
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "delivered" / "acme" / "robot.ply").is_file()
+    done = run_cli("embed", source, "--owner", "acme", "--out", tmp_path / "plain")
+    assert done.returncode == 2 and len(done.stderr.splitlines()) == 1, done.stderr
+    assert "trailing '/'" in done.stderr and not (tmp_path / "plain").exists()

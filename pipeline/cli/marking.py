@@ -39,10 +39,11 @@ def embed(
         list[str], typer.Option("--owner", help="Owner id; repeat for several owners.")
     ],
     out: Annotated[
-        Path,
+        str,
         typer.Option(
-            help="Output FILE for one owner; a FOLDER (several owners, or an existing folder "
-            "for one) receives <owner-id>/<input name>."
+            metavar="PATH",
+            help="Output FILE for one owner; a FOLDER (several owners, or for one an existing "
+            "folder or one written with a trailing '/') receives <owner-id>/<input name>.",
         ),
     ],
     asset: Annotated[
