@@ -117,11 +117,14 @@ def _scan_table(result: ScanResult) -> None:
     )
     table(
         headline,
-        ("asset", "owner", "bits agree", "erasures", "accuracy", "false alarm p", "verdict"),
+        ("asset", "owner", "reading", "bits agree", "erasures", "accuracy", "false alarm p",
+         "verdict"),  # fmt: skip
         [
             (
                 c.asset_id,
                 c.owner_id,
+                # a pair read both blind and registered to its original is two rows: say which
+                "registered" if c.alignment is not None else "blind",
                 f"{c.score.bits_agree}/{c.score.bits_total}",
                 c.score.erasures,
                 f"{c.score.bit_accuracy:.3f}",
