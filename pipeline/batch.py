@@ -25,6 +25,7 @@ from meshmark.core.errors import MeshmarkError
 from meshmark.db.models import JOB_DONE, JOB_FAILED
 from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings
+from meshmark.pipeline.embed import check_owners
 from meshmark.pipeline.executors import open_executor
 from meshmark.pipeline.files import sha256_file
 from meshmark.pipeline.inbox import JobPlan, plan_folder
@@ -88,6 +89,19 @@ class BatchSummary:
         }
 
 
+def _check_folders(folder: Path, outbox: Path) -> None:
+    """DIR must be an existing folder (a missing one, or a file, marked nothing and exited 0,
+    as if it had succeeded) and OUTBOX a folder (or not there yet: it is made); a file OUTBOX
+    failed every job, one by one, after reading it."""
+    if not folder.exists():
+        raise MeshmarkError("no such folder", str(folder))
+    if not folder.is_dir():
+        raise MeshmarkError("not a folder: batch marks the models under a folder "
+                            "(`meshmark embed` marks one file)", str(folder))  # fmt: skip
+    if outbox.exists() and not outbox.is_dir():
+        raise MeshmarkError("the outbox must be a folder, not a file", str(outbox))
+
+
 def _check_outbox_outside(folder: Path, outbox: Path) -> None:
     """An OUTBOX inside DIR would be read by the next run: every delivered copy marked again
     and registered as a new asset (the daemon refuses the same layout)."""
@@ -114,7 +128,10 @@ def run_batch(
     """
     started = time.monotonic()
     folder, outbox = Path(folder), Path(outbox)
+    _check_folders(folder, outbox)
     _check_outbox_outside(folder, outbox)
+    if owner_ids:  # a mistyped or disabled --owner: one error now, not one failure per file
+        check_owners(repo, owner_ids)
     plans, refused = plan_folder(folder, outbox, owner_ids)
     summary = BatchSummary(refused=len(refused), executor=settings.executor)
     summary.failures += [{"file": str(p), "owner_id": None, "error": r} for p, r in refused]

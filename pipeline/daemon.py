@@ -172,7 +172,12 @@ class Daemon:
         self._check_folders()
 
     def _check_folders(self) -> None:
-        """Archive and quarantine inside the INBOX would feed the daemon its own leftovers."""
+        """INBOX and OUTBOX are folders (made if missing; a file there ended the daemon with
+        "internal error: FileExistsError"). Archive and quarantine inside the INBOX would feed
+        the daemon its own leftovers."""
+        for name, folder in (("inbox", self.inbox), ("outbox", self.outbox)):
+            if folder.exists() and not folder.is_dir():
+                raise MeshmarkError(f"the {name} must be a folder, not a file", str(folder))
         for name, folder in (("archive", self.settings.archive_dir),
                              ("quarantine", self.settings.quarantine_dir),
                              ("outbox", self.outbox)):

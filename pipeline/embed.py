@@ -134,7 +134,7 @@ def _names_folder(out: str | Path) -> bool:
     return isinstance(out, str) and out.endswith(("/", os.sep))
 
 
-def _check_owners(repo: Repository, owner_ids: list[str]) -> list[str]:
+def check_owners(repo: Repository, owner_ids: list[str]) -> list[str]:
     """Distinct owner ids, in order; every one must exist and be active."""
     if not owner_ids:
         raise EmbedError("no owner given")
@@ -227,7 +227,7 @@ def embed_file(
                     f"--clean-output writes PLY or OBJ, not "
                     f"{Path(path).suffix or 'files without a suffix'}"
                 )
-            owners = _check_owners(repo, list(owner_ids))
+            owners = check_owners(repo, list(owner_ids))
             targets = output_paths(Path(path), owners, Path(out), folder=_names_folder(out))
             source = _prepare(
                 Path(path), sha256_file(path), asset_id=asset_id, n_bits=n_bits,
