@@ -390,10 +390,18 @@ def open_database(url: str | None, home: Path, create: bool = False) -> Database
         raise RegistryError(f"not a database URL: {shown}") from exc
     sqlite_file = _sqlite_file(parsed)
     if create:
-        make_private_folder(home)
+        try:
+            make_private_folder(home)
+        except OSError as exc:  # a file where the home goes ("internal error" before)
+            raise RegistryError(f"cannot create the meshmark home: {exc.strerror}",
+                                path=str(home)) from exc  # fmt: skip
         if sqlite_file is not None:
-            sqlite_file.parent.mkdir(parents=True, exist_ok=True)
-            create_private_file(sqlite_file)  # SQLite gives its -wal and -shm the same mode
+            try:
+                sqlite_file.parent.mkdir(parents=True, exist_ok=True)
+                create_private_file(sqlite_file)  # SQLite gives its -wal and -shm the same mode
+            except OSError as exc:
+                raise RegistryError(f"cannot create the registry at {shown}: {exc.strerror}",
+                                    path=str(sqlite_file)) from exc  # fmt: skip
     elif sqlite_file is not None and not sqlite_file.exists():
         # Connecting would create an empty file; refuse before that happens.
         raise RegistryError(f"no registry at {shown}: run `meshmark init`")

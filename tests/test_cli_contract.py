@@ -265,3 +265,16 @@ def test_one_owner_and_out_with_a_trailing_slash_is_a_folder_even_if_missing(
     done = run_cli("embed", source, "--owner", "acme", "--out", tmp_path / "plain")
     assert done.returncode == 2 and len(done.stderr.splitlines()) == 1, done.stderr
     assert "trailing '/'" in done.stderr and not (tmp_path / "plain").exists()
+
+
+def test_init_with_a_file_where_the_home_or_registry_goes_is_one_line(run_cli, tmp_path) -> None:
+    """`meshmark --home model.obj init` ended in "internal error: FileExistsError"."""
+    blocker = tmp_path / "model.obj"
+    blocker.write_text("v 0 0 0\n")
+    for args in (("--home", blocker), ("--home", tmp_path / "h", "--db",
+                                       f"sqlite:///{blocker}/registry.db")):  # fmt: skip
+        done = run_cli(*args, "init")
+        lines = done.stderr.splitlines()
+        assert done.returncode == 2 and len(lines) == 1, done.stderr
+        assert "internal error" not in lines[0] and str(blocker) in lines[0], lines
+    assert blocker.read_text() == "v 0 0 0\n"
