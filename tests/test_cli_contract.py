@@ -278,3 +278,19 @@ def test_init_with_a_file_where_the_home_or_registry_goes_is_one_line(run_cli, t
         assert done.returncode == 2 and len(lines) == 1, done.stderr
         assert "internal error" not in lines[0] and str(blocker) in lines[0], lines
     assert blocker.read_text() == "v 0 0 0\n"
+
+
+def test_an_export_from_another_master_key_names_the_options_that_import_it(
+    run_cli, tmp_path
+) -> None:
+    """The refusal said "give the source master key or allow a foreign master key", naming
+    neither option a user would type."""
+    other = {"MESHMARK_HOME": str(tmp_path / "other-home")}
+    assert run_cli("init", env=other).returncode == 0
+    assert run_cli("export", tmp_path / "backup.json", env=other).returncode == 0
+    assert run_cli("init").returncode == 0
+    done = run_cli("import", tmp_path / "backup.json")
+    assert done.returncode == 2 and len(done.stderr.splitlines()) == 1, done.stderr
+    assert "--source-key-file" in done.stderr and "--allow-foreign-master-key" in done.stderr
+    assert run_cli("import", tmp_path / "backup.json", "--source-key-file",
+                   tmp_path / "other-home" / "master.key").returncode == 0  # fmt: skip

@@ -154,7 +154,8 @@ class BackupRecords:
             elif not allow_foreign_master_key:
                 raise RegistryError(
                     f"export is sealed under master key {theirs}, this registry uses {ours}; "
-                    "give the source master key or allow a foreign master key",
+                    "pass the exporting home's key (--source-key-file FILE) or store the keys "
+                    "as sealed (--allow-foreign-master-key)",
                     path=str(path),
                 )
         # Issue 12 #8: nothing is merged unless the whole document carries the signature of the
