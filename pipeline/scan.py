@@ -347,7 +347,7 @@ def _registration_stage(
             found = registered.readings(
                 asset_id, repo.open_reference(sealed_references[asset_id]), mesh, features
             )
-            scored = owners if only is None else _verify_owners(repo, asset_id, only[1])
+            scored = owners if only is None else verify_owners(repo, asset_id, only[1])
             codewords = {o: owner_codeword(key.secret, o, key.n_bits) for o in scored}
             reads = []
             for h in found:  # until one names an owner: the rest are counted in n_tests anyway
@@ -409,7 +409,7 @@ def _verify_file(
     mesh = _read_analysis_mesh(path, settings)
     key = load_asset_key(repo, asset.id)
     analysis = api.analyze(mesh, profile=key.profile)
-    owners = _verify_owners(repo, asset.id, owner_id)
+    owners = verify_owners(repo, asset.id, owner_id)
     codewords = {o: owner_codeword(key.secret, o, key.n_bits) for o in owners}
     score = api.detect(analysis, key, codewords, n_candidates=1)[owner_id]
     candidate = Candidate(asset.id, owner_id, score, verdict_for(score, settings.match_threshold))
@@ -433,7 +433,7 @@ def _verify_file(
     )
 
 
-def _verify_owners(repo: Repository, asset_id: str, owner_id: str) -> list[str]:
+def verify_owners(repo: Repository, asset_id: str, owner_id: str) -> list[str]:
     """The owners whose codewords verify passes: the tested owner first, then every other owner
     issued a copy of the asset, so the tested owner is also scored as one of several colluders
     the way the scan scores it (the others only explain part of the reading; the one pair tested

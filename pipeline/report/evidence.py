@@ -36,7 +36,7 @@ from meshmark.pipeline.embed import load_asset_key
 from meshmark.pipeline.files import sha256_file
 from meshmark.pipeline.report import plots
 from meshmark.pipeline.report.render import View, png_bytes, render
-from meshmark.pipeline.scan import MATCH, Candidate, ScanContext, ScanResult
+from meshmark.pipeline.scan import MATCH, Candidate, ScanContext, ScanResult, verify_owners
 from meshmark.pipeline.version import meshmark_version
 from meshmark.plugins.formats import read_mesh
 
@@ -139,6 +139,19 @@ class _Reading:
     trend: bool = False  # blind, and the key's poses were also read with the Taubin trend
 
 
+def _scored_owners(candidate: Candidate, context: ScanContext, repo: Repository) -> list[str]:
+    """The owners whose codewords the scan (or verify) scored ``candidate`` among, in its order.
+    Verify (one pair) scores its owner with every other issued owner as possible accomplices
+    (:func:`~meshmark.pipeline.scan.verify_owners`); re-reading it alone gave another score, so
+    a verify report lost its null plot ("the report's reading ... differs")."""
+    owners = repo.owners_of_assets([candidate.asset_id]).get(candidate.asset_id, [])
+    if candidate.owner_id not in owners:  # scored alone (verify of an owner never issued one)
+        return [candidate.owner_id]
+    if context.n_candidates == 1:
+        return verify_owners(repo, candidate.asset_id, candidate.owner_id)
+    return owners
+
+
 def _read_candidate(
     candidate: Candidate, context: ScanContext, repo: Repository
 ) -> tuple[_Reading, Any]:
@@ -149,9 +162,7 @@ def _read_candidate(
     analysis = context.analyses.get(key.profile)
     if analysis is None:
         analysis = api.analyze(context.mesh, profile=key.profile)
-    owners = repo.owners_of_assets([candidate.asset_id]).get(candidate.asset_id, [])
-    if context.n_candidates == 1 or candidate.owner_id not in owners:
-        owners = [candidate.owner_id]  # verify scored this one owner alone
+    owners = _scored_owners(candidate, context, repo)
     codewords = {o: owner_codeword(key.secret, o, key.n_bits) for o in owners}
     expected = codewords[candidate.owner_id]
     if key.profile == robust.PROFILE:
@@ -180,9 +191,7 @@ def _read_registered(
     the same ``context.n_tests`` (so the page's figures are the scan's)."""
     assert candidate.alignment is not None
     hypothesis = context.hypotheses[(candidate.asset_id, candidate.alignment)]
-    owners = repo.owners_of_assets([candidate.asset_id]).get(candidate.asset_id, [])
-    if context.n_candidates == 1 or candidate.owner_id not in owners:
-        owners = [candidate.owner_id]  # verify scored this one owner alone
+    owners = _scored_owners(candidate, context, repo)
     codewords = {o: owner_codeword(key.secret, o, key.n_bits) for o in owners}
     cells = robust.read_cells(
         hypothesis.analysis, key, codewords, candidate.owner_id, context.n_tests,
