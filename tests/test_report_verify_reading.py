@@ -31,3 +31,18 @@ def test_a_verify_report_keeps_its_null_plot(
     assert not [r for r in caplog.records if "differs" in r.getMessage()]
     html = path.read_text()
     assert "differs from the scan" not in html and "plot left out" not in html
+
+
+def test_a_verify_report_of_an_owner_never_issued_a_copy_reads_as_verify_did(
+    world, tmp_path, caplog: pytest.LogCaptureFixture  # noqa: F811 (fixture)
+) -> None:
+    settings, repo = world["settings"], world["repo"]
+    repo.add_owner("dora-never-issued")
+    asset = world["result"].best.asset_id
+    _, result, context = verify_file_in_context(
+        world["leak"], asset, "dora-never-issued", settings=settings, repo=repo
+    )
+    with caplog.at_level(logging.WARNING, logger="meshmark.pipeline.report.evidence"):
+        write_report(result, context, tmp_path / "v.html", mode="verify", settings=settings,
+                     repo=repo)  # fmt: skip
+    assert not [r for r in caplog.records if "differs" in r.getMessage()]

@@ -144,12 +144,10 @@ def _scored_owners(candidate: Candidate, context: ScanContext, repo: Repository)
     Verify (one pair) scores its owner with every other issued owner as possible accomplices
     (:func:`~meshmark.pipeline.scan.verify_owners`); re-reading it alone gave another score, so
     a verify report lost its null plot ("the report's reading ... differs")."""
-    owners = repo.owners_of_assets([candidate.asset_id]).get(candidate.asset_id, [])
-    if candidate.owner_id not in owners:  # scored alone (verify of an owner never issued one)
-        return [candidate.owner_id]
     if context.n_candidates == 1:
         return verify_owners(repo, candidate.asset_id, candidate.owner_id)
-    return owners
+    owners = repo.owners_of_assets([candidate.asset_id]).get(candidate.asset_id, [])
+    return owners if candidate.owner_id in owners else [candidate.owner_id]
 
 
 def _read_candidate(
