@@ -222,3 +222,75 @@ def test_outputs_never_replace_meshmarks_own_state(
     assert state["master.key"] == (meshmark_home / "master.key").read_bytes()
     assert state["report-signing.pem"] == (meshmark_home / "report-signing.pem").read_bytes()
     assert run_cli("owners", "list").returncode == 0
+
+
+@pytest.mark.parametrize("where", ["missing-folder", "a-folder"])
+def test_public_key_out_is_a_file_in_an_existing_folder_as_report_is(
+    run_cli, tmp_path, where
+) -> None:
+    """`report public-key --out keys` (an existing folder) ended in "internal error:
+    IsADirectoryError", and `--out typo/k.pem` made the folder `typo/`, where `--report` and
+    `export` refuse a missing folder: one line, exit 2, nothing written."""
+    assert run_cli("init").returncode == 0
+    folder = tmp_path / "keys"
+    if where == "a-folder":
+        folder.mkdir()
+    target = folder if where == "a-folder" else folder / "k.pem"
+    done = run_cli("report", "public-key", "--out", target)
+    assert done.returncode == 2, done.stderr
+    lines = done.stderr.splitlines()
+    assert len(lines) == 1 and "cannot write the public key" in lines[0], done.stderr
+    assert "internal error" not in done.stderr
+    assert not (folder / "k.pem").exists() and folder.exists() == (where == "a-folder")
+    assert list(tmp_path.glob("**/*.tmp")) == []
+
+
+def test_one_owner_and_out_with_a_trailing_slash_is_a_folder_even_if_missing(
+    run_cli, tmp_path
+) -> None:
+    """`embed robot.ply --owner acme --out delivered/` with no `delivered/` yet said
+    "delivered: unsupported file type '(no suffix)'": the slash says it is a folder. A path
+    with neither a suffix nor a slash now says what --out wants."""
+    from meshmark.plugins.formats import write_ply_mesh
+    from meshmark.testing.shapes import icosphere
+
+    assert run_cli("init").returncode == 0
+    assert run_cli("owners", "add", "acme").returncode == 0
+    source = tmp_path / "robot.ply"
+    mesh = icosphere(3)
+    write_ply_mesh(source, mesh.vertices, mesh.faces)
+    done = run_cli("embed", source, "--owner", "acme", "--out", f"{tmp_path / 'delivered'}/")
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "delivered" / "acme" / "robot.ply").is_file()
+    done = run_cli("embed", source, "--owner", "acme", "--out", tmp_path / "plain")
+    assert done.returncode == 2 and len(done.stderr.splitlines()) == 1, done.stderr
+    assert "trailing '/'" in done.stderr and not (tmp_path / "plain").exists()
+
+
+def test_init_with_a_file_where_the_home_or_registry_goes_is_one_line(run_cli, tmp_path) -> None:
+    """`meshmark --home model.obj init` ended in "internal error: FileExistsError"."""
+    blocker = tmp_path / "model.obj"
+    blocker.write_text("v 0 0 0\n")
+    for args in (("--home", blocker), ("--home", tmp_path / "h", "--db",
+                                       f"sqlite:///{blocker}/registry.db")):  # fmt: skip
+        done = run_cli(*args, "init")
+        lines = done.stderr.splitlines()
+        assert done.returncode == 2 and len(lines) == 1, done.stderr
+        assert "internal error" not in lines[0] and str(blocker) in lines[0], lines
+    assert blocker.read_text() == "v 0 0 0\n"
+
+
+def test_an_export_from_another_master_key_names_the_options_that_import_it(
+    run_cli, tmp_path
+) -> None:
+    """The refusal said "give the source master key or allow a foreign master key", naming
+    neither option a user would type."""
+    other = {"MESHMARK_HOME": str(tmp_path / "other-home")}
+    assert run_cli("init", env=other).returncode == 0
+    assert run_cli("export", tmp_path / "backup.json", env=other).returncode == 0
+    assert run_cli("init").returncode == 0
+    done = run_cli("import", tmp_path / "backup.json")
+    assert done.returncode == 2 and len(done.stderr.splitlines()) == 1, done.stderr
+    assert "--source-key-file" in done.stderr and "--allow-foreign-master-key" in done.stderr
+    assert run_cli("import", tmp_path / "backup.json", "--source-key-file",
+                   tmp_path / "other-home" / "master.key").returncode == 0  # fmt: skip
