@@ -13,10 +13,14 @@ When that blind search names nobody, a second stage reads copies that were cut, 
 put in a scene (:mod:`meshmark.pipeline.registered`): the partial-match shortlist
 (:mod:`meshmark.pipeline.shortlist`) names at most ``REGISTRATION_K`` assets by descriptor votes,
 the suspect is registered to each one's sealed reference, and each alignment found is read in the
-original's frame for every owner of the asset. Its probabilities are corrected for every test of
-the scan: the blind stage's (pairs x poses) plus ``MAX_ALIGNMENTS`` per shortlisted (asset, owner)
-pair, planned before the first is read (``ScanContext.n_tests``). Every scan is appended to the
-audit log.
+original's frame for every owner of the asset, ``MAX_ALIGNMENTS`` per shortlisted (asset, owner)
+pair, planned before the first is read (``ScanContext.n_tests``).
+
+The two stages share one false-alarm budget (a weighted Bonferroni bound over every test the scan
+could run): when the registry holds a reference, so that the second stage can run, each stage
+gets ``1 / STAGES`` of it, and each of its tests is corrected for ``STAGES`` times that stage's
+count (:func:`stages_for`). The reported probability then bounds the whole scan's chance of
+naming an innocent, whichever stage names them. Every scan is appended to the audit log.
 """
 
 from __future__ import annotations
@@ -47,6 +51,17 @@ from meshmark.plugins.formats import read_mesh
 from meshmark.plugins.formats.safety import read_limits, side_policy
 
 log = logging.getLogger(__name__)
+
+# The blind and the registration stage split the false-alarm budget evenly when both can run
+# (the module docstring; docs/DESIGN.md, "The correction").
+STAGES = 2
+
+
+def stages_for(repo: Repository) -> int:
+    """How many stages share the false-alarm budget of a scan of this registry: ``STAGES`` when
+    it holds a reference (the registration stage may run), else 1. It depends on the registry,
+    never on the suspect, so the split is fixed before any test is read."""
+    return STAGES if repo.reference_stamp()[0] > 0 else 1
 
 MATCH = "match"
 NO_MATCH = "no_match"
@@ -96,6 +111,7 @@ class ScanResult:
     registration_tests: int = 0  # registration hypotheses planned (0: the stage did not run)
     tests: int = 0  # what a registered candidate's probability is corrected for
     named: list[Candidate] = field(default_factory=list)  # every match, best first
+    stages: int = 1  # stages sharing the false-alarm budget (a blind test counts stages x)
 
     @property
     def collusion(self) -> bool:
@@ -125,6 +141,7 @@ class ScanResult:
             "skipped_assets": list(self.skipped_assets),
             "registration_tests": self.registration_tests,
             "tests": self.tests,
+            "stages": self.stages,
             "named": [c.to_dict() for c in self.named],
             "collusion": self.collusion,
         }
@@ -160,10 +177,16 @@ class ScanContext:
     analyses: dict[str, Any]
     n_candidates: int
     stop_below: float | None
-    # Every test the registration stage's probabilities are corrected for (blind + registered),
-    # and each registered hypothesis read, by (asset id, alignment number).
+    # What the registration stage's probabilities are corrected for (its planned readings x
+    # stages), and each registered hypothesis read, by (asset id, alignment number).
     n_tests: int = 0
     hypotheses: dict[tuple[str, int], registered.Hypothesis] = field(default_factory=dict)
+    stages: int = 1  # how many stages share the budget: a blind test counts stages x its count
+
+    @property
+    def blind_candidates(self) -> int:
+        """What a blind reading's ``n_candidates`` was: the pairs times the stages."""
+        return self.n_candidates * self.stages
 
 
 def scan_file(path: str | Path, *, settings: Settings, repo: Repository) -> ScanResult:
@@ -212,6 +235,7 @@ def _scan_file(
     n_candidates = sum(len(owners) for _, owners in plan)
     sealed = repo.sealed_keys(asset_id for asset_id, _ in plan)  # opened one by one, if tested
 
+    stages = stages_for(repo)
     analyses: dict[str, Any] = {}
     candidates: list[Candidate] = []
     skipped: list[str] = []
@@ -225,7 +249,7 @@ def _scan_file(
         try:
             codewords = {owner: owner_codeword(key.secret, owner, key.n_bits) for owner in owners}
             scores = api.detect(
-                analyses[key.profile], key, codewords, n_candidates=n_candidates,
+                analyses[key.profile], key, codewords, n_candidates=n_candidates * stages,
                 stop_below=settings.match_threshold,
             )
         except (MeshmarkError, KeyError, ValueError) as exc:
@@ -245,9 +269,8 @@ def _scan_file(
         if any(c.verdict == MATCH for c in candidates):
             break
     stage = _Stage()
-    if not any(c.verdict == MATCH for c in candidates):
-        blind_tests = n_candidates * _poses_per_candidate(analyses)
-        stage = _registration_stage(path, mesh, blind_tests, settings=settings, repo=repo)
+    if stages > 1 and not any(c.verdict == MATCH for c in candidates):
+        stage = _registration_stage(path, mesh, stages, settings=settings, repo=repo)
         candidates += stage.candidates
         skipped += [a for a in stage.skipped if a not in skipped]
     candidates.sort(key=lambda c: (c.score.log10_false_alarm, c.asset_id, c.owner_id))
@@ -263,6 +286,7 @@ def _scan_file(
         registration_tests=stage.planned,
         tests=stage.n_tests,
         named=_named(candidates),
+        stages=stages,
     )
     result = replace(result, audit_id=_audit(repo, result, mode="scan"))
     best = result.best
@@ -272,7 +296,8 @@ def _scan_file(
         if best else "",
     )
     return result, ScanContext(
-        mesh, analyses, n_candidates, settings.match_threshold, stage.n_tests, stage.hypotheses
+        mesh, analyses, n_candidates, settings.match_threshold, stage.n_tests, stage.hypotheses,
+        stages,
     )
 
 
@@ -283,12 +308,6 @@ def _named(candidates: list[Candidate]) -> list[Candidate]:
         if c.verdict == MATCH:
             named.setdefault((c.asset_id, c.owner_id), c)
     return list(named.values())
-
-
-def _poses_per_candidate(analyses: dict[str, Any]) -> int:
-    """The most poses a blind candidate was corrected for (1 if no robust key was read)."""
-    analysis = analyses.get(robust.PROFILE)
-    return robust.pose_count(analysis) if analysis is not None else 1
 
 
 @dataclass
@@ -306,7 +325,7 @@ class _Stage:
 def _registration_stage(
     path: Path,
     mesh: Mesh,
-    blind_tests: int,
+    stages: int,
     *,
     settings: Settings,
     repo: Repository,
@@ -332,7 +351,7 @@ def _registration_stage(
     if not plan:
         return stage
     stage.planned = registered.MAX_ALIGNMENTS * sum(len(owners) for _, owners in plan)
-    stage.n_tests = blind_tests + stage.planned
+    stage.n_tests = stages * stage.planned  # this stage's share of the budget: 1 / stages
     sealed_keys = repo.sealed_keys(a for a, _ in plan)
     sealed_references = repo.sealed_references(a for a, _ in plan)
     for asset_id, owners in plan:
@@ -411,25 +430,28 @@ def _verify_file(
     analysis = api.analyze(mesh, profile=key.profile)
     owners = verify_owners(repo, asset.id, owner_id)
     codewords = {o: owner_codeword(key.secret, o, key.n_bits) for o in owners}
-    score = api.detect(analysis, key, codewords, n_candidates=1)[owner_id]
+    # the pair's blind reading and its registered readings share the budget as a scan's do,
+    # when the asset has a reference to register to (a fact of the registry, not the suspect)
+    registrable = key.profile == robust.PROFILE and bool(repo.sealed_references([asset.id]))
+    stages = STAGES if registrable else 1
+    score = api.detect(analysis, key, codewords, n_candidates=stages)[owner_id]
     candidate = Candidate(asset.id, owner_id, score, verdict_for(score, settings.match_threshold))
     stage = _Stage()
-    if candidate.verdict != MATCH and key.profile == robust.PROFILE:
-        # Not read blind: register the suspect to the asset's original (one pair, so the
-        # correction counts the blind poses and MAX_ALIGNMENTS registered readings).
+    if candidate.verdict != MATCH and registrable:
+        # Not read blind: register the suspect to the asset's original (one pair: the
+        # correction counts MAX_ALIGNMENTS registered readings, times the stages).
         stage = _registration_stage(
-            path, mesh, _poses_per_candidate({key.profile: analysis}), settings=settings,
-            repo=repo, only=(asset.id, owner_id),
+            path, mesh, stages, settings=settings, repo=repo, only=(asset.id, owner_id)
         )
         best = min(stage.candidates, key=lambda c: c.score.log10_false_alarm, default=None)
         if best is not None and best.score.log10_false_alarm < score.log10_false_alarm:
             candidate = best
     result = ScanResult(path, file_sha256, candidate.verdict, [candidate], 1, 1,
                         registration_tests=stage.planned, tests=stage.n_tests,
-                        named=[candidate] if candidate.verdict == MATCH else [])
+                        named=[candidate] if candidate.verdict == MATCH else [], stages=stages)
     result = replace(result, audit_id=_audit(repo, result, mode="verify"))
     return candidate, result, ScanContext(
-        mesh, {key.profile: analysis}, 1, None, stage.n_tests, stage.hypotheses
+        mesh, {key.profile: analysis}, 1, None, stage.n_tests, stage.hypotheses, stages
     )
 
 

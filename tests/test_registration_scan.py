@@ -18,13 +18,17 @@ import numpy as np
 import pytest
 from sqlalchemy import delete, select, update
 
+from meshmark.core import api
+from meshmark.core.hashing import owner_codeword
 from meshmark.core.mesh import Mesh
 from meshmark.core.registration import Reference
+from meshmark.core.robust import pose_count
 from meshmark.core.robust.collusion import DEFAULT_COLLUDERS, hypothesis_factor
 from meshmark.db.models import AssetReferenceRow
+from meshmark.pipeline import scan
 from meshmark.pipeline.config import load_settings
 from meshmark.pipeline.connect import open_repository
-from meshmark.pipeline.embed import embed_file
+from meshmark.pipeline.embed import embed_file, load_asset_key
 from meshmark.pipeline.errors import ReindexError
 from meshmark.pipeline.reindex import reindex
 from meshmark.pipeline.report import evidence
@@ -207,6 +211,48 @@ def test_the_report_corrects_for_the_same_count_as_the_scan(world, cropped_bob: 
     corrected = next(r for r in page.figures if r.label == "Corrected for")
     assert corrected.value.startswith(f"{result.tests} tries")
     assert not any("differs" in n for n in page.notes)
+
+
+def test_the_blind_and_registered_readings_share_one_false_alarm_budget(
+    world, cropped_bob: Path
+) -> None:
+    """Each blind test counts STAGES x the blind pairs x poses, each registered reading STAGES x
+    the planned readings: the weights of every test the scan could run sum to at most 1, so the
+    reported probability bounds the whole scan's, whichever stage named the owner."""
+    settings, repo = world["settings"], world["repo"]
+    result, context = scan_file_in_context(cropped_bob, settings=settings, repo=repo)
+    assert result.best.alignment is not None and result.stages == scan.STAGES > 1
+    assert result.to_dict()["stages"] == scan.STAGES
+    poses = pose_count(context.analyses["robust"])
+    blind_tests = result.pairs_tested * poses
+    assert context.blind_candidates == result.pairs_tested * scan.STAGES
+    weights = (blind_tests / (context.blind_candidates * poses)
+               + result.registration_tests / result.tests)  # fmt: skip
+    assert weights <= 1.0
+    # a blind candidate's figure is the detector's at the blind share of the budget
+    key = load_asset_key(repo, world["a"])
+    codewords = {o: owner_codeword(key.secret, o, key.n_bits) for o in OWNERS}
+    alone = api.detect(context.analyses["robust"], key, codewords, n_candidates=result.pairs_tested)
+    shared = api.detect(context.analyses["robust"], key, codewords,
+                        n_candidates=context.blind_candidates)  # fmt: skip
+    blind = {c.owner_id: c for c in result.candidates
+             if c.alignment is None and c.asset_id == world["a"]}  # fmt: skip
+    assert blind
+    for owner, candidate in blind.items():
+        assert candidate.score.log10_false_alarm == pytest.approx(
+            shared[owner].log10_false_alarm)  # fmt: skip
+        assert shared[owner].log10_false_alarm >= alone[owner].log10_false_alarm
+
+
+def test_a_registry_without_references_gives_the_blind_search_the_whole_budget(
+    tmp_path: Path,
+) -> None:
+    settings = load_settings(home=tmp_path / "home", environ={})
+    repo = open_repository(settings, create=True)
+    try:
+        assert scan.stages_for(repo) == 1
+    finally:
+        repo.close()
 
 
 def test_a_damaged_reference_is_skipped_with_a_reason_and_the_scan_goes_on(

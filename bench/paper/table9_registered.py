@@ -10,8 +10,9 @@ reference (issue 9); this script reads the same cells that way, with run.py's at
 * each attacked copy is described and registered with ``registered.describe`` /
   ``registered.hypotheses`` (the scan's functions, the asset taken without the shortlist, as
   ``verify`` does), and every hypothesis is read with
-  ``robust.detect(..., in_original_frame=True)`` corrected for the scan's ``n_tests``: the blind
-  stage's 21 candidates x pose count plus ``MAX_ALIGNMENTS`` x 21, planned whatever is found;
+  ``robust.detect(..., in_original_frame=True)`` corrected for the scan's ``n_tests``:
+  ``STAGES`` x ``MAX_ALIGNMENTS`` x 21, planned whatever is found (the blind stage's 21
+  candidates x pose count are corrected ``STAGES`` x too: the two stages share the budget);
 * per cell: bit accuracy of the hypothesis the scan would report first (its best candidate),
   -log10 p of the owner and of the best wrong owner over all hypotheses (and the blind stage's),
   named = owner p <= 1e-6 and every wrong owner above 1e-2; and, to say why a cell fails, the
@@ -81,7 +82,7 @@ def run_job(name: str, seed: int, n_bits: int, open_gates: bool = False) -> dict
     from meshmark.core.errors import MeshmarkError
     from meshmark.core.hashing import owner_codeword
     from meshmark.core.metrics import bit_accuracy, bounding_box_diagonal
-    from meshmark.pipeline import registered
+    from meshmark.pipeline import registered, scan
     from meshmark.testing import attacks
 
     t0 = time.perf_counter()
@@ -113,11 +114,11 @@ def run_job(name: str, seed: int, n_bits: int, open_gates: bool = False) -> dict
                 truth = attacks.crop(truth, arg, axis=run.CROP_AXIS)
         # blind stage, as the scan's first pass
         a2 = api.analyze(suspect, "robust")
-        blind = api.detect(a2, key, codewords, run.N_CANDIDATES)
+        stages = scan.STAGES  # the registry holds a reference: both stages share the budget
+        blind = api.detect(a2, key, codewords, run.N_CANDIDATES * stages)
         row["blind_owner"] = -blind[run.CODEWORD_OWNER].log10_false_alarm + 0.0
         row["blind_wrong"] = max(-blind[w].log10_false_alarm for w in run.WRONG_OWNERS) + 0.0
-        blind_tests = run.N_CANDIDATES * robust.pose_count(a2)  # as scan._poses_per_candidate
-        n_tests = blind_tests + registered.MAX_ALIGNMENTS * run.N_CANDIDATES
+        n_tests = stages * registered.MAX_ALIGNMENTS * run.N_CANDIDATES  # as scan's stage
         row["n_tests"] = n_tests
         features = registered.describe(suspect)
         found = [] if features is None else registered.hypotheses(

@@ -165,20 +165,22 @@ def _read_candidate(
     expected = codewords[candidate.owner_id]
     if key.profile == robust.PROFILE:
         cells = robust.read_cells(
-            analysis, key, codewords, candidate.owner_id, context.n_candidates, context.stop_below
+            analysis, key, codewords, candidate.owner_id, context.blind_candidates,
+            context.stop_below,
         )
         if cells is None:
             assert isinstance(analysis, robust.RobustAnalysis)
-            return _Reading(None, None, context.n_candidates * robust.pose_count(analysis)), key
+            return _Reading(None, None, context.blind_candidates * robust.pose_count(analysis)), key
         null = null_distribution(cells.scored, expected, cells.tries)
         assert isinstance(analysis, robust.RobustAnalysis)
         poses = robust.pose_count(analysis)
-        base = context.n_candidates * poses
+        base = context.blind_candidates * poses
         trend = trend_factors(key, base, poses)[1] is not None
         return _Reading(null, cells, cells.tries, cells.tries / base, trend), key
     soft = api.extract(analysis, key)
     return _Reading(
-        null_distribution(soft, expected, context.n_candidates), None, context.n_candidates
+        null_distribution(soft, expected, context.blind_candidates), None,
+        context.blind_candidates,
     ), key
 
 
@@ -647,10 +649,11 @@ def _figures(result, best, reading, threshold, mode) -> list[Row]:
         ]
     s = best.score
     tries = reading.tries if reading is not None else (
-        result.tests if best.alignment is not None else result.pairs_tested
+        result.tests if best.alignment is not None else result.pairs_tested * result.stages
     )
     share = reading.hypotheses if reading is not None else 1.0
     base = tries / share
+    poses = base / max(result.pairs_tested * result.stages, 1)  # a blind reading's poses
     return [
         Row(
             "Bits compared",
@@ -671,25 +674,29 @@ def _figures(result, best, reading, threshold, mode) -> list[Row]:
         ),
         Row(
             "Corrected for",
-            f"{round(base)} tries: the blind search's {round(base) - result.registration_tests} "
-            f"and {result.registration_tests} registration hypotheses (up to "
-            "the alignments read per asset \u00d7 its customers)"
+            f"{round(base)} tries: {result.registration_tests} registration hypotheses (up to "
+            "the alignments read per asset \u00d7 its customers) \u00d7 "
+            f"{result.stages}, for the registration's share of the budget"
             + (f", \u00d7 {share:g} for the hypotheses = {tries}" if share != 1 else ""),
-            "every (asset, customer) pair, reading pose and registration of the suspect to a "
-            "registered original the " + mode + " could have tried",
+            "every registration of the suspect to a registered original the " + mode
+            + " could have tried; the blind search (every (asset, customer) pair and reading "
+            "pose) has the rest of the budget, so the figure covers the whole " + mode,
         )
         if best.alignment is not None
         else Row(
             "Corrected for",
             f"{result.pairs_tested} candidate(s)"
-            + (
-                f" \u00d7 {round(base / max(result.pairs_tested, 1))} pose(s)"
-                if round(base) != result.pairs_tested
-                else ""
-            )
+            + (f" \u00d7 {round(poses)} pose(s)" if round(poses) != 1 else "")
+            + (f" \u00d7 {result.stages} stages" if result.stages != 1 else "")
             + (f" \u00d7 {share:g} for the hypotheses" if share != 1 else "")
             + (f" = {tries} tries" if tries != result.pairs_tested else ""),
             "every (asset, customer) pair and reading pose the " + mode + " could have tried"
+            + (
+                "; the registration of the suspect to registered originals has the other "
+                f"{result.stages - 1}/{result.stages} of the budget"
+                if result.stages != 1
+                else ""
+            )
             + (
                 ", over the share of the budget of the hypothesis that won: half for \u2018a "
                 "copy leaked by this customer alone\u2019, the other half split between "
@@ -697,7 +704,7 @@ def _figures(result, best, reading, threshold, mode) -> list[Row]:
                 if share != 1
                 else ""
             )
-            + _trend_share(reading, base / max(result.pairs_tested, 1)),
+            + _trend_share(reading, poses),
         ),
         Row(
             "Match threshold",
