@@ -133,6 +133,21 @@ def _face_order(faces: np.ndarray) -> tuple[tuple[np.ndarray, int], np.ndarray] 
     return (rank, int(k)), local
 
 
+def remember_face_order(faces: np.ndarray, rank: np.ndarray, k: int, local: np.ndarray) -> None:
+    """Keep ``first_use(faces, len(rank))`` = (``rank``, ``k``, ``local``), computed elsewhere
+    (the weld's manifold test), as ``_face_order``'s for ``faces``, so no loop computes it
+    again; only for faces that use every vertex (``k == len(rank)``: then ``len(rank)`` is the
+    ``faces.max() + 1`` that ``_face_order`` passes) and that it would cache."""
+    if faces.flags.writeable or faces.base is not None or faces.ndim != 2 or len(faces) == 0:
+        return
+    if k != len(rank) or local.shape != faces.shape or id(faces) in _ORDERS:
+        return
+    for a in (rank, local):
+        a.setflags(write=False)
+    weakref.finalize(faces, _ORDERS.pop, id(faces), None)
+    _ORDERS[id(faces)] = (weakref.ref(faces), (rank, int(k)), local)
+
+
 def _local(faces, *vertices):
     """``faces`` and each of ``vertices`` (n, 3) relabelled for the face loops (see above), or as
     they are for a small mesh or faces that may change."""
@@ -384,9 +399,12 @@ def _moments(u, faces, area, M, off, grid, lo, dims, table, centres, rec_s, rec_
     return acc, count, acc2
 
 
-def _vertex_table(u, M, off, index: CellIndex):
-    """``_vertex_lattice`` of ``u`` if the mesh is small enough for it to pay, else None."""
-    if len(u) > VERTEX_TABLE_LIMIT:
+def _vertex_table(u, M, off, index: CellIndex, relabelled: bool = False):
+    """``_vertex_lattice`` of ``u`` if it pays, else None: for a mesh small enough for the table
+    to stay in cache, or for vertices relabelled in the order the faces first use them
+    (``_local``), whose table rows the faces then read in nearly that order too (docs/DESIGN.md,
+    "Speed"). Either way the loops get the same values (``_corners``)."""
+    if len(u) > VERTEX_TABLE_LIMIT and not relabelled:
         return None
     return _vertex_lattice(u, M, off, index.grid, index.lo, index.dims, index.search)
 
@@ -516,12 +534,12 @@ def cell_moments(
     rec_s = np.empty(3 * len(faces), np.int32) if record else None
     rec_j = np.empty(3 * len(faces), np.int32) if record else None
     rec_w = np.empty(3 * len(faces)) if record else None
-    faces, u = _local(faces, u)
+    local, u = _local(faces, u)
     u, M, off = _ro(u), _ro(M), _ro(off)
-    acc, count, _ = _moments(u, _ro(faces), _ro(area), M, off, index.grid, index.lo, index.dims,
+    acc, count, _ = _moments(u, _ro(local), _ro(area), M, off, index.grid, index.lo, index.dims,
                              index.search, _ro(centres), rec_s, rec_j, rec_w,
                              _SECOND if second else None, None,
-                             _vertex_table(u, M, off, index))  # fmt: skip
+                             _vertex_table(u, M, off, index, local is not faces))  # fmt: skip
     if rec_s is None or rec_j is None or rec_w is None:
         return acc, None
     return acc, SampleLayout(rec_s[:count], rec_j[:count], rec_w[:count])
@@ -532,11 +550,11 @@ def cell_moments_pair(u, u2, faces, area, M, off, index: CellIndex, centres):
     of ``u2`` laid out as in ``u``: ``cell_moments(u, ..., record=True)`` then
     ``cell_moments_at(u2, ...)`` in one pass and no record (the same values)."""
     centres = np.ascontiguousarray(centres, np.float64)
-    faces, u, u2 = _local(faces, u, u2)
+    local, u, u2 = _local(faces, u, u2)
     u, M, off = _ro(u), _ro(M), _ro(off)
-    acc, _, acc2 = _moments(u, _ro(faces), _ro(area), M, off, index.grid, index.lo, index.dims,
+    acc, _, acc2 = _moments(u, _ro(local), _ro(area), M, off, index.grid, index.lo, index.dims,
                             index.search, _ro(centres), None, None, None, None, _ro(u2),
-                            _vertex_table(u, M, off, index))  # fmt: skip
+                            _vertex_table(u, M, off, index, local is not faces))  # fmt: skip
     return acc, acc2
 
 

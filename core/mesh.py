@@ -46,7 +46,7 @@ class Mesh:
             raise InvalidMeshError(f"faces must be (m, 3) triangles, got {F.shape}")
         if not np.issubdtype(F.dtype, np.integer) and not np.all(np.equal(np.mod(F, 1), 0)):
             raise InvalidMeshError("face indices are not integers")
-        F = F.astype(np.int64)
+        F = F.astype(np.int64, copy=False)  # already a copy of its own
         if F.min() < 0 or F.max() >= len(V):
             raise InvalidMeshError(
                 f"face indices out of range [0, {len(V)}): min {F.min()}, max {F.max()}"

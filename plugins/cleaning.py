@@ -22,7 +22,7 @@ import numba
 import numpy as np
 
 from meshmark.core.errors import DegenerateMeshError, InvalidMeshError
-from meshmark.core.kernels import first_use
+from meshmark.core.kernels import first_use, remember_face_order
 from meshmark.core.mesh import Mesh
 
 
@@ -68,8 +68,12 @@ def weld_and_clean(positions: np.ndarray, faces: np.ndarray) -> AnalysisMesh:
     V, F = _validated(positions, faces)
     welded, weld_map = _weld(V)
     F_welded = weld_map[F]
-    if _needs_no_repair(welded, F_welded):
-        return AnalysisMesh(Mesh.from_arrays(welded, F_welded), weld_map)
+    order = _plain_order(welded, F_welded)
+    if order is not None:
+        mesh = Mesh.from_arrays(welded, F_welded)
+        # the fused loops' face order of these faces: the test just computed it
+        remember_face_order(mesh.faces, *order)
+        return AnalysisMesh(mesh, weld_map)
     V_clean, F_clean, origin = _meshlab_clean(welded, F_welded)
     analysis_of_welded = np.full(len(welded), -1, dtype=np.int64)
     # a vertex MeshLab split (non-manifold repair) maps to its first copy
@@ -164,9 +168,21 @@ def _needs_no_repair(V: np.ndarray, F: np.ndarray) -> bool:
     rows are distinct (welded): every vertex used, no face of zero area (VCG's test: the cross
     product of two edges is 0; near-underflow products count as maybe 0), no two faces on one
     vertex set, every edge on at most two faces and the faces around each vertex one fan."""
+    return _plain_order(V, F) is not None
+
+
+def _plain_order(
+    V: np.ndarray, F: np.ndarray
+) -> tuple[np.ndarray, int, np.ndarray] | None:
+    """:func:`_needs_no_repair`'s test, and when it passes, what it relabels the vertices with:
+    ``kernels.first_use`` of ``F`` (every vertex used), which the fused loops of
+    :mod:`meshmark.core.kernels` would otherwise compute again for the analysis mesh's faces."""
     if len(F) == 0 or not _faces_plain(V, F):
-        return False
-    return bool(_edges_plain(np.ascontiguousarray(F, dtype=np.int64), len(V)))
+        return None
+    rank, k, local = first_use(np.ascontiguousarray(F, dtype=np.int64), len(V))
+    if not _edges_plain(local, int(k), len(V)):
+        return None
+    return rank, int(k), local
 
 
 @numba.njit(cache=True, nogil=True)
@@ -186,20 +202,20 @@ def _faces_plain(V, F):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, nogil=True)
-def _edges_plain(F, n):  # pragma: no cover - compiled
+def _edges_plain(F, k, n):  # pragma: no cover - compiled
     """Every edge on at most two faces, no two faces on one vertex set, and the corners around
     each of the ``n`` vertices one fan; the faces' corners are distinct (:func:`_faces_plain`).
+    ``F``, ``k``: the faces relabelled by ``first_use`` and how many vertices they use.
 
     The half-edge of corner h = 3 f + k runs from F[f, k] to F[f, (k + 1) % 3]; half-edges are
     bucketed by their smaller vertex (a counting sort) and sorted by the larger within a bucket.
     The two faces on an edge (a, b) link their corners at a, and their corners at b; the corners
     around a vertex are one fan iff those links join them all (a union-find over corners).
 
-    The vertices are first relabelled in the order the faces first use them (the answer does not
+    The vertices are relabelled in the order the faces first use them (the answer does not
     depend on the labels): a welded mesh's are sorted by position, and the buckets, the corners
     and the union-find then read memory in face order, not scattered (what it saves:
     bench/speed/STARTUP.md)."""
-    _, k, F = first_use(F, n)
     if k != n:  # an unused vertex has no fan
         return False
     H = 3 * F.shape[0]
