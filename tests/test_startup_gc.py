@@ -77,3 +77,38 @@ def test_only_the_process_own_command_line_is_frozen_before_exit(cli_env, own_co
     frozen, enabled = _probe(PROBE_MAIN.format(own=own_command_line), cli_env).split()
     assert enabled == "True"
     assert (int(frozen) > 0) is own_command_line
+
+
+PROBE_MALLOC = """
+import sys
+from meshmark.pipeline.cli import startup
+calls = []
+startup.keep_freed_memory = lambda: calls.append(1) or True
+from meshmark.pipeline.cli import main
+sys.argv = ["meshmark", "--help"]
+try:
+    main(None if {own} else ["--help"])
+except SystemExit:
+    pass
+print(len(calls))
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
+def test_glibc_takes_the_allocator_settings():
+    import ctypes
+
+    try:
+        ctypes.CDLL(None).mallopt  # noqa: B018
+    except AttributeError:
+        pytest.skip("no mallopt (not glibc)")
+    out = subprocess.run([sys.executable, "-c", "from meshmark.pipeline.cli import startup; "
+                          "print(startup.keep_freed_memory())"], capture_output=True, text=True,
+                         timeout=120, check=True)  # fmt: skip
+    assert out.stdout.strip() == "True"
+
+
+@pytest.mark.parametrize("own_command_line", [True, False])
+def test_only_the_process_own_command_line_keeps_freed_memory(cli_env, own_command_line):
+    calls = _probe(PROBE_MALLOC.format(own=own_command_line), cli_env)
+    assert int(calls) == int(own_command_line)

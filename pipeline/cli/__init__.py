@@ -141,7 +141,10 @@ def main(argv: list[str] | None = None) -> None:
     """Console-script entry point: run the app, turn every error into one line and exit 2.
 
     Without ``argv`` (the console script, ``python -m``) the command is the process's last:
-    its objects are frozen before the interpreter's exit (:func:`.startup.before_exit`)."""
+    its objects are frozen before the interpreter's exit (:func:`.startup.before_exit`), and
+    the memory it frees is kept for its next arrays (:func:`.startup.keep_freed_memory`)."""
+    if argv is None:
+        startup.keep_freed_memory()
     try:
         _run(argv)
     finally:
