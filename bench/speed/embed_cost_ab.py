@@ -103,29 +103,34 @@ def main(argv=None) -> int:
                                                                             ("base", tree))
                 for side, pp in order:
                     rows[name][side].append(run_embed(path, root, pp, side))
-            print(f"{name} done; load {Path('/proc/loadavg').read_text().split()[:3]}",
-                  flush=True)  # fmt: skip
+            print(f"{name} done; load {Path('/proc/loadavg').read_text().split()[:3]}; "
+                  + row(name, rows[name]), flush=True)  # fmt: skip
+            if args.out:
+                args.out.write_text(json.dumps({"header": head, "rows": rows}, indent=1))
     print("\n| file | CPU s base / new (median) | **new / base** (median of rounds) "
           "| system s base / new | minor faults base / new |")
     print("|---|---|---|---|---|")
     for name, sides in rows.items():
-        b, n = sides["base"], sides["new"]
-        cpu = [(x["user"] + x["sys"]) for x in b], [(x["user"] + x["sys"]) for x in n]
-        ratio = statistics.median(y / x for x, y in zip(*cpu, strict=True))
-        print(f"| {name} | {statistics.median(cpu[0]):.2f} / {statistics.median(cpu[1]):.2f} "
-              f"| **{ratio:.3f}** | {statistics.median(x['sys'] for x in b):.2f} / "
-              f"{statistics.median(x['sys'] for x in n):.2f} | "
-              f"{statistics.median(x['minflt'] for x in b):,.0f} / "
-              f"{statistics.median(x['minflt'] for x in n):,.0f} |")  # fmt: skip
+        print(row(name, sides))
     all_b = [x["user"] + x["sys"] for s in rows.values() for x in s["base"]]
     all_n = [x["user"] + x["sys"] for s in rows.values() for x in s["new"]]
     if all_b:
         print(f"\nall files: CPU s base {sum(all_b):.1f}, new {sum(all_n):.1f} "
               f"({sum(all_n) / sum(all_b):.3f}x)")
     print(f"load average at the end: {' '.join(Path('/proc/loadavg').read_text().split()[:3])}")
-    if args.out:
-        args.out.write_text(json.dumps({"header": head, "rows": rows}, indent=1))
     return 0
+
+
+def row(name: str, sides: dict[str, list[dict]]) -> str:
+    """The table row of one file's rounds."""
+    b, n = sides["base"], sides["new"]
+    cpu = [(x["user"] + x["sys"]) for x in b], [(x["user"] + x["sys"]) for x in n]
+    ratio = statistics.median(y / x for x, y in zip(*cpu, strict=True))
+    return (f"| {name} | {statistics.median(cpu[0]):.2f} / {statistics.median(cpu[1]):.2f} "
+            f"| **{ratio:.3f}** | {statistics.median(x['sys'] for x in b):.2f} / "
+            f"{statistics.median(x['sys'] for x in n):.2f} | "
+            f"{statistics.median(x['minflt'] for x in b):,.0f} / "
+            f"{statistics.median(x['minflt'] for x in n):,.0f} |")  # fmt: skip
 
 
 if __name__ == "__main__":
