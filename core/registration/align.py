@@ -14,7 +14,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
-from meshmark.core.registration import features, icp, ransac, roughness, symmetric
+from meshmark.core.registration import features, icp, ransac, roughness, symmetric, whitened
 from meshmark.core.registration.features import VOXEL
 from meshmark.core.registration.reference import LADDER, Reference
 from meshmark.core.registration.suspect import SuspectFeatures
@@ -42,15 +42,17 @@ ROUGH_CEILING = 0.5 * icp.MATCH * VOXEL / np.sqrt(3.0)  # but at most half the r
 SAME = 2.0  # alignments whose images of the reference differ less (voxels) are one
 SAME_START = 8.0  # a hypothesis this near (voxels) an alignment already refined is not refined
 MAX_STRETCH = 4.5  # largest ratio of per-axis scales an axis-scaled alignment may have
-ROTATION_STARTS = 96  # rotations of the whitened suspect tried when no hypothesis explains the
+ROTATION_STARTS = 256  # rotations of the whitened suspect tried when no hypothesis explains the
 # reference (a stretched whole whose whitened keypoints did not repeat), ranked by how near the
-# whitened reference's probe lands on the whitened suspect; the nearest few are refined
+# whitened reference's probe lands on the whitened suspect; the nearest few are settled
+# (whitened.settled) and ranked again, and the distinct nearest refined
 ROTATIONS_REFINED = 8
 ROTATIONS_CONTINUED = 4  # of those, refined past the first ICP stage: the most present after
 # it (the first accepted rotation ranked 1st or 3rd of 8 by it in the 9 leaks of blob, box and
 # rounded_box, seeds 0-1, registered this way, bench/leaks/SCAN_COST.md); the rest cost a
 # first stage each
-ROTATIONS_RANKED = 24  # re-ranked on the whole probe after a first ranking on a quarter of it
+ROTATIONS_RANKED = 16  # settled on a quarter of the probe and re-ranked on the whole of it,
+# after a first ranking of every start on an eighth of it
 ROTATION_PROBE = 400  # reference points in the ranking
 OVERLAP_SAMPLES = 4000
 
@@ -125,7 +127,7 @@ def register(
     X = np.asarray(reference.points, np.float64)
     probe = X[:: max(1, len(X) // 100)]
     fits: list[tuple[icp.Fit, bool]] = []
-    refused: list[np.ndarray] = []
+    refused: list[tuple[np.ndarray, bool]] = []
     others: list[tuple[int, np.ndarray]] = []
     starts = [(m, axes) for _, m, axes in _candidates(reference, suspect, others)]
     _refine_all(reference, suspect, starts, fits, probe, h, refused=refused)
@@ -233,16 +235,18 @@ def _refine_all(
     probe: np.ndarray,
     h: float,
     continued: int | None = None,
-    refused: list[np.ndarray] | None = None,
+    refused: list[tuple[np.ndarray, bool]] | None = None,
 ) -> None:
     """Refine each start (suspect -> reference matrix, per-axis model) not near a fit already
     in ``fits``; append those that pass the coverage, residual and stretch gates.
     ``continued``: every start's first ICP stage is run, and only the ``continued`` most
     present after it are refined further (the rest are dropped, in their order).
-    ``refused``: the probe's images under the refinements that ran every ICP stage and were
-    refused by a gate; a start near one of them is that refused alignment found again and is
-    skipped as a start near an accepted one is (the same test, the same ``SAME_START``), and
-    each refusal of this call is appended."""
+    ``refused``: (the probe's image, per-axis model) of the refinements that ran every ICP
+    stage and were refused by a gate; a start near one of them is that refused alignment found
+    again and is skipped as a start near an accepted one is (the same test, the same
+    ``SAME_START``), and each refusal of this call is appended. A similarity refusal does not
+    stand for a per-axis start: an axis-scaled copy's similarity fit lands near the true pose
+    and is refused for the stretch it cannot follow (bench/leaks/LEAKS_S12.md)."""
     maps = [(icp.AxisMap.from_matrix(np.linalg.inv(m), reference.centre), axes)
             for m, axes in starts]  # fmt: skip
     coarse: list[icp.Coarse | None] = [None] * len(maps)
@@ -259,9 +263,10 @@ def _refine_all(
         if any(np.max(np.linalg.norm(image - f.map.apply(probe), axis=1)) < SAME_START * h * unit
                for f, _ in fits):  # fmt: skip
             continue  # the same alignment, found again from another view or size level
-        if refused and _near(start, probe, refused, h):
+        barred = [image for image, by_axes in refused or () if by_axes or not axes]
+        if barred and _near(start, probe, barred, h):
             continue  # a refused alignment, found again
-        known = None if not refused else lambda m: _near(m, probe, refused, h)
+        known = None if not barred else lambda m, b=barred: _near(m, probe, b, h)
         fit = icp.refine(reference.points, reference.normals, suspect.tree,
                          suspect.sample.points, suspect.sample.normals, start, h,
                          reference.radius, axes, first, known)  # fmt: skip
@@ -269,7 +274,7 @@ def _refine_all(
         if accepted is not None:
             fits.append((accepted, axes))
         elif refused is not None and np.isfinite(fit.rmse):  # every stage ran, then refused
-            refused.append(fit.map.apply(probe))
+            refused.append((fit.map.apply(probe), axes))
 
 
 def _near(m: icp.AxisMap, probe: np.ndarray, images: list[np.ndarray], h: float) -> bool:
@@ -371,15 +376,14 @@ def whitened_starts(
     white_ref = (X - reference.centre) @ reference.whitening.T
     Q = _rotations()
     tree = _whitened_tree(suspect)
-    # the rotations ranked on a quarter of the probe, the best ROTATIONS_RANKED again on all of
-    # it: mostly the same nearest few (bench/leaks/SCAN_COST.md) for half the queries
-    coarse = _landing(tree, white_ref[::4], Q)
+    # the rotations ranked on an eighth of the probe, the best ROTATIONS_RANKED settled onto the
+    # suspect (the true rotation can be far from every seed) and ranked again on all of it
+    coarse = _landing(tree, white_ref[::8], Q)
     best = np.argsort(coarse, kind="stable")[:ROTATIONS_RANKED]
-    fine = _landing(tree, white_ref, Q[best])
-    scored = [(float(d), Q[i]) for d, i in zip(fine, best, strict=True)]
-    scored.sort(key=lambda c: c[0])
+    near = whitened.settled(tree, white_ref[::4], Q[best])
+    fine = _landing(tree, white_ref, near)
     out = []
-    for _, q in scored[:ROTATIONS_REFINED]:
+    for q in near[whitened.distinct(near, np.argsort(fine, kind="stable"), ROTATIONS_REFINED)]:
         R = np.eye(4)
         R[:3, :3] = q
         out.append((from_white @ R @ to_white, True))
