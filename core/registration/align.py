@@ -42,7 +42,7 @@ ROUGH_CEILING = 0.5 * icp.MATCH * VOXEL / np.sqrt(3.0)  # but at most half the r
 SAME = 2.0  # alignments whose images of the reference differ less (voxels) are one
 SAME_START = 8.0  # a hypothesis this near (voxels) an alignment already refined is not refined
 MAX_STRETCH = 4.5  # largest ratio of per-axis scales an axis-scaled alignment may have
-ROTATION_STARTS = 256  # rotations of the whitened suspect tried when no hypothesis explains the
+ROTATION_STARTS = 192  # rotations of the whitened suspect tried when no hypothesis explains the
 # reference (a stretched whole whose whitened keypoints did not repeat), ranked by how near the
 # whitened reference's probe lands on the whitened suspect; the nearest few are settled
 # (whitened.settled) and ranked again, and the distinct nearest refined
@@ -51,8 +51,8 @@ ROTATIONS_CONTINUED = 4  # of those, refined past the first ICP stage: the most 
 # it (the first accepted rotation ranked 1st or 3rd of 8 by it in the 9 leaks of blob, box and
 # rounded_box, seeds 0-1, registered this way, bench/leaks/SCAN_COST.md); the rest cost a
 # first stage each
-ROTATIONS_RANKED = 16  # settled on a quarter of the probe and re-ranked on the whole of it,
-# after a first ranking of every start on an eighth of it
+ROTATIONS_RANKED = 12  # settled on an eighth of the probe and re-ranked on the whole of it,
+# after a first ranking of every start on that eighth
 ROTATION_PROBE = 400  # reference points in the ranking
 OVERLAP_SAMPLES = 4000
 
@@ -380,7 +380,7 @@ def whitened_starts(
     # suspect (the true rotation can be far from every seed) and ranked again on all of it
     coarse = _landing(tree, white_ref[::8], Q)
     best = np.argsort(coarse, kind="stable")[:ROTATIONS_RANKED]
-    near = whitened.settled(tree, white_ref[::4], Q[best])
+    near = whitened.settled(tree, white_ref[::8], Q[best])
     fine = _landing(tree, white_ref, near)
     out = []
     for q in near[whitened.distinct(near, np.argsort(fine, kind="stable"), ROTATIONS_REFINED)]:

@@ -6,7 +6,7 @@ seeded rotations, so the true one can lie far from every seed (a third of a turn
 landing distance that ranks them no longer tells it from a wrong one and ICP does not reach it.
 Each seed is therefore first settled: rotation-only ICP in the whitened frames (pairs the
 reference's probe points with their nearest whitened suspect points, Kabsch without
-translation), a handful of cheap iterations on a hundred points. Seeds in the basin of the
+translation), a handful of cheap iterations on fifty points. Seeds in the basin of the
 true rotation settle onto it, or near enough for the refinement to finish; the settled
 rotations are then ranked again and the distinct ones kept (bench/leaks/LEAKS_S12.md).
 """
