@@ -14,7 +14,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial import cKDTree
 
-from meshmark.core.registration import features, icp, ransac, roughness, symmetric, whitened
+from meshmark.core.registration import features, icp, ransac, roughness, symmetric
 from meshmark.core.registration.features import VOXEL
 from meshmark.core.registration.reference import LADDER, Reference
 from meshmark.core.registration.suspect import SuspectFeatures
@@ -42,17 +42,15 @@ ROUGH_CEILING = 0.5 * icp.MATCH * VOXEL / np.sqrt(3.0)  # but at most half the r
 SAME = 2.0  # alignments whose images of the reference differ less (voxels) are one
 SAME_START = 8.0  # a hypothesis this near (voxels) an alignment already refined is not refined
 MAX_STRETCH = 4.5  # largest ratio of per-axis scales an axis-scaled alignment may have
-ROTATION_STARTS = 192  # rotations of the whitened suspect tried when no hypothesis explains the
+ROTATION_STARTS = 96  # rotations of the whitened suspect tried when no hypothesis explains the
 # reference (a stretched whole whose whitened keypoints did not repeat), ranked by how near the
-# whitened reference's probe lands on the whitened suspect; the nearest few are settled
-# (whitened.settled) and ranked again, and the distinct nearest refined
+# whitened reference's probe lands on the whitened suspect; the nearest few are refined
 ROTATIONS_REFINED = 8
 ROTATIONS_CONTINUED = 4  # of those, refined past the first ICP stage: the most present after
 # it (the first accepted rotation ranked 1st or 3rd of 8 by it in the 9 leaks of blob, box and
 # rounded_box, seeds 0-1, registered this way, bench/leaks/SCAN_COST.md); the rest cost a
 # first stage each
-ROTATIONS_RANKED = 12  # settled on an eighth of the probe and re-ranked on the whole of it,
-# after a first ranking of every start on that eighth
+ROTATIONS_RANKED = 24  # re-ranked on the whole probe after a first ranking on a quarter of it
 ROTATION_PROBE = 400  # reference points in the ranking
 OVERLAP_SAMPLES = 4000
 
@@ -376,14 +374,15 @@ def whitened_starts(
     white_ref = (X - reference.centre) @ reference.whitening.T
     Q = _rotations()
     tree = _whitened_tree(suspect)
-    # the rotations ranked on an eighth of the probe, the best ROTATIONS_RANKED settled onto the
-    # suspect (the true rotation can be far from every seed) and ranked again on all of it
-    coarse = _landing(tree, white_ref[::8], Q)
+    # the rotations ranked on a quarter of the probe, the best ROTATIONS_RANKED again on all of
+    # it: mostly the same nearest few (bench/leaks/SCAN_COST.md) for half the queries
+    coarse = _landing(tree, white_ref[::4], Q)
     best = np.argsort(coarse, kind="stable")[:ROTATIONS_RANKED]
-    near = whitened.settled(tree, white_ref[::8], Q[best])
-    fine = _landing(tree, white_ref, near)
+    fine = _landing(tree, white_ref, Q[best])
+    scored = [(float(d), Q[i]) for d, i in zip(fine, best, strict=True)]
+    scored.sort(key=lambda c: c[0])
     out = []
-    for q in near[whitened.distinct(near, np.argsort(fine, kind="stable"), ROTATIONS_REFINED)]:
+    for _, q in scored[:ROTATIONS_REFINED]:
         R = np.eye(4)
         R[:3, :3] = q
         out.append((from_white @ R @ to_white, True))
