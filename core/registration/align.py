@@ -125,7 +125,7 @@ def register(
     X = np.asarray(reference.points, np.float64)
     probe = X[:: max(1, len(X) // 100)]
     fits: list[tuple[icp.Fit, bool]] = []
-    refused: list[np.ndarray] = []
+    refused: list[tuple[np.ndarray, bool]] = []
     others: list[tuple[int, np.ndarray]] = []
     starts = [(m, axes) for _, m, axes in _candidates(reference, suspect, others)]
     _refine_all(reference, suspect, starts, fits, probe, h, refused=refused)
@@ -233,16 +233,18 @@ def _refine_all(
     probe: np.ndarray,
     h: float,
     continued: int | None = None,
-    refused: list[np.ndarray] | None = None,
+    refused: list[tuple[np.ndarray, bool]] | None = None,
 ) -> None:
     """Refine each start (suspect -> reference matrix, per-axis model) not near a fit already
     in ``fits``; append those that pass the coverage, residual and stretch gates.
     ``continued``: every start's first ICP stage is run, and only the ``continued`` most
     present after it are refined further (the rest are dropped, in their order).
-    ``refused``: the probe's images under the refinements that ran every ICP stage and were
-    refused by a gate; a start near one of them is that refused alignment found again and is
-    skipped as a start near an accepted one is (the same test, the same ``SAME_START``), and
-    each refusal of this call is appended."""
+    ``refused``: (the probe's image, per-axis model) of the refinements that ran every ICP
+    stage and were refused by a gate; a start near one of them is that refused alignment found
+    again and is skipped as a start near an accepted one is (the same test, the same
+    ``SAME_START``), and each refusal of this call is appended. A similarity refusal does not
+    stand for a per-axis start: an axis-scaled copy's similarity fit lands near the true pose
+    and is refused for the stretch it cannot follow (bench/leaks/LEAKS_S12.md)."""
     maps = [(icp.AxisMap.from_matrix(np.linalg.inv(m), reference.centre), axes)
             for m, axes in starts]  # fmt: skip
     coarse: list[icp.Coarse | None] = [None] * len(maps)
@@ -259,9 +261,10 @@ def _refine_all(
         if any(np.max(np.linalg.norm(image - f.map.apply(probe), axis=1)) < SAME_START * h * unit
                for f, _ in fits):  # fmt: skip
             continue  # the same alignment, found again from another view or size level
-        if refused and _near(start, probe, refused, h):
+        barred = [image for image, by_axes in refused or () if by_axes or not axes]
+        if barred and _near(start, probe, barred, h):
             continue  # a refused alignment, found again
-        known = None if not refused else lambda m: _near(m, probe, refused, h)
+        known = None if not barred else lambda m, b=barred: _near(m, probe, b, h)
         fit = icp.refine(reference.points, reference.normals, suspect.tree,
                          suspect.sample.points, suspect.sample.normals, start, h,
                          reference.radius, axes, first, known)  # fmt: skip
@@ -269,7 +272,7 @@ def _refine_all(
         if accepted is not None:
             fits.append((accepted, axes))
         elif refused is not None and np.isfinite(fit.rmse):  # every stage ran, then refused
-            refused.append(fit.map.apply(probe))
+            refused.append((fit.map.apply(probe), axes))
 
 
 def _near(m: icp.AxisMap, probe: np.ndarray, images: list[np.ndarray], h: float) -> bool:
