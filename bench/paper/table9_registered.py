@@ -303,9 +303,10 @@ def render(results: list[dict], header: dict) -> str:
         "- reading: the reference is built from the unmarked original "
         "(`pipeline.registered.reference_blobs`, as ingest); each copy through "
         "`registered.describe` + `registered.hypotheses` and every hypothesis read by "
-        "`robust.detect(..., in_original_frame=True)` corrected for n_tests = 21 x blind pose "
-        "count + MAX_ALIGNMENTS (24) x 21 (what the scan plans for a 1-asset, 21-owner "
-        "registry); the blind stage (`api.detect`, 21 candidates) is read too. The asset is "
+        "`robust.detect(..., in_original_frame=True)` corrected for n_tests = STAGES (2) x "
+        "MAX_ALIGNMENTS (24) x 21 (what the scan plans for a 1-asset, 21-owner registry); the "
+        "blind stage (`api.detect`, 21 candidates x STAGES: the two stages share the budget) "
+        "is read too. The asset is "
         "taken without the partial-match shortlist (as `verify` does).",
         "- **acc**: bit accuracy (erased bits wrong) of the hypothesis the scan reports first; "
         "**owner / wrong**: -log10 p of owner-0 and of the best of 20 wrong owners over every "
