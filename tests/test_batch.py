@@ -15,6 +15,7 @@ from meshmark.db.models import Job, utcnow
 from meshmark.pipeline.batch import run_batch
 from meshmark.pipeline.config import load_settings
 from meshmark.pipeline.connect import open_repository
+from meshmark.pipeline.errors import EmbedError
 from meshmark.pipeline.files import sha256_file
 from meshmark.pipeline.inbox import JobPlan
 from meshmark.pipeline.worker import LEASE_SECONDS, enqueue, run_job
@@ -79,15 +80,17 @@ def test_failures_are_reported_and_inputs_left_untouched(env: Any) -> None:
     settings, repo, models, outbox = env
     bad = models / "bad.ply"
     bad.write_bytes(b"ply\nnot really")
-    summary = run_batch(models, outbox, owner_ids=["alice", "nobody"], settings=settings,
-                        repo=repo)
+    # an unknown owner is refused before anything is read or queued (docs/REVIEW_SESSION12.md)
+    with pytest.raises(EmbedError, match="unknown owner 'nobody'"):
+        run_batch(models, outbox, owner_ids=["alice", "nobody"], settings=settings, repo=repo)
+    assert outputs(outbox) == [] and not any(repo.journal.counts().values())
+    summary = run_batch(models, outbox, owner_ids=["alice"], settings=settings, repo=repo)
     assert summary.delivered == 4
-    assert summary.failed == 6  # bad.ply twice, every file for the unknown owner
+    assert summary.failed == 1  # bad.ply
     reasons = {(Path(f["file"]).name, f["owner_id"]): f["error"] for f in summary.failures}
-    assert "unknown owner 'nobody'" in reasons[("m0.ply", "nobody")]
     assert "PLY" in reasons[("bad.ply", "alice")]
     assert bad.read_bytes() == b"ply\nnot really"
-    assert repo.journal.counts()["failed"] == 6
+    assert repo.journal.counts()["failed"] == 1
 
 
 @pytest.mark.slow
