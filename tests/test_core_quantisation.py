@@ -188,3 +188,28 @@ def test_the_dense_and_sorted_counts_of_cell_variance_agree(boxes, monkeypatch) 
     monkeypatch.setattr(quantisation, "DENSE_GROUPS", 0)
     np.testing.assert_allclose(quantisation.cell_variance(*args), dense, rtol=1e-12)
     assert np.all(dense >= 0) and np.any(dense > 0)
+
+
+def test_a_cell_without_samples_gets_no_rounding_variance_and_no_warning(boxes) -> None:
+    """A cropped copy leaves cells empty: their variance is 0, not 0 / 0 (a NaN and a
+    RuntimeWarning on the user's stderr), and the others are unchanged."""
+    import warnings
+
+    from meshmark.core.robust.analysis import c_order, sample_area
+    from meshmark.core.robust.cells import recorded_statistics
+
+    key, _, marked = boxes[1][0]
+    q = attacks.crop(attacks.quantise(marked, 7), 0.5)
+    grid = quantisation.grid_of(q.vertices)
+    assert grid is not None
+    reader = robust.reader_of(key)
+    u = robust.stored_pose(key).coordinates(q.vertices)
+    faces = c_order(q.faces)
+    W, S, layout = recorded_statistics(u, faces, sample_area(u, faces), reader.cells)
+    empty = np.bincount(layout.cell.astype(np.int64), layout.weight, len(S)) == 0
+    assert np.any(empty) and not np.all(empty)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        variance = quantisation.cell_variance(grid, u, faces, reader.cells.normals, layout, len(S))
+    assert np.all(np.isfinite(variance)) and np.all(variance[empty] == 0)
+    assert np.any(variance[~empty] > 0)

@@ -128,4 +128,5 @@ def cell_variance(
             weight = np.bincount(inverse, layout.weight, len(groups))
             share = np.bincount(groups // span, weight**2, n_cells)
         out += g[:, a] ** 2 * (grid.step[a] ** 2 / 12.0) * share
-    return out / np.maximum(total, 1e-300) ** 2
+    # an empty cell (no sample: never usable, so never read) gets 0, not 0 / 0
+    return np.divide(out, total**2, out=np.zeros(n_cells), where=total > 0)
