@@ -102,14 +102,14 @@ def output_paths(
     input_path, out = Path(input_path), Path(out)
     if len(owner_ids) == 1 and not out.is_dir() and not folder:
         paths = {owner_ids[0]: out}
-        format_for(input_path)  # the input named first
+        source_format = format_for(input_path)  # the input named first
         if not out.suffix:
             raise EmbedError(
                 f"output for one owner is a file ending in {input_path.suffix}, or a folder: "
                 "write it with a trailing '/' (or create it first)",
                 str(out),
             )
-        if format_for(input_path).name != format_for(out).name:
+        if source_format.name != format_for(out).name:
             raise EmbedError(
                 f"output must keep the input's format ({input_path.suffix}), got {out.suffix!r}",
                 str(out),

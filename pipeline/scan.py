@@ -332,10 +332,9 @@ def _registration_stage(
     only: tuple[str, str] | None = None,
 ) -> _Stage:
     """Shortlist by descriptors, register, read every owner in each alignment (see the module
-    docstring); ``only`` (asset, owner): verify's one pair, the asset taken without shortlist."""
+    docstring); ``only`` (asset, owner): verify's one pair, the asset taken without shortlist.
+    Called only where a reference exists (:func:`stages_for` > 1, or verify's asset has one)."""
     stage = _Stage()
-    if only is None and repo.reference_stamp()[0] == 0:
-        return stage  # no asset has a reference: nothing to register to, nothing to describe
     features = registered.describe(mesh)
     if features is None:
         return stage
@@ -432,7 +431,7 @@ def _verify_file(
     codewords = {o: owner_codeword(key.secret, o, key.n_bits) for o in owners}
     # the pair's blind reading and its registered readings share the budget as a scan's do,
     # when the asset has a reference to register to (a fact of the registry, not the suspect)
-    registrable = key.profile == robust.PROFILE and bool(repo.sealed_references([asset.id]))
+    registrable = key.profile == robust.PROFILE and repo.has_reference(asset.id)
     stages = STAGES if registrable else 1
     score = api.detect(analysis, key, codewords, n_candidates=stages)[owner_id]
     candidate = Candidate(asset.id, owner_id, score, verdict_for(score, settings.match_threshold))
