@@ -112,3 +112,30 @@ def test_glibc_takes_the_allocator_settings():
 def test_only_the_process_own_command_line_keeps_freed_memory(cli_env, own_command_line):
     calls = _probe(PROBE_MALLOC.format(own=own_command_line), cli_env)
     assert int(calls) == int(own_command_line)
+
+
+PROBE_MALLOC_COMMAND = """
+import sys
+from meshmark.pipeline.cli import startup
+calls = []
+startup.keep_freed_memory = lambda: calls.append(1) or True
+from meshmark.pipeline.cli import main
+sys.argv = ["meshmark"] + {args!r}
+try:
+    main(None)
+except SystemExit:
+    pass
+print(len(calls))
+"""
+
+
+@pytest.mark.parametrize(("args", "kept"), [
+    (["scan", "--help"], 1),
+    (["--db", "watch", "scan", "--help"], 1),  # "watch" here is the --db option's value
+    (["watch", "--help"], 0),
+    (["--home", "/tmp/h", "watch", "--help"], 0),
+])  # fmt: skip
+def test_the_daemon_gives_freed_memory_back(cli_env, args, kept):
+    """``watch`` runs until stopped: glibc must trim what it frees, or its peak stays for good."""
+    calls = _probe(PROBE_MALLOC_COMMAND.format(args=args), cli_env)
+    assert int(calls) == kept

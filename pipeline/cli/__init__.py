@@ -142,14 +142,33 @@ def main(argv: list[str] | None = None) -> None:
 
     Without ``argv`` (the console script, ``python -m``) the command is the process's last:
     its objects are frozen before the interpreter's exit (:func:`.startup.before_exit`), and
-    the memory it frees is kept for its next arrays (:func:`.startup.keep_freed_memory`)."""
-    if argv is None:
+    the memory it frees is kept for its next arrays (:func:`.startup.keep_freed_memory`)
+    unless the command runs until stopped (``watch``: a daemon would hold its peak for good)."""
+    if argv is None and command_word(sys.argv[1:]) not in LONG_RUNNING:
         startup.keep_freed_memory()
     try:
         _run(argv)
     finally:
         if argv is None:
             startup.before_exit()
+
+
+# commands that run until stopped, and the root options that take a value
+LONG_RUNNING = frozenset({"watch"})
+_VALUED_ROOT_OPTIONS = frozenset({"--db", "--home", "--config"})
+
+
+def command_word(args: list[str]) -> str | None:
+    """The command a command line names ("scan" of ``--db URL scan x.ply``), or None."""
+    skip = False
+    for arg in args:
+        if skip:
+            skip = False
+        elif arg in _VALUED_ROOT_OPTIONS:
+            skip = True
+        elif not arg.startswith("-"):
+            return arg
+    return None
 
 
 def usage_error_line(err: Exception) -> str:
