@@ -31,8 +31,15 @@ def init_registry(settings: Settings) -> dict[str, Any]:
         repo.close()
 
 
+# what a rotation means for the backups made before it (their keys stay sealed under the old key)
+EARLIER_EXPORTS = ("exports made before this rotation hold keys sealed under the old master key: "
+                   "importing one needs the old key's file (import --source-key-file); without a "
+                   "copy of it, run 'meshmark export' again now")
+
+
 def rotate_master_key(repo: Repository, new_key_file: Path | None = None) -> dict[str, Any]:
-    """Re-seal every asset key under a fresh master key; returns the old and new key ids.
+    """Re-seal every asset key under a fresh master key; returns the old and new key ids and
+    what the rotation means for earlier exports.
 
     With the key in the home's key file, the file is replaced. With the key in
     ``MESHMARK_MASTER_KEY``, the new key is written base64 to ``new_key_file`` (created 0600,
@@ -51,7 +58,7 @@ def rotate_master_key(repo: Repository, new_key_file: Path | None = None) -> dic
         _write_secret_file(Path(new_key_file), base64.b64encode(new) + b"\n")
     new_id = repo.rotate_master_key(old, new, write_key_file=not from_env)
     result: dict[str, Any] = {"old_master_key_id": crypto.master_key_id(old),
-                              "new_master_key_id": new_id}
+                              "new_master_key_id": new_id, "earlier_exports": EARLIER_EXPORTS}
     if new_key_file is not None:
         result["new_key_file"] = str(new_key_file)
     return result

@@ -208,7 +208,11 @@ def story(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     restored.ok("init")
     record["import"] = restored.ok("import", export, "--source-key-file",
                                    cli.home / "master.key", "--json").json()
+    record["old_export_after_rotation"] = Cli(root / "home-after-rotation")
+    record["old_export_after_rotation"].ok("init")
     record["rotate"] = cli.ok("keys", "rotate-master", "--json").json()
+    record["import_old_export_after_rotation"] = record["old_export_after_rotation"].sub(
+        "import", export, "--source-key-file", cli.home / "master.key")
     record["verify_after_rotation"] = cli("verify", leaks[1], "--asset", asset_id,
                                           "--owner", "o2")
     record["disable"] = cli.ok("owners", "disable", "o5", "--json").json()
@@ -349,6 +353,10 @@ def test_admin_commands_print_records(story) -> None:
     assert story["import"]["added"]["assets"] == 2  # re-sealed under the other registry's key
     assert story["rotate"]["old_master_key_id"] != story["rotate"]["new_master_key_id"]
     assert story["verify_after_rotation"].returncode == 0
+    # a backup made before the rotation cannot be opened with the new key: the rotation says so
+    assert "meshmark export" in story["rotate"]["earlier_exports"]
+    stale = story["import_old_export_after_rotation"]
+    assert stale.returncode == 2 and len(stale.stderr.strip().splitlines()) == 1, stale.stderr
     assert story["disable"]["status"] == "disabled"
     assert story["embed_disabled"].returncode == 2
     assert "disabled" in story["embed_disabled"].stderr
