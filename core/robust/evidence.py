@@ -32,6 +32,7 @@ from meshmark.core.robust.reading import (
     smoothing_trend,
     taubin_trend,
     trend_factors,
+    trend_leans,
 )
 from meshmark.core.statistics import MatchScore, SoftBits
 
@@ -121,7 +122,8 @@ def read_cells(
             least = min(least, *(s.false_alarm_probability for s in scores))
             if stop_below is not None and least <= stop_below:
                 break
-            if not taubin and banded is not None and band is not None:  # as detect
+            if (not taubin and banded is not None and band is not None
+                    and trend_leans(soft, expected)):  # as detect
                 other = band()
                 if other is not None:
                     readings.append((other, banded, True))

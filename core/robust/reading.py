@@ -21,7 +21,7 @@ from meshmark.core.robust.poses import (
     pose_hypotheses,
     samples,
 )
-from meshmark.core.statistics import MatchScore, SoftBits
+from meshmark.core.statistics import MatchScore, SoftBits, score_many
 
 SOFT_SCALE = 3.0  # a cell exactly on a coset reads as a vote of +-3
 TREND_STEPS = 10  # umbrella steps of the smoothing trend (smoothing_trend)
@@ -32,6 +32,10 @@ TREND_LAMBDA = 0.03  # their factor
 TAUBIN_TREND = True
 TAUBIN_LAMBDA = 0.5
 TAUBIN_MU = -0.53
+# A pose's Taubin-trend reading is read only where its ordinary reading leans to the mark
+# (trend_leans): its best owner's agreement, corrected for the owners compared, is more likely
+# than not beyond chance. None: read wherever the ordinary reading named nobody (as before it)
+TREND_LEAN: float | None = 0.5
 
 # (coordinates smoothed by the trend's steps, their samples' weights)
 Smoothed = tuple[np.ndarray, np.ndarray]
@@ -144,6 +148,24 @@ def trend_factors(key: AssetKey, tries: int, poses: int) -> tuple[int, int | Non
         return tries, None
     candidates = tries // max(poses, 1)
     return candidates * (poses + 1), tries * (poses + 1)
+
+
+def trend_leans(soft: SoftBits, expected: np.ndarray) -> bool:
+    """Whether a pose's Taubin-trend reading is worth reading after its ordinary reading
+    ``soft`` (``TREND_LEAN`` None: always): the ordinary reading's best single-owner agreement,
+    Bonferroni-corrected for the owners (rows of ``expected``) compared, has probability at most
+    ``TREND_LEAN`` under chance, i.e. its evidence is on some owner's mark's side. The trend
+    moves every cell by a multiple of a codeword-free pattern: where the mark is there, the
+    ordinary reading still reads it, only through a larger spread (its agreement is diluted,
+    not reversed), so a copy the trend reading can name leans in its ordinary reading too. The
+    gate reads the codewords, which :func:`trend_factors`' count allows: a trend reading not
+    read is a planned test with probability 1, every other probability unchanged."""
+    if TREND_LEAN is None:
+        return True
+    if len(expected) == 0 or bool(np.all(soft.erased)):
+        return False
+    scores = score_many(soft, expected, len(expected))
+    return min(s.log10_false_alarm for s in scores) <= float(np.log10(TREND_LEAN))
 
 
 def smoothing_trend(
@@ -274,8 +296,9 @@ def detect(
     (:mod:`.collusion`; the correction counts those hypotheses; 1: the single-owner score
     alone). Blind, an informed key's pose is also read with the Taubin trend
     (:func:`read_pose_hypotheses`) when its ordinary reading leaves every owner above
-    ``stop_below`` (always without it), each reading corrected by :func:`trend_factors` (which
-    counts the trend readings whether read or not, so the gate may read the codewords).
+    ``stop_below`` (always without it) and leans to the mark (:func:`trend_leans`), each reading
+    corrected by :func:`trend_factors` (which counts the trend readings whether read or not, so
+    the gate may read the codewords).
     :func:`meshmark.core.robust.evidence.read_cells` reproduces every score."""
     mine, key = own(analysis), read_key(key)
     faces = c_order(mine.mesh.faces)
@@ -308,7 +331,7 @@ def detect(
         )
         if keep(soft, ordinary):
             break
-        if banded is not None and band is not None:
+        if banded is not None and band is not None and trend_leans(soft, expected):
             other = band()
             if other is not None and keep(other, banded):
                 break
