@@ -1,7 +1,7 @@
 """Same-process CPU A/B of the Taubin-trend reading's lean gate (``reading.TREND_LEAN``,
-issue 13, session 14) on a ``crawl.py`` world: each chosen suspect (the first of each kind is the warm-up's) scanned under three
-variants, alternated file by file (the order reversed every other file, so the load of a
-shared machine falls on all alike):
+issue 13, session 14) on a ``crawl.py`` world: each chosen suspect (the first of each kind is
+the warm-up's) scanned under three variants, alternated file by file (the order reversed every
+other file, so the load of a shared machine falls on all alike):
 
 - ``off``: ``TREND_LEAN`` = None, the trend reading read wherever the ordinary reading names
   nobody (the scan before the gate);
