@@ -99,6 +99,8 @@ def attack_fn(name: str, seed: int):
         return lambda m: A.laplacian_smooth(m, int(words[1]))
     if words[0] == "quantise":
         return lambda m: A.quantise(m, int(words[1]))
+    if words[0] == "taubin" and len(words) > 1:  # "taubin N": N of MeshLab's steps (--attacks)
+        return lambda m: A.taubin_smooth(m, int(words[1]))
     return {
         "taubin": A.taubin_smooth,
         "loop subdivision": A.subdivide_loop,
@@ -213,9 +215,19 @@ def distance(a, b) -> dict:
     return {"rms": h["rms"] / diag, "max": h["max"] / diag}
 
 
-def job(model: str, n_bits: int, seed: int, cache: str) -> dict:
+def job(
+    model: str, n_bits: int, seed: int, cache: str, attacks: str = "", base: bool = True,
+    lean: str = "tree",
+) -> dict:
+    """``attacks``: a comma list of rows in place of the defaults; ``base``: also scan without
+    the smoothing trend; ``lean`` "off": ``reading.TREND_LEAN`` = None (every Taubin-trend
+    reading read wherever nobody is named, as before the lean gate)."""
+    from meshmark.core.robust import reading
     from meshmark.plugins.formats import write_ply_mesh
     from meshmark.testing.attacks import average
+
+    if lean == "off":
+        reading.TREND_LEAN = None
 
     root = Path(cache) / embed_hash() / f"{model}-{n_bits}-s{seed}"
     root.mkdir(parents=True, exist_ok=True)
@@ -226,7 +238,8 @@ def job(model: str, n_bits: int, seed: int, cache: str) -> dict:
     try:
         source = read_copy(Path(copies["source"]))
         marked = read_copy(Path(copies[OWNERS[0]]))
-        for name in ATTACKS_64 if n_bits == 64 else ATTACKS_256:
+        names = attacks.split(",") if attacks else ATTACKS_64 if n_bits == 64 else ATTACKS_256
+        for name in names:
             if name.startswith("collusion"):
                 colluders = OWNERS[: int(name.split()[1])]
                 sides = [("marked", None, colluders)]
@@ -247,7 +260,8 @@ def job(model: str, n_bits: int, seed: int, cache: str) -> dict:
                         path.parent.mkdir(exist_ok=True)
                         write_ply_mesh(path, suspect.vertices, suspect.faces)
                 row[side] = scan(path, settings, repo, guilty)
-                row[f"{side}_base"] = scan(path, settings, repo, guilty, "base")
+                if base:
+                    row[f"{side}_base"] = scan(path, settings, repo, guilty, "base")
                 if side == "marked":
                     suspect = read_copy(path)
                     row["vertices"] = suspect.n_vertices
@@ -280,7 +294,7 @@ def render(results: list[dict], wall: float) -> str:
     seeds = sorted({r["seed"] for r in results})
     for n_bits in sorted({r["bits"] for r in results}):
         sel = [r for r in results if r["bits"] == n_bits]
-        names = ATTACKS_64 if n_bits == 64 else ATTACKS_256
+        names = list(dict.fromkeys(x["attack"] for r in sel for x in r["rows"]))
         present = [m for m in models if any(r["model"] == m for r in sel)]
         lines += [
             f"## {n_bits} bits, 60 dB, {len(seeds)} seed(s), 10 owners",
@@ -323,11 +337,17 @@ def render(results: list[dict], wall: float) -> str:
             (-x["unmarked"]["wrong"] for r in sel for x in r["rows"] if "unmarked" in x),
             default=0.0,
         )
-        base_named = sum(
+        base_named = 0 if not all("marked_base" in x for r in sel for x in r["rows"]) else sum(
             all(x["marked_base"]["named"] for r in sel for x in r["rows"]
                 if x["attack"] == name and r["model"] == m)
             for name in names if name != "none" for m in present
         )
+        if not all("marked_base" in x for r in sel for x in r["rows"]):  # --no-base
+            lines += ["", f"Attacked cells named in every seed: {named_total} of {cells}. "
+                      f"Negatives: {len(false)} false matches in {n_neg} scans (largest -log10 p "
+                      f"of any owner: {worst_neg:.1f}); marked scans naming an innocent: "
+                      f"{len(innocent)}.", ""]
+            continue
         base_false = sum(
             1 for r in sel for x in r["rows"]
             if "unmarked_base" in x and x["unmarked_base"]["verdict"] == "match"
@@ -377,11 +397,17 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--cache", default="/tmp/meshmark-bench-robustness")
     ap.add_argument("--out", type=Path)
+    ap.add_argument("--attacks", default="", help="comma list of rows in place of the "
+                    "defaults (also 'taubin N': N Taubin steps)")
+    ap.add_argument("--no-base", action="store_true", help="skip the scans without the trend")
+    ap.add_argument("--trend-lean", choices=("tree", "off"), default="tree",
+                    help="off: reading.TREND_LEAN = None (no lean gate on the Taubin reading)")
     args = ap.parse_args(argv)
     jobs = []
     for b in map(int, args.bits.split(",")):
         models = args.models.split(",") if b == 64 else args.collusion_models.split(",")
-        jobs += [(m, b, s, args.cache) for m in models for s in range(args.seeds)]
+        jobs += [(m, b, s, args.cache, args.attacks, not args.no_base, args.trend_lean)
+                 for m in models for s in range(args.seeds)]
     jobs.sort(key=lambda j: j[1] != 64)  # the long 64-bit jobs first
     t0 = time.perf_counter()
     with ProcessPoolExecutor(args.workers) as pool:
