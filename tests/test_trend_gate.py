@@ -11,8 +11,11 @@ import pytest
 from meshmark.core import api, robust
 from meshmark.core.hashing import owner_codeword
 from meshmark.core.robust import informed, reading
-from meshmark.core.robust.analysis import own
-from meshmark.core.robust.poses import pose_count
+from meshmark.core.robust.analysis import c_order, own
+from meshmark.core.robust.cells import reader_of
+from meshmark.core.robust.collusion import owner_scores
+from meshmark.core.robust.poses import pose_count, pose_hypotheses, samples
+from meshmark.core.statistics import score_many
 from meshmark.testing import attacks
 from meshmark.testing.shapes import blob, rounded_box
 
@@ -41,8 +44,8 @@ def traced(analysis, key, codewords, lean, monkeypatch, **kw):
     reads = [0]
     real_scores, real_band = reading.owner_scores, informed.trend_soft_bits
 
-    def scores(soft, expected, owners, tries, colluders):
-        out = real_scores(soft, expected, owners, tries, colluders)
+    def scores(soft, expected, owners, tries, colluders, singles=None):
+        out = real_scores(soft, expected, owners, tries, colluders, singles)
         calls.append((tries, out))
         return out
 
@@ -121,6 +124,26 @@ def test_the_evidence_reading_gates_as_detect(rounded, unrelated, smoothed):
 def test_the_gate_reads_no_trend_where_nothing_was_read(rounded):
     key, codewords = rounded
     expected = np.array([codewords[o] for o in OWNERS], bool)
-    nothing = reading._nothing_read(64)
-    assert reading.trend_leans(nothing, expected) is False
-    assert reading.trend_leans(nothing, expected[:0]) is False
+    singles: list = []
+    owner_scores(reading._nothing_read(64), expected, list(OWNERS), 48, 4, singles)
+    assert len(singles) == len(OWNERS) and reading.trend_leans(singles) is False
+    assert reading.trend_leans([]) is False
+
+
+def test_the_gate_is_the_owners_bonferroni_of_the_best_single_score(rounded, unrelated, smoothed):
+    """The lean: best single-owner p x owners <= TREND_LEAN, the same decision as scoring the
+    reading against the owners with that count (statistics.score_many); the unrelated shape's
+    poses do not lean, the smoothed copy's first pose does."""
+    seen = set()
+    for analysis, key, codewords in ((unrelated, *rounded), (smoothed[2], *smoothed[:2])):
+        expected = np.array([codewords[o] for o in OWNERS], bool)
+        mine = own(analysis)
+        for _, u, area, signs in pose_hypotheses(mine, key, reader_of(key)):
+            su, f, a = samples(mine, key, u, c_order(mine.mesh.faces), area)
+            soft = reading.read_pose(su, f, key, None, a, signs)
+            singles: list = []
+            owner_scores(soft, expected, list(OWNERS), 48, 4, singles)
+            direct = min(s.log10_false_alarm for s in score_many(soft, expected, len(OWNERS)))
+            assert reading.trend_leans(singles) is bool(direct <= np.log10(LEAN))
+            seen.add((analysis is unrelated, reading.trend_leans(singles)))
+    assert (True, False) in seen and (False, True) in seen and (True, True) not in seen

@@ -114,8 +114,12 @@ def read_cells(
         su, split_faces, sarea = samples(mine, key, u, faces, area)
         soft, band = read_pose_hypotheses(su, split_faces, key, reader, sarea, signs, grid=grid)
         readings = [(soft, ordinary, False)]
+        singles: list[MatchScore] = []
         for soft, count, taubin in readings:  # the ordinary reading, then (as detect) the trend's
-            scores = owner_scores(soft, expected, owners, count, colluders)
+            if not taubin:
+                singles.clear()
+            scores = owner_scores(soft, expected, owners, count, colluders,
+                                  None if taubin else singles)  # fmt: skip
             if best is None or scores[index].log10_false_alarm < best[0].log10_false_alarm:
                 best = (scores[index], name, u, su, split_faces, sarea, signs, soft, count,
                         taubin)  # fmt: skip
@@ -123,7 +127,7 @@ def read_cells(
             if stop_below is not None and least <= stop_below:
                 break
             if (not taubin and banded is not None and band is not None
-                    and trend_leans(soft, expected)):  # as detect
+                    and trend_leans(singles)):  # as detect
                 other = band()
                 if other is not None:
                     readings.append((other, banded, True))

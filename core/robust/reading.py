@@ -21,7 +21,7 @@ from meshmark.core.robust.poses import (
     pose_hypotheses,
     samples,
 )
-from meshmark.core.statistics import MatchScore, SoftBits, score_many
+from meshmark.core.statistics import MatchScore, SoftBits
 
 SOFT_SCALE = 3.0  # a cell exactly on a coset reads as a vote of +-3
 TREND_STEPS = 10  # umbrella steps of the smoothing trend (smoothing_trend)
@@ -150,22 +150,23 @@ def trend_factors(key: AssetKey, tries: int, poses: int) -> tuple[int, int | Non
     return candidates * (poses + 1), tries * (poses + 1)
 
 
-def trend_leans(soft: SoftBits, expected: np.ndarray) -> bool:
+def trend_leans(singles: list[MatchScore]) -> bool:
     """Whether a pose's Taubin-trend reading is worth reading after its ordinary reading
-    ``soft`` (``TREND_LEAN`` None: always): the ordinary reading's best single-owner agreement,
-    Bonferroni-corrected for the owners (rows of ``expected``) compared, has probability at most
-    ``TREND_LEAN`` under chance, i.e. its evidence is on some owner's mark's side. The trend
-    moves every cell by a multiple of a codeword-free pattern: where the mark is there, the
-    ordinary reading still reads it, only through a larger spread (its agreement is diluted,
-    not reversed), so a copy the trend reading can name leans in its ordinary reading too. The
-    gate reads the codewords, which :func:`trend_factors`' count allows: a trend reading not
-    read is a planned test with probability 1, every other probability unchanged."""
+    (``TREND_LEAN`` None: always): ``singles``, every owner's single-owner score of the ordinary
+    reading uncorrected (:func:`owner_scores`' ``singles``), has its best, Bonferroni-corrected
+    for the owners compared, at most ``TREND_LEAN`` under chance: the reading's evidence is on
+    some owner's mark's side. The trend moves every cell by a multiple of a codeword-free
+    pattern: where the mark is there, the ordinary reading still reads it, only through a larger
+    spread (its agreement diluted, not reversed), so a copy the trend reading can name leans in
+    its ordinary reading too. The gate reads the codewords, which :func:`trend_factors`' count
+    allows: a trend reading not read is a planned test of probability 1, and every other
+    probability is unchanged. A reading with nothing read (every bit erased) leans nowhere."""
     if TREND_LEAN is None:
         return True
-    if len(expected) == 0 or bool(np.all(soft.erased)):
+    if not singles:
         return False
-    scores = score_many(soft, expected, len(expected))
-    return min(s.log10_false_alarm for s in scores) <= float(np.log10(TREND_LEAN))
+    best = min(s.log10_false_alarm for s in singles)
+    return best + float(np.log10(len(singles))) <= float(np.log10(TREND_LEAN))
 
 
 def smoothing_trend(
@@ -310,10 +311,13 @@ def detect(
     expected = np.array([codewords[o] for o in owners], bool).reshape(len(owners), key.n_bits)
     best: dict[str, MatchScore] = {}
 
+    singles: list[MatchScore] = []  # the last ordinary reading's (trend_leans)
+
     def keep(soft: SoftBits, factor: int) -> bool:
         """Each owner's better score; True once the best owner reaches ``stop_below``."""
-        for owner, s in zip(owners, owner_scores(soft, expected, owners, factor, colluders),
-                            strict=True):  # fmt: skip
+        singles.clear()
+        for owner, s in zip(owners, owner_scores(soft, expected, owners, factor, colluders,
+                                                 singles), strict=True):  # fmt: skip
             if owner not in best or s.log10_false_alarm < best[owner].log10_false_alarm:
                 best[owner] = s
         return (stop_below is not None and bool(best)
@@ -331,7 +335,7 @@ def detect(
         )
         if keep(soft, ordinary):
             break
-        if banded is not None and band is not None and trend_leans(soft, expected):
+        if banded is not None and band is not None and trend_leans(singles):
             other = band()
             if other is not None and keep(other, banded):
                 break
