@@ -216,18 +216,12 @@ def distance(a, b) -> dict:
 
 
 def job(
-    model: str, n_bits: int, seed: int, cache: str, attacks: str = "", base: bool = True,
-    lean: str = "tree",
+    model: str, n_bits: int, seed: int, cache: str, attacks: str = "", base: bool = True
 ) -> dict:
     """``attacks``: a comma list of rows in place of the defaults; ``base``: also scan without
-    the smoothing trend; ``lean`` "off": ``reading.TREND_LEAN`` = None (every Taubin-trend
-    reading read wherever nobody is named, as before the lean gate)."""
-    from meshmark.core.robust import reading
+    the smoothing trend."""
     from meshmark.plugins.formats import write_ply_mesh
     from meshmark.testing.attacks import average
-
-    if lean == "off":
-        reading.TREND_LEAN = None
 
     root = Path(cache) / embed_hash() / f"{model}-{n_bits}-s{seed}"
     root.mkdir(parents=True, exist_ok=True)
@@ -400,13 +394,11 @@ def main(argv=None) -> int:
     ap.add_argument("--attacks", default="", help="comma list of rows in place of the "
                     "defaults (also 'taubin N': N Taubin steps)")
     ap.add_argument("--no-base", action="store_true", help="skip the scans without the trend")
-    ap.add_argument("--trend-lean", choices=("tree", "off"), default="tree",
-                    help="off: reading.TREND_LEAN = None (no lean gate on the Taubin reading)")
     args = ap.parse_args(argv)
     jobs = []
     for b in map(int, args.bits.split(",")):
         models = args.models.split(",") if b == 64 else args.collusion_models.split(",")
-        jobs += [(m, b, s, args.cache, args.attacks, not args.no_base, args.trend_lean)
+        jobs += [(m, b, s, args.cache, args.attacks, not args.no_base)
                  for m in models for s in range(args.seeds)]
     jobs.sort(key=lambda j: j[1] != 64)  # the long 64-bit jobs first
     t0 = time.perf_counter()

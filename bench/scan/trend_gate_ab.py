@@ -14,6 +14,9 @@ Taubin-trend readings per file (``informed.trend_soft_bits`` calls), and how man
 results (``ScanResult.to_dict`` less the audit id) differ from ``off``'s, and their verdicts.
 
     python bench/scan/trend_gate_ab.py --work DIR [--kinds unrelated,crop] [--limit 10]
+
+Runs on a tree with the gate only (commit 3c1fa10 of wip14-crawl14, ``git worktree add`` it; the
+gate was measured there and not kept: bench/scan/CRAWL_S14.md).
 """
 
 from __future__ import annotations
@@ -64,7 +67,7 @@ def main() -> None:
 
     def use(variant: str) -> None:
         reading.TREND_LEAN = None if variant == "off" else lean
-        reading.trend_leans = (lambda soft, expected: False) if variant == "never" else real_leans
+        reading.trend_leans = (lambda singles: False) if variant == "never" else real_leans
 
     manifest = json.loads((args.work / "manifest.json").read_text())
     settings = load_settings(home=manifest["home"], environ={})

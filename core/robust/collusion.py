@@ -93,24 +93,17 @@ def owner_scores(
     owners: list[str],
     tries: int,
     colluders: int = DEFAULT_COLLUDERS,
-    singles: list[MatchScore] | None = None,
 ) -> list[MatchScore]:
     """Every owner's score under one reading: with one hypothesis (``colluders`` <= 1, or one
     owner) its single-owner score corrected for ``tries``; otherwise the best of the
     single-owner score and of each k = 2..K colluder score, each corrected by
     :func:`hypothesis_factor`. A colluder score names the other owners it took out
-    (``MatchScore.colluders``). ``singles``: a list given here is extended by every owner's
-    single-owner score uncorrected (what the colluder hypotheses rank the owners by; the Taubin
-    reading's gate, :func:`meshmark.core.robust.reading.trend_leans`, reads it)."""
+    (``MatchScore.colluders``)."""
     expected = np.atleast_2d(np.asarray(expected, bool))
     top = hypotheses_for(len(expected), colluders)
     if top <= 1:
-        if singles is not None:
-            singles.extend(score_many(soft, expected, 1))
         return score_many(soft, expected, tries)
     single = score_many(soft, expected, 1)
-    if singles is not None:
-        singles.extend(single)
     best = [_corrected(s, hypothesis_factor(tries, len(expected), colluders, 1)) for s in single]
     if bool(np.all(soft.erased)):
         # Nothing read (a suspect that fills no pose of the key's table): every residual is the

@@ -32,7 +32,6 @@ from meshmark.core.robust.reading import (
     smoothing_trend,
     taubin_trend,
     trend_factors,
-    trend_leans,
 )
 from meshmark.core.statistics import MatchScore, SoftBits
 
@@ -114,20 +113,15 @@ def read_cells(
         su, split_faces, sarea = samples(mine, key, u, faces, area)
         soft, band = read_pose_hypotheses(su, split_faces, key, reader, sarea, signs, grid=grid)
         readings = [(soft, ordinary, False)]
-        singles: list[MatchScore] = []
         for soft, count, taubin in readings:  # the ordinary reading, then (as detect) the trend's
-            if not taubin:
-                singles.clear()
-            scores = owner_scores(soft, expected, owners, count, colluders,
-                                  None if taubin else singles)  # fmt: skip
+            scores = owner_scores(soft, expected, owners, count, colluders)
             if best is None or scores[index].log10_false_alarm < best[0].log10_false_alarm:
                 best = (scores[index], name, u, su, split_faces, sarea, signs, soft, count,
                         taubin)  # fmt: skip
             least = min(least, *(s.false_alarm_probability for s in scores))
             if stop_below is not None and least <= stop_below:
                 break
-            if (not taubin and banded is not None and band is not None
-                    and trend_leans(singles)):  # as detect
+            if not taubin and banded is not None and band is not None:  # as detect
                 other = band()
                 if other is not None:
                     readings.append((other, banded, True))

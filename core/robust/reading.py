@@ -32,10 +32,6 @@ TREND_LAMBDA = 0.03  # their factor
 TAUBIN_TREND = True
 TAUBIN_LAMBDA = 0.5
 TAUBIN_MU = -0.53
-# A pose's Taubin-trend reading is read only where its ordinary reading leans to the mark
-# (trend_leans): its best owner's agreement, corrected for the owners compared, is more likely
-# than not beyond chance. None: read wherever the ordinary reading named nobody (as before it)
-TREND_LEAN: float | None = 0.5
 
 # (coordinates smoothed by the trend's steps, their samples' weights)
 Smoothed = tuple[np.ndarray, np.ndarray]
@@ -148,25 +144,6 @@ def trend_factors(key: AssetKey, tries: int, poses: int) -> tuple[int, int | Non
         return tries, None
     candidates = tries // max(poses, 1)
     return candidates * (poses + 1), tries * (poses + 1)
-
-
-def trend_leans(singles: list[MatchScore]) -> bool:
-    """Whether a pose's Taubin-trend reading is worth reading after its ordinary reading
-    (``TREND_LEAN`` None: always): ``singles``, every owner's single-owner score of the ordinary
-    reading uncorrected (:func:`owner_scores`' ``singles``), has its best, Bonferroni-corrected
-    for the owners compared, at most ``TREND_LEAN`` under chance: the reading's evidence is on
-    some owner's mark's side. The trend moves every cell by a multiple of a codeword-free
-    pattern: where the mark is there, the ordinary reading still reads it, only through a larger
-    spread (its agreement diluted, not reversed), so a copy the trend reading can name leans in
-    its ordinary reading too. The gate reads the codewords, which :func:`trend_factors`' count
-    allows: a trend reading not read is a planned test of probability 1, and every other
-    probability is unchanged. A reading with nothing read (every bit erased) leans nowhere."""
-    if TREND_LEAN is None:
-        return True
-    if not singles:
-        return False
-    best = min(s.log10_false_alarm for s in singles)
-    return best + float(np.log10(len(singles))) <= float(np.log10(TREND_LEAN))
 
 
 def smoothing_trend(
@@ -297,9 +274,8 @@ def detect(
     (:mod:`.collusion`; the correction counts those hypotheses; 1: the single-owner score
     alone). Blind, an informed key's pose is also read with the Taubin trend
     (:func:`read_pose_hypotheses`) when its ordinary reading leaves every owner above
-    ``stop_below`` (always without it) and leans to the mark (:func:`trend_leans`), each reading
-    corrected by :func:`trend_factors` (which counts the trend readings whether read or not, so
-    the gate may read the codewords).
+    ``stop_below`` (always without it), each reading corrected by :func:`trend_factors` (which
+    counts the trend readings whether read or not, so the gate may read the codewords).
     :func:`meshmark.core.robust.evidence.read_cells` reproduces every score."""
     mine, key = own(analysis), read_key(key)
     faces = c_order(mine.mesh.faces)
@@ -311,13 +287,10 @@ def detect(
     expected = np.array([codewords[o] for o in owners], bool).reshape(len(owners), key.n_bits)
     best: dict[str, MatchScore] = {}
 
-    singles: list[MatchScore] = []  # the last ordinary reading's (trend_leans)
-
     def keep(soft: SoftBits, factor: int) -> bool:
         """Each owner's better score; True once the best owner reaches ``stop_below``."""
-        singles.clear()
-        for owner, s in zip(owners, owner_scores(soft, expected, owners, factor, colluders,
-                                                 singles), strict=True):  # fmt: skip
+        for owner, s in zip(owners, owner_scores(soft, expected, owners, factor, colluders),
+                            strict=True):  # fmt: skip
             if owner not in best or s.log10_false_alarm < best[owner].log10_false_alarm:
                 best[owner] = s
         return (stop_below is not None and bool(best)
@@ -335,7 +308,7 @@ def detect(
         )
         if keep(soft, ordinary):
             break
-        if banded is not None and band is not None and trend_leans(singles):
+        if banded is not None and band is not None:
             other = band()
             if other is not None and keep(other, banded):
                 break
