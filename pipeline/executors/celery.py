@@ -12,6 +12,7 @@ child killed mid-task requeues its message).
 
 from __future__ import annotations
 
+import logging
 import os
 import time
 from collections.abc import Sequence
@@ -26,6 +27,8 @@ DEFAULT_BROKER = "redis://127.0.0.1:6379/0"
 ENV_MAX_TASKS_PER_CHILD = "MESHMARK_CELERY_MAX_TASKS_PER_CHILD"
 INGEST_JOB_TASK = "meshmark.ingest_job"
 INGEST_JOBS_TASK = "meshmark.ingest_jobs"
+
+log = logging.getLogger(__name__)
 
 
 def configure(app: Celery, broker_url: str | None) -> Celery:
@@ -114,13 +117,27 @@ class CeleryExecutor(Executor):
                     # with a dead worker until the broker's visibility timeout. Send again,
                     # with the unfinished jobs of its input.
                     group = self._group.get(job_id, (job_id,))
-                    self.submit_many([i for i in group if i in self._outstanding
-                                      and self._journal.outcome(i) is None])
+                    self._resend([i for i in group if i in self._outstanding
+                                  and self._journal.outcome(i) is None])
             if outcomes:
                 self._last_progress = time.monotonic()
             if outcomes or not self._outstanding or time.monotonic() >= deadline:
                 return outcomes
             time.sleep(min(self._poll_interval, max(deadline - time.monotonic(), 0.0)))
+
+    def _resend(self, job_ids: list[int]) -> None:
+        """Send silent jobs again; a broker that refuses (down) is tried again after
+        ``resend_after``: the jobs stay journaled and outstanding, and the caller (the daemon)
+        must not stop over a resend it never asked for."""
+        try:
+            self.submit_many(job_ids)
+        except Exception as exc:  # kombu/redis/amqp errors have no common base class
+            now = time.monotonic()
+            for job_id in job_ids:
+                self._outstanding[job_id] = now
+            # the type only: a broker error's text may carry its address
+            log.warning("resending jobs %s: the broker refused (%s); trying again in %.0f s",
+                        job_ids, type(exc).__name__, self._resend_after)
 
     def outstanding(self) -> set[int]:
         return set(self._outstanding)
