@@ -123,8 +123,10 @@ class Journal:
         """
         return self._changed(_claim_statement(job_id, worker, lease, utcnow())) == 1
 
-    def claim_many(self, job_ids: Iterable[int], worker: str, lease: float) -> list[int]:
-        """The jobs of ``job_ids`` this call took (see :meth:`claim`), in one transaction.
+    def claim_many(self, job_ids: Iterable[int], worker: str, lease: float,
+                   taken_over: set[int] | None = None) -> list[int]:
+        """The jobs of ``job_ids`` this call took (see :meth:`claim`), in one transaction;
+        ``taken_over`` (if given) gets those that were running under a silent holder (it died).
 
         Each job is still its own conditional UPDATE, so what a concurrent claim took is not
         taken twice; one commit for all of them is what a fan-out of several owners saves. The
@@ -137,9 +139,13 @@ class Journal:
         taken: set[int] = set()
         with self.database.write() as session:
             for job_id in sorted(wanted):
-                statement = _claim_statement(job_id, worker, lease, now)
-                if int(getattr(session.execute(statement), "rowcount", 0) or 0) == 1:
-                    taken.add(job_id)
+                for silent in (False, True):  # pending, else running under a silent holder
+                    statement = _claim_statement(job_id, worker, lease, now, only_silent=silent)
+                    if int(getattr(session.execute(statement), "rowcount", 0) or 0) == 1:
+                        taken.add(job_id)
+                        if silent and taken_over is not None:
+                            taken_over.add(job_id)
+                        break
         return [job_id for job_id in wanted if job_id in taken]
 
     def touch_many(self, job_ids: Iterable[int], worker: str) -> int:
@@ -211,16 +217,20 @@ class Journal:
         return self._finish(job_id, JOB_FAILED, error)
 
     def retry(self, job_id: int) -> Job:
-        """Put a failed job back in the queue."""
-        return self._finish(job_id, JOB_PENDING, None)
+        """Put a failed job back in the queue, its attempts counted afresh (a worker that
+        dies under it counts from there: ``attempts`` bounds the retries of silent holders)."""
+        return self._finish(job_id, JOB_PENDING, None, attempts=0)
 
-    def _finish(self, job_id: int, state: str, error: str | None) -> Job:
+    def _finish(self, job_id: int, state: str, error: str | None,
+                attempts: int | None = None) -> Job:
         with self.database.write() as session:
             job = session.get(Job, job_id)
             if job is None:
                 raise RegistryError(f"no job {job_id}")
             job.state = state
             job.error = error
+            if attempts is not None:
+                job.attempts = attempts
             job.updated_at = utcnow()
         return job
 
@@ -280,17 +290,16 @@ class Journal:
             return list(session.scalars(query))
 
 
-def _claim_statement(job_id: int, worker: str, lease: float, now: datetime) -> Update:
-    """Pending, or running under a heartbeat older than ``lease``, becomes running by ``worker``."""
+def _claim_statement(job_id: int, worker: str, lease: float, now: datetime, *,
+                     only_silent: bool | None = None) -> Update:
+    """Pending, or running under a heartbeat older than ``lease``, becomes running by ``worker``
+    (``only_silent``: False, only a pending job; True, only a silent holder's)."""
+    pending = Job.state == JOB_PENDING
+    silent = and_(Job.state == JOB_RUNNING, Job.updated_at < now - timedelta(seconds=lease))
+    takes = {None: or_(pending, silent), False: pending, True: silent}[only_silent]
     return (
         update(Job)
-        .where(
-            Job.id == job_id,
-            or_(
-                Job.state == JOB_PENDING,
-                and_(Job.state == JOB_RUNNING, Job.updated_at < now - timedelta(seconds=lease)),
-            ),
-        )
+        .where(Job.id == job_id, takes)
         .values(state=JOB_RUNNING, worker=worker, attempts=Job.attempts + 1, updated_at=now)
         .execution_options(synchronize_session=False)
     )

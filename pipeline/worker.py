@@ -16,6 +16,7 @@ writes the same bytes and finds its issue record already there.
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import socket
 import threading
@@ -37,6 +38,8 @@ from meshmark.pipeline.inbox import JobPlan, sweep_temp_outputs
 
 if TYPE_CHECKING:
     from meshmark.pipeline.embed import SharedSource
+
+log = logging.getLogger(__name__)
 
 # A running job's heartbeat interval, and the silence after which its worker counts as dead.
 HEARTBEAT_SECONDS = 3.0
@@ -178,16 +181,24 @@ def run_jobs(
     journal = repo.journal
     worker = worker or worker_name()
     ids = list(dict.fromkeys(int(i) for i in job_ids))
-    claimed = set(journal.claim_many(ids, worker, LEASE_SECONDS))
+    taken_over: set[int] = set()
+    claimed = set(journal.claim_many(ids, worker, LEASE_SECONDS, taken_over))
     jobs = {job.id: job for job in journal.get_many(ids)}
     missing = [i for i in ids if i not in jobs]
     if missing:
         journal.release(claimed)
         raise RegistryError(f"no job {missing[0]}")
     outcomes: dict[int, JobOutcome] = {}
+    for job_id in sorted(taken_over):
+        outcome = _after_silent_holders(journal, jobs[job_id], worker)
+        if outcome is not None:  # its holders died too often: not again
+            claimed.discard(job_id)
+            outcomes[job_id] = outcome
     by_input: dict[str, list[Job]] = {}
     for job_id in ids:
         job = jobs[job_id]
+        if job_id in outcomes:
+            continue
         if job_id in claimed:
             by_input.setdefault(job.input_path, []).append(job)
             continue
@@ -203,6 +214,22 @@ def run_jobs(
         outcomes.update(_run_input(path, group, shared, settings=settings, repo=repo,
                                    worker=worker))
     return [outcomes[i] for i in ids]
+
+
+def _after_silent_holders(journal: Journal, job: Job, worker: str) -> JobOutcome | None:
+    """A job taken over from a silent holder (a Celery worker killed under it: its message
+    comes back): None to run it again, or, once ``MAX_WORKER_DEATHS`` holders have died
+    (each earlier claim that did not finish it), its failure, so that a file which kills its
+    worker is quarantined instead of going round the fleet forever."""
+    deaths = job.attempts - 1
+    if deaths < MAX_WORKER_DEATHS:
+        log.warning("job %d: its holder went silent; running it again (attempt %d of %d)",
+                    job.id, job.attempts, MAX_WORKER_DEATHS)
+        return None
+    reason = worker_deaths_reason(deaths, "its heartbeat stopped")
+    _try_mark_failed(journal, job.id, reason)
+    return JobOutcome(job.id, JOB_FAILED, job.owner_id, job.input_path, job.output_path,
+                      error=reason, permanent=True, worker=worker)
 
 
 def _run_input(

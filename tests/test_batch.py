@@ -183,3 +183,55 @@ def test_a_file_that_keeps_killing_its_worker_fails_instead_of_looping_forever(
     assert all(f"died {MAX_WORKER_DEATHS} times" in f["error"] for f in summary.failures)
     assert repo.journal.counts()["failed"] == 2
     assert sorted(p.name for p in (models / "kind0").iterdir()) == ["m0.ply", "m2.ply"]
+
+
+def test_a_job_whose_holders_keep_dying_fails_instead_of_running_forever(env: Any) -> None:
+    """Celery redelivers a killed worker's message (``task_reject_on_worker_lost``) and the next
+    worker takes the job over from its silent holder. Found on the real stack (review session
+    14): five SIGKILLs in a row, attempts 6, not one log line; a file that kills its worker would
+    go round forever. After MAX_WORKER_DEATHS silent holders the job fails, with the reason, as
+    the in-process executor's does (the daemon then quarantines it)."""
+    from meshmark.pipeline.worker import MAX_WORKER_DEATHS
+
+    settings, repo, models, outbox = env
+    source = models / "kind1" / "m1.ply"
+    target = outbox / "bob" / "m1.ply"
+    job = enqueue(repo, JobPlan(source, "bob", target, Path("m1.ply")))
+
+    def dies(worker: str) -> None:  # takes the job, then goes silent past its lease
+        assert repo.journal.claim(job.id, worker, LEASE_SECONDS)
+        with repo.database.write() as session:
+            session.execute(update(Job).where(Job.id == job.id)
+                            .values(updated_at=utcnow() - timedelta(seconds=60)))
+
+    for n in range(MAX_WORKER_DEATHS):
+        dies(f"remote:{n}")
+    outcome = run_job(job.id, settings=settings, repo=repo, worker="remote:last")
+    assert outcome.state == "failed" and outcome.permanent, outcome
+    assert f"died {MAX_WORKER_DEATHS} times" in (outcome.error or "")
+    assert repo.journal.get(job.id).state == "failed" and not target.exists()
+    assert source.exists() and repo.issues_for_owner("bob") == []
+
+
+def test_a_job_whose_holder_died_fewer_times_is_taken_over_and_done(env: Any) -> None:
+    from meshmark.pipeline.worker import MAX_WORKER_DEATHS
+
+    settings, repo, models, outbox = env
+    source = models / "kind1" / "m1.ply"
+    job = enqueue(repo, JobPlan(source, "bob", outbox / "bob" / "m1.ply", Path("m1.ply")))
+    for n in range(MAX_WORKER_DEATHS - 1):
+        assert repo.journal.claim(job.id, f"remote:{n}", LEASE_SECONDS)
+        with repo.database.write() as session:
+            session.execute(update(Job).where(Job.id == job.id)
+                            .values(updated_at=utcnow() - timedelta(seconds=60)))
+    outcome = run_job(job.id, settings=settings, repo=repo, worker="remote:last")
+    assert outcome.state == "done" and not outcome.noop, outcome
+
+
+def test_a_failed_job_dropped_again_counts_its_attempts_afresh(env: Any) -> None:
+    settings, repo, models, outbox = env
+    source = models / "kind1" / "m1.ply"
+    job = enqueue(repo, JobPlan(source, "bob", outbox / "bob" / "m1.ply", Path("m1.ply")))
+    assert repo.journal.claim(job.id, "remote:1", LEASE_SECONDS)
+    repo.journal.mark_failed(job.id, "no such owner")
+    assert repo.journal.retry(job.id).attempts == 0  # earlier claims are not deaths to come
