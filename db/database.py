@@ -233,6 +233,26 @@ class Database:
             self._master = master
         return self._master
 
+    def current_master_key(self) -> bytes:
+        """The master key, read again if another process rotated it since this one read it.
+
+        A daemon or a Celery worker reads the key once and runs for days: after a
+        ``keys rotate-master`` elsewhere it would seal new keys under the replaced key, whose
+        file the rotation removed (those assets' copies untraceable), and could not open keys
+        the rotation re-sealed. Sealing asks this (one small read); a key id that differs from
+        the cached one asks it before refusing. A key from ``MESHMARK_MASTER_KEY`` that is
+        still the old one is then refused, as at start-up.
+        """
+        if self._master is not None:
+            with self.read() as session:
+                row = session.get(RegistrySetting, MASTER_KEY_CHECK)
+            if row is not None and not hmac.compare_digest(
+                row.value, crypto.master_key_check(self._master)
+            ):
+                log.warning("the master key was rotated by another process: reading the new one")
+                self._master = None
+        return self.master_key
+
     def _check_master_key(self, master: bytes) -> None:
         """Refuse any key but this registry's: its stored check value, or (a registry from
         before the check value) the key its asset keys are sealed under, recorded now."""

@@ -587,6 +587,28 @@ def test_rotating_the_master_key_reseals_every_key_and_replaces_the_file(
         repo.rotate_master_key(old)
 
 
+def test_a_process_that_opened_the_registry_before_a_rotation_seals_under_the_new_key(
+    repo: Repository, backend_url: str, home: Path
+) -> None:
+    """A daemon or Celery worker reads the master key once and runs for days. Found in review
+    session 14: after ``keys rotate-master`` (another process) it kept sealing new assets'
+    keys under the replaced key, whose file the rotation removed: every copy of those assets
+    became untraceable ("encrypted under master key X, this registry's master key is Y"),
+    and for good once the daemon restarted. It must notice the rotation and use the new key."""
+    daemon = repo  # opened, and has used its key
+    before = _add_asset(daemon, 1, key_blob=KEY_BLOB)
+    admin_db = open_database(backend_url, home)
+    admin = Repository(admin_db)
+    new_id = admin.rotate_master_key(admin_db.master_key)
+    after = _add_asset(daemon, 2, key_blob=KEY_BLOB + b"2", reference=(b"ref", b"index"))
+    with admin_db.read() as session:
+        assert set(session.scalars(select(AssetKeyRow.master_key_id))) == {new_id}
+    assert admin.load_key(after) == KEY_BLOB + b"2"
+    assert admin.load_reference(after) == b"ref"
+    assert daemon.load_key(before) == KEY_BLOB  # re-sealed by the rotation: still readable here
+    admin_db.close()
+
+
 def test_rotation_interrupted_after_commit_is_finished_on_next_open(
     repo: Repository, backend_url: str, home: Path
 ) -> None:

@@ -150,7 +150,7 @@ class AssetRecords:
             return int(session.scalar(select(func.count()).select_from(Asset)) or 0)
 
     def _seal(self, asset_id: str, blob: bytes) -> AssetKeyRow:
-        master = self.database.master_key
+        master = self.database.current_master_key()
         nonce, ciphertext = crypto.encrypt_key_blob(master, blob, asset_id)
         return AssetKeyRow(
             asset_id=asset_id,
@@ -197,6 +197,8 @@ class AssetRecords:
 
     def _unseal(self, row: AssetKeyRow | SealedKey) -> bytes:
         ours = self.database.master_key_id
+        if row.master_key_id != ours:  # rotated by another process since this one read it?
+            ours = crypto.master_key_id(self.database.current_master_key())
         if row.master_key_id != ours:
             raise RegistryError(
                 f"the key of asset {row.asset_id} is encrypted under master key "

@@ -69,7 +69,7 @@ class ReferenceRecords:
                 f"reference of asset {asset_id} is {len(reference)} bytes, "
                 f"more than {MAX_REFERENCE_BYTES}"
             )
-        master = self.database.master_key
+        master = self.database.current_master_key()
         nonce, ciphertext = crypto.encrypt_key_blob(master, reference, reference_label(asset_id))
         index_nonce, index_ciphertext = crypto.encrypt_key_blob(
             master, index, index_label(asset_id)
@@ -167,6 +167,9 @@ class ReferenceRecords:
                         query.where(AssetReferenceRow.asset_id.in_(chunk))
                     ).all()
         master, ours = self.database.master_key, self.database.master_key_id
+        if any(row[2] != ours for row in rows):  # rotated by another process since?
+            master = self.database.current_master_key()
+            ours = crypto.master_key_id(master)
         out: list[tuple[str, datetime, bytes | None]] = []
         for asset_id, created_at, key_id, nonce, ciphertext in rows:
             blob: bytes | None = None
@@ -181,7 +184,7 @@ class ReferenceRecords:
 
     def store_descriptor_index(self, blob: bytes, name: str = INDEX_NAME) -> None:
         """Seal and store (or replace) the partial-match shortlist's persisted index."""
-        master = self.database.master_key
+        master = self.database.current_master_key()
         nonce, ciphertext = crypto.encrypt_key_blob(master, blob, descriptor_index_label(name))
         with self.database.write() as session:
             session.merge(DescriptorIndexRow(
@@ -213,6 +216,8 @@ class ReferenceRecords:
 
     def _same_master(self, asset_id: str, key_id: str) -> None:
         ours = self.database.master_key_id
+        if key_id != ours:  # rotated by another process since this one read it?
+            ours = crypto.master_key_id(self.database.current_master_key())
         if key_id != ours:
             raise RegistryError(
                 f"the reference of asset {asset_id} is encrypted under master key {key_id}, "
