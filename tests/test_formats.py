@@ -417,6 +417,34 @@ def test_gltf_external_buffer_and_image_are_written_beside_output(tmp_path):
     assert_valid_gltf(elsewhere)
 
 
+def test_gltf_copies_written_into_one_folder_each_keep_their_own_buffer(tmp_path):
+    """Found in review session 14: ``embed chair.gltf --owner acme --out d/chair-acme.gltf``,
+    then ``--owner bob --out d/chair-bob.gltf``: both wrote ``d/chair.bin``, so acme's delivered
+    copy read bob's positions and its scan named bob (a meshopt copy became undecodable). Two
+    models sharing one buffer file did the same. A changed buffer keeps its name only where
+    that name is the output's own (named after the model, the output named as the model)."""
+    builder, _ = two_mesh_scene()
+    (tmp_path / "in").mkdir()
+    doc = read_mesh(builder.gltf(tmp_path / "in" / "scene.gltf"))
+    out = tmp_path / "out"
+    first, second = out / "scene-acme.gltf", out / "scene-bob.gltf"
+    doc.write(first, doc.positions + 0.001)
+    doc.write(second, doc.positions - 0.001)
+    np.testing.assert_allclose(read_mesh(first).positions, doc.positions + 0.001, atol=1e-5)
+    np.testing.assert_allclose(read_mesh(second).positions, doc.positions - 0.001, atol=1e-5)
+    uris = {json.loads(f.read_text())["buffers"][0]["uri"] for f in (first, second)}
+    assert uris == {"scene-acme_scene.bin", "scene-bob_scene.bin"}
+    same_name = tmp_path / "mirror" / "scene.gltf"  # the OUTBOX layout: the model's own name
+    doc.write(same_name, doc.positions + 0.002)
+    assert json.loads(same_name.read_text())["buffers"][0]["uri"] == "scene.bin"
+    other = tmp_path / "in" / "other.gltf"  # a second model reading the same buffer file
+    other.write_text((tmp_path / "in" / "scene.gltf").read_text())
+    read_mesh(other).write(tmp_path / "mirror" / "other.gltf", doc.positions * 1.01)
+    assert json.loads((tmp_path / "mirror" / "other.gltf").read_text())["buffers"][0]["uri"] \
+        == "other_scene.bin"
+    np.testing.assert_allclose(read_mesh(same_name).positions, doc.positions + 0.002, atol=1e-5)
+
+
 def test_gltf_data_uri_buffer_round_trips(tmp_path):
     builder, _ = two_mesh_scene()
     doc = read_mesh(builder.gltf(tmp_path / "inline.gltf", data_uri=True))

@@ -148,12 +148,18 @@ class GltfDocument:
                 if source is not None:
                     copies.append((source, target))
                 continue
-            if target.resolve() == (src_dir / unquote(uri)).resolve():
-                # never overwrite the input's own buffer: give this copy a name of its own
-                new_name = f"{out_path.stem}_{Path(unquote(uri)).name}"
-                uri = str(Path(unquote(uri)).with_name(new_name).as_posix())
+            name = Path(unquote(uri))
+            own = name.name.startswith(f"{self.path.stem}.")  # m.bin, m.fallback.bin of m.gltf
+            if not (own and out_path.stem == self.path.stem):
+                # A changed buffer is this copy's own: keep its name only if it is named after
+                # the model and the copy has the model's name (the OUTBOX layout). Otherwise
+                # another copy in out_dir (another owner's, another model's reading the same
+                # buffer file) would replace it, and the input's own is never overwritten.
+                uri = str(name.with_name(f"{out_path.stem}_{name.name}").as_posix())
                 buf["uri"] = uri
                 target = side_file_target(out_dir, uri)
+            if target.resolve() == (src_dir / name).resolve():
+                raise UnsupportedFormatError(f"the copy's buffer {uri!r} would replace the input's")
             writes.append((target, bytes(buffers[i])))
         for image in gltf.get("images", []):
             uri = image.get("uri")
