@@ -601,3 +601,39 @@ def test_sample_gltf_assets_round_trip_and_validate(tmp_path, name):
     np.testing.assert_allclose(back.positions, moved, atol=2e-3 * np.ptp(doc.positions))
     assert json_without_position_bounds(back)["materials"] == doc.gltf["materials"]
     assert_valid_gltf(out)
+
+
+def test_a_side_file_of_another_model_beside_the_output_is_refused_not_reused(tmp_path):
+    """Found in review session 14: ``embed a/a.obj --out d/a.obj`` then ``embed b/b.obj --out
+    d/b.obj``, each model with its own ``mat.mtl``: b's copy was delivered pointing at a's
+    material (the copy only skipped a side file already there). Another model's texture does
+    the same to a glTF. The same bytes already there are fine (several owners' copies)."""
+    from meshmark.core.errors import MeshmarkError
+    from meshmark.testing.shapes import icosphere
+
+    V, F = icosphere(2).vertices, icosphere(2).faces
+    out = tmp_path / "out"
+    for name, colour in (("a", "1 0 0"), ("b", "0 0 1")):
+        src = tmp_path / name / f"{name}.obj"
+        src.parent.mkdir()
+        src.write_text("mtllib mat.mtl\nusemtl m\n" + "".join(
+            f"v {x} {y} {z}\n" for x, y, z in V) + "".join(
+            f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in F))
+        (src.parent / "mat.mtl").write_text(f"newmtl m\nKd {colour}\n")
+    read_mesh(tmp_path / "a" / "a.obj").write(out / "a.obj", V * 1.01)
+    read_mesh(tmp_path / "a" / "a.obj").write(out / "a2.obj", V * 1.02)  # same mtl: fine
+    with pytest.raises(MeshmarkError, match="mat.mtl") as info:
+        read_mesh(tmp_path / "b" / "b.obj").write(out / "b.obj", V * 1.01)
+    assert "\n" not in str(info.value)
+    assert not (out / "b.obj").exists()  # nothing written
+    assert (out / "mat.mtl").read_text() == "newmtl m\nKd 1 0 0\n"
+
+    builder, _ = two_mesh_scene()
+    builder.json["images"] = [{"uri": "tex.png"}]
+    (tmp_path / "g").mkdir()
+    (tmp_path / "g" / "tex.png").write_bytes(tiny_png())
+    doc = read_mesh(builder.gltf(tmp_path / "g" / "scene.gltf"))
+    (out / "tex.png").write_bytes(tiny_png() + b"another model's")
+    with pytest.raises(MeshmarkError, match="tex.png"):
+        doc.write(out / "scene.gltf", doc.positions + 0.001)
+    assert not (out / "scene.gltf").exists() and not list(out.glob("*scene*.bin"))

@@ -16,7 +16,7 @@ from typing import BinaryIO, Protocol, runtime_checkable
 
 import numpy as np
 
-from meshmark.core.errors import InvalidMeshError
+from meshmark.core.errors import InvalidMeshError, MeshmarkError
 from meshmark.plugins.formats.safety import read_regular
 
 
@@ -126,6 +126,24 @@ def atomic_write_bytes(out_path: Path, data: bytes | np.ndarray) -> None:
     :func:`atomic_write`)."""
     view = data if isinstance(data, bytes) else data.data  # an array: its buffer, no copy
     atomic_write(out_path, lambda handle: handle.write(view))
+
+
+def check_sidecars(copies: list[tuple[Path, Path]]) -> None:
+    """Refuse, before anything is written, a side file already beside the output with other
+    bytes than the input's (another model's ``mat.mtl`` or texture of the same name): the copy
+    would be delivered pointing at it. The same bytes (another owner's copy) are fine."""
+    for source, target in copies:
+        if not os.path.lexists(target) or os.path.realpath(target) == os.path.realpath(source):
+            continue
+        try:
+            same = read_regular(Path(target), "side file") == read_regular(Path(source),
+                                                                           "side file")
+        except MeshmarkError:
+            same = False
+        if not same:
+            raise MeshmarkError(
+                "a different file of this name is already beside the output (another model's "
+                "side file?): deliver this model into another folder", str(target))
 
 
 def copy_sidecar(source: Path, target: Path) -> None:

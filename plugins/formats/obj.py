@@ -20,6 +20,7 @@ from meshmark.plugins.formats.base import (
     atomic_write_bytes,
     changed_rows,
     check_new_positions,
+    check_sidecars,
     copy_sidecar,
     triangulate_fan,
 )
@@ -88,6 +89,7 @@ class ObjDocument:
         spans = self.spans[moved].reshape(-1, 2)
         texts = format_numbers(P[moved], np.repeat(self.decimals[moved], 3))
         copies = self._material_copies(out_path.parent)  # refused before anything is written
+        check_sidecars(copies)
         atomic_write_bytes(out_path, splice_array(self.data, spans[:, 0], spans[:, 1], texts))
         for source, target in copies:
             copy_sidecar(source, target)

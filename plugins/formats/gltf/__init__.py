@@ -41,6 +41,7 @@ import numpy as np
 from meshmark.plugins.formats.base import (
     atomic_write_bytes,
     check_new_positions,
+    check_sidecars,
     copy_sidecar,
 )
 from meshmark.plugins.formats.errors import CorruptFileError, UnsupportedFormatError
@@ -167,6 +168,7 @@ class GltfDocument:
                 source = side_file_source(src_dir, unquote(uri))
                 if source is not None:
                     copies.append((source, side_file_target(out_dir, unquote(uri))))
+        check_sidecars(copies)
         for target, data in writes:
             atomic_write_bytes(target, data)
         for source, target in copies:
