@@ -609,6 +609,48 @@ def test_a_process_that_opened_the_registry_before_a_rotation_seals_under_the_ne
     admin_db.close()
 
 
+def test_owner_ids_differing_in_case_added_at_once_are_not_both_registered(
+    repo: Repository, backend_url: str, home: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Found in review session 14 on PostgreSQL: six pairs ``owners add Dx<i>`` / ``dx<i>``
+    started together registered both ids of two pairs: each transaction checked for a case
+    twin before the other had committed (READ COMMITTED). The check and the insert must be one
+    step, as SQLite's ``BEGIN IMMEDIATE`` makes them. The window is widened here."""
+    import threading
+    import time
+
+    from meshmark.db.repository import owners as owner_records
+
+    check = owner_records._case_twin
+
+    def slow_check(session: Any, owner_id: str) -> str | None:
+        found = check(session, owner_id)
+        time.sleep(0.5)  # the other process's check runs now
+        return found
+
+    monkeypatch.setattr(owner_records, "_case_twin", slow_check)
+    other_db = open_database(backend_url, home)
+    results: dict[str, str] = {}
+
+    def add(repository: Repository, owner_id: str) -> None:
+        try:
+            repository.add_owner(owner_id)
+            results[owner_id] = "added"
+        except RegistryError as exc:
+            results[owner_id] = str(exc)
+
+    threads = [threading.Thread(target=add, args=(repo, "Dx1")),
+               threading.Thread(target=add, args=(Repository(other_db), "dx1"))]
+    for thread in threads:
+        thread.start()
+        time.sleep(0.1)
+    for thread in threads:
+        thread.join()
+    other_db.close()
+    assert sorted(results.values()).count("added") == 1, results
+    assert [o.id for o in repo.list_owners() if o.id.lower() == "dx1"] == ["Dx1"]
+
+
 def test_rotation_interrupted_after_commit_is_finished_on_next_open(
     repo: Repository, backend_url: str, home: Path
 ) -> None:

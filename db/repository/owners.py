@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 from typing import Any
 
-from sqlalchemy import func, select
+from sqlalchemy import func, select, text
 from sqlalchemy.exc import IntegrityError
 
 from meshmark.db.database import Database
@@ -32,6 +32,11 @@ class OwnerRecords:
         check_owner_id(owner_id)
         try:
             with self.database.write() as session:
+                if self.database.dialect == "postgresql":
+                    # Additions one at a time, so the case check below sees a twin another
+                    # transaction is adding (SQLite's BEGIN IMMEDIATE does this already).
+                    session.execute(text(
+                        f"LOCK TABLE {Owner.__tablename__} IN SHARE ROW EXCLUSIVE MODE"))
                 if session.get(Owner, owner_id) is not None:
                     raise RegistryError(f"owner {owner_id} already exists")
                 twin = _case_twin(session, owner_id)
