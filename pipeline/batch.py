@@ -15,6 +15,7 @@ stays as the user left it.
 
 from __future__ import annotations
 
+import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -27,6 +28,7 @@ from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings
 from meshmark.pipeline.embed import check_owners
 from meshmark.pipeline.executors import open_executor
+from meshmark.pipeline.executors.base import Executor
 from meshmark.pipeline.files import sha256_file
 from meshmark.pipeline.inbox import JobPlan, plan_folder
 from meshmark.pipeline.worker import (
@@ -166,7 +168,7 @@ def run_batch(
                         repo.journal.retry(job.id)
                     group.append(job.id)
             if group:
-                executor.submit_many(group)
+                _submit(executor, group)
         while executor.outstanding() or retry_at:
             for outcome in executor.poll(0.5):
                 if outcome.state == OUTCOME_ABANDONED:  # its process died: free the claim
@@ -185,7 +187,7 @@ def run_batch(
             for job_id, when in list(retry_at.items()):
                 if when <= now:
                     retry_at.pop(job_id)
-                    executor.submit(job_id)
+                    _submit(executor, [job_id])
             if not executor.outstanding() and retry_at:
                 time.sleep(0.1)
     except BaseException:
@@ -236,3 +238,17 @@ def _count(summary: BatchSummary, outcome: JobOutcome) -> None:
         summary.failures.append(
             {"file": outcome.input_path, "owner_id": outcome.owner_id, "error": outcome.error}
         )
+
+
+_URL_PASSWORD = re.compile(r"(://[^:/@\s]*:)\S*@")
+
+
+def _submit(executor: Executor, job_ids: list[int]) -> None:
+    """Hand jobs to the executor; a queue that refuses them (the Celery broker down) is an error
+    naming it, not an internal one: the jobs stay journaled as pending for the next run."""
+    try:
+        executor.submit_many(job_ids)
+    except Exception as exc:  # kombu/redis/amqp errors have no common base class
+        reason = " ".join(_URL_PASSWORD.sub(r"\1***@", f"{type(exc).__name__}: {exc}").split())
+        raise MeshmarkError(f"the {executor.name} job queue refused the jobs ({reason}); they "
+                            "stay journaled: run the batch again once it is back") from None

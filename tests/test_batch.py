@@ -235,3 +235,35 @@ def test_a_failed_job_dropped_again_counts_its_attempts_afresh(env: Any) -> None
     assert repo.journal.claim(job.id, "remote:1", LEASE_SECONDS)
     repo.journal.mark_failed(job.id, "no such owner")
     assert repo.journal.retry(job.id).attempts == 0  # earlier claims are not deaths to come
+
+
+def test_a_job_queue_that_refuses_the_jobs_is_a_named_error_and_they_stay_pending(
+    env: Any, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Found in review session 14: ``batch`` with ``executor = "celery"`` and the broker down
+    said ``meshmark: internal error: OperationalError: Error 111 connecting to ...``, naming
+    neither the broker nor what to do. The jobs stay journaled; the error says so."""
+    from meshmark.core.errors import MeshmarkError
+    from meshmark.pipeline import batch as batch_module
+    from meshmark.pipeline.executors.celery import CeleryExecutor
+    from meshmark.pipeline.worker import JournalOutcomes
+
+    settings, repo, models, outbox = env
+
+    class DownBroker:
+        def send_task(self, *args: Any, **kwargs: Any) -> None:
+            raise OSError("Error 111 connecting to 127.0.0.1:6499. Connection refused.")
+
+    def refusing(*args: Any) -> CeleryExecutor:
+        executor = CeleryExecutor(JournalOutcomes(repo), broker_url="redis://:pw@127.0.0.1:6499/0")
+        executor._app = DownBroker()  # type: ignore[assignment]
+        return executor
+
+    monkeypatch.setattr(batch_module, "open_executor", refusing)
+    with pytest.raises(MeshmarkError) as info:
+        run_batch(models, outbox, owner_ids=["alice"], settings=settings, repo=repo)
+    message = str(info.value)
+    assert "queue" in message and "Connection refused" in message and "again" in message
+    assert "internal error" not in message and "\n" not in message
+    counts = repo.journal.counts()  # the first input's job was journaled, then refused
+    assert counts["pending"] == 1 and counts["running"] == 0 and not outbox.exists()
