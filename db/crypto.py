@@ -16,7 +16,8 @@ import logging
 import os
 import secrets
 import stat
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 
 from Crypto.Cipher import AES
@@ -97,6 +98,33 @@ def read_master_key_file(path: Path) -> bytes:
             path=str(path),
         )
     return _check_length(path.read_bytes(), str(path))
+
+
+@contextmanager
+def rotation_lock(key_path: Path, *, wait: bool = True) -> Iterator[bool]:
+    """Hold an exclusive ``flock`` on the key file's folder (the home) while a rotation runs;
+    yields whether it was taken (``wait=False``: False at once if a rotation holds it).
+
+    A process that finds ``master.key.new`` takes it without waiting before deciding that a
+    rotation was interrupted: one still in its transaction has written the new key but sealed
+    no committed row under it yet, and discarding its key then would lose every asset key.
+    The kernel drops the lock of a process that dies. Without ``fcntl`` it is always taken.
+    """
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no cross-process lock (as before)
+        yield True
+        return
+    fd = os.open(Path(key_path).parent, os.O_RDONLY)  # no lock file of its own in the home
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | (0 if wait else fcntl.LOCK_NB))
+        except BlockingIOError:
+            yield False
+            return
+        yield True
+    finally:
+        os.close(fd)  # releases the lock
 
 
 def write_master_key_file(path: Path, master: bytes) -> None:

@@ -285,15 +285,18 @@ class Database:
         pending = self.master_key_path.with_name(self.master_key_path.name + ".new")
         if not pending.exists():
             return
-        new_id = crypto.master_key_id(crypto.read_master_key_file(pending))
-        with self.read() as session:
-            used = set(session.scalars(select(AssetKeyRow.master_key_id).distinct()))
-        if new_id in used:
-            pending.replace(self.master_key_path)
-            log.warning("finished an interrupted master key rotation (now %s)", new_id)
-        else:
-            pending.unlink()
-            log.warning("discarded the new key of an interrupted master key rotation")
+        with crypto.rotation_lock(self.master_key_path, wait=False) as idle:
+            if not idle or not pending.exists():  # a rotation is running (or just finished)
+                return
+            new_id = crypto.master_key_id(crypto.read_master_key_file(pending))
+            with self.read() as session:
+                used = set(session.scalars(select(AssetKeyRow.master_key_id).distinct()))
+            if new_id in used:
+                pending.replace(self.master_key_path)
+                log.warning("finished an interrupted master key rotation (now %s)", new_id)
+            else:
+                pending.unlink()
+                log.warning("discarded the new key of an interrupted master key rotation")
 
     @property
     def master_key_id(self) -> str:

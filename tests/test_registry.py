@@ -8,6 +8,7 @@ end. Unreachable: the PostgreSQL half is skipped, or fails with ``MESHMARK_REQUI
 from __future__ import annotations
 
 import base64
+import contextlib
 import json
 import logging
 import multiprocessing as mp
@@ -664,6 +665,36 @@ def test_rotation_interrupted_after_commit_is_finished_on_next_open(
     reopened = open_database(backend_url, home)
     assert Repository(reopened).load_key(asset_id) == KEY_BLOB
     assert key_file.read_bytes() != old and not pending.exists()
+    reopened.close()
+
+
+def test_a_process_opening_the_registry_during_a_rotation_does_not_discard_the_new_key(
+    repo: Repository, backend_url: str, home: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Found in review session 14, from reading: a rotation writes ``master.key.new``, then
+    re-seals in one transaction. A process reading the key meanwhile (a ``scan``, a new worker
+    child) saw the pending key, found no row sealed under it yet (not committed) and deleted it
+    as an interrupted rotation's. The rotation then committed every row under a key that was
+    nowhere on disk, and its rename failed: every asset key lost."""
+    asset_id = _add_asset(repo, 1, key_blob=KEY_BLOB)
+    reseal = Repository.reseal_references
+
+    def reseal_while_another_process_opens(self: Any, session: Any, old: bytes, new: bytes) -> int:
+        monkeypatch.setattr("meshmark.db.database.SQLITE_BUSY_TIMEOUT_S", 0.5)
+        other = open_database(backend_url, home)
+        # its first read of the key (SQLite: it then waits for the write lock, which this one
+        # thread cannot show; the pending key was already gone by then)
+        with contextlib.suppress(RegistryError):
+            other.master_key  # noqa: B018
+        other.close()
+        return reseal(self, session, old, new)
+
+    monkeypatch.setattr(Repository, "reseal_references", reseal_while_another_process_opens)
+    new_id = repo.rotate_master_key(repo.database.master_key)
+    monkeypatch.undo()
+    reopened = open_database(backend_url, home)
+    assert reopened.master_key_id == new_id
+    assert Repository(reopened).load_key(asset_id) == KEY_BLOB
     reopened.close()
 
 

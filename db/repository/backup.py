@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import contextlib
 import hashlib
 import hmac
 import json
@@ -279,6 +280,11 @@ class BackupRecords:
                 "write_key_file=False and update the environment"
             )
         key_path = self.database.master_key_path
+        with crypto.rotation_lock(key_path) if write_key_file else contextlib.nullcontext():
+            return self._rotate(old, new, key_path, write_key_file)
+
+    def _rotate(self, old: bytes, new: bytes, key_path: Path, write_key_file: bool) -> str:
+        old_id, new_id = crypto.master_key_id(old), crypto.master_key_id(new)
         pending = key_path.with_name(key_path.name + ".new")
         if write_key_file:
             if key_path.exists() and crypto.read_master_key_file(key_path) != old:
