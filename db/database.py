@@ -233,6 +233,26 @@ class Database:
             self._master = master
         return self._master
 
+    def current_master_key(self) -> bytes:
+        """The master key, read again if another process rotated it since this one read it.
+
+        A daemon or a Celery worker reads the key once and runs for days: after a
+        ``keys rotate-master`` elsewhere it would seal new keys under the replaced key, whose
+        file the rotation removed (those assets' copies untraceable), and could not open keys
+        the rotation re-sealed. Sealing asks this (one small read); a key id that differs from
+        the cached one asks it before refusing. A key from ``MESHMARK_MASTER_KEY`` that is
+        still the old one is then refused, as at start-up.
+        """
+        if self._master is not None:
+            with self.read() as session:
+                row = session.get(RegistrySetting, MASTER_KEY_CHECK)
+            if row is not None and not hmac.compare_digest(
+                row.value, crypto.master_key_check(self._master)
+            ):
+                log.warning("the master key was rotated by another process: reading the new one")
+                self._master = None
+        return self.master_key
+
     def _check_master_key(self, master: bytes) -> None:
         """Refuse any key but this registry's: its stored check value, or (a registry from
         before the check value) the key its asset keys are sealed under, recorded now."""
@@ -265,15 +285,18 @@ class Database:
         pending = self.master_key_path.with_name(self.master_key_path.name + ".new")
         if not pending.exists():
             return
-        new_id = crypto.master_key_id(crypto.read_master_key_file(pending))
-        with self.read() as session:
-            used = set(session.scalars(select(AssetKeyRow.master_key_id).distinct()))
-        if new_id in used:
-            pending.replace(self.master_key_path)
-            log.warning("finished an interrupted master key rotation (now %s)", new_id)
-        else:
-            pending.unlink()
-            log.warning("discarded the new key of an interrupted master key rotation")
+        with crypto.rotation_lock(self.master_key_path, wait=False) as idle:
+            if not idle or not pending.exists():  # a rotation is running (or just finished)
+                return
+            new_id = crypto.master_key_id(crypto.read_master_key_file(pending))
+            with self.read() as session:
+                used = set(session.scalars(select(AssetKeyRow.master_key_id).distinct()))
+            if new_id in used:
+                pending.replace(self.master_key_path)
+                log.warning("finished an interrupted master key rotation (now %s)", new_id)
+            else:
+                pending.unlink()
+                log.warning("discarded the new key of an interrupted master key rotation")
 
     @property
     def master_key_id(self) -> str:

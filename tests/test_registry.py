@@ -8,6 +8,7 @@ end. Unreachable: the PostgreSQL half is skipped, or fails with ``MESHMARK_REQUI
 from __future__ import annotations
 
 import base64
+import contextlib
 import json
 import logging
 import multiprocessing as mp
@@ -587,6 +588,70 @@ def test_rotating_the_master_key_reseals_every_key_and_replaces_the_file(
         repo.rotate_master_key(old)
 
 
+def test_a_process_that_opened_the_registry_before_a_rotation_seals_under_the_new_key(
+    repo: Repository, backend_url: str, home: Path
+) -> None:
+    """A daemon or Celery worker reads the master key once and runs for days. Found in review
+    session 14: after ``keys rotate-master`` (another process) it kept sealing new assets'
+    keys under the replaced key, whose file the rotation removed: every copy of those assets
+    became untraceable ("encrypted under master key X, this registry's master key is Y"),
+    and for good once the daemon restarted. It must notice the rotation and use the new key."""
+    daemon = repo  # opened, and has used its key
+    before = _add_asset(daemon, 1, key_blob=KEY_BLOB)
+    admin_db = open_database(backend_url, home)
+    admin = Repository(admin_db)
+    new_id = admin.rotate_master_key(admin_db.master_key)
+    after = _add_asset(daemon, 2, key_blob=KEY_BLOB + b"2", reference=(b"ref", b"index"))
+    with admin_db.read() as session:
+        assert set(session.scalars(select(AssetKeyRow.master_key_id))) == {new_id}
+    assert admin.load_key(after) == KEY_BLOB + b"2"
+    assert admin.load_reference(after) == b"ref"
+    assert daemon.load_key(before) == KEY_BLOB  # re-sealed by the rotation: still readable here
+    admin_db.close()
+
+
+def test_owner_ids_differing_in_case_added_at_once_are_not_both_registered(
+    repo: Repository, backend_url: str, home: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Found in review session 14 on PostgreSQL: six pairs ``owners add Dx<i>`` / ``dx<i>``
+    started together registered both ids of two pairs: each transaction checked for a case
+    twin before the other had committed (READ COMMITTED). The check and the insert must be one
+    step, as SQLite's ``BEGIN IMMEDIATE`` makes them. The window is widened here."""
+    import threading
+    import time
+
+    from meshmark.db.repository import owners as owner_records
+
+    check = owner_records._case_twin
+
+    def slow_check(session: Any, owner_id: str) -> str | None:
+        found = check(session, owner_id)
+        time.sleep(0.5)  # the other process's check runs now
+        return found
+
+    monkeypatch.setattr(owner_records, "_case_twin", slow_check)
+    other_db = open_database(backend_url, home)
+    results: dict[str, str] = {}
+
+    def add(repository: Repository, owner_id: str) -> None:
+        try:
+            repository.add_owner(owner_id)
+            results[owner_id] = "added"
+        except RegistryError as exc:
+            results[owner_id] = str(exc)
+
+    threads = [threading.Thread(target=add, args=(repo, "Dx1")),
+               threading.Thread(target=add, args=(Repository(other_db), "dx1"))]
+    for thread in threads:
+        thread.start()
+        time.sleep(0.1)
+    for thread in threads:
+        thread.join()
+    other_db.close()
+    assert sorted(results.values()).count("added") == 1, results
+    assert [o.id for o in repo.list_owners() if o.id.lower() == "dx1"] == ["Dx1"]
+
+
 def test_rotation_interrupted_after_commit_is_finished_on_next_open(
     repo: Repository, backend_url: str, home: Path
 ) -> None:
@@ -600,6 +665,36 @@ def test_rotation_interrupted_after_commit_is_finished_on_next_open(
     reopened = open_database(backend_url, home)
     assert Repository(reopened).load_key(asset_id) == KEY_BLOB
     assert key_file.read_bytes() != old and not pending.exists()
+    reopened.close()
+
+
+def test_a_process_opening_the_registry_during_a_rotation_does_not_discard_the_new_key(
+    repo: Repository, backend_url: str, home: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Found in review session 14, from reading: a rotation writes ``master.key.new``, then
+    re-seals in one transaction. A process reading the key meanwhile (a ``scan``, a new worker
+    child) saw the pending key, found no row sealed under it yet (not committed) and deleted it
+    as an interrupted rotation's. The rotation then committed every row under a key that was
+    nowhere on disk, and its rename failed: every asset key lost."""
+    asset_id = _add_asset(repo, 1, key_blob=KEY_BLOB)
+    reseal = Repository.reseal_references
+
+    def reseal_while_another_process_opens(self: Any, session: Any, old: bytes, new: bytes) -> int:
+        monkeypatch.setattr("meshmark.db.database.SQLITE_BUSY_TIMEOUT_S", 0.5)
+        other = open_database(backend_url, home)
+        # its first read of the key (SQLite: it then waits for the write lock, which this one
+        # thread cannot show; the pending key was already gone by then)
+        with contextlib.suppress(RegistryError):
+            other.master_key  # noqa: B018
+        other.close()
+        return reseal(self, session, old, new)
+
+    monkeypatch.setattr(Repository, "reseal_references", reseal_while_another_process_opens)
+    new_id = repo.rotate_master_key(repo.database.master_key)
+    monkeypatch.undo()
+    reopened = open_database(backend_url, home)
+    assert reopened.master_key_id == new_id
+    assert Repository(reopened).load_key(asset_id) == KEY_BLOB
     reopened.close()
 
 
