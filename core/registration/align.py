@@ -195,21 +195,40 @@ def _kept(
     max_alignments: int,
     suspect: SuspectFeatures,
 ) -> list[Alignment]:
-    """The distinct fits, the one explaining most of the reference first."""
+    """The distinct fits, the one explaining most of the reference first, except that an
+    axis-scaled fit some similarity fit dominates (:func:`_dominated`) comes after every fit
+    none dominates."""
     h = VOXEL * reference.radius
     X = np.asarray(reference.points, np.float64)
     fits.sort(key=lambda f: -f[0].coverage)
-    kept: list[tuple[icp.Fit, bool]] = []
-    for fit, axes in fits:
+    found = [_alignment(reference, suspect, fit, axes) for fit, axes in fits]
+    order = sorted(range(len(fits)), key=lambda i: _dominated(found[i], found))  # stable
+    kept: list[int] = []
+    for i in order:
+        fit = fits[i][0]
         image = fit.map.apply(X)
         unit = float(np.cbrt(abs(np.linalg.det(fit.map.linear))))
-        if any(np.max(np.linalg.norm(image - k.map.apply(X), axis=1)) < SAME * h * unit
-               for k, _ in kept):  # fmt: skip
+        if any(np.max(np.linalg.norm(image - fits[k][0].map.apply(X), axis=1)) < SAME * h * unit
+               for k in kept):  # fmt: skip
             continue
-        kept.append((fit, axes))
+        kept.append(i)
         if len(kept) >= max_alignments:
             break
-    return [_alignment(reference, suspect, fit, axes) for fit, axes in kept]
+    return [found[i] for i in kept]
+
+
+def _dominated(alignment: Alignment, others: list[Alignment]) -> bool:
+    """Whether ``alignment`` is axis-scaled and some similarity alignment among ``others``
+    explains at least as much of the suspect (overlap) with a residual no larger. The per-axis
+    model contains the similarity; its extra freedom lets part of a cuboid-like original be
+    stretched over more of it (half a box laid over three quarters of the box), which raises
+    its coverage of the reference, not its explanation of the suspect. Coverage is therefore
+    not comparable between the two models, and such a fit must not push the similarity fit
+    that explains the whole suspect out of the alignments kept (bench/leaks/LEAKS_S14.md)."""
+    return alignment.model == "axes" and any(
+        o.model == "similarity" and o.overlap >= alignment.overlap and o.rmse <= alignment.rmse
+        for o in others
+    )
 
 
 def refined(
