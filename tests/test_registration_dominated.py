@@ -1,0 +1,56 @@
+"""An axis-scaled fit that a similarity fit dominates does not push it out of the alignments
+kept (core/registration/align.py, ``_kept`` and ``_dominated``; bench/leaks/LEAKS_S14.md: half a
+box stretched over three quarters of the box outranked, by coverage, the similarity fit that
+explained the whole crop)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from meshmark.core.registration import align, build_reference, describe_suspect, icp
+from meshmark.testing import shapes
+
+
+def _a(model: str, overlap: float, rmse: float, coverage: float = 0.5) -> align.Alignment:
+    return align.Alignment(np.eye(4), overlap, rmse, coverage, model)
+
+
+def test_dominated_needs_a_similarity_fit_explaining_as_much_as_well():
+    axes = _a("axes", 0.85, 0.0010, 0.84)
+    assert align._dominated(axes, [axes, _a("similarity", 1.00, 0.0008)])
+    assert align._dominated(axes, [_a("similarity", 0.85, 0.0010)])  # ties dominate
+    assert not align._dominated(axes, [_a("similarity", 0.80, 0.0008)])  # explains less
+    assert not align._dominated(axes, [_a("similarity", 1.00, 0.0012)])  # fits worse
+    assert not align._dominated(axes, [_a("axes", 1.00, 0.0008)])  # only the simpler model
+    sim = _a("similarity", 0.5, 0.002)
+    assert not align._dominated(sim, [_a("similarity", 1.0, 0.0001)])  # similarity: coverage
+
+
+def test_kept_puts_a_dominated_stretched_fit_after_the_similarity_fit(monkeypatch):
+    reference = build_reference(shapes.blob(4, seed=1), seed=0)
+    suspect = describe_suspect(shapes.blob(4, seed=2))
+    r = reference.radius
+
+    def fit(shift: float, coverage: float) -> icp.Fit:  # distinct maps: far apart
+        m = np.eye(4)
+        m[:3, 3] = (shift * r, 0.0, 0.0)
+        present = np.ones(len(reference.points), bool)
+        return icp.Fit(icp.AxisMap.from_matrix(m, reference.centre), coverage, 0.001, present)
+
+    stretched, other, similar = fit(0.0, 0.84), fit(5.0, 0.81), fit(10.0, 0.50)
+    measured = {id(stretched): (0.85, 0.0010), id(other): (1.00, 0.0005),
+                id(similar): (1.00, 0.0008)}  # fmt: skip
+
+    def alignment(reference_, suspect_, f, axes):
+        overlap, rmse = measured[id(f)]
+        return align.Alignment(np.eye(4), overlap, rmse, f.coverage,
+                               "axes" if axes else "similarity")  # fmt: skip
+
+    monkeypatch.setattr(align, "_alignment", alignment)
+    fits = [(stretched, True), (other, True), (similar, False)]
+    kept = align._kept(reference, list(fits), 2, suspect)
+    # the undominated stretched fit (it explains more, and better) keeps its rank; the
+    # dominated one goes after the similarity fit, here out of the two kept
+    assert [(a.coverage, a.model) for a in kept] == [(0.81, "axes"), (0.50, "similarity")]
+    kept = align._kept(reference, [fits[0], fits[2]], 3, suspect)
+    assert [a.coverage for a in kept] == [0.50, 0.84]  # still kept when there is room
