@@ -61,6 +61,12 @@ def scan_file(path, *, settings, repo):
                   f"ov {out.overlap:.2f} rmse {out.rmse:.4f} {out.model}")
         return kept(reference_, fits, max_alignments, suspect)
 
+    others: list = []
+    cands = align._candidates(reference, features, others)
+    print("   RANSAC best-of-group starts (support, err, per-axis):",
+          [(s_, round(e(m), 3), ax) for s_, m, ax in cands])
+    print("   runners-up (support, err), nearest 5:",
+          sorted(((round(e(m), 3), s_) for s_, m in others))[:5], "of", len(others))
     align._kept = spy
     n_tests = 2 * registered.MAX_ALIGNMENTS * len(owners)
     for h in registered.readings(asset, blob, mesh, features):

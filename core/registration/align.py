@@ -128,6 +128,7 @@ def register(
     refused: list[tuple[np.ndarray, bool]] = []
     others: list[tuple[int, np.ndarray]] = []
     starts = [(m, axes) for _, m, axes in _candidates(reference, suspect, others)]
+    starts += [(_as_similarity(m, reference), False) for m, axes in starts if axes]
     _refine_all(reference, suspect, starts, fits, probe, h, refused=refused)
     if not fits and others:
         _refine_all(reference, suspect, _runners_up(reference, starts, others, probe), fits,
@@ -136,6 +137,19 @@ def register(
         _refine_all(reference, suspect, whitened_starts(reference, suspect), fits, probe, h,
                     continued=ROTATIONS_CONTINUED, refused=refused)  # fmt: skip
     return _kept(reference, fits, max_alignments, suspect)
+
+
+def _as_similarity(m: np.ndarray, reference: Reference) -> np.ndarray:
+    """The similarity start (suspect -> reference matrix) nearest the per-axis start ``m``: its
+    rotation and the image of the reference's centre, one scale (the geometric mean). A
+    whitened-view hypothesis is affine because the view is, not because the copy was
+    stretched: a crop's whitening is not the original's, and refined with per-axis scales
+    only, from a start near a crop's true pose, the fit can stretch the crop over more of the
+    original and stop there; refined as a similarity too, it can also reach the unstretched
+    pose, and ``_kept`` (:func:`_dominated`) ranks the two (bench/leaks/LEAKS_S14.md)."""
+    a = icp.AxisMap.from_matrix(np.linalg.inv(np.asarray(m, np.float64)), reference.centre)
+    one = np.full(3, float(np.cbrt(np.prod(a.scales))))
+    return np.linalg.inv(icp.AxisMap(a.rotation, one, a.centre, a.offset).matrix())
 
 
 def _runners_up(
