@@ -54,3 +54,29 @@ def test_kept_puts_a_dominated_stretched_fit_after_the_similarity_fit(monkeypatc
     assert [(a.coverage, a.model) for a in kept] == [(0.81, "axes"), (0.50, "similarity")]
     kept = align._kept(reference, [fits[0], fits[2]], 3, suspect)
     assert [a.coverage for a in kept] == [0.50, 0.84]  # still kept when there is room
+
+
+def test_a_per_axis_start_is_also_refined_as_its_nearest_similarity(monkeypatch):
+    reference = build_reference(shapes.blob(4, seed=1), seed=0)
+    rng = np.random.default_rng(3)
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    q *= np.sign(np.linalg.det(q))
+    start = icp.AxisMap(q, np.array([0.5, 1.0, 4.0]), reference.centre, np.array([0.3, -0.2, 0.1]))
+    m = np.linalg.inv(start.matrix())  # suspect -> reference: a turn, unequal scales, a shift
+    s = align._as_similarity(m, reference)
+    L = np.linalg.inv(s)[:3, :3]  # reference -> suspect: the rotation times one scale, 2^(1/3)
+    assert np.allclose(L @ L.T, np.eye(3) * np.cbrt(2.0) ** 2)
+    back = icp.AxisMap.from_matrix(np.linalg.inv(m), reference.centre)  # the same rotation
+    assert np.allclose(icp.AxisMap.from_matrix(np.linalg.inv(s), reference.centre).rotation,
+                       back.rotation)  # fmt: skip
+    # the reference's centre lands where the per-axis start put it
+    c = np.append(reference.centre, 1.0)
+    assert np.allclose(np.linalg.inv(s) @ c, np.linalg.inv(m) @ c)
+    seen = []
+    monkeypatch.setattr(align, "_candidates", lambda *a, **k: [(9, m, True), (6, np.eye(4), False)])
+    monkeypatch.setattr(align, "_refine_all",
+                        lambda ref, sus, starts, *a, **k: seen.append(list(starts)))  # fmt: skip
+    align.register(reference, describe_suspect(shapes.blob(4, seed=2)))
+    first = seen[0]
+    assert [axes for _, axes in first] == [True, False, False]  # the similarity of it last
+    assert np.allclose(first[2][0], s)
