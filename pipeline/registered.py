@@ -148,7 +148,8 @@ def readings(
     if len(more) >= MAX_ALIGNMENTS:
         return
     again = poses(reference, alignments,
-                  turns + polished(reference, suspect_mesh, alignments, found_on, features))
+                  turns + runners(reference, features, alignments, found_on)
+                  + polished(reference, suspect_mesh, alignments, found_on, features))
     yield from _analysed(asset_id, suspect_mesh, reference, again[len(more):], len(more))
 
 
@@ -359,6 +360,26 @@ def stretched(
     if features.affine is None or not whole or any(a.model == "axes" for a in whole):
         return []
     found = align.refined(reference, features, align.whitened_starts(reference, features))
+    found_on.update(dict.fromkeys(found, features))
+    return sorted(found, key=lambda a: -a.coverage)
+
+
+def runners(
+    reference: registration.Reference,
+    features: registration.SuspectFeatures,
+    alignments: list[registration.Alignment],
+    found_on: dict[registration.Alignment, registration.SuspectFeatures],
+) -> list[registration.Alignment]:
+    """The alignments refined from RANSAC's runners-up on the whole suspect
+    (``align.runners_up``), asked only when the whole suspect registered and no reading named
+    an owner: ``register`` refines runners-up only when every best hypothesis failed, and a
+    wrong best one that passes the gates hides a right runner-up (bench/leaks/LEAKS_S14.md). A
+    suspect that registers nowhere costs nothing more."""
+    from meshmark.core.registration import align
+
+    if not any(found_on[a] is features for a in alignments):
+        return []
+    found = align.runners_up(reference, features)
     found_on.update(dict.fromkeys(found, features))
     return sorted(found, key=lambda a: -a.coverage)
 

@@ -67,6 +67,21 @@ def scan_file(path, *, settings, repo):
           [(s_, round(e(m), 3), ax) for s_, m, ax in cands])
     print("   runners-up (support, err), nearest 5:",
           sorted(((round(e(m), 3), s_) for s_, m in others))[:5], "of", len(others))
+    near = sorted(others, key=lambda c: e(c[1]))[:3]
+    gated = align._gated
+
+    def spy_gate(reference_, suspect_, fit):
+        out = gated(reference_, suspect_, fit)
+        print(f"     refined runner-up: err {e(np.linalg.inv(fit.map.matrix())):.4f} "
+              f"cov {fit.coverage:.2f} rmse(untrimmed) {fit.rmse:.4f} scales "
+              f"{np.round(fit.map.scales, 3)} accepted {out is not None}")
+        return out
+
+    align._gated = spy_gate
+    for support, m in near:
+        print(f"   runner-up start err {e(m):.3f} support {support}")
+        align.refined(reference, features, [(m, False)])
+    align._gated = gated
     align._kept = spy
     n_tests = 2 * registered.MAX_ALIGNMENTS * len(owners)
     for h in registered.readings(asset, blob, mesh, features):

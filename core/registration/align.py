@@ -139,6 +139,29 @@ def register(
     return _kept(reference, fits, max_alignments, suspect)
 
 
+def runners_up(reference: Reference, suspect: SuspectFeatures) -> list[Alignment]:
+    """The alignments refined from RANSAC's runners-up (:func:`_runners_up`) supported at
+    least as well as the least supported hypothesis :func:`register` refined, refined and
+    gated as its starts are; for a caller whose readings of what :func:`register` accepted
+    named nobody. :func:`register` refines runners-up only when every best hypothesis failed
+    and only above ``RUNNER_UP_SUPPORT``; a wrong best hypothesis that passes the gates (half a
+    stepped block laid on another step) then hides a runner-up as supported as it that is
+    the true pose (bench/leaks/LEAKS_S14.md)."""
+    h = VOXEL * reference.radius
+    X = np.asarray(reference.points, np.float64)
+    probe = X[:: max(1, len(X) // 100)]
+    others: list[tuple[int, np.ndarray]] = []
+    found = _candidates(reference, suspect, others)
+    if not found:
+        return []
+    least = min(support for support, _, _ in found)
+    starts = [(m, axes) for _, m, axes in found]
+    fits: list[tuple[icp.Fit, bool]] = []
+    _refine_all(reference, suspect, _runners_up(reference, starts, others, probe, least), fits,
+                probe, h)  # fmt: skip
+    return [_alignment(reference, suspect, fit, axes) for fit, axes in fits]
+
+
 def _as_similarity(m: np.ndarray, reference: Reference) -> np.ndarray:
     """The similarity start (suspect -> reference matrix) nearest the per-axis start ``m``: its
     rotation and the image of the reference's centre, one scale (the geometric mean). A
@@ -157,18 +180,19 @@ def _runners_up(
     starts: list[tuple[np.ndarray, bool]],
     others: list[tuple[int, np.ndarray]],
     probe: np.ndarray,
+    least: int = RUNNER_UP_SUPPORT,
 ) -> list[tuple[np.ndarray, bool]]:
     """(suspect -> reference matrix, False) of the RANSAC hypotheses that were not the best of
     their view, size level and correspondence set, most supported first, each at least
     ``SAME_START`` voxels from every start already refined and from one another, at most
-    ``REFINED``, each supported by at least ``RUNNER_UP_SUPPORT`` keypoints. When every best
+    ``REFINED``, each supported by at least ``least`` keypoints. When every best
     one failed, the right pose can be a runner-up: on half a box the best of each list is one
     wrong pose found several times (bench/leaks/SCENE_CROPS.md)."""
     h = VOXEL * reference.radius
     taken = [np.asarray(m, np.float64) for m, _ in starts]
     out: list[tuple[np.ndarray, bool]] = []
     for support, m in sorted(others, key=lambda c: -c[0]):
-        if support < RUNNER_UP_SUPPORT:
+        if support < least:
             break
         image = _back(m, probe)
         unit = float(np.cbrt(abs(np.linalg.det(m[:3, :3]))))  # suspect -> reference: 1 / unit
