@@ -80,3 +80,26 @@ def test_a_per_axis_start_is_also_refined_as_its_nearest_similarity(monkeypatch)
     first = seen[0]
     assert [axes for _, axes in first] == [True, False, False]  # the similarity of it last
     assert np.allclose(first[2][0], s)
+
+
+def test_runners_up_as_supported_as_the_least_supported_best_are_refined(monkeypatch):
+    reference = build_reference(shapes.blob(4, seed=1), seed=0)
+    r = reference.radius
+
+    def moved(x: float) -> np.ndarray:
+        m = np.eye(4)
+        m[:3, 3] = (x * r, 0.0, 0.0)
+        return m
+
+    def candidates(ref, sus, others):
+        others += [(7, moved(3.0)), (6, moved(6.0)), (5, moved(9.0))]  # far from the best
+        return [(9, moved(0.0), False), (6, moved(-3.0), False)]
+
+    seen = []
+    monkeypatch.setattr(align, "_candidates", candidates)
+    monkeypatch.setattr(align, "_refine_all",
+                        lambda ref, sus, starts, *a, **k: seen.append(list(starts)))  # fmt: skip
+    assert align.runners_up(reference, describe_suspect(shapes.blob(4, seed=2))) == []
+    # support 7 and 6 (the least supported best hypothesis had 6), not 5; the fixed
+    # RUNNER_UP_SUPPORT (12) of register's own fallback would have taken none
+    assert [round(m[0, 3] / r, 6) for m, _ in seen[0]] == [3.0, 6.0]
