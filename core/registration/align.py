@@ -128,6 +128,7 @@ def register(
     refused: list[tuple[np.ndarray, bool]] = []
     others: list[tuple[int, np.ndarray]] = []
     starts = [(m, axes) for _, m, axes in _candidates(reference, suspect, others)]
+    starts += [(_as_similarity(m, reference), False) for m, axes in starts if axes]
     _refine_all(reference, suspect, starts, fits, probe, h, refused=refused)
     if not fits and others:
         _refine_all(reference, suspect, _runners_up(reference, starts, others, probe), fits,
@@ -138,23 +139,60 @@ def register(
     return _kept(reference, fits, max_alignments, suspect)
 
 
+def runners_up(reference: Reference, suspect: SuspectFeatures) -> list[Alignment]:
+    """The alignments refined from RANSAC's runners-up (:func:`_runners_up`) supported at
+    least as well as the least supported hypothesis :func:`register` refined, refined and
+    gated as its starts are; for a caller whose readings of what :func:`register` accepted
+    named nobody. :func:`register` refines runners-up only when every best hypothesis failed
+    and only above ``RUNNER_UP_SUPPORT``; a wrong best hypothesis that passes the gates (half a
+    stepped block laid on another step) then hides a runner-up as supported as it that is
+    the true pose (bench/leaks/LEAKS_S14.md)."""
+    h = VOXEL * reference.radius
+    X = np.asarray(reference.points, np.float64)
+    probe = X[:: max(1, len(X) // 100)]
+    others: list[tuple[int, np.ndarray]] = []
+    found = _candidates(reference, suspect, others)
+    if not found:
+        return []
+    least = min(support for support, _, _ in found)
+    starts = [(m, axes) for _, m, axes in found]
+    fits: list[tuple[icp.Fit, bool]] = []
+    _refine_all(reference, suspect, _runners_up(reference, starts, others, probe, least), fits,
+                probe, h)  # fmt: skip
+    return [_alignment(reference, suspect, fit, axes) for fit, axes in fits]
+
+
+def _as_similarity(m: np.ndarray, reference: Reference) -> np.ndarray:
+    """The similarity start (suspect -> reference matrix) nearest the per-axis start ``m``: its
+    rotation and the image of the reference's centre, one scale (the geometric mean). A
+    whitened-view hypothesis is affine because the view is, not because the copy was
+    stretched: a crop's whitening is not the original's, and refined with per-axis scales
+    only, from a start near a crop's true pose, the fit can stretch the crop over more of the
+    original and stop there; refined as a similarity too, it can also reach the unstretched
+    pose, and ``_kept`` (:func:`_dominated`) ranks the two (bench/leaks/LEAKS_S14.md)."""
+    a = icp.AxisMap.from_matrix(np.linalg.inv(np.asarray(m, np.float64)), reference.centre)
+    one = np.full(3, float(np.cbrt(np.prod(a.scales))))
+    return np.linalg.inv(icp.AxisMap(a.rotation, one, a.centre, a.offset).matrix())
+
+
 def _runners_up(
     reference: Reference,
     starts: list[tuple[np.ndarray, bool]],
     others: list[tuple[int, np.ndarray]],
     probe: np.ndarray,
+    least: int = RUNNER_UP_SUPPORT,
 ) -> list[tuple[np.ndarray, bool]]:
     """(suspect -> reference matrix, False) of the RANSAC hypotheses that were not the best of
     their view, size level and correspondence set, most supported first, each at least
     ``SAME_START`` voxels from every start already refined and from one another, at most
-    ``REFINED``, each supported by at least ``RUNNER_UP_SUPPORT`` keypoints. When every best
+    ``REFINED``, each supported by at least ``least`` keypoints. When every best
     one failed, the right pose can be a runner-up: on half a box the best of each list is one
     wrong pose found several times (bench/leaks/SCENE_CROPS.md)."""
     h = VOXEL * reference.radius
     taken = [np.asarray(m, np.float64) for m, _ in starts]
     out: list[tuple[np.ndarray, bool]] = []
     for support, m in sorted(others, key=lambda c: -c[0]):
-        if support < RUNNER_UP_SUPPORT:
+        if support < least:
             break
         image = _back(m, probe)
         unit = float(np.cbrt(abs(np.linalg.det(m[:3, :3]))))  # suspect -> reference: 1 / unit
@@ -195,21 +233,40 @@ def _kept(
     max_alignments: int,
     suspect: SuspectFeatures,
 ) -> list[Alignment]:
-    """The distinct fits, the one explaining most of the reference first."""
+    """The distinct fits, the one explaining most of the reference first, except that an
+    axis-scaled fit some similarity fit dominates (:func:`_dominated`) comes after every fit
+    none dominates."""
     h = VOXEL * reference.radius
     X = np.asarray(reference.points, np.float64)
     fits.sort(key=lambda f: -f[0].coverage)
-    kept: list[tuple[icp.Fit, bool]] = []
-    for fit, axes in fits:
+    found = [_alignment(reference, suspect, fit, axes) for fit, axes in fits]
+    order = sorted(range(len(fits)), key=lambda i: _dominated(found[i], found))  # stable
+    kept: list[int] = []
+    for i in order:
+        fit = fits[i][0]
         image = fit.map.apply(X)
         unit = float(np.cbrt(abs(np.linalg.det(fit.map.linear))))
-        if any(np.max(np.linalg.norm(image - k.map.apply(X), axis=1)) < SAME * h * unit
-               for k, _ in kept):  # fmt: skip
+        if any(np.max(np.linalg.norm(image - fits[k][0].map.apply(X), axis=1)) < SAME * h * unit
+               for k in kept):  # fmt: skip
             continue
-        kept.append((fit, axes))
+        kept.append(i)
         if len(kept) >= max_alignments:
             break
-    return [_alignment(reference, suspect, fit, axes) for fit, axes in kept]
+    return [found[i] for i in kept]
+
+
+def _dominated(alignment: Alignment, others: list[Alignment]) -> bool:
+    """Whether ``alignment`` is axis-scaled and some similarity alignment among ``others``
+    explains at least as much of the suspect (overlap) with a residual no larger. The per-axis
+    model contains the similarity; its extra freedom lets part of a cuboid-like original be
+    stretched over more of it (half a box laid over three quarters of the box), which raises
+    its coverage of the reference, not its explanation of the suspect. Coverage is therefore
+    not comparable between the two models, and such a fit must not push the similarity fit
+    that explains the whole suspect out of the alignments kept (bench/leaks/LEAKS_S14.md)."""
+    return alignment.model == "axes" and any(
+        o.model == "similarity" and o.overlap >= alignment.overlap and o.rmse <= alignment.rmse
+        for o in others
+    )
 
 
 def refined(
