@@ -75,7 +75,23 @@ def _candidates(
 ) -> list[tuple[int, np.ndarray, bool]]:
     """(support, suspect -> reference matrix, per-axis model) of every RANSAC hypothesis: the
     best of each view, size level and correspondence set; the others RANSAC kept are appended
-    to ``runners_up`` (when given) as (support, matrix)."""
+    to ``runners_up`` (when given) as (support, matrix). Found once per (reference, suspect)
+    and kept on the suspect: :func:`register` and :func:`runners_up` ask for the same seeded
+    hypotheses."""
+    memo = suspect.__dict__.setdefault("_hypotheses", {})
+    entry = memo.get(id(reference))
+    if entry is None or entry[0] is not reference:  # the reference held: its id stays its own
+        others: list[tuple[int, np.ndarray]] = []
+        entry = memo[id(reference)] = (reference, _hypotheses(reference, suspect, others), others)
+    if runners_up is not None:
+        runners_up += entry[2]
+    return list(entry[1])
+
+
+def _hypotheses(
+    reference: Reference, suspect: SuspectFeatures, runners_up: list
+) -> list[tuple[int, np.ndarray, bool]]:
+    """:func:`_candidates`, found."""
     h = VOXEL * reference.radius
     out: list[tuple[int, np.ndarray, bool]] = []
     levels = np.asarray(reference.keypoint_level)
@@ -91,8 +107,7 @@ def _candidates(
                                      reference.level_size(level) / view.size, SCALE_TOLERANCE,
                                      INLIER_RADIUS * h, MIN_SIDE * h, seed=index)  # fmt: skip
                 out += [(hp.support, hp.matrix, False) for hp in hyps[:1]]  # the best of each
-                if runners_up is not None:
-                    runners_up += [(hp.support, hp.matrix) for hp in hyps[1:]]
+                runners_up += [(hp.support, hp.matrix) for hp in hyps[1:]]
     aff = suspect.affine
     if aff is not None and len(reference.affine_keypoints):
         hw = VOXEL * np.sqrt(3.0)
