@@ -15,7 +15,6 @@ stays as the user left it.
 
 from __future__ import annotations
 
-import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -28,7 +27,7 @@ from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings
 from meshmark.pipeline.embed import check_owners
 from meshmark.pipeline.executors import open_executor
-from meshmark.pipeline.executors.base import Executor
+from meshmark.pipeline.executors.base import Executor, refusal_text
 from meshmark.pipeline.files import sha256_file
 from meshmark.pipeline.inbox import JobPlan, plan_folder
 from meshmark.pipeline.worker import (
@@ -240,15 +239,12 @@ def _count(summary: BatchSummary, outcome: JobOutcome) -> None:
         )
 
 
-_URL_PASSWORD = re.compile(r"(://[^:/@\s]*:)\S*@")
-
-
 def _submit(executor: Executor, job_ids: list[int]) -> None:
     """Hand jobs to the executor; a queue that refuses them (the Celery broker down) is an error
     naming it, not an internal one: the jobs stay journaled as pending for the next run."""
     try:
         executor.submit_many(job_ids)
     except Exception as exc:  # kombu/redis/amqp errors have no common base class
-        reason = " ".join(_URL_PASSWORD.sub(r"\1***@", f"{type(exc).__name__}: {exc}").split())
+        reason = refusal_text(exc)
         raise MeshmarkError(f"the {executor.name} job queue refused the jobs ({reason}); they "
                             "stay journaled: run the batch again once it is back") from None

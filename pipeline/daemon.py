@@ -37,7 +37,6 @@ from __future__ import annotations
 import json
 import os
 import queue
-import re
 import sys
 import threading
 import time
@@ -54,6 +53,7 @@ from meshmark.db.models import JOB_DONE, JOB_FAILED
 from meshmark.db.repository import Repository
 from meshmark.pipeline.config import Settings
 from meshmark.pipeline.executors import Executor, open_executor
+from meshmark.pipeline.executors.base import refusal_text
 from meshmark.pipeline.files import sha256_file
 from meshmark.pipeline.inbox import (
     IGNORED_PREFIXES,
@@ -82,12 +82,6 @@ SHUTDOWN_GRACE_SECONDS = 3.0
 _BUSY_RETRY_SECONDS = 2.0
 _SUBMIT_RETRY_SECONDS = 1.0  # doubled after each refusal, up to the maximum
 _SUBMIT_RETRY_MAX_SECONDS = 60.0
-_URL_PASSWORD = re.compile(r"(://[^:/@\s]*:)\S*@")
-
-
-def _masked(text: str) -> str:
-    """``text`` with the password of any URL in it (a broker's) replaced by ``***``."""
-    return " ".join(_URL_PASSWORD.sub(r"\1***@", text).split())
 
 
 _TAKE_EVENTS = {"created", "modified", "closed", "moved"}
@@ -409,7 +403,7 @@ class Daemon:
             failures = max(self._submit_failures.get(j, 0) for j in job_ids) + 1
             delay = min(_SUBMIT_RETRY_MAX_SECONDS, _SUBMIT_RETRY_SECONDS * 2 ** (failures - 1))
             self.log("error", jobs=job_ids, outcome="submit_failed", retry_in_s=delay,
-                     error=_masked(f"{type(exc).__name__}: {exc}"))
+                     error=refusal_text(exc))
             for job_id in job_ids:
                 self._submit_failures[job_id] = failures
                 self._retry_at[job_id] = time.monotonic() + delay

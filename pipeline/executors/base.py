@@ -14,11 +14,20 @@ duplicate or a gap.
 
 from __future__ import annotations
 
+import re
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from typing import Protocol
 
 from meshmark.pipeline.worker import JobOutcome
+
+_URL_PASSWORD = re.compile(r"(://[^:/@\s]*:)\S*@")
+
+
+def refusal_text(exc: BaseException) -> str:
+    """``exc``'s type and text on one line, the password of any URL in it (a broker's) replaced
+    by ``***``: what a job queue's refusal may say in a log line or an error."""
+    return " ".join(_URL_PASSWORD.sub(r"\1***@", f"{type(exc).__name__}: {exc}").split())
 
 
 class OutcomeSource(Protocol):
